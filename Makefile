@@ -1,0 +1,27 @@
+# vsplan -- every target creates the virtual environment itself.
+PY ?= python3.11
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: venv test lint reproduce-figures clean
+
+$(STAMP): pyproject.toml
+	@command -v $(PY) >/dev/null 2>&1 || { echo "error: $(PY) not found (vsplan needs Python 3.11)"; exit 2; }
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e '.[dev]'
+	@touch $(STAMP)
+
+venv: $(STAMP)
+
+lint: $(STAMP)
+	$(BIN)/ruff check vsplan tests experiments
+
+# pytest exit code 5 (no tests collected) is a failure here, like any non-zero code.
+test: $(STAMP)
+	$(BIN)/ruff check vsplan tests experiments
+	$(BIN)/pytest -q
+
+clean:
+	rm -rf $(VENV) build *.egg-info

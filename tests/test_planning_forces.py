@@ -1,0 +1,134 @@
+"""The planner's forces are minus the gradient of its potentials (Eq. 2, 3, 9, 10), by central differences.
+
+For both planners the total potential ``V(Upsilon) = a/2 ||Upsilon||^2 + b V_r(s(Upsilon))`` is evaluated
+through the planner's own image model (projection of the model for sec. 2, Eq. (11) for sec. 3), and its
+central-difference gradient is compared with ``F_a + F_r`` (relative error < 1e-6) at >= 50 random poses.
+The influence distance is set so that the barrier is active at every sampled pose (else F_r = 0 trivially),
+and poses are kept >= 10 px inside the image so the O(h^2) truncation error of the log barrier is small.
+"""
+
+import numpy as np
+import pytest
+
+from vsplan.geometry import matrix_to_rotvec, rotvec_to_matrix
+from vsplan.homography import planar_motion_from_images
+from vsplan.planning.core import repulsive_force
+from vsplan.planning.known import KnownTargetModel
+from vsplan.planning.planar import PlanarTargetModel
+from vsplan.planning.potentials import (
+    ImageLimits,
+    attractive_force,
+    attractive_potential,
+    in_influence_region,
+    repulsive_potential,
+)
+from vsplan.scenarios import paper_case
+
+CASE = paper_case()
+K = CASE.intrinsics.K
+SIZE = CASE.intrinsics.image_size
+
+
+def models():
+    gP = CASE.model_points @ CASE.gMo[:3, :3].T + CASE.gMo[:3, 3]
+    known = KnownTargetModel(gP, K)
+    motion, _, _ = planar_motion_from_images(CASE.s_goal, CASE.s_init, K)
+    planar = PlanarTargetModel(CASE.s_goal, motion.n_star, K, d_star=0.37)
+    return {"known": (known, 1.0), "planar": (planar, CASE.d_star)}
+
+
+def sample_poses(model, tscale, rng, lim, n):
+    """Random Upsilon whose image keeps every point >= 10 px inside and inside the barrier's region C."""
+    out = []
+    while len(out) < n:
+        ups = np.concatenate((rng.normal(scale=0.12, size=3) / tscale, rng.normal(scale=0.4, size=3)))
+        p, depth, _ = model.features(ups)
+        if np.any(depth <= 0):
+            continue
+        uc, vc = p[:, 0] - K[0, 2], p[:, 1] - K[1, 2]
+        m = lim.margin(uc, vc)
+        if m.min() >= 10 and in_influence_region(uc, vc, lim) and m.min() <= lim.alpha - 1:
+            out.append(ups)
+    return out
+
+
+def total_potential(model, ups, lim, a, b):
+    p, _, _ = model.features(ups)
+    return attractive_potential(ups, a) + b * repulsive_potential(p[:, 0] - K[0, 2], p[:, 1] - K[1, 2], lim)
+
+
+@pytest.mark.parametrize("name", ["known", "planar"])
+@pytest.mark.parametrize("alpha", [60.0, 200.0])
+def test_total_force_is_minus_gradient(name, alpha):
+    model, tscale = models()[name]
+    lim = ImageLimits.from_intrinsics(K, SIZE, alpha)
+    rng = np.random.default_rng(7 if name == "known" else 8)
+    a, b = 0.7, 1.3
+    worst = 0.0
+    poses = sample_poses(model, tscale, rng, lim, 50)
+    for ups in poses:
+        p, depth, R = model.features(ups)
+        F = attractive_force(ups, a) + b * repulsive_force(model, ups, p, depth, R, K, lim)
+        grad = np.zeros(6)
+        for i in range(6):
+            h = 1e-6 * max(1.0, abs(ups[i]))
+            e = np.zeros(6)
+            e[i] = h
+            grad[i] = (total_potential(model, ups + e, lim, a, b) - total_potential(model, ups - e, lim, a, b)) / (2 * h)
+        rel = np.linalg.norm(F + grad) / np.linalg.norm(F)
+        worst = max(worst, rel)
+    print(f"{name} alpha={alpha}: worst relative error over {len(poses)} poses = {worst:.2e}")
+    assert worst < 1e-6
+
+
+@pytest.mark.parametrize("name", ["known", "planar"])
+def test_repulsive_force_alone_is_minus_gradient_of_barrier(name):
+    model, tscale = models()[name]
+    lim = ImageLimits.from_intrinsics(K, SIZE, 80.0)
+    rng = np.random.default_rng(11)
+    for ups in sample_poses(model, tscale, rng, lim, 50):
+        p, depth, R = model.features(ups)
+        Fr = repulsive_force(model, ups, p, depth, R, K, lim)
+        g = np.zeros(6)
+        for i in range(6):
+            e = np.zeros(6)
+            e[i] = 1e-6
+            g[i] = (total_potential(model, ups + e, lim, 1e-300, 1) - total_potential(model, ups - e, lim, 1e-300, 1)) / 2e-6
+        assert np.linalg.norm(Fr + g) / np.linalg.norm(Fr) < 1e-6
+
+
+@pytest.mark.parametrize("name", ["known", "planar"])
+def test_model_jacobian_is_ds_dupsilon(name):
+    """ds/dUpsilon = L M_Upsilon (sec. 2; Eq. 9-10) against central differences of the model's features."""
+    model, tscale = models()[name]
+    rng = np.random.default_rng(3)
+    lim = ImageLimits.from_intrinsics(K, SIZE, 1e4)
+    for ups in sample_poses(model, tscale, rng, lim, 50):
+        p, depth, R = model.features(ups)
+        J = model.jacobian(ups, p, depth, R)
+        Jfd = np.zeros_like(J)
+        for i in range(6):
+            e = np.zeros(6)
+            e[i] = 1e-6
+            Jfd[:, i] = ((model.features(ups + e)[0] - model.features(ups - e)[0]) / 2e-6).reshape(-1)
+        np.testing.assert_allclose(J, Jfd, rtol=1e-6, atol=1e-6 * np.abs(Jfd).max())
+
+
+def test_attractive_force_is_eq2():
+    ups = np.arange(6.0)
+    np.testing.assert_allclose(attractive_force(ups, 2.0), -2.0 * ups)
+    assert attractive_potential(ups, 2.0) == pytest.approx(ups @ ups)
+
+
+def test_barrier_is_zero_outside_C_and_infinite_outside_image():
+    lim = ImageLimits.from_intrinsics(K, SIZE, 30.0)
+    centre = np.array([0.0, 10.0, -20.0, 5.0])
+    assert repulsive_potential(centre, centre, lim) == 0.0
+    assert repulsive_potential(np.array([0.0, 0, 0, 325]), centre, lim) == float("inf")
+    near = np.array([0.0, 0, 0, 300])  # 20 px from the right edge
+    assert 0 < repulsive_potential(near, centre, lim) < np.inf
+
+
+def test_upsilon_round_trip():
+    tu = np.array([0.3, -1.0, 2.0])
+    np.testing.assert_allclose(matrix_to_rotvec(rotvec_to_matrix(tu)), tu)

@@ -1,0 +1,118 @@
+"""The paper's case (sec. 5, docs/paper_case.md): the barrier keeps the target in view; without it, not."""
+
+import numpy as np
+import pytest
+
+from vsplan.camera import image_margin
+from vsplan.planning import PlanStatus, plan_known_target, plan_planar_target
+from vsplan.scenarios import paper_case
+
+CASE = paper_case()
+K = CASE.intrinsics.K
+SIZE = CASE.intrinsics.image_size
+
+
+def plan(kind, **opts):
+    if kind == "known":
+        return plan_known_target(CASE.model_points, CASE.s_init, CASE.s_goal, K, SIZE, **opts)
+    return plan_planar_target(CASE.s_init, CASE.s_goal, K, SIZE, CASE.d_star, **opts)
+
+
+@pytest.mark.parametrize("kind", ["known", "planar"])
+@pytest.mark.parametrize("alpha", [20.0, 30.0, 50.0])
+def test_with_barrier_every_point_stays_inside_and_plan_converges(kind, alpha):
+    r = plan(kind, alpha=alpha, repulsion=True)
+    assert r.converged and r.status == PlanStatus.CONVERGED, r.message
+    margins = np.array([image_margin(f, SIZE).min() for f in r.features])
+    assert margins.min() > 0, f"a planned point left the image (margin {margins.min():.2f} px)"
+    np.testing.assert_allclose(r.margin_px, margins)
+    np.testing.assert_allclose(r.features[0], CASE.s_init, atol=1e-9)
+    np.testing.assert_allclose(r.features[-1], CASE.s_goal, atol=1e-9)
+    np.testing.assert_allclose(r.upsilon[-1], 0.0)
+    assert r.features.shape == (r.steps, 4, 2)
+    # The barrier did work: it was active on part of the path.
+    assert np.any(np.linalg.norm(r.force_repulsive, axis=1) > 0)
+    if kind == "known":
+        assert r.depths is not None and np.all(r.depths > 0)
+        np.testing.assert_allclose(r.depths[-1], 0.4, atol=1e-9)
+    else:
+        assert r.rho is not None and np.all(r.rho > 0)
+        np.testing.assert_allclose(r.rho[-1], 1.0, atol=1e-9)
+
+
+@pytest.mark.parametrize("kind", ["known", "planar"])
+def test_without_barrier_points_leave_the_image_figure_4c(kind):
+    r = plan(kind, repulsion=False)
+    margins = np.array([image_margin(f, SIZE).min() for f in r.features])
+    assert margins.min() < -100, f"expected the features to leave the image largely, min margin {margins.min():.1f}"
+    # The straight line in Upsilon still reaches the goal (the failure is only in the image).
+    assert r.converged
+    np.testing.assert_allclose(r.features[-1], CASE.s_goal, atol=1e-9)
+
+
+@pytest.mark.parametrize("kind", ["known", "planar"])
+def test_step_policy_never_crosses_the_border(kind):
+    """Even with a step 5x the default, the border-safe policy keeps every planned point inside."""
+    r = plan(kind, alpha=20.0, step=0.05)
+    assert r.margin_px.min() > 0
+    assert r.step_length.max() <= 0.05 + 1e-12
+
+
+def test_planar_trajectories_do_not_depend_on_d_star():
+    """Sec. 3.2: J = M^T(d*) L^T(s, d*) is d*-free, so the image trajectories are too (1e-9 px)."""
+    a = plan_planar_target(CASE.s_init, CASE.s_goal, K, SIZE, CASE.d_star, alpha=30.0)
+    b = plan_planar_target(CASE.s_init, CASE.s_goal, K, SIZE, 1.2 * CASE.d_star, alpha=30.0)
+    assert a.steps == b.steps
+    assert np.abs(a.features - b.features).max() < 1e-9
+    # d* only scales the planned camera translation.
+    np.testing.assert_allclose(b.gMk[:, :3, 3], 1.2 * a.gMk[:, :3, 3], atol=1e-12)
+
+
+def resample_at_path_parameter(r, lam):
+    """Planned features at normalized arc length ``lam`` of the path in Upsilon, shape (len(lam), N, 2)."""
+    f = r.features.reshape(r.steps, -1)
+    cols = [np.interp(lam, r.path_parameter, f[:, i]) for i in range(f.shape[1])]
+    return np.stack(cols, axis=1).reshape(len(lam), -1, 2)
+
+
+@pytest.mark.parametrize("error", [0.2, -0.2])
+def test_planar_with_20_percent_intrinsics_error(error):
+    """fx, fy, u0, v0 all off by +-20% (the paper's Figure 7 case).
+
+    Bound: at equal path parameter the planned image trajectories may differ from the exact-intrinsics ones
+    by at most 20% of the longest image path of a point. Rationale: hypothesis H1 (sec. 3.2) would make them
+    identical; it does not hold exactly because the decomposition of the mis-calibrated homography yields a
+    different Euclidean motion, whose error is first order in the calibration error (20%), so the deviation
+    of the image paths is bounded by that fraction of their extent.
+    """
+    K_hat = K.copy()
+    K_hat[:2] *= 1.0 + error
+    K_hat[2] = [0, 0, 1]
+    exact = plan_planar_target(CASE.s_init, CASE.s_goal, K, SIZE, CASE.d_star, alpha=30.0)
+    wrong = plan_planar_target(CASE.s_init, CASE.s_goal, K_hat, SIZE, 1.2 * CASE.d_star, alpha=30.0)
+    assert wrong.converged, wrong.message
+    np.testing.assert_allclose(wrong.features[0], CASE.s_init, atol=1e-6)
+    assert np.abs(wrong.features[-1] - CASE.s_goal).max() < 0.5
+    assert wrong.margin_px.min() > 0
+    lam = np.linspace(0, 1, 1001)
+    dist = np.linalg.norm(resample_at_path_parameter(wrong, lam) - resample_at_path_parameter(exact, lam), axis=2)
+    path_len = np.linalg.norm(np.diff(exact.features, axis=0), axis=2).sum(axis=0).max()
+    print(f"error {error:+.0%}: max distance {dist.max():.1f} px, mean {dist.mean():.1f} px, path {path_len:.0f} px")
+    assert dist.max() <= 0.2 * path_len
+
+
+@pytest.mark.parametrize(("side", "alpha"), [(0.2, 80.0), (0.15, 100.0)])
+def test_local_minimum_is_reported_not_converged(side, alpha):
+    """A large influence distance makes the goal itself lie inside the barrier: the path stalls near it."""
+    case = paper_case(side=side)
+    r = plan_known_target(case.model_points, case.s_init, case.s_goal, K, SIZE, alpha=alpha)
+    assert r.status == PlanStatus.LOCAL_MINIMUM, r.message
+    assert not r.converged
+    assert np.linalg.norm(r.upsilon[-1]) > 1e-3
+    assert r.margin_px.min() > 0
+
+
+def test_iteration_cap_is_reported():
+    r = plan("known", max_iterations=50)
+    assert r.status == PlanStatus.ITERATION_CAP and not r.converged
+    assert r.steps == 51

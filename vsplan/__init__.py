@@ -1,0 +1,3 @@
+"""vsplan: image-space path planning for robust visual servoing (Mezouar & Chaumette, ICRA 2000)."""
+
+__version__ = "0.1.0"

@@ -1,0 +1,207 @@
+"""Rigid-body geometry: SE(3) poses, theta-u rotation vectors and the Jacobians of the paper.
+
+Conventions (see ``DESIGN.md``): ``aMb`` is the 4x4 pose of frame ``b`` expressed in frame ``a``;
+``aRb``, ``atb`` its rotation and translation. Rotation vectors are ``u * theta`` (radians), built
+through :class:`scipy.spatial.transform.Rotation`. A velocity screw ``T = (v, w)`` (m/s, rad/s) is
+expressed in the moving frame (the camera frame for visual servoing), as in the interaction matrix.
+
+This module imports neither PyBullet nor MCAP.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.spatial.transform import Rotation
+
+Array = NDArray[np.float64]
+
+
+class NotRigidError(ValueError):
+    """A matrix that should be a rigid transform (rotation + translation) is not one."""
+
+
+def skew(w: ArrayLike) -> Array:
+    """Antisymmetric cross-product matrix ``[w]_x``.
+
+    Parameters
+    ----------
+    w : array_like, shape (3,)
+
+    Returns
+    -------
+    ndarray, shape (3, 3)
+        ``skew(w) @ x == np.cross(w, x)``.
+    """
+    x, y, z = np.asarray(w, dtype=float).reshape(3)
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def rotvec_to_matrix(thetau: ArrayLike) -> Array:
+    """Rotation matrix ``exp([u theta]_x)``, shape (3, 3), from ``u theta`` (rad), shape (3,)."""
+    return Rotation.from_rotvec(np.asarray(thetau, dtype=float).reshape(3)).as_matrix()
+
+
+def matrix_to_rotvec(R: ArrayLike) -> Array:
+    """``u theta`` (rad), shape (3,), with ``theta`` in [0, pi], of a rotation matrix, shape (3, 3)."""
+    return Rotation.from_matrix(np.asarray(R, dtype=float)).as_rotvec()
+
+
+def make_pose(R: ArrayLike, t: ArrayLike) -> Array:
+    """Homogeneous transform, shape (4, 4), from a rotation (3, 3) and a translation (3,) in metres."""
+    M = np.eye(4)
+    M[:3, :3] = np.asarray(R, dtype=float)
+    M[:3, 3] = np.asarray(t, dtype=float).reshape(3)
+    return M
+
+
+def pose_from_thetau(t: ArrayLike, thetau: ArrayLike) -> Array:
+    """Homogeneous transform, shape (4, 4), from a translation (m) and ``u theta`` (rad)."""
+    return make_pose(rotvec_to_matrix(thetau), t)
+
+
+def inv_pose(M: ArrayLike) -> Array:
+    """Inverse of a rigid transform, shape (4, 4): ``bMa`` from ``aMb``."""
+    M = np.asarray(M, dtype=float)
+    R = M[:3, :3]
+    t = M[:3, 3]
+    return make_pose(R.T, -R.T @ t)
+
+
+def transform_points(M: ArrayLike, P: ArrayLike) -> Array:
+    """Apply ``aMb`` to points expressed in ``b``: shape (N, 3) -> (N, 3), metres."""
+    M = np.asarray(M, dtype=float)
+    P = np.atleast_2d(np.asarray(P, dtype=float))
+    return P @ M[:3, :3].T + M[:3, 3]
+
+
+def check_rigid(M: ArrayLike, name: str = "transform", tol: float = 1e-6) -> Array:
+    """Validate a 4x4 rigid transform and return it as a float array.
+
+    Raises
+    ------
+    NotRigidError
+        If ``M`` is not 4x4, not finite, its last row is not ``[0 0 0 1]``, or its rotation block is
+        not orthonormal with determinant +1 (within ``tol``). The message names ``name``.
+    """
+    M = np.asarray(M, dtype=float)
+    if M.shape != (4, 4):
+        raise NotRigidError(f"{name}: expected a 4x4 matrix, got shape {M.shape}")
+    if not np.all(np.isfinite(M)):
+        raise NotRigidError(f"{name}: contains NaN or inf")
+    if not np.allclose(M[3], [0.0, 0.0, 0.0, 1.0], atol=tol):
+        raise NotRigidError(f"{name}: last row must be [0 0 0 1], got {M[3].tolist()}")
+    R = M[:3, :3]
+    ortho = np.abs(R.T @ R - np.eye(3)).max()
+    if ortho > tol or abs(np.linalg.det(R) - 1.0) > tol:
+        raise NotRigidError(
+            f"{name}: rotation block is not a rotation (|R^T R - I|max = {ortho:.2e}, det = {np.linalg.det(R):.6f})"
+        )
+    return M
+
+
+def sinc(x: float) -> float:
+    """Unnormalized sinc, ``sin(x) / x`` with ``sinc(0) = 1``."""
+    return float(np.sinc(x / np.pi))
+
+
+def Lw_inverse(thetau: ArrayLike) -> Array:
+    """Matrix mapping ``d(u theta)/dt`` to the angular velocity in the *moving* frame, shape (3, 3).
+
+    With ``R = gRc = exp([u theta]_x)`` and ``dR/dt = R [w]_x`` (``w`` in the camera frame, as in the
+    interaction matrix), ``w = Lw_inverse(u theta) @ d(u theta)/dt`` where::
+
+        Lw^-1 = I - theta/2 sinc^2(theta/2) [u]_x + (1 - sinc(theta)) [u]_x^2
+
+    This is the paper's ``L_w^{-1}`` (sec. 2, from [11]) with the *opposite sign on the first-order term*:
+    the printed sign maps to the angular velocity expressed in the goal frame (the left Jacobian of
+    SO(3)). ``tests/test_geometry.py`` decides the sign by finite differences (DESIGN.md hazard 1).
+
+    Parameters
+    ----------
+    thetau : array_like, shape (3,)
+        ``u theta`` of ``gRc`` (rad).
+
+    Returns
+    -------
+    ndarray, shape (3, 3)
+    """
+    thetau = np.asarray(thetau, dtype=float).reshape(3)
+    theta = float(np.linalg.norm(thetau))
+    if theta < 1e-12:
+        return np.eye(3)
+    ux = skew(thetau / theta)
+    return np.eye(3) - 0.5 * theta * sinc(0.5 * theta) ** 2 * ux + (1.0 - sinc(theta)) * (ux @ ux)
+
+
+def Lw(thetau: ArrayLike) -> Array:
+    """Inverse of :func:`Lw_inverse`: ``d(u theta)/dt = Lw @ w``, shape (3, 3) (Malis' ``L_w``)."""
+    thetau = np.asarray(thetau, dtype=float).reshape(3)
+    theta = float(np.linalg.norm(thetau))
+    if theta < 1e-12:
+        return np.eye(3)
+    ux = skew(thetau / theta)
+    return np.eye(3) + 0.5 * theta * ux + (1.0 - sinc(theta) / sinc(0.5 * theta) ** 2) * (ux @ ux)
+
+
+def M_upsilon(thetau: ArrayLike, R_gc: ArrayLike, d_star: float = 1.0) -> Array:
+    """Jacobian ``M_Upsilon = dr/dUpsilon``, shape (6, 6): the camera screw per unit ``dUpsilon``.
+
+    Sec. 2 (``d_star = 1``, ``Upsilon = [gtc, u theta]``) and Eq. (10) (``Upsilon = [gtc / d*, u theta]``)::
+
+        M = [[d* gRc^T, 0], [0, Lw^-1]]
+
+    so that the camera velocity screw ``T = (v, w)`` in the camera frame is ``T = M @ dUpsilon/dt``.
+    ``Lw^-1`` is :func:`Lw_inverse` (sign of its first-order term corrected, see there).
+
+    Parameters
+    ----------
+    thetau : array_like, shape (3,)
+        ``u theta`` of ``gRc`` (rad).
+    R_gc : array_like, shape (3, 3)
+        ``gRc``.
+    d_star : float
+        ``d*`` in metres for Eq. (10); 1 for the sec. 2 parameterization.
+    """
+    M = np.zeros((6, 6))
+    M[:3, :3] = d_star * np.asarray(R_gc, dtype=float).T
+    M[3:, 3:] = Lw_inverse(thetau)
+    return M
+
+
+def twist_transform(aMb: ArrayLike) -> Array:
+    """Velocity twist transform ``aVb``, shape (6, 6): maps a screw (v, w) in ``b`` to one in ``a``.
+
+    ``aVb = [[aRb, [atb]_x aRb], [0, aRb]]`` (for frames rigidly attached to each other).
+    """
+    aMb = np.asarray(aMb, dtype=float)
+    R = aMb[:3, :3]
+    t = aMb[:3, 3]
+    V = np.zeros((6, 6))
+    V[:3, :3] = R
+    V[:3, 3:] = skew(t) @ R
+    V[3:, 3:] = R
+    return V
+
+
+def integrate_twist(M: ArrayLike, T: ArrayLike, dt: float) -> Array:
+    """Pose after moving for ``dt`` (s) at the constant screw ``T`` (6,), expressed in the moving frame.
+
+    Exact exponential map of SE(3): ``M @ exp(dt * [T])``. ``M`` is ``wMc`` (4, 4); returns (4, 4).
+    """
+    T = np.asarray(T, dtype=float).reshape(6) * dt
+    v, w = T[:3], T[3:]
+    theta = float(np.linalg.norm(w))
+    R = rotvec_to_matrix(w)
+    if theta < 1e-12:
+        V = np.eye(3) + 0.5 * skew(w)
+    else:
+        W = skew(w)
+        V = np.eye(3) + (1 - np.cos(theta)) / theta**2 * W + (theta - np.sin(theta)) / theta**3 * (W @ W)
+    return np.asarray(M, dtype=float) @ make_pose(R, V @ v)
+
+
+def pose_error(aMb: ArrayLike, aMc: ArrayLike) -> tuple[float, float]:
+    """Translation (m) and rotation (rad) distance between two poses of the same reference frame."""
+    D = inv_pose(aMb) @ np.asarray(aMc, dtype=float)
+    return float(np.linalg.norm(D[:3, 3])), float(np.linalg.norm(matrix_to_rotvec(D[:3, :3])))

@@ -1,0 +1,217 @@
+"""Two-view geometry of a plane: homography estimation, Eq. (5)-(8), decomposition and the choice rule.
+
+Conventions: the reference view is the *desired* (goal) camera ``g``; the current view is ``c``.
+``mu_j p_j = G p*_j`` (Eq. 5) maps desired pixels to current pixels; ``H = A^-1 G A`` (Eq. 6) and::
+
+    H = cRg + (ctg / d*) n*^T                       (Eq. 7)
+
+with the plane ``n*^T X = d*`` in the goal frame (``n*`` unit, pointing from the camera towards the
+plane, ``d* > 0``). This module imports neither PyBullet nor MCAP.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from vsplan.camera import InvalidInputError, PointBehindCameraError, pixel_to_normalized
+
+Array = NDArray[np.float64]
+
+
+class DegenerateGeometryError(InvalidInputError):
+    """The points do not define the geometry (e.g. collinear, or no valid homography decomposition)."""
+
+
+@dataclass(frozen=True)
+class PlanarMotion:
+    """One decomposition of ``H`` (Eq. 7).
+
+    Attributes
+    ----------
+    cRg : ndarray, shape (3, 3)
+    ctg_over_d : ndarray, shape (3,)
+        ``ctg / d*`` (unitless).
+    n_star : ndarray, shape (3,)
+        Unit plane normal in the goal frame.
+    """
+
+    cRg: Array
+    ctg_over_d: Array
+    n_star: Array
+
+    @property
+    def gRc(self) -> Array:
+        """Rotation of the current camera in the goal frame, shape (3, 3)."""
+        return self.cRg.T
+
+    @property
+    def gtc_over_d(self) -> Array:
+        """``t_{d*} = gtc / d*`` = ``-gRc (ctg / d*)``, shape (3,)."""
+        return -self.cRg.T @ self.ctg_over_d
+
+
+def check_not_collinear(p: Array, name: str, tol: float = 1e-6) -> None:
+    """Raise :class:`DegenerateGeometryError` if the 2D points (N, 2) are (nearly) collinear.
+
+    The test is on the smallest singular value of the centred points relative to the largest (scale-free).
+    """
+    q = p - p.mean(axis=0)
+    sv = np.linalg.svd(q, compute_uv=False)
+    if sv[0] == 0 or sv[-1] / sv[0] < tol:
+        raise DegenerateGeometryError(f"{name}: the points are collinear (singular values {sv.tolist()})")
+
+
+def estimate_homography(p_star: ArrayLike, p: ArrayLike) -> Array:
+    """Projective homography ``G`` with ``mu_j p_j = G p*_j`` (Eq. 5), from N >= 4 correspondences.
+
+    Least squares (``cv2.findHomography`` with method 0) on all points; ``G`` is normalized to
+    ``G[2, 2] = 1``.
+
+    Parameters
+    ----------
+    p_star : array_like, shape (N, 2)
+        Desired-image pixels.
+    p : array_like, shape (N, 2)
+        Current-image pixels.
+
+    Returns
+    -------
+    ndarray, shape (3, 3)
+    """
+    p_star = np.asarray(p_star, dtype=np.float64)
+    p = np.asarray(p, dtype=np.float64)
+    G, _ = cv2.findHomography(p_star, p, 0)
+    if G is None or not np.all(np.isfinite(G)):
+        raise DegenerateGeometryError("cv2.findHomography found no homography between the two images")
+    return _refine_homography(G / G[2, 2], p_star, p)
+
+
+def _refine_homography(G: Array, p_star: Array, p: Array, iterations: int = 5) -> Array:
+    """Gauss-Newton polish of ``G`` (``G[2,2] = 1``) on the transfer error, in float64.
+
+    ``cv2.findHomography`` returns ``G`` to about 1e-6 relative accuracy; the decomposition of Eq. (7) and the
+    planned trajectories need it to machine precision on exact data.
+    """
+    g = G.reshape(-1)[:8].copy()
+    ph = np.column_stack((p_star, np.ones(len(p_star))))
+    for _ in range(iterations):
+        Gm = np.append(g, 1.0).reshape(3, 3)
+        q = ph @ Gm.T
+        w = q[:, 2]
+        r = (q[:, :2] / w[:, None] - p).reshape(-1)
+        J = np.zeros((2 * len(p), 8))
+        J[0::2, 0:3] = ph / w[:, None]
+        J[1::2, 3:6] = ph / w[:, None]
+        J[0::2, 6:8] = -(q[:, 0] / w**2)[:, None] * p_star
+        J[1::2, 6:8] = -(q[:, 1] / w**2)[:, None] * p_star
+        step, *_ = np.linalg.lstsq(J, -r, rcond=None)
+        g += step
+        if np.abs(step).max() < 1e-15 * max(1.0, np.abs(g).max()):
+            break
+    return np.append(g, 1.0).reshape(3, 3)
+
+
+def euclidean_homography(G: ArrayLike, K: ArrayLike, m_star: ArrayLike | None = None) -> Array:
+    """Euclidean homography ``H = A^-1 G A`` (Eq. 6), scaled so that it equals ``R + t n^T`` exactly.
+
+    The scale is fixed by the middle singular value (``sigma_2(R + t n^T) = 1``) and the sign by positive
+    depth ratios: ``H m*_j = (Z_j / Z*_j) m_j`` must have a positive third component for the points
+    ``m_star`` (normalized desired coordinates, shape (N, 2)) when given.
+    """
+    K = np.asarray(K, dtype=float)
+    H = np.linalg.solve(K, np.asarray(G, dtype=float) @ K)
+    H = H / np.linalg.svd(H, compute_uv=False)[1]
+    if m_star is not None:
+        m = np.column_stack((np.asarray(m_star, dtype=float), np.ones(len(m_star))))
+        if np.median((H @ m.T)[2]) < 0:
+            H = -H
+    return H
+
+
+def decompose_homography(H: ArrayLike) -> list[PlanarMotion]:
+    """All decompositions of a Euclidean homography (``cv2.decomposeHomographyMat``, up to 4), Eq. (7)."""
+    n, Rs, ts, ns = cv2.decomposeHomographyMat(np.asarray(H, dtype=np.float64), np.eye(3))
+    out = []
+    for i in range(n):
+        nn = ns[i].reshape(3)
+        out.append(PlanarMotion(Rs[i], ts[i].reshape(3), nn / np.linalg.norm(nn)))
+    return out
+
+
+def candidate_depths(motion: PlanarMotion, m_star: Array) -> tuple[Array, Array]:
+    """Depths over ``d*`` of the points in the goal and the current camera, each shape (N,).
+
+    Goal: ``Z*_j / d* = 1 / (n*^T m*_j)``. Current: third component of
+    ``cRg (m*_j / (n*^T m*_j)) + ctg / d*`` (equal to ``rho_j`` of Eq. 8).
+    """
+    m = np.column_stack((m_star, np.ones(len(m_star))))
+    ndot = m @ motion.n_star
+    with np.errstate(divide="ignore"):
+        Xg = m / ndot[:, None]
+    Xc = Xg @ motion.cRg.T + motion.ctg_over_d
+    return 1.0 / ndot, Xc[:, 2]
+
+
+def choose_decomposition(
+    candidates: list[PlanarMotion], m_star: Array, n_prior: ArrayLike = (0.0, 0.0, 1.0)
+) -> PlanarMotion:
+    """The documented choice rule among the decompositions of ``H``.
+
+    1. *Visibility*: keep the candidates for which every reference point has a positive depth in both the
+       goal and the current camera (:func:`candidate_depths`). This leaves two candidates in general.
+    2. *Prior normal*: among those, take the one whose plane normal ``n*`` is closest (largest dot product)
+       to ``n_prior`` -- by default the goal camera's optical axis, i.e. the desired view looks at the plane
+       from the front, as in a positioning task.
+
+    Raises
+    ------
+    PointBehindCameraError
+        If no candidate puts every point in front of both cameras.
+    """
+    prior = np.asarray(n_prior, dtype=float)
+    prior = prior / np.linalg.norm(prior)
+    visible = []
+    for c in candidates:
+        zg, zc = candidate_depths(c, m_star)
+        if np.all(zg > 0) and np.all(zc > 0):
+            visible.append(c)
+    if not visible:
+        raise PointBehindCameraError(
+            "no decomposition of the homography puts every point in front of both cameras"
+        )
+    return max(visible, key=lambda c: float(c.n_star @ prior))
+
+
+def planar_motion_from_images(
+    p_star: ArrayLike, p: ArrayLike, K: ArrayLike, n_prior: ArrayLike = (0.0, 0.0, 1.0)
+) -> tuple[PlanarMotion, Array, Array]:
+    """``(R, t/d*, n*)`` between the desired and current images of a planar target, Eq. (5)-(7).
+
+    Returns
+    -------
+    motion : PlanarMotion
+        The chosen decomposition (:func:`choose_decomposition`).
+    G : ndarray, shape (3, 3)
+        Projective homography (Eq. 5).
+    H : ndarray, shape (3, 3)
+        Euclidean homography (Eq. 6), normalized.
+    """
+    K = np.asarray(K, dtype=float)
+    p_star = np.asarray(p_star, dtype=float)
+    m_star = pixel_to_normalized(p_star, K)
+    G = estimate_homography(p_star, p)
+    H = euclidean_homography(G, K, m_star)
+    return choose_decomposition(decompose_homography(H), m_star, n_prior), G, H
+
+
+def rho(motion_gRc: Array, t_d: Array, n_star: Array, m: Array) -> Array:
+    """``rho_j = Z_j / d*``, Eq. (8), for the current normalized points ``m`` (N, 2); shape (N,).
+
+    ``rho_j = (1 - n*^T t_{d*}) / (n*^T gRc m_j)`` -- Eq. (8) with ``cRg^T (ctg / d*) = -t_{d*}``.
+    """
+    mh = np.column_stack((m, np.ones(len(m))))
+    return (1.0 - n_star @ t_d) / (mh @ (motion_gRc.T @ n_star))

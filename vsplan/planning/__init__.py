@@ -1,0 +1,12 @@
+"""Image-space path planning (Mezouar & Chaumette 2000, sec. 2 and 3).
+
+Entry points: :func:`plan_known_target` (sec. 2) and :func:`plan_planar_target` (sec. 3). Both return a
+:class:`PlanResult`. This package imports neither PyBullet nor MCAP.
+"""
+
+from vsplan.planning.core import PlannerOptions
+from vsplan.planning.known import plan_known_target
+from vsplan.planning.planar import plan_planar_target
+from vsplan.planning.result import PlanResult, PlanStatus
+
+__all__ = ["PlanResult", "PlanStatus", "PlannerOptions", "plan_known_target", "plan_planar_target"]

@@ -1,0 +1,277 @@
+"""The potential-field path generator shared by both planners: Eq. (1) with a border-safe step policy.
+
+A planner supplies an :class:`ImageModel`: the planned image points ``s(Upsilon)`` (pixels) and their
+Jacobian ``ds/dUpsilon`` (Eq. (4)/(9) times ``M_Upsilon``, sec. 2 / Eq. (10)). This module turns them into
+the path ``Upsilon_0 .. Upsilon_K`` by
+
+    Upsilon_{k+1} = Upsilon_k + eps_k F(Upsilon_k) / ||F(Upsilon_k)||        (Eq. 1)
+
+with ``F = F_a + F_r`` (Eq. 2, Eq. 3). This module imports neither PyBullet nor MCAP.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from vsplan.planning.potentials import ImageLimits, repulsive_gradient_s
+from vsplan.planning.result import PlanResult, PlanStatus
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class PlannerOptions:
+    """Settings of the path generator.
+
+    Attributes
+    ----------
+    alpha : float
+        Influence distance of the image edges (px), Eq. (3).
+    repulsion : bool
+        Use the field-of-view barrier. ``False`` reproduces the paper's Figure 4c (the path is a straight
+        line in Upsilon and points may leave the image; no border check is made).
+    a : float
+        Attractive gain of Eq. (2).
+    b : float
+        Weight of the repulsive force (the paper uses 1).
+    step : float
+        Nominal step length ``eps`` of Eq. (1), in Upsilon units (m or d* for translation, rad for rotation).
+    min_step : float
+        The step policy halves ``eps`` until the step is safe; below ``min_step`` the plan fails with
+        ``STEP_COLLAPSE``.
+    displacement_fraction : float
+        Step safety rule: no planned point may move by more than this fraction of its current distance to
+        the image border in one step, and every point must stay strictly inside. Since a point moves along
+        a nearly straight segment within a step, it can then never cross the border (DESIGN.md hazard 2).
+    max_iterations : int
+        Iteration cap (``ITERATION_CAP``).
+    stall_window : int
+        Local-minimum detector: over this many steps, ...
+    stall_fraction : float
+        ... the best distance to the goal ``||Upsilon||`` must improve by at least
+        ``stall_fraction * stall_window * step``, or the plan ends with ``LOCAL_MINIMUM``.
+    """
+
+    alpha: float = 30.0
+    repulsion: bool = True
+    a: float = 1.0
+    b: float = 1.0
+    step: float = 0.01
+    min_step: float = 1e-7
+    displacement_fraction: float = 0.5
+    max_iterations: int = 5000
+    stall_window: int = 200
+    stall_fraction: float = 0.05
+
+    def __post_init__(self) -> None:
+        checks = {
+            "alpha": self.alpha > 0,
+            "a": self.a > 0,
+            "b": self.b >= 0,
+            "step": self.step > 0,
+            "min_step": 0 < self.min_step <= self.step,
+            "displacement_fraction": 0 < self.displacement_fraction < 1,
+            "max_iterations": self.max_iterations >= 1,
+            "stall_window": self.stall_window >= 2,
+            "stall_fraction": 0 <= self.stall_fraction < 1,
+        }
+        for name, ok in checks.items():
+            if not ok or not np.isfinite(float(getattr(self, name))):
+                raise ValueError(f"planner option {name}={getattr(self, name)!r} is out of range")
+
+
+class ImageModel(Protocol):
+    """What a planner gives the path generator."""
+
+    def features(self, upsilon: Array) -> tuple[Array, Array, Array]:
+        """``(p, depth, gRc)``: pixels (N, 2), depth-like (N,) (Z in m, or rho), rotation (3, 3)."""
+        ...
+
+    def jacobian(self, upsilon: Array, p: Array, depth: Array, gRc: Array) -> Array:
+        """``ds/dUpsilon`` in pixels per Upsilon unit, shape (2N, 6)."""
+        ...
+
+
+def repulsive_force(
+    model: ImageModel, upsilon: Array, p: Array, depth: Array, gRc: Array, K: Array, lim: ImageLimits
+) -> Array:
+    """``F_r = -M^T L^T (dV_r/ds)^T`` (sec. 2, and sec. 3.2 with Eq. 9-10), shape (6,).
+
+    ``(dV_r/ds)`` is taken in centred pixels; ``ds/dUpsilon = L M`` comes from the model.
+    """
+    g = repulsive_gradient_s(p[:, 0] - K[0, 2], p[:, 1] - K[1, 2], lim)
+    if not np.any(g):
+        return np.zeros(6)
+    return -(model.jacobian(upsilon, p, depth, gRc).T @ g)
+
+
+def generate_path(
+    model: ImageModel,
+    upsilon_init: Array,
+    K: Array,
+    image_size: tuple[int, int],
+    opts: PlannerOptions,
+) -> dict:
+    """Run Eq. (1) from ``upsilon_init`` to the goal ``Upsilon = 0``.
+
+    Returns
+    -------
+    dict
+        ``status``, ``message`` and per-step arrays ``upsilon`` (steps, 6), ``features`` (steps, N, 2),
+        ``depth`` (steps, N), ``gRc`` (steps, 3, 3), ``force_attractive``/``force_repulsive`` (steps, 6),
+        ``margin_px`` (steps,), ``step_length`` (steps,).
+    """
+    K = np.asarray(K, dtype=float)
+    lim = ImageLimits.from_intrinsics(K, image_size, opts.alpha)
+    u0, v0 = K[0, 2], K[1, 2]
+
+    def margins(p: Array) -> Array:
+        return lim.margin(p[:, 0] - u0, p[:, 1] - v0)
+
+    ups = np.array(upsilon_init, dtype=float)
+    p, depth, gRc = model.features(ups)
+    rec_u, rec_p, rec_d, rec_R = [ups.copy()], [p], [depth], [gRc]
+    rec_fa, rec_fr, rec_m, rec_eps = [], [], [margins(p)], [0.0]
+    dist = [float(np.linalg.norm(ups))]
+    status, message = PlanStatus.ITERATION_CAP, f"no convergence within {opts.max_iterations} steps"
+
+    for k in range(opts.max_iterations):
+        fa = -opts.a * ups
+        fr = repulsive_force(model, ups, p, depth, gRc, K, lim) * opts.b if opts.repulsion else np.zeros(6)
+        rec_fa.append(fa)
+        rec_fr.append(fr)
+        d = dist[-1]
+        if d <= opts.step and not np.any(fr):
+            # Final step: straight onto the goal (F is along -Upsilon there, so this is Eq. (1) with eps = d).
+            target = np.zeros(6)
+            p_new, depth_new, R_new = model.features(target)
+            ok = (not opts.repulsion) or _safe(p, p_new, depth_new, margins, opts)
+            if ok:
+                ups, p, depth, gRc = target, p_new, depth_new, R_new
+                _append(rec_u, rec_p, rec_d, rec_R, rec_m, rec_eps, ups, p, depth, gRc, margins(p), d)
+                dist.append(0.0)
+                rec_fa.append(np.zeros(6))
+                rec_fr.append(np.zeros(6))
+                status, message = PlanStatus.CONVERGED, f"goal reached in {k + 1} steps"
+                break
+        F = fa + fr
+        nF = float(np.linalg.norm(F))
+        if nF == 0.0:
+            status, message = PlanStatus.LOCAL_MINIMUM, f"zero total force at step {k}"
+            break
+        direction = F / nF
+        eps = min(opts.step, d) if not np.any(fr) else opts.step
+        while True:
+            cand = ups + eps * direction
+            p_new, depth_new, R_new = model.features(cand)
+            if not opts.repulsion or _safe(p, p_new, depth_new, margins, opts):
+                break
+            eps *= 0.5
+            if eps < opts.min_step:
+                status = PlanStatus.STEP_COLLAPSE
+                message = f"no border-safe step longer than {opts.min_step:g} at step {k}"
+                break
+        if status == PlanStatus.STEP_COLLAPSE:
+            break
+        ups, p, depth, gRc = cand, p_new, depth_new, R_new
+        _append(rec_u, rec_p, rec_d, rec_R, rec_m, rec_eps, ups, p, depth, gRc, margins(p), eps)
+        dist.append(float(np.linalg.norm(ups)))
+        if not opts.repulsion and np.any(depth <= 0):
+            status, message = PlanStatus.DEGENERATE, f"a point went behind the camera at step {k + 1}"
+            break
+        n = len(dist)
+        W = opts.stall_window
+        if n > W and min(dist[: n - W]) - min(dist[n - W :]) < opts.stall_fraction * W * opts.step:
+            status = PlanStatus.LOCAL_MINIMUM
+            message = (
+                f"no progress over the last {W} steps at step {k + 1}: ||Upsilon|| = {dist[-1]:.4f}, "
+                f"best {min(dist):.4f}"
+            )
+            break
+
+    # Forces at the last sample (for a complete per-step record).
+    while len(rec_fa) < len(rec_u):
+        rec_fa.append(-opts.a * ups)
+        rec_fr.append(
+            repulsive_force(model, ups, p, depth, gRc, K, lim) * opts.b if opts.repulsion else np.zeros(6)
+        )
+    return {
+        "status": status,
+        "message": message,
+        "upsilon": np.array(rec_u),
+        "features": np.array(rec_p),
+        "depth": np.array(rec_d),
+        "gRc": np.array(rec_R),
+        "force_attractive": np.array(rec_fa[: len(rec_u)]),
+        "force_repulsive": np.array(rec_fr[: len(rec_u)]),
+        "margin_px": np.array([m.min() for m in rec_m]),
+        "step_length": np.array(rec_eps),
+    }
+
+
+def _safe(p: Array, p_new: Array, depth_new: Array, margins, opts: PlannerOptions) -> bool:
+    """Step safety rule of :class:`PlannerOptions` (never cross the image border)."""
+    if np.any(depth_new <= 0):
+        return False
+    m_new = margins(p_new)
+    if np.any(m_new <= 0):
+        return False
+    disp = np.hypot(p_new[:, 0] - p[:, 0], p_new[:, 1] - p[:, 1])
+    return bool(np.all(disp <= opts.displacement_fraction * margins(p)))
+
+
+def _append(rec_u, rec_p, rec_d, rec_R, rec_m, rec_eps, ups, p, depth, gRc, m, eps) -> None:
+    rec_u.append(np.array(ups, dtype=float))
+    rec_p.append(p)
+    rec_d.append(depth)
+    rec_R.append(gRc)
+    rec_m.append(m)
+    rec_eps.append(float(eps))
+
+
+def blend_endpoints(features: Array, s_init: Array, s_goal: Array, lam: Array, converged: bool) -> tuple:
+    """Make the planned trajectory start on the measured initial points and end on the desired ones.
+
+    The model's predictions differ from the measurements by the estimation residual (PnP or homography
+    least squares; ~1e-9 px on exact data). The residual at each end is blended out linearly in the path
+    parameter ``lam`` (normalized arc length, shape (steps,)). Returns ``(features, (r_init, r_goal))``
+    with the residual norms in px.
+    """
+    r0 = s_init - features[0]
+    r1 = s_goal - features[-1] if converged else np.zeros_like(r0)
+    out = features + (1.0 - lam)[:, None, None] * r0[None] + lam[:, None, None] * r1[None]
+    return out, (float(np.abs(r0).max()), float(np.abs(r1).max()))
+
+
+def build_result(method: str, path: dict, s_init, s_goal, K, image_size, opts: PlannerOptions, **extra):
+    """Assemble a :class:`PlanResult` from :func:`generate_path`'s output."""
+    status = path["status"]
+    ups = path["upsilon"]
+    dl = np.linalg.norm(np.diff(ups, axis=0), axis=1)
+    c = np.concatenate(([0.0], np.cumsum(dl)))
+    lam = c / c[-1] if c[-1] > 0 else np.zeros_like(c)
+    features, resid = blend_endpoints(path["features"], s_init, s_goal, lam, status == PlanStatus.CONVERGED)
+    lim = ImageLimits.from_intrinsics(K, image_size, opts.alpha)
+    margin = np.array(
+        [lim.margin(f[:, 0] - K[0, 2], f[:, 1] - K[1, 2]).min() for f in features]
+    )
+    return PlanResult(
+        method=method,
+        status=status,
+        upsilon=ups,
+        features=features,
+        force_attractive=path["force_attractive"],
+        force_repulsive=path["force_repulsive"],
+        margin_px=margin,
+        step_length=path["step_length"],
+        K=np.asarray(K, dtype=float),
+        image_size=tuple(int(x) for x in image_size),
+        endpoint_residual_px=resid,
+        message=path["message"],
+        options=asdict(opts),
+        **extra,
+    )

@@ -1,0 +1,150 @@
+"""Known-target planner (sec. 2): pose from the two images, path in ``Upsilon = [gtc, u theta]``."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from vsplan.camera import (
+    InvalidInputError,
+    PointBehindCameraError,
+    interaction_matrix,
+    pixel_to_normalized,
+)
+from vsplan.geometry import (
+    Lw_inverse,
+    check_rigid,
+    inv_pose,
+    make_pose,
+    matrix_to_rotvec,
+    rotvec_to_matrix,
+)
+from vsplan.homography import DegenerateGeometryError
+from vsplan.planning.core import PlannerOptions, build_result, generate_path
+from vsplan.planning.inputs import as_points, validate_views
+from vsplan.planning.result import PlanResult
+
+Array = NDArray[np.float64]
+
+
+def estimate_pose(model_points: Array, s: Array, K: Array, name: str = "view") -> Array:
+    """Pose ``cMo`` (4, 4) of the target from its image (pose estimation, [3] in the paper).
+
+    Coplanar models use ``cv2.SOLVEPNP_IPPE`` (both solutions, the one with the smaller reprojection error
+    kept), others ``cv2.SOLVEPNP_SQPNP``; then Levenberg-Marquardt refinement (``cv2.solvePnPRefineLM``).
+    """
+    obj = np.ascontiguousarray(model_points, dtype=np.float64)
+    img = np.ascontiguousarray(s, dtype=np.float64)
+    centred = obj - obj.mean(axis=0)
+    sv = np.linalg.svd(centred, compute_uv=False)
+    if sv[1] < 1e-9 * max(sv[0], 1e-12):
+        raise DegenerateGeometryError("model_points are collinear")
+    flag = cv2.SOLVEPNP_IPPE if sv[2] < 1e-9 * sv[0] else cv2.SOLVEPNP_SQPNP
+    n, rvecs, tvecs, errs = cv2.solvePnPGeneric(obj, img, K, None, flags=flag)
+    if n == 0:
+        raise DegenerateGeometryError(f"{name}: pose estimation found no solution")
+    best = int(np.argmin(np.asarray(errs).reshape(-1)))
+    rvec, tvec = cv2.solvePnPRefineLM(obj, img, K, None, rvecs[best].copy(), tvecs[best].copy())
+    R, _ = cv2.Rodrigues(rvec)
+    return make_pose(R, tvec.reshape(3))
+
+
+class KnownTargetModel:
+    """``s(Upsilon)`` and ``ds/dUpsilon`` for a known target (sec. 2).
+
+    ``Upsilon = [gtc, u theta(gRc)]``; ``kRo = gRk^T gRo``, ``kto = gRk^T (gto - gtk)``;
+    ``p_jk = A [kRo kto] oP_j``; ``ds/dUpsilon = L(s, Z) M_Upsilon`` with ``L`` of Eq. (4) in pixels and
+    ``M_Upsilon = diag(gRc^T, Lw^-1)``.
+    """
+
+    def __init__(self, gP: Array, K: Array) -> None:
+        self.gP = np.asarray(gP, dtype=float)
+        self.K = np.asarray(K, dtype=float)
+        self.fx, self.fy = self.K[0, 0], self.K[1, 1]
+        self.u0, self.v0 = self.K[0, 2], self.K[1, 2]
+
+    def features(self, upsilon: Array) -> tuple[Array, Array, Array]:
+        """Planned pixels (N, 2), depths ``Z`` (N,) in metres, and ``gRc``."""
+        R = rotvec_to_matrix(upsilon[3:])
+        cP = (self.gP - upsilon[:3]) @ R  # rows: gRc^T (gP - gtc)
+        Z = cP[:, 2]
+        p = np.column_stack((self.fx * cP[:, 0] / Z + self.u0, self.fy * cP[:, 1] / Z + self.v0))
+        return p, Z, R
+
+    def jacobian(self, upsilon: Array, p: Array, depth: Array, gRc: Array) -> Array:
+        """``ds/dUpsilon = diag(f) L(x, Z) M_Upsilon``, shape (2N, 6), px per (m, rad)."""
+        L = interaction_matrix(pixel_to_normalized(p, self.K), depth)
+        L[0::2] *= self.fx
+        L[1::2] *= self.fy
+        J = np.empty_like(L)
+        J[:, :3] = L[:, :3] @ gRc.T
+        J[:, 3:] = L[:, 3:] @ Lw_inverse(upsilon[3:])
+        return J
+
+
+def plan_known_target(
+    model_points: ArrayLike,
+    s_init: ArrayLike,
+    s_goal: ArrayLike,
+    K: ArrayLike,
+    image_size: tuple[int, int],
+    *,
+    iMo: ArrayLike | None = None,
+    gMo: ArrayLike | None = None,
+    **options,
+) -> PlanResult:
+    """Plan image trajectories for a known target (sec. 2).
+
+    Parameters
+    ----------
+    model_points : array_like, shape (N, 3)
+        ``oP_j``, the target model in metres (object frame).
+    s_init, s_goal : array_like, shape (N, 2)
+        Measured initial and desired image points (px), same order as the model.
+    K : array_like, shape (3, 3)
+        Intrinsics ``A`` (the estimate the planner works with).
+    image_size : (int, int)
+        ``(width, height)`` in pixels.
+    iMo, gMo : array_like, shape (4, 4), optional
+        Target poses in the initial and goal camera frames; estimated from ``s_init`` / ``s_goal`` by
+        :func:`estimate_pose` when not given. Given poses are checked: every point must be in front.
+    **options
+        Fields of :class:`~vsplan.planning.core.PlannerOptions` (``alpha`` px, ``repulsion``, ``step``, ...).
+
+    Returns
+    -------
+    PlanResult
+        ``method="known_target"``, with ``depths`` ``Z*_k`` for the servo.
+
+    Raises
+    ------
+    InvalidInputError
+        Bad shapes, fewer than 4 points, NaN/inf, invalid ``K``, collinear points; subclasses
+        ``PointOutsideImageError``, ``PointBehindCameraError``, ``DegenerateGeometryError``.
+    """
+    opts = PlannerOptions(**options)
+    si, sg, K, size = validate_views(s_init, s_goal, K, image_size)
+    oP = as_points(model_points, "model_points", 3)
+    if oP.shape[0] != si.shape[0]:
+        raise InvalidInputError(f"model_points has {oP.shape[0]} points but s_init has {si.shape[0]}")
+    poses = {}
+    for name, given, s in (("iMo", iMo, si), ("gMo", gMo, sg)):
+        M = estimate_pose(oP, s, K, name) if given is None else check_rigid(given, name)
+        Z = (oP @ M[:3, :3].T + M[:3, 3])[:, 2]
+        if np.any(Z <= 0):
+            cam = "initial" if name == "iMo" else "desired"
+            raise PointBehindCameraError(
+                f"{name}: target point {int(np.argmin(Z))} is behind the {cam} camera (Z = {Z.min():.3f} m)"
+            )
+        poses[name] = M
+    # Upsilon_i from the two poses (sec. 2): gRi = gRo iRo^T, gti = -gRi ito + gto.
+    gMi = poses["gMo"] @ inv_pose(poses["iMo"])
+    ups0 = np.concatenate((gMi[:3, 3], matrix_to_rotvec(gMi[:3, :3])))
+    gP = oP @ poses["gMo"][:3, :3].T + poses["gMo"][:3, 3]
+    model = KnownTargetModel(gP, K)
+    path = generate_path(model, ups0, K, size, opts)
+    gMk = np.array([make_pose(R, u[:3]) for R, u in zip(path["gRc"], path["upsilon"], strict=True)])
+    return build_result(
+        "known_target", path, si, sg, K, size, opts, gMk=gMk, depths=path["depth"], d_star=None
+    )

@@ -1,0 +1,122 @@
+"""Unknown planar target planner (sec. 3): homography, ``Upsilon = [gtc / d*, u theta]``, Eq. (9)-(11)."""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from vsplan.camera import InvalidInputError, pixel_to_normalized
+from vsplan.geometry import Lw_inverse, make_pose, matrix_to_rotvec, rotvec_to_matrix
+from vsplan.homography import planar_motion_from_images, rho
+from vsplan.planning.core import PlannerOptions, build_result, generate_path
+from vsplan.planning.inputs import validate_views
+from vsplan.planning.result import PlanResult
+
+Array = NDArray[np.float64]
+
+
+class PlanarTargetModel:
+    """``s(Upsilon)`` by Eq. (11) and ``ds/dUpsilon`` by Eq. (9)-(10) for a planar target.
+
+    ``H_k = gRk^T - gRk^T t_{d*,k} n*^T`` (Eq. 7), ``mu_j p_jk = A H_k A^-1 p*_j`` (Eq. 11),
+    ``rho_jk`` by Eq. (8), and ``ds/dUpsilon = L(s, d*) M_Upsilon(d*) = J^T`` with
+    ``L(s, d*) = [S / d*, Q]`` (Eq. 9) and ``M_Upsilon(d*) = diag(d* gRc^T, Lw^-1)`` (Eq. 10). ``d*`` enters
+    only through that product, where it cancels: ``J = [gRc S^T ; Lw^-T Q^T]`` (sec. 3.2).
+    """
+
+    def __init__(self, p_star: Array, n_star: Array, K: Array, d_star: float) -> None:
+        self.K = np.asarray(K, dtype=float)
+        self.fx, self.fy = self.K[0, 0], self.K[1, 1]
+        self.u0, self.v0 = self.K[0, 2], self.K[1, 2]
+        m = pixel_to_normalized(p_star, self.K)
+        self.m_star = np.column_stack((m, np.ones(len(m))))
+        self.n_star = np.asarray(n_star, dtype=float)
+        self.d_star = float(d_star)
+
+    def homography(self, upsilon: Array) -> tuple[Array, Array]:
+        """Euclidean homography ``H_k`` (Eq. 7 from ``Upsilon_k``) and ``gRk``."""
+        R = rotvec_to_matrix(upsilon[3:])
+        H = R.T - np.outer(R.T @ upsilon[:3], self.n_star)
+        return H, R
+
+    def features(self, upsilon: Array) -> tuple[Array, Array, Array]:
+        """Planned pixels (N, 2) by Eq. (11), ``rho`` (N,) by Eq. (8), ``gRc``."""
+        H, R = self.homography(upsilon)
+        mh = self.m_star @ H.T  # mu_j m_jk, normalized coordinates
+        x = mh[:, 0] / mh[:, 2]
+        y = mh[:, 1] / mh[:, 2]
+        r = rho(R, upsilon[:3], self.n_star, np.column_stack((x, y)))
+        p = np.column_stack((self.fx * x + self.u0, self.fy * y + self.v0))
+        return p, r, R
+
+    def jacobian(self, upsilon: Array, p: Array, depth: Array, gRc: Array) -> Array:
+        """``J^T = L(s, d*) M_Upsilon(d*)``, Eq. (9)-(10), shape (2N, 6), px per Upsilon unit."""
+        x = (p[:, 0] - self.u0) / self.fx
+        y = (p[:, 1] - self.v0) / self.fy
+        n = len(x)
+        S = np.zeros((n, 2, 3))
+        S[:, 0, 0] = -1.0 / depth
+        S[:, 0, 2] = x / depth
+        S[:, 1, 1] = -1.0 / depth
+        S[:, 1, 2] = y / depth
+        Q = np.zeros((n, 2, 3))
+        Q[:, 0] = np.column_stack((x * y, -1.0 - x * x, y))
+        Q[:, 1] = np.column_stack((1.0 + y * y, -x * y, -x))
+        L = np.concatenate((S.reshape(2 * n, 3) / self.d_star, Q.reshape(2 * n, 3)), axis=1)  # Eq. (9)
+        L[0::2] *= self.fx
+        L[1::2] *= self.fy
+        M = np.zeros((6, 6))  # Eq. (10)
+        M[:3, :3] = self.d_star * gRc.T
+        M[3:, 3:] = Lw_inverse(upsilon[3:])
+        return L @ M
+
+
+def plan_planar_target(
+    s_init: ArrayLike,
+    s_goal: ArrayLike,
+    K: ArrayLike,
+    image_size: tuple[int, int],
+    d_star: float,
+    *,
+    n_prior: ArrayLike = (0.0, 0.0, 1.0),
+    **options,
+) -> PlanResult:
+    """Plan image trajectories for an unknown planar target (sec. 3).
+
+    Parameters
+    ----------
+    s_init, s_goal : array_like, shape (N, 2)
+        Initial and desired image points (px), N >= 4 coplanar points, same order.
+    K : array_like, shape (3, 3)
+        Intrinsics ``A`` the planner uses (an estimate; sec. 3.2 shows the trajectories hardly depend on it).
+    image_size : (int, int)
+        ``(width, height)`` in pixels.
+    d_star : float
+        Estimate of ``d*`` (m), the distance of the plane to the goal camera. The image trajectories do not
+        depend on it (sec. 3.2); it only scales the planned camera translations ``gMk``.
+    n_prior : array_like, shape (3,)
+        Prior plane normal in the goal frame for the decomposition choice
+        (:func:`vsplan.homography.choose_decomposition`).
+    **options
+        Fields of :class:`~vsplan.planning.core.PlannerOptions`.
+
+    Returns
+    -------
+    PlanResult
+        ``method="planar_target"``, with ``rho`` (Eq. 8) for the servo's ``L(s*_k, d*-hat)``.
+    """
+    opts = PlannerOptions(**options)
+    si, sg, K, size = validate_views(s_init, s_goal, K, image_size)
+    if not (np.isfinite(d_star) and d_star > 0):
+        raise InvalidInputError(f"d_star must be a positive distance in metres, got {d_star}")
+    motion, G, H = planar_motion_from_images(sg, si, K, n_prior)
+    ups0 = np.concatenate((motion.gtc_over_d, matrix_to_rotvec(motion.gRc)))
+    model = PlanarTargetModel(sg, motion.n_star, K, d_star)
+    path = generate_path(model, ups0, K, size, opts)
+    gMk = np.array(
+        [make_pose(R, d_star * u[:3]) for R, u in zip(path["gRc"], path["upsilon"], strict=True)]
+    )
+    return build_result(
+        "planar_target", path, si, sg, K, size, opts, gMk=gMk, rho=path["depth"], d_star=float(d_star),
+        n_star=motion.n_star,
+    )

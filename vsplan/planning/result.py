@@ -1,0 +1,114 @@
+"""The planner's output: the planned path in Upsilon and the planned image trajectories s*_k."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+
+
+class PlanStatus(StrEnum):
+    """How a planning run ended. Only ``CONVERGED`` means the path reaches the goal."""
+
+    CONVERGED = "converged"
+    #: No progress towards the goal over a window of steps (attractive and repulsive forces balance).
+    LOCAL_MINIMUM = "local_minimum"
+    #: The iteration cap was reached before the goal.
+    ITERATION_CAP = "iteration_cap"
+    #: The step policy could not find a step that keeps every point inside the image.
+    STEP_COLLAPSE = "step_collapse"
+    #: A planned point went behind the camera (only possible without the barrier).
+    DEGENERATE = "degenerate_geometry"
+
+
+@dataclass
+class PlanResult:
+    """A planned path, one entry per path step ``k = 0 .. steps-1``.
+
+    Attributes
+    ----------
+    method : str
+        ``"known_target"`` (sec. 2) or ``"planar_target"`` (sec. 3).
+    status : PlanStatus
+    upsilon : ndarray, shape (steps, 6)
+        ``Upsilon_k``: ``[gtc (m), u theta (rad)]`` (known) or ``[gtc / d* (unitless), u theta]`` (planar).
+    features : ndarray, shape (steps, N, 2)
+        Planned image points ``s*_k`` in pixels; ``features[0]`` is the measured initial image, ``features[-1]``
+        the desired image when converged.
+    depths : ndarray, shape (steps, N) or None
+        ``Z*_k`` (m) of every point, known target only (for the servo's ``L(s*_k, Z*_k)``).
+    rho : ndarray, shape (steps, N) or None
+        ``rho_jk = Z_jk / d*`` (Eq. 8), planar target only (``L(s*_k, d*-hat)`` uses ``Z = rho * d*-hat``).
+    force_attractive, force_repulsive : ndarray, shape (steps, 6)
+        ``F_a`` (Eq. 2) and ``F_r`` at each step (Upsilon units).
+    margin_px : ndarray, shape (steps,)
+        Smallest distance of a planned point to the image border (px); negative if a point is outside.
+    step_length : ndarray, shape (steps,)
+        ``epsilon_k`` actually used to reach step k (0 for k = 0).
+    K : ndarray, shape (3, 3)
+        Intrinsics the planner used (the estimate, which may be wrong).
+    image_size : tuple of int
+        ``(width, height)``.
+    gMk : ndarray, shape (steps, 4, 4)
+        Planned camera poses in the goal frame (planar: translation in units of d*, times ``d_star``).
+    d_star : float or None
+        The ``d*`` the planner was given (planar); only scales ``gMk``.
+    n_star : ndarray, shape (3,) or None
+        Plane normal in the goal frame (planar).
+    endpoint_residual_px : tuple of float
+        Max distance (px) between the model's prediction and the measured initial / desired points; the
+        residual is blended out along the path so the trajectory starts and ends on the measurements.
+    message : str
+        Human-readable detail on the status.
+    """
+
+    method: str
+    status: PlanStatus
+    upsilon: Array
+    features: Array
+    force_attractive: Array
+    force_repulsive: Array
+    margin_px: Array
+    step_length: Array
+    K: Array
+    image_size: tuple[int, int]
+    gMk: Array
+    depths: Array | None = None
+    rho: Array | None = None
+    d_star: float | None = None
+    n_star: Array | None = None
+    endpoint_residual_px: tuple[float, float] = (0.0, 0.0)
+    message: str = ""
+    options: dict = field(default_factory=dict)
+
+    @property
+    def converged(self) -> bool:
+        """True only if the path reached the goal (``status == CONVERGED``)."""
+        return self.status == PlanStatus.CONVERGED
+
+    @property
+    def steps(self) -> int:
+        """Number of path samples (including the start)."""
+        return int(self.features.shape[0])
+
+    @property
+    def path_parameter(self) -> Array:
+        """Normalized arc length of the path in Upsilon, shape (steps,), from 0 to 1."""
+        d = np.linalg.norm(np.diff(self.upsilon, axis=0), axis=1)
+        c = np.concatenate(([0.0], np.cumsum(d)))
+        return c / c[-1] if c[-1] > 0 else c
+
+    def reference_depths(self, d_star_hat: float | None = None) -> Array:
+        """Depths for the servo's ``L-hat`` at every step, shape (steps, N), metres.
+
+        Known target: ``Z*_k``. Planar target: ``rho_k * d_star_hat`` (sec. 4, ``L(s*_k, d*-hat)``).
+        """
+        if self.depths is not None:
+            return self.depths
+        if self.rho is None or d_star_hat is None:
+            raise ValueError("planar plan: reference_depths needs d_star_hat")
+        return self.rho * float(d_star_hat)
