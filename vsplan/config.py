@@ -1,0 +1,248 @@
+"""Experiment configuration: pydantic models of the TOML files under ``configs/``.
+
+Every model forbids unknown keys, so a typo is an error that names the field. Units are in the key names
+(``_m``, ``_mm``, ``_deg``, ``_px``, ``_s``, ``_hz``); inside vsplan everything is converted to SI.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from vsplan.scenarios import PAPER_THETAU_DEG
+
+
+class ConfigError(ValueError):
+    """A configuration file or value that vsplan refuses; the message names the file and the field."""
+
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+
+
+class CameraConfig(_Model):
+    """The simulated (true) camera."""
+
+    width: Annotated[int, Field(gt=0)] = 640
+    height: Annotated[int, Field(gt=0)] = 480
+    fx: Positive = 800.0
+    fy: Positive = 800.0
+    u0: Finite | None = None  #: default: width / 2
+    v0: Finite | None = None  #: default: height / 2
+
+    @model_validator(mode="after")
+    def _principal_point_inside(self) -> CameraConfig:
+        u0 = self.width / 2 if self.u0 is None else self.u0
+        v0 = self.height / 2 if self.v0 is None else self.v0
+        if not (0 < u0 < self.width and 0 < v0 < self.height):
+            raise ValueError(f"principal point ({u0}, {v0}) must lie inside the {self.width}x{self.height} image")
+        return self
+
+    @property
+    def principal_point(self) -> tuple[float, float]:
+        """``(u0, v0)`` in pixels."""
+        return (self.width / 2 if self.u0 is None else self.u0, self.height / 2 if self.v0 is None else self.v0)
+
+
+class HandEyeConfig(_Model):
+    """``eMc``: camera optical frame in the flange frame."""
+
+    translation_m: tuple[Finite, Finite, Finite] = (0.0, 0.0, 0.05)
+    rpy_deg: tuple[Finite, Finite, Finite] = (0.0, 0.0, 0.0)
+    #: Optional full 4x4 matrix (row-major); overrides translation/rpy. Checked to be rigid.
+    matrix: list[list[Finite]] | None = None
+
+
+class SceneConfig(_Model):
+    """Robot, target and the displacement between the initial and desired camera poses."""
+
+    robot: Literal["gantry", "xarm6"] = "gantry"
+    #: Side of the square target (m), used when ``marks_m`` is not given.
+    target_side_m: Positive = 0.15
+    #: Explicit mark centres in the target plane (object frame, metres), N >= 4.
+    marks_m: list[tuple[Finite, Finite]] | None = None
+    disk_radius_m: Positive = 0.012
+    #: Distance of the target plane to the goal camera along its optical axis (the true d*).
+    goal_distance_m: Positive = 0.4
+    #: Tilt of the plate w.r.t. the goal camera's image plane (deg, about the x and y axes of the target).
+    target_tilt_deg: tuple[Finite, Finite] = (0.0, 0.0)
+    #: The paper's displacement: gMi = [exp(u theta) | -t].
+    displacement_t_mm: tuple[Finite, Finite, Finite] = (300.0, 550.0, 120.0)
+    displacement_thetau_deg: tuple[Finite, Finite, Finite] = PAPER_THETAU_DEG
+    hand_eye: HandEyeConfig = HandEyeConfig()
+
+    @field_validator("marks_m")
+    @classmethod
+    def _at_least_four(cls, v):
+        if v is not None and len(v) < 4:
+            raise ValueError(f"at least 4 marks are needed, got {len(v)}")
+        return v
+
+
+class CalibrateConfig(_Model):
+    """Camera and hand-eye calibration in the simulator, then the injected errors of the experiment."""
+
+    #: ``estimate``: cv2.calibrateCamera + cv2.calibrateHandEye on rendered pattern views;
+    #: ``true``: skip estimation, start from the true intrinsics and eMc (errors are still injected).
+    source: Literal["estimate", "true"] = "estimate"
+    n_poses: Annotated[int, Field(ge=15)] = 15
+    pattern: Literal["chessboard"] = "chessboard"
+    pattern_cols: Annotated[int, Field(ge=3)] = 7
+    pattern_rows: Annotated[int, Field(ge=3)] = 5
+    square_m: Positive = 0.03
+    #: Relative error put on fx, fy, u0, v0 (0.2 = the paper's +20 %).
+    intrinsics_error: Annotated[float, Field(gt=-0.9, lt=5.0, allow_inf_nan=False)] = 0.0
+    #: Relative error on the d* estimate given to the planar planner and the servo.
+    d_star_error: Annotated[float, Field(gt=-0.9, lt=5.0, allow_inf_nan=False)] = 0.0
+
+
+class PlanConfig(_Model):
+    """Planner (sec. 2 / sec. 3); ``method = "none"`` for the classical baselines."""
+
+    method: Literal["known_target", "planar_target", "none"] = "known_target"
+    alpha_px: Positive = 30.0
+    repulsion: bool = True
+    attractive_gain: Positive = 1.0
+    repulsive_gain: NonNegative = 1.0
+    step: Positive = 0.01
+    max_iterations: Annotated[int, Field(ge=1)] = 5000
+    stall_window: Annotated[int, Field(ge=2)] = 200
+
+
+ServoMethod = Literal["tracking", "ibvs_current", "ibvs_desired", "ibvs_mean", "pbvs", "vs25d"]
+
+
+class ServoConfig(_Model):
+    """Closed loop (sec. 4) or a classical baseline."""
+
+    method: ServoMethod = "tracking"
+    gain: Positive = 0.6
+    #: Gain on the constant final reference after the planned path ends (the paper's "small gain").
+    final_gain: Positive = 0.4
+    rate_hz: Positive = 25.0
+    substeps: Annotated[int, Field(ge=1)] = 4
+    max_time_s: Positive = 60.0
+    #: Seconds of reference per plan step (default: one control period).
+    plan_dt_s: Positive | None = None
+    convergence_px: Positive = 0.5
+    convergence_translation_mm: Positive = 2.0
+    convergence_rotation_deg: Positive = 0.2
+    #: Damping of the damped-least-squares inverse of the robot Jacobian.
+    dls_damping: NonNegative = 1e-3
+
+
+class FaultsConfig(_Model):
+    """Fault injection in the servo loop (issue: reliability)."""
+
+    pixel_noise_px: NonNegative = 0.0
+    drop_fraction: Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False)] = 0.0
+    latency_frames: Annotated[int, Field(ge=0, le=10)] = 0
+    occlude_mark: Annotated[int, Field(ge=-1)] = -1
+    occlude_start_frame: Annotated[int, Field(ge=0)] = 0
+    occlude_frames: Annotated[int, Field(ge=0)] = 0
+
+
+class LoggingConfig(_Model):
+    """What the servo stage writes besides its state."""
+
+    #: Write /camera/image every ``image_every`` frames (JPEG); 0 = never.
+    image_every: Annotated[int, Field(ge=0)] = 1
+    jpeg_quality: Annotated[int, Field(ge=10, le=100)] = 80
+    flush_interval_s: Positive = 1.0
+
+
+class ExperimentConfig(_Model):
+    """A whole experiment: one TOML file for calibrate -> plan -> servo -> analyze."""
+
+    name: str = "experiment"
+    seed: Annotated[int, Field(ge=0)] = 0
+    camera: CameraConfig = CameraConfig()
+    scene: SceneConfig = SceneConfig()
+    calibrate: CalibrateConfig = CalibrateConfig()
+    plan: PlanConfig = PlanConfig()
+    servo: ServoConfig = ServoConfig()
+    faults: FaultsConfig = FaultsConfig()
+    logging: LoggingConfig = LoggingConfig()
+
+    @model_validator(mode="after")
+    def _consistent(self) -> ExperimentConfig:
+        if self.servo.method == "tracking" and self.plan.method == "none":
+            raise ValueError("servo.method = 'tracking' needs a plan: set plan.method to known_target or planar_target")
+        if self.servo.method != "tracking" and self.plan.method != "none":
+            raise ValueError(
+                f"servo.method = {self.servo.method!r} is a baseline without a plan: set plan.method = 'none'"
+            )
+        return self
+
+
+def _format_validation_error(err: ValidationError, source: str) -> str:
+    first = err.errors()[0]
+    loc = ".".join(str(x) for x in first["loc"]) or "<root>"
+    msg = first["msg"]
+    if first["type"] == "extra_forbidden":
+        msg = "unknown key"
+    value = first.get("input")
+    shown = "" if first["type"] == "extra_forbidden" or isinstance(value, dict) else f" (got {value!r})"
+    more = f" [+{len(err.errors()) - 1} more]" if len(err.errors()) > 1 else ""
+    return f"{source}: {loc}: {msg}{shown}{more}"
+
+
+def _reject_nan(obj: Any, path: str, source: str) -> None:
+    """TOML allows ``nan``/``inf``; pydantic's allow_inf_nan catches floats, this catches them everywhere."""
+    if isinstance(obj, float) and not math.isfinite(obj):
+        raise ConfigError(f"{source}: {path}: must be a finite number (got {obj})")
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            _reject_nan(v, f"{path}.{k}" if path else k, source)
+    elif isinstance(obj, list | tuple):
+        for i, v in enumerate(obj):
+            _reject_nan(v, f"{path}[{i}]", source)
+
+
+def config_from_dict(data: dict[str, Any], source: str = "<config>") -> ExperimentConfig:
+    """Validate a dict into an :class:`ExperimentConfig`; :class:`ConfigError` names the bad field."""
+    _reject_nan(data, "", source)
+    try:
+        return ExperimentConfig.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(_format_validation_error(err, source)) from None
+
+
+def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> ExperimentConfig:
+    """Read and validate a TOML experiment config, then apply dotted ``overrides`` (``{"servo.gain": 0.3}``).
+
+    Raises
+    ------
+    ConfigError
+        Missing or unreadable file, TOML syntax error, unknown key, wrong type, out-of-range value.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: config file not found")
+    try:
+        data = tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
+        raise ConfigError(f"{path}: not valid TOML: {err}") from None
+    for key, value in (overrides or {}).items():
+        node = data
+        parts = key.split(".")
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise ConfigError(f"override {key}: {part} is not a table")
+        node[parts[-1]] = value
+    return config_from_dict(data, str(path))
+
+
+def config_to_dict(cfg: ExperimentConfig) -> dict[str, Any]:
+    """The resolved config as plain JSON-able data (for the MCAP metadata record)."""
+    return cfg.model_dump(mode="json")
