@@ -1,0 +1,97 @@
+"""Microseconds per control step of the trajectory-tracking IBVS on the paper-sized problem.
+
+What is timed: ``controller.twist`` plus the loop's per-frame bookkeeping (errors, margins, pose errors,
+convergence/divergence checks, recording), i.e. :attr:`ServoResult.compute_time_s`, which excludes the
+plant (``observe`` / ``apply_camera_twist``: rendering and detection in the PyBullet plant). Target:
+<= 50 us per step (median). Also printed: ``twist`` alone, the plant's cost, and the pseudo-inverse
+options.
+
+Run: ``.venv/bin/python experiments/benchmarks/servo_speed.py [--repeats 5]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from vsplan.camera import interaction_matrix
+from vsplan.control import TrajectoryTrackingIBVS, pinv_full_rank
+from vsplan.planning import plan_known_target
+from vsplan.scenarios import paper_case
+from vsplan.servo.loop import ServoSettings, run_servo
+from vsplan.servo.projection import ProjectionPlant
+
+DT = 0.04
+
+
+def per_call_us(fn, n: int) -> float:
+    """Median over 5 batches of the mean time per call (us)."""
+    batches = []
+    for _ in range(5):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            fn()
+        batches.append((time.perf_counter() - t0) / n * 1e6)
+    return float(np.median(batches))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=5, help="closed-loop runs to pool (default 5)")
+    args = parser.parse_args()
+
+    case = paper_case()
+    K = case.intrinsics.K
+    plan = plan_known_target(case.model_points, case.s_init, case.s_goal, K, case.intrinsics.image_size)
+    if not plan.converged:
+        raise SystemExit(f"planner did not converge on the paper case: {plan.message}")
+    settings = ServoSettings(case.s_goal, np.eye(4), max_time_s=60.0)
+    print(f"paper case: N = {case.model_points.shape[0]} points, plan of {plan.steps} steps, dt = {DT} s")
+
+    times, frames, outcome = [], 0, None
+    plant_us = []
+    for _ in range(args.repeats):
+        ctl = TrajectoryTrackingIBVS.from_plan(plan, K, DT)
+        plant = ProjectionPlant.from_case(case, dt=DT)
+        t0 = time.perf_counter()
+        r = run_servo(plant, ctl, settings)
+        wall = time.perf_counter() - t0
+        times.append(r.compute_time_s)
+        frames, outcome = r.frame + 1, r.outcome
+        plant_us.append((wall - r.compute_time_s.sum()) / frames * 1e6)
+    t = np.concatenate(times) * 1e6
+    print(f"closed loop: {outcome.value} after {frames} frames, {args.repeats} runs pooled")
+    print(
+        f"control step (twist + loop bookkeeping): median {np.median(t):.1f} us, "
+        f"p90 {np.percentile(t, 90):.1f} us, max {t.max():.1f} us   [target <= 50 us]"
+    )
+    print(f"plant (ProjectionPlant observe + apply + call overhead): ~{np.median(plant_us):.1f} us per frame")
+
+    # twist alone, cycling through the tracking and final phases with the recorded measurements
+    s_rec = r.record["s"]
+    ctl = TrajectoryTrackingIBVS.from_plan(plan, K, DT)
+    idx = iter(range(10**9))
+
+    def one_twist() -> None:
+        k = next(idx) % frames
+        ctl.twist(s_rec[k], k)
+
+    print(f"controller.twist alone: {per_call_us(one_twist, 5000):.1f} us")
+
+    # the pseudo-inverse choice (L-hat^+ is precomputed per frame in the tracking controller, but the
+    # classical IBVS with L at the current features needs it on every frame)
+    L = interaction_matrix(np.array([[0.1, 0.2], [-0.2, 0.1], [0.15, -0.1], [-0.1, -0.2]]), np.full(4, 0.6))
+    print(
+        f"8x6 pseudo-inverse: np.linalg.pinv {per_call_us(lambda: np.linalg.pinv(L), 5000):.1f} us, "
+        f"normal equations {per_call_us(lambda: pinv_full_rank(L), 5000):.1f} us "
+        f"(max difference {np.abs(np.linalg.pinv(L) - pinv_full_rank(L)).max():.1e})"
+    )
+    t0 = time.perf_counter()
+    TrajectoryTrackingIBVS.from_plan(plan, K, DT)
+    print(f"construction (resampling + {plan.steps} precomputed L-hat^+): {(time.perf_counter() - t0) * 1e3:.2f} ms")
+
+
+if __name__ == "__main__":
+    main()

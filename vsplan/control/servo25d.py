@@ -1,0 +1,230 @@
+"""2 1/2 D visual servoing (Malis, Chaumette & Boudet 1999), the paper's ref. [11].
+
+The rotation and the depth ratio come from the homography between the current and the desired image of
+the planar target (:mod:`vsplan.homography`, Eq. 5-7); no target model is needed, only an estimate
+``d*-hat`` of the distance of the plane to the desired camera.
+
+This module imports neither PyBullet nor MCAP.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from vsplan.camera import InvalidInputError, PointBehindCameraError
+from vsplan.control.base import Array, NormalizedCamera, check_features, check_positive
+from vsplan.geometry import Lw, matrix_to_rotvec
+from vsplan.homography import (
+    DegenerateGeometryError,
+    PlanarMotion,
+    choose_decomposition,
+    decompose_homography,
+    estimate_homography,
+    euclidean_homography,
+)
+
+
+def interaction_matrix_25d(x: float, y: float, Z: float, thetau: ArrayLike) -> Array:
+    r"""Interaction matrix of the 2.5D error ``e = (x - x*, y - y*, log(Z / Z*), theta u)``, shape (6, 6).
+
+    Malis, Chaumette & Boudet 1999, with ``de/dt = L T``, ``T = (v, w)`` the camera screw in the camera
+    frame (m/s, rad/s) and ``(x, y)``, ``Z`` the normalized coordinates and depth (m) of the reference
+    point in the current camera::
+
+        L = [[L_v, L_vw], [0, L_w]]
+        L_v  = 1/Z [[-1, 0, x], [0, -1, y], [0, 0, -1]]
+        L_vw = [[x y, -(1 + x^2), y], [1 + y^2, -x y, -x], [-y, x, 0]]
+
+    the first two rows are those of Eq. (4); the third is ``dZ/dt / Z`` with ``dZ/dt = -v_z - Y w_x + X w_y``;
+    ``L_w`` (:func:`vsplan.geometry.Lw`) maps ``w`` to ``d(theta u)/dt`` for ``theta u`` of ``c*Rc`` (the
+    current camera's rotation in the desired frame). ``tests/test_control_servo25d.py`` checks it by
+    finite differences.
+    """
+    L = np.zeros((6, 6))
+    iz = 1.0 / Z
+    L[0, 0] = -iz
+    L[0, 2] = x * iz
+    L[1, 1] = -iz
+    L[1, 2] = y * iz
+    L[2, 2] = -iz
+    L[0, 3:] = (x * y, -(1.0 + x * x), y)
+    L[1, 3:] = (1.0 + y * y, -x * y, -x)
+    L[2, 3:] = (-y, x, 0.0)
+    L[3:, 3:] = Lw(thetau)
+    return L
+
+
+def _motion_with_known_normal(H: Array, n: Array) -> PlanarMotion:
+    """``(cRg, ctg/d*)`` from ``H = R + t n^T`` (Eq. 7) when the plane normal ``n`` is known.
+
+    For ``a``, ``b`` orthonormal with ``a x b = n``: ``R a = H a``, ``R b = H b`` (since ``n^T a = 0``) and
+    ``R n = (H a) x (H b)``; the result is projected onto SO(3) (polar decomposition) and
+    ``t = (H - R) n``. Exact for an exact ``H`` and ``n``; used when the decomposition is degenerate
+    (``t -> 0``: H is a rotation and the normal is unobservable).
+    """
+    a = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    a /= np.linalg.norm(a)
+    b = np.cross(n, a)
+    Ha, Hb = H @ a, H @ b
+    R = np.column_stack((Ha, Hb, np.cross(Ha, Hb))) @ np.vstack((a, b, n))
+    U, _, Vt = np.linalg.svd(R)
+    R = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+    return PlanarMotion(R, (H - R) @ n, n.copy())
+
+
+class Servo25D:
+    r"""2.5D visual servoing of a planar target.
+
+    Error (Malis et al. 1999)::
+
+        e = (x - x*, y - y*, log(Z / Z*), theta u)
+
+    for one reference point of the plane, with ``theta u`` of ``c*Rc``. From the current and desired
+    images: the projective homography ``G`` (Eq. 5), ``H = K_hat^-1 G K_hat`` (Eq. 6) scaled to
+    ``cRg + (ctg/d*) n*^T`` (Eq. 7), its decomposition and the documented choice of
+    :func:`vsplan.homography.choose_decomposition` (visibility, then the normal closest to a prior: the
+    given ``n_prior`` on the first frame, the previous frame's estimate afterwards, since ``n*`` is
+    constant in the goal frame). ``Z / Z* = (H m*)_3`` needs no decomposition.
+
+    Law: ``T = -lambda L-hat^-1 e`` with ``L-hat`` of :func:`interaction_matrix_25d` at
+    ``Z-hat = (Z / Z*) Z*-hat``, ``Z*-hat = d*-hat / (n*-hat^T m*)``, which gives ``w = -lambda theta u``
+    and ``v = -L_v^-1 (lambda e_v + L_vw w)``.
+
+    The estimate ``n*-hat`` is only updated while ``|ctg / d*| > t_min`` (the decomposition's normal is
+    undefined as the translation vanishes near the goal); until the first update it is ``n_prior``.
+
+    Parameters
+    ----------
+    s_goal : array_like, shape (N, 2)
+        Desired image points (px), ``N >= 4``, on one plane.
+    K_hat : array_like, shape (3, 3)
+        Estimated intrinsics (px).
+    d_star_hat : float
+        Estimate of ``d*`` (m).
+    lam : float
+        Gain (1/s).
+    reference : int or "centroid"
+        The reference point: mark ``j``, or ``"centroid"``: the plane point seen at the centroid of the
+        desired image points; its current image is ``H m*`` (a virtual point, central in the image).
+    n_prior : array_like, shape (3,)
+        Prior plane normal in the goal frame (default: the goal camera's optical axis).
+    t_min : float
+        See above (unitless, ``|t| / d*``).
+    """
+
+    def __init__(
+        self,
+        s_goal: ArrayLike,
+        K_hat: ArrayLike,
+        d_star_hat: float,
+        lam: float = 1.0,
+        reference: int | str = "centroid",
+        n_prior: ArrayLike = (0.0, 0.0, 1.0),
+        t_min: float = 0.02,
+    ) -> None:
+        self.s_goal = check_features(s_goal, "s_goal", min_points=4)
+        self._norm = NormalizedCamera(K_hat)
+        self.K_hat = self._norm.K_hat
+        self.d_star_hat = check_positive(d_star_hat, "d_star_hat")
+        self.lam = check_positive(lam, "lam")
+        self.t_min = float(t_min)
+        n_prior = np.asarray(n_prior, dtype=float).reshape(3)
+        if not np.all(np.isfinite(n_prior)) or np.linalg.norm(n_prior) == 0:
+            raise InvalidInputError("n_prior must be a finite non-zero 3-vector")
+        self.n_prior = n_prior / np.linalg.norm(n_prior)
+        self.m_star = self._norm(self.s_goal)
+        if isinstance(reference, str):
+            if reference != "centroid":
+                raise InvalidInputError(f"reference must be a mark index or 'centroid', got {reference!r}")
+            self.ref_index: int | None = None
+            self.m_ref_star = np.append(self.m_star.mean(axis=0), 1.0)
+        else:
+            j = int(reference)
+            if not 0 <= j < self.s_goal.shape[0]:
+                raise InvalidInputError(f"reference index {j} out of range for {self.s_goal.shape[0]} points")
+            self.ref_index = j
+            self.m_ref_star = np.append(self.m_star[j], 1.0)
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to the prior normal."""
+        self.n_hat = self.n_prior.copy()
+        self._n_chosen = self.n_prior.copy()
+
+    def reference_ended(self, k: int) -> bool:
+        """A regulator: the reference is constant."""
+        return True
+
+    def error(self, s: Array) -> tuple[Array, dict[str, Any]]:
+        """The 2.5D error ``e`` (6,) and the quantities it was computed from.
+
+        Raises
+        ------
+        DegenerateGeometryError, PointBehindCameraError
+            No homography / no admissible decomposition.
+        """
+        G = estimate_homography(self.s_goal, s)
+        H = euclidean_homography(G, self.K_hat, self.m_star)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            candidates = decompose_homography(H)
+        if all(np.all(np.isfinite(c.n_star)) for c in candidates):
+            motion = choose_decomposition(candidates, self.m_star, self._n_chosen)
+            self._n_chosen = motion.n_star
+            degenerate = False
+        else:
+            # OpenCV returns a single candidate with a zero normal when H is (numerically) a rotation,
+            # i.e. near the goal. TODO: move this case into vsplan.homography.decompose_homography.
+            motion = _motion_with_known_normal(H, self.n_hat)
+            degenerate = True
+        if not degenerate and np.linalg.norm(motion.ctg_over_d) > self.t_min:
+            self.n_hat = motion.n_star
+        q = H @ self.m_ref_star
+        ratio = float(q[2])  # Z / Z* of the reference point
+        if self.ref_index is None:
+            x, y = q[0] / ratio, q[1] / ratio
+        else:
+            x, y = self._norm(s[self.ref_index : self.ref_index + 1])[0]
+        tu = matrix_to_rotvec(motion.gRc)  # theta u of c*Rc
+        e = np.array([x - self.m_ref_star[0], y - self.m_ref_star[1], np.log(ratio), *tu])
+        info = {
+            "H": H,
+            "degenerate_h": degenerate,
+            "ratio": ratio,
+            "x": float(x),
+            "y": float(y),
+            "thetau": tu,
+            "n_star": motion.n_star,
+        }
+        return e, info
+
+    def twist(self, s: Array, k: int) -> tuple[Array, dict[str, Any]]:
+        """Camera screw ``T = -lambda L-hat^-1 e``.
+
+        Parameters
+        ----------
+        s : ndarray, shape (N, 2)
+            Measured points (px).
+        k : int
+            Control frame (unused).
+
+        Returns
+        -------
+        T : ndarray, shape (6,)
+            ``(v, w)`` (m/s, rad/s), camera frame; NaN if the homography could not be used.
+        info : dict
+            ``phase``, ``error`` (6,), ``lambda``, ``Z_hat`` (m) of the reference point, ``ratio``,
+            ``thetau``, ``n_star`` (chosen candidate), ``n_hat`` (normal used for ``Z*-hat``), ``H``.
+        """
+        try:
+            e, info = self.error(s)
+        except (DegenerateGeometryError, PointBehindCameraError) as exc:
+            return np.full(6, np.nan), {"phase": "regulate", "lambda": self.lam, "failure": str(exc)}
+        Z_star_hat = self.d_star_hat / float(self.n_hat @ self.m_ref_star)
+        Z_hat = info["ratio"] * Z_star_hat
+        L = interaction_matrix_25d(info["x"], info["y"], Z_hat, e[3:])
+        T = -self.lam * np.linalg.solve(L, e)
+        info.update({"phase": "regulate", "error": e, "lambda": self.lam, "Z_hat": Z_hat, "n_hat": self.n_hat})
+        return T, info

@@ -1,0 +1,360 @@
+"""The one closed-loop entry point: :func:`run_servo` (used by tests, sweeps, stages and the CLI).
+
+Per frame ``k`` (time ``t = k dt``)::
+
+    observe -> lost? (feature_lost) -> divergence? -> converged? -> timeout? -> controller.twist
+            -> non-finite twist? (diverged) -> plant.apply_camera_twist -> joint limit? (joint_limit)
+
+The loop is deterministic: the same plant state, controller, settings (and noise seed in the plant) give
+the same record. This module imports neither PyBullet nor MCAP.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from enum import StrEnum
+from typing import Any
+
+import numpy as np
+
+from vsplan.camera import InvalidInputError
+from vsplan.control.base import Controller
+from vsplan.geometry import check_rigid
+from vsplan.servo.plant import Array, Plant
+
+
+class Outcome(StrEnum):
+    """How a closed-loop run ended. Only ``CONVERGED`` is a success."""
+
+    #: Every feature within ``tol_px`` of ``s_goal`` and the camera within the pose tolerance of the goal,
+    #: on a frame where the controller's reference has ended.
+    CONVERGED = "converged"
+    #: ``Observation.lost`` was set (a mark left the image, went behind the camera, was not detected).
+    FEATURE_LOST = "feature_lost"
+    #: ``ActuationResult.joint_limit`` was set.
+    JOINT_LIMIT = "joint_limit"
+    #: Non-finite twist or features, feature error beyond ``max_error_px``, or camera-target distance
+    #: beyond ``max_distance_m``.
+    DIVERGED = "diverged"
+    #: ``max_time_s`` elapsed without any of the above.
+    TIMEOUT = "timeout"
+
+
+@dataclass(frozen=True, eq=False)
+class ServoSettings:
+    """Termination rules of :func:`run_servo`.
+
+    Attributes
+    ----------
+    s_goal : ndarray, shape (N, 2)
+        Goal image points (px) for the convergence test (the *measured* desired image).
+    wMc_goal : ndarray, shape (4, 4)
+        Goal camera pose in the plant's world frame, for the convergence test and the final pose error.
+    max_time_s : float
+        Timeout (s of simulated time): the run stops with ``timeout`` at the first frame with
+        ``k dt >= max_time_s`` that is not converged.
+    tol_px : float
+        Convergence: ``max_j |s_j - s_goal_j| <= tol_px`` (px) ...
+    tol_translation_m : float
+        ... and ``|wtc - wtc_goal| <= tol_translation_m`` (m) ...
+    tol_rotation_rad : float
+        ... and the rotation angle between ``wRc`` and ``wRc_goal`` ``<= tol_rotation_rad`` (rad).
+    max_error_px : float, optional
+        Divergence: ``max_j |s_j - s_goal_j|`` beyond this (px). Default: the image diagonal (a larger
+        error means a measurement outside the image).
+    max_distance_m : float
+        Divergence: camera-to-target-origin distance beyond this (m).
+    keep_images : bool
+        Keep ``Observation.image`` of every frame in ``ServoResult.images``.
+    """
+
+    s_goal: Array
+    wMc_goal: Array
+    max_time_s: float = 30.0
+    tol_px: float = 0.5
+    tol_translation_m: float = 1e-3
+    tol_rotation_rad: float = float(np.deg2rad(0.1))
+    max_error_px: float | None = None
+    max_distance_m: float = 5.0
+    keep_images: bool = False
+
+    def __post_init__(self) -> None:
+        s = np.asarray(self.s_goal, dtype=float)
+        if s.ndim != 2 or s.shape[1] != 2 or not np.all(np.isfinite(s)):
+            raise InvalidInputError(f"settings.s_goal must be a finite (N, 2) array, got shape {s.shape}")
+        object.__setattr__(self, "s_goal", s)
+        object.__setattr__(self, "wMc_goal", check_rigid(self.wMc_goal, "settings.wMc_goal").copy())
+        for name in ("max_time_s", "tol_px", "tol_translation_m", "tol_rotation_rad", "max_distance_m"):
+            v = float(getattr(self, name))
+            if not np.isfinite(v) or v <= 0:
+                raise InvalidInputError(f"settings.{name} must be finite and > 0, got {v}")
+        if self.max_error_px is not None and not (np.isfinite(self.max_error_px) and self.max_error_px > 0):
+            raise InvalidInputError(f"settings.max_error_px must be > 0, got {self.max_error_px}")
+
+
+@dataclass(frozen=True)
+class ServoMetrics:
+    """Summary of a run. Units are in the names; NaN means "not applicable" (stated per field).
+
+    Attributes
+    ----------
+    final_error_px : float
+        ``max_j |s_j - s_goal_j|`` at the last frame (NaN if that frame's features were lost).
+    final_translation_error_mm, final_rotation_error_deg : float
+        Camera pose error w.r.t. ``wMc_goal`` at the last observed frame.
+    max_tracking_error_px : float
+        ``max_k max_j |s_j - s*_j|`` over the frames where the controller reported ``s_star`` (NaN if none).
+    min_margin_px : float
+        Smallest distance of a measured point to the image border over the frames with no lost mark.
+    max_distance_m, initial_distance_m : float
+        Camera-to-target-origin distance: maximum over the run, and at frame 0 (retreat = difference).
+    max_joint_velocity : float
+        ``max |joint velocity|`` over the run (rad/s or m/s); NaN for a plant without joints.
+    iterations : int
+        Number of twists applied to the plant.
+    sim_time_s : float
+        ``iterations * dt``.
+    """
+
+    final_error_px: float
+    final_translation_error_mm: float
+    final_rotation_error_deg: float
+    max_tracking_error_px: float
+    min_margin_px: float
+    max_distance_m: float
+    initial_distance_m: float
+    max_joint_velocity: float
+    iterations: int
+    sim_time_s: float
+
+    def as_dict(self) -> dict[str, float | int]:
+        """Plain dict (for metrics.json)."""
+        return asdict(self)
+
+
+@dataclass
+class ServoResult:
+    """A closed-loop run: outcome, per-frame record, metrics.
+
+    Attributes
+    ----------
+    outcome : Outcome
+    message : str
+        Why it ended (for ``feature_lost`` the plant's ``Observation.lost`` reason).
+    frame : int
+        Index of the frame on which the outcome was decided.
+    record : dict of str to ndarray
+        Columnar per-frame record, ``F`` frames (0 .. ``frame``):
+
+        ``t`` (F,) s; ``k`` (F,) int; ``s`` (F, N, 2) measured px; ``s_star`` (F, N, 2) px (NaN where the
+        controller has no time-varying reference); ``error_px`` (F,) ``max_j |s_j - s_goal_j|``;
+        ``tracking_error_px`` (F,) ``max_j |s_j - s*_j|`` (NaN without ``s_star``); ``twist`` (F, 6)
+        (m/s, rad/s; NaN on the last frame, where no twist was applied, unless the run ended on a joint
+        limit or a non-finite twist); ``joint_positions``, ``joint_velocities`` (F, J) (NaN where no
+        actuation happened); ``wMc`` (F, 4, 4) true camera pose; ``translation_error_m``,
+        ``rotation_error_rad`` (F,) vs ``wMc_goal``; ``margin_px`` (F,) smallest image margin of the
+        measured points; ``distance_m`` (F,) camera-target distance; ``lost`` (F,) bool.
+    info : list of dict
+        The controller's ``info`` per frame (``{}`` on frames without a twist).
+    metrics : ServoMetrics
+    compute_time_s : ndarray, shape (F,)
+        Wall time of the control computation per frame (``controller.twist`` and the loop's bookkeeping,
+        excluding ``plant.observe`` / ``plant.apply_camera_twist``). Not part of the deterministic record.
+    images : list of ndarray or None
+        ``Observation.image`` per frame when ``settings.keep_images``.
+    """
+
+    outcome: Outcome
+    message: str
+    frame: int
+    record: dict[str, Array]
+    info: list[dict[str, Any]]
+    metrics: ServoMetrics
+    compute_time_s: Array
+    images: list[Any] | None = field(default=None)
+
+    @property
+    def converged(self) -> bool:
+        """True only for ``Outcome.CONVERGED``."""
+        return self.outcome is Outcome.CONVERGED
+
+
+def _rotation_angle(Ra_T: Array, Rb: Array) -> float:
+    """Angle (rad) of ``Ra^T Rb`` (given ``Ra^T``), accurate near 0 and pi (atan2 of sine and cosine parts)."""
+    (d00, d01, d02), (d10, d11, d12), (d20, d21, d22) = (Ra_T @ Rb).tolist()
+    c = 0.5 * (d00 + d11 + d22 - 1.0)
+    sx, sy, sz = d21 - d12, d02 - d20, d10 - d01
+    return math.atan2(0.5 * math.sqrt(sx * sx + sy * sy + sz * sz), c)
+
+
+def run_servo(plant: Plant, controller: Controller, settings: ServoSettings) -> ServoResult:
+    """Run the closed loop until an outcome is reached.
+
+    Parameters
+    ----------
+    plant : Plant
+        Moves the camera and measures the features (:class:`vsplan.servo.projection.ProjectionPlant` or
+        the PyBullet plant); its current state is the initial state. The target is assumed static.
+    controller : Controller
+        Reset before the first frame.
+    settings : ServoSettings
+
+    Returns
+    -------
+    ServoResult
+        ``outcome`` is ``converged`` only if the convergence rule held on an observed frame (see
+        :class:`ServoSettings`), evaluated only where ``controller.reference_ended(k)``.
+    """
+    s_goal = settings.s_goal
+    n = s_goal.shape[0]
+    dt = float(plant.dt)
+    w, h = plant.image_size
+    max_err = settings.max_error_px if settings.max_error_px is not None else math.hypot(w, h)
+    k_timeout = max(0, math.ceil(settings.max_time_s / dt - 1e-9))
+    Rg_T = settings.wMc_goal[:3, :3].T.copy()
+    tg = settings.wMc_goal[:3, 3].tolist()
+    to = plant.target_pose()[:3, 3].tolist()
+    wh = np.array([w, h], dtype=float)
+    controller.reset()
+
+    rec: dict[str, list[Any]] = {
+        key: []
+        for key in (
+            "t", "k", "s", "s_star", "error_px", "tracking_error_px", "twist", "joint_positions",
+            "joint_velocities", "wMc", "translation_error_m", "rotation_error_rad", "margin_px",
+            "distance_m", "lost",
+        )
+    }  # fmt: skip
+    infos: list[dict[str, Any]] = []
+    ctime: list[float] = []
+    images: list[Any] | None = [] if settings.keep_images else None
+    nan_s = np.full((n, 2), np.nan)
+    nan_T = np.full(6, np.nan)
+    n_joints: int | None = None
+    iterations = 0
+    k = 0
+    while True:
+        obs = plant.observe()
+        wMc = np.array(plant.camera_pose(), dtype=float)  # copies: the record must not alias plant buffers
+        c0 = time.perf_counter()
+        s = np.array(obs.features, dtype=float)
+        if s.shape != (n, 2):
+            raise InvalidInputError(f"plant returned features of shape {s.shape}, expected {(n, 2)}")
+        t = wMc[:3, 3].tolist()
+        d = s - s_goal
+        err = math.sqrt(np.einsum("ij,ij->i", d, d).max())
+        margin = float(min(s.min(), (wh - s).min()))
+        et = math.dist(t, tg)
+        er = _rotation_angle(Rg_T, wMc[:3, :3])
+        dist = math.dist(t, to)
+        frame: dict[str, Any] = {
+            "t": k * dt, "k": k, "s": s, "s_star": nan_s, "error_px": err, "tracking_error_px": math.nan,
+            "twist": nan_T, "joint_positions": None, "joint_velocities": None, "wMc": wMc,
+            "translation_error_m": et, "rotation_error_rad": er, "margin_px": margin, "distance_m": dist,
+            "lost": obs.lost is not None,
+        }  # fmt: skip
+        info: dict[str, Any] = {}
+        outcome: Outcome | None = None
+        message = ""
+        if images is not None:
+            images.append(obs.image)
+
+        if obs.lost is not None:
+            outcome, message = Outcome.FEATURE_LOST, obs.lost
+        elif not math.isfinite(err):
+            outcome, message = Outcome.DIVERGED, f"non-finite features at frame {k}"
+        elif err > max_err:
+            outcome, message = Outcome.DIVERGED, f"feature error {err:.1f} px > {max_err:.1f} px"
+        elif dist > settings.max_distance_m:
+            outcome, message = Outcome.DIVERGED, (
+                f"camera-target distance {dist:.3f} m > {settings.max_distance_m:.3f} m"
+            )
+        elif (
+            err <= settings.tol_px
+            and et <= settings.tol_translation_m
+            and er <= settings.tol_rotation_rad
+            and controller.reference_ended(k)
+        ):
+            outcome, message = Outcome.CONVERGED, (
+                f"error {err:.3f} px, {et * 1e3:.3f} mm, {math.degrees(er):.4f} deg at t = {k * dt:.2f} s"
+            )
+        elif k >= k_timeout:
+            outcome, message = Outcome.TIMEOUT, (
+                f"no convergence after {k * dt:.2f} s (error {err:.2f} px, {et * 1e3:.2f} mm, "
+                f"{math.degrees(er):.3f} deg)"
+            )
+        else:
+            T, info = controller.twist(s, k)
+            T = np.asarray(T, dtype=float)
+            s_star = info.get("s_star")
+            if s_star is not None:
+                ds = s - s_star
+                frame["s_star"] = s_star
+                frame["tracking_error_px"] = math.sqrt(np.einsum("ij,ij->i", ds, ds).max())
+            frame["twist"] = T
+            if T.shape != (6,) or not math.isfinite(T.sum()):
+                why = info.get("failure", "")
+                outcome, message = Outcome.DIVERGED, f"non-finite twist at frame {k}" + (f" ({why})" if why else "")
+        if outcome is None:
+            c1 = time.perf_counter()
+            act = plant.apply_camera_twist(T)
+            c0 += time.perf_counter() - c1  # exclude the plant from the compute time
+            iterations += 1
+            frame["joint_positions"] = np.asarray(act.joint_positions, dtype=float)
+            frame["joint_velocities"] = np.asarray(act.joint_velocities, dtype=float)
+            if n_joints is None:
+                n_joints = frame["joint_positions"].shape[0]
+            if act.joint_limit is not None:
+                outcome, message = Outcome.JOINT_LIMIT, act.joint_limit
+        for key, value in frame.items():
+            rec[key].append(value)
+        infos.append(info)
+        ctime.append(time.perf_counter() - c0)
+        if outcome is not None:
+            break
+        k += 1
+
+    return _finish(rec, infos, ctime, images, outcome, message, k, iterations, dt, n_joints or 0)
+
+
+def _finish(
+    rec: dict[str, list[Any]],
+    infos: list[dict[str, Any]],
+    ctime: list[float],
+    images: list[Any] | None,
+    outcome: Outcome,
+    message: str,
+    frame: int,
+    iterations: int,
+    dt: float,
+    n_joints: int,
+) -> ServoResult:
+    nan_j = np.full(n_joints, np.nan)
+    for key in ("joint_positions", "joint_velocities"):
+        rec[key] = [nan_j if v is None else v for v in rec[key]]
+    record: dict[str, Array] = {key: np.array(v) for key, v in rec.items()}
+    record["k"] = record["k"].astype(int)
+    record["lost"] = record["lost"].astype(bool)
+    record["joint_positions"] = record["joint_positions"].reshape(len(infos), n_joints)
+    record["joint_velocities"] = record["joint_velocities"].reshape(len(infos), n_joints)
+
+    last_ok = not record["lost"][-1]
+    tracking = record["tracking_error_px"]
+    margins = record["margin_px"][~record["lost"]]
+    jv = record["joint_velocities"]
+    metrics = ServoMetrics(
+        final_error_px=float(record["error_px"][-1]) if last_ok else math.nan,
+        final_translation_error_mm=float(record["translation_error_m"][-1] * 1e3),
+        final_rotation_error_deg=float(np.degrees(record["rotation_error_rad"][-1])),
+        max_tracking_error_px=float(np.nanmax(tracking)) if np.any(np.isfinite(tracking)) else math.nan,
+        min_margin_px=float(margins.min()) if margins.size else math.nan,
+        max_distance_m=float(record["distance_m"].max()),
+        initial_distance_m=float(record["distance_m"][0]),
+        max_joint_velocity=float(np.nanmax(np.abs(jv))) if np.any(np.isfinite(jv)) else math.nan,
+        iterations=iterations,
+        sim_time_s=iterations * dt,
+    )
+    return ServoResult(outcome, message, frame, record, infos, metrics, np.array(ctime), images)
+
