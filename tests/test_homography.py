@@ -116,3 +116,16 @@ def test_points_behind_a_camera_have_no_valid_decomposition():
     m_star = pixel_to_normalized(p_star, K)
     with pytest.raises(PointBehindCameraError):
         choose_decomposition(decompose_homography(H), -m_star * 50)  # points that no candidate sees in front
+
+
+def test_pure_rotation_homography_falls_back_to_the_prior_normal():
+    """At the goal position (t = 0) the normal is unobservable: no NaN, the rotation is still exact."""
+    rng = np.random.default_rng(12)
+    p_star, _, _, n_star, d = random_planar_scene(rng, 0.0)
+    gRc = rotvec_to_matrix([0.1, -0.2, 0.3])
+    gP = np.column_stack((pixel_to_normalized(p_star, K), np.ones(len(p_star)))) * d
+    p = project_points(gP @ gRc, K)[0]  # cP = gRc^T gP
+    motion, _, _ = planar_motion_from_images(p_star, p, K)
+    np.testing.assert_allclose(motion.gRc, gRc, atol=1e-9)
+    np.testing.assert_allclose(motion.gtc_over_d, 0.0, atol=1e-9)
+    assert np.all(np.isfinite(motion.n_star))

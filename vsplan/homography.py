@@ -133,13 +133,42 @@ def euclidean_homography(G: ArrayLike, K: ArrayLike, m_star: ArrayLike | None = 
 
 
 def decompose_homography(H: ArrayLike) -> list[PlanarMotion]:
-    """All decompositions of a Euclidean homography (``cv2.decomposeHomographyMat``, up to 4), Eq. (7)."""
+    """All decompositions of a Euclidean homography (``cv2.decomposeHomographyMat``, up to 4), Eq. (7).
+
+    When ``H`` is (numerically) a rotation -- the camera at the goal position, ``t/d* -> 0`` -- OpenCV returns
+    a single candidate with a zero normal: the normal is unobservable. Such candidates are dropped, so the
+    list is empty then; :func:`motion_with_known_normal` handles that case.
+    """
     n, Rs, ts, ns = cv2.decomposeHomographyMat(np.asarray(H, dtype=np.float64), np.eye(3))
     out = []
     for i in range(n):
         nn = ns[i].reshape(3)
-        out.append(PlanarMotion(Rs[i], ts[i].reshape(3), nn / np.linalg.norm(nn)))
+        norm = float(np.linalg.norm(nn))
+        if not np.isfinite(norm) or norm < 1e-9:
+            continue
+        out.append(PlanarMotion(Rs[i], ts[i].reshape(3), nn / norm))
     return out
+
+
+def motion_with_known_normal(H: ArrayLike, n: ArrayLike) -> PlanarMotion:
+    """``(cRg, ctg/d*)`` from ``H = R + t n^T`` (Eq. 7) when the plane normal ``n`` is known.
+
+    For ``a``, ``b`` orthonormal with ``a x b = n``: ``R a = H a``, ``R b = H b`` (since ``n^T a = 0``) and
+    ``R n = (H a) x (H b)``; the result is projected onto SO(3) (polar decomposition) and
+    ``t = (H - R) n``. Exact for an exact ``H`` and ``n``; used when the decomposition is degenerate
+    (``t -> 0``: ``H`` is a rotation and the normal is unobservable).
+    """
+    H = np.asarray(H, dtype=float)
+    n = np.asarray(n, dtype=float)
+    n = n / np.linalg.norm(n)
+    a = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    a /= np.linalg.norm(a)
+    b = np.cross(n, a)
+    Ha, Hb = H @ a, H @ b
+    R = np.column_stack((Ha, Hb, np.cross(Ha, Hb))) @ np.vstack((a, b, n))
+    U, _, Vt = np.linalg.svd(R)
+    R = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+    return PlanarMotion(R, (H - R) @ n, n.copy())
 
 
 def candidate_depths(motion: PlanarMotion, m_star: Array) -> tuple[Array, Array]:
@@ -205,7 +234,10 @@ def planar_motion_from_images(
     m_star = pixel_to_normalized(p_star, K)
     G = estimate_homography(p_star, p)
     H = euclidean_homography(G, K, m_star)
-    return choose_decomposition(decompose_homography(H), m_star, n_prior), G, H
+    candidates = decompose_homography(H)
+    if not candidates:  # pure rotation: the normal is unobservable, take the prior
+        return motion_with_known_normal(H, n_prior), G, H
+    return choose_decomposition(candidates, m_star, n_prior), G, H
 
 
 def rho(motion_gRc: Array, t_d: Array, n_star: Array, m: Array) -> Array:

@@ -19,11 +19,11 @@ from vsplan.control.base import Array, NormalizedCamera, check_features, check_p
 from vsplan.geometry import Lw, matrix_to_rotvec
 from vsplan.homography import (
     DegenerateGeometryError,
-    PlanarMotion,
     choose_decomposition,
     decompose_homography,
     estimate_homography,
     euclidean_homography,
+    motion_with_known_normal,
 )
 
 
@@ -55,24 +55,6 @@ def interaction_matrix_25d(x: float, y: float, Z: float, thetau: ArrayLike) -> A
     L[2, 3:] = (-y, x, 0.0)
     L[3:, 3:] = Lw(thetau)
     return L
-
-
-def _motion_with_known_normal(H: Array, n: Array) -> PlanarMotion:
-    """``(cRg, ctg/d*)`` from ``H = R + t n^T`` (Eq. 7) when the plane normal ``n`` is known.
-
-    For ``a``, ``b`` orthonormal with ``a x b = n``: ``R a = H a``, ``R b = H b`` (since ``n^T a = 0``) and
-    ``R n = (H a) x (H b)``; the result is projected onto SO(3) (polar decomposition) and
-    ``t = (H - R) n``. Exact for an exact ``H`` and ``n``; used when the decomposition is degenerate
-    (``t -> 0``: H is a rotation and the normal is unobservable).
-    """
-    a = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
-    a /= np.linalg.norm(a)
-    b = np.cross(n, a)
-    Ha, Hb = H @ a, H @ b
-    R = np.column_stack((Ha, Hb, np.cross(Ha, Hb))) @ np.vstack((a, b, n))
-    U, _, Vt = np.linalg.svd(R)
-    R = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
-    return PlanarMotion(R, (H - R) @ n, n.copy())
 
 
 class Servo25D:
@@ -168,16 +150,14 @@ class Servo25D:
         """
         G = estimate_homography(self.s_goal, s)
         H = euclidean_homography(G, self.K_hat, self.m_star)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            candidates = decompose_homography(H)
-        if all(np.all(np.isfinite(c.n_star)) for c in candidates):
+        candidates = decompose_homography(H)
+        if candidates:
             motion = choose_decomposition(candidates, self.m_star, self._n_chosen)
             self._n_chosen = motion.n_star
             degenerate = False
         else:
-            # OpenCV returns a single candidate with a zero normal when H is (numerically) a rotation,
-            # i.e. near the goal. TODO: move this case into vsplan.homography.decompose_homography.
-            motion = _motion_with_known_normal(H, self.n_hat)
+            # H is (numerically) a rotation, i.e. near the goal: the normal is unobservable.
+            motion = motion_with_known_normal(H, self.n_hat)
             degenerate = True
         if not degenerate and np.linalg.norm(motion.ctg_over_d) > self.t_min:
             self.n_hat = motion.n_star
