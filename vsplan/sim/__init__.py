@@ -1,0 +1,30 @@
+"""PyBullet eye-in-hand simulation: world, robots, target, rendering, the BulletPlant and the paper scene."""
+
+from vsplan.sim.plant import BulletPlant, NoiseSettings
+from vsplan.sim.rendering import Lighting, Renderer, opengl_projection_matrix, optical_to_opengl
+from vsplan.sim.robots import Robot, UnreachablePoseError, load_gantry6, load_robot, load_xarm6
+from vsplan.sim.scene import PaperScene, build_paper_scene, look_at, paper_camera_poses
+from vsplan.sim.target import InvalidTargetError, PlanarTarget, square_marks
+from vsplan.sim.world import SimWorld
+
+__all__ = [
+    "BulletPlant",
+    "InvalidTargetError",
+    "Lighting",
+    "NoiseSettings",
+    "PaperScene",
+    "PlanarTarget",
+    "Renderer",
+    "Robot",
+    "SimWorld",
+    "UnreachablePoseError",
+    "build_paper_scene",
+    "load_gantry6",
+    "load_robot",
+    "load_xarm6",
+    "look_at",
+    "opengl_projection_matrix",
+    "optical_to_opengl",
+    "paper_camera_poses",
+    "square_marks",
+]

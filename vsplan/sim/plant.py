@@ -1,0 +1,266 @@
+"""``BulletPlant``: the PyBullet eye-in-hand robot as a :class:`vsplan.servo.plant.Plant`.
+
+``observe()`` renders the image at the camera pose ``wMc = wMe @ eMc`` and detects/tracks the marks;
+``apply_camera_twist(T)`` maps the camera screw to the flange through ``eMc``, to joint velocities by
+damped least squares on the flange Jacobian, scales them to the joint velocity limits and integrates
+the joints kinematically for ``dt`` in ``substeps`` sub-steps (the Jacobian is re-evaluated at each
+sub-step, so the camera moves at the constant screw ``T`` expressed in the moving camera frame, like
+:func:`vsplan.geometry.integrate_twist`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from vsplan.camera import Intrinsics, InvalidInputError, project_points
+from vsplan.geometry import check_rigid, inv_pose, transform_points, twist_transform
+from vsplan.servo.plant import ActuationResult, Observation
+from vsplan.sim.rendering import Lighting, Renderer
+from vsplan.sim.robots import Robot, damped_least_squares
+from vsplan.sim.target import PlanarTarget
+from vsplan.sim.world import SimWorld
+from vsplan.vision.blobs import BlobDetectorConfig, detect_blobs
+from vsplan.vision.tracking import MarkTracker, TrackResult
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class NoiseSettings:
+    """Measurement noise of :class:`BulletPlant` (all off by default).
+
+    Attributes
+    ----------
+    image_std : float
+        Standard deviation of additive Gaussian noise on the grey levels (0-255) before detection.
+    feature_std_px : float
+        Standard deviation of additive Gaussian noise on the measured centroids (px).
+    """
+
+    image_std: float = 0.0
+    feature_std_px: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("image_std", "feature_std_px"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise InvalidInputError(f"noise.{name} must be >= 0, got {v}")
+
+    @property
+    def enabled(self) -> bool:
+        """Whether any noise is added."""
+        return self.image_std > 0 or self.feature_std_px > 0
+
+
+class BulletPlant:
+    """Eye-in-hand camera on a PyBullet robot, looking at a :class:`PlanarTarget`.
+
+    Parameters
+    ----------
+    world : SimWorld
+    robot : Robot
+    target : PlanarTarget
+    intrinsics : Intrinsics
+        True intrinsics of the simulated camera (px).
+    eMc : array_like, shape (4, 4)
+        Hand-eye transform: pose of the camera optical frame in the flange frame (m).
+    dt : float
+        Control period (s).
+    substeps : int
+        Kinematic integration sub-steps per period (>= 1).
+    noise : NoiseSettings, optional
+    rng : numpy.random.Generator, optional
+        Required when ``noise`` is enabled.
+    detector : BlobDetectorConfig, optional
+    gate : float
+        Tracking gate (px).
+    damping : float
+        Damped-least-squares ``lambda`` (unitless; the flange Jacobian's singular values are O(0.1-1)).
+    keep_images : bool
+        Attach the rendered image to each :class:`Observation`.
+    lighting, near, far, supersample
+        Forwarded to :class:`~vsplan.sim.rendering.Renderer`.
+    reference : array_like, shape (N, 2), optional
+        Where to look for the marks when tracking (re)starts (px). ``None``: the pinhole projection of
+        the disk centres at the true camera pose (the simulator's ground truth stands in for an
+        operator clicking the marks).
+
+    Raises
+    ------
+    NotRigidError
+        If ``eMc`` is not a rigid transform.
+    """
+
+    def __init__(
+        self,
+        world: SimWorld,
+        robot: Robot,
+        target: PlanarTarget,
+        intrinsics: Intrinsics,
+        eMc: ArrayLike,
+        dt: float = 1.0 / 25.0,
+        substeps: int = 4,
+        noise: NoiseSettings | None = None,
+        rng: np.random.Generator | None = None,
+        detector: BlobDetectorConfig | None = None,
+        gate: float = 15.0,
+        damping: float = 1e-3,
+        keep_images: bool = True,
+        reference: ArrayLike | None = None,
+        lighting: Lighting | None = None,
+        near: float = 0.02,
+        far: float = 50.0,
+        supersample: int = 1,
+    ) -> None:
+        self.eMc = check_rigid(eMc, "eMc").copy()
+        if not (np.isfinite(dt) and dt > 0):
+            raise InvalidInputError(f"dt must be > 0 s, got {dt}")
+        if int(substeps) < 1:
+            raise InvalidInputError(f"substeps must be >= 1, got {substeps}")
+        self.noise = noise if noise is not None else NoiseSettings()
+        if self.noise.enabled and rng is None:
+            raise InvalidInputError("noise is enabled: pass a numpy.random.Generator as rng")
+        self.world = world
+        self.robot = robot
+        self.target = target
+        self.intrinsics = intrinsics
+        self.K = intrinsics.K
+        self.image_size = intrinsics.image_size
+        self.dt = float(dt)
+        self.substeps = int(substeps)
+        self.rng = rng
+        self.detector = detector if detector is not None else BlobDetectorConfig()
+        self.damping = float(damping)
+        self.keep_images = keep_images
+        self.renderer = Renderer(
+            world.client, intrinsics, near=near, far=far, lighting=lighting, supersample=supersample
+        )
+        self.tracker = MarkTracker(target.n_marks, gate=gate)
+        self._eVc = twist_transform(self.eMc)
+        self._reference = None if reference is None else self._check_reference(reference)
+        self.last_track: TrackResult | None = None
+
+    # ---------------------------------------------------------- ground truth
+    def camera_pose(self) -> Array:
+        """Ground-truth ``wMc = wMe @ eMc``, shape (4, 4)."""
+        return self.robot.flange_pose() @ self.eMc
+
+    def target_pose(self) -> Array:
+        """Ground-truth ``wMo``, shape (4, 4)."""
+        return self.target.wMo.copy()
+
+    def projected_marks(self, wMc: ArrayLike | None = None) -> tuple[Array, Array]:
+        """Pinhole projection of the disk centres at ``wMc`` (default: current), (N, 2) px and depths (N,) m."""
+        wMc = self.camera_pose() if wMc is None else check_rigid(wMc, "wMc")
+        cP = transform_points(inv_pose(wMc) @ self.target.wMo, self.target.oP)
+        return project_points(cP, self.K)
+
+    # ------------------------------------------------------------ measuring
+    def _check_reference(self, reference: ArrayLike) -> Array:
+        ref = np.atleast_2d(np.asarray(reference, dtype=float))
+        if ref.shape != (self.target.n_marks, 2) or not np.all(np.isfinite(ref)):
+            raise InvalidInputError(f"reference must be ({self.target.n_marks}, 2) finite px, got {ref.shape}")
+        return ref
+
+    def reset_tracking(self, reference: ArrayLike | None = None) -> None:
+        """Restart the correspondence at the next :meth:`observe` (against ``reference`` if given)."""
+        self.tracker.reset()
+        self._reference = None if reference is None else self._check_reference(reference)
+
+    def render(self, wMc: ArrayLike | None = None) -> NDArray[np.uint8]:
+        """Rendered RGB image (H, W, 3) uint8 at ``wMc`` (default: the current camera pose), no noise."""
+        return self.renderer.render(self.camera_pose() if wMc is None else wMc)
+
+    def observe(self) -> Observation:
+        """Render at the current camera pose, detect the blobs and track the marks.
+
+        Returns
+        -------
+        Observation
+            ``features`` (N, 2) px in the target's mark order (NaN for marks not measured), ``lost``
+            with the reasons and frame index, ``image`` when ``keep_images``.
+        """
+        image = self.render()
+        detect_img = image
+        if self.noise.image_std > 0:
+            assert self.rng is not None
+            noisy = image.astype(float) + self.rng.normal(0.0, self.noise.image_std, image.shape)
+            detect_img = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
+        blobs = detect_blobs(detect_img, self.detector)
+        if self.tracker.initialized:
+            res = self.tracker.update(blobs)
+        else:
+            if self._reference is not None:
+                ref = self._reference
+            else:
+                ref, Z = self.projected_marks()
+                if np.any(Z <= 0):
+                    ref = np.where(Z[:, None] > 0, ref, -1e6)
+            res = self.tracker.initialize(blobs, ref)
+        self.last_track = res
+        feats = res.features.copy()
+        if self.noise.feature_std_px > 0:
+            assert self.rng is not None
+            feats = feats + self.rng.normal(0.0, self.noise.feature_std_px, feats.shape)
+        return Observation(features=feats, lost=res.lost, image=detect_img if self.keep_images else None)
+
+    # ------------------------------------------------------------- actuation
+    def apply_camera_twist(self, T: ArrayLike) -> ActuationResult:
+        """Move for ``dt`` at the camera screw ``T = (v, w)`` (m/s, rad/s, camera frame).
+
+        Returns
+        -------
+        ActuationResult
+            Joint state after the period; ``saturated`` if a velocity limit scaled a sub-step's
+            command down; ``joint_limit`` names the first joint stopped at a position limit.
+        """
+        T = np.asarray(T, dtype=float).reshape(-1)
+        if T.shape != (6,) or not np.all(np.isfinite(T)):
+            raise InvalidInputError(f"camera screw T must be 6 finite values (m/s, rad/s), got {T!r}")
+        eT = self._eVc @ T
+        h = self.dt / self.substeps
+        saturated = False
+        joint_limit: str | None = None
+        q = qdot_eff = np.zeros(self.robot.n_dof)
+        for _ in range(self.substeps):
+            eJ = self.robot.jacobian(frame="flange")
+            qdot = damped_least_squares(eJ, eT, self.damping)
+            qdot, sat = self.robot.scale_to_velocity_limits(qdot)
+            saturated = saturated or sat
+            q, qdot_eff, hit = self.robot.step_joint_velocities(qdot, h)
+            joint_limit = joint_limit or hit
+        return ActuationResult(joint_positions=q, joint_velocities=qdot_eff, joint_limit=joint_limit,
+                               saturated=saturated)
+
+    # ------------------------------------------------------------ placement
+    def flange_pose_for(self, wMc: ArrayLike) -> Array:
+        """Flange pose ``wMe = wMc @ inv(eMc)`` that puts the camera at ``wMc``."""
+        return check_rigid(wMc, "wMc") @ inv_pose(self.eMc)
+
+    def move_camera_to(self, wMc: ArrayLike, q0: ArrayLike | None = None) -> Array:
+        """Place the robot (IK, joints reset) so that the camera is at ``wMc``; restarts tracking.
+
+        Returns
+        -------
+        ndarray, shape (n,)
+            The joint positions.
+
+        Raises
+        ------
+        UnreachablePoseError
+        """
+        q = self.robot.solve_ik(self.flange_pose_for(wMc), q0=q0)
+        self.robot.set_joint_positions(q)
+        self.reset_tracking()
+        return q
+
+    def capture_at(self, wMc: ArrayLike, q0: ArrayLike | None = None) -> Observation:
+        """Move the camera to ``wMc`` and observe there with fresh correspondence (e.g. the desired image).
+
+        The robot stays at ``wMc`` and the tracker continues from this frame.
+        """
+        self.move_camera_to(wMc, q0=q0)
+        return self.observe()

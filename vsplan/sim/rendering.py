@@ -1,0 +1,226 @@
+"""Pinhole camera rendering with PyBullet's TinyRenderer.
+
+The OpenGL projection matrix is built from the intrinsics (``fx, fy, u0, v0``, off-centre principal
+point included) so that a rendered point lands where :func:`vsplan.camera.project_points` puts it, with
+the convention of :mod:`vsplan.camera`: pixel centres at integer coordinates, ``u`` right, ``v`` down.
+
+The conversion between the camera *optical* frame (z forward, x right, y down) and the OpenGL camera
+frame (looking down -z, y up) lives in :func:`optical_to_opengl` and nowhere else.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet
+from numpy.typing import ArrayLike, NDArray
+from pybullet_utils.bullet_client import BulletClient
+
+from vsplan.camera import Intrinsics, InvalidInputError
+from vsplan.geometry import check_rigid, inv_pose
+
+Array = NDArray[np.float64]
+
+#: Rotation taking OpenGL camera coordinates to optical ones, ``cR_gl``: x kept, y and z flipped.
+_C_R_GL = np.diag([1.0, -1.0, -1.0])
+
+
+def optical_to_opengl(wMc: ArrayLike) -> Array:
+    """Pose of the OpenGL camera frame in the world, ``wM_gl``, from the optical camera pose ``wMc``.
+
+    The one place where the optical (z forward, x right, y down) and OpenGL (-z forward, x right, y up)
+    camera frames meet: ``wM_gl = wMc @ [diag(1, -1, -1) | 0]``.
+
+    Parameters
+    ----------
+    wMc : array_like, shape (4, 4)
+        Pose of the camera optical frame in the world (m).
+
+    Returns
+    -------
+    ndarray, shape (4, 4)
+    """
+    wMc = check_rigid(wMc, "wMc")
+    cM_gl = np.eye(4)
+    cM_gl[:3, :3] = _C_R_GL
+    return wMc @ cM_gl
+
+
+def opengl_view_matrix(wMc: ArrayLike) -> Array:
+    """OpenGL view matrix ``glM_w`` (world -> OpenGL eye coordinates), shape (4, 4), row-major."""
+    return inv_pose(optical_to_opengl(wMc))
+
+
+def opengl_projection_matrix(intrinsics: Intrinsics, near: float, far: float) -> Array:
+    """OpenGL projection matrix (row-major, shape (4, 4)) reproducing the pinhole model of ``intrinsics``.
+
+    With OpenGL eye coordinates ``(X, -Y, -Z)`` of an optical-frame point ``(X, Y, Z)`` and window
+    coordinates ``x_w = (x_ndc + 1) W / 2``, ``y_w = (y_ndc + 1) H / 2`` (y up), TinyRenderer as
+    returned by ``getCameraImage`` samples image column ``i`` at ``x_w = i`` and image row ``r``
+    (counted from the top) at ``y_w = H - 1 - r`` (measured: with the textbook half-pixel centres the
+    rendered disks came out shifted by (+0.5, -0.5) px). The pixel ``(u, v) = (i, r)`` then equals
+    ``(fx X / Z + u0, fy Y / Z + v0)`` (pixel centres at integers, as in :mod:`vsplan.camera`) when::
+
+        P = [[2 fx / W, 0,        1 - 2 u0 / W,          0],
+             [0,        2 fy / H, 2 (v0 + 1) / H - 1,    0],
+             [0,        0,        -(f + n) / (f - n),    -2 f n / (f - n)],
+             [0,        0,        -1,                    0]]
+
+    The signs of the principal-point terms and the sub-pixel offsets are checked by rendering disks
+    with off-centre principal points (``tests/test_sim_rendering.py``: mean error < 0.04 px).
+
+    Parameters
+    ----------
+    intrinsics : Intrinsics
+        ``fx, fy, u0, v0`` (px) and the image size (px).
+    near, far : float
+        Clipping distances along the optical axis (m), ``0 < near < far``.
+
+    Returns
+    -------
+    ndarray, shape (4, 4)
+    """
+    if not (np.isfinite(near) and np.isfinite(far) and 0.0 < near < far):
+        raise InvalidInputError(f"clipping planes must satisfy 0 < near < far, got near={near}, far={far}")
+    W, H = intrinsics.image_size
+    P = np.zeros((4, 4))
+    P[0, 0] = 2.0 * intrinsics.fx / W
+    P[0, 2] = 1.0 - 2.0 * intrinsics.u0 / W
+    P[1, 1] = 2.0 * intrinsics.fy / H
+    P[1, 2] = 2.0 * (intrinsics.v0 + 1.0) / H - 1.0
+    P[2, 2] = -(far + near) / (far - near)
+    P[2, 3] = -2.0 * far * near / (far - near)
+    P[3, 2] = -1.0
+    return P
+
+
+def supersampled_intrinsics(intrinsics: Intrinsics, factor: int) -> Intrinsics:
+    """Intrinsics of an image ``factor`` times larger whose ``factor x factor`` blocks average to ``intrinsics``.
+
+    Low-resolution pixel ``u`` is the centre of high-resolution pixels ``factor u .. factor u + factor - 1``,
+    so ``u_hi = factor u + (factor - 1) / 2``: ``fx_hi = factor fx``, ``u0_hi = factor u0 + (factor - 1) / 2``.
+    """
+    s = int(factor)
+    if s == 1:
+        return intrinsics
+    off = 0.5 * (s - 1)
+    return Intrinsics(intrinsics.fx * s, intrinsics.fy * s, intrinsics.u0 * s + off, intrinsics.v0 * s + off,
+                      intrinsics.width * s, intrinsics.height * s)
+
+
+def _column_major(M: Array) -> list[float]:
+    """Flatten a row-major 4x4 matrix in the column-major order PyBullet (OpenGL) expects."""
+    return [float(x) for x in np.asarray(M, dtype=float).T.reshape(16)]
+
+
+@dataclass(frozen=True)
+class Lighting:
+    """TinyRenderer lighting (directional light, no shadows).
+
+    Attributes
+    ----------
+    direction : tuple of float
+        Direction *towards* the light in the world frame (unit-free, normalised by PyBullet).
+    ambient, diffuse, specular : float
+        Phong coefficients. The defaults make a white face that is fronto-parallel to the light
+        render at full intensity and keep the intensity of flat faces uniform (no specular spot).
+    """
+
+    direction: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    ambient: float = 0.7
+    diffuse: float = 0.5
+    specular: float = 0.0
+
+
+class Renderer:
+    """RGB renderer of a :class:`~vsplan.sim.world.SimWorld` through a pinhole camera.
+
+    Parameters
+    ----------
+    client : BulletClient
+        The simulation's client (``SimWorld.client``).
+    intrinsics : Intrinsics
+        True camera intrinsics (px) and image size.
+    near, far : float
+        Clipping distances (m).
+    lighting : Lighting, optional
+    supersample : int
+        Render at ``supersample`` times the resolution and average ``supersample x supersample``
+        blocks (anti-aliased edges, ``supersample^2`` times the render cost). 1 = off.
+    background : tuple of int or None
+        RGB (0-255) given to pixels no geometry covers (depth buffer at the far value), instead of
+        TinyRenderer's white. A uniform dark background stands for an infinite table at a fraction of
+        the cost: TinyRenderer's cost grows with the covered screen area (measured at 320x240: ~4 ms
+        per frame for the paper target alone, ~18 ms with a table quad filling the view).
+        ``None`` keeps the renderer's white.
+    """
+
+    def __init__(
+        self,
+        client: BulletClient,
+        intrinsics: Intrinsics,
+        near: float = 0.02,
+        far: float = 50.0,
+        lighting: Lighting | None = None,
+        supersample: int = 1,
+        background: tuple[int, int, int] | None = (64, 64, 64),
+    ) -> None:
+        if int(supersample) < 1:
+            raise InvalidInputError(f"supersample must be >= 1, got {supersample}")
+        self.client = client
+        self.intrinsics = intrinsics
+        self.near = float(near)
+        self.far = float(far)
+        self.lighting = lighting if lighting is not None else Lighting()
+        self.supersample = int(supersample)
+        if background is not None:
+            bg = np.asarray(background)
+            if bg.shape != (3,) or np.any(bg < 0) or np.any(bg > 255):
+                raise InvalidInputError(f"background must be an RGB triple in 0-255, got {background!r}")
+            self.background: NDArray[np.uint8] | None = bg.astype(np.uint8)
+        else:
+            self.background = None
+        self._render_intrinsics = supersampled_intrinsics(intrinsics, self.supersample)
+        self._proj = _column_major(opengl_projection_matrix(self._render_intrinsics, self.near, self.far))
+
+    def render(self, wMc: ArrayLike) -> NDArray[np.uint8]:
+        """Render the RGB image seen from the optical camera pose ``wMc``.
+
+        Parameters
+        ----------
+        wMc : array_like, shape (4, 4)
+            Pose of the camera optical frame in the world (m).
+
+        Returns
+        -------
+        ndarray, shape (H, W, 3), uint8
+            Row 0 is the top of the image (``v = 0``).
+        """
+        W, H = self._render_intrinsics.image_size
+        light = self.lighting
+        out = self.client.getCameraImage(
+            W,
+            H,
+            viewMatrix=_column_major(opengl_view_matrix(wMc)),
+            projectionMatrix=self._proj,
+            lightDirection=list(light.direction),
+            lightColor=[1.0, 1.0, 1.0],
+            lightAmbientCoeff=light.ambient,
+            lightDiffuseCoeff=light.diffuse,
+            lightSpecularCoeff=light.specular,
+            shadow=0,
+            renderer=pybullet.ER_TINY_RENDERER,
+            flags=pybullet.ER_NO_SEGMENTATION_MASK,
+        )
+        rgb = np.asarray(out[2], dtype=np.uint8).reshape(H, W, 4)[:, :, :3]
+        if self.background is not None:
+            empty = np.asarray(out[3], dtype=np.float32).reshape(H, W) >= 1.0
+            if np.any(empty):
+                rgb = rgb.copy()
+                rgb[empty] = self.background
+        if self.supersample > 1:
+            s = self.supersample
+            blocks = rgb.reshape(H // s, s, W // s, s, 3).astype(np.uint32).sum(axis=(1, 3))
+            rgb = ((blocks + (s * s) // 2) // (s * s)).astype(np.uint8)
+        return np.ascontiguousarray(rgb)

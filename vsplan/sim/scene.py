@@ -1,0 +1,256 @@
+"""The paper's scene (Mezouar & Chaumette 2000, sec. 5; docs/paper_case.md) in PyBullet.
+
+World z up; the table is the plane ``z ~ 0`` (a uniform dark background, or a quad with
+``table=True``); the target plate lies on it face up, its marks in the
+plane ``z = 0``; the goal camera sits ``goal_distance`` above the target looking straight down, so that
+``gMo = [I | (0, 0, goal_distance)]``; the initial camera pose is ``wMi = wMg gMi`` with
+``gMi = [exp([u theta]_x) | -t]`` (the reading of DESIGN.md that keeps the target in the initial image).
+
+Every parameter is an argument so that configuration files can drive the scene.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from types import TracebackType
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from vsplan.camera import Intrinsics, InvalidInputError
+from vsplan.geometry import check_rigid, inv_pose, make_pose, pose_from_thetau, rotvec_to_matrix
+from vsplan.sim.plant import BulletPlant
+from vsplan.sim.robots import ROBOT_NAMES, Robot, load_robot
+from vsplan.sim.target import PlanarTarget, square_marks
+from vsplan.sim.world import SimWorld
+
+Array = NDArray[np.float64]
+
+#: Goal camera orientation in the world: optical z down, x along world x, y along -world y.
+W_R_GOAL = np.diag([1.0, -1.0, -1.0])
+
+#: Default hand-eye transform: camera 6 cm in front of the flange, 3 cm off-axis, turned 90 deg about z.
+DEFAULT_EMC = make_pose(rotvec_to_matrix([0.0, 0.0, np.pi / 2]), [0.03, 0.0, 0.06])
+
+#: xArm6 base position (world, m) relative to the target for which both paper poses are reachable
+#: (found by a grid search over the table; see build_paper_scene).
+XARM6_BASE_OFFSET = (-0.2, 0.35, 0.0)
+
+
+@dataclass
+class PaperScene:
+    """Everything :func:`build_paper_scene` built.
+
+    Attributes
+    ----------
+    world : SimWorld
+    robot : Robot
+    target : PlanarTarget
+    intrinsics : Intrinsics
+        True camera intrinsics.
+    eMc : ndarray, shape (4, 4)
+        Hand-eye transform (m).
+    wMc_goal, wMc_init : ndarray, shape (4, 4)
+        Goal (desired) and initial camera poses in the world (m).
+    q_goal, q_init : ndarray, shape (n,)
+        Joint positions reaching them (IK, checked).
+    table_id : int or None
+        PyBullet body id of the table, if one was added.
+    """
+
+    world: SimWorld
+    robot: Robot
+    target: PlanarTarget
+    intrinsics: Intrinsics
+    eMc: Array
+    wMc_goal: Array
+    wMc_init: Array
+    q_goal: Array
+    q_init: Array
+    table_id: int | None
+
+    @property
+    def wMo(self) -> Array:
+        """Target pose in the world, shape (4, 4)."""
+        return self.target.wMo.copy()
+
+    @property
+    def oP(self) -> Array:
+        """Mark centres in the object frame, shape (N, 3) (m)."""
+        return self.target.oP.copy()
+
+    @property
+    def gMo(self) -> Array:
+        """Target pose in the goal camera frame (``[I | (0, 0, d)]`` for the paper case)."""
+        return inv_pose(self.wMc_goal) @ self.target.wMo
+
+    @property
+    def gMi(self) -> Array:
+        """Initial camera pose in the goal camera frame."""
+        return inv_pose(self.wMc_goal) @ self.wMc_init
+
+    def make_plant(self, **kwargs: object) -> BulletPlant:
+        """A :class:`BulletPlant` on this scene (keyword arguments forwarded), robot left where it is."""
+        return BulletPlant(self.world, self.robot, self.target, self.intrinsics, self.eMc, **kwargs)  # type: ignore[arg-type]
+
+    def close(self) -> None:
+        """Disconnect the simulation."""
+        self.world.close()
+
+    def __enter__(self) -> PaperScene:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
+
+
+def look_at(eye: ArrayLike, target: ArrayLike, up: ArrayLike = (0.0, 1.0, 0.0)) -> Array:
+    """Optical camera pose ``wMc`` (4, 4) at ``eye`` (m) with its z axis towards ``target`` (m).
+
+    The image's ``-y`` (up in the image) is as close as possible to ``up``; ``up`` must not be parallel
+    to the viewing direction.
+    """
+    eye = np.asarray(eye, dtype=float).reshape(3)
+    z = np.asarray(target, dtype=float).reshape(3) - eye
+    if np.linalg.norm(z) < 1e-12:
+        raise InvalidInputError("look_at: eye and target coincide")
+    z /= np.linalg.norm(z)
+    x = np.cross(z, np.asarray(up, dtype=float).reshape(3))
+    if np.linalg.norm(x) < 1e-9:
+        raise InvalidInputError("look_at: up is parallel to the viewing direction")
+    x /= np.linalg.norm(x)
+    return make_pose(np.column_stack([x, np.cross(z, x), z]), eye)
+
+
+def paper_camera_poses(
+    target_position: ArrayLike = (0.0, 0.0, 0.0),
+    goal_distance: float = 0.4,
+    translation: ArrayLike = (0.3, 0.55, 0.12),
+    thetau_deg: ArrayLike = (28.0, 78.0, 147.0),
+) -> tuple[Array, Array, Array]:
+    """World poses ``wMo``, ``wMc_goal``, ``wMc_init`` of the paper's case (no simulator involved).
+
+    Parameters
+    ----------
+    target_position : array_like, shape (3,)
+        World position of the target frame origin (m); the marks lie in the horizontal plane there.
+    goal_distance : float
+        Height of the goal camera above the target (m).
+    translation : array_like, shape (3,)
+        ``t`` of the paper (m); ``g t_i = -t``.
+    thetau_deg : array_like, shape (3,)
+        ``u theta`` of ``gRi`` (degrees).
+    """
+    if not (np.isfinite(goal_distance) and goal_distance > 0):
+        raise InvalidInputError(f"goal_distance must be > 0 m, got {goal_distance}")
+    p = np.asarray(target_position, dtype=float).reshape(3)
+    wMg = make_pose(W_R_GOAL, p + np.array([0.0, 0.0, goal_distance]))
+    gMo = make_pose(np.eye(3), [0.0, 0.0, goal_distance])
+    gMi = pose_from_thetau(-np.asarray(translation, dtype=float).reshape(3),
+                           np.deg2rad(np.asarray(thetau_deg, dtype=float).reshape(3)))
+    return wMg @ gMo, wMg, wMg @ gMi
+
+
+def build_paper_scene(
+    width: int = 640,
+    height: int = 480,
+    fx: float | None = None,
+    fy: float | None = None,
+    u0: float | None = None,
+    v0: float | None = None,
+    target_side: float = 0.15,
+    disk_radius: float = 0.012,
+    goal_distance: float = 0.4,
+    translation: ArrayLike = (0.3, 0.55, 0.12),
+    thetau_deg: ArrayLike = (28.0, 78.0, 147.0),
+    robot: str = "gantry",
+    eMc: ArrayLike | None = None,
+    robot_base: ArrayLike | None = None,
+    target_position: ArrayLike = (0.0, 0.0, 0.0),
+    robot_visible: bool = False,
+    table: bool = False,
+    time_step: float = 1.0 / 240.0,
+) -> PaperScene:
+    """Build the paper's scene: world, table, target, robot at the goal pose, and both camera poses.
+
+    Parameters
+    ----------
+    width, height : int
+        Image size (px).
+    fx, fy, u0, v0 : float, optional
+        Intrinsics (px); default ``fx = fy = 800 * width / 640`` (the paper case's field of view at
+        any size) and the principal point ``(width / 2, height / 2)``.
+    target_side : float
+        Side of the square of disk centres (m).
+    disk_radius : float
+        m.
+    goal_distance : float
+        Goal camera height above the target (m).
+    translation, thetau_deg : array_like, shape (3,)
+        The paper's displacement ``t`` (m) and ``u theta`` (deg), read as ``gMi = [exp(u theta) | -t]``.
+    robot : {"gantry", "gantry6", "xarm6"}
+    eMc : array_like, shape (4, 4), optional
+        Hand-eye transform; :data:`DEFAULT_EMC` by default.
+    robot_base : array_like, shape (4, 4), optional
+        Robot base pose in the world. Default: the gantry centred between the two camera positions;
+        the xArm6 at ``target_position + XARM6_BASE_OFFSET``.
+    target_position : array_like, shape (3,)
+        World position of the target frame (m).
+    robot_visible : bool
+        Render the xArm6's links (the gantry has no visual geometry).
+    table : bool
+        Add a 40 m table quad under the plate. Off by default: the renderer's uniform dark background
+        (:class:`~vsplan.sim.rendering.Renderer`) looks the same to the vision and renders ~4x faster.
+    time_step : float
+        Physics time step (s).
+
+    Returns
+    -------
+    PaperScene
+        The robot is left at ``q_goal``.
+
+    Raises
+    ------
+    UnreachablePoseError
+        If the robot cannot reach one of the two camera poses.
+    """
+    if robot not in ROBOT_NAMES:
+        raise InvalidInputError(f"unknown robot {robot!r}; expected one of {ROBOT_NAMES}")
+    scale = width / 640.0
+    intr = Intrinsics(
+        fx=800.0 * scale if fx is None else float(fx),
+        fy=800.0 * scale if fy is None else float(fy),
+        u0=width / 2.0 if u0 is None else float(u0),
+        v0=height / 2.0 if v0 is None else float(v0),
+        width=int(width),
+        height=int(height),
+    )
+    eMc_ = DEFAULT_EMC.copy() if eMc is None else check_rigid(eMc, "eMc").copy()
+    wMo, wMc_goal, wMc_init = paper_camera_poses(target_position, goal_distance, translation, thetau_deg)
+    if robot_base is None:
+        if robot == "xarm6":
+            base_t = np.asarray(target_position, dtype=float) + np.asarray(XARM6_BASE_OFFSET)
+        else:
+            mid = 0.5 * (wMc_goal[:3, 3] + wMc_init[:3, 3])
+            base_t = np.array([mid[0], mid[1], 0.0])
+        wMb = make_pose(np.eye(3), base_t)
+    else:
+        wMb = check_rigid(robot_base, "robot_base")
+    world = SimWorld(time_step=time_step)
+    try:
+        target = PlanarTarget(world, square_marks(target_side), disk_radius, wMo)
+        table_id = None
+        if table:
+            table_top = float(wMo[2, 3]) - target.plate_gap - target.plate_thickness - 0.001
+            table_id = world.add_table(top_z=table_top)
+        rob = load_robot(world, robot, base_pose=wMb, visible=robot_visible)
+        eMc_inv = inv_pose(eMc_)
+        q_goal = rob.solve_ik(wMc_goal @ eMc_inv)
+        q_init = rob.solve_ik(wMc_init @ eMc_inv, q0=q_goal)
+        rob.set_joint_positions(q_goal)
+    except BaseException:
+        world.close()
+        raise
+    return PaperScene(world, rob, target, intr, eMc_, wMc_goal, wMc_init, q_goal, q_init, table_id)
