@@ -6,7 +6,9 @@ the path ``Upsilon_0 .. Upsilon_K`` by
 
     Upsilon_{k+1} = Upsilon_k + eps_k F(Upsilon_k) / ||F(Upsilon_k)||        (Eq. 1)
 
-with ``F = F_a + F_r`` (Eq. 2, Eq. 3). This module imports neither PyBullet nor MCAP.
+with ``F = F_a + F_r`` (Eq. 2, Eq. 3). :func:`generate_path` is the readable reference; the planners run
+:func:`vsplan.planning.fast.generate_path_fast` by default, a compiled transcription with the same contract
+and the same path to rounding (``tests/test_planning_fast.py``). This module imports neither PyBullet nor MCAP.
 """
 
 from __future__ import annotations
@@ -247,6 +249,15 @@ def blend_endpoints(features: Array, s_init: Array, s_goal: Array, lam: Array, c
     return out, (float(np.abs(r0).max()), float(np.abs(r1).max()))
 
 
+def stack_poses(R: Array, t: Array) -> Array:
+    """Homogeneous transforms (steps, 4, 4) from rotations (steps, 3, 3) and translations (steps, 3)."""
+    M = np.zeros((R.shape[0], 4, 4))
+    M[:, :3, :3] = R
+    M[:, :3, 3] = t
+    M[:, 3, 3] = 1.0
+    return M
+
+
 def build_result(method: str, path: dict, s_init, s_goal, K, image_size, opts: PlannerOptions, **extra):
     """Assemble a :class:`PlanResult` from :func:`generate_path`'s output."""
     status = path["status"]
@@ -256,9 +267,7 @@ def build_result(method: str, path: dict, s_init, s_goal, K, image_size, opts: P
     lam = c / c[-1] if c[-1] > 0 else np.zeros_like(c)
     features, resid = blend_endpoints(path["features"], s_init, s_goal, lam, status == PlanStatus.CONVERGED)
     lim = ImageLimits.from_intrinsics(K, image_size, opts.alpha)
-    margin = np.array(
-        [lim.margin(f[:, 0] - K[0, 2], f[:, 1] - K[1, 2]).min() for f in features]
-    )
+    margin = lim.margin(features[:, :, 0] - K[0, 2], features[:, :, 1] - K[1, 2]).min(axis=1)
     return PlanResult(
         method=method,
         status=status,

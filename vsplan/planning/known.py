@@ -21,7 +21,8 @@ from vsplan.geometry import (
     rotvec_to_matrix,
 )
 from vsplan.homography import DegenerateGeometryError
-from vsplan.planning.core import PlannerOptions, build_result, generate_path
+from vsplan.planning.core import PlannerOptions, build_result, stack_poses
+from vsplan.planning.fast import Implementation, check_implementation, run_path_generator
 from vsplan.planning.inputs import as_points, validate_views
 from vsplan.planning.result import PlanResult
 
@@ -92,6 +93,7 @@ def plan_known_target(
     *,
     iMo: ArrayLike | None = None,
     gMo: ArrayLike | None = None,
+    implementation: Implementation = "fast",
     **options,
 ) -> PlanResult:
     """Plan image trajectories for a known target (sec. 2).
@@ -109,6 +111,10 @@ def plan_known_target(
     iMo, gMo : array_like, shape (4, 4), optional
         Target poses in the initial and goal camera frames; estimated from ``s_init`` / ``s_goal`` by
         :func:`estimate_pose` when not given. Given poses are checked: every point must be in front.
+    implementation : {"fast", "reference"}
+        ``"fast"`` (default) runs Eq. (1) in the compiled kernel of :mod:`vsplan.planning.fast`;
+        ``"reference"`` runs the readable :func:`~vsplan.planning.core.generate_path` with
+        :class:`KnownTargetModel`. Both give the same path (to rounding).
     **options
         Fields of :class:`~vsplan.planning.core.PlannerOptions` (``alpha`` px, ``repulsion``, ``step``, ...).
 
@@ -124,6 +130,7 @@ def plan_known_target(
         ``PointOutsideImageError``, ``PointBehindCameraError``, ``DegenerateGeometryError``.
     """
     opts = PlannerOptions(**options)
+    check_implementation(implementation)
     si, sg, K, size = validate_views(s_init, s_goal, K, image_size)
     oP = as_points(model_points, "model_points", 3)
     if oP.shape[0] != si.shape[0]:
@@ -143,8 +150,8 @@ def plan_known_target(
     ups0 = np.concatenate((gMi[:3, 3], matrix_to_rotvec(gMi[:3, :3])))
     gP = oP @ poses["gMo"][:3, :3].T + poses["gMo"][:3, 3]
     model = KnownTargetModel(gP, K)
-    path = generate_path(model, ups0, K, size, opts)
-    gMk = np.array([make_pose(R, u[:3]) for R, u in zip(path["gRc"], path["upsilon"], strict=True)])
+    path = run_path_generator(model, ups0, K, size, opts, implementation)
+    gMk = stack_poses(path["gRc"], path["upsilon"][:, :3])
     return build_result(
         "known_target", path, si, sg, K, size, opts, gMk=gMk, depths=path["depth"], d_star=None
     )

@@ -6,9 +6,10 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from vsplan.camera import InvalidInputError, pixel_to_normalized
-from vsplan.geometry import Lw_inverse, make_pose, matrix_to_rotvec, rotvec_to_matrix
+from vsplan.geometry import Lw_inverse, matrix_to_rotvec, rotvec_to_matrix
 from vsplan.homography import planar_motion_from_images, rho
-from vsplan.planning.core import PlannerOptions, build_result, generate_path
+from vsplan.planning.core import PlannerOptions, build_result, stack_poses
+from vsplan.planning.fast import Implementation, check_implementation, run_path_generator
 from vsplan.planning.inputs import validate_views
 from vsplan.planning.result import PlanResult
 
@@ -79,6 +80,7 @@ def plan_planar_target(
     d_star: float,
     *,
     n_prior: ArrayLike = (0.0, 0.0, 1.0),
+    implementation: Implementation = "fast",
     **options,
 ) -> PlanResult:
     """Plan image trajectories for an unknown planar target (sec. 3).
@@ -97,6 +99,10 @@ def plan_planar_target(
     n_prior : array_like, shape (3,)
         Prior plane normal in the goal frame for the decomposition choice
         (:func:`vsplan.homography.choose_decomposition`).
+    implementation : {"fast", "reference"}
+        ``"fast"`` (default) runs Eq. (1) in the compiled kernel of :mod:`vsplan.planning.fast`;
+        ``"reference"`` runs the readable :func:`~vsplan.planning.core.generate_path` with
+        :class:`PlanarTargetModel`. Both give the same path (to rounding).
     **options
         Fields of :class:`~vsplan.planning.core.PlannerOptions`.
 
@@ -106,16 +112,15 @@ def plan_planar_target(
         ``method="planar_target"``, with ``rho`` (Eq. 8) for the servo's ``L(s*_k, d*-hat)``.
     """
     opts = PlannerOptions(**options)
+    check_implementation(implementation)
     si, sg, K, size = validate_views(s_init, s_goal, K, image_size)
     if not (np.isfinite(d_star) and d_star > 0):
         raise InvalidInputError(f"d_star must be a positive distance in metres, got {d_star}")
     motion, G, H = planar_motion_from_images(sg, si, K, n_prior)
     ups0 = np.concatenate((motion.gtc_over_d, matrix_to_rotvec(motion.gRc)))
     model = PlanarTargetModel(sg, motion.n_star, K, d_star)
-    path = generate_path(model, ups0, K, size, opts)
-    gMk = np.array(
-        [make_pose(R, d_star * u[:3]) for R, u in zip(path["gRc"], path["upsilon"], strict=True)]
-    )
+    path = run_path_generator(model, ups0, K, size, opts, implementation)
+    gMk = stack_poses(path["gRc"], d_star * path["upsilon"][:, :3])
     return build_result(
         "planar_target", path, si, sg, K, size, opts, gMk=gMk, rho=path["depth"], d_star=float(d_star),
         n_star=motion.n_star,

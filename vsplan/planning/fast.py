@@ -1,0 +1,197 @@
+"""Fast path of the path generator: Eq. (1)-(3) run by one compiled kernel (:mod:`vsplan.planning._kernels`).
+
+The readable reference is :func:`vsplan.planning.core.generate_path` driving an
+:class:`~vsplan.planning.core.ImageModel` (:class:`~vsplan.planning.known.KnownTargetModel`, sec. 2, or
+:class:`~vsplan.planning.planar.PlanarTargetModel`, Eq. 9-11); the finite-difference tests check that one.
+:func:`generate_path_fast` takes the same arguments, runs the same equations, step policy and stall detection
+in a numba kernel, and returns the same dictionary; ``tests/test_planning_fast.py`` checks that both agree
+(same status and number of steps, features to 1e-9 px, ``Upsilon`` to 1e-12).
+
+numba is imported on the first fast plan (not by ``import vsplan.planning``). The kernel is compiled once per
+installation and cached on disk (``cache=True``); a fresh process then loads it. :func:`warmup` does that
+ahead of time. This module imports neither PyBullet nor MCAP.
+"""
+
+from __future__ import annotations
+
+import time
+from types import ModuleType
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from vsplan.planning.core import ImageModel, PlannerOptions, generate_path
+from vsplan.planning.potentials import ImageLimits
+from vsplan.planning.result import PlanStatus
+
+Array = NDArray[np.float64]
+
+Implementation = Literal["fast", "reference"]
+#: Accepted values of the planners' ``implementation`` argument.
+IMPLEMENTATIONS: tuple[str, ...] = ("fast", "reference")
+
+_KERNELS: ModuleType | None = None
+
+
+def check_implementation(implementation: str) -> str:
+    """Return ``implementation`` if it is one of :data:`IMPLEMENTATIONS`, else raise ``ValueError``."""
+    if implementation not in IMPLEMENTATIONS:
+        raise ValueError(f"implementation must be one of {IMPLEMENTATIONS}, got {implementation!r}")
+    return implementation
+
+
+def kernels() -> ModuleType:
+    """The compiled-kernel module, imported (and numba with it) on first use."""
+    global _KERNELS
+    if _KERNELS is None:
+        try:
+            from vsplan.planning import _kernels
+        except ImportError as exc:  # pragma: no cover - numba is a declared dependency
+            raise ImportError(
+                "the fast planner needs numba (pip install numba); pass implementation='reference' to plan "
+                "without it"
+            ) from exc
+        _KERNELS = _kernels
+    return _KERNELS
+
+
+def warmup() -> float:
+    """Compile (or load from the on-disk cache) the fast kernel now; returns the seconds it took.
+
+    Both planners share one compiled specialization, so one call readies both. Calling it again is free.
+    """
+    t0 = time.perf_counter()
+    kn = kernels()
+    pts = np.array([[-0.1, -0.1, 1.0], [0.1, -0.1, 1.0], [0.1, 0.1, 1.0], [-0.1, 0.1, 1.0]])
+    m = 3
+    out = _allocate(m, pts.shape[0])
+    out[0][0] = [0.01, 0.0, 0.0, 0.0, 0.0, 0.01]
+    kn.generate_path(
+        kn.KNOWN, pts, np.zeros(3), 1.0, 800.0, 800.0, 320.0, 240.0, -320.0, 320.0, -240.0, 240.0, 30.0, True,
+        1.0, 1.0, 0.01, 1e-7, 0.5, m - 1, 200, 0.05, *out,
+    )
+    return time.perf_counter() - t0
+
+
+def _allocate(rows: int, npts: int) -> tuple[Array, ...]:
+    """Output buffers of the kernel: U, P, D, RR, FA, FR, EPS, DIST."""
+    return (
+        np.zeros((rows, 6)),
+        np.empty((rows, npts, 2)),
+        np.empty((rows, npts)),
+        np.empty((rows, 3, 3)),
+        np.empty((rows, 6)),
+        np.empty((rows, 6)),
+        np.empty(rows),
+        np.empty(rows),
+    )
+
+
+def _model_data(model: ImageModel, K: Array) -> tuple[int, Array, Array, float]:
+    """``(kind, pts, nvec, d_star)`` of a known-target or planar-target model, for the kernel."""
+    from vsplan.planning.known import KnownTargetModel
+    from vsplan.planning.planar import PlanarTargetModel
+
+    kn = kernels()
+    if not np.array_equal(np.asarray(model.K, dtype=float), K):  # type: ignore[attr-defined]
+        raise ValueError("the fast path needs the model's intrinsics to be the K given to the path generator")
+    if isinstance(model, KnownTargetModel):
+        return kn.KNOWN, np.ascontiguousarray(model.gP, dtype=float), np.zeros(3), 1.0
+    if isinstance(model, PlanarTargetModel):
+        return (
+            kn.PLANAR,
+            np.ascontiguousarray(model.m_star, dtype=float),
+            np.ascontiguousarray(model.n_star, dtype=float),
+            float(model.d_star),
+        )
+    raise TypeError(f"the fast path supports KnownTargetModel and PlanarTargetModel, not {type(model).__name__}")
+
+
+def generate_path_fast(
+    model: ImageModel,
+    upsilon_init: Array,
+    K: Array,
+    image_size: tuple[int, int],
+    opts: PlannerOptions,
+) -> dict:
+    """Compiled :func:`vsplan.planning.core.generate_path`: Eq. (1) with ``F = F_a + F_r`` (Eq. 2, 3).
+
+    Parameters
+    ----------
+    model : KnownTargetModel or PlanarTargetModel
+        Image model: ``s(Upsilon)`` by projection (sec. 2) or by Eq. (11); ``ds/dUpsilon`` by Eq. (4) or
+        Eq. (9) times ``M_Upsilon`` (Eq. 10). Its intrinsics must be ``K``.
+    upsilon_init : ndarray, shape (6,)
+        ``Upsilon_0``.
+    K : ndarray, shape (3, 3)
+    image_size : (int, int)
+    opts : PlannerOptions
+
+    Returns
+    -------
+    dict
+        Same keys, shapes and values (to rounding) as :func:`vsplan.planning.core.generate_path`.
+    """
+    K = np.asarray(K, dtype=float)
+    lim = ImageLimits.from_intrinsics(K, image_size, opts.alpha)
+    kind, pts, nvec, d_star = _model_data(model, K)
+    kn = kernels()
+    fx, fy, u0, v0 = float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
+    rows = int(opts.max_iterations) + 1
+    out = _allocate(rows, pts.shape[0])
+    out[0][0] = np.asarray(upsilon_init, dtype=float).reshape(6)
+    code, k, steps = kn.generate_path(
+        kind, pts, nvec, d_star, fx, fy, u0, v0, lim.u_m, lim.u_M, lim.v_m, lim.v_M, lim.alpha,
+        bool(opts.repulsion), float(opts.a), float(opts.b), float(opts.step), float(opts.min_step),
+        float(opts.displacement_fraction), int(opts.max_iterations), int(opts.stall_window),
+        float(opts.stall_fraction), *out,
+    )
+    U, P, D, RR, FA, FR, EPS, DIST = (x[:steps].copy() for x in out)
+    status, message = _status_message(code, k, DIST, opts)
+    return {
+        "status": status,
+        "message": message,
+        "upsilon": U,
+        "features": P,
+        "depth": D,
+        "gRc": RR,
+        "force_attractive": FA,
+        "force_repulsive": FR,
+        "margin_px": lim.margin(P[:, :, 0] - u0, P[:, :, 1] - v0).min(axis=1),
+        "step_length": EPS,
+    }
+
+
+def _status_message(code: int, k: int, dist: Array, opts: PlannerOptions) -> tuple[PlanStatus, str]:
+    """The reference's status and message for a kernel status code."""
+    kn = kernels()
+    if code == kn.CONVERGED:
+        return PlanStatus.CONVERGED, f"goal reached in {k + 1} steps"
+    if code == kn.ZERO_FORCE:
+        return PlanStatus.LOCAL_MINIMUM, f"zero total force at step {k}"
+    if code == kn.STEP_COLLAPSE:
+        return PlanStatus.STEP_COLLAPSE, f"no border-safe step longer than {opts.min_step:g} at step {k}"
+    if code == kn.DEGENERATE:
+        return PlanStatus.DEGENERATE, f"a point went behind the camera at step {k + 1}"
+    if code == kn.STALL:
+        W = opts.stall_window
+        return PlanStatus.LOCAL_MINIMUM, (
+            f"no progress over the last {W} steps at step {k + 1}: ||Upsilon|| = {dist[-1]:.4f}, "
+            f"best {dist.min():.4f}"
+        )
+    return PlanStatus.ITERATION_CAP, f"no convergence within {opts.max_iterations} steps"
+
+
+def run_path_generator(
+    model: ImageModel,
+    upsilon_init: Array,
+    K: Array,
+    image_size: tuple[int, int],
+    opts: PlannerOptions,
+    implementation: str = "fast",
+) -> dict:
+    """:func:`generate_path_fast` (``"fast"``) or the reference :func:`~vsplan.planning.core.generate_path`."""
+    if check_implementation(implementation) == "reference":
+        return generate_path(model, upsilon_init, K, image_size, opts)
+    return generate_path_fast(model, upsilon_init, K, image_size, opts)
