@@ -19,6 +19,9 @@ K = CASE.intrinsics.K
 SIZE = CASE.intrinsics.image_size
 Z_GOAL = transform_points(CASE.gMo, CASE.model_points)[:, 2]
 DT = 0.04
+#: Reference timing: the fastest planned point moves at 160 px/s (the runner's default at 640 px width), so the
+#: timing does not depend on the planner's step length.
+SPEED = 160.0
 SETTINGS = ServoSettings(CASE.s_goal, np.eye(4), max_time_s=60.0)
 FAILED = {Outcome.FEATURE_LOST, Outcome.DIVERGED}
 
@@ -70,19 +73,21 @@ def test_planned_method_known_target_keeps_the_target_in_view_and_converges():
     plan = plan_known_target(CASE.model_points, CASE.s_init, CASE.s_goal, K, SIZE)
     assert plan.converged, plan.message
     for ff in ("backward", "forward"):
-        r = run(lambda p, ff=ff: TrajectoryTrackingIBVS.from_plan(plan, K, DT, feedforward=ff))
+        r = run(lambda p, ff=ff: TrajectoryTrackingIBVS.from_plan(plan, K, DT, feedforward=ff, max_speed_px_s=SPEED))
         describe(f"planned + tracking IBVS (feed-forward {ff})", r)
         print(f"   max tracking error {r.metrics.max_tracking_error_px:.2f} px")
         assert r.converged, r.message
         assert r.metrics.min_margin_px > 10.0
-    assert r.metrics.max_tracking_error_px < 1.0  # forward difference
+    # Forward difference: at 160 px/s the reference moves 6.4 px per frame; the error left is the curvature of
+    # the path within a frame (the barrier's zig-zag, DESIGN.md), under a third of one frame's motion.
+    assert r.metrics.max_tracking_error_px < 2.0
 
 
 def test_planned_method_without_repulsion_loses_the_target():
     # Sec. 5 / Fig. 4c: without the repulsive potential the features leave the image.
     plan = plan_known_target(CASE.model_points, CASE.s_init, CASE.s_goal, K, SIZE, repulsion=False)
     assert plan.margin_px.min() < 0
-    r = run(lambda p: TrajectoryTrackingIBVS.from_plan(plan, K, DT))
+    r = run(lambda p: TrajectoryTrackingIBVS.from_plan(plan, K, DT, max_speed_px_s=SPEED))
     describe("planned without repulsion", r)
     assert r.outcome is Outcome.FEATURE_LOST
 
@@ -93,7 +98,7 @@ def test_planned_method_planar_target_with_20_percent_errors():
     d_hat = 1.2 * CASE.d_star
     plan = plan_planar_target(CASE.s_init, CASE.s_goal, K_hat, SIZE, d_hat)
     assert plan.converged, plan.message
-    r = run(lambda p: TrajectoryTrackingIBVS.from_plan(plan, K_hat, DT, d_star_hat=d_hat, lam=3.0))
+    r = run(lambda p: TrajectoryTrackingIBVS.from_plan(plan, K_hat, DT, d_star_hat=d_hat, lam=3.0, max_speed_px_s=SPEED))
     describe("planar plan + tracking, 20 % errors", r)
     print(f"   max tracking error {r.metrics.max_tracking_error_px:.2f} px")
     assert r.converged, r.message

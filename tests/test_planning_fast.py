@@ -41,8 +41,8 @@ def assert_same_plan(f, r):
     assert f.method == r.method and f.options == r.options and f.image_size == r.image_size
     np.testing.assert_array_equal(f.K, r.K)
     np.testing.assert_allclose(f.upsilon, r.upsilon, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(f.features, r.features, rtol=0, atol=1e-9)
-    np.testing.assert_allclose(f.margin_px, r.margin_px, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(f.features, r.features, rtol=1e-13, atol=1e-9)  # rtol: points far off-image
+    np.testing.assert_allclose(f.margin_px, r.margin_px, rtol=1e-13, atol=1e-9)
     np.testing.assert_allclose(f.step_length, r.step_length, rtol=0, atol=1e-12)
     np.testing.assert_allclose(f.force_attractive, r.force_attractive, rtol=0, atol=1e-12)
     scale = max(1.0, float(np.abs(r.force_repulsive).max()))
@@ -88,7 +88,7 @@ def test_local_minimum_case(kind):
     ("opts", "status"),
     [
         ({"max_iterations": 50}, PlanStatus.ITERATION_CAP),
-        ({"alpha": 20.0, "min_step": 0.01}, PlanStatus.STEP_COLLAPSE),
+        ({"alpha": 20.0, "step": 0.01, "min_step": 0.01}, PlanStatus.STEP_COLLAPSE),
         ({"alpha": 20.0, "step": 0.05}, PlanStatus.CONVERGED),
         ({"alpha": 30.0, "step": 0.05, "min_step": 0.05}, PlanStatus.STEP_COLLAPSE),
         ({"alpha": 40.0, "a": 0.3, "b": 2.5, "displacement_fraction": 0.2}, None),

@@ -113,7 +113,7 @@ class PlanConfig(_Model):
     repulsion: bool = True
     attractive_gain: Positive = 1.0
     repulsive_gain: NonNegative = 1.0
-    step: Positive = 0.01
+    step: Positive = 0.002
     max_iterations: Annotated[int, Field(ge=1)] = 5000
     stall_window: Annotated[int, Field(ge=2)] = 200
 
@@ -122,22 +122,39 @@ ServoMethod = Literal["tracking", "ibvs_current", "ibvs_desired", "ibvs_mean", "
 
 
 class ServoConfig(_Model):
-    """Closed loop (sec. 4) or a classical baseline."""
+    """Closed loop (sec. 4) or a classical baseline; see :class:`vsplan.servo.runner.ExperimentSettings`."""
 
     method: ServoMethod = "tracking"
-    gain: Positive = 0.6
+    #: Gain lambda (1/s); default: 8 for tracking, 0.5 for the regulators (measured, see ExperimentSettings).
+    gain: Positive | None = None
     #: Gain on the constant final reference after the planned path ends (the paper's "small gain").
-    final_gain: Positive = 0.4
+    final_gain: Positive = 1.5
+    #: Feed-forward of the tracking law: "backward" is the paper's (s*_k - s*_{k-1})/dt, which lags one
+    #: period; "forward" (s*_{k+1} - s*_k)/dt is the motion over the period the twist is applied.
+    feedforward: Literal["forward", "backward", "none"] = "forward"
     rate_hz: Positive = 25.0
     substeps: Annotated[int, Field(ge=1)] = 4
     max_time_s: Positive = 60.0
-    #: Seconds of reference per plan step (default: one control period).
+    #: Reference timing: image speed of the fastest planned point (px/s); default 0.25 image widths/s.
+    max_speed_px_s: Positive | None = None
+    #: ... or seconds of reference per plan step (the paper's one step per period is 1/rate_hz).
     plan_dt_s: Positive | None = None
+    #: Depths in L(s, Z) of IBVS with the current / mean interaction matrix: "desired" or "true".
+    ibvs_depth: Literal["desired", "true"] = "desired"
     convergence_px: Positive = 0.5
     convergence_translation_mm: Positive = 2.0
     convergence_rotation_deg: Positive = 0.2
+    max_distance_m: Positive = 5.0
     #: Damping of the damped-least-squares inverse of the robot Jacobian.
     dls_damping: NonNegative = 1e-3
+    #: Tracking gate (px per frame); default 15 px at 320 px width, scaled with the image width.
+    gate_px: Positive | None = None
+
+    @model_validator(mode="after")
+    def _one_timing(self) -> ServoConfig:
+        if self.max_speed_px_s is not None and self.plan_dt_s is not None:
+            raise ValueError("give servo.max_speed_px_s or servo.plan_dt_s, not both")
+        return self
 
 
 class FaultsConfig(_Model):

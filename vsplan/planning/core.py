@@ -42,6 +42,10 @@ class PlannerOptions:
         Weight of the repulsive force (the paper uses 1).
     step : float
         Nominal step length ``eps`` of Eq. (1), in Upsilon units (m or d* for translation, rad for rotation).
+        Where the barrier switches on and off at the edge of its region ``C`` (Eq. 3 is discontinuous there),
+        the path zig-zags with an amplitude proportional to ``eps``: measured on the paper's case, the largest
+        second difference of the planned points is 15.6 px at 0.01, 4.1 px at 0.002 (the default, ~1700
+        steps, ~4 ms per plan with the compiled kernel).
     min_step : float
         The step policy halves ``eps`` until the step is safe; below ``min_step`` the plan fails with
         ``STEP_COLLAPSE``.
@@ -62,7 +66,7 @@ class PlannerOptions:
     repulsion: bool = True
     a: float = 1.0
     b: float = 1.0
-    step: float = 0.01
+    step: float = 0.002
     min_step: float = 1e-7
     displacement_fraction: float = 0.5
     max_iterations: int = 5000
