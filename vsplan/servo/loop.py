@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from enum import StrEnum
 from typing import Any
@@ -189,7 +190,12 @@ def _rotation_angle(Ra_T: Array, Rb: Array) -> float:
     return math.atan2(0.5 * math.sqrt(sx * sx + sy * sy + sz * sz), c)
 
 
-def run_servo(plant: Plant, controller: Controller, settings: ServoSettings) -> ServoResult:
+def run_servo(
+    plant: Plant,
+    controller: Controller,
+    settings: ServoSettings,
+    on_frame: Callable[[dict[str, Any], dict[str, Any], Any], None] | None = None,
+) -> ServoResult:
     """Run the closed loop until an outcome is reached.
 
     Parameters
@@ -200,6 +206,10 @@ def run_servo(plant: Plant, controller: Controller, settings: ServoSettings) -> 
     controller : Controller
         Reset before the first frame.
     settings : ServoSettings
+    on_frame : callable, optional
+        Called after every frame with ``(frame, info, image)``: the frame's record entries (the keys of
+        ``ServoResult.record``, one frame), the controller's info and the observed image (or ``None``).
+        The pipeline's servo stage streams its log from here, so a killed run keeps what it wrote.
 
     Returns
     -------
@@ -311,6 +321,8 @@ def run_servo(plant: Plant, controller: Controller, settings: ServoSettings) -> 
         for key, value in frame.items():
             rec[key].append(value)
         infos.append(info)
+        if on_frame is not None:
+            on_frame(frame, info, obs.image)
         ctime.append(time.perf_counter() - c0)
         if outcome is not None:
             break

@@ -1,7 +1,8 @@
 """``BulletPlant``: the PyBullet eye-in-hand robot as a :class:`vsplan.servo.plant.Plant`.
 
 ``observe()`` renders the image at the camera pose ``wMc = wMe @ eMc`` and detects/tracks the marks;
-``apply_camera_twist(T)`` maps the camera screw to the flange through ``eMc``, to joint velocities by
+``apply_camera_twist(T)`` maps the camera screw to the flange through ``eMc_control`` (the hand-eye
+*estimate* the controller believes in; default the true ``eMc``), to joint velocities by
 damped least squares on the flange Jacobian, scales them to the joint velocity limits and integrates
 the joints kinematically for ``dt`` in ``substeps`` sub-steps (the Jacobian is re-evaluated at each
 sub-step, so the camera moves at the constant screw ``T`` expressed in the moving camera frame, like
@@ -66,7 +67,8 @@ class BulletPlant:
     intrinsics : Intrinsics
         True intrinsics of the simulated camera (px).
     eMc : array_like, shape (4, 4)
-        Hand-eye transform: pose of the camera optical frame in the flange frame (m).
+        True hand-eye transform: pose of the camera optical frame in the flange frame (m). It mounts the
+        camera (rendering, :meth:`camera_pose`).
     dt : float
         Control period (s).
     substeps : int
@@ -87,11 +89,15 @@ class BulletPlant:
         Where to look for the marks when tracking (re)starts (px). ``None``: the pinhole projection of
         the disk centres at the true camera pose (the simulator's ground truth stands in for an
         operator clicking the marks).
+    eMc_control : array_like, shape (4, 4), optional
+        Hand-eye transform used to convert the camera screw into the flange screw in
+        :meth:`apply_camera_twist`, ``eT = twist_transform(eMc_control) T``: the robot controller's
+        *estimate* ``eMc-hat`` (e.g. from hand-eye calibration). Default: the true ``eMc``.
 
     Raises
     ------
     NotRigidError
-        If ``eMc`` is not a rigid transform.
+        If ``eMc`` or ``eMc_control`` is not a rigid transform.
     """
 
     def __init__(
@@ -114,8 +120,12 @@ class BulletPlant:
         near: float = 0.02,
         far: float = 50.0,
         supersample: int = 1,
+        eMc_control: ArrayLike | None = None,
     ) -> None:
         self.eMc = check_rigid(eMc, "eMc").copy()
+        self.eMc_control = (
+            self.eMc.copy() if eMc_control is None else check_rigid(eMc_control, "eMc_control").copy()
+        )
         if not (np.isfinite(dt) and dt > 0):
             raise InvalidInputError(f"dt must be > 0 s, got {dt}")
         if int(substeps) < 1:
@@ -139,7 +149,7 @@ class BulletPlant:
             world.client, intrinsics, near=near, far=far, lighting=lighting, supersample=supersample
         )
         self.tracker = MarkTracker(target.n_marks, gate=gate)
-        self._eVc = twist_transform(self.eMc)
+        self._eVc = twist_transform(self.eMc_control)
         self._reference = None if reference is None else self._check_reference(reference)
         self.last_track: TrackResult | None = None
 

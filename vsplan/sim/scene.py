@@ -20,7 +20,7 @@ from numpy.typing import ArrayLike, NDArray
 from vsplan.camera import Intrinsics, InvalidInputError
 from vsplan.geometry import check_rigid, inv_pose, make_pose, pose_from_thetau, rotvec_to_matrix
 from vsplan.sim.plant import BulletPlant
-from vsplan.sim.robots import ROBOT_NAMES, Robot, load_robot
+from vsplan.sim.robots import ROBOT_NAMES, Robot, UnreachablePoseError, load_robot
 from vsplan.sim.target import PlanarTarget, square_marks
 from vsplan.sim.world import SimWorld
 
@@ -163,6 +163,8 @@ def build_paper_scene(
     target_side: float = 0.15,
     disk_radius: float = 0.012,
     goal_distance: float = 0.4,
+    marks: ArrayLike | None = None,
+    target_tilt_deg: ArrayLike = (0.0, 0.0),
     translation: ArrayLike = (0.3, 0.55, 0.12),
     thetau_deg: ArrayLike = (28.0, 78.0, 147.0),
     robot: str = "gantry",
@@ -188,6 +190,11 @@ def build_paper_scene(
         m.
     goal_distance : float
         Goal camera height above the target (m).
+    marks : array_like, shape (N, 2) or (N, 3), optional
+        Mark centres in the object frame (m), N >= 4 coplanar; default the square of side ``target_side``.
+    target_tilt_deg : array_like, shape (2,)
+        Rotation of the plate about its own x then y axis (deg), about the target origin; the goal camera
+        is not moved, so the desired view is no longer fronto-parallel.
     translation, thetau_deg : array_like, shape (3,)
         The paper's displacement ``t`` (m) and ``u theta`` (deg), read as ``gMi = [exp(u theta) | -t]``.
     robot : {"gantry", "gantry6", "xarm6"}
@@ -214,7 +221,7 @@ def build_paper_scene(
     Raises
     ------
     UnreachablePoseError
-        If the robot cannot reach one of the two camera poses.
+        If the robot cannot reach one of the two camera poses (the message says which).
     """
     if robot not in ROBOT_NAMES:
         raise InvalidInputError(f"unknown robot {robot!r}; expected one of {ROBOT_NAMES}")
@@ -229,6 +236,10 @@ def build_paper_scene(
     )
     eMc_ = DEFAULT_EMC.copy() if eMc is None else check_rigid(eMc, "eMc").copy()
     wMo, wMc_goal, wMc_init = paper_camera_poses(target_position, goal_distance, translation, thetau_deg)
+    tilt = np.deg2rad(np.asarray(target_tilt_deg, dtype=float).reshape(2))
+    if np.any(tilt != 0):
+        tilt_R = rotvec_to_matrix([tilt[0], 0.0, 0.0]) @ rotvec_to_matrix([0.0, tilt[1], 0.0])
+        wMo = wMo @ make_pose(tilt_R, np.zeros(3))
     if robot_base is None:
         if robot == "xarm6":
             base_t = np.asarray(target_position, dtype=float) + np.asarray(XARM6_BASE_OFFSET)
@@ -240,15 +251,22 @@ def build_paper_scene(
         wMb = check_rigid(robot_base, "robot_base")
     world = SimWorld(time_step=time_step)
     try:
-        target = PlanarTarget(world, square_marks(target_side), disk_radius, wMo)
+        oP = square_marks(target_side) if marks is None else marks
+        target = PlanarTarget(world, oP, disk_radius, wMo)
         table_id = None
         if table:
             table_top = float(wMo[2, 3]) - target.plate_gap - target.plate_thickness - 0.001
             table_id = world.add_table(top_z=table_top)
         rob = load_robot(world, robot, base_pose=wMb, visible=robot_visible)
         eMc_inv = inv_pose(eMc_)
-        q_goal = rob.solve_ik(wMc_goal @ eMc_inv)
-        q_init = rob.solve_ik(wMc_init @ eMc_inv, q0=q_goal)
+        try:
+            q_goal = rob.solve_ik(wMc_goal @ eMc_inv)
+        except UnreachablePoseError as exc:
+            raise UnreachablePoseError(f"desired camera pose is outside the {robot}'s workspace: {exc}") from None
+        try:
+            q_init = rob.solve_ik(wMc_init @ eMc_inv, q0=q_goal)
+        except UnreachablePoseError as exc:
+            raise UnreachablePoseError(f"initial camera pose is outside the {robot}'s workspace: {exc}") from None
         rob.set_joint_positions(q_goal)
     except BaseException:
         world.close()
