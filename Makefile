@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: venv test lint reproduce-figures clean
+.PHONY: venv test lint reproduce-figures regression update-golden clean
 
 $(STAMP): pyproject.toml
 	@command -v $(PY) >/dev/null 2>&1 || { echo "error: $(PY) not found (vsplan needs Python 3.11)"; exit 2; }
@@ -22,6 +22,10 @@ lint: $(STAMP)
 test: $(STAMP)
 	$(BIN)/ruff check vsplan tests experiments
 	$(BIN)/pytest -q
+
+# Every configs/paper case through calibrate -> plan -> servo -> analyze; figures/ + figures/summary.md.
+reproduce-figures: $(STAMP)
+	$(BIN)/python experiments/reproduce_figures.py --configs configs/paper --runs runs/paper --figures figures
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -1,0 +1,5 @@
+"""``python -m vsplan`` runs the command line."""
+
+from vsplan.cli import main
+
+main()

@@ -1,0 +1,235 @@
+"""The ``vsplan`` command line: thin Typer wrappers over :mod:`vsplan.stages` (no logic here).
+
+Exit codes: 0 the stage ran (whatever the servo outcome, which is recorded), 2 bad usage, config or input,
+1 an internal failure.
+"""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.console import Console
+
+from vsplan import __version__
+
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    help="Image-space path planning for robust visual servoing (Mezouar & Chaumette, ICRA 2000).",
+)
+err = Console(stderr=True)
+
+ConfigOpt = Annotated[Path, typer.Option("--config", "-c", help="Experiment config (TOML), see configs/.")]
+OutOpt = Annotated[Path, typer.Option("--out", "-o", help="Run directory (created if missing).")]
+ForceOpt = Annotated[bool, typer.Option("--force", help="Overwrite this stage's existing output.")]
+QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="No progress output on stderr.")]
+SetOpt = Annotated[
+    list[str] | None,
+    typer.Option("--set", help="Override a config value, e.g. --set servo.gain=0.3 (repeatable)."),
+]
+SeedOpt = Annotated[int | None, typer.Option("--seed", help="Override the config's seed.")]
+
+
+def _parse_overrides(items: list[str] | None, seed: int | None) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for item in items or []:
+        if "=" not in item:
+            raise typer.BadParameter(f"--set {item!r}: expected KEY=VALUE", param_hint="--set")
+        key, raw = item.split("=", 1)
+        try:
+            value = tomllib.loads(f"v = {raw}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = raw
+        out[key.strip()] = value
+    if seed is not None:
+        out["seed"] = seed
+    return out
+
+
+def _input_errors() -> tuple[type[BaseException], ...]:
+    from vsplan.camera import InvalidInputError
+    from vsplan.config import ConfigError
+    from vsplan.logging import LogError, LogExistsError
+
+    return (ConfigError, InvalidInputError, LogError, LogExistsError, FileNotFoundError)
+
+
+@contextmanager
+def _exit_codes():
+    """Map exceptions to the documented exit codes with a one-line message on stderr."""
+    try:
+        yield
+    except typer.Exit:
+        raise
+    except _input_errors() as exc:
+        typer.echo(f"error: {exc}", err=True)  # one line, never wrapped
+        raise typer.Exit(2) from None
+    except Exception as exc:  # noqa: BLE001 - an internal failure: report, exit 1
+        typer.echo(f"internal error: {type(exc).__name__}: {exc}", err=True)
+        raise typer.Exit(1) from None
+
+
+def _load(config: Path, overrides: list[str] | None, seed: int | None):
+    from vsplan.config import load_config
+
+    return load_config(config, _parse_overrides(overrides, seed))
+
+
+class _Progress:
+    """A rich progress bar on stderr (or nothing with --quiet)."""
+
+    def __init__(self, quiet: bool, label: str) -> None:
+        self.quiet = quiet
+        self.label = label
+        self._bar = None
+        self._task = None
+
+    def __enter__(self):
+        if not self.quiet:
+            from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+            self._bar = Progress(
+                TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+                TimeElapsedColumn(), console=err, transient=True,
+            )
+            self._bar.__enter__()
+            self._task = self._bar.add_task(self.label, total=None)
+        return self
+
+    def __call__(self, done: int, total: int | None) -> None:
+        if self._bar is not None:
+            self._bar.update(self._task, completed=done, total=total)
+
+    def __exit__(self, *exc):
+        if self._bar is not None:
+            self._bar.__exit__(*exc)
+
+
+def _say(quiet: bool, text: str) -> None:
+    if not quiet:
+        err.print(text, highlight=False)
+
+
+@app.command()
+def calibrate(config: ConfigOpt, out: OutOpt, force: ForceOpt = False, quiet: QuietOpt = False,
+              set_: SetOpt = None, seed: SeedOpt = None) -> None:
+    """Calibrate the simulated camera: render a chessboard from >= 15 robot poses, estimate the intrinsics
+    (cv2.calibrateCamera) and the hand-eye transform (cv2.calibrateHandEye), inject the config's errors.
+
+    Reads the config. Writes OUT/calibrate.mcap.
+    """
+    with _exit_codes():
+        from vsplan.stages.calibrate import run_calibrate
+
+        cfg = _load(config, set_, seed)
+        with _Progress(quiet, "calibrate: views") as prog:
+            r = run_calibrate(cfg, out, force=force, progress=prog)
+        _say(quiet, f"calibrate: {r['n_detected']}/{r['n_views']} views, RMS {r['rms_reprojection_px']:.3f} px, "
+                    f"hand-eye error {r['hand_eye_error_mm']:.2f} mm -> {out / 'calibrate.mcap'}")
+
+
+@app.command()
+def plan(config: ConfigOpt, out: OutOpt, force: ForceOpt = False, quiet: QuietOpt = False,
+         set_: SetOpt = None, seed: SeedOpt = None) -> None:
+    """Capture the initial and desired images in the simulator, extract the features and plan the image
+    trajectories (known target, sec. 2; planar target, sec. 3; or none for the classical baselines).
+
+    Reads the config and OUT/calibrate.mcap. Writes OUT/plan.mcap.
+    """
+    with _exit_codes():
+        from vsplan.stages.plan import run_plan
+
+        cfg = _load(config, set_, seed)
+        p = run_plan(cfg, out, force=force)
+        status = "no plan (baseline)" if p.plan is None else f"{p.plan.status}, {p.plan.steps} steps"
+        _say(quiet, f"plan: {p.method}: {status} -> {out / 'plan.mcap'}")
+
+
+@app.command()
+def servo(config: ConfigOpt, out: OutOpt, force: ForceOpt = False, quiet: QuietOpt = False,
+          set_: SetOpt = None, seed: SeedOpt = None) -> None:
+    """Run the closed loop (trajectory-tracking IBVS, eq. 14-16, or a classical baseline) on the PyBullet
+    eye-in-hand robot, rendering and measuring every frame. The outcome is recorded, not an exit code.
+
+    Reads the config, OUT/calibrate.mcap and OUT/plan.mcap. Writes OUT/servo.mcap.
+    """
+    with _exit_codes():
+        from vsplan.stages.servo import run_servo_stage
+
+        cfg = _load(config, set_, seed)
+        with _Progress(quiet, "servo: frames") as prog:
+            r = run_servo_stage(cfg, out, force=force, progress=prog)
+        _say(quiet, f"servo: {r.outcome} ({r.message}) -> {out / 'servo.mcap'}")
+
+
+@app.command()
+def analyze(out: OutOpt, force: ForceOpt = False, quiet: QuietOpt = False) -> None:
+    """Read a run's MCAP logs into DataFrames and write metrics and the paper's four-panel figure.
+
+    Reads OUT/plan.mcap, OUT/servo.mcap (and OUT/calibrate.mcap). Writes OUT/analyze/metrics.json,
+    metrics.csv, figure.png, planned_trajectories.png and analyze.mcap.
+    """
+    with _exit_codes():
+        from vsplan.stages.analyze import run_analyze
+
+        m = run_analyze(out, force=force)
+        _say(quiet, f"analyze: {m['method']}: {m['outcome']}, final error {m['final_feature_error_px']} px "
+                    f"-> {out / 'analyze'}")
+
+
+@app.command()
+def run(config: ConfigOpt, out: OutOpt, force: ForceOpt = False, quiet: QuietOpt = False,
+        set_: SetOpt = None, seed: SeedOpt = None) -> None:
+    """Run calibrate, plan, servo and analyze in order.
+
+    Reads the config. Writes OUT/calibrate.mcap, plan.mcap, servo.mcap and OUT/analyze/.
+    """
+    calibrate(config, out, force, quiet, set_, seed)
+    plan(config, out, force, quiet, set_, seed)
+    servo(config, out, force, quiet, set_, seed)
+    analyze(out, force, quiet)
+
+
+@app.command()
+def inspect(file: Annotated[Path, typer.Argument(help="An MCAP file.")],
+            as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False) -> None:
+    """Summarize an MCAP log: topics, schema names, message counts, time span and metadata.
+
+    Reads FILE. Writes nothing.
+    """
+    with _exit_codes():
+        from vsplan.logging import read_mcap
+
+        log = read_mcap(file)
+        topics = {
+            t: {"schema": log.schemas.get(t), "messages": len(m),
+                "t_start_s": m[0][0] if m else None, "t_end_s": m[-1][0] if m else None}
+            for t, m in sorted(log.topics.items())
+        }
+        info = {"file": str(file), "stage": log.stage, "topics": topics, "metadata": log.metadata}
+        if as_json:
+            typer.echo(json.dumps(info, indent=2, default=str))
+            return
+        typer.echo(f"{file}  stage={log.stage}")
+        for t, d in topics.items():
+            span = "" if d["t_start_s"] is None else f"{d['t_start_s']:.3f}..{d['t_end_s']:.3f} s"
+            typer.echo(f"  {t:<26} {d['schema']:<28} {d['messages']:>6} msgs  {span}")
+        for name, rec in log.metadata.items():
+            keys = ", ".join(f"{k}={v if len(v) < 40 else v[:37] + '...'}" for k, v in rec.items())
+            typer.echo(f"  metadata {name}: {keys}")
+
+
+@app.command()
+def version() -> None:
+    """Print the vsplan version."""
+    typer.echo(__version__)
+
+
+def main() -> None:
+    """Console-script entry point (``vsplan``); click maps usage errors to exit code 2."""
+    app()

@@ -1,0 +1,152 @@
+"""Stage ``analyze``: the MCAP logs -> pandas DataFrames -> metrics and paper-style figures.
+
+Reads: ``plan.mcap`` and ``servo.mcap`` (and ``calibrate.mcap`` if present) of a run directory -- nothing
+else, so the metrics are reproducible from the logs alone. Writes: ``analyze/metrics.json``,
+``analyze/metrics.csv``, ``analyze/figure.png`` (the four panels of the paper's Figures 5-7),
+``analyze/planned_trajectories.png`` and ``analyze/analyze.mcap`` (the metrics as a record).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from vsplan.logging import McapLogWriter, read_mcap, record_msg, topic_frame
+from vsplan.stages.common import StageInputError, input_log, prepare_output, stage_path
+from vsplan.stages.figures import four_panel_figure, trajectories_figure
+from vsplan.stages.records import ANALYSIS_METRICS
+
+METRIC_KEYS = (
+    "method", "outcome", "converged", "final_feature_error_px", "final_translation_error_mm",
+    "final_rotation_error_deg", "max_tracking_error_px", "min_image_margin_px", "planned_min_image_margin_px",
+    "iterations", "simulated_time_s", "wall_time_s",
+)  # fmt: skip
+
+
+def method_name(plan_method: str, repulsion: bool, servo_method: str) -> str:
+    """The run's method label: ``planned_known_target``, ``planned_planar_target_no_repulsion``, ``pbvs``..."""
+    if plan_method == "none":
+        return servo_method
+    return f"planned_{plan_method}" + ("" if repulsion else "_no_repulsion")
+
+
+def _finite_or_none(x: float) -> float | None:
+    return None if x is None or not math.isfinite(x) else float(x)
+
+
+def compute_metrics(run_dir: Path) -> tuple[dict, dict]:
+    """Metrics of a run from its logs alone.
+
+    Returns
+    -------
+    metrics : dict
+        :data:`METRIC_KEYS` and more (see the README); NaN-free (``None`` where not applicable).
+    series : dict
+        Arrays for the figures: ``planned`` (steps, N, 2) or None, ``s`` (F, N, 2), ``t`` (F,), ``twist`` (F, 6),
+        ``error`` (F, 2N), ``s_init``, ``s_goal`` (N, 2), ``image_size``.
+    """
+    plan_log = read_mcap(input_log(run_dir, "plan"))
+    servo_log = read_mcap(input_log(run_dir, "servo"))
+    res = plan_log.messages("/plan/result")[-1][1]
+    s_init = np.asarray(res["s_init"], dtype=float).reshape(-1, 2)
+    s_goal = np.asarray(res["s_goal"], dtype=float).reshape(-1, 2)
+    size = tuple(int(x) for x in res["image_size"])
+    planned = plan_log.array("/plan/features", "s_star") if res["method"] != "none" else None
+    plan_state = topic_frame(plan_log, "/plan/state") if res["method"] != "none" else pd.DataFrame()
+
+    state = topic_frame(servo_log, "/servo/state")
+    outcome = servo_log.messages("/servo/outcome")[-1][1]
+    s = servo_log.array("/servo/state", "s")
+    s_star = servo_log.array("/servo/state", "s_star")
+    twist = servo_log.array("/servo/state", "twist")
+    t = state["t"].to_numpy()
+    observed = ~state["lost"].to_numpy(dtype=bool)
+    err_goal = np.linalg.norm(s - s_goal[None], axis=2).max(axis=1)  # NaN on frames with a lost mark
+    with np.errstate(invalid="ignore"):
+        track = np.linalg.norm(s - s_star, axis=2).max(axis=1)
+    last = int(np.flatnonzero(observed)[-1]) if observed.any() else None
+    servo_method = json.loads(servo_log.metadata["vsplan.run"]["config"])["servo"]["method"]
+    iterations = int(np.sum(np.all(np.isfinite(twist), axis=1)))
+    metrics = {
+        "method": method_name(res["method"], bool(res["repulsion"]), servo_method),
+        "outcome": outcome["outcome"],
+        "converged": bool(outcome["outcome"] == "converged"),
+        "final_feature_error_px": _finite_or_none(err_goal[last]) if last is not None else None,
+        "final_translation_error_mm": _finite_or_none(state["translation_error_mm"].iloc[-1]),
+        "final_rotation_error_deg": _finite_or_none(state["rotation_error_deg"].iloc[-1]),
+        "max_tracking_error_px": _finite_or_none(np.nanmax(track)) if np.isfinite(track).any() else None,
+        "min_image_margin_px": _finite_or_none(state["projected_margin_px"].min()),
+        "planned_min_image_margin_px": (
+            _finite_or_none(plan_state["margin_px"].min()) if len(plan_state) else None
+        ),
+        "iterations": iterations,
+        "simulated_time_s": float(iterations / float(outcome["rate_hz"])) if outcome["rate_hz"] else None,
+        "wall_time_s": _finite_or_none(outcome["wall_time_s"]),
+        "outcome_message": outcome["message"],
+        "outcome_frame": int(outcome["frame"]),
+        "plan_method": res["method"],
+        "plan_status": res["status"],
+        "plan_steps": int(res["steps"]),
+        "max_distance_m": _finite_or_none(state["distance_m"].max()),
+        "initial_distance_m": _finite_or_none(state["distance_m"].iloc[0]),
+        "max_joint_velocity": max(
+            (float(np.nanmax(np.abs(v))) for v in servo_log.arrays("/servo/state", "joint_velocities")
+             if np.isfinite(v).any()),
+            default=None,
+        ),
+        "joint_limit_reached": outcome["outcome"] == "joint_limit",
+    }  # fmt: skip
+    metrics["camera_retreat_m"] = (
+        None if metrics["max_distance_m"] is None else metrics["max_distance_m"] - metrics["initial_distance_m"]
+    )
+    calib_path = stage_path(run_dir, "calibrate")
+    if calib_path.exists():
+        cal = read_mcap(calib_path, topics=["/calibration/result"]).messages("/calibration/result")[-1][1]
+        metrics["injected_intrinsics_error"] = cal["injected_intrinsics_error"]
+        metrics["injected_d_star_error"] = cal["injected_d_star_error"]
+        metrics["calibration_rms_px"] = cal["rms_reprojection_px"]
+    ref = s_star if np.isfinite(s_star).any() else np.broadcast_to(s_goal, s.shape)
+    series = {
+        "planned": planned, "s": s, "t": t, "twist": twist, "error": (s - ref).reshape(len(s), -1),
+        "s_init": s_init, "s_goal": s_goal, "image_size": size,
+        "error_label": "s - s* (px)" if np.isfinite(s_star).any() else "s - s_goal (px)",
+    }  # fmt: skip
+    return metrics, series
+
+
+def run_analyze(run_dir: Path, *, force: bool = False, title: str | None = None) -> dict:
+    """Run the analysis stage: metrics.json/.csv, figures and analyze.mcap in ``run_dir/analyze``."""
+    run_dir = Path(run_dir)
+    out = prepare_output(run_dir, "analyze", force)
+    try:
+        metrics, series = compute_metrics(run_dir)
+    except KeyError as err:
+        raise StageInputError(f"{run_dir}: a log lacks the expected field {err}") from None
+    adir = out.parent
+    label = title or f"{run_dir.name}: {metrics['method']} -> {metrics['outcome']}"
+    four_panel_figure(
+        adir / "figure.png", label, series["image_size"], series["planned"], series["s"], series["t"],
+        series["twist"], series["error"], series["s_init"], series["s_goal"], series["error_label"],
+    )
+    if series["planned"] is not None:
+        trajectories_figure(
+            adir / "planned_trajectories.png", f"{run_dir.name}: planned image trajectories",
+            series["image_size"], series["planned"], series["s_init"], series["s_goal"],
+        )
+    _atomic_write(adir / "metrics.json", json.dumps(metrics, indent=2, sort_keys=False) + "\n")
+    _atomic_write(adir / "metrics.csv", pd.DataFrame([metrics]).to_csv(index=False))
+    with McapLogWriter(out, stage="analyze", overwrite=force) as log:
+        log.write("/analyze/metrics", ANALYSIS_METRICS, 0.0,
+                  record_msg(ANALYSIS_METRICS, 0.0, {"metrics_json": json.dumps(metrics)}))
+    return metrics
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".partial")
+    tmp.write_text(text)
+    os.replace(tmp, path)

@@ -1,0 +1,127 @@
+"""What the pipeline stages share: run directories, seeds, the scene built from a config, input errors.
+
+Each stage is a plain function ``(config, run directory, ...) -> result`` that reads only the previous
+stages' MCAP files and its config, and writes one MCAP file (and, for ``analyze``, tables and figures).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from vsplan.camera import InvalidInputError
+from vsplan.config import ExperimentConfig
+from vsplan.geometry import check_rigid, make_pose, rotvec_to_matrix
+from vsplan.logging import LogError, require_stage
+
+Array = NDArray[np.float64]
+
+STAGES = ("calibrate", "plan", "servo", "analyze")
+STAGE_FILES = {
+    "calibrate": "calibrate.mcap",
+    "plan": "plan.mcap",
+    "servo": "servo.mcap",
+    "analyze": "analyze/analyze.mcap",
+}
+
+
+class StageInputError(InvalidInputError):
+    """A stage's input (a previous stage's log, the scene, the config) is unusable; names what and why."""
+
+
+class OutputExistsError(StageInputError):
+    """A stage would overwrite an existing output without ``force``."""
+
+
+def stage_seed(cfg: ExperimentConfig, stage: str) -> np.random.SeedSequence:
+    """The stage's own seed: ``SeedSequence(cfg.seed)`` spawned once per stage, in :data:`STAGES` order."""
+    children = np.random.SeedSequence(cfg.seed).spawn(len(STAGES))
+    return children[STAGES.index(stage)]
+
+
+def stage_path(run_dir: Path, stage: str) -> Path:
+    """Path of a stage's MCAP file in ``run_dir``."""
+    return Path(run_dir) / STAGE_FILES[stage]
+
+
+def prepare_output(run_dir: Path, stage: str, force: bool) -> Path:
+    """Create ``run_dir`` if needed and return the stage's output path.
+
+    Raises
+    ------
+    OutputExistsError
+        If the output already exists and ``force`` is false (nothing is touched).
+    """
+    out = stage_path(run_dir, stage)
+    if out.exists() and not force:
+        raise OutputExistsError(f"{out}: already exists (use --force to overwrite it)")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def input_log(run_dir: Path, stage: str) -> Path:
+    """Path of a previous stage's log, checked to exist, be a finished MCAP, and come from ``stage``.
+
+    Raises
+    ------
+    StageInputError
+        Missing, unfinished (``.partial`` only), damaged, or written by another stage.
+    """
+    path = stage_path(run_dir, stage)
+    if not path.exists():
+        partial = path.with_name(path.name + ".partial")
+        hint = f" (only {partial.name} exists: that run did not finish)" if partial.exists() else ""
+        raise StageInputError(f"{path}: missing input from the '{stage}' stage{hint}; run `vsplan {stage}` first")
+    try:
+        require_stage(path, stage)
+    except LogError as err:
+        raise StageInputError(str(err)) from None
+    return path
+
+
+def hand_eye_from_config(cfg: ExperimentConfig) -> Array:
+    """``eMc`` (4, 4) from ``scene.hand_eye``; checked rigid (``NotRigidError`` names ``scene.hand_eye``)."""
+    he = cfg.scene.hand_eye
+    if he.matrix is not None:
+        return check_rigid(np.asarray(he.matrix, dtype=float), "scene.hand_eye.matrix")
+    r, p, y = np.deg2rad(he.rpy_deg)
+    R = rotvec_to_matrix([0, 0, y]) @ rotvec_to_matrix([0, p, 0]) @ rotvec_to_matrix([r, 0, 0])
+    return make_pose(R, he.translation_m)
+
+
+def build_scene(cfg: ExperimentConfig):
+    """The simulated scene of the experiment (PyBullet; the robot is left at the goal pose).
+
+    Returns
+    -------
+    vsplan.sim.scene.PaperScene
+    """
+    from vsplan.sim.scene import build_paper_scene
+
+    sc, cam = cfg.scene, cfg.camera
+    u0, v0 = cam.principal_point
+    marks = None if sc.marks_m is None else np.column_stack((np.asarray(sc.marks_m), np.zeros(len(sc.marks_m))))
+    return build_paper_scene(
+        width=cam.width,
+        height=cam.height,
+        fx=cam.fx,
+        fy=cam.fy,
+        u0=u0,
+        v0=v0,
+        target_side=sc.target_side_m,
+        disk_radius=sc.disk_radius_m,
+        goal_distance=sc.goal_distance_m,
+        marks=marks,
+        target_tilt_deg=sc.target_tilt_deg,
+        translation=np.asarray(sc.displacement_t_mm) / 1000.0,
+        thetau_deg=sc.displacement_thetau_deg,
+        robot=sc.robot,
+        eMc=hand_eye_from_config(cfg),
+    )
+
+
+def flat(M: Array) -> list[float]:
+    """Row-major list of an array (for records)."""
+    return np.asarray(M, dtype=float).reshape(-1).tolist()

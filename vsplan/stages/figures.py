@@ -1,0 +1,105 @@
+"""Paper-style figures (matplotlib, headless PNG): the four panels of the paper's Figures 5-7 and Figure 4c."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.axes import Axes  # noqa: E402
+
+COLORS = ["tab:red", "tab:blue", "tab:green", "tab:orange", "tab:purple", "tab:brown", "tab:pink", "tab:gray"]
+
+
+def _image_axes(ax: Axes, size: tuple[int, int], title: str) -> None:
+    w, h = size
+    ax.add_patch(plt.Rectangle((0, 0), w, h, fill=False, lw=1.5, color="k"))
+    ax.set_xlim(-0.25 * w, 1.25 * w)
+    ax.set_ylim(1.25 * h, -0.25 * h)  # v down, as in the image
+    ax.set_aspect("equal")
+    ax.set_xlabel("u (px)")
+    ax.set_ylabel("v (px)")
+    ax.set_title(title, fontsize=10)
+
+
+def plot_trajectories(ax: Axes, traj: np.ndarray, size: tuple[int, int], title: str, s_init=None, s_goal=None) -> None:
+    """Image trajectories of N points, shape (steps, N, 2) px, with the image border."""
+    _image_axes(ax, size, title)
+    if traj is not None and len(traj):
+        for j in range(traj.shape[1]):
+            ax.plot(traj[:, j, 0], traj[:, j, 1], color=COLORS[j % len(COLORS)], lw=1.2)
+    if s_init is not None:
+        ax.plot(s_init[:, 0], s_init[:, 1], "o", mfc="none", mec="k", ms=6, label="initial")
+    if s_goal is not None:
+        ax.plot(s_goal[:, 0], s_goal[:, 1], "x", color="k", ms=7, label="desired")
+    if s_init is not None or s_goal is not None:
+        ax.legend(loc="lower right", fontsize=7)
+
+
+def four_panel_figure(
+    path: Path,
+    title: str,
+    size: tuple[int, int],
+    planned: np.ndarray | None,
+    followed: np.ndarray,
+    t: np.ndarray,
+    twist: np.ndarray,
+    error: np.ndarray,
+    s_init: np.ndarray,
+    s_goal: np.ndarray,
+    error_label: str = "s - s* (px)",
+) -> None:
+    """The paper's panels: (a) planned, (b) followed trajectories, (c) velocities (cm/s, deg/s), (d) pixel error.
+
+    Parameters
+    ----------
+    planned : ndarray, shape (steps, N, 2) or None
+    followed : ndarray, shape (F, N, 2)
+        Measured features per frame (px).
+    t : ndarray, shape (F,)
+        Simulated time (s).
+    twist : ndarray, shape (F, 6)
+        Camera screw (m/s, rad/s).
+    error : ndarray, shape (F, 2N)
+        Pixel error per coordinate (px).
+    """
+    fig, axes = plt.subplots(2, 2, figsize=(11, 8.5))
+    if planned is None:
+        _image_axes(axes[0, 0], size, "(a) planned trajectories: none (classical servo)")
+    else:
+        plot_trajectories(axes[0, 0], planned, size, "(a) planned trajectories", s_init, s_goal)
+    plot_trajectories(axes[0, 1], followed, size, "(b) followed trajectories", s_init, s_goal)
+    ax = axes[1, 0]
+    ok = np.all(np.isfinite(twist), axis=1)
+    names = ["vx (cm/s)", "vy (cm/s)", "vz (cm/s)", "wx (deg/s)", "wy (deg/s)", "wz (deg/s)"]
+    scale = np.array([100, 100, 100, 180 / np.pi, 180 / np.pi, 180 / np.pi])
+    for i in range(6):
+        ax.plot(t[ok], twist[ok, i] * scale[i], label=names[i], lw=1.0, ls="-" if i < 3 else "--")
+    ax.set_xlabel("t (s)")
+    ax.set_title("(c) camera velocities (cm/s and deg/s)", fontsize=10)
+    ax.legend(fontsize=7, ncol=2)
+    ax.grid(alpha=0.3)
+    ax = axes[1, 1]
+    for i in range(error.shape[1]):
+        ax.plot(t, error[:, i], lw=0.9, color=COLORS[(i // 2) % len(COLORS)], ls="-" if i % 2 == 0 else "--")
+    ax.set_xlabel("t (s)")
+    ax.set_title(f"(d) error on pixel coordinates, {error_label}", fontsize=10)
+    ax.grid(alpha=0.3)
+    fig.suptitle(title, fontsize=11)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def trajectories_figure(path: Path, title: str, size: tuple[int, int], traj: np.ndarray, s_init, s_goal) -> None:
+    """One panel of planned image trajectories (Figure 4c: planned without the repulsive potential)."""
+    fig, ax = plt.subplots(figsize=(6.5, 5.5))
+    plot_trajectories(ax, traj, size, title, s_init, s_goal)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
