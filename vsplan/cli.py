@@ -112,7 +112,7 @@ class _Progress:
 
 def _say(quiet: bool, text: str) -> None:
     if not quiet:
-        err.print(text, highlight=False)
+        typer.echo(text, err=True)
 
 
 @app.command()

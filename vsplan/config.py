@@ -109,7 +109,9 @@ class PlanConfig(_Model):
     """Planner (sec. 2 / sec. 3); ``method = "none"`` for the classical baselines."""
 
     method: Literal["known_target", "planar_target", "none"] = "known_target"
-    alpha_px: Positive = 30.0
+    #: Influence distance of the barrier (Eq. 3, px). It acts on the mark centres, so it must exceed the marks'
+    #: image radius (~20 px for the paper's disks at 640x480) plus the tracking error: 50 px by default.
+    alpha_px: Positive = 50.0
     repulsion: bool = True
     attractive_gain: Positive = 1.0
     repulsive_gain: NonNegative = 1.0

@@ -15,6 +15,7 @@ from numpy.typing import ArrayLike
 from pybullet_utils.bullet_client import BulletClient
 
 from vsplan.camera import InvalidInputError
+from vsplan.sim.pbutil import quiet_native_output
 
 
 class SimWorld:
@@ -42,7 +43,8 @@ class SimWorld:
             raise InvalidInputError(f"time_step must be > 0 s, got {time_step}")
         g = np.asarray(gravity, dtype=float).reshape(3)
         self.time_step = float(time_step)
-        self._client: BulletClient | None = BulletClient(connection_mode=pybullet.DIRECT)
+        with quiet_native_output():  # PyBullet prints 'argv[0]=' on stdout when connecting
+            self._client: BulletClient | None = BulletClient(connection_mode=pybullet.DIRECT)
         self._client.setAdditionalSearchPath(pybullet_data.getDataPath())
         self._client.setGravity(*g.tolist())
         self._client.setTimeStep(self.time_step)
