@@ -110,14 +110,19 @@ class PlanConfig(_Model):
 
     method: Literal["known_target", "planar_target", "none"] = "known_target"
     #: Influence distance of the barrier (Eq. 3, px). It acts on the mark centres, so it must exceed the marks'
-    #: image radius (~20 px for the paper's disks at 640x480) plus the tracking error: 50 px by default.
-    alpha_px: Positive = 50.0
+    #: image radius (~20 px for the paper's disks at 640x480) plus the tracking error, and stay below the
+    #: desired image's margin (else the goal lies inside the barrier). Default: 50 px per 640 px of width.
+    alpha_px: Positive | None = None
     repulsion: bool = True
     attractive_gain: Positive = 1.0
     repulsive_gain: NonNegative = 1.0
     step: Positive = 0.002
     max_iterations: Annotated[int, Field(ge=1)] = 5000
     stall_window: Annotated[int, Field(ge=2)] = 200
+
+    def alpha(self, width: int) -> float:
+        """``alpha_px``, or its default for an image ``width`` px wide."""
+        return self.alpha_px if self.alpha_px is not None else 50.0 * width / 640.0
 
 
 ServoMethod = Literal["tracking", "ibvs_current", "ibvs_desired", "ibvs_mean", "pbvs", "vs25d"]

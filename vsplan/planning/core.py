@@ -272,6 +272,13 @@ def build_result(method: str, path: dict, s_init, s_goal, K, image_size, opts: P
     features, resid = blend_endpoints(path["features"], s_init, s_goal, lam, status == PlanStatus.CONVERGED)
     lim = ImageLimits.from_intrinsics(K, image_size, opts.alpha)
     margin = lim.margin(features[:, :, 0] - K[0, 2], features[:, :, 1] - K[1, 2]).min(axis=1)
+    message = path["message"]
+    goal_margin = float(lim.margin(s_goal[:, 0] - K[0, 2], s_goal[:, 1] - K[1, 2]).min())
+    if opts.repulsion and status != PlanStatus.CONVERGED and goal_margin <= opts.alpha:
+        message += (
+            f"; the desired image is {goal_margin:.1f} px from the border, within alpha = {opts.alpha:g} px: "
+            "the goal lies inside the barrier, so it is not a minimum of V (reduce alpha)"
+        )
     return PlanResult(
         method=method,
         status=status,
@@ -284,7 +291,7 @@ def build_result(method: str, path: dict, s_init, s_goal, K, image_size, opts: P
         K=np.asarray(K, dtype=float),
         image_size=tuple(int(x) for x in image_size),
         endpoint_residual_px=resid,
-        message=path["message"],
+        message=message,
         options=asdict(opts),
         **extra,
     )

@@ -94,7 +94,7 @@ def run_plan(cfg: ExperimentConfig, run_dir: Path, *, force: bool = False) -> Pl
         scene.close()
     s_init, s_goal = views.s_init, views.s_goal
     options = dict(
-        alpha=pc.alpha_px, repulsion=pc.repulsion, a=pc.attractive_gain, b=pc.repulsive_gain, step=pc.step,
+        alpha=pc.alpha(w), repulsion=pc.repulsion, a=pc.attractive_gain, b=pc.repulsive_gain, step=pc.step,
         max_iterations=pc.max_iterations, stall_window=pc.stall_window,
     )
     t0 = time.perf_counter()
@@ -136,7 +136,7 @@ def run_plan(cfg: ExperimentConfig, run_dir: Path, *, force: bool = False) -> Pl
             "d_star_hat_m": calib.d_star_hat,
             "n_star": np.full(3, np.nan) if plan is None or plan.n_star is None else plan.n_star,
             "endpoint_residual_px": [np.nan, np.nan] if plan is None else list(plan.endpoint_residual_px),
-            "alpha_px": pc.alpha_px,
+            "alpha_px": pc.alpha(w),
             "repulsion": pc.repulsion,
             "plan_dt_s": dt,
             "planning_time_s": planning_time,
