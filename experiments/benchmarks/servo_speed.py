@@ -1,12 +1,17 @@
-"""Microseconds per control step of the trajectory-tracking IBVS on the paper-sized problem.
+"""Microseconds per control step of the trajectory-tracking IBVS on the paper-sized problem, and the
+cost of the rendered PyBullet loop.
 
-What is timed: ``controller.twist`` plus the loop's per-frame bookkeeping (errors, margins, pose errors,
-convergence/divergence checks, recording), i.e. :attr:`ServoResult.compute_time_s`, which excludes the
-plant (``observe`` / ``apply_camera_twist``: rendering and detection in the PyBullet plant). Target:
-<= 50 us per step (median). Also printed: ``twist`` alone, the plant's cost, and the pseudo-inverse
-options.
+What is timed first: ``controller.twist`` plus the loop's per-frame bookkeeping (errors, margins, pose
+errors, convergence/divergence checks, recording), i.e. :attr:`ServoResult.compute_time_s`, which excludes
+the plant (``observe`` / ``apply_camera_twist``). Target: <= 50 us per step (median). Also printed:
+``twist`` alone, the plant's cost, and the pseudo-inverse options.
 
-Run: ``.venv/bin/python experiments/benchmarks/servo_speed.py [--repeats 5]``
+Then, on the PyBullet paper scene (gantry): milliseconds per render + detection + tracking
+(``BulletPlant.observe``) at 640x480 and 320x240, at the desired and the initial pose; and the real-time
+factor of the whole rendered loop (:func:`vsplan.servo.runner.run_experiment`, planned method, known
+target, 25 Hz) on the paper case at 640x480: simulated seconds / wall seconds. Target: >= 1.0.
+
+Run: ``.venv/bin/python experiments/benchmarks/servo_speed.py [--repeats 5] [--skip-rendered]``
 """
 
 from __future__ import annotations
@@ -24,6 +29,9 @@ from vsplan.servo.loop import ServoSettings, run_servo
 from vsplan.servo.projection import ProjectionPlant
 
 DT = 0.04
+#: Reference speed of the fastest planned point (px/s): the runner's default at 640 px width, so the
+#: tracking time does not depend on the planner's step length.
+SPEED = 160.0
 
 
 def per_call_us(fn, n: int) -> float:
@@ -40,6 +48,7 @@ def per_call_us(fn, n: int) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5, help="closed-loop runs to pool (default 5)")
+    parser.add_argument("--skip-rendered", action="store_true", help="skip the PyBullet measurements")
     args = parser.parse_args()
 
     case = paper_case()
@@ -53,7 +62,7 @@ def main() -> None:
     times, frames, outcome = [], 0, None
     plant_us = []
     for _ in range(args.repeats):
-        ctl = TrajectoryTrackingIBVS.from_plan(plan, K, DT)
+        ctl = TrajectoryTrackingIBVS.from_plan(plan, K, DT, max_speed_px_s=SPEED)
         plant = ProjectionPlant.from_case(case, dt=DT)
         t0 = time.perf_counter()
         r = run_servo(plant, ctl, settings)
@@ -71,7 +80,7 @@ def main() -> None:
 
     # twist alone, cycling through the tracking and final phases with the recorded measurements
     s_rec = r.record["s"]
-    ctl = TrajectoryTrackingIBVS.from_plan(plan, K, DT)
+    ctl = TrajectoryTrackingIBVS.from_plan(plan, K, DT, max_speed_px_s=SPEED)
     idx = iter(range(10**9))
 
     def one_twist() -> None:
@@ -89,8 +98,52 @@ def main() -> None:
         f"(max difference {np.abs(np.linalg.pinv(L) - pinv_full_rank(L)).max():.1e})"
     )
     t0 = time.perf_counter()
-    TrajectoryTrackingIBVS.from_plan(plan, K, DT)
+    TrajectoryTrackingIBVS.from_plan(plan, K, DT, max_speed_px_s=SPEED)
     print(f"construction (resampling + {plan.steps} precomputed L-hat^+): {(time.perf_counter() - t0) * 1e3:.2f} ms")
+    if not args.skip_rendered:
+        rendered()
+
+
+def rendered(observe_repeats: int = 20) -> None:
+    """Render + detection cost per frame, and the real-time factor of the rendered loop at 640x480."""
+    from vsplan.servo.runner import ExperimentSettings, capture_views, make_plant, plan_from_views, run_experiment
+    from vsplan.sim.scene import build_paper_scene
+
+    print("\nPyBullet gantry, paper scene: BulletPlant.observe() = render + blob detection + tracking")
+    for width, height in ((640, 480), (320, 240)):
+        with build_paper_scene(width, height, robot="gantry") as scene:
+            plant = make_plant(scene)
+            plant.keep_images = False
+            for name, q in (("desired", scene.q_goal), ("initial", scene.q_init)):
+                scene.robot.set_joint_positions(q)
+                plant.reset_tracking()
+                plant.observe()
+                t0 = time.perf_counter()
+                for _ in range(observe_repeats):
+                    obs = plant.observe()
+                ms = (time.perf_counter() - t0) / observe_repeats * 1e3
+                assert obs.lost is None, obs.lost
+                print(f"  {width}x{height} at the {name:7s} pose: {ms:6.1f} ms per render + detection")
+
+    with build_paper_scene(640, 480, robot="gantry") as scene:
+        views = capture_views(scene, keep_images=False)
+        K = scene.intrinsics.K
+        plan = plan_from_views(scene, views, "known", K, 0.4, alpha=45.0)
+        settings = ExperimentSettings(dt=1.0 / 25.0)
+        t0 = time.perf_counter()
+        r = run_experiment(scene, "tracking", plan, K, 0.4, scene.eMc, settings, views=views)
+        wall = time.perf_counter() - t0
+    m = r.metrics
+    frames = r.frame + 1
+    print(
+        f"rendered loop, paper case 640x480, planned method (known target), 25 Hz: {r.outcome.value} after "
+        f"{m.sim_time_s:.2f} s simulated ({frames} frames) in {wall:.2f} s wall: real-time factor "
+        f"{m.sim_time_s / wall:.2f}   [target >= 1.0]"
+    )
+    print(
+        f"  per frame: {wall / frames * 1e3:.1f} ms wall, of which control + bookkeeping "
+        f"{np.median(r.compute_time_s) * 1e3:.3f} ms (median); the rest is render + detection + robot"
+    )
 
 
 if __name__ == "__main__":

@@ -75,26 +75,33 @@ class ExperimentSettings:
     at 640x480 on the gantry, with exact parameters and with +20 % error on ``fx, fy, u0, v0`` and
     ``d*`` (``tests/test_servo_sim_paper.py``):
 
-    * **Reference timing** -- ``max_speed_px_s`` (default ``0.25 * width`` px/s): the plan is
-      re-parameterized by the image arc length of its fastest point and traversed at that constant speed
-      (:class:`~vsplan.control.TrajectoryTrackingIBVS`). With ``plan_dt = dt`` instead (the paper's one
-      sample per period) the planner's variable steps make the marks move up to 15 px per frame at
-      640x480, i.e. beyond the tracker's gate, and the planned speed is uneven; at 160 px/s the
-      reference moves 6.4 px per frame and the paper's path takes about 11-14 s.
+    * **Reference timing** -- ``max_speed_px_s`` (default ``0.25 * width`` px/s, i.e. 160 px/s at
+      640x480): the plan is re-parameterized by the image arc length of its fastest point and traversed
+      at that constant speed (:class:`~vsplan.control.TrajectoryTrackingIBVS`), so the duration does not
+      depend on the planner's step length. With ``plan_dt = dt`` instead (the paper's one sample per
+      period) it does: with ``step = 0.01`` the marks move up to 15 px per frame at 640x480 (beyond a
+      15 px tracking gate) and unevenly; with ``step = 0.002`` the paper's path (1700-2200 samples) takes
+      68-88 s. At 160 px/s the reference moves 6.4 px per frame and the paper's path takes 10-14 s.
     * **Feed-forward** -- ``"forward"``: ``L-hat^+ (s*_{k+1} - s*_k) / dt``, the motion of the reference
-      over the period the twist is applied. The paper's backward difference lags one frame: with exact
-      parameters it left 9 px of tracking error on the paper's case (320x240), the forward one 0.5 px.
+      over the period the twist is applied. The paper's backward difference lags one frame. Measured on
+      the paper's case at 640x480 (known target, exact parameters, these defaults): max tracking error
+      0.35 px forward, 6.4 px backward, 20.5 px without feed-forward.
     * **Tracking gain** -- ``lam = 8`` (1/s), ``lam dt = 0.32`` per frame. With a 20 % calibration error
       the feed-forward is wrong by about 20 % and the planned image trajectories are not exactly
       realizable by the true camera (the plan's homographies ``K_hat H K_hat^-1`` are not Euclidean in the
-      true camera; best-fit residual up to 4.6 px on the paper's case): the tracking error is then about
-      ``0.2 v / lam`` plus that residual. Measured (640x480, 150 px/s, alpha 45 px): max tracking error
-      18.9 px at ``lam = 4``, 11.3 px at ``lam = 8``, 8.2 px at ``lam = 12``; 8 keeps the marks well
-      inside the image with margin for the discrete loop's stability.
+      true camera; best-fit residual up to 4.6 px on the paper's case), so the tracking error is about
+      ``0.2 v / lam`` plus that residual. Measured on the paper's case at 640x480 (planar plan with
+      +20 % on ``K`` and ``d*``, alpha 45 px, 160 px/s): max tracking error 19.7 px at ``lam = 4``,
+      11.8 px at ``lam = 8``, 9.1 px at ``lam = 12``. 8 keeps the marks 38 px from the border while
+      staying far from the discrete loop's stability limit (``lam dt`` well below 1 with a 20 % model
+      error). With exact parameters the max tracking error is 0.35-0.4 px.
     * **Final gain** -- ``lam_final = 1.5`` (1/s) on the constant final reference (sec. 5, "a small
-      gain"): the error left at the end of the path (0.4 px exact, ~9 px with 20 % errors) decays in
-      about 2 s instead of 7 s with 0.5.
-    * **Regulator gain** -- the baselines (IBVS, PBVS, 2.5D) use ``lam = 1`` unless given.
+      gain"): the error left at the end of the path (0.2-0.4 px exact, 5.4 px with 20 % errors) is
+      brought under 0.5 px in 1.8 s instead of 5.6 s with 0.5.
+    * **Regulator gain** -- the baselines (IBVS, PBVS, 2.5D) use ``lam = 0.5`` unless given: on the
+      paper's case ``lam = 1`` saturates the wrist (2 rad/s) and PBVS's first frame moves a mark
+      30.3 px (the gate is 30 px at 640x480), i.e. the tracker, not the method, would fail; with 0.5 the
+      baselines fail because a mark leaves the image.
 
     Attributes
     ----------
@@ -122,10 +129,14 @@ class ExperimentSettings:
     tol_px : float
         Convergence: every feature within ``tol_px`` of the goal image (px) ...
     tol_translation_m, tol_rotation_rad : float
-        ... and the true camera pose within these of the goal pose (m, rad). The defaults (2 mm, 0.2 deg)
-        are looser than the pose error measured when the image error first reaches 0.5 px on the paper's
-        case at 640x480 (0.2-0.7 mm, 0.02-0.08 deg, with or without 20 % calibration error), so at
-        640x480 the pixel criterion decides; at 320x240 (half the focal length) the pose can lag.
+        ... and the true camera pose within these of the goal pose (m, rad). The fixed point of every
+        image-based law is ``s = s*``, which the true camera shows only at the goal pose whatever
+        ``K_hat``, so a calibration error changes the approach, not the end point. The defaults
+        (2 mm, 0.2 deg) are looser than the pose error measured when the planned method reaches 0.5 px
+        on the paper's case at 640x480 (0.2-0.6 mm, 0.02-0.08 deg, with or without 20 % error), so there
+        the pixel criterion decides; at 320x240 (half the focal length: a 0.5 px residual allows
+        ~1.3 mm / 0.2 deg along the weakly observable ``t_x``/``w_y`` combination) the regulators keep
+        going until the pose criterion holds too.
     max_distance_m : float
         Divergence: camera-target distance beyond this (m).
     damping : float
@@ -247,7 +258,9 @@ def check_views(scene: PaperScene) -> None:
             )
 
 
-def _check_estimates(scene: PaperScene, K_hat: ArrayLike, d_star_hat: float, eMc_hat: ArrayLike) -> tuple:
+def _check_estimates(
+    scene: PaperScene, K_hat: ArrayLike, d_star_hat: float, eMc_hat: ArrayLike
+) -> tuple[Array, float, Array]:
     K_hat = validate_K(K_hat).copy()
     w, h = scene.intrinsics.image_size
     if not (0 < K_hat[0, 2] < w and 0 < K_hat[1, 2] < h):
@@ -330,7 +343,7 @@ def capture_views(
     rng : numpy.random.Generator, optional
         Required with ``noise``.
     settings : ExperimentSettings, optional
-        Plant settings (gate, detector size).
+        Plant settings (``gate_px``, ``dt``, ...).
     keep_images : bool
         Return the two images too.
 
@@ -593,6 +606,7 @@ __all__ = [
     "DEFAULT_SPEED_WIDTHS_PER_S",
     "DEFAULT_TRACKING_GAIN",
     "METHODS",
+    "Method",
     "PLAN_GOAL_TOLERANCE_PX",
     "CapturedViews",
     "ExperimentSettings",
