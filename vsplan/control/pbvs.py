@@ -17,27 +17,21 @@ from numpy.typing import ArrayLike
 from vsplan.camera import InvalidInputError, validate_K
 from vsplan.control.base import Array, check_features, check_positive
 from vsplan.geometry import check_rigid, make_pose, matrix_to_rotvec
-
-
-def _is_planar(oP: Array, rel_tol: float = 1e-9) -> bool:
-    """Whether the model points are coplanar (smallest singular value of the centred cloud ~ 0)."""
-    c = oP - oP.mean(axis=0)
-    sv = np.linalg.svd(c, compute_uv=False)
-    return bool(sv[-1] <= rel_tol * max(sv[0], 1e-300))
+from vsplan.planning.known import estimate_pose as estimate_pose_refined
 
 
 def estimate_pose(
     oP: Array,
     s: Array,
     K_hat: Array,
-    planar: bool,
     guess: tuple[Array, Array] | None = None,
 ) -> tuple[Array, Array, Array] | None:
     """Pose of the target in the camera, ``cMo``, by PnP.
 
-    Without a guess: ``SOLVEPNP_IPPE`` for a planar model (best of its two solutions by reprojection
-    error), ``SOLVEPNP_SQPNP`` otherwise. With a guess ``(rvec, tvec)`` (the previous frame's pose):
-    ``SOLVEPNP_ITERATIVE`` (Levenberg-Marquardt on the reprojection error) seeded with it.
+    Without a guess: :func:`vsplan.planning.known.estimate_pose` (``SOLVEPNP_IPPE`` for a planar model, best of
+    its two solutions, ``SOLVEPNP_SQPNP`` otherwise, then Levenberg-Marquardt refinement; IPPE alone is not the
+    least-squares pose: 1.5 deg off on the fronto-parallel square, measured). With a guess ``(rvec, tvec)``
+    (the previous frame's pose): ``SOLVEPNP_ITERATIVE`` (Levenberg-Marquardt) seeded with it.
 
     Parameters
     ----------
@@ -46,7 +40,6 @@ def estimate_pose(
     s : ndarray, shape (N, 2)
         Measured image points (px).
     K_hat : ndarray, shape (3, 3)
-    planar : bool
     guess : tuple of ndarray, optional
         ``(rvec (3,1), tvec (3,1))`` of the previous ``cMo``.
 
@@ -56,14 +49,17 @@ def estimate_pose(
     """
     img = np.ascontiguousarray(s, dtype=np.float64).reshape(-1, 1, 2)
     obj = np.ascontiguousarray(oP, dtype=np.float64).reshape(-1, 1, 3)
+    if guess is None:
+        try:
+            cMo = estimate_pose_refined(oP, s, K_hat)
+        except (InvalidInputError, cv2.error):
+            return None
+        rvec, _ = cv2.Rodrigues(cMo[:3, :3])
+        return cMo, rvec, cMo[:3, 3].reshape(3, 1).copy()
     try:
-        if guess is None:
-            flag = cv2.SOLVEPNP_IPPE if planar else cv2.SOLVEPNP_SQPNP
-            ok, rvec, tvec = cv2.solvePnP(obj, img, K_hat, None, flags=flag)
-        else:
-            ok, rvec, tvec = cv2.solvePnP(
-                obj, img, K_hat, None, guess[0].copy(), guess[1].copy(), True, cv2.SOLVEPNP_ITERATIVE
-            )
+        ok, rvec, tvec = cv2.solvePnP(
+            obj, img, K_hat, None, guess[0].copy(), guess[1].copy(), True, cv2.SOLVEPNP_ITERATIVE
+        )
     except cv2.error:
         return None
     if not ok or not (np.all(np.isfinite(rvec)) and np.all(np.isfinite(tvec))):
@@ -118,9 +114,8 @@ class PBVS:
         self.s_goal = check_features(s_goal, "s_goal", n=self.oP.shape[0], min_points=4)
         self.K_hat = validate_K(K_hat).copy()
         self.lam = check_positive(lam, "lam")
-        self.planar = _is_planar(self.oP)
         if cdMo is None:
-            est = estimate_pose(self.oP, self.s_goal, self.K_hat, self.planar)
+            est = estimate_pose(self.oP, self.s_goal, self.K_hat)
             if est is None:
                 raise InvalidInputError("PnP failed on the desired image s_goal")
             self.cdMo = est[0]
@@ -153,7 +148,7 @@ class PBVS:
         info : dict
             ``phase``, ``error`` (6,) ``(c*t_c (m), theta u (rad))``, ``lambda``, ``cMo_hat`` (4, 4).
         """
-        est = estimate_pose(self.oP, s, self.K_hat, self.planar, self._guess)
+        est = estimate_pose(self.oP, s, self.K_hat, self._guess)
         if est is None:
             return np.full(6, np.nan), {"phase": "regulate", "lambda": self.lam, "failure": "solvePnP failed"}
         cMo, rvec, tvec = est

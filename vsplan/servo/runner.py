@@ -37,7 +37,6 @@ from numpy.typing import ArrayLike, NDArray
 
 from vsplan.camera import InvalidInputError, PointBehindCameraError, project_points, validate_K
 from vsplan.control import PBVS, ClassicalIBVS, Controller, Servo25D, TrajectoryTrackingIBVS
-from vsplan.control.pbvs import estimate_pose
 from vsplan.geometry import check_rigid, inv_pose, transform_points
 from vsplan.planning import PlanResult, plan_known_target, plan_planar_target
 from vsplan.planning.inputs import PointOutsideImageError
@@ -411,28 +410,6 @@ def goal_depths(s_goal: Array, K_hat: Array, d_star_hat: float, n_star: ArrayLik
     return float(d_star_hat) / den
 
 
-def desired_target_pose(oP: Array, s_goal: Array, K_hat: Array) -> Array:
-    """``c*Mo-hat`` (4, 4) for PBVS: PnP on the desired image with the estimator PBVS uses in the loop.
-
-    :func:`vsplan.control.pbvs.estimate_pose` without a guess (IPPE for the planar target), then seeded
-    Levenberg-Marquardt (``SOLVEPNP_ITERATIVE``), the estimator of every later frame. Measured on the
-    small displacement at 320x240: IPPE alone is 0.39 mm / 1.5 deg off the true ``c*Mo`` (the fronto-
-    parallel square is ill-conditioned in the tx / wy direction and IPPE is not the least-squares
-    solution), the refined pose 0.07 mm / 1e-4 deg. With IPPE's ``c*Mo`` PBVS stops 10 mm / 1.4 deg from
-    the goal (where the refined current pose equals IPPE's desired one) with only 0.4 px of image error.
-
-    Raises
-    ------
-    InvalidInputError
-        If PnP fails on the desired image.
-    """
-    est = estimate_pose(oP, s_goal, K_hat, planar=True)
-    if est is None:
-        raise InvalidInputError("PBVS: PnP failed on the desired image")
-    refined = estimate_pose(oP, s_goal, K_hat, planar=True, guess=(est[1], est[2]))
-    return (refined if refined is not None else est)[0]
-
-
 def make_controller(
     method: str,
     scene: PaperScene,
@@ -477,7 +454,7 @@ def make_controller(
             interaction=method.removeprefix("ibvs_"), current_depth=depth,
         )  # fmt: skip
     elif method == "pbvs":
-        ctl = PBVS(scene.oP, s_goal, K_hat, lam=lam, cdMo=desired_target_pose(scene.oP, s_goal, K_hat))
+        ctl = PBVS(scene.oP, s_goal, K_hat, lam=lam)
     elif method == "vs25d":
         ctl = Servo25D(s_goal, K_hat, d_star_hat, lam=lam)
     else:  # pragma: no cover - checked by run_experiment
@@ -613,7 +590,6 @@ __all__ = [
     "TargetNotVisibleError",
     "capture_views",
     "check_views",
-    "desired_target_pose",
     "goal_depths",
     "make_controller",
     "make_plant",
