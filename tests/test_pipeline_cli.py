@@ -199,3 +199,21 @@ def test_missing_input_log_exits_2_naming_the_file(tmp_path):
 def test_missing_config_file_exits_2(tmp_path):
     r = invoke("calibrate", "--config", str(tmp_path / "nope.toml"), "--out", str(tmp_path / "o"))
     assert r.exit_code == 2 and "nope.toml: config file not found" in r.output
+
+
+def test_foxglove_layout_refers_to_logged_topics(run_dir):
+    """docs/foxglove_layout.json: valid JSON, every panel in the layout tree, every topic in the servo log."""
+    _, out, _ = run_dir
+    layout = json.loads((Path(__file__).parents[1] / "docs" / "foxglove_layout.json").read_text())
+    panels = set(layout["configById"])
+
+    def leaves(node):
+        return {node} if isinstance(node, str) else leaves(node["first"]) | leaves(node["second"])
+
+    assert leaves(layout["layout"]) == panels
+    topics = set(read_mcap(out / "servo.mcap").topics) | set(read_mcap(out / "plan.mcap").topics)
+    text = json.dumps(layout["configById"])
+    import re
+
+    used = set(re.findall(r'"(/[a-z_]+/[a-z_]+)', text)) | set(re.findall(r'"(/tf)"', text))
+    assert used and used <= topics, used - topics

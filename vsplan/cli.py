@@ -225,6 +225,47 @@ def inspect(file: Annotated[Path, typer.Argument(help="An MCAP file.")],
 
 
 @app.command()
+def doctor(file: Annotated[Path, typer.Argument(help="An MCAP file (or its .partial).")]) -> None:
+    """Check an MCAP log: magic, record framing, chunk and data/summary CRCs, the summary against a full
+    scan; report truncation or corruption with the byte offset where the damage starts.
+
+    Reads FILE. Writes nothing. Exit code 0 healthy, 1 damaged, 2 not readable at all.
+    """
+    with _exit_codes():
+        from vsplan.logging import doctor as run_doctor
+
+        if not file.exists():
+            raise FileNotFoundError(f"{file}: no such file")
+        report = run_doctor(file)
+        typer.echo(report.format())
+        if not report.healthy:
+            raise typer.Exit(1)
+
+
+@app.command()
+def recover(
+    src: Annotated[Path, typer.Argument(help="A damaged MCAP file (e.g. servo.mcap.partial of a killed run).")],
+    dst: Annotated[Path, typer.Argument(help="Where to write the recovered log (must not exist).")],
+    force: ForceOpt = False,
+) -> None:
+    """Write a valid MCAP file holding every complete chunk (schemas, channels, messages, metadata) of a
+    damaged or truncated one.
+
+    Reads SRC. Writes DST.
+    """
+    with _exit_codes():
+        from vsplan.logging import recover as run_recover
+
+        if not src.exists():
+            raise FileNotFoundError(f"{src}: no such file")
+        res = run_recover(src, dst, overwrite=force)
+        typer.echo(
+            f"{dst}: recovered {res.messages} messages from {res.chunks_recovered} chunks "
+            f"({res.chunks_dropped} damaged chunks dropped, {res.orphaned_messages} orphaned messages)"
+        )
+
+
+@app.command()
 def version() -> None:
     """Print the vsplan version."""
     typer.echo(__version__)
