@@ -23,6 +23,14 @@ test: $(STAMP)
 	$(BIN)/ruff check vsplan tests experiments
 	$(BIN)/pytest -q
 
+# Golden-log regression only (configs/ci cases vs tests/golden/; also part of `make test`).
+regression: $(STAMP)
+	$(BIN)/pytest -q tests/test_regression.py
+
+# Rewrite tests/golden/ from the current code, on purpose; review `git diff tests/golden` before committing.
+update-golden: $(STAMP)
+	VSPLAN_UPDATE_GOLDEN=1 $(BIN)/pytest -q tests/test_regression.py
+
 # Every configs/paper case through calibrate -> plan -> servo -> analyze; figures/ + figures/summary.md.
 reproduce-figures: $(STAMP)
 	$(BIN)/python experiments/reproduce_figures.py --configs configs/paper --runs runs/paper --figures figures

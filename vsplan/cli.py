@@ -36,10 +36,12 @@ SeedOpt = Annotated[int | None, typer.Option("--seed", help="Override the config
 
 
 def _parse_overrides(items: list[str] | None, seed: int | None) -> dict[str, Any]:
+    from vsplan.config import ConfigError
+
     out: dict[str, Any] = {}
     for item in items or []:
         if "=" not in item:
-            raise typer.BadParameter(f"--set {item!r}: expected KEY=VALUE", param_hint="--set")
+            raise ConfigError(f"--set {item!r}: expected KEY=VALUE")
         key, raw = item.split("=", 1)
         try:
             value = tomllib.loads(f"v = {raw}")["v"]
@@ -54,23 +56,36 @@ def _parse_overrides(items: list[str] | None, seed: int | None) -> dict[str, Any
 def _input_errors() -> tuple[type[BaseException], ...]:
     from vsplan.camera import InvalidInputError
     from vsplan.config import ConfigError
+    from vsplan.geometry import NotRigidError
     from vsplan.logging import LogError, LogExistsError
 
-    return (ConfigError, InvalidInputError, LogError, LogExistsError, FileNotFoundError)
+    return (ConfigError, InvalidInputError, NotRigidError, LogError, LogExistsError, FileNotFoundError)
+
+
+def _one_line(text: str) -> str:
+    """Messages are one line on stderr, whatever the exception's text."""
+    return " | ".join(part.strip() for part in str(text).splitlines() if part.strip())
 
 
 @contextmanager
-def _exit_codes():
-    """Map exceptions to the documented exit codes with a one-line message on stderr."""
+def _exit_codes(config: Path | None = None):
+    """Map exceptions to the documented exit codes with a one-line message on stderr.
+
+    A :class:`~vsplan.stages.common.SceneConfigError` (it names the scene's fields) is prefixed with the
+    ``config`` file it comes from.
+    """
     try:
         yield
     except typer.Exit:
         raise
     except _input_errors() as exc:
-        typer.echo(f"error: {exc}", err=True)  # one line, never wrapped
+        from vsplan.stages.common import SceneConfigError
+
+        where = f"{config}: " if config is not None and isinstance(exc, SceneConfigError) else ""
+        typer.echo(f"error: {where}{_one_line(str(exc))}", err=True)  # one line, never wrapped
         raise typer.Exit(2) from None
     except Exception as exc:  # noqa: BLE001 - an internal failure: report, exit 1
-        typer.echo(f"internal error: {type(exc).__name__}: {exc}", err=True)
+        typer.echo(f"internal error: {type(exc).__name__}: {_one_line(str(exc))}", err=True)
         raise typer.Exit(1) from None
 
 
@@ -123,7 +138,7 @@ def calibrate(config: ConfigOpt, out: OutOpt, force: ForceOpt = False, quiet: Qu
 
     Reads the config. Writes OUT/calibrate.mcap.
     """
-    with _exit_codes():
+    with _exit_codes(config):
         from vsplan.stages.calibrate import run_calibrate
 
         cfg = _load(config, set_, seed)
@@ -141,7 +156,7 @@ def plan(config: ConfigOpt, out: OutOpt, force: ForceOpt = False, quiet: QuietOp
 
     Reads the config and OUT/calibrate.mcap. Writes OUT/plan.mcap.
     """
-    with _exit_codes():
+    with _exit_codes(config):
         from vsplan.stages.plan import run_plan
 
         cfg = _load(config, set_, seed)
@@ -158,7 +173,7 @@ def servo(config: ConfigOpt, out: OutOpt, force: ForceOpt = False, quiet: QuietO
 
     Reads the config, OUT/calibrate.mcap and OUT/plan.mcap. Writes OUT/servo.mcap.
     """
-    with _exit_codes():
+    with _exit_codes(config):
         from vsplan.stages.servo import run_servo_stage
 
         cfg = _load(config, set_, seed)

@@ -61,6 +61,18 @@ class HandEyeConfig(_Model):
     #: Optional full 4x4 matrix (row-major); overrides translation/rpy. Checked to be rigid.
     matrix: list[list[Finite]] | None = None
 
+    @field_validator("matrix")
+    @classmethod
+    def _rigid(cls, v):
+        if v is not None:
+            from vsplan.geometry import NotRigidError, check_rigid
+
+            try:
+                check_rigid(v, "matrix")
+            except NotRigidError as err:
+                raise ValueError(str(err).removeprefix("matrix: ")) from None
+        return v
+
 
 class SceneConfig(_Model):
     """Robot, target and the displacement between the initial and desired camera poses."""
@@ -165,14 +177,30 @@ class ServoConfig(_Model):
 
 
 class FaultsConfig(_Model):
-    """Fault injection in the servo loop (issue: reliability)."""
+    """Fault injection in the servo loop (all off by default); see :mod:`vsplan.servo.faults`.
 
+    The faults change what the controller is given, never the motion or the ground truth the convergence
+    rule checks, so a faulty run converges or ends with a named outcome.
+    """
+
+    #: Gaussian noise on every measured centroid coordinate (px, standard deviation).
     pixel_noise_px: NonNegative = 0.0
+    #: Probability that a frame's measurement is not delivered: the controller reuses the previous one.
     drop_fraction: Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False)] = 0.0
+    #: The controller is given the measurement of ``latency_frames`` frames ago.
     latency_frames: Annotated[int, Field(ge=0, le=10)] = 0
+    #: Mark (model order) hidden by a dark disk in the scene during ``occlude_frames`` frames from
+    #: ``occlude_start_frame``; -1 = none. vsplan does not re-acquire a lost mark: the run ends
+    #: ``feature_lost`` with the occlusion named.
     occlude_mark: Annotated[int, Field(ge=-1)] = -1
     occlude_start_frame: Annotated[int, Field(ge=0)] = 0
     occlude_frames: Annotated[int, Field(ge=0)] = 0
+
+    @model_validator(mode="after")
+    def _occlusion_window(self) -> FaultsConfig:
+        if self.occlude_mark >= 0 and self.occlude_frames == 0:
+            raise ValueError("occlude_mark is set but occlude_frames = 0: give the number of occluded frames")
+        return self
 
 
 class LoggingConfig(_Model):
@@ -199,6 +227,9 @@ class ExperimentConfig(_Model):
 
     @model_validator(mode="after")
     def _consistent(self) -> ExperimentConfig:
+        n_marks = 4 if self.scene.marks_m is None else len(self.scene.marks_m)
+        if self.faults.occlude_mark >= n_marks:
+            raise ValueError(f"faults.occlude_mark = {self.faults.occlude_mark}: the target has {n_marks} marks")
         if self.servo.method == "tracking" and self.plan.method == "none":
             raise ValueError("servo.method = 'tracking' needs a plan: set plan.method to known_target or planar_target")
         if self.servo.method != "tracking" and self.plan.method != "none":

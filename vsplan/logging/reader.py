@@ -191,7 +191,7 @@ def _check_file(path: str | Path) -> Path:
         raise LogError(
             p,
             f"truncated or unfinished MCAP file{hint}: it does not end with the closing magic; "
-            "run vsplan.logging.doctor.doctor() to locate the damage and recover() to salvage it",
+            f"`vsplan doctor {p}` locates the damage, `vsplan recover` salvages the complete chunks",
         )
     return p
 
@@ -252,7 +252,7 @@ def read_mcap(path: str | Path, topics: Iterable[str] | None = None) -> McapLog:
         raise
     except _CORRUPTION as exc:
         raise LogError(
-            p, f"corrupt MCAP file{offset_hint}: {type(exc).__name__}: {exc}; run vsplan.logging.doctor.doctor()"
+            p, f"corrupt MCAP file{offset_hint}: {type(exc).__name__}: {exc}; run `vsplan doctor {p}`"
         ) from exc
     return log
 

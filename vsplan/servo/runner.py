@@ -41,6 +41,7 @@ from vsplan.geometry import check_rigid, inv_pose, transform_points
 from vsplan.planning import PlanResult, plan_known_target, plan_planar_target
 from vsplan.planning.inputs import PointOutsideImageError
 from vsplan.servo.loop import ServoResult, ServoSettings, run_servo
+from vsplan.servo.plant import Plant
 from vsplan.sim.plant import BulletPlant, NoiseSettings
 from vsplan.sim.scene import PaperScene
 
@@ -476,6 +477,7 @@ def run_experiment(
     noise: NoiseSettings | None = None,
     rng: np.random.Generator | None = None,
     on_frame: Callable[[dict[str, Any], dict[str, Any], Any], None] | None = None,
+    wrap_plant: Callable[[Plant], Plant] | None = None,
 ) -> ServoResult:
     """Build and run one closed-loop experiment on the PyBullet plant.
 
@@ -512,6 +514,10 @@ def run_experiment(
     on_frame : callable, optional
         Forwarded to :func:`~vsplan.servo.loop.run_servo`: called after every frame with
         ``(frame, info, image)`` (``image`` is None unless ``settings.frame_images`` or ``keep_images``).
+    wrap_plant : callable, optional
+        ``Plant -> Plant`` applied to the plant the loop runs on, after the views are captured and the
+        tracker started (e.g. fault injection, :class:`vsplan.servo.faults.FaultyPlant`). The capture and
+        the controller (its depth callback) use the unwrapped plant.
 
     Returns
     -------
@@ -575,7 +581,8 @@ def run_experiment(
         tol_translation_m=st.tol_translation_m, tol_rotation_rad=st.tol_rotation_rad,
         max_distance_m=st.max_distance_m, keep_images=st.keep_images,
     )  # fmt: skip
-    return run_servo(plant, controller, servo, on_frame=on_frame)
+    loop_plant: Plant = plant if wrap_plant is None else wrap_plant(plant)
+    return run_servo(loop_plant, controller, servo, on_frame=on_frame)
 
 
 __all__ = [

@@ -218,3 +218,66 @@ class PlanarTarget:
         for b in self.body_ids:
             self.world.client.removeBody(b)
         self.body_ids.clear()
+
+
+class MarkOccluder:
+    """Dark disks put in front of marks of a :class:`PlanarTarget`: a physical occlusion in the rendered scene.
+
+    Implements :class:`vsplan.servo.faults.Occluder`. Each occluded mark gets its own visual body: a disk
+    of ``scale`` times the mark's radius, in the plate's colour, ``standoff`` metres in front of the mark
+    (towards the visible side), so the blob detector no longer sees the mark.
+
+    Parameters
+    ----------
+    target : PlanarTarget
+    scale : float
+        Occluder radius / mark radius (> 1: covers the anti-aliased rim too).
+    standoff : float
+        Distance in front of the mark plane (m).
+    rgba : tuple of float, optional
+        Colour; default the plate's.
+    """
+
+    def __init__(
+        self,
+        target: PlanarTarget,
+        scale: float = 1.6,
+        standoff: float = 0.002,
+        rgba: tuple[float, float, float, float] | None = None,
+    ) -> None:
+        if not (np.isfinite(scale) and scale > 0 and np.isfinite(standoff) and standoff > 0):
+            raise InvalidTargetError(f"occluder scale and standoff must be > 0, got {scale}, {standoff}")
+        self.target = target
+        self.scale = float(scale)
+        self.standoff = float(standoff)
+        self.rgba = tuple(target.plate_rgba) if rgba is None else tuple(rgba)
+        self.bodies: dict[int, int] = {}
+
+    def occlude(self, mark: int) -> None:
+        """Hide mark ``mark`` (model order); no-op if already hidden."""
+        j = int(mark)
+        if not 0 <= j < self.target.n_marks:
+            raise InvalidTargetError(f"occlude: mark {mark} does not exist (the target has {self.target.n_marks})")
+        if j in self.bodies:
+            return
+        sign = -1.0 if self.target.visible_side == "-z" else 1.0
+        verts, idx, normals = disk_mesh(self.target.oP[j : j + 1], self.scale * self.target.disk_radius, 64, sign)
+        c = self.target.world.client
+        vis = c.createVisualShape(
+            pybullet.GEOM_MESH, vertices=verts, indices=idx, normals=normals, rgbaColor=list(self.rgba),
+            visualFramePosition=[0.0, 0.0, sign * self.standoff],
+        )  # fmt: skip
+        pos, quat = pose_to_pos_quat(self.target.wMo)
+        self.bodies[j] = int(c.createMultiBody(baseMass=0.0, baseVisualShapeIndex=vis, basePosition=pos,
+                                               baseOrientation=quat))
+
+    def reveal(self, mark: int) -> None:
+        """Show mark ``mark`` again; no-op if it is not hidden."""
+        body = self.bodies.pop(int(mark), None)
+        if body is not None:
+            self.target.world.client.removeBody(body)
+
+    def clear(self) -> None:
+        """Reveal every mark."""
+        for j in list(self.bodies):
+            self.reveal(j)

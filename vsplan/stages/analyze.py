@@ -17,7 +17,7 @@ import numpy as np
 import pandas as pd
 
 from vsplan.logging import McapLogWriter, read_mcap, record_msg, topic_frame
-from vsplan.stages.common import StageInputError, input_log, prepare_output, stage_path
+from vsplan.stages.common import OutputExistsError, StageInputError, input_log, prepare_output, stage_path
 from vsplan.stages.figures import four_panel_figure, trajectories_figure
 from vsplan.stages.records import ANALYSIS_METRICS
 
@@ -26,6 +26,10 @@ METRIC_KEYS = (
     "final_rotation_error_deg", "max_tracking_error_px", "min_image_margin_px", "planned_min_image_margin_px",
     "iterations", "simulated_time_s", "wall_time_s",
 )  # fmt: skip
+
+
+#: Every file analyze writes in ``run_dir/analyze`` (``analyze.mcap`` last: it marks a finished analysis).
+ANALYZE_OUTPUTS = ("figure.png", "planned_trajectories.png", "metrics.json", "metrics.csv", "analyze.mcap")
 
 
 def method_name(plan_method: str, repulsion: bool, servo_method: str) -> str:
@@ -106,7 +110,8 @@ def compute_metrics(run_dir: Path) -> tuple[dict, dict]:
     )
     calib_path = stage_path(run_dir, "calibrate")
     if calib_path.exists():
-        cal = read_mcap(calib_path, topics=["/calibration/result"]).messages("/calibration/result")[-1][1]
+        calib_log = read_mcap(input_log(run_dir, "calibrate"), topics=["/calibration/result"])
+        cal = calib_log.messages("/calibration/result")[-1][1]
         metrics["injected_intrinsics_error"] = cal["injected_intrinsics_error"]
         metrics["injected_d_star_error"] = cal["injected_d_star_error"]
         metrics["calibration_rms_px"] = cal["rms_reprojection_px"]
@@ -120,14 +125,29 @@ def compute_metrics(run_dir: Path) -> tuple[dict, dict]:
 
 
 def run_analyze(run_dir: Path, *, force: bool = False, title: str | None = None) -> dict:
-    """Run the analysis stage: metrics.json/.csv, figures and analyze.mcap in ``run_dir/analyze``."""
+    """Run the analysis stage: metrics.json/.csv, figures and analyze.mcap in ``run_dir/analyze``.
+
+    Every output is written under a temporary name and renamed when complete.
+
+    Raises
+    ------
+    OutputExistsError
+        One of :data:`ANALYZE_OUTPUTS` exists and ``force`` is false (nothing is written).
+    StageInputError
+        A missing, unfinished, damaged or wrong-stage input log, or a log lacking an expected field.
+    """
     run_dir = Path(run_dir)
+    adir = stage_path(run_dir, "analyze").parent
+    if not force:
+        for name in ANALYZE_OUTPUTS:
+            if (adir / name).exists():
+                raise OutputExistsError(f"{adir / name}: already exists (use --force to overwrite it)")
     out = prepare_output(run_dir, "analyze", force)
     try:
         metrics, series = compute_metrics(run_dir)
     except KeyError as err:
         raise StageInputError(f"{run_dir}: a log lacks the expected field {err}") from None
-    adir = out.parent
+    adir.mkdir(parents=True, exist_ok=True)
     label = title or f"{run_dir.name}: {metrics['method']} -> {metrics['outcome']}"
     four_panel_figure(
         adir / "figure.png", label, series["image_size"], series["planned"], series["s"], series["t"],
@@ -138,6 +158,8 @@ def run_analyze(run_dir: Path, *, force: bool = False, title: str | None = None)
             adir / "planned_trajectories.png", f"{run_dir.name}: planned image trajectories",
             series["image_size"], series["planned"], series["s_init"], series["s_goal"],
         )
+    elif (adir / "planned_trajectories.png").exists():  # forced: a stale figure of an earlier, planned run
+        (adir / "planned_trajectories.png").unlink()
     _atomic_write(adir / "metrics.json", json.dumps(metrics, indent=2, sort_keys=False) + "\n")
     _atomic_write(adir / "metrics.csv", pd.DataFrame([metrics]).to_csv(index=False))
     with McapLogWriter(out, stage="analyze", overwrite=force) as log:

@@ -6,6 +6,8 @@ stages' MCAP files and its config, and writes one MCAP file (and, for ``analyze`
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -35,6 +37,52 @@ class OutputExistsError(StageInputError):
     """A stage would overwrite an existing output without ``force``."""
 
 
+class SceneConfigError(StageInputError):
+    """The config's scene cannot be built or seen (bad marks, unreachable pose, target not in an image).
+
+    The message starts with the config fields to change (``scene.marks_m: ...``); the CLI prefixes the
+    config file.
+    """
+
+
+def _scene_fields(cfg: ExperimentConfig, exc: BaseException) -> str:
+    """The config fields an error of the scene points at."""
+    from vsplan.sim.target import InvalidTargetError
+
+    if isinstance(exc, InvalidTargetError):
+        return "scene.marks_m" if cfg.scene.marks_m is not None else "scene.target_side_m / scene.disk_radius_m"
+    text = str(exc)
+    if text.startswith("initial"):
+        return "scene.displacement_t_mm / scene.displacement_thetau_deg"
+    if text.startswith("desired"):
+        return "scene.goal_distance_m / scene.target_tilt_deg / scene.hand_eye"
+    return "scene"
+
+
+@contextmanager
+def scene_errors(cfg: ExperimentConfig) -> Iterator[None]:
+    """Re-raise the simulator's refusals of the configured scene as :class:`SceneConfigError` naming fields.
+
+    Converted: :class:`~vsplan.sim.target.InvalidTargetError` (collinear or overlapping marks),
+    :class:`~vsplan.sim.robots.UnreachablePoseError`, :class:`~vsplan.camera.PointBehindCameraError`,
+    :class:`~vsplan.planning.inputs.PointOutsideImageError` and
+    :class:`~vsplan.servo.runner.TargetNotVisibleError` (a mark behind, outside or not detected in the
+    initial or desired image).
+    """
+    from vsplan.camera import PointBehindCameraError
+    from vsplan.planning.inputs import PointOutsideImageError
+    from vsplan.servo.runner import TargetNotVisibleError
+    from vsplan.sim.robots import UnreachablePoseError
+    from vsplan.sim.target import InvalidTargetError
+
+    kinds = (InvalidTargetError, UnreachablePoseError, PointBehindCameraError, PointOutsideImageError,
+             TargetNotVisibleError)  # fmt: skip
+    try:
+        yield
+    except kinds as exc:
+        raise SceneConfigError(f"{_scene_fields(cfg, exc)}: {exc}") from None
+
+
 def stage_seed(cfg: ExperimentConfig, stage: str) -> np.random.SeedSequence:
     """The stage's own seed: ``SeedSequence(cfg.seed)`` spawned once per stage, in :data:`STAGES` order."""
     children = np.random.SeedSequence(cfg.seed).spawn(len(STAGES))
@@ -47,7 +95,10 @@ def stage_path(run_dir: Path, stage: str) -> Path:
 
 
 def prepare_output(run_dir: Path, stage: str, force: bool) -> Path:
-    """Create ``run_dir`` if needed and return the stage's output path.
+    """The stage's output path, checked not to exist unless ``force``.
+
+    Creates nothing: the directory is made when the first output is written (the log writer does it), so
+    a stage refused later for a bad input leaves no trace.
 
     Raises
     ------
@@ -57,7 +108,6 @@ def prepare_output(run_dir: Path, stage: str, force: bool) -> Path:
     out = stage_path(run_dir, stage)
     if out.exists() and not force:
         raise OutputExistsError(f"{out}: already exists (use --force to overwrite it)")
-    out.parent.mkdir(parents=True, exist_ok=True)
     return out
 
 
@@ -103,23 +153,24 @@ def build_scene(cfg: ExperimentConfig):
     sc, cam = cfg.scene, cfg.camera
     u0, v0 = cam.principal_point
     marks = None if sc.marks_m is None else np.column_stack((np.asarray(sc.marks_m), np.zeros(len(sc.marks_m))))
-    return build_paper_scene(
-        width=cam.width,
-        height=cam.height,
-        fx=cam.fx,
-        fy=cam.fy,
-        u0=u0,
-        v0=v0,
-        target_side=sc.target_side_m,
-        disk_radius=sc.disk_radius_m,
-        goal_distance=sc.goal_distance_m,
-        marks=marks,
-        target_tilt_deg=sc.target_tilt_deg,
-        translation=np.asarray(sc.displacement_t_mm) / 1000.0,
-        thetau_deg=sc.displacement_thetau_deg,
-        robot=sc.robot,
-        eMc=hand_eye_from_config(cfg),
-    )
+    with scene_errors(cfg):
+        return build_paper_scene(
+            width=cam.width,
+            height=cam.height,
+            fx=cam.fx,
+            fy=cam.fy,
+            u0=u0,
+            v0=v0,
+            target_side=sc.target_side_m,
+            disk_radius=sc.disk_radius_m,
+            goal_distance=sc.goal_distance_m,
+            marks=marks,
+            target_tilt_deg=sc.target_tilt_deg,
+            translation=np.asarray(sc.displacement_t_mm) / 1000.0,
+            thetau_deg=sc.displacement_thetau_deg,
+            robot=sc.robot,
+            eMc=hand_eye_from_config(cfg),
+        )
 
 
 def flat(M: Array) -> list[float]:

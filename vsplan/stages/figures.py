@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import matplotlib
@@ -12,6 +13,20 @@ import numpy as np  # noqa: E402
 from matplotlib.axes import Axes  # noqa: E402
 
 COLORS = ["tab:red", "tab:blue", "tab:green", "tab:orange", "tab:purple", "tab:brown", "tab:pink", "tab:gray"]
+
+
+def save_figure(fig, path: Path, dpi: int = 110) -> None:
+    """Write ``fig`` to ``path`` atomically (``<path>.partial``, then renamed) and close it.
+
+    A reader never sees a half-written PNG; an interrupted write leaves only the ``.partial``.
+    """
+    path = Path(path)
+    tmp = path.with_name(path.name + ".partial")
+    try:
+        fig.savefig(tmp, dpi=dpi, format=path.suffix.lstrip(".") or "png")
+        os.replace(tmp, path)
+    finally:
+        plt.close(fig)
 
 
 def _image_axes(ax: Axes, size: tuple[int, int], title: str) -> None:
@@ -91,8 +106,7 @@ def four_panel_figure(
     fig.suptitle(title, fontsize=11)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def trajectories_figure(path: Path, title: str, size: tuple[int, int], traj: np.ndarray, s_init, s_goal) -> None:
@@ -101,5 +115,4 @@ def trajectories_figure(path: Path, title: str, size: tuple[int, int], traj: np.
     plot_trajectories(ax, traj, size, title, s_init, s_goal)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)

@@ -38,7 +38,7 @@ from vsplan.logging import (
 from vsplan.planning import PlanResult, PlanStatus, plan_known_target, plan_planar_target
 from vsplan.servo.runner import capture_views
 from vsplan.stages.calibrate import load_calibration
-from vsplan.stages.common import StageInputError, build_scene, input_log, prepare_output
+from vsplan.stages.common import StageInputError, build_scene, input_log, prepare_output, scene_errors
 from vsplan.stages.records import PLAN_RESULT
 
 Array = np.ndarray
@@ -85,7 +85,8 @@ def run_plan(cfg: ExperimentConfig, run_dir: Path, *, force: bool = False) -> Pl
     pc = cfg.plan
     scene = build_scene(cfg)
     try:
-        views = capture_views(scene)  # named errors if a mark is behind a camera or outside an image
+        with scene_errors(cfg):  # named errors if a mark is behind a camera or outside an image
+            views = capture_views(scene)
         oP = scene.oP
         w, h = scene.intrinsics.image_size
         wMc_goal, wMo = scene.wMc_goal, scene.wMo

@@ -6,10 +6,18 @@ desired features and the planned path). Writes: ``servo.mcap`` with, per control
 ``/camera/image`` (every ``logging.image_every`` frames), ``/tf`` (world -> flange -> camera, world -> target);
 ``/camera/calibration`` at ``t = 0`` and ``/servo/outcome`` at the end. Messages are streamed, and chunks
 closed at least every ``logging.flush_interval_s`` of simulated time, so a killed run keeps its log.
+
+Faults (``[faults]``): ``pixel_noise_px`` is the plant's centroid noise; dropped frames, latency and the
+occlusion of a mark are injected by :class:`vsplan.servo.faults.FaultyPlant` around the plant (the
+occlusion is physical: a dark disk over the mark in the rendered scene,
+:class:`vsplan.sim.target.MarkOccluder`). The noise and the drops draw from two generators spawned from
+the stage's seed. When a fault is on, a ``vsplan.faults`` metadata record lists the settings, the
+dropped and the occluded frames.
 """
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from collections.abc import Callable
@@ -35,11 +43,13 @@ from vsplan.logging import (
     image_annotations_msg,
     record_msg,
 )
+from vsplan.servo.faults import FaultSettings, FaultyPlant
 from vsplan.servo.loop import ServoResult
-from vsplan.servo.runner import CapturedViews, ExperimentSettings, run_experiment
+from vsplan.servo.plant import Plant
+from vsplan.servo.runner import CapturedViews, ExperimentSettings, check_views, run_experiment
 from vsplan.sim.plant import NoiseSettings
 from vsplan.stages.calibrate import load_calibration
-from vsplan.stages.common import StageInputError, build_scene, prepare_output, stage_seed
+from vsplan.stages.common import StageInputError, build_scene, prepare_output, scene_errors, stage_seed
 from vsplan.stages.plan import load_plan
 
 
@@ -66,6 +76,15 @@ def experiment_settings(cfg: ExperimentConfig, frame_images: bool) -> Experiment
     )
 
 
+def fault_settings(cfg: ExperimentConfig) -> FaultSettings:
+    """The :class:`FaultSettings` of the ``[faults]`` section (pixel noise is the plant's, not here)."""
+    fc = cfg.faults
+    return FaultSettings(
+        drop_fraction=fc.drop_fraction, latency_frames=fc.latency_frames, occlude_mark=fc.occlude_mark,
+        occlude_start_frame=fc.occlude_start_frame, occlude_frames=fc.occlude_frames,
+    )  # fmt: skip
+
+
 def run_servo_stage(
     cfg: ExperimentConfig,
     run_dir: Path,
@@ -82,13 +101,31 @@ def run_servo_stage(
             f"plan.method = {cfg.plan.method!r}; re-run `vsplan plan`"
         )
     out = prepare_output(run_dir, "servo", force)
-    rng = np.random.default_rng(stage_seed(cfg, "servo"))
+    seed = stage_seed(cfg, "servo")
+    rng = np.random.default_rng(seed)
+    faults = fault_settings(cfg)
+    fault_rng = np.random.default_rng(seed.spawn(1)[0])
     noise = NoiseSettings(feature_std_px=cfg.faults.pixel_noise_px) if cfg.faults.pixel_noise_px > 0 else None
     every = cfg.logging.image_every
     settings = experiment_settings(cfg, frame_images=every > 0)
     dt = settings.dt
     total = int(math.ceil(cfg.servo.max_time_s / dt))
     scene = build_scene(cfg)
+    try:
+        with scene_errors(cfg):  # refuse a target not seen by both cameras before the log is opened
+            check_views(scene)
+    except BaseException:
+        scene.close()
+        raise
+    wrapped: list[FaultyPlant] = []
+
+    def wrap_plant(plant: Plant) -> Plant:
+        from vsplan.sim.target import MarkOccluder
+
+        occluder = MarkOccluder(scene.target) if faults.occludes else None
+        wrapped.append(FaultyPlant(plant, faults, rng=fault_rng, occluder=occluder))
+        return wrapped[-1]
+
     try:
         K_true = scene.intrinsics.K
         size = scene.intrinsics.image_size
@@ -134,10 +171,20 @@ def run_servo_stage(
                 if progress is not None:
                     progress(k + 1, total)
 
-            result = run_experiment(
-                scene, cfg.servo.method, planin.plan, calib.K_used, calib.d_star_hat, calib.eMc_used, settings,
-                views=views, noise=noise, rng=rng if noise is not None else None, on_frame=on_frame,
-            )
+            with scene_errors(cfg):
+                result = run_experiment(
+                    scene, cfg.servo.method, planin.plan, calib.K_used, calib.d_star_hat, calib.eMc_used, settings,
+                    views=views, noise=noise, rng=rng if noise is not None else None, on_frame=on_frame,
+                    wrap_plant=wrap_plant if faults.enabled else None,
+                )
+            if wrapped:
+                flog = wrapped[0].log
+                log.add_metadata("vsplan.faults", {
+                    "drop_fraction": repr(faults.drop_fraction), "latency_frames": str(faults.latency_frames),
+                    "occlusion": faults.describe_occlusion() if faults.occludes else "",
+                    "dropped_frames": json.dumps(flog.dropped), "occluded_frames": json.dumps(flog.occluded),
+                    "frames": str(flog.frames),
+                })  # fmt: skip
             wall = time.perf_counter() - t_wall
             m = result.metrics
             t_end = result.frame * dt
