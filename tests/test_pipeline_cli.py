@@ -162,7 +162,7 @@ def test_inspect_lists_topics(run_dir):
     assert "/plan/features" in r.output and "vsplan.PlanFeatures" in r.output and "stage=plan" in r.output
 
 
-@pytest.mark.parametrize("command", ["calibrate", "plan", "servo", "analyze", "run", "inspect"])
+@pytest.mark.parametrize("command", ["calibrate", "plan", "servo", "analyze", "run", "inspect", "doctor", "recover", "sweep"])
 def test_help_of_every_command(command):
     r = invoke(command, "--help")
     assert r.exit_code == 0
@@ -217,3 +217,12 @@ def test_foxglove_layout_refers_to_logged_topics(run_dir):
 
     used = set(re.findall(r'"(/[a-z_]+/[a-z_]+)', text)) | set(re.findall(r'"(/tf)"', text))
     assert used and used <= topics, used - topics
+
+
+def test_sweep_command_refuses_a_bad_config(tmp_path):
+    cfg = tmp_path / "sweep.toml"
+    cfg.write_text("trials = 4\nnot_a_key = 1\n")
+    r = invoke("sweep", "--config", str(cfg), "--out", str(tmp_path / "sw"), "--quiet")
+    assert r.exit_code == 2
+    assert "sweep.toml" in r.output and "not_a_key: unknown key" in r.output
+    assert not (tmp_path / "sw" / "trials.parquet").exists()

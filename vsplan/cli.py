@@ -211,6 +211,34 @@ def run(config: ConfigOpt, out: OutOpt, force: ForceOpt = False, quiet: QuietOpt
 
 
 @app.command()
+def sweep(
+    config: Annotated[Path, typer.Option("--config", "-c", help="Sweep config (TOML), see configs/sweeps/.")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Sweep directory (created; a rerun resumes).")],
+    scheduler: Annotated[
+        str | None, typer.Option("--scheduler", help="tcp://HOST:PORT of a running Dask scheduler.")
+    ] = None,
+    workers: Annotated[
+        int | None, typer.Option("--workers", help="Workers of the embedded LocalCluster (default: one per core).")
+    ] = None,
+    logs: Annotated[bool, typer.Option("--logs", help="Write one MCAP log per trial to OUT/logs.")] = False,
+    quiet: QuietOpt = False,
+) -> None:
+    """Monte-Carlo sweep: draw scenarios (displacement, target, calibration errors, noise), run every method on
+    each on Dask (an embedded LocalCluster or --scheduler), stream one row per trial and method; a rerun skips
+    the trials already done.
+
+    Reads the sweep config (and OUT/ when resuming). Writes OUT/trials.parquet, OUT/summary.md (success rates
+    with Wilson 95% intervals, failure causes), OUT/*.png, OUT/sweep.json (and OUT/logs/).
+    """
+    with _exit_codes(config):
+        from vsplan.sweep.cli import sweep_main
+
+        code = sweep_main(config, out, scheduler=scheduler, workers=workers, logs=logs, quiet=quiet)
+        if code:
+            raise typer.Exit(code)
+
+
+@app.command()
 def inspect(file: Annotated[Path, typer.Argument(help="An MCAP file.")],
             as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False) -> None:
     """Summarize an MCAP log: topics, schema names, message counts, time span and metadata.

@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 import tomllib
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
@@ -239,50 +239,46 @@ class ExperimentConfig(_Model):
         return self
 
 
-def _format_validation_error(err: ValidationError, source: str) -> str:
+def format_validation_error(err: ValidationError, source: str) -> str:
+    """One line naming ``source``, the dotted field and what is wrong (the first of pydantic's errors)."""
     first = err.errors()[0]
-    loc = ".".join(str(x) for x in first["loc"]) or "<root>"
-    msg = first["msg"]
-    if first["type"] == "extra_forbidden":
-        msg = "unknown key"
+    loc = ".".join(str(x) for x in first["loc"] if not str(x).startswith("function-")) or "<root>"
+    msg = "unknown key" if first["type"] == "extra_forbidden" else first["msg"]
     value = first.get("input")
     shown = "" if first["type"] == "extra_forbidden" or isinstance(value, dict) else f" (got {value!r})"
     more = f" [+{len(err.errors()) - 1} more]" if len(err.errors()) > 1 else ""
     return f"{source}: {loc}: {msg}{shown}{more}"
 
 
-def _reject_nan(obj: Any, path: str, source: str) -> None:
+def reject_nan(obj: Any, path: str, source: str) -> None:
     """TOML allows ``nan``/``inf``; pydantic's allow_inf_nan catches floats, this catches them everywhere."""
     if isinstance(obj, float) and not math.isfinite(obj):
         raise ConfigError(f"{source}: {path}: must be a finite number (got {obj})")
     if isinstance(obj, dict):
         for k, v in obj.items():
-            _reject_nan(v, f"{path}.{k}" if path else k, source)
+            reject_nan(v, f"{path}.{k}" if path else k, source)
     elif isinstance(obj, list | tuple):
         for i, v in enumerate(obj):
-            _reject_nan(v, f"{path}[{i}]", source)
+            reject_nan(v, f"{path}[{i}]", source)
 
 
-def config_from_dict(data: dict[str, Any], source: str = "<config>") -> ExperimentConfig:
-    """Validate a dict into an :class:`ExperimentConfig`; :class:`ConfigError` names the bad field."""
-    _reject_nan(data, "", source)
+M = TypeVar("M", bound=BaseModel)
+
+
+def validate_model(model: type[M], data: dict[str, Any], source: str) -> M:
+    """Validate ``data`` into ``model``; :class:`ConfigError` names ``source`` and the bad field."""
+    reject_nan(data, "", source)
     try:
-        return ExperimentConfig.model_validate(data)
+        return model.model_validate(data)
     except ValidationError as err:
-        raise ConfigError(_format_validation_error(err, source)) from None
+        raise ConfigError(format_validation_error(err, source)) from None
 
 
-def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> ExperimentConfig:
-    """Read and validate a TOML experiment config, then apply dotted ``overrides`` (``{"servo.gain": 0.3}``).
-
-    Raises
-    ------
-    ConfigError
-        Missing or unreadable file, TOML syntax error, unknown key, wrong type, out-of-range value.
-    """
+def read_toml(path: str | Path, overrides: dict[str, Any] | None = None, what: str = "config") -> dict[str, Any]:
+    """Read a TOML file and apply dotted ``overrides`` (``{"servo.gain": 0.3}``); errors name the file."""
     path = Path(path)
     if not path.is_file():
-        raise ConfigError(f"{path}: config file not found")
+        raise ConfigError(f"{path}: {what} file not found")
     try:
         data = tomllib.loads(path.read_text())
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
@@ -295,7 +291,23 @@ def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> Ex
             if not isinstance(node, dict):
                 raise ConfigError(f"override {key}: {part} is not a table")
         node[parts[-1]] = value
-    return config_from_dict(data, str(path))
+    return data
+
+
+def config_from_dict(data: dict[str, Any], source: str = "<config>") -> ExperimentConfig:
+    """Validate a dict into an :class:`ExperimentConfig`; :class:`ConfigError` names the bad field."""
+    return validate_model(ExperimentConfig, data, source)
+
+
+def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> ExperimentConfig:
+    """Read and validate a TOML experiment config, then apply dotted ``overrides`` (``{"servo.gain": 0.3}``).
+
+    Raises
+    ------
+    ConfigError
+        Missing or unreadable file, TOML syntax error, unknown key, wrong type, out-of-range value.
+    """
+    return config_from_dict(read_toml(path, overrides), str(path))
 
 
 def config_to_dict(cfg: ExperimentConfig) -> dict[str, Any]:

@@ -1,0 +1,55 @@
+"""A rendered-mode sweep (PyBullet eye-in-hand robot, rendered 160x120 images, blob tracking) runs through
+the same code path as the projection sweeps: run_sweep on an embedded LocalCluster, parquet rows, report."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from vsplan.sweep.config import sweep_config_from_dict
+from vsplan.sweep.report import write_report
+from vsplan.sweep.run import run_sweep
+from vsplan.sweep.scenarios import draw_scenario
+from vsplan.sweep.trial import make_backend
+
+TINY = {
+    "name": "rendered_tiny",
+    "seed": 1,
+    "trials": 2,
+    "mode": "rendered",
+    "methods": ["planned_known", "ibvs_desired"],
+    "camera": {"width": 160, "height": 120},
+    "target": {"side_mm": {"range": [150, 200]}, "tilt_deg": {"range": [0, 10]}},
+    # a 160x120 image resolves the pose to a few mm: loosen the pose tolerance accordingly
+    "servo": {"tol_translation_mm": 5.0, "tol_rotation_deg": 0.5, "max_time_s": 25.0},
+}
+
+
+def test_rendered_views_match_the_projections():
+    cfg = sweep_config_from_dict(TINY)
+    sc = draw_scenario(cfg, 0)
+    backend = make_backend(cfg, sc)
+    try:
+        s_init, s_goal = backend.views()
+    finally:
+        backend.close()
+    # blob centroids of the rendered disks vs the pinhole projection of their centres
+    assert np.abs(s_goal - sc.s_goal).max() < 0.5
+    assert np.abs(s_init - sc.s_init).max() < 1.0
+
+
+def test_rendered_sweep_runs_through_run_sweep(tmp_path):
+    cfg = sweep_config_from_dict(TINY)
+    run = run_sweep(cfg, tmp_path / "out", workers=1, quiet=True)
+    assert (run.new_trials, run.workers) == (2, 1)
+    df = pd.read_parquet(tmp_path / "out" / "trials.parquet")
+    assert len(df) == 4 and set(df["mode"]) == {"rendered"}
+    by = df.set_index(["trial", "method"])
+    for t in (0, 1):
+        known = by.loc[(t, "planned_known")]
+        assert known["outcome"] == "converged", known["message"]
+        assert known["final_translation_error_mm"] <= 5.0 and known["min_margin_px"] > 2.0
+        assert known["sim_time_s"] == pytest.approx(known["iterations"] * cfg.servo.dt_s)
+        ibvs = by.loc[(t, "ibvs_desired")]
+        assert ibvs["outcome"] == "feature_lost" and "image border" in ibvs["message"]
+    summary = write_report(tmp_path / "out").read_text()
+    assert "mode: rendered" in summary and "| planned_known | 2 | 2 | 100.0% |" in summary

@@ -1,0 +1,463 @@
+"""The sweep configuration: a pydantic model of the TOML files under ``configs/sweeps/``.
+
+A sweep draws ``trials`` scenarios (initial camera displacement, target, calibration errors, pixel
+noise) and runs every method of ``methods`` on each. Every scalar that can vary is a
+:class:`Dist`: a bare number (fixed), ``{ range = [lo, hi] }`` (uniform) or ``{ levels = [a, b, ...] }``
+(one of the levels, each equally likely)::
+
+    name = "rotation_90_180"
+    trials = 1000
+    methods = ["planned_known", "ibvs_desired", "pbvs"]
+
+    [displacement]
+    rotation_deg = { range = [90, 180] }    # angle of gRi, about a uniformly random axis
+    translation_mm = { range = [0, 400] }   # |t|, uniformly random direction; gMi = [exp(u theta) | -t]
+
+    [calibration]
+    intrinsics_error = { levels = [0.0, 0.2, 0.4] }
+
+Unknown keys are refused and every error names its field (:class:`vsplan.config.ConfigError`). Units are
+in the key names; inside vsplan everything is SI.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Annotated, Any, Literal, get_args
+
+import numpy as np
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, field_validator, model_validator
+
+from vsplan.config import read_toml, validate_model
+from vsplan.scenarios import PAPER_THETAU_DEG, PAPER_TRANSLATION_M
+
+Method = Literal["planned_known", "planned_planar", "ibvs_current", "ibvs_desired", "ibvs_mean", "pbvs", "vs25d"]
+#: Every method a sweep can compare, in report order.
+ALL_METHODS: tuple[str, ...] = get_args(Method)
+#: Methods that plan image trajectories first (a planning failure is their outcome).
+PLANNED_METHODS: tuple[str, ...] = ("planned_known", "planned_planar")
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+Vec3 = tuple[Finite, Finite, Finite]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+
+
+def _number_to_value(v: Any) -> Any:
+    """A bare number means a fixed value: ``30`` is ``{ value = 30 }``."""
+    if isinstance(v, int | float) and not isinstance(v, bool):
+        return {"value": v}
+    return v
+
+
+class _DistBase(_Model):
+    """Exactly one of ``value``, ``range``, ``levels``."""
+
+    @model_validator(mode="after")
+    def _exactly_one(self) -> _DistBase:
+        given = [k for k in ("value", "range", "levels") if getattr(self, k) is not None]
+        if len(given) != 1:
+            raise ValueError(f"give exactly one of value, range, levels (got {given or 'none'})")
+        if self.range is not None and self.range[0] > self.range[1]:
+            raise ValueError(f"range must be [low, high] with low <= high, got {list(self.range)}")
+        if self.levels is not None and len(self.levels) == 0:
+            raise ValueError("levels must not be empty")
+        return self
+
+    def bounds(self) -> tuple[float, float]:
+        """Smallest and largest value the distribution can give."""
+        if self.value is not None:
+            return (self.value, self.value)
+        if self.range is not None:
+            return (self.range[0], self.range[1])
+        return (min(self.levels), max(self.levels))
+
+    @property
+    def is_fixed(self) -> bool:
+        """Whether every draw gives the same value."""
+        lo, hi = self.bounds()
+        return lo == hi
+
+
+class _Dist(_DistBase):
+    value: Finite | None = None
+    range: tuple[Finite, Finite] | None = None
+    levels: list[Finite] | None = None
+
+    def sample(self, rng: np.random.Generator) -> float:
+        """One draw. A fixed value consumes no random number; a range or levels consume one."""
+        if self.value is not None:
+            return float(self.value)
+        if self.range is not None:
+            return float(rng.uniform(self.range[0], self.range[1]))
+        return float(self.levels[int(rng.integers(len(self.levels)))])
+
+
+class _IntDist(_DistBase):
+    value: int | None = None
+    range: tuple[int, int] | None = None
+    levels: list[int] | None = None
+
+    def sample(self, rng: np.random.Generator) -> int:
+        """One draw (a range is inclusive at both ends)."""
+        if self.value is not None:
+            return int(self.value)
+        if self.range is not None:
+            return int(rng.integers(self.range[0], self.range[1] + 1))
+        return int(self.levels[int(rng.integers(len(self.levels)))])
+
+
+#: A real-valued distribution: a number, ``{ value = x }``, ``{ range = [lo, hi] }`` or ``{ levels = [...] }``.
+Dist = Annotated[_Dist, BeforeValidator(_number_to_value)]
+#: The same for integers (ranges inclusive).
+IntDist = Annotated[_IntDist, BeforeValidator(_number_to_value)]
+
+
+def _within(d: _DistBase, lo: float, hi: float, *, lo_open: bool = False, hi_open: bool = False) -> _DistBase:
+    a, b = d.bounds()
+    bad_lo = a <= lo if lo_open else a < lo
+    bad_hi = b >= hi if hi_open else b > hi
+    if bad_lo or bad_hi:
+        left = "(" if lo_open else "["
+        right = ")" if hi_open else "]"
+        raise ValueError(f"values must lie in {left}{lo:g}, {hi:g}{right}, got {a:g} .. {b:g}")
+    return d
+
+
+def _unit_vector(v: Any) -> Any:
+    if isinstance(v, tuple) and math.sqrt(sum(x * x for x in v)) < 1e-12:
+        raise ValueError("a direction vector must not be zero")
+    return v
+
+
+class CameraSpec(_Model):
+    """The true camera (the estimate differs by ``calibration.intrinsics_error``)."""
+
+    width: Annotated[int, Field(ge=32, le=4096)] = 640
+    height: Annotated[int, Field(ge=32, le=4096)] = 480
+    #: Focal length (px), ``fx = fy``; default ``800 * width / 640`` (the paper case's field of view).
+    focal_px: Positive | None = None
+
+    @property
+    def f(self) -> float:
+        """Focal length in pixels."""
+        return 800.0 * self.width / 640.0 if self.focal_px is None else float(self.focal_px)
+
+
+class DisplacementSpec(_Model):
+    """Initial camera pose in the goal camera frame, ``gMi = [exp([u theta]_x) | -t]`` (docs/paper_case.md).
+
+    Rotation: ``thetau_deg`` (fixed vector) or ``rotation_deg`` (angle distribution) about ``axis``
+    (``"random"``: uniform on the sphere, or a fixed vector). Translation: ``t_mm`` (fixed vector) or
+    ``translation_mm`` (norm distribution) along ``direction`` (``"random"`` or a vector). With neither, the
+    paper's displacement: ``u theta = (28, 78, 147)`` deg, ``t = (300, 550, 120)`` mm.
+    """
+
+    thetau_deg: Vec3 | None = None
+    rotation_deg: Dist | None = None
+    axis: Literal["random"] | Vec3 = "random"
+    t_mm: Vec3 | None = None
+    translation_mm: Dist | None = None
+    direction: Literal["random"] | Vec3 = "random"
+
+    @field_validator("rotation_deg")
+    @classmethod
+    def _angle(cls, v: _Dist | None) -> _Dist | None:
+        return v if v is None else _within(v, 0.0, 180.0)
+
+    @field_validator("translation_mm")
+    @classmethod
+    def _norm(cls, v: _Dist | None) -> _Dist | None:
+        return v if v is None else _within(v, 0.0, 5000.0)
+
+    @field_validator("axis", "direction")
+    @classmethod
+    def _nonzero(cls, v: Any) -> Any:
+        return _unit_vector(v)
+
+    @model_validator(mode="after")
+    def _one_of_each(self) -> DisplacementSpec:
+        if self.thetau_deg is not None and self.rotation_deg is not None:
+            raise ValueError("give thetau_deg (fixed rotation) or rotation_deg (angle distribution), not both")
+        if self.t_mm is not None and self.translation_mm is not None:
+            raise ValueError("give t_mm (fixed translation) or translation_mm (norm distribution), not both")
+        if self.thetau_deg is not None and self.axis != "random":
+            raise ValueError("axis goes with rotation_deg; thetau_deg already fixes the axis")
+        if self.t_mm is not None and self.direction != "random":
+            raise ValueError("direction goes with translation_mm; t_mm already fixes the direction")
+        if self.thetau_deg is not None and np.linalg.norm(self.thetau_deg) > 180.0 + 1e-9:
+            raise ValueError(f"|thetau_deg| must be <= 180, got {np.linalg.norm(self.thetau_deg):.2f}")
+        return self
+
+    @property
+    def fixed_thetau_deg(self) -> tuple[float, float, float] | None:
+        """The fixed ``u theta`` (deg), if any (the paper's when no rotation is given)."""
+        if self.thetau_deg is not None:
+            return self.thetau_deg
+        return PAPER_THETAU_DEG if self.rotation_deg is None else None
+
+    @property
+    def fixed_t_mm(self) -> tuple[float, float, float] | None:
+        """The fixed ``t`` (mm), if any (the paper's when no translation is given)."""
+        if self.t_mm is not None:
+            return self.t_mm
+        return tuple(1e3 * x for x in PAPER_TRANSLATION_M) if self.translation_mm is None else None
+
+
+class TargetSpec(_Model):
+    """The planar target: a square of marks (+ extra random coplanar marks) in front of the goal camera.
+
+    The target frame's origin is the square's centre; its pose in the goal camera is
+    ``gMo = [R_tilt R_z(yaw) | (offset, distance)]``: ``R_tilt`` turns the plate by ``tilt_deg`` about a
+    uniformly random axis in the goal image plane, ``offset_mm`` moves its centre sideways in a random
+    direction, ``distance_m`` is its depth along the goal optical axis.
+    """
+
+    side_mm: Dist = 150.0
+    tilt_deg: Dist = 0.0
+    yaw_deg: Dist = 0.0
+    offset_mm: Dist = 0.0
+    distance_m: Dist = 0.4
+    #: Extra marks drawn uniformly inside the square (not closer than ``min_separation_mm`` to another).
+    extra_marks: IntDist = 0
+    #: Disk radius of the rendered marks (mm); only the rendered mode draws disks.
+    disk_radius_mm: Positive = 12.0
+    #: Smallest centre distance between two marks (mm); default three disk radii.
+    min_separation_mm: Positive | None = None
+
+    @field_validator("side_mm")
+    @classmethod
+    def _side(cls, v: _Dist) -> _Dist:
+        return _within(v, 0.0, 5000.0, lo_open=True)
+
+    @field_validator("tilt_deg")
+    @classmethod
+    def _tilt(cls, v: _Dist) -> _Dist:
+        return _within(v, 0.0, 80.0)
+
+    @field_validator("yaw_deg")
+    @classmethod
+    def _yaw(cls, v: _Dist) -> _Dist:
+        return _within(v, -360.0, 360.0)
+
+    @field_validator("offset_mm")
+    @classmethod
+    def _offset(cls, v: _Dist) -> _Dist:
+        return _within(v, 0.0, 5000.0)
+
+    @field_validator("distance_m")
+    @classmethod
+    def _distance(cls, v: _Dist) -> _Dist:
+        return _within(v, 0.0, 10.0, lo_open=True)
+
+    @field_validator("extra_marks")
+    @classmethod
+    def _extra(cls, v: _IntDist) -> _IntDist:
+        return _within(v, 0, 64)
+
+    @property
+    def separation_m(self) -> float:
+        """Smallest mark spacing (m)."""
+        mm = 3.0 * self.disk_radius_mm if self.min_separation_mm is None else self.min_separation_mm
+        return 1e-3 * mm
+
+
+class CalibrationSpec(_Model):
+    """Errors of what the controllers and planners are told, drawn per trial.
+
+    * ``intrinsics_error`` ``e``: with ``intrinsics_model = "scale"`` (the paper's Fig. 7) the estimate has
+      ``fx, fy, u0, v0`` all multiplied by ``1 + e``; with ``"independent"`` each of them by ``1 +/- e``
+      (random signs).
+    * ``d_star_error`` ``e``: ``d*-hat = (1 + e) d*``; the desired depths the regulators use are
+      ``(1 + e) Z*``.
+    * ``hand_eye_translation_mm`` / ``hand_eye_rotation_deg``: the error of ``eMc-hat`` w.r.t. the true
+      ``eMc`` (random direction / axis); the robot maps the commanded camera screw to the flange with
+      ``eMc-hat``, so the true camera moves at ``twist_transform(eMc^-1 eMc-hat) T``.
+    """
+
+    intrinsics_error: Dist = 0.0
+    intrinsics_model: Literal["scale", "independent"] = "scale"
+    d_star_error: Dist = 0.0
+    hand_eye_translation_mm: Dist = 0.0
+    hand_eye_rotation_deg: Dist = 0.0
+
+    @field_validator("intrinsics_error", "d_star_error")
+    @classmethod
+    def _relative(cls, v: _Dist) -> _Dist:
+        return _within(v, -0.9, 0.9)
+
+    @field_validator("hand_eye_translation_mm")
+    @classmethod
+    def _he_t(cls, v: _Dist) -> _Dist:
+        return _within(v, 0.0, 1000.0)
+
+    @field_validator("hand_eye_rotation_deg")
+    @classmethod
+    def _he_r(cls, v: _Dist) -> _Dist:
+        return _within(v, 0.0, 180.0)
+
+
+class NoiseSpec(_Model):
+    """Measurement noise."""
+
+    #: Standard deviation of the Gaussian noise on every measured coordinate (px).
+    pixel_sigma_px: Dist = 0.0
+
+    @field_validator("pixel_sigma_px")
+    @classmethod
+    def _sigma(cls, v: _Dist) -> _Dist:
+        return _within(v, 0.0, 50.0)
+
+
+class AcceptanceSpec(_Model):
+    """Which drawn scenarios are kept: every mark in front of both cameras, its disk (radius
+    ``target.disk_radius_mm``) at least ``margin_px`` inside both images."""
+
+    #: Default: 20 px at 640 pixels wide, scaled with ``camera.width``.
+    margin_px: NonNegative | None = None
+    min_depth_m: Positive = 0.05
+    #: Draws per trial before the sweep gives up (the distributions almost never keep the target in view).
+    max_draws: Annotated[int, Field(ge=1)] = 100_000
+
+
+class ServoSpec(_Model):
+    """The closed loop (:func:`vsplan.servo.loop.run_servo`): timing, gains, termination.
+
+    Gains and reference timing left unset take the mode's defaults: projection mode
+    :data:`vsplan.sweep.trial.PROJECTION_DEFAULTS` (the paper's discretization: one plan sample per period,
+    backward feed-forward), rendered mode the defaults of :class:`vsplan.servo.runner.ExperimentSettings`
+    (measured on the gantry: reference at a quarter image width per second, forward feed-forward, tracking
+    gain 8/s, regulators 0.5/s). The gain used is in every row (``gain``).
+    """
+
+    dt_s: Positive = 0.04
+    #: Gain of the regulators (IBVS, PBVS, 2.5D), 1/s.
+    gain: Positive | None = None
+    #: Gain of the trajectory tracking (Eq. 15), 1/s.
+    tracking_gain: Positive | None = None
+    #: Gain on the constant final reference once the path has ended (the paper's "small gain").
+    final_gain: Positive | None = None
+    feedforward: Literal["backward", "forward", "none"] | None = None
+    #: Seconds of reference per plan sample, or ...
+    plan_dt_s: Positive | None = None
+    #: ... the image speed (px/s) of the fastest reference point (the plan re-parameterized by arc length).
+    max_speed_px_s: Positive | None = None
+    max_time_s: Positive = 30.0
+    tol_px: Positive = 0.5
+    tol_translation_mm: Positive = 1.0
+    tol_rotation_deg: Positive = 0.1
+    max_distance_m: Positive = 5.0
+    #: Depths of the current points in ``L(s, Z)`` for ``ibvs_current`` / ``ibvs_mean``: ``"desired"`` the
+    #: desired depths ``Z*-hat`` (point IBVS without a depth measurement), ``"true"`` the simulator's.
+    ibvs_depth: Literal["desired", "true"] = "desired"
+    #: Kinematic sub-steps per period (rendered mode).
+    substeps: Annotated[int, Field(ge=1, le=50)] = 4
+
+    @model_validator(mode="after")
+    def _one_timing(self) -> ServoSpec:
+        if self.plan_dt_s is not None and self.max_speed_px_s is not None:
+            raise ValueError("give plan_dt_s or max_speed_px_s, not both")
+        return self
+
+
+class PlannerSpec(_Model):
+    """Options of the path generator (:class:`vsplan.planning.PlannerOptions`)."""
+
+    #: Influence distance of the image border, Eq. (3) (px). Default: 50 px per 640 px of width, the
+    #: pipeline's (:class:`vsplan.config.PlanConfig`): the barrier acts on the mark centres and must exceed
+    #: the disks' image radius; a desired image closer than alpha to the border cannot be planned to.
+    alpha_px: Positive | None = None
+    step: Positive = 0.01
+    max_iterations: Annotated[int, Field(ge=1)] = 5000
+    stall_window: Annotated[int, Field(ge=2)] = 200
+    repulsion: bool = True
+
+
+class RenderedSpec(_Model):
+    """PyBullet settings used when ``mode = "rendered"``."""
+
+    robot: Literal["gantry", "xarm6"] = "gantry"
+    supersample: Annotated[int, Field(ge=1, le=4)] = 1
+
+
+class SweepConfig(_Model):
+    """A whole sweep (one TOML file)."""
+
+    name: str = "sweep"
+    seed: Annotated[int, Field(ge=0)] = 0
+    trials: Annotated[int, Field(ge=1, le=10_000_000)] = 100
+    #: ``"projection"``: free-flying camera, exact projections (:class:`~vsplan.servo.projection.ProjectionPlant`);
+    #: ``"rendered"``: the PyBullet eye-in-hand robot, rendered images and blob tracking.
+    mode: Literal["projection", "rendered"] = "projection"
+    methods: list[Method] = Field(default_factory=lambda: list(ALL_METHODS))
+    #: Trials per Dask task (default: chosen from the number of trials and workers).
+    batch_size: Annotated[int, Field(ge=1)] | None = None
+    camera: CameraSpec = CameraSpec()
+    displacement: DisplacementSpec = DisplacementSpec()
+    target: TargetSpec = TargetSpec()
+    calibration: CalibrationSpec = CalibrationSpec()
+    noise: NoiseSpec = NoiseSpec()
+    acceptance: AcceptanceSpec = AcceptanceSpec()
+    servo: ServoSpec = ServoSpec()
+    planner: PlannerSpec = PlannerSpec()
+    rendered: RenderedSpec = RenderedSpec()
+
+    @field_validator("methods")
+    @classmethod
+    def _methods(cls, v: list[str]) -> list[str]:
+        if not v:
+            raise ValueError("at least one method is needed")
+        dup = sorted({m for m in v if v.count(m) > 1})
+        if dup:
+            raise ValueError(f"methods listed twice: {dup}")
+        return v
+
+    @property
+    def margin_px(self) -> float:
+        """Acceptance margin (px) actually used."""
+        m = self.acceptance.margin_px
+        return 20.0 * self.camera.width / 640.0 if m is None else float(m)
+
+    @property
+    def alpha_px(self) -> float:
+        """Planner influence distance (px) actually used."""
+        a = self.planner.alpha_px
+        return 50.0 * self.camera.width / 640.0 if a is None else float(a)
+
+    def fingerprint(self) -> dict[str, Any]:
+        """Everything that determines a trial's rows: the config without ``trials`` and ``batch_size``.
+
+        Two configs with the same fingerprint give the same row for every trial index, so a sweep can be
+        resumed or extended to more trials in the same output directory.
+        """
+        data = self.model_dump(mode="json")
+        data.pop("trials")
+        data.pop("batch_size")
+        return data
+
+
+def sweep_config_from_dict(data: dict[str, Any], source: str = "<sweep config>") -> SweepConfig:
+    """Validate a dict into a :class:`SweepConfig`.
+
+    Raises
+    ------
+    ConfigError
+        Unknown key, wrong type or out-of-range value; the message names ``source`` and the field.
+    """
+    return validate_model(SweepConfig, data, source)
+
+
+def load_sweep_config(path: str | Path, overrides: dict[str, Any] | None = None) -> SweepConfig:
+    """Read and validate a sweep TOML file, then apply dotted ``overrides`` (``{"trials": 10}``).
+
+    Raises
+    ------
+    ConfigError
+        Missing or unreadable file, TOML syntax error, unknown key, wrong type, out-of-range value.
+    """
+    return sweep_config_from_dict(read_toml(path, overrides, what="sweep config"), str(path))

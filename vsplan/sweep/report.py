@@ -1,0 +1,317 @@
+"""Sweep report: ``DIR/summary.md`` and PNG figures from ``DIR/trials.parquet``.
+
+* success rate per method with Wilson 95 % score intervals (:func:`wilson_interval`);
+* success rate vs the rotation angle of the displacement (bins) and vs each calibration error / noise
+  level that varies in the sweep;
+* failure causes per method (``feature_lost`` / ``diverged`` / ``joint_limit`` / ``timeout`` /
+  ``planning_failed`` / other), and the planning failures by planner status.
+
+Figures are drawn with matplotlib's Agg canvas (no pyplot, no global backend change).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from vsplan.sweep.config import ALL_METHODS
+from vsplan.sweep.run import SWEEP_FILE, TRIALS_FILE
+from vsplan.sweep.trial import OUTCOME_CATEGORIES
+
+#: Two-sided 95 % normal quantile.
+Z95 = 1.959963984540054
+
+#: Scenario columns the report breaks the success rate down by, with their labels.
+CALIBRATION_COLUMNS = {
+    "intrinsics_error": "relative intrinsics error",
+    "d_star_error": "relative d* error",
+    "hand_eye_translation_mm": "hand-eye translation error (mm)",
+    "hand_eye_rotation_deg": "hand-eye rotation error (deg)",
+    "noise_px": "pixel noise sigma (px)",
+}
+
+
+def wilson_interval(k: int, n: int, z: float = Z95) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion ``k / n``.
+
+    ``(p + z^2 / 2n -+ z sqrt(p (1 - p) / n + z^2 / 4n^2)) / (1 + z^2 / n)`` with ``p = k / n``; unlike the
+    normal approximation it stays inside [0, 1] and is not empty at ``k = 0`` or ``k = n``.
+
+    Returns
+    -------
+    (float, float)
+        Lower and upper bound; ``(nan, nan)`` for ``n = 0``.
+    """
+    if n <= 0:
+        return (math.nan, math.nan)
+    if not 0 <= k <= n:
+        raise ValueError(f"need 0 <= k <= n, got k={k}, n={n}")
+    p = k / n
+    z2 = z * z
+    denom = 1.0 + z2 / n
+    centre = (p + z2 / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n)) / denom
+    lo = 0.0 if k == 0 else max(0.0, centre - half)
+    hi = 1.0 if k == n else min(1.0, centre + half)
+    return (min(lo, p), max(hi, p))
+
+
+def _methods_in(df: pd.DataFrame) -> list[str]:
+    present = set(df["method"])
+    return [m for m in ALL_METHODS if m in present] + sorted(present - set(ALL_METHODS))
+
+
+def summary_table(df: pd.DataFrame) -> pd.DataFrame:
+    """One row per method: trials, successes, rate, Wilson 95 % interval, outcome counts, medians.
+
+    Columns: ``method, trials, converged, success_rate, ci_low, ci_high``, one count per
+    :data:`~vsplan.sweep.trial.OUTCOME_CATEGORIES` except ``converged``, then
+    ``median_final_error_px``, ``median_sim_time_s`` and ``median_retreat_m`` (max camera-target distance
+    minus the initial one) over the converged runs.
+    """
+    out = []
+    for m in _methods_in(df):
+        d = df[df["method"] == m]
+        n = len(d)
+        ok = d["outcome"] == "converged"
+        k = int(ok.sum())
+        lo, hi = wilson_interval(k, n)
+        row: dict[str, Any] = {"method": m, "trials": n, "converged": k, "success_rate": k / n if n else math.nan,
+                               "ci_low": lo, "ci_high": hi}  # fmt: skip
+        cats = d["category"].value_counts()
+        for c in OUTCOME_CATEGORIES[1:]:
+            row[c] = int(cats.get(c, 0))
+        conv = d[ok]
+        row["median_final_error_px"] = float(conv["final_error_px"].median()) if k else math.nan
+        row["median_sim_time_s"] = float(conv["sim_time_s"].median()) if k else math.nan
+        retreat = conv["max_distance_m"] - conv["initial_distance_m"]
+        row["median_retreat_m"] = float(retreat.median()) if k else math.nan
+        out.append(row)
+    return pd.DataFrame(out)
+
+
+def _bins(values: pd.Series, max_levels: int = 8, n_bins: int = 6) -> tuple[pd.Series, list[str]] | None:
+    """Group labels for a scenario column: its levels if few, else equal-width bins; None if constant."""
+    v = values.astype(float)
+    levels = np.unique(v.to_numpy())
+    if len(levels) <= 1:
+        return None
+    if len(levels) <= max_levels:
+        labels = [f"{x:g}" for x in levels]
+        return v.map(lambda x: f"{x:g}"), labels
+    edges = np.linspace(levels[0], levels[-1], n_bins + 1)
+    idx = np.clip(np.searchsorted(edges, v.to_numpy(), side="right") - 1, 0, n_bins - 1)
+    labels = [f"{edges[i]:.3g}-{edges[i + 1]:.3g}" for i in range(n_bins)]
+    return pd.Series([labels[i] for i in idx], index=v.index), labels
+
+
+def binned_success(df: pd.DataFrame, column: str) -> pd.DataFrame | None:
+    """Success rate per method and level/bin of ``column``; None if the column is constant.
+
+    Columns: ``method, bin, trials, converged, success_rate, ci_low, ci_high`` (bins in increasing order).
+    """
+    grouped = _bins(df[column])
+    if grouped is None:
+        return None
+    labels, order = grouped
+    rows = []
+    for m in _methods_in(df):
+        sel = df["method"] == m
+        for b in order:
+            d = df[sel & (labels == b)]
+            n = len(d)
+            k = int((d["outcome"] == "converged").sum())
+            lo, hi = wilson_interval(k, n)
+            rows.append({"method": m, "bin": b, "trials": n, "converged": k,
+                         "success_rate": k / n if n else math.nan, "ci_low": lo, "ci_high": hi})  # fmt: skip
+    return pd.DataFrame(rows)
+
+
+def _md_table(header: list[str], rows: list[list[Any]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(str(x) for x in r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def _pct(x: float) -> str:
+    return "n/a" if not np.isfinite(x) else f"{100 * x:.1f}%"
+
+
+def _num(x: float | None, fmt: str = ".3g") -> str:
+    return "n/a" if x is None or not np.isfinite(x) else format(x, fmt)
+
+
+def _figure(width: float = 7.0, height: float = 4.0) -> Any:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width, height), dpi=110)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _plot_success(table: pd.DataFrame, path: Path, title: str) -> None:
+    fig = _figure()
+    ax = fig.add_subplot()
+    x = np.arange(len(table))
+    rate = table["success_rate"].to_numpy()
+    err = np.clip(np.vstack((rate - table["ci_low"].to_numpy(), table["ci_high"].to_numpy() - rate)), 0.0, None)
+    ax.bar(x, 100 * rate, yerr=100 * err, capsize=4, color="tab:blue", alpha=0.8)
+    ax.set_xticks(x, table["method"], rotation=30, ha="right")
+    ax.set_ylabel("success rate (%)")
+    ax.set_ylim(0, 105)
+    ax.set_title(title + " (bars: Wilson 95 % interval)")
+    ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path)
+
+
+def _plot_binned(panels: list[tuple[str, pd.DataFrame]], path: Path, title: str) -> None:
+    fig = _figure(6.5 * len(panels), 4.2)
+    for i, (label, b) in enumerate(panels):
+        ax = fig.add_subplot(1, len(panels), i + 1)
+        order = list(dict.fromkeys(b["bin"]))
+        x = np.arange(len(order))
+        for m in dict.fromkeys(b["method"]):
+            d = b[b["method"] == m].set_index("bin").reindex(order)
+            ax.plot(x, 100 * d["success_rate"], marker="o", label=m)
+            ax.fill_between(x, 100 * d["ci_low"], 100 * d["ci_high"], alpha=0.12)
+        ax.set_xticks(x, order, rotation=30, ha="right")
+        ax.set_xlabel(label)
+        ax.set_ylabel("success rate (%)")
+        ax.set_ylim(-2, 102)
+        ax.grid(alpha=0.3)
+    fig.axes[0].legend(fontsize=7, loc="best")
+    fig.suptitle(title + " (bands: Wilson 95 %)")
+    fig.tight_layout()
+    fig.savefig(path)
+
+
+def _plot_failures(table: pd.DataFrame, path: Path) -> None:
+    fig = _figure()
+    ax = fig.add_subplot()
+    y = np.arange(len(table))
+    left = np.zeros(len(table))
+    colors = {"converged": "tab:green", "feature_lost": "tab:orange", "diverged": "tab:red",
+              "joint_limit": "tab:purple", "timeout": "tab:gray", "planning_failed": "tab:brown",
+              "other": "black"}  # fmt: skip
+    n = table["trials"].to_numpy(dtype=float)
+    for c in OUTCOME_CATEGORIES:
+        v = table["converged" if c == "converged" else c].to_numpy(dtype=float) / n * 100
+        ax.barh(y, v, left=left, color=colors[c], label=c)
+        left += v
+    ax.set_yticks(y, table["method"])
+    ax.invert_yaxis()
+    ax.set_xlabel("share of trials (%)")
+    ax.set_xlim(0, 100)
+    ax.legend(fontsize=7, ncol=4, loc="upper center", bbox_to_anchor=(0.5, -0.15))
+    ax.set_title("outcomes per method")
+    fig.tight_layout()
+    fig.savefig(path)
+
+
+def write_report(out: str | Path) -> Path:
+    """Write ``out/summary.md`` and the figures from ``out/trials.parquet`` (and ``out/sweep.json``).
+
+    Returns
+    -------
+    Path
+        ``out/summary.md``.
+    """
+    out = Path(out)
+    df = pd.read_parquet(out / TRIALS_FILE)
+    meta: dict[str, Any] = {}
+    if (out / SWEEP_FILE).is_file():
+        meta = json.loads((out / SWEEP_FILE).read_text())
+    cfg = meta.get("config", {})
+    name = cfg.get("name", out.name)
+    table = summary_table(df)
+    per_trial = df.drop_duplicates("trial")
+    n_trials = len(per_trial)
+    draws = int(per_trial["draws"].sum())
+    md = [f"# Sweep `{name}`", ""]
+    md.append(f"- mode: {cfg.get('mode', df['mode'].iloc[0])}, seed {cfg.get('seed', df['seed'].iloc[0])}, "
+              f"{n_trials} trials x {len(table)} methods = {len(df)} runs")  # fmt: skip
+    rej = {c.removeprefix("rejected_"): int(per_trial[c].sum()) for c in per_trial.columns if c.startswith("rejected_")}
+    md.append(f"- scenario acceptance: {n_trials} accepted of {draws} draws, rejection rate "
+              f"{_pct(1 - n_trials / draws) if draws else 'n/a'} (rejected: "
+              + ", ".join(f"{k} {v}" for k, v in rej.items()) + ")")  # fmt: skip
+    runs = meta.get("runs", [])
+    if runs:
+        total_new = sum(r["new_trials"] for r in runs)
+        last = next((r for r in reversed(runs) if r["new_trials"]), runs[-1])
+        md.append(f"- runs: {len(runs)} ({total_new} trials run in total); last run that computed: "
+                  f"{last['new_trials']} trials on {last['workers']} workers in {last['wall_time_s']:.1f} s wall "
+                  f"({last['compute_time_s']:.1f} s computing, {_num(last['trials_per_s'], '.2f')} trials/s)")
+    md += ["", "## Success rate per method", ""]
+    md.append(_md_table(
+        ["method", "trials", "converged", "rate", "Wilson 95% CI", *OUTCOME_CATEGORIES[1:], "median final px",
+         "median sim time (s)", "median retreat (m)"],
+        [[r.method, r.trials, r.converged, _pct(r.success_rate), f"[{_pct(r.ci_low)}, {_pct(r.ci_high)}]",
+          *[getattr(r, c) for c in OUTCOME_CATEGORIES[1:]], _num(r.median_final_error_px),
+          _num(r.median_sim_time_s), _num(r.median_retreat_m)] for r in table.itertuples()],
+    ))  # fmt: skip
+    md += ["", "Success = `converged`: every feature within the pixel tolerance of the desired image *and* the "
+           "camera within the pose tolerance of the goal. Medians are over the converged runs.", ""]
+    md.append("![success rate](success_rate.png)")
+    _plot_success(table, out / "success_rate.png", name)
+
+    md += ["", "## Success rate vs rotation angle", ""]
+    b = binned_success(df, "rotation_deg")
+    if b is None:
+        md.append(f"The rotation angle is fixed in this sweep ({df['rotation_deg'].iloc[0]:.1f} deg).")
+    else:
+        md.append(_binned_md(b, "rotation (deg)"))
+        _plot_binned([("rotation angle of gRi (deg)", b)], out / "success_vs_rotation.png", name)
+        md += ["", "![success vs rotation](success_vs_rotation.png)"]
+
+    md += ["", "## Success rate vs calibration error and noise", ""]
+    panels = []
+    for col, label in CALIBRATION_COLUMNS.items():
+        b = binned_success(df, col)
+        if b is None:
+            continue
+        panels.append((label, b))
+        md += [f"### {label}", "", _binned_md(b, label), ""]
+    if panels:
+        _plot_binned(panels, out / "success_vs_calibration.png", name)
+        md.append("![success vs calibration](success_vs_calibration.png)")
+    else:
+        fixed = ", ".join(f"{c} = {df[c].iloc[0]:g}" for c in CALIBRATION_COLUMNS)
+        md.append(f"No calibration error or noise level varies in this sweep ({fixed}).")
+
+    md += ["", "## Failure causes", ""]
+    _plot_failures(table, out / "failure_causes.png")
+    md.append("![failure causes](failure_causes.png)")
+    pf = df[df["category"] == "planning_failed"]
+    if len(pf):
+        md += ["", "Planning failures by planner status:", ""]
+        counts = pf.groupby(["method", "outcome"]).size().reset_index(name="n")
+        md.append(_md_table(["method", "outcome", "trials"], counts.values.tolist()))
+    other = df[df["category"] == "other"]
+    if len(other):
+        md += ["", "Other outcomes (first message of each):", ""]
+        firsts = other.groupby(["method", "outcome"]).agg(n=("trial", "size"), message=("message", "first"))
+        md.append(_md_table(["method", "outcome", "trials", "message"],
+                            [[m, o, r.n, r.message[:120]] for (m, o), r in firsts.iterrows()]))  # fmt: skip
+    path = out / "summary.md"
+    path.write_text("\n".join(md) + "\n")
+    return path
+
+
+def _binned_md(b: pd.DataFrame, label: str) -> str:
+    order = list(dict.fromkeys(b["bin"]))
+    methods = list(dict.fromkeys(b["method"]))
+    rows = []
+    for bin_ in order:
+        d = b[b["bin"] == bin_].set_index("method")
+        rows.append([bin_, int(d["trials"].iloc[0])] + [
+            f"{_pct(d.loc[m, 'success_rate'])} [{_pct(d.loc[m, 'ci_low'])}, {_pct(d.loc[m, 'ci_high'])}]"
+            for m in methods
+        ])  # fmt: skip
+    return _md_table([label, "trials", *methods], rows)
