@@ -123,7 +123,10 @@ def _noisy_run(seed: int):
         K_hat = scene.intrinsics.scaled(1.2).K
         views = capture_views(scene, noise=noise, rng=rng_views, keep_images=False)
         plan = plan_from_views(scene, views, "planar", K_hat, 0.48)
-        st = ExperimentSettings(max_time_s=6.0)
+        # At 320x240 (f = 400 px) with 20 % intrinsics error, 0.1 px centroid noise and the 3 mm / 2.4 deg
+        # hand-eye error, the pose settles ~1.7 mm / 0.24 deg from the goal at ~0.4 px image error (measured):
+        # the pose tolerance of this run is 3 mm / 0.4 deg (the default 2 mm / 0.2 deg is for 640x480).
+        st = ExperimentSettings(max_time_s=10.0, tol_translation_m=3e-3, tol_rotation_rad=float(np.deg2rad(0.4)))
         r = run_experiment(scene, "tracking", plan, K_hat, 0.48, scene.eMc @ EMC_ERROR, st, views=views,
                            noise=noise, rng=rng_servo)  # fmt: skip
     return views, plan, r

@@ -44,7 +44,9 @@ def grid_world():
     oP = np.column_stack([gx.ravel() + jitter[:, 0], gy.ravel() + jitter[:, 1], np.zeros(12)])
     with SimWorld() as world:
         world.add_table(top_z=-0.01)
-        target = PlanarTarget(world, oP, 0.01, W_M_O)
+        # 256-sided disks: this fixture tests the projection, so the disks' rasterization should add as little
+        # phase-dependent centroid error as possible (measured 0.145 px worst case at 256 sides, 0.18 at 64).
+        target = PlanarTarget(world, oP, 0.01, W_M_O, segments=256)
         yield world, target
 
 
@@ -154,7 +156,7 @@ def test_render_is_deterministic(grid_world):
     # a fresh world with the same content renders the same bytes
     with SimWorld() as other:
         other.add_table(top_z=-0.01)
-        PlanarTarget(other, target.oP, target.disk_radius, target.wMo)
+        PlanarTarget(other, target.oP, target.disk_radius, target.wMo, segments=target.segments)
         c = Renderer(other.client, intr).render(wMc)
     assert a.tobytes() == c.tobytes()
 

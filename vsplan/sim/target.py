@@ -123,7 +123,7 @@ class PlanarTarget:
         Pose of the object frame in the world (m).
     plate_size : tuple of float, optional
         Plate (width, height) along the object x, y axes (m); default: the marks' bounding box plus
-        three disk radii on each side.
+        two disk radii on each side (TinyRenderer's cost grows with the area drawn: the plate is most of it).
     visible_side : {"-z", "+z"}
         Half-space of the object frame the marks face (see the module docstring).
     plate_rgba, disk_rgba : tuple of float
@@ -132,7 +132,8 @@ class PlanarTarget:
         Distance from the disk plane to the plate's front face, and plate thickness (m).
     segments : int
         Polygon sides per disk (the inscribed polygon's area is ``1 - (2 pi / segments)^2 / 6`` of the
-        disk's: 0.02 % for 256).
+        disk's: 0.16 % for 64, the default; its centroid is the disk's by symmetry). 64 instead of 256 sides
+        saves ~6 ms per 640x480 frame.
 
     Attributes
     ----------
@@ -152,7 +153,7 @@ class PlanarTarget:
     disk_rgba: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
     plate_gap: float = 0.001
     plate_thickness: float = 0.003
-    segments: int = 256
+    segments: int = 64
     body_ids: list[int] = field(default_factory=list, init=False)
 
     def __post_init__(self) -> None:
@@ -164,8 +165,8 @@ class PlanarTarget:
         if self.segments < 16:
             raise InvalidTargetError(f"segments must be >= 16, got {self.segments}")
         if self.plate_size is None:
-            lo = self.oP[:, :2].min(axis=0) - 3.0 * self.disk_radius
-            hi = self.oP[:, :2].max(axis=0) + 3.0 * self.disk_radius
+            lo = self.oP[:, :2].min(axis=0) - 2.0 * self.disk_radius
+            hi = self.oP[:, :2].max(axis=0) + 2.0 * self.disk_radius
             self.plate_size = (float(hi[0] - lo[0]), float(hi[1] - lo[1]))
             plate_centre = 0.5 * (lo + hi)
         else:

@@ -41,8 +41,18 @@ def _image_axes(ax: Axes, size: tuple[int, int], title: str) -> None:
 
 
 def plot_trajectories(ax: Axes, traj: np.ndarray, size: tuple[int, int], title: str, s_init=None, s_goal=None) -> None:
-    """Image trajectories of N points, shape (steps, N, 2) px, with the image border."""
+    """Image trajectories of N points, shape (steps, N, 2) px, with the image border.
+
+    The axes show the image plus a quarter of its size around it, widened (up to 3 image sizes) to show
+    trajectories that leave the image (Figure 4c).
+    """
     _image_axes(ax, size, title)
+    if traj is not None and len(traj) and np.isfinite(traj).any():
+        w, h = size
+        lo = np.clip(np.nanmin(traj.reshape(-1, 2), axis=0), [-3 * w, -3 * h], None)
+        hi = np.clip(np.nanmax(traj.reshape(-1, 2), axis=0), None, [4 * w, 4 * h])
+        ax.set_xlim(min(-0.25 * w, lo[0] - 0.05 * w), max(1.25 * w, hi[0] + 0.05 * w))
+        ax.set_ylim(max(1.25 * h, hi[1] + 0.05 * h), min(-0.25 * h, lo[1] - 0.05 * h))
     if traj is not None and len(traj):
         for j in range(traj.shape[1]):
             ax.plot(traj[:, j, 0], traj[:, j, 1], color=COLORS[j % len(COLORS)], lw=1.2)
