@@ -190,14 +190,10 @@ def load_plan(run_dir: Path) -> PlanInputs:
         raise StageInputError(
             f"{path}: /plan/features has {len(feats)} and /plan/state {len(states)} messages, expected {r['steps']}"
         )
-    n = s_init.shape[0]
+    def col(topic: str, key: str) -> np.ndarray:
+        return log.array(topic, key).astype(float)  # shaped by the record spec; null -> NaN
 
-    def col(msgs, key, shape):
-        return np.array([[np.nan if v is None else v for v in m[key]] for _, m in msgs], dtype=float).reshape(
-            (len(msgs), *shape)
-        )
-
-    upsilon = col(states, "upsilon", (6,))
+    upsilon = col("/plan/state", "upsilon")
     d_star = float(r["d_star_hat_m"])
     scale = d_star if r["method"] == "planar_target" else 1.0
     gMk = np.array([make_pose(rotvec_to_matrix(u[3:]), scale * u[:3]) for u in upsilon])
@@ -206,16 +202,16 @@ def load_plan(run_dir: Path) -> PlanInputs:
         method=r["method"],
         status=PlanStatus(r["status"]),
         upsilon=upsilon,
-        features=col(feats, "s_star", (n, 2)),
-        force_attractive=col(states, "force_attractive", (6,)),
-        force_repulsive=col(states, "force_repulsive", (6,)),
-        margin_px=np.array([m["margin_px"] for _, m in states], dtype=float),
-        step_length=np.array([m["step_length"] for _, m in states], dtype=float),
+        features=col("/plan/features", "s_star"),
+        force_attractive=col("/plan/state", "force_attractive"),
+        force_repulsive=col("/plan/state", "force_repulsive"),
+        margin_px=col("/plan/state", "margin_px"),
+        step_length=col("/plan/state", "step_length"),
         K=K,
         image_size=tuple(r["image_size"]),
         gMk=gMk,
-        depths=col(feats, "z_star_m", (n,)) if r["method"] == "known_target" else None,
-        rho=col(feats, "rho", (n,)) if r["method"] == "planar_target" else None,
+        depths=col("/plan/features", "z_star_m") if r["method"] == "known_target" else None,
+        rho=col("/plan/features", "rho") if r["method"] == "planar_target" else None,
         d_star=d_star if r["method"] == "planar_target" else None,
         n_star=np.asarray(r["n_star"], dtype=float) if r["method"] == "planar_target" else None,
         endpoint_residual_px=tuple(r["endpoint_residual_px"]),
