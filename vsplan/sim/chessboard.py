@@ -9,10 +9,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 
 from vsplan.geometry import check_rigid, make_pose, rotvec_to_matrix
 from vsplan.sim.pbutil import pose_to_pos_quat
+from vsplan.sim.scene import look_at
 from vsplan.sim.world import SimWorld
 
 Array = NDArray[np.float64]
@@ -83,18 +84,6 @@ class Chessboard:
         self.body_ids.clear()
 
 
-def look_at(eye_w: ArrayLike, target_w: ArrayLike, up_hint_w: ArrayLike) -> Array:
-    """Camera optical pose ``wMc`` at ``eye_w`` whose z axis points at ``target_w`` (x right, y down)."""
-    eye = np.asarray(eye_w, dtype=float)
-    z = np.asarray(target_w, dtype=float) - eye
-    z /= np.linalg.norm(z)
-    y = np.asarray(up_hint_w, dtype=float)
-    y = y - (y @ z) * z
-    y /= np.linalg.norm(y)
-    x = np.cross(y, z)
-    return make_pose(np.column_stack((x, y, z)), eye)
-
-
 def calibration_views(
     board: Chessboard, n: int, rng: np.random.Generator, distance: tuple[float, float] = (0.35, 0.55),
     max_tilt_deg: float = 35.0, max_roll_deg: float = 40.0,
@@ -114,8 +103,8 @@ def calibration_views(
         axis /= np.linalg.norm(axis)
         direction = rotvec_to_matrix(axis * np.deg2rad(rng.uniform(5.0, max_tilt_deg))) @ normal_out
         eye = centre + rng.uniform(*distance) * direction
-        up = board.wMb[:3, 1]
-        wMc = look_at(eye, centre + rng.normal(scale=0.01, size=3), up)
+        # image y (down) along the board's y axis: scene.look_at puts image -y along ``up``
+        wMc = look_at(eye, centre + rng.normal(scale=0.01, size=3), up=-board.wMb[:3, 1])
         roll = rotvec_to_matrix([0.0, 0.0, np.deg2rad(rng.uniform(-max_roll_deg, max_roll_deg))])
         wMc[:3, :3] = wMc[:3, :3] @ roll
         views.append(wMc)

@@ -18,7 +18,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from vsplan.camera import Intrinsics, InvalidInputError
-from vsplan.geometry import check_rigid, inv_pose, make_pose, pose_from_thetau, rotvec_to_matrix
+from vsplan.geometry import check_rigid, inv_pose, make_pose, rotvec_to_matrix
+from vsplan.scenarios import initial_pose_from_displacement
 from vsplan.sim.plant import BulletPlant
 from vsplan.sim.robots import ROBOT_NAMES, Robot, UnreachablePoseError, load_robot
 from vsplan.sim.target import PlanarTarget, square_marks
@@ -148,8 +149,8 @@ def paper_camera_poses(
     p = np.asarray(target_position, dtype=float).reshape(3)
     wMg = make_pose(W_R_GOAL, p + np.array([0.0, 0.0, goal_distance]))
     gMo = make_pose(np.eye(3), [0.0, 0.0, goal_distance])
-    gMi = pose_from_thetau(-np.asarray(translation, dtype=float).reshape(3),
-                           np.deg2rad(np.asarray(thetau_deg, dtype=float).reshape(3)))
+    gMi = initial_pose_from_displacement(np.asarray(translation, dtype=float).reshape(3),
+                                         np.asarray(thetau_deg, dtype=float).reshape(3))
     return wMg @ gMo, wMg, wMg @ gMi
 
 

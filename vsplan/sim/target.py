@@ -23,6 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from vsplan.camera import InvalidInputError
 from vsplan.geometry import check_rigid, transform_points
+from vsplan.scenarios import square_target
 from vsplan.sim.pbutil import pose_to_pos_quat
 from vsplan.sim.world import SimWorld
 
@@ -80,10 +81,10 @@ def validate_marks(oP: ArrayLike, disk_radius: float) -> Array:
 def square_marks(side: float) -> Array:
     """Four disk centres at the corners of a square of ``side`` metres, shape (4, 3).
 
-    Order: ``(-s/2, -s/2), (s/2, -s/2), (s/2, s/2), (-s/2, s/2)``, ``z = 0``.
+    Order: ``(-s/2, -s/2), (s/2, -s/2), (s/2, s/2), (-s/2, s/2)``, ``z = 0``
+    (:func:`vsplan.scenarios.square_target`).
     """
-    h = 0.5 * float(side)
-    return np.array([[-h, -h, 0.0], [h, -h, 0.0], [h, h, 0.0], [-h, h, 0.0]])
+    return square_target(float(side))
 
 
 def disk_mesh(
