@@ -4,13 +4,18 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: venv test lint reproduce-figures regression update-golden clean
+# constraints.txt: the exact versions the goldens (tests/golden/) and the README's numbers were made with.
+# Every target below installs through it; `pip install vsplan` alone uses pyproject's ranges instead.
+LOCK := constraints.txt
+LOCK_VENV := .venv-lock
 
-$(STAMP): pyproject.toml
+.PHONY: venv test lint reproduce-figures regression update-golden lock clean
+
+$(STAMP): pyproject.toml $(LOCK)
 	@command -v $(PY) >/dev/null 2>&1 || { echo "error: $(PY) not found (vsplan needs Python 3.11)"; exit 2; }
 	$(PY) -m venv $(VENV)
-	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[dev]'
+	$(BIN)/pip install --quiet --upgrade -c $(LOCK) pip
+	$(BIN)/pip install --quiet -c $(LOCK) -e '.[dev]'
 	@touch $(STAMP)
 
 venv: $(STAMP)
@@ -35,5 +40,18 @@ update-golden: $(STAMP)
 reproduce-figures: $(STAMP)
 	$(BIN)/python experiments/reproduce_figures.py --configs configs/paper --runs runs/paper --figures figures
 
+# Re-resolve the newest versions pyproject's ranges allow in a scratch venv and write them to constraints.txt.
+# Then `make venv` installs them; run `make update-golden` and review the diff if results moved.
+lock:
+	@command -v $(PY) >/dev/null 2>&1 || { echo "error: $(PY) not found (vsplan needs Python 3.11)"; exit 2; }
+	rm -rf $(LOCK_VENV)
+	$(PY) -m venv $(LOCK_VENV)
+	$(LOCK_VENV)/bin/pip install --quiet --upgrade pip
+	$(LOCK_VENV)/bin/pip install --quiet -e '.[dev]'
+	{ echo "# Exact versions for make venv/test/reproduce-figures (pip install -c $(LOCK)); refreshed by make lock."; \
+	  $(LOCK_VENV)/bin/pip freeze --all --exclude-editable --exclude vsplan --exclude setuptools --exclude wheel; } > $(LOCK).tmp
+	mv $(LOCK).tmp $(LOCK)
+	rm -rf $(LOCK_VENV)
+
 clean:
-	rm -rf $(VENV) build *.egg-info
+	rm -rf $(VENV) $(LOCK_VENV) build *.egg-info
