@@ -77,7 +77,7 @@ class HandEyeConfig(_Model):
 class SceneConfig(_Model):
     """Robot, target and the displacement between the initial and desired camera poses."""
 
-    robot: Literal["gantry", "xarm6"] = "gantry"
+    robot: Literal["gantry", "xarm6", "panda"] = "gantry"
     #: Side of the square target (m), used when ``marks_m`` is not given.
     target_side_m: Positive = 0.15
     #: Explicit mark centres in the target plane (object frame, metres), N >= 4.
@@ -98,6 +98,15 @@ class SceneConfig(_Model):
         if v is not None and len(v) < 4:
             raise ValueError(f"at least 4 marks are needed, got {len(v)}")
         return v
+
+
+class SimConfig(_Model):
+    """How the simulator moves the robot (:class:`vsplan.sim.robots.Robot`)."""
+
+    #: ``dynamic``: PyBullet velocity motors with the URDF's effort and velocity limits, >= 240 Hz physics,
+    #: gravity on; ``kinematic``: joints integrated exactly. Default: dynamic for the arms, kinematic for the
+    #: gantry (:meth:`ExperimentConfig.actuation`).
+    actuation: Literal["dynamic", "kinematic"] | None = None
 
 
 class CalibrateConfig(_Model):
@@ -219,11 +228,19 @@ class ExperimentConfig(_Model):
     seed: Annotated[int, Field(ge=0)] = 0
     camera: CameraConfig = CameraConfig()
     scene: SceneConfig = SceneConfig()
+    sim: SimConfig = SimConfig()
     calibrate: CalibrateConfig = CalibrateConfig()
     plan: PlanConfig = PlanConfig()
     servo: ServoConfig = ServoConfig()
     faults: FaultsConfig = FaultsConfig()
     logging: LoggingConfig = LoggingConfig()
+
+    @property
+    def actuation(self) -> Literal["dynamic", "kinematic"]:
+        """``sim.actuation``, or its default for ``scene.robot`` (dynamic for an arm, kinematic for the gantry)."""
+        if self.sim.actuation is not None:
+            return self.sim.actuation
+        return "kinematic" if self.scene.robot == "gantry" else "dynamic"
 
     @model_validator(mode="after")
     def _consistent(self) -> ExperimentConfig:

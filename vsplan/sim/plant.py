@@ -20,7 +20,7 @@ from vsplan.camera import Intrinsics, InvalidInputError, project_points
 from vsplan.geometry import check_rigid, inv_pose, transform_points, twist_transform
 from vsplan.servo.plant import ActuationResult, Observation
 from vsplan.sim.rendering import Lighting, Renderer
-from vsplan.sim.robots import Robot, damped_least_squares
+from vsplan.sim.robots import Robot
 from vsplan.sim.target import PlanarTarget
 from vsplan.sim.world import SimWorld
 from vsplan.vision.blobs import BlobDetectorConfig, detect_blobs
@@ -236,8 +236,7 @@ class BulletPlant:
         joint_limit: str | None = None
         q = qdot_eff = np.zeros(self.robot.n_dof)
         for _ in range(self.substeps):
-            eJ = self.robot.jacobian(frame="flange")
-            qdot = damped_least_squares(eJ, eT, self.damping)
+            qdot = self.robot.joint_velocities_for(eT, self.damping)
             qdot, sat = self.robot.scale_to_velocity_limits(qdot)
             saturated = saturated or sat
             q, qdot_eff, hit = self.robot.step_joint_velocities(qdot, h)

@@ -1,22 +1,23 @@
-"""Fixed-base robots in the PyBullet world: the gantry6 (Afma6-like) and the xArm6 of ``pybullet_data``.
+"""Fixed-base robots in the PyBullet world: the gantry6 (Afma6-like), the xArm6 and the Franka Panda.
 
-:class:`Robot` wraps one URDF body: its actuated joints (indices, names, position and velocity limits),
-forward kinematics of the flange, the flange Jacobian (from ``calculateJacobian``), inverse kinematics
-(PyBullet IK + Newton refinement) and kinematic velocity application.
+:class:`Robot` wraps one URDF body: the actuated joints on the chain from the base to the flange (indices,
+names, position, velocity and effort limits), forward kinematics of the flange, the flange Jacobian and
+inverse kinematics -- all from the URDF's :class:`~vsplan.kinematics.KinematicChain` (numpy; checked against
+PyBullet's link states and ``calculateJacobian`` in ``tests/test_kinematics.py``) -- and velocity actuation,
+``"kinematic"`` (joint positions integrated and reset: exact, no dynamics) or ``"dynamic"`` (PyBullet's velocity
+motors with the URDF's effort limits, ``stepSimulation`` at >= 240 Hz, gravity as the world has it: the arm
+lags and saturates like a real one).
 
 Screw conventions follow :mod:`vsplan.geometry`: a screw ``(v, w)`` (m/s, rad/s) *expressed in a frame
 a* is the velocity of the point at a's origin and the angular velocity, both in a's axes, and
 ``twist_transform(aMb)`` maps screws expressed in b to screws expressed in a.
 
-Joint motion is kinematic (joint positions integrated and reset, no dynamics), hence deterministic.
+Both modes are deterministic (PyBullet's solver is).
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-from contextlib import contextmanager
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 from typing import Literal
 
@@ -25,17 +26,14 @@ import pybullet
 from numpy.typing import ArrayLike, NDArray
 
 from vsplan.camera import InvalidInputError
-from vsplan.geometry import check_rigid, matrix_to_rotvec, twist_transform
+from vsplan.geometry import check_rigid, matrix_to_rotvec
+from vsplan.kinematics import JacobianFrame, KinematicChain, UnreachablePoseError, scale_to_velocity_limits
+from vsplan.planning.joint_limits import JointLimitPotential, null_space_avoidance
+from vsplan.robot_models import ARMS, ROBOT_NAMES, ArmSpec, gantry6_urdf_path, resolve_urdf
 from vsplan.sim.pbutil import pos_quat_to_pose, pose_to_pos_quat
 from vsplan.sim.world import SimWorld
 
 Array = NDArray[np.float64]
-
-JacobianFrame = Literal["world", "flange", "mixed"]
-
-
-class UnreachablePoseError(InvalidInputError):
-    """Inverse kinematics could not reach a pose within tolerance and the joint limits."""
 
 
 @dataclass(frozen=True)
@@ -52,6 +50,8 @@ class JointInfo:
         Position limits (rad or m).
     max_velocity : float
         Velocity limit (rad/s or m/s), > 0.
+    max_effort : float
+        Effort limit (N m or N), > 0: the dynamic actuation's maximum motor force.
     """
 
     index: int
@@ -60,6 +60,7 @@ class JointInfo:
     lower: float
     upper: float
     max_velocity: float
+    max_effort: float = float("inf")
 
     @property
     def unit(self) -> str:
@@ -100,6 +101,18 @@ def pose_residual(wMe: ArrayLike, wMe_des: ArrayLike) -> Array:
     )
 
 
+Actuation = Literal["kinematic", "dynamic"]
+#: Accepted values of ``Robot.actuation`` (config key ``sim.actuation``).
+ACTUATIONS: tuple[str, ...] = ("kinematic", "dynamic")
+#: Lowest physics rate of the dynamic actuation (Hz): each control sub-step is split into at least
+#: ``ceil(duration * MIN_PHYSICS_RATE_HZ)`` ``stepSimulation`` calls.
+MIN_PHYSICS_RATE_HZ = 240.0
+#: Largest joint speed (rad/s) of the redundant arms' null-space joint-limit avoidance.
+NULL_SPACE_MAX_SPEED = 0.3
+#: A dynamic joint closer than this to a position limit while commanded outwards is reported at the limit.
+LIMIT_TOLERANCE = 1e-3
+
+
 class Robot:
     """A fixed-base serial robot loaded from a URDF into a :class:`SimWorld`.
 
@@ -114,17 +127,24 @@ class Robot:
         ``wMb``, pose of the URDF base frame in the world (m). Identity by default.
     name : str
         Human-readable name used in messages.
+    actuation : {"kinematic", "dynamic"}
+        How :meth:`step_joint_velocities` moves the joints (see the module docstring).
+    home : array_like, shape (n,), optional
+        Initial joint positions (default: zeros clipped into the limits).
 
     Attributes
     ----------
     body : int
         PyBullet body id.
+    chain : KinematicChain
+        The URDF chain base -> flange (numpy), with ``base_pose``.
     joints : tuple of JointInfo
-        Actuated (revolute/prismatic) joints in chain order.
+        Actuated (revolute/prismatic) joints on that chain, base outwards. Other movable joints of the URDF
+        (the Panda's fingers) are held where they are.
     flange_index : int
         PyBullet link index of the flange.
-    lower, upper, max_velocity : ndarray, shape (n,)
-        Joint limits (rad or m; rad/s or m/s).
+    lower, upper, max_velocity, max_effort : ndarray, shape (n,)
+        Joint limits (rad or m; rad/s or m/s; N m or N).
     """
 
     def __init__(
@@ -134,45 +154,55 @@ class Robot:
         flange_link: str | None = None,
         base_pose: ArrayLike | None = None,
         name: str = "robot",
+        actuation: Actuation = "kinematic",
+        home: ArrayLike | None = None,
     ) -> None:
+        if actuation not in ACTUATIONS:
+            raise InvalidInputError(f"actuation must be one of {ACTUATIONS}, got {actuation!r}")
         self.world = world
         self.name = name
+        self.actuation: Actuation = actuation
+        self.urdf_path = resolve_urdf(urdf_path)
         c = world.client
         wMb = np.eye(4) if base_pose is None else check_rigid(base_pose, "base_pose")
         self.base_pose = wMb
         pos, quat = pose_to_pos_quat(wMb)
         self.body = int(c.loadURDF(str(urdf_path), pos, quat, useFixedBase=True))
-        joints: list[JointInfo] = []
         link_names: dict[str, int] = {}
+        joint_by_name: dict[str, int] = {}
+        self._other_movable: list[int] = []
         for j in range(c.getNumJoints(self.body)):
             info = c.getJointInfo(self.body, j)
             link_names[info[12].decode()] = j
-            jtype = info[2]
-            if jtype not in (pybullet.JOINT_REVOLUTE, pybullet.JOINT_PRISMATIC):
-                continue
-            lower, upper, vmax = float(info[8]), float(info[9]), float(info[11])
-            if not (lower < upper) or vmax <= 0:
-                raise InvalidInputError(
-                    f"{name}: joint '{info[1].decode()}' needs position limits lower < upper and a "
-                    f"velocity limit > 0 in the URDF, got [{lower}, {upper}], {vmax}"
-                )
-            kind: Literal["revolute", "prismatic"] = (
-                "revolute" if jtype == pybullet.JOINT_REVOLUTE else "prismatic"
-            )
-            joints.append(JointInfo(j, info[1].decode(), kind, lower, upper, vmax))
-        if not joints:
-            raise InvalidInputError(f"{name}: URDF {urdf_path} has no actuated joint")
-        self.joints = tuple(joints)
+            joint_by_name[info[1].decode()] = j
         if flange_link is None:
             self.flange_index = c.getNumJoints(self.body) - 1
+            flange_name = c.getJointInfo(self.body, self.flange_index)[12].decode()
         else:
             if flange_link not in link_names:
                 raise InvalidInputError(f"{name}: no link named '{flange_link}' in {urdf_path}")
             self.flange_index = link_names[flange_link]
-        self.lower = np.array([jt.lower for jt in self.joints])
-        self.upper = np.array([jt.upper for jt in self.joints])
-        self.max_velocity = np.array([jt.max_velocity for jt in self.joints])
-        q0 = np.clip(np.zeros(self.n_dof), self.lower, self.upper)
+            flange_name = flange_link
+        self.chain = KinematicChain.from_urdf(self.urdf_path, flange_name, base_pose=wMb, name=name)
+        joints: list[JointInfo] = []
+        for cj in self.chain.joints:
+            joints.append(JointInfo(joint_by_name[cj.name], cj.name, cj.kind, cj.lower, cj.upper,
+                                    cj.max_velocity, cj.max_effort))
+        self.joints = tuple(joints)
+        on_chain = {jt.index for jt in joints}
+        for j in range(c.getNumJoints(self.body)):
+            if j not in on_chain and c.getJointInfo(self.body, j)[2] != pybullet.JOINT_FIXED:
+                self._other_movable.append(j)
+        self.lower = self.chain.lower.copy()
+        self.upper = self.chain.upper.copy()
+        self.max_velocity = self.chain.max_velocity.copy()
+        self.max_effort = self.chain.max_effort.copy()
+        self.joint_potential = JointLimitPotential(self.lower, self.upper)
+        if actuation == "dynamic":
+            for jt in self.joints:  # PyBullet clamps motor velocities at maxJointVelocity (default 100 rad/s)
+                c.changeDynamics(self.body, jt.index, maxJointVelocity=jt.max_velocity, jointDamping=0.0,
+                                 linearDamping=0.0, angularDamping=0.0)
+        q0 = np.clip(np.zeros(self.n_dof), self.lower, self.upper) if home is None else self._check_q(home, "home")
         self.set_joint_positions(q0)
 
     # ------------------------------------------------------------------ state
@@ -192,18 +222,35 @@ class Robot:
         return [jt.name for jt in self.joints]
 
     def _check_q(self, q: ArrayLike, what: str = "q") -> Array:
-        q = np.asarray(q, dtype=float).reshape(-1)
-        if q.shape != (self.n_dof,) or not np.all(np.isfinite(q)):
-            raise InvalidInputError(f"{self.name}: {what} must be {self.n_dof} finite values, got {q!r}")
-        return q
+        return self.chain.check_q(q, what)
 
     def set_joint_positions(self, q: ArrayLike, qdot: ArrayLike | None = None) -> None:
-        """Reset the joints to ``q`` (rad or m), velocities to ``qdot`` (zero by default)."""
+        """Reset the joints to ``q`` (rad or m), velocities to ``qdot`` (zero by default).
+
+        In ``"dynamic"`` actuation the velocity motors are re-armed to hold ``qdot`` (the robot does not
+        fall under gravity before the next command).
+        """
         q = self._check_q(q)
         v = np.zeros(self.n_dof) if qdot is None else self._check_q(qdot, "qdot")
         c = self.world.client
         for jt, qi, vi in zip(self.joints, q, v, strict=True):
             c.resetJointState(self.body, jt.index, float(qi), float(vi))
+        if self.actuation == "dynamic":
+            self._command(v)
+
+    def _command(self, qdot: Array) -> None:
+        """Velocity motors at ``qdot`` with the URDF's effort limits; other movable joints held."""
+        c = self.world.client
+        c.setJointMotorControlArray(
+            self.body, self.joint_indices, pybullet.VELOCITY_CONTROL,
+            targetVelocities=qdot.tolist(), forces=self.max_effort.tolist(),
+        )
+        if self._other_movable:
+            states = c.getJointStates(self.body, self._other_movable)
+            c.setJointMotorControlArray(
+                self.body, self._other_movable, pybullet.POSITION_CONTROL,
+                targetPositions=[s[0] for s in states], forces=[100.0] * len(self._other_movable),
+            )
 
     def joint_state(self) -> tuple[Array, Array]:
         """Joint positions and velocities, each shape (n,) (rad or m; rad/s or m/s)."""
@@ -214,48 +261,42 @@ class Robot:
         """Joint positions, shape (n,)."""
         return self.joint_state()[0]
 
-    @contextmanager
-    def _temporarily_at(self, q: ArrayLike | None) -> Iterator[None]:
-        """Evaluate at ``q`` and restore the current state afterwards (no-op when ``q`` is None)."""
-        if q is None:
-            yield
-            return
-        q_save, v_save = self.joint_state()
-        self.set_joint_positions(q)
-        try:
-            yield
-        finally:
-            self.set_joint_positions(q_save, v_save)
-
     def within_limits(self, q: ArrayLike, tol: float = 1e-9) -> bool:
         """Whether every joint of ``q`` is inside its position limits (within ``tol``)."""
-        q = self._check_q(q)
-        return bool(np.all(q >= self.lower - tol) and np.all(q <= self.upper + tol))
+        return self.chain.within_limits(q, -tol)
+
+    def joint_margins(self, q: ArrayLike | None = None) -> Array:
+        """Distance of each joint to its nearest limit (rad or m), shape (n,), at ``q`` or the current state."""
+        return self.chain.margins(self.joint_positions() if q is None else q)
 
     # ------------------------------------------------------------- kinematics
-    def _flange_pose_now(self) -> Array:
+    def pybullet_flange_pose(self) -> Array:
+        """``wMe`` from PyBullet's link state at the current joints (single precision; for tests)."""
         ls = self.world.client.getLinkState(self.body, self.flange_index, computeForwardKinematics=True)
         return pos_quat_to_pose(ls[4], ls[5])
 
+    def pybullet_jacobian(self) -> Array:
+        """PyBullet's ``calculateJacobian`` of the flange origin at the current joints, shape (6, n).
+
+        Measured: the rows (linear, angular) are expressed in the robot's *base* axes, not the world's
+        (identical when the base is not rotated), and the point ``[0, 0, 0]`` is the URDF link frame origin
+        (not the centre of mass). ``tests/test_kinematics.py`` checks
+        ``blockdiag(wRb, wRb) @ pybullet_jacobian() == jacobian(frame="mixed")``.
+        """
+        c = self.world.client
+        n_all = len(c.getJointStates(self.body, self.joint_indices + self._other_movable))
+        q_all = [s[0] for s in c.getJointStates(self.body, sorted(self.joint_indices + self._other_movable))]
+        zeros = [0.0] * n_all
+        lin, ang = c.calculateJacobian(self.body, self.flange_index, [0.0, 0.0, 0.0], q_all, zeros, zeros)
+        cols = [sorted(self.joint_indices + self._other_movable).index(i) for i in self.joint_indices]
+        return np.vstack([np.asarray(lin, dtype=float)[:, cols], np.asarray(ang, dtype=float)[:, cols]])
+
     def flange_pose(self, q: ArrayLike | None = None) -> Array:
         """Forward kinematics ``wMe``, shape (4, 4) (m), at ``q`` or at the current state."""
-        with self._temporarily_at(q):
-            return self._flange_pose_now()
-
-    def _jacobian_mixed_now(self) -> Array:
-        """PyBullet Jacobian of the flange *origin*: rows (v of the origin, w), world axes, (6, n)."""
-        c = self.world.client
-        q = self.joint_positions()
-        # PyBullet's documentation says the point is "in link local coordinates around its centre of
-        # mass"; measured on the xArm6 (inertial frame offset ~1 cm), the point is in the URDF *link*
-        # frame: [0, 0, 0] is the flange origin (tests/test_sim_robots.py checks it against finite
-        # differences of flange_pose).
-        zeros = [0.0] * self.n_dof
-        lin, ang = c.calculateJacobian(self.body, self.flange_index, [0.0, 0.0, 0.0], q.tolist(), zeros, zeros)
-        return np.vstack([np.asarray(lin, dtype=float), np.asarray(ang, dtype=float)])
+        return self.chain.fk(self.joint_positions() if q is None else q)
 
     def jacobian(self, q: ArrayLike | None = None, frame: JacobianFrame = "world") -> Array:
-        """Flange Jacobian ``dT/dq``, shape (6, n), from ``calculateJacobian``.
+        """Flange Jacobian ``dT/dq``, shape (6, n) (:meth:`vsplan.kinematics.KinematicChain.jacobian`).
 
         Parameters
         ----------
@@ -267,59 +308,14 @@ class Robot:
             - ``"world"``: in the world frame, as :func:`vsplan.geometry.twist_transform` defines it
               (``v`` = velocity of the point at the world origin): ``wJ = twist_transform(wMe) @ eJ``.
             - ``"flange"``: in the flange frame, ``eJ`` (what a camera screw maps to through ``eMc``).
-            - ``"mixed"``: PyBullet's native form, velocity of the flange origin and angular velocity,
-              both in world axes: ``[[wRe, 0], [0, wRe]] @ eJ``.
-
-        Returns
-        -------
-        ndarray, shape (6, n)
+            - ``"mixed"``: velocity of the flange origin and angular velocity, both in world axes:
+              ``[[wRe, 0], [0, wRe]] @ eJ``.
         """
-        with self._temporarily_at(q):
-            Jm = self._jacobian_mixed_now()
-            wMe = self._flange_pose_now()
-        if frame == "mixed":
-            return Jm
-        R = wMe[:3, :3]
-        eJ = np.vstack([R.T @ Jm[:3], R.T @ Jm[3:]])
-        if frame == "flange":
-            return eJ
-        if frame == "world":
-            return twist_transform(wMe) @ eJ
-        raise InvalidInputError(f"frame must be 'world', 'flange' or 'mixed', got {frame!r}")
+        if frame not in ("world", "flange", "mixed"):
+            raise InvalidInputError(f"frame must be 'world', 'flange' or 'mixed', got {frame!r}")
+        return self.chain.jacobian(self.joint_positions() if q is None else q, frame)
 
     # --------------------------------------------------------------------- IK
-    def _wrap_into_limits(self, q: Array, q_ref: Array) -> Array:
-        """Shift revolute joints by multiples of 2 pi into their limits, closest to ``q_ref``."""
-        q = q.copy()
-        for i, jt in enumerate(self.joints):
-            if jt.kind != "revolute":
-                continue
-            ks = np.arange(-3, 4)
-            cands = q[i] + 2.0 * np.pi * ks
-            ok = (cands >= jt.lower - 1e-12) & (cands <= jt.upper + 1e-12)
-            if np.any(ok):
-                c = cands[ok]
-                q[i] = c[np.argmin(np.abs(c - q_ref[i]))]
-        return q
-
-    def _newton(self, wMe_des: Array, q_start: Array, max_iter: int) -> tuple[Array, float, float]:
-        """Damped Newton on the pose residual, joints clipped to their limits each step."""
-        q = np.clip(q_start, self.lower, self.upper)
-        err_p = err_r = np.inf
-        for _ in range(max_iter):
-            self.set_joint_positions(q)
-            e = pose_residual(self._flange_pose_now(), wMe_des)
-            err_p, err_r = float(np.linalg.norm(e[:3])), float(np.linalg.norm(e[3:]))
-            if err_p < 1e-10 and err_r < 1e-10:
-                break
-            J = self._jacobian_mixed_now()
-            dq = damped_least_squares(J, e, 1e-6)
-            step = float(np.max(np.abs(dq)))
-            if step > 0.5:  # keep steps in the linear region
-                dq *= 0.5 / step
-            q = np.clip(q + dq, self.lower, self.upper)
-        return q, err_p, err_r
-
     def solve_ik(
         self,
         wMe_desired: ArrayLike,
@@ -329,13 +325,13 @@ class Robot:
         max_iter: int = 60,
         n_random_starts: int = 8,
         seed: int = 0,
+        margin: float = 0.0,
     ) -> Array:
-        """Joint positions reaching the flange pose ``wMe_desired``; the robot state is left unchanged.
+        """Joint positions reaching the flange pose ``wMe_desired`` with every joint ``margin`` inside its limits.
 
-        Starts from ``q0`` (default: the current joints), then PyBullet's null-space IK from there, the
-        mid-range configuration and ``n_random_starts`` seeded random configurations; each start is
-        refined by Newton iterations on the flange Jacobian, joints clipped to their limits. Revolute
-        joints are finally shifted by multiples of 2 pi into their limits, closest to ``q0``.
+        :meth:`vsplan.kinematics.KinematicChain.ik` (numpy; starts ``q0`` -- default the current joints --,
+        mid-range and ``n_random_starts`` seeded random configurations); then revolute joints are shifted by
+        multiples of 2 pi into their limits, closest to ``q0``. The robot state is left unchanged.
 
         Parameters
         ----------
@@ -345,6 +341,8 @@ class Robot:
             Preferred configuration (rad or m).
         tol_position, tol_rotation : float
             Acceptance tolerances (m, rad).
+        margin : float
+            Required distance to every joint limit (rad or m).
 
         Returns
         -------
@@ -353,65 +351,57 @@ class Robot:
         Raises
         ------
         UnreachablePoseError
-            If no start reaches the pose within the tolerances inside the joint limits; the message
+            If no start reaches the pose within the tolerances inside the (shrunk) joint limits; the message
             names the pose and the best residual.
         NotRigidError
             If ``wMe_desired`` is not a rigid transform.
         """
         wMe_des = check_rigid(wMe_desired, "wMe_desired")
-        q_save, v_save = self.joint_state()
-        q_ref = q_save if q0 is None else self._check_q(q0, "q0")
-        rng = np.random.default_rng(seed)
-        best = (np.inf, np.inf)
+        q_ref = self.joint_positions() if q0 is None else self._check_q(q0, "q0")
         try:
-            for q_start in self._ik_starts(wMe_des, q_ref, n_random_starts, rng):
-                q, ep, er = self._newton(wMe_des, q_start, max_iter)
-                if ep + er < sum(best):
-                    best = (ep, er)
-                if ep <= tol_position and er <= tol_rotation:
-                    q = self._wrap_into_limits(q, q_ref)
-                    if self.within_limits(q):
-                        return q
-        finally:
-            self.set_joint_positions(q_save, v_save)
-        raise UnreachablePoseError(
-            f"{self.name}: flange pose wMe={describe_pose(wMe_des)} is unreachable within "
-            f"{tol_position:g} m / {tol_rotation:g} rad inside the joint limits "
-            f"(best residual {best[0]:.3g} m, {best[1]:.3g} rad)"
-        )
+            q = self.chain.ik(wMe_des, q0=q_ref, margin=margin, tol_position=tol_position,
+                              tol_rotation=tol_rotation, max_iter=max_iter, n_random_starts=n_random_starts,
+                              seed=seed)
+        except UnreachablePoseError as exc:
+            raise UnreachablePoseError(f"{self.name}: flange pose wMe={describe_pose(wMe_des)}: {exc}") from None
+        return self._wrap_into_limits(q, q_ref, margin)
 
-    def _ik_starts(
-        self, wMe_des: Array, q_ref: Array, n_random: int, rng: np.random.Generator
-    ) -> Iterator[Array]:
-        yield np.clip(q_ref, self.lower, self.upper)
-        yield self._pybullet_ik(wMe_des, q_ref)
-        yield 0.5 * (self.lower + self.upper)
-        for _ in range(n_random):
-            yield rng.uniform(self.lower, self.upper)
-
-    def _pybullet_ik(self, wMe_des: Array, q_ref: Array) -> Array:
-        """PyBullet's damped IK (null space towards ``q_ref``) for the flange link frame.
-
-        (Measured: ``calculateInverseKinematics`` targets the URDF link frame, not the inertial frame.)
-        """
-        c = self.world.client
-        self.set_joint_positions(np.clip(q_ref, self.lower, self.upper))
-        pos, quat = pose_to_pos_quat(wMe_des)
-        q = c.calculateInverseKinematics(
-            self.body,
-            self.flange_index,
-            pos,
-            quat,
-            lowerLimits=self.lower.tolist(),
-            upperLimits=self.upper.tolist(),
-            jointRanges=(self.upper - self.lower).tolist(),
-            restPoses=np.clip(q_ref, self.lower, self.upper).tolist(),
-            maxNumIterations=200,
-            residualThreshold=1e-8,
-        )
-        return np.asarray(q, dtype=float)[: self.n_dof]
+    def _wrap_into_limits(self, q: Array, q_ref: Array, margin: float) -> Array:
+        """Shift revolute joints by multiples of 2 pi inside their (shrunk) limits, closest to ``q_ref``."""
+        q = q.copy()
+        for i, jt in enumerate(self.joints):
+            if jt.kind != "revolute":
+                continue
+            cands = q[i] + 2.0 * np.pi * np.arange(-3, 4)
+            ok = (cands >= jt.lower + margin - 1e-12) & (cands <= jt.upper - margin + 1e-12)
+            if np.any(ok):
+                cc = cands[ok]
+                q[i] = cc[np.argmin(np.abs(cc - q_ref[i]))]
+        return q
 
     # -------------------------------------------------------------- actuation
+    def joint_velocities_for(self, eT: ArrayLike, damping: float) -> Array:
+        r"""Joint velocities realizing the flange screw ``eT`` (flange frame, m/s and rad/s), shape (n,).
+
+        .. math:: \dot q = {}^eJ^T ({}^eJ\,{}^eJ^T + \lambda^2 I)^{-1}\, {}^eT
+                  \; - \; (I - {}^eJ^+\,{}^eJ)\, k \nabla V_q(q)
+
+        The first term is the damped least-squares inverse of the flange Jacobian; the second, for a
+        redundant arm (n > 6) only, moves the joints away from their limits in the null space of the task
+        (the joint-limit potential of :mod:`vsplan.planning.joint_limits`, the same rule the planner uses),
+        at most :data:`NULL_SPACE_MAX_SPEED` rad/s, so the camera screw is unchanged.
+        """
+        eJ = self.jacobian(frame="flange")
+        qdot = damped_least_squares(eJ, eT, damping)
+        if self.n_dof > 6:
+            q = self.joint_positions()
+            z = null_space_avoidance(eJ, self.joint_potential.gradient(q), 1.0)
+            zmax = float(np.max(np.abs(z)))
+            if zmax > NULL_SPACE_MAX_SPEED:
+                z *= NULL_SPACE_MAX_SPEED / zmax
+            qdot = qdot + z
+        return qdot
+
     def scale_to_velocity_limits(self, qdot: ArrayLike) -> tuple[Array, bool]:
         """Scale ``qdot`` uniformly (direction kept) so every ``|qdot_i| <= max_velocity_i``.
 
@@ -422,15 +412,16 @@ class Robot:
             Whether a scale < 1 was applied.
         """
         qdot = self._check_q(qdot, "qdot")
-        ratio = float(np.max(np.abs(qdot) / self.max_velocity))
-        if ratio <= 1.0:
-            return qdot, False
-        return qdot / ratio, True
+        scaled, scale = scale_to_velocity_limits(qdot, self.max_velocity)
+        return scaled, scale < 1.0
 
     def step_joint_velocities(self, qdot: ArrayLike, duration: float) -> tuple[Array, Array, str | None]:
-        """Move the joints at ``qdot`` for ``duration`` seconds (kinematic, exact, deterministic).
+        """Move the joints at ``qdot`` for ``duration`` seconds.
 
-        Joints that would pass a position limit stop at it.
+        ``"kinematic"``: ``q += qdot duration`` exactly, a joint that would pass a position limit stops at it.
+        ``"dynamic"``: the velocity motors get ``qdot`` (max force = the URDF's effort) and the physics runs
+        ``ceil(duration * 240)`` steps of ``duration / n`` seconds (:meth:`SimWorld.advance`); inertia,
+        gravity, the effort limits and PyBullet's joint-limit constraints decide the motion.
 
         Parameters
         ----------
@@ -444,7 +435,7 @@ class Robot:
         q : ndarray, shape (n,)
             New joint positions.
         qdot_effective : ndarray, shape (n,)
-            Achieved velocities (zero on a joint stopped at a limit).
+            Mean achieved velocities over ``duration`` (zero on a joint stopped at a limit).
         joint_limit : str or None
             E.g. ``"joint 'y' at upper limit 0.8 m"`` for the first joint at a limit, else ``None``.
         """
@@ -452,66 +443,104 @@ class Robot:
         if not (duration > 0):
             raise InvalidInputError(f"duration must be > 0 s, got {duration}")
         q = self.joint_positions()
-        q_new = q + qdot * duration
+        if self.actuation == "dynamic":
+            self._command(qdot)
+            self.world.advance(duration, MIN_PHYSICS_RATE_HZ)
+            q_new = self.joint_positions()
+            tol = LIMIT_TOLERANCE
+        else:
+            q_new = q + qdot * duration
+            tol = 0.0
         hit: str | None = None
         for i, jt in enumerate(self.joints):
-            if q_new[i] >= jt.upper and qdot[i] > 0:
-                q_new[i] = jt.upper
+            if q_new[i] >= jt.upper - tol and qdot[i] > 0:
                 hit = hit or f"joint '{jt.name}' at upper limit {jt.upper:.4g} {jt.unit}"
-            elif q_new[i] <= jt.lower and qdot[i] < 0:
-                q_new[i] = jt.lower
+            elif q_new[i] <= jt.lower + tol and qdot[i] < 0:
                 hit = hit or f"joint '{jt.name}' at lower limit {jt.lower:.4g} {jt.unit}"
         q_new = np.clip(q_new, self.lower, self.upper)
         qdot_eff = (q_new - q) / duration
-        self.set_joint_positions(q_new, qdot_eff)
+        if self.actuation == "kinematic":
+            self.set_joint_positions(q_new, qdot_eff)
         return q_new, qdot_eff, hit
 
 
-def gantry6_urdf_path() -> Path:
-    """Path of the packaged ``gantry6.urdf``."""
-    return Path(str(resources.files("vsplan.sim") / "assets" / "gantry6.urdf"))
+def _hide(world: SimWorld, robot: Robot) -> None:
+    """Make every link transparent to the renderer (the arm never appears in images)."""
+    c = world.client
+    for link in range(-1, c.getNumJoints(robot.body)):
+        c.changeVisualShape(robot.body, link, rgbaColor=[0.0, 0.0, 0.0, 0.0])
 
 
-def load_gantry6(world: SimWorld, base_pose: ArrayLike | None = None) -> Robot:
+def load_gantry6(world: SimWorld, base_pose: ArrayLike | None = None, actuation: Actuation = "kinematic") -> Robot:
     """The 6-DOF gantry (3 prismatic + 3 revolute wrist) of ``assets/gantry6.urdf``, flange ``flange``."""
-    return Robot(world, gantry6_urdf_path(), flange_link="flange", base_pose=base_pose, name="gantry6")
+    return Robot(world, gantry6_urdf_path(), flange_link="flange", base_pose=base_pose, name="gantry6",
+                 actuation=actuation)
 
 
-def load_xarm6(world: SimWorld, base_pose: ArrayLike | None = None, visible: bool = True) -> Robot:
-    """The xArm6 of ``pybullet_data`` (``xarm/xarm6_robot.urdf``), fixed base, flange = last link.
+def load_arm(
+    world: SimWorld, name: str, base_pose: ArrayLike | None = None, visible: bool = True,
+    actuation: Actuation = "kinematic",
+) -> Robot:
+    """An arm of :data:`ARMS` (``"xarm6"``, ``"panda"``) from ``pybullet_data``, fixed base, at its home pose.
 
     Parameters
     ----------
     visible : bool
         ``False`` makes every link transparent to the renderer (the arm never appears in images).
     """
-    robot = Robot(world, "xarm/xarm6_robot.urdf", flange_link=None, base_pose=base_pose, name="xarm6")
+    if name not in ARMS:
+        raise InvalidInputError(f"unknown arm {name!r}; expected one of {tuple(ARMS)}")
+    spec = ARMS[name]
+    robot = Robot(world, spec.urdf, flange_link=spec.flange_link, base_pose=base_pose, name=name,
+                  actuation=actuation, home=spec.home)
     if not visible:
-        c = world.client
-        for link in range(-1, c.getNumJoints(robot.body)):
-            c.changeVisualShape(robot.body, link, rgbaColor=[0.0, 0.0, 0.0, 0.0])
+        _hide(world, robot)
     return robot
 
 
-ROBOT_NAMES = ("gantry", "gantry6", "xarm6")
+def load_xarm6(
+    world: SimWorld, base_pose: ArrayLike | None = None, visible: bool = True, actuation: Actuation = "kinematic"
+) -> Robot:
+    """The xArm6 of ``pybullet_data`` (``xarm/xarm6_robot.urdf``), flange = last link (``link6``)."""
+    return load_arm(world, "xarm6", base_pose, visible, actuation)
 
 
-def load_robot(world: SimWorld, name: str, base_pose: ArrayLike | None = None, visible: bool = True) -> Robot:
-    """Load a robot by name: ``"gantry"``/``"gantry6"`` or ``"xarm6"``."""
+def load_panda(
+    world: SimWorld, base_pose: ArrayLike | None = None, visible: bool = True, actuation: Actuation = "kinematic"
+) -> Robot:
+    """The Franka Panda of ``pybullet_data`` (``franka_panda/panda.urdf``), 7 joints, flange ``panda_link8``.
+
+    The fingers are not part of the chain; they are held where they are.
+    """
+    return load_arm(world, "panda", base_pose, visible, actuation)
+
+
+
+
+def load_robot(
+    world: SimWorld, name: str, base_pose: ArrayLike | None = None, visible: bool = True,
+    actuation: Actuation = "kinematic",
+) -> Robot:
+    """Load a robot by name: ``"gantry"``/``"gantry6"``, ``"xarm6"`` or ``"panda"``."""
     if name in ("gantry", "gantry6"):
-        return load_gantry6(world, base_pose)
-    if name == "xarm6":
-        return load_xarm6(world, base_pose, visible=visible)
+        return load_gantry6(world, base_pose, actuation)
+    if name in ARMS:
+        return load_arm(world, name, base_pose, visible=visible, actuation=actuation)
     raise InvalidInputError(f"unknown robot {name!r}; expected one of {ROBOT_NAMES}")
 
 
 __all__ = [
+    "ACTUATIONS",
+    "ARMS",
+    "ArmSpec",
     "JointInfo",
     "Robot",
     "UnreachablePoseError",
     "damped_least_squares",
     "gantry6_urdf_path",
+    "load_arm",
     "load_gantry6",
+    "load_panda",
     "load_robot",
     "load_xarm6",
 ]

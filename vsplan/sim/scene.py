@@ -21,9 +21,9 @@ from vsplan.camera import Intrinsics, InvalidInputError
 from vsplan.geometry import check_rigid, inv_pose, make_pose, rotvec_to_matrix
 from vsplan.scenarios import initial_pose_from_displacement
 from vsplan.sim.plant import BulletPlant
-from vsplan.sim.robots import ROBOT_NAMES, Robot, UnreachablePoseError, load_robot
+from vsplan.sim.robots import ARMS, ROBOT_NAMES, Robot, UnreachablePoseError, load_robot
 from vsplan.sim.target import PlanarTarget, square_marks
-from vsplan.sim.world import SimWorld
+from vsplan.sim.world import EARTH_GRAVITY, SimWorld
 
 Array = NDArray[np.float64]
 
@@ -33,9 +33,12 @@ W_R_GOAL = np.diag([1.0, -1.0, -1.0])
 #: Default hand-eye transform: camera 6 cm in front of the flange, 3 cm off-axis, turned 90 deg about z.
 DEFAULT_EMC = make_pose(rotvec_to_matrix([0.0, 0.0, np.pi / 2]), [0.03, 0.0, 0.06])
 
-#: xArm6 base position (world, m) relative to the target for which both paper poses are reachable
-#: (found by a grid search over the table; see build_paper_scene).
-XARM6_BASE_OFFSET = (-0.2, 0.35, 0.0)
+#: xArm6 base position (world, m) relative to the target (``vsplan.sim.robots.ARMS``).
+XARM6_BASE_OFFSET = ARMS["xarm6"].base_offset
+
+#: Margin to every joint limit (rad) of the arms' initial and goal configurations (IK): the servo starts
+#: and ends with room on every joint. The gantry's joints (m and rad) get none.
+ARM_JOINT_MARGIN = 0.15
 
 
 @dataclass
@@ -175,6 +178,8 @@ def build_paper_scene(
     robot_visible: bool = False,
     table: bool = False,
     time_step: float = 1.0 / 240.0,
+    actuation: str = "kinematic",
+    joint_margin: float | None = None,
 ) -> PaperScene:
     """Build the paper's scene: world, table, target, robot at the goal pose, and both camera poses.
 
@@ -198,12 +203,12 @@ def build_paper_scene(
         is not moved, so the desired view is no longer fronto-parallel.
     translation, thetau_deg : array_like, shape (3,)
         The paper's displacement ``t`` (m) and ``u theta`` (deg), read as ``gMi = [exp(u theta) | -t]``.
-    robot : {"gantry", "gantry6", "xarm6"}
+    robot : {"gantry", "gantry6", "xarm6", "panda"}
     eMc : array_like, shape (4, 4), optional
         Hand-eye transform; :data:`DEFAULT_EMC` by default.
     robot_base : array_like, shape (4, 4), optional
         Robot base pose in the world. Default: the gantry centred between the two camera positions;
-        the xArm6 at ``target_position + XARM6_BASE_OFFSET``.
+        an arm at ``target_position + ARMS[robot].base_offset``.
     target_position : array_like, shape (3,)
         World position of the target frame (m).
     robot_visible : bool
@@ -213,6 +218,11 @@ def build_paper_scene(
         (:class:`~vsplan.sim.rendering.Renderer`) looks the same to the vision and renders ~4x faster.
     time_step : float
         Physics time step (s).
+    actuation : {"kinematic", "dynamic"}
+        How the robot moves (:class:`~vsplan.sim.robots.Robot`); ``"dynamic"`` turns gravity on.
+    joint_margin : float, optional
+        Margin to every joint limit of ``q_goal`` and ``q_init`` (rad or m); default
+        :data:`ARM_JOINT_MARGIN` for an arm, 0 for the gantry.
 
     Returns
     -------
@@ -242,15 +252,16 @@ def build_paper_scene(
         tilt_R = rotvec_to_matrix([tilt[0], 0.0, 0.0]) @ rotvec_to_matrix([0.0, tilt[1], 0.0])
         wMo = wMo @ make_pose(tilt_R, np.zeros(3))
     if robot_base is None:
-        if robot == "xarm6":
-            base_t = np.asarray(target_position, dtype=float) + np.asarray(XARM6_BASE_OFFSET)
+        if robot in ARMS:
+            base_t = np.asarray(target_position, dtype=float) + np.asarray(ARMS[robot].base_offset)
         else:
             mid = 0.5 * (wMc_goal[:3, 3] + wMc_init[:3, 3])
             base_t = np.array([mid[0], mid[1], 0.0])
         wMb = make_pose(np.eye(3), base_t)
     else:
         wMb = check_rigid(robot_base, "robot_base")
-    world = SimWorld(time_step=time_step)
+    margin = (ARM_JOINT_MARGIN if robot in ARMS else 0.0) if joint_margin is None else float(joint_margin)
+    world = SimWorld(time_step=time_step, gravity=EARTH_GRAVITY if actuation == "dynamic" else (0.0, 0.0, 0.0))
     try:
         oP = square_marks(target_side) if marks is None else marks
         target = PlanarTarget(world, oP, disk_radius, wMo)
@@ -258,14 +269,14 @@ def build_paper_scene(
         if table:
             table_top = float(wMo[2, 3]) - target.plate_gap - target.plate_thickness - 0.001
             table_id = world.add_table(top_z=table_top)
-        rob = load_robot(world, robot, base_pose=wMb, visible=robot_visible)
+        rob = load_robot(world, robot, base_pose=wMb, visible=robot_visible, actuation=actuation)  # type: ignore[arg-type]
         eMc_inv = inv_pose(eMc_)
         try:
-            q_goal = rob.solve_ik(wMc_goal @ eMc_inv)
+            q_goal = rob.solve_ik(wMc_goal @ eMc_inv, margin=margin)
         except UnreachablePoseError as exc:
             raise UnreachablePoseError(f"desired camera pose is outside the {robot}'s workspace: {exc}") from None
         try:
-            q_init = rob.solve_ik(wMc_init @ eMc_inv, q0=q_goal)
+            q_init = rob.solve_ik(wMc_init @ eMc_inv, q0=q_goal, margin=margin)
         except UnreachablePoseError as exc:
             raise UnreachablePoseError(f"initial camera pose is outside the {robot}'s workspace: {exc}") from None
         rob.set_joint_positions(q_goal)

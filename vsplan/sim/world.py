@@ -17,12 +17,15 @@ from pybullet_utils.bullet_client import BulletClient
 from vsplan.camera import InvalidInputError
 from vsplan.sim.pbutil import quiet_native_output
 
+#: Standard gravity in the world frame (z up), m/s^2: what a world with dynamic actuation uses.
+EARTH_GRAVITY = (0.0, 0.0, -9.81)
+
 
 class SimWorld:
-    """A headless PyBullet simulation (``pybullet.DIRECT``), gravity off.
+    """A headless PyBullet simulation (``pybullet.DIRECT``), gravity off by default.
 
-    The robots are velocity-controlled kinematically (see :mod:`vsplan.sim.robots`), so gravity is
-    switched off; the physics step is kept for whoever wants to step dynamics.
+    With kinematic actuation (:mod:`vsplan.sim.robots`) nothing is simulated, so gravity is irrelevant; with
+    dynamic actuation the scene passes :data:`EARTH_GRAVITY` and the robots' motors hold the arm against it.
 
     Parameters
     ----------
@@ -65,6 +68,22 @@ class SimWorld:
         """Advance the physics by ``n`` time steps (``n * time_step`` seconds)."""
         for _ in range(int(n)):
             self.client.stepSimulation()
+
+    def advance(self, duration: float, min_rate_hz: float = 240.0) -> int:
+        """Advance the physics by exactly ``duration`` seconds in ``n = ceil(duration * min_rate_hz)`` steps.
+
+        The time step becomes ``duration / n`` (>= ``min_rate_hz``; set only when it changes, so a fixed
+        control period keeps one time step). Returns ``n``.
+        """
+        if not (np.isfinite(duration) and duration > 0) or not (np.isfinite(min_rate_hz) and min_rate_hz > 0):
+            raise InvalidInputError(f"advance: duration and min_rate_hz must be > 0, got {duration}, {min_rate_hz}")
+        n = max(1, int(np.ceil(duration * min_rate_hz - 1e-9)))
+        h = duration / n
+        if abs(h - self.time_step) > 1e-15:
+            self.time_step = h
+            self.client.setTimeStep(h)
+        self.step(n)
+        return n
 
     def add_table(
         self,

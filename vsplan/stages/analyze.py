@@ -104,6 +104,7 @@ def compute_metrics(run_dir: Path) -> tuple[dict, dict]:
             default=None,
         ),
         "joint_limit_reached": outcome["outcome"] == "joint_limit",
+        **_joint_margins(servo_log, res),
     }  # fmt: skip
     metrics["camera_retreat_m"] = (
         None if metrics["max_distance_m"] is None else metrics["max_distance_m"] - metrics["initial_distance_m"]
@@ -122,6 +123,25 @@ def compute_metrics(run_dir: Path) -> tuple[dict, dict]:
         "error_label": "s - s* (px)" if np.isfinite(s_star).any() else "s - s_goal (px)",
     }  # fmt: skip
     return metrics, series
+
+
+def _joint_margins(servo_log, plan_res: dict) -> dict:
+    """``robot`` and the smallest distance of any joint to its limit, executed and planned (rad; m for the
+    gantry's prismatic joints)."""
+    from vsplan.robot_models import chain_for
+
+    robot = json.loads(servo_log.metadata["vsplan.run"]["config"])["scene"]["robot"]
+    chain = chain_for(robot)
+    worst = [
+        float(np.min(np.minimum(q - chain.lower, chain.upper - q)))
+        for q in servo_log.arrays("/servo/state", "joint_positions") if len(q) == chain.n_dof and np.isfinite(q).all()
+    ]  # fmt: skip
+    planned = plan_res.get("min_joint_limit_margin_rad")
+    return {
+        "robot": robot,
+        "min_joint_limit_margin_rad": min(worst) if worst else None,
+        "planned_min_joint_limit_margin_rad": _finite_or_none(planned) if planned is not None else None,
+    }
 
 
 def run_analyze(run_dir: Path, *, force: bool = False, title: str | None = None) -> dict:

@@ -170,6 +170,7 @@ def build_scene(cfg: ExperimentConfig):
             thetau_deg=sc.displacement_thetau_deg,
             robot=sc.robot,
             eMc=hand_eye_from_config(cfg),
+            actuation=cfg.actuation,
         )
 
 

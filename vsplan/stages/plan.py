@@ -36,6 +36,7 @@ from vsplan.logging import (
     record_msg,
 )
 from vsplan.planning import PlanResult, PlanStatus, plan_known_target, plan_planar_target
+from vsplan.planning.joint_limits import ArmPlanningModel, planned_joints
 from vsplan.servo.runner import capture_views
 from vsplan.stages.calibrate import load_calibration
 from vsplan.stages.common import StageInputError, build_scene, input_log, prepare_output, scene_errors
@@ -91,6 +92,7 @@ def run_plan(cfg: ExperimentConfig, run_dir: Path, *, force: bool = False) -> Pl
         w, h = scene.intrinsics.image_size
         wMc_goal, wMo = scene.wMc_goal, scene.wMo
         wMc_init = scene.wMc_init
+        chain, q_init = scene.robot.chain, scene.q_init
     finally:
         scene.close()
     s_init, s_goal = views.s_init, views.s_goal
@@ -106,6 +108,11 @@ def run_plan(cfg: ExperimentConfig, run_dir: Path, *, force: bool = False) -> Pl
         plan = plan_planar_target(s_init, s_goal, calib.K_used, (w, h), calib.d_star_hat, **options)
     planning_time = time.perf_counter() - t0
     dt = plan_dt_of(cfg)
+    q_plan = None
+    if plan is not None:
+        scale = calib.d_star_hat if pc.method == "planar_target" else 1.0
+        arm = ArmPlanningModel(chain, calib.eMc_used, q_init, plan.upsilon[0], translation_scale=scale)
+        q_plan = planned_joints(arm, plan.upsilon)
 
     with McapLogWriter(
         out, stage="plan", config=config_to_dict(cfg), seed=cfg.seed, overwrite=force,
@@ -142,14 +149,20 @@ def run_plan(cfg: ExperimentConfig, run_dir: Path, *, force: bool = False) -> Pl
             "plan_dt_s": dt,
             "planning_time_s": planning_time,
             "min_margin_px": np.nan if plan is None else float(plan.margin_px.min()),
+            "robot": cfg.scene.robot,
+            "min_joint_limit_margin_rad": (
+                np.nan if q_plan is None else float(np.min(np.minimum(q_plan - chain.lower, chain.upper - q_plan)))
+            ),
         }
         log.write("/plan/result", PLAN_RESULT, 0.0, record_msg(PLAN_RESULT, 0.0, summary))
         if plan is not None:
-            _write_path(log, plan, wMc_goal, s_init, s_goal, dt)
+            _write_path(log, plan, wMc_goal, s_init, s_goal, dt, q_plan)
     return PlanInputs(pc.method, s_init, s_goal, oP, plan, dt)
 
 
-def _write_path(log: McapLogWriter, plan: PlanResult, wMc_goal: Array, s_init: Array, s_goal: Array, dt: float):
+def _write_path(
+    log: McapLogWriter, plan: PlanResult, wMc_goal: Array, s_init: Array, s_goal: Array, dt: float, q_plan: Array
+):
     """Per-step planner messages and the planned camera path (world frame, for Foxglove's 3D panel)."""
     n = plan.features.shape[1]
     lam = plan.path_parameter
@@ -164,7 +177,7 @@ def _write_path(log: McapLogWriter, plan: PlanResult, wMc_goal: Array, s_init: A
         log.write("/plan/state", PLAN_STATE, t, record_msg(PLAN_STATE, t, {
             "k": k, "upsilon": plan.upsilon[k], "force_attractive": plan.force_attractive[k],
             "force_repulsive": plan.force_repulsive[k], "margin_px": float(plan.margin_px[k]),
-            "step_length": float(plan.step_length[k]),
+            "step_length": float(plan.step_length[k]), "joint_positions": q_plan[k],
         }))
         log.write("/camera/features", IMAGE_ANNOTATIONS, t, image_annotations_msg(
             t, {"planned": plan.features[k], "measured": s_init, "desired": s_goal}))

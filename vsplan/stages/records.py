@@ -52,6 +52,8 @@ define_record_schema(
         "plan_dt_s": "number",
         "planning_time_s": "number",
         "min_margin_px": "number",
+        "robot": "string",
+        "min_joint_limit_margin_rad": "number",
     },
     "Planner input (measured initial/desired features, px) and result summary. method 'none' = no plan.",
 )
@@ -77,8 +79,10 @@ define_record_schema(
         "force_repulsive": "number[6]",
         "margin_px": "number",
         "step_length": "number",
+        "joint_positions": "number[]",
     },
-    "Planner state per step: Upsilon_k = [t, u theta], forces (Eq. 2, 3), smallest image margin (px).",
+    "Planner state per step: Upsilon_k = [t, u theta], forces (Eq. 2, 3), smallest image margin (px), the robot's "
+    "joints along the plan (rad or m; vsplan.planning.joint_limits.planned_joints).",
 )
 
 define_record_schema(

@@ -1,0 +1,46 @@
+"""The arms in closed loop (CI size): each configs/robots/*_fig*.toml case at 320x240 through every stage.
+
+Same cases as the shipped configs (the paper's displacement, flange-mounted camera with a rotated hand-eye
+transform, dynamic actuation), at half the image size and half the focal length (the same field of view), with
+``calibrate.source = "true"`` (the estimation is exercised by tests/test_pipeline_cli.py; here the arm is). Each
+run takes ~10-15 s of simulated time. Measured at this size: converged, joint margins 0.8-0.9 rad (xArm6) and
+0.5-0.7 rad (Panda) all the way.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vsplan.config import load_config
+from vsplan.logging import read_mcap
+from vsplan.robot_models import chain_for
+from vsplan.stages.analyze import run_analyze
+from vsplan.stages.calibrate import run_calibrate
+from vsplan.stages.plan import run_plan
+from vsplan.stages.servo import run_servo_stage
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs" / "robots"
+SMALL = {"camera.width": 320, "camera.height": 240, "camera.fx": 400.0, "camera.fy": 400.0,
+         "calibrate.source": "true", "logging.image_every": 0}
+
+
+@pytest.mark.parametrize("case", ["xarm6_fig5", "panda_fig7"])
+def test_arm_converges_in_closed_loop_with_dynamics_inside_its_joint_limits(case, tmp_path):
+    cfg = load_config(CONFIGS / f"{case}.toml", SMALL)
+    assert cfg.actuation == "dynamic"
+    run_calibrate(cfg, tmp_path)
+    run_plan(cfg, tmp_path)
+    run_servo_stage(cfg, tmp_path)
+    m = run_analyze(tmp_path)
+    assert m["outcome"] == "converged", m["outcome_message"]
+    assert m["robot"] == cfg.scene.robot
+    assert m["min_joint_limit_margin_rad"] > 0.1  # measured 0.85 (xArm6), 0.5+ (Panda)
+    assert m["planned_min_joint_limit_margin_rad"] > 0.1
+    # every logged joint configuration is inside the limits
+    chain = chain_for(cfg.scene.robot)
+    qs = read_mcap(tmp_path / "servo.mcap", topics=["/servo/state"]).arrays("/servo/state", "joint_positions")
+    q = np.array([x for x in qs if len(x)])  # the last frame (convergence test, no motion) has none
+    assert len(q) > 100 and q.shape[1] == chain.n_dof and np.all(q > chain.lower) and np.all(q < chain.upper)
