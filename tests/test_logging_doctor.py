@@ -17,6 +17,7 @@ from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, Message
 from mcap.stream_reader import breakup_chunk
 
+from vsplan.logging import foxglove as fox
 from vsplan.logging import schemas as sch
 from vsplan.logging.doctor import RECOVER_METADATA, RecoverResult, doctor, main, recover
 from vsplan.logging.errors import LogError, LogExistsError
@@ -38,7 +39,7 @@ def _write_sample(path: Path, seconds: float = 5.0, compression: str = "zstd") -
             t = i * DT
             log.write("/servo/state", RECORD, t, {"i": i, "e": [t, 2 * t]})
             if i % 5 == 0:
-                log.write("/camera/image", sch.COMPRESSED_IMAGE, t, sch.compressed_image_msg(t, "camera", img))
+                log.write("/camera/image", fox.COMPRESSED_IMAGE, t, fox.compressed_image_msg(t, "camera", img))
 
 
 @pytest.fixture(scope="module")
@@ -101,7 +102,7 @@ def _check_recovered(res: RecoverResult, original: Path, expected: list[Msg]) ->
     schemas = read_mcap(original).schemas
     for topic in log.schemas:
         assert log.schemas[topic] == schemas[topic]
-        assert log.encodings[topic] == ("jsonschema", "json")
+        assert log.encodings[topic] == read_mcap(original).encodings[topic]  # protobuf or json, kept
 
 
 def test_healthy_file(sample: Path) -> None:
@@ -302,3 +303,28 @@ def test_sigkilled_writer_loses_at_most_the_open_chunk(tmp_path: Path) -> None:
     assert got[-1] * DT >= last * DT - 1.0 - DT - 1e-9, (got[-1], last)
     assert got[-1] <= last + 1
     assert stage_of(res.output) == "servo" and res.metadata >= 1
+
+
+def test_doctor_decodes_every_message_with_its_schema(tmp_path: Path) -> None:
+    """JSON records and Foxglove protobuf messages are decoded; one that is not the official type is named."""
+    from mcap.writer import Writer
+
+    good = fox.frame_transforms_msg(0.0, [("world", "camera", np.eye(4))])
+    name, enc, data = fox.schema_of(good)
+    path = tmp_path / "mixed.mcap"
+    with open(path, "wb") as fh:
+        w = Writer(fh)
+        w.start()
+        sid = w.register_schema(name, enc, data)
+        tf = w.register_channel("/tf", "protobuf", sid)
+        jid = w.register_schema("vsplan.X", "jsonschema", b'{"type": "object"}')
+        js = w.register_channel("/x", "json", jid)
+        w.add_message(tf, 0, good.encode(), 0)
+        w.add_message(tf, 1, good.encode() + b"\xa0\x06\x01", 1)  # a field FrameTransforms does not define
+        w.add_message(js, 2, b'{"a": 1}', 2)
+        w.add_message(js, 3, b"{not json", 3)
+        w.finish()
+    rep = doctor(path)
+    assert rep.messages == {"/tf": 2, "/x": 2} and rep.decoded == {"/tf": 1, "/x": 1}
+    assert [i.kind for i in rep.issues] == ["message_decode", "message_decode"]
+    assert "not in the official schema" in rep.format() and "topic '/x'" in rep.format()

@@ -9,6 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from vsplan.logging import foxglove as fox
 from vsplan.logging import schemas as sch
 from vsplan.logging.errors import LogError
 from vsplan.logging.reader import (
@@ -39,11 +40,11 @@ def plan_log(tmp_path: Path) -> Path:
             log.write("/plan/state", RECORD, t, {"i": i, "s": s, "q": q, "pts": pts})
             if i % 10 == 0:
                 log.write(
-                    "/camera/calibration", sch.CAMERA_CALIBRATION, t, sch.camera_calibration_msg(t, "cam", K, 32, 24)
+                    "/camera/calibration", fox.CAMERA_CALIBRATION, t, fox.camera_calibration_msg(t, "cam", K, 32, 24)
                 )
                 T = np.eye(4)
                 T[0, 3] = t
-                log.write("/tf", sch.FRAME_TRANSFORMS, t, sch.frame_transforms_msg(t, [("world", "cam", T)]))
+                log.write("/tf", fox.FRAME_TRANSFORMS, t, fox.frame_transforms_msg(t, [("world", "cam", T)]))
     return path
 
 
@@ -51,7 +52,7 @@ def test_read_mcap_topics_times_and_metadata(plan_log: Path) -> None:
     log = read_mcap(plan_log)
     assert log.path == plan_log and log.stage == "plan" and log.aborted is None
     assert set(log.topics) == {"/plan/state", "/camera/calibration", "/tf"}
-    assert log.schemas["/plan/state"] == RECORD and log.encodings["/tf"] == ("jsonschema", "json")
+    assert log.schemas["/plan/state"] == RECORD and log.encodings["/tf"] == ("protobuf", "protobuf")
     states = log.messages("/plan/state")
     assert [round(t, 9) for t, _ in states] == [round(i * DT, 9) for i in range(30)]
     assert states[4][1]["s"] is None and states[3][1]["q"] == [3.0, 4, 5, 6, 7, 8]

@@ -15,6 +15,7 @@ from mcap.reader import make_reader
 from mcap.records import Chunk, Message
 from mcap.stream_reader import StreamReader, breakup_chunk
 
+from vsplan.logging import foxglove as fox
 from vsplan.logging import schemas as sch
 from vsplan.logging.errors import LogExistsError
 from vsplan.logging.reader import read_mcap
@@ -49,14 +50,14 @@ def _all_messages(t: float) -> dict[str, tuple[str, dict]]:
     K = np.array([[100.0, 0, 16], [0, 100, 12], [0, 0, 1]])
     pts = np.array([[1.0, 2.0], [3.0, 4.0]])
     return {
-        "/camera/image": (sch.COMPRESSED_IMAGE, sch.compressed_image_msg(t, "camera", rgb)),
-        "/camera/calibration": (sch.CAMERA_CALIBRATION, sch.camera_calibration_msg(t, "camera", K, 32, 24)),
+        "/camera/image": (fox.COMPRESSED_IMAGE, fox.compressed_image_msg(t, "camera", rgb)),
+        "/camera/calibration": (fox.CAMERA_CALIBRATION, fox.camera_calibration_msg(t, "camera", K, 32, 24)),
         "/camera/annotations": (
-            sch.IMAGE_ANNOTATIONS,
-            sch.image_annotations_msg(t, {"measured": pts, "planned": pts + 1, "desired": pts + 2}),
+            fox.IMAGE_ANNOTATIONS,
+            fox.image_annotations_msg(t, {"measured": pts, "planned": pts + 1, "desired": pts + 2}),
         ),
-        "/tf": (sch.FRAME_TRANSFORMS, sch.frame_transforms_msg(t, [("world", "camera", _rigid(t))])),
-        "/plan/poses": (sch.POSES_IN_FRAME, sch.poses_in_frame_msg(t, "world", [_rigid(0.0), _rigid(t)])),
+        "/tf": (fox.FRAME_TRANSFORMS, fox.frame_transforms_msg(t, [("world", "camera", _rigid(t))])),
+        "/plan/poses": (fox.POSES_IN_FRAME, fox.poses_in_frame_msg(t, "world", [_rigid(0.0), _rigid(t)])),
     }
 
 
@@ -66,14 +67,15 @@ def _chunks(path: Path) -> list[Chunk]:
 
 
 def test_round_trip_every_foxglove_helper_through_mcap_reader(tmp_path: Path) -> None:
+    """Foxglove-typed topics carry the SDK's own schema and encoding; records carry their JSON schema."""
     path = tmp_path / "all.mcap"
-    sent: dict[str, list[dict]] = {}
+    sent: dict[str, list[bytes]] = {}
     with McapLogWriter(path, stage="test") as log:
         for i in range(5):
             t = i * DT
             for topic, (schema, msg) in _all_messages(t).items():
                 log.write(topic, schema, t, msg)
-                sent.setdefault(topic, []).append(json.loads(json.dumps(msg)))
+                sent.setdefault(topic, []).append(msg.encode())
             log.write("/state", RECORD, t, {"i": i, "e": np.array([t, -t])})
     assert path.exists() and not partial_path(path).exists()
     with open(path, "rb") as fh:
@@ -86,24 +88,41 @@ def test_round_trip_every_foxglove_helper_through_mcap_reader(tmp_path: Path) ->
         for topic, ch in by_topic.items():
             schema = summary.schemas[ch.schema_id]
             assert schema.name == expected_schema[topic]
-            assert schema.encoding == "jsonschema"
-            assert ch.message_encoding == "json"
-            assert json.loads(schema.data) == sch.get_schema(schema.name)
-        got: dict[str, list[tuple[int, int, dict]]] = {}
+            if topic == "/state":
+                assert (schema.encoding, ch.message_encoding) == ("jsonschema", "json")
+                assert json.loads(schema.data) == sch.get_schema(schema.name)
+            else:
+                assert (schema.encoding, ch.message_encoding) == ("protobuf", "protobuf")
+                assert (schema.encoding, schema.data) == fox.official_schema(schema.name)
+        got: dict[str, list[tuple[int, int, bytes]]] = {}
         for schema, ch, msg in reader.iter_messages():
-            got.setdefault(ch.topic, []).append((msg.log_time, msg.publish_time, json.loads(msg.data)))
-            if jsonschema is not None:
+            got.setdefault(ch.topic, []).append((msg.log_time, msg.publish_time, msg.data))
+            if jsonschema is not None and schema.encoding == "jsonschema":
                 jsonschema.validate(json.loads(msg.data), json.loads(schema.data))
     for topic, msgs in sent.items():
-        assert [m for _, _, m in got[topic]] == msgs
+        assert [m for _, _, m in got[topic]] == msgs  # the SDK's bytes, unchanged
         assert [lt for lt, _, _ in got[topic]] == [round(i * DT * 1e9) for i in range(5)]
         assert all(lt == pt for lt, pt, _ in got[topic])
-    states = [m for _, _, m in got["/state"]]
+    states = [json.loads(m) for _, _, m in got["/state"]]
     assert states[2] == {"timestamp": {"sec": 0, "nsec": 80_000_000}, "i": 2, "e": [0.08, -0.08]}
-    jpeg = base64.b64decode(got["/camera/image"][0][2]["data"])
-    assert jpeg[:2] == b"\xff\xd8"  # JPEG SOI marker
-    img = sch.decode_compressed_image(got["/camera/image"][0][2])
+    log = read_mcap(path)
+    image = log.messages("/camera/image")[0][1]
+    assert image["data"][:2] == b"\xff\xd8" and image["format"] == "jpeg"  # JPEG SOI marker
+    img = fox.decode_compressed_image(image)
     assert img.shape == (24, 32, 3) and abs(int(img[5, 5, 1]) - 200) < 10
+    tf = log.messages("/tf")[3][1]["transforms"][0]
+    assert tf["child_frame_id"] == "camera" and tf["translation"]["z"] == pytest.approx(3 * DT)
+    assert tf["timestamp"] == {"sec": 0, "nsec": 120_000_000}
+    ann = log.messages("/camera/annotations")[0][1]
+    assert [t["text"] for t in ann["texts"]] == ["m0", "m1", "p0", "p1", "d0", "d1"]
+
+
+def test_foxglove_topic_refuses_a_dict_and_a_wrong_type(tmp_path: Path) -> None:
+    with McapLogWriter(tmp_path / "x.mcap") as log:
+        with pytest.raises(sch.SchemaError, match="foxglove.messages objects"):
+            log.write("/tf", fox.FRAME_TRANSFORMS, 0.0, {"transforms": []})
+        with pytest.raises(sch.SchemaError, match="written as foxglove.PosesInFrame"):
+            log.write("/tf", fox.POSES_IN_FRAME, 0.0, fox.frame_transforms_msg(0.0, []))
 
 
 def test_zstd_chunks_and_crcs(tmp_path: Path) -> None:
@@ -228,12 +247,11 @@ def test_write_rejects_bad_messages(tmp_path: Path) -> None:
             log.write("/state", RECORD, 0.0, {"i": 0, "e": [0.0]})
         log.write("/state", RECORD, 0.0, {"i": 0, "e": [np.nan, 1.0]})  # NaN -> null in records
         with pytest.raises(sch.SchemaError, match="already carries"):
-            log.write("/state", sch.POSES_IN_FRAME, 0.0, sch.poses_in_frame_msg(0.0, "w", []))
-        with pytest.raises(sch.SchemaError, match="required"):
-            log.write("/tf", sch.FRAME_TRANSFORMS, 0.0, {})
-        with pytest.raises(sch.SchemaError, match="non-finite"):
-            cal = sch.camera_calibration_msg(0.0, "camera", np.eye(3), 4, 3)
-            log.write("/cal", sch.CAMERA_CALIBRATION, 0.0, {**cal, "D": [np.nan]})
+            log.write("/state", fox.POSES_IN_FRAME, 0.0, fox.poses_in_frame_msg(0.0, "w", []))
+        with pytest.raises(sch.SchemaError, match="foxglove.messages objects"):
+            log.write("/tf", fox.FRAME_TRANSFORMS, 0.0, {})
+        with pytest.raises(sch.SchemaError, match="must be finite"):
+            fox.camera_calibration_msg(0.0, "camera", np.eye(3), 4, 3, D=[np.nan])
         with pytest.raises(sch.SchemaError):
             log.write("/state", RECORD, -1.0, {"i": 0, "e": [0.0, 0.0]})
     log = read_mcap(tmp_path / "bad.mcap")

@@ -106,7 +106,8 @@ def test_each_log_has_its_topics_and_schemas(run_dir, stage):
     for topic, schema in EXPECTED_TOPICS[stage].items():
         assert topic in log.topics, f"{stage}.mcap lacks {topic}; has {sorted(log.topics)}"
         assert log.schemas[topic] == schema
-        assert log.encodings[topic] == ("jsonschema", "json")
+        # Foxglove types: the SDK's protobuf schema and encoding; vsplan records: JSON schema and JSON
+        assert log.encodings[topic] == (("protobuf", "protobuf") if schema.startswith("foxglove.") else ("jsonschema", "json"))
     run = log.metadata["vsplan.run"]
     assert json.loads(run["config"])["name"] == "test_small"
     assert run["seed"] == "3" and "git_commit" in run and "vsplan_version" in run

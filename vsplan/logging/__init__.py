@@ -1,15 +1,34 @@
 """vsplan's MCAP logging layer: schemas, a crash-safe writer, a reader, and a doctor.
 
-Every pipeline stage writes one MCAP file viewable in Foxglove: JSON messages with JSON-schema
-schemas (Foxglove well-known ones for images, calibration, annotations, transforms and poses, and
-flat ``vsplan.*`` records), zstd chunks flushed at least every second of simulated time, and a
-``vsplan.run`` metadata record (stage, config, seed, version, git commit).
+Every pipeline stage writes one MCAP file viewable in Foxglove: Foxglove-typed messages (images,
+calibration, annotations, transforms, poses, the 3D scene, joint states) built with the Foxglove SDK's own
+message types, schemas and protobuf encoding (:mod:`vsplan.logging.foxglove`), vsplan's flat ``vsplan.*``
+records as JSON with JSON schemas (:mod:`vsplan.logging.schemas`), zstd chunks flushed at least every
+second of simulated time, and a ``vsplan.run`` metadata record (stage, config, seed, version, git commit).
+The same messages can be streamed live to Foxglove (:mod:`vsplan.logging.live`).
 
 This package imports neither PyBullet nor anything of planning or control.
 """
 
 from vsplan.logging.doctor import DoctorReport, Issue, RecoverResult, doctor, recover
 from vsplan.logging.errors import LogError, LogExistsError
+from vsplan.logging.foxglove import (
+    CAMERA_CALIBRATION,
+    COMPRESSED_IMAGE,
+    FRAME_TRANSFORMS,
+    IMAGE_ANNOTATIONS,
+    JOINT_STATES,
+    POSES_IN_FRAME,
+    SCENE_UPDATE,
+    camera_calibration_msg,
+    compressed_image_msg,
+    decode_compressed_image,
+    frame_transforms_msg,
+    image_annotations_msg,
+    joint_states_msg,
+    poses_in_frame_msg,
+)
+from vsplan.logging.live import DEFAULT_PORT, LiveServer, live_view
 from vsplan.logging.reader import (
     McapLog,
     flatten_messages,
@@ -21,24 +40,13 @@ from vsplan.logging.reader import (
 )
 from vsplan.logging.schemas import (
     CALIBRATION,
-    CAMERA_CALIBRATION,
-    COMPRESSED_IMAGE,
-    FRAME_TRANSFORMS,
-    IMAGE_ANNOTATIONS,
     PLAN_FEATURES,
     PLAN_STATE,
-    POSES_IN_FRAME,
     SERVO_OUTCOME,
     SERVO_STATE,
     SchemaError,
-    camera_calibration_msg,
-    compressed_image_msg,
-    decode_compressed_image,
     define_record_schema,
-    frame_transforms_msg,
     get_schema,
-    image_annotations_msg,
-    poses_in_frame_msg,
     record_fields_from_example,
     record_msg,
     time_msg,
@@ -58,17 +66,21 @@ __all__ = [
     "CALIBRATION",
     "CAMERA_CALIBRATION",
     "COMPRESSED_IMAGE",
+    "DEFAULT_PORT",
     "FRAME_TRANSFORMS",
     "IMAGE_ANNOTATIONS",
+    "JOINT_STATES",
     "PLAN_FEATURES",
     "PLAN_STATE",
     "POSES_IN_FRAME",
     "RUN_METADATA",
+    "SCENE_UPDATE",
     "SERVO_OUTCOME",
     "SERVO_STATE",
     "DoctorReport",
     "Issue",
     "LogError",
+    "LiveServer",
     "LogExistsError",
     "McapLog",
     "McapLogWriter",
@@ -84,6 +96,8 @@ __all__ = [
     "get_schema",
     "git_commit",
     "image_annotations_msg",
+    "joint_states_msg",
+    "live_view",
     "partial_path",
     "poses_in_frame_msg",
     "read_mcap",

@@ -17,6 +17,7 @@ Command line: ``python -m vsplan.logging.doctor LOG.mcap [--recover OUT.mcap]``.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import zlib
 from collections import Counter
@@ -44,6 +45,7 @@ from mcap.records import (
 )
 from mcap.writer import CompressionType, IndexType, Writer
 
+from vsplan.logging import foxglove as fox
 from vsplan.logging._records import (
     FOOTER_BODY,
     KNOWN_OPCODES,
@@ -76,7 +78,9 @@ class Issue:
     kind : str
         ``magic``, ``truncated``, ``framing``, ``record``, ``chunk_crc``, ``chunk_decompress``,
         ``chunk_records``, ``attachment_crc``, ``message_index``, ``data_crc``, ``summary_crc``,
-        ``summary_missing``, ``summary_mismatch``, ``footer`` or ``trailing``.
+        ``summary_missing``, ``summary_mismatch``, ``footer``, ``trailing`` or ``message_decode``
+        (a message that does not decode with its channel's schema: JSON for vsplan records, the
+        official Foxglove definition for ``foxglove.*`` types).
     detail : str
         Human-readable explanation.
     """
@@ -110,6 +114,9 @@ class DoctorReport:
         Of those, chunks that failed decompression, CRC or record parsing.
     messages : dict of str to int
         Messages per topic in intact chunks (full scan).
+    decoded : dict of str to int
+        Of those, messages per topic that decode with their schema (JSON, or protobuf checked against
+        the official Foxglove definition).
     summary_messages : dict of str to int or None
         Messages per topic according to the summary's Statistics record.
     metadata : list of str
@@ -126,6 +133,7 @@ class DoctorReport:
     chunks: int = 0
     bad_chunks: int = 0
     messages: dict[str, int] = field(default_factory=dict)
+    decoded: dict[str, int] = field(default_factory=dict)
     summary_messages: dict[str, int] | None = None
     metadata: list[str] = field(default_factory=list)
     data_crc_checked: bool = False
@@ -158,7 +166,10 @@ class DoctorReport:
         topics = sorted(set(self.messages) | set(self.summary_messages or {}))
         for topic in topics:
             summ = "-" if self.summary_messages is None else self.summary_messages.get(topic, 0)
-            lines.append(f"  {topic}: {self.messages.get(topic, 0)} messages scanned, {summ} in summary")
+            lines.append(
+                f"  {topic}: {self.messages.get(topic, 0)} messages scanned ({self.decoded.get(topic, 0)} decoded), "
+                f"{summ} in summary"
+            )
         lines.extend(f"  {issue}" for issue in self.issues)
         return "\n".join(lines)
 
@@ -223,6 +234,18 @@ def doctor(path: str | Path) -> DoctorReport:
     summary_records: list[tuple[int, McapRecord]] = []
     footer: tuple[int, Footer] | None = None
     first_data_issue: int | None = None
+    decoded: Counter[int] = Counter()
+    undecodable: Counter[int] = Counter()
+
+    def check_message(off: int, msg: Message) -> None:
+        ch = channels.get(msg.channel_id)
+        detail = _decode_problem(ch, schemas.get(ch.schema_id) if ch is not None else None, msg.data)
+        if detail is None:
+            decoded[msg.channel_id] += 1
+            return
+        undecodable[msg.channel_id] += 1
+        if undecodable[msg.channel_id] == 1:  # one issue per channel, the count in the summary line
+            issue(off, "message_decode", detail)
 
     def note_channel(off: int, ch: Channel) -> None:
         old = channels.get(ch.id)
@@ -332,6 +355,7 @@ def doctor(path: str | Path) -> DoctorReport:
                         note_channel(pos, irec)
                     elif isinstance(irec, Message):
                         counts[irec.channel_id] += 1
+                        check_message(pos, irec)
                         info.index.setdefault(irec.channel_id, []).append((irec.log_time, ioff))
                 times = [t for recs in info.index.values() for t, _ in recs]
                 if times and (min(times) != rec.message_start_time or max(times) != rec.message_end_time):
@@ -342,6 +366,7 @@ def doctor(path: str | Path) -> DoctorReport:
             note_channel(pos, rec)
         elif isinstance(rec, Message):
             counts[rec.channel_id] += 1
+            check_message(pos, rec)
         elif isinstance(rec, Metadata):
             metadata_at[pos] = rec.name
             rep.metadata.append(rec.name)
@@ -368,6 +393,10 @@ def doctor(path: str | Path) -> DoctorReport:
     rep.bad_chunks = sum(not c.ok for c in chunks)
     topic_of = {cid: ch.topic for cid, ch in channels.items()}
     rep.messages = _by_topic(counts, topic_of)
+    rep.decoded = _by_topic(decoded, topic_of)
+    for cid, n in undecodable.items():
+        if n > 1:
+            issue(size, "message_decode", f"{topic_of.get(cid, cid)}: {n} messages in all do not decode")
 
     if footer is None:
         return rep
@@ -403,6 +432,27 @@ def doctor(path: str | Path) -> DoctorReport:
 
     _check_summary(rep, summary_records, schemas, channels, counts, chunks, metadata_at, issue)
     return rep
+
+
+def _decode_problem(ch: Channel | None, schema: Schema | None, data: bytes) -> str | None:
+    """Why a message does not decode with its channel's schema, or None if it does."""
+    if ch is None:
+        return "message on an undefined channel"
+    where = f"topic {ch.topic!r}"
+    try:
+        if ch.message_encoding == "json":
+            json.loads(data)
+        elif ch.message_encoding == "protobuf" and schema is not None and schema.encoding == "protobuf":
+            if schema.name.startswith("foxglove."):
+                fox.check_official(schema.name, schema.encoding, schema.data, data)
+            else:
+                fox.decode(schema.name, schema.data, data)
+        else:
+            enc = schema.encoding if schema is not None else "none"
+            return f"{where}: no decoder for message encoding {ch.message_encoding!r} / schema encoding {enc!r}"
+    except (ValueError, UnicodeDecodeError) as exc:  # json errors and SchemaError are ValueErrors
+        return f"{where}: {exc}"
+    return None
 
 
 def _by_topic(counts: Counter[int] | dict[int, int], topic_of: dict[int, str]) -> dict[str, int]:

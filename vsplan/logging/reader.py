@@ -18,6 +18,8 @@ Table layout of :func:`topic_frame`: one row per message in file order, a first 
 * other arrays (variable length, arrays of objects, large arrays) stay in one column of Python
   lists (dtype object);
 * JSON ``null`` (NaN in the writer) becomes NaN; fields missing in some messages are NaN there;
+* Foxglove-typed (protobuf) messages are decoded with the schema stored in the file
+  (:func:`vsplan.logging.foxglove.decode`): times are ``{"sec", "nsec"}``, bytes stay ``bytes``;
 * a message field literally named ``t`` is renamed ``msg.t``.
 """
 
@@ -37,6 +39,7 @@ from mcap.reader import make_reader
 from mcap.records import Channel, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
+from vsplan.logging import foxglove as fox
 from vsplan.logging._records import MAGIC
 from vsplan.logging.errors import LogError
 from vsplan.logging.schemas import field_specs_of_schema
@@ -243,10 +246,8 @@ def read_mcap(path: str | Path, topics: Iterable[str] | None = None) -> McapLog:
                         log.schemas[ch.topic] = sc.name if sc else ""
                         log.encodings[ch.topic] = (sc.encoding if sc else "", ch.message_encoding)
                         log.schema_defs[ch.topic] = _schema_json(sc)
-                    if ch.message_encoding != "json":
-                        raise LogError(p, f"topic {ch.topic!r} has message encoding {ch.message_encoding!r}, not json")
                     offset_hint = f" (topic {ch.topic!r}, log time {rec.log_time} ns)"
-                    log.topics[ch.topic].append((rec.log_time * 1e-9, json.loads(rec.data)))
+                    log.topics[ch.topic].append((rec.log_time * 1e-9, _decode(p, ch, schemas.get(ch.schema_id), rec)))
                     offset_hint = ""
     except LogError:
         raise
@@ -255,6 +256,19 @@ def read_mcap(path: str | Path, topics: Iterable[str] | None = None) -> McapLog:
             p, f"corrupt MCAP file{offset_hint}: {type(exc).__name__}: {exc}; run `vsplan doctor {p}`"
         ) from exc
     return log
+
+
+def _decode(path: Path, ch: Channel, schema: Schema | None, rec: Message) -> dict[str, Any]:
+    """One message as Python: JSON records parsed, Foxglove protobuf messages decoded with the file's schema."""
+    if ch.message_encoding == "json":
+        return json.loads(rec.data)
+    if ch.message_encoding == "protobuf" and schema is not None and schema.encoding == "protobuf":
+        return fox.decode(schema.name, schema.data, rec.data)
+    raise LogError(
+        path,
+        f"topic {ch.topic!r}: cannot decode message encoding {ch.message_encoding!r} with schema encoding "
+        f"{schema.encoding if schema else 'none'!r} (vsplan reads json and protobuf)",
+    )
 
 
 def _schema_json(schema: Schema | None) -> dict[str, Any]:

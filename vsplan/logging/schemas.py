@@ -1,35 +1,28 @@
-"""JSON schemas for vsplan's MCAP channels and builders for their messages.
+"""vsplan's own record schemas (JSON Schema, JSON messages) and the simulated-time helpers.
 
-Every vsplan channel is JSON-encoded (message encoding ``"json"``) and described by a JSON Schema
-(schema encoding ``"jsonschema"``). Two families of schemas live in one registry keyed by name:
+vsplan's flat records (``vsplan.PlanState``, ``vsplan.ServoState``, ...) are JSON-encoded (message encoding
+``"json"``) and described by a JSON Schema (schema encoding ``"jsonschema"``), declared by the stages with
+:func:`define_record_schema` from a compact field specification (see :func:`parse_field_spec`). The
+Foxglove-typed topics (images, calibration, annotations, transforms, poses, scene) are not described here:
+they are built with the Foxglove SDK's own message types and schemas (:mod:`vsplan.logging.foxglove`).
 
-* Foxglove well-known schemas (``foxglove.CompressedImage``, ``foxglove.CameraCalibration``,
-  ``foxglove.ImageAnnotations``, ``foxglove.FrameTransforms``, ``foxglove.PosesInFrame``) with the
-  field names and layouts Foxglove expects, so its Image, 3D and Raw Messages panels understand them.
-  ``bytes`` fields are base64 strings, times are ``{"sec", "nsec"}`` objects.
-* vsplan's own flat records (``vsplan.PlanState``, ...), declared by the stages with
-  :func:`define_record_schema` from a compact field specification (see :func:`parse_field_spec`).
-
-Times are *simulated* time in seconds. :func:`time_msg` turns them into Foxglove times and
+Times are *simulated* time in seconds. :func:`time_msg` turns them into ``{"sec", "nsec"}`` times and
 :func:`time_ns` into the integer nanoseconds used for MCAP ``log_time`` / ``publish_time``.
 
-This module imports neither PyBullet nor anything of planning or control; OpenCV is imported lazily
-by the image helpers only.
+This module imports neither PyBullet nor anything of planning or control.
 """
 
 from __future__ import annotations
 
-import base64
 import copy
 import json
 import math
 import re
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
 
 SCHEMA_ENCODING = "jsonschema"
 """MCAP schema encoding of every vsplan schema."""
@@ -37,24 +30,11 @@ SCHEMA_ENCODING = "jsonschema"
 MESSAGE_ENCODING = "json"
 """MCAP message encoding of every vsplan channel."""
 
-COMPRESSED_IMAGE = "foxglove.CompressedImage"
-CAMERA_CALIBRATION = "foxglove.CameraCalibration"
-IMAGE_ANNOTATIONS = "foxglove.ImageAnnotations"
-FRAME_TRANSFORMS = "foxglove.FrameTransforms"
-POSES_IN_FRAME = "foxglove.PosesInFrame"
-
 PLAN_FEATURES = "vsplan.PlanFeatures"
 PLAN_STATE = "vsplan.PlanState"
 SERVO_STATE = "vsplan.ServoState"
 SERVO_OUTCOME = "vsplan.ServoOutcome"
 CALIBRATION = "vsplan.Calibration"
-
-POINTS_ANNOTATION_POINTS = 1
-POINTS_ANNOTATION_LINE_LOOP = 2
-POINTS_ANNOTATION_LINE_STRIP = 3
-POINTS_ANNOTATION_LINE_LIST = 4
-
-ColorLike = str | Sequence[float]
 
 
 class SchemaError(ValueError):
@@ -96,18 +76,7 @@ def time_from_msg(stamp: Mapping[str, int]) -> float:
 
 
 # --------------------------------------------------------------------------------------------------
-# Foxglove well-known schemas (field layout as in Foxglove's published JSON schemas)
-
-
-def _obj(title: str | None, description: str, properties: dict[str, Any]) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    if title is not None:
-        out["title"] = title
-    out["description"] = description
-    out["type"] = "object"
-    out["properties"] = properties
-    out["required"] = list(properties)
-    return out
+# vsplan's record schemas (JSON Schema); Foxglove-typed messages come from the SDK (vsplan.logging.foxglove)
 
 
 def _time_schema(description: str) -> dict[str, Any]:
@@ -123,213 +92,7 @@ def _time_schema(description: str) -> dict[str, Any]:
     }
 
 
-def _num(description: str) -> dict[str, Any]:
-    return {"type": "number", "description": description}
-
-
-def _str(description: str) -> dict[str, Any]:
-    return {"type": "string", "description": description}
-
-
-def _color_schema(description: str) -> dict[str, Any]:
-    return _obj(
-        "foxglove.Color",
-        description,
-        {
-            c: _num(f"{name} value between 0 and 1")
-            for c, name in zip("rgba", ("Red", "Green", "Blue", "Alpha"), strict=True)
-        },
-    )
-
-
-def _point2_schema(description: str) -> dict[str, Any]:
-    return _obj(
-        "foxglove.Point2",
-        description,
-        {"x": _num("x coordinate position"), "y": _num("y coordinate position")},
-    )
-
-
-def _vector3_schema(description: str) -> dict[str, Any]:
-    return _obj("foxglove.Vector3", description, {k: _num(f"{k} coordinate length") for k in "xyz"})
-
-
-def _quaternion_schema(description: str) -> dict[str, Any]:
-    return _obj("foxglove.Quaternion", description, {k: _num(f"{k} value") for k in "xyzw"})
-
-
-def _number_array(description: str, n: int | None = None) -> dict[str, Any]:
-    out: dict[str, Any] = {"type": "array", "items": {"type": "number"}, "description": description}
-    if n is not None:
-        out["minItems"] = n
-        out["maxItems"] = n
-    return out
-
-
-def _compressed_image_schema() -> dict[str, Any]:
-    return _obj(
-        COMPRESSED_IMAGE,
-        "A compressed image",
-        {
-            "timestamp": _time_schema("Timestamp of image"),
-            "frame_id": _str(
-                "Frame of reference for the image. The origin of the frame is the optical center of the "
-                "camera. +x points to the right in the image, +y points down, and +z points into the plane "
-                "of the image."
-            ),
-            "data": {"type": "string", "contentEncoding": "base64", "description": "Compressed image data"},
-            "format": _str("Image format: jpeg, png or webp"),
-        },
-    )
-
-
-def _camera_calibration_schema() -> dict[str, Any]:
-    return _obj(
-        CAMERA_CALIBRATION,
-        "Camera calibration parameters",
-        {
-            "timestamp": _time_schema("Timestamp of calibration data"),
-            "frame_id": _str("Frame of reference for the camera (optical frame: x right, y down, z forward)"),
-            "width": {"type": "integer", "minimum": 0, "description": "Image width"},
-            "height": {"type": "integer", "minimum": 0, "description": "Image height"},
-            "distortion_model": _str("Name of distortion model: plumb_bob or rational_polynomial"),
-            "D": _number_array("Distortion parameters"),
-            "K": _number_array("Intrinsic camera matrix (3x3 row-major matrix)", 9),
-            "R": _number_array("Rectification matrix (stereo cameras only, 3x3 row-major matrix)", 9),
-            "P": _number_array("Projection/camera matrix (3x4 row-major matrix)", 12),
-        },
-    )
-
-
-def _image_annotations_schema() -> dict[str, Any]:
-    circle = _obj(
-        "foxglove.CircleAnnotation",
-        "A circle annotation on a 2D image",
-        {
-            "timestamp": _time_schema("Timestamp of circle"),
-            "position": _point2_schema("Center of the circle in 2D image coordinates (pixels)"),
-            "diameter": _num("Circle diameter in pixels"),
-            "thickness": _num("Line thickness in pixels"),
-            "fill_color": _color_schema("Fill color"),
-            "outline_color": _color_schema("Outline color"),
-        },
-    )
-    points = _obj(
-        "foxglove.PointsAnnotation",
-        "An array of points on a 2D image",
-        {
-            "timestamp": _time_schema("Timestamp of annotation"),
-            "type": {
-                "title": "foxglove.PointsAnnotationType",
-                "description": "Type of points annotation to draw",
-                "oneOf": [
-                    {"title": "UNKNOWN", "const": 0},
-                    {"title": "POINTS", "const": POINTS_ANNOTATION_POINTS},
-                    {"title": "LINE_LOOP", "const": POINTS_ANNOTATION_LINE_LOOP},
-                    {"title": "LINE_STRIP", "const": POINTS_ANNOTATION_LINE_STRIP},
-                    {"title": "LINE_LIST", "const": POINTS_ANNOTATION_LINE_LIST},
-                ],
-            },
-            "points": {
-                "type": "array",
-                "items": _point2_schema("A point representing a position in 2D space"),
-                "description": "Points in 2D image coordinates (pixels)",
-            },
-            "outline_color": _color_schema("Outline color"),
-            "outline_colors": {
-                "type": "array",
-                "items": _color_schema("A color in RGBA format"),
-                "description": "Per-point colors, if `type` is `POINTS`, or per-segment stroke colors, if "
-                "`type` is `LINE_LIST`.",
-            },
-            "fill_color": _color_schema("Fill color"),
-            "thickness": _num("Stroke thickness in pixels"),
-        },
-    )
-    label = _obj(
-        "foxglove.TextAnnotation",
-        "A text label on a 2D image",
-        {
-            "timestamp": _time_schema("Timestamp of annotation"),
-            "position": _point2_schema("Bottom-left origin of the text label in 2D image coordinates (pixels)"),
-            "text": _str("Text to display"),
-            "font_size": _num("Font size in pixels"),
-            "text_color": _color_schema("Text color"),
-            "background_color": _color_schema("Background fill color"),
-        },
-    )
-    return _obj(
-        IMAGE_ANNOTATIONS,
-        "Array of annotations for a 2D image",
-        {
-            "circles": {"type": "array", "items": circle, "description": "Circle annotations"},
-            "points": {"type": "array", "items": points, "description": "Points annotations"},
-            "labels": {"type": "array", "items": label, "description": "Text annotations"},
-        },
-    )
-
-
-def _frame_transforms_schema() -> dict[str, Any]:
-    transform = _obj(
-        "foxglove.FrameTransform",
-        "A transform between two reference frames in 3D space",
-        {
-            "timestamp": _time_schema("Timestamp of transform"),
-            "parent_frame_id": _str("Name of the parent frame"),
-            "child_frame_id": _str("Name of the child frame"),
-            "translation": _vector3_schema("Translation component of the transform"),
-            "rotation": _quaternion_schema("Rotation component of the transform"),
-        },
-    )
-    return _obj(
-        FRAME_TRANSFORMS,
-        "An array of FrameTransform messages",
-        {"transforms": {"type": "array", "items": transform, "description": "Array of transforms"}},
-    )
-
-
-def _pose_schema(description: str) -> dict[str, Any]:
-    return _obj(
-        "foxglove.Pose",
-        description,
-        {
-            "position": _vector3_schema("Point denoting position in 3D space"),
-            "orientation": _quaternion_schema("Quaternion denoting orientation in 3D space"),
-        },
-    )
-
-
-def _poses_in_frame_schema() -> dict[str, Any]:
-    return _obj(
-        POSES_IN_FRAME,
-        "An array of timestamped poses for an object or reference frame in 3D space",
-        {
-            "timestamp": _time_schema("Timestamp of pose"),
-            "frame_id": _str("Frame of reference for pose position and orientation"),
-            "poses": {
-                "type": "array",
-                "items": _pose_schema("A position and orientation for an object or reference frame in 3D space"),
-                "description": "Poses in 3D space",
-            },
-        },
-    )
-
-
-FOXGLOVE_SCHEMA_NAMES: tuple[str, ...] = (
-    COMPRESSED_IMAGE,
-    CAMERA_CALIBRATION,
-    IMAGE_ANNOTATIONS,
-    FRAME_TRANSFORMS,
-    POSES_IN_FRAME,
-)
-
-_REGISTRY: dict[str, dict[str, Any]] = {
-    COMPRESSED_IMAGE: _compressed_image_schema(),
-    CAMERA_CALIBRATION: _camera_calibration_schema(),
-    IMAGE_ANNOTATIONS: _image_annotations_schema(),
-    FRAME_TRANSFORMS: _frame_transforms_schema(),
-    POSES_IN_FRAME: _poses_in_frame_schema(),
-}
+_REGISTRY: dict[str, dict[str, Any]] = {}
 
 # name -> parsed field specs, for schemas made by define_record_schema
 _RECORDS: dict[str, dict[str, FieldSpec]] = {}
@@ -340,7 +103,7 @@ _RECORDS: dict[str, dict[str, FieldSpec]] = {}
 
 
 def schema_names() -> list[str]:
-    """Names of all registered schemas (Foxglove ones first, then in registration order)."""
+    """Names of all registered record schemas, in registration order."""
     return list(_REGISTRY)
 
 
@@ -706,22 +469,6 @@ def record_msg(name: str, t_sim_s: float, values: Mapping[str, Any]) -> dict[str
     return normalize_record(name, msg)
 
 
-def check_required_keys(name: str, message: Mapping[str, Any]) -> None:
-    """Cheap top-level check: every ``required`` key of schema ``name`` is present (and no extra key
-    where the schema forbids additional properties)."""
-    schema = _REGISTRY.get(name)
-    if schema is None:
-        get_schema(name)  # raises the informative SchemaError
-        return
-    missing = [k for k in schema.get("required", ()) if k not in message]
-    if missing:
-        raise SchemaError(f"message for {name} lacks required fields {missing}")
-    if schema.get("additionalProperties") is False:
-        extra = sorted(set(message) - set(schema.get("properties", {})))
-        if extra:
-            raise SchemaError(f"message for {name} has unexpected fields {extra}")
-
-
 # --------------------------------------------------------------------------------------------------
 # JSON conversion
 
@@ -747,7 +494,7 @@ def to_jsonable(obj: Any, nan_to_null: bool = False) -> Any:
         Dicts (string keys), lists, tuples, numpy arrays and scalars, Python scalars, None.
     nan_to_null : bool, optional
         Map NaN and +-inf to ``None`` (JSON ``null``). If False (the default), a non-finite float
-        raises :class:`SchemaError` (JSON has no NaN, and Foxglove's schemas do not allow null).
+        raises :class:`SchemaError` (JSON has no NaN).
 
     Returns
     -------
@@ -782,384 +529,3 @@ def to_jsonable(obj: Any, nan_to_null: bool = False) -> Any:
 def encode_message(message: Mapping[str, Any], nan_to_null: bool = False) -> bytes:
     """Encode a message as compact UTF-8 JSON (strict: no NaN); see :func:`to_jsonable`."""
     return json.dumps(to_jsonable(dict(message), nan_to_null), separators=(",", ":"), allow_nan=False).encode()
-
-
-# --------------------------------------------------------------------------------------------------
-# geometry helpers (kept local so that logging depends on nothing else in vsplan)
-
-
-def _as_pose(T: ArrayLike, what: str) -> NDArray[np.float64]:
-    T = np.asarray(T, dtype=float)
-    if T.shape != (4, 4):
-        raise SchemaError(f"{what}: expected a 4x4 homogeneous matrix, got shape {T.shape}")
-    if not np.all(np.isfinite(T)):
-        raise SchemaError(f"{what}: pose contains NaN or inf")
-    if not np.allclose(T[3], [0.0, 0.0, 0.0, 1.0], atol=1e-9):
-        raise SchemaError(f"{what}: last row must be [0 0 0 1], got {T[3].tolist()}")
-    R = T[:3, :3]
-    if not np.allclose(R.T @ R, np.eye(3), atol=1e-4) or np.linalg.det(R) <= 0:
-        raise SchemaError(f"{what}: upper-left 3x3 block is not a rotation matrix")
-    return T
-
-
-def rotation_to_quaternion(R: ArrayLike) -> tuple[float, float, float, float]:
-    """Rotation matrix -> unit quaternion ``(x, y, z, w)`` with ``w >= 0`` (Shepperd's method).
-
-    Parameters
-    ----------
-    R : array_like, shape (3, 3)
-        A rotation matrix.
-
-    Returns
-    -------
-    tuple of float
-        ``(x, y, z, w)``.
-    """
-    m = np.asarray(R, dtype=float)
-    tr = m[0, 0] + m[1, 1] + m[2, 2]
-    if tr > 0.0:
-        s = 2.0 * math.sqrt(tr + 1.0)
-        w, x, y, z = 0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        w, x, y, z = (m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s
-    elif m[1, 1] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        w, x, y, z = (m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s
-    else:
-        s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        w, x, y, z = (m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s
-    n = math.sqrt(w * w + x * x + y * y + z * z)
-    sign = -1.0 if w < 0.0 else 1.0
-    return (sign * x / n, sign * y / n, sign * z / n, sign * w / n)
-
-
-def _pose_fields(T: NDArray[np.float64]) -> tuple[dict[str, float], dict[str, float]]:
-    x, y, z, w = rotation_to_quaternion(T[:3, :3])
-    t = T[:3, 3]
-    return {"x": float(t[0]), "y": float(t[1]), "z": float(t[2])}, {"x": x, "y": y, "z": z, "w": w}
-
-
-# --------------------------------------------------------------------------------------------------
-# Foxglove message builders
-
-
-def compressed_image_msg(
-    t_sim_s: float, frame_id: str, image: ArrayLike, *, fmt: str = "jpeg", quality: int = 90
-) -> dict[str, Any]:
-    """A ``foxglove.CompressedImage`` from an RGB (or grayscale) uint8 image.
-
-    Parameters
-    ----------
-    t_sim_s : float
-        Simulated time (s).
-    frame_id : str
-        Camera optical frame.
-    image : array_like of uint8, shape (H, W, 3), (H, W, 4) or (H, W)
-        RGB, RGBA (alpha dropped) or grayscale pixels.
-    fmt : {"jpeg", "png"}, optional
-        Compression format.
-    quality : int, optional
-        JPEG quality 0..100.
-
-    Returns
-    -------
-    dict
-        ``{"timestamp", "frame_id", "data" (base64 str), "format"}``.
-    """
-    import cv2  # lazy: only the image helpers need OpenCV
-
-    img = np.asarray(image)
-    if img.dtype != np.uint8:
-        raise SchemaError(f"image must be uint8, got dtype {img.dtype}")
-    if img.ndim == 3 and img.shape[2] == 4:
-        img = img[:, :, :3]
-    if img.ndim == 3 and img.shape[2] == 3:
-        img = cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_RGB2BGR)
-    elif img.ndim != 2:
-        raise SchemaError(f"image must have shape (H, W), (H, W, 3) or (H, W, 4), got {img.shape}")
-    if img.shape[0] == 0 or img.shape[1] == 0:
-        raise SchemaError(f"image is empty, shape {img.shape}")
-    if fmt == "jpeg":
-        ok, buf = cv2.imencode(".jpg", img, [int(cv2.IMWRITE_JPEG_QUALITY), int(quality)])
-    elif fmt == "png":
-        ok, buf = cv2.imencode(".png", img)
-    else:
-        raise SchemaError(f"unsupported image format {fmt!r} (jpeg or png)")
-    if not ok:
-        raise SchemaError(f"cv2.imencode failed for an image of shape {img.shape}")
-    return {
-        "timestamp": time_msg(t_sim_s),
-        "frame_id": str(frame_id),
-        "data": base64.b64encode(buf.tobytes()).decode("ascii"),
-        "format": fmt,
-    }
-
-
-def decode_compressed_image(message: Mapping[str, Any]) -> NDArray[np.uint8]:
-    """Decode a ``foxglove.CompressedImage`` message back to an RGB uint8 array, shape (H, W, 3)."""
-    import cv2
-
-    raw = np.frombuffer(base64.b64decode(message["data"]), dtype=np.uint8)
-    img = cv2.imdecode(raw, cv2.IMREAD_COLOR)
-    if img is None:
-        raise SchemaError(f"could not decode {message.get('format')!r} image data")
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-
-
-def camera_calibration_msg(
-    t_sim_s: float,
-    frame_id: str,
-    K: ArrayLike,
-    width: int,
-    height: int,
-    *,
-    D: ArrayLike | None = None,
-    distortion_model: str = "plumb_bob",
-    R: ArrayLike | None = None,
-    P: ArrayLike | None = None,
-) -> dict[str, Any]:
-    """A ``foxglove.CameraCalibration`` for a monocular pinhole camera.
-
-    Parameters
-    ----------
-    t_sim_s : float
-        Simulated time (s).
-    frame_id : str
-        Camera optical frame.
-    K : array_like, shape (3, 3)
-        Intrinsic matrix.
-    width, height : int
-        Image size in pixels.
-    D : array_like, optional
-        Distortion coefficients; default five zeros (no distortion, ``plumb_bob``).
-    distortion_model : str, optional
-    R : array_like, shape (3, 3), optional
-        Rectification matrix; default identity.
-    P : array_like, shape (3, 4), optional
-        Projection matrix; default ``[K | 0]``.
-
-    Returns
-    -------
-    dict
-    """
-    Km = np.asarray(K, dtype=float)
-    if Km.shape != (3, 3) or not np.all(np.isfinite(Km)):
-        raise SchemaError(f"K must be a finite 3x3 matrix, got shape {Km.shape}")
-    Rm = np.eye(3) if R is None else np.asarray(R, dtype=float)
-    Pm = np.hstack([Km, np.zeros((3, 1))]) if P is None else np.asarray(P, dtype=float)
-    Dv = np.zeros(5) if D is None else np.asarray(D, dtype=float).reshape(-1)
-    if Rm.shape != (3, 3) or Pm.shape != (3, 4):
-        raise SchemaError(f"R must be 3x3 and P 3x4, got {Rm.shape} and {Pm.shape}")
-    if int(width) <= 0 or int(height) <= 0:
-        raise SchemaError(f"image size must be positive, got {width}x{height}")
-    return {
-        "timestamp": time_msg(t_sim_s),
-        "frame_id": str(frame_id),
-        "width": int(width),
-        "height": int(height),
-        "distortion_model": str(distortion_model),
-        "D": to_jsonable(Dv),
-        "K": to_jsonable(Km.reshape(-1)),
-        "R": to_jsonable(Rm.reshape(-1)),
-        "P": to_jsonable(Pm.reshape(-1)),
-    }
-
-
-def frame_transforms_msg(t_sim_s: float, transforms: Iterable[tuple[str, str, ArrayLike]]) -> dict[str, Any]:
-    """A ``foxglove.FrameTransforms`` from ``(parent_frame_id, child_frame_id, T_parent_child)`` triples.
-
-    Parameters
-    ----------
-    t_sim_s : float
-        Simulated time (s).
-    transforms : iterable of (str, str, array_like)
-        ``T_parent_child`` is the 4x4 pose of the child frame expressed in the parent frame.
-
-    Returns
-    -------
-    dict
-    """
-    stamp = time_msg(t_sim_s)
-    out = []
-    for parent, child, T in transforms:
-        translation, rotation = _pose_fields(_as_pose(T, f"transform {parent}->{child}"))
-        out.append(
-            {
-                "timestamp": dict(stamp),
-                "parent_frame_id": str(parent),
-                "child_frame_id": str(child),
-                "translation": translation,
-                "rotation": rotation,
-            }
-        )
-    return {"transforms": out}
-
-
-def poses_in_frame_msg(t_sim_s: float, frame_id: str, poses: Iterable[ArrayLike]) -> dict[str, Any]:
-    """A ``foxglove.PosesInFrame`` (e.g. a planned camera trajectory) from 4x4 poses in ``frame_id``."""
-    out = []
-    for i, T in enumerate(poses):
-        position, orientation = _pose_fields(_as_pose(T, f"pose {i}"))
-        out.append({"position": position, "orientation": orientation})
-    return {"timestamp": time_msg(t_sim_s), "frame_id": str(frame_id), "poses": out}
-
-
-_NAMED_COLORS: dict[str, tuple[float, float, float, float]] = {
-    "red": (1.0, 0.2, 0.2, 1.0),
-    "green": (0.1, 0.9, 0.2, 1.0),
-    "blue": (0.2, 0.5, 1.0, 1.0),
-    "yellow": (1.0, 0.85, 0.1, 1.0),
-    "cyan": (0.1, 0.9, 0.9, 1.0),
-    "magenta": (0.9, 0.2, 0.9, 1.0),
-    "orange": (1.0, 0.55, 0.1, 1.0),
-    "white": (1.0, 1.0, 1.0, 1.0),
-    "black": (0.0, 0.0, 0.0, 1.0),
-}
-
-DEFAULT_GROUP_COLORS: dict[str, str] = {"measured": "green", "planned": "blue", "desired": "red"}
-"""Colors of the annotation groups vsplan draws; other groups cycle through :data:`_PALETTE`."""
-
-_PALETTE = ("yellow", "cyan", "magenta", "orange", "white")
-
-
-def color_msg(color: ColorLike) -> dict[str, float]:
-    """A ``foxglove.Color`` from a name (``"red"``, ...) or an RGB(A) tuple of floats in [0, 1]."""
-    if isinstance(color, str):
-        try:
-            r, g, b, a = _NAMED_COLORS[color]
-        except KeyError:
-            raise SchemaError(f"unknown color name {color!r}; known: {', '.join(_NAMED_COLORS)}") from None
-    else:
-        c = [float(v) for v in color]
-        if len(c) == 3:
-            c.append(1.0)
-        if len(c) != 4 or not all(0.0 <= v <= 1.0 for v in c):
-            raise SchemaError(f"color must be RGB or RGBA floats in [0, 1], got {color!r}")
-        r, g, b, a = c
-    return {"r": r, "g": g, "b": b, "a": a}
-
-
-def _points_2d(pts: ArrayLike, what: str) -> NDArray[np.float64]:
-    arr = np.asarray(pts, dtype=float)
-    if arr.size == 0:
-        return np.zeros((0, 2))
-    arr = arr.reshape(-1, 2) if arr.ndim == 1 and arr.size % 2 == 0 else arr
-    if arr.ndim != 2 or arr.shape[1] != 2:
-        raise SchemaError(f"{what}: expected pixel points of shape (N, 2), got {np.shape(pts)}")
-    return arr
-
-
-def image_annotations_msg(
-    t_sim_s: float,
-    points: Mapping[str, ArrayLike],
-    *,
-    colors: Mapping[str, ColorLike] | None = None,
-    diameter: float = 10.0,
-    thickness: float = 2.0,
-    lines: Mapping[str, ArrayLike] | None = None,
-    labels: bool = False,
-    font_size: float = 12.0,
-) -> dict[str, Any]:
-    """A ``foxglove.ImageAnnotations`` drawing named groups of image points.
-
-    Each group (e.g. ``"measured"``, ``"planned"``, ``"desired"``) becomes one ``POINTS``
-    points-annotation (dots) plus one circle (ring) per point, in the group's color. Rows with NaN
-    (lost features) are skipped.
-
-    Parameters
-    ----------
-    t_sim_s : float
-        Simulated time (s).
-    points : mapping of str to array_like, shape (N, 2)
-        Group name -> pixel coordinates ``(u, v)``.
-    colors : mapping of str to color, optional
-        Overrides of :data:`DEFAULT_GROUP_COLORS`.
-    diameter : float, optional
-        Circle diameter in pixels.
-    thickness : float, optional
-        Circle line and dot thickness in pixels.
-    lines : mapping of str to array_like, shape (M, 2), optional
-        Polylines drawn as ``LINE_STRIP`` (e.g. the planned image trajectory of a feature); the
-        color is looked up by name as for ``points``.
-    labels : bool, optional
-        Also write each point's index next to it as a text label.
-    font_size : float, optional
-        Label font size in pixels.
-
-    Returns
-    -------
-    dict
-        ``{"circles": [...], "points": [...], "labels": [...]}``.
-    """
-    stamp = time_msg(t_sim_s)
-    overrides = dict(colors or {})
-    circles: list[dict[str, Any]] = []
-    pts_out: list[dict[str, Any]] = []
-    texts: list[dict[str, Any]] = []
-    palette_i = 0
-
-    def group_color(name: str) -> dict[str, float]:
-        nonlocal palette_i
-        if name in overrides:
-            return color_msg(overrides[name])
-        if name in DEFAULT_GROUP_COLORS:
-            return color_msg(DEFAULT_GROUP_COLORS[name])
-        overrides[name] = _PALETTE[palette_i % len(_PALETTE)]
-        palette_i += 1
-        return color_msg(overrides[name])
-
-    transparent = {"r": 0.0, "g": 0.0, "b": 0.0, "a": 0.0}
-    for name, pts in points.items():
-        arr = _points_2d(pts, f"annotation group {name!r}")
-        color = group_color(name)
-        keep = [(i, float(u), float(v)) for i, (u, v) in enumerate(arr) if math.isfinite(u) and math.isfinite(v)]
-        for i, u, v in keep:
-            circles.append(
-                {
-                    "timestamp": dict(stamp),
-                    "position": {"x": u, "y": v},
-                    "diameter": float(diameter),
-                    "thickness": float(thickness),
-                    "fill_color": dict(transparent),
-                    "outline_color": dict(color),
-                }
-            )
-            if labels:
-                texts.append(
-                    {
-                        "timestamp": dict(stamp),
-                        "position": {"x": u + 0.6 * diameter, "y": v - 0.6 * diameter},
-                        "text": f"{name[:1]}{i}",
-                        "font_size": float(font_size),
-                        "text_color": dict(color),
-                        "background_color": dict(transparent),
-                    }
-                )
-        pts_out.append(
-            {
-                "timestamp": dict(stamp),
-                "type": POINTS_ANNOTATION_POINTS,
-                "points": [{"x": u, "y": v} for _, u, v in keep],
-                "outline_color": dict(color),
-                "outline_colors": [dict(color) for _ in keep],
-                "fill_color": dict(color),
-                "thickness": float(thickness) * 2.0,
-            }
-        )
-    for name, pts in (lines or {}).items():
-        arr = _points_2d(pts, f"annotation line {name!r}")
-        color = group_color(name)
-        finite = [(float(u), float(v)) for u, v in arr if math.isfinite(u) and math.isfinite(v)]
-        pts_out.append(
-            {
-                "timestamp": dict(stamp),
-                "type": POINTS_ANNOTATION_LINE_STRIP,
-                "points": [{"x": u, "y": v} for u, v in finite],
-                "outline_color": dict(color),
-                "outline_colors": [],
-                "fill_color": dict(transparent),
-                "thickness": float(thickness),
-            }
-        )
-    return {"circles": circles, "points": pts_out, "labels": texts}

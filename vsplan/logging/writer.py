@@ -29,12 +29,13 @@ from typing import IO, Any
 
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, IndexType, Writer
 
+from vsplan.logging import foxglove as fox
 from vsplan.logging.errors import LogExistsError
+from vsplan.logging.live import LiveServer, active_live_server
 from vsplan.logging.schemas import (
     MESSAGE_ENCODING,
     SCHEMA_ENCODING,
     SchemaError,
-    check_required_keys,
     encode_message,
     get_schema,
     is_record_schema,
@@ -257,11 +258,14 @@ class McapLogWriter:
     fsync : bool, optional
         Also ``os.fsync`` at every chunk boundary (survives power loss, not only a killed
         process). Default False; the file is always fsynced once before it is renamed.
+    live : LiveServer, optional
+        Also send every message to this Foxglove WebSocket server; default the server of the
+        enclosing :func:`vsplan.logging.live.live_view`, if any.
 
     Examples
     --------
     >>> with McapLogWriter("runs/plan.mcap", stage="plan", config=cfg, seed=0) as log:  # doctest: +SKIP
-    ...     log.write("/camera/image", "foxglove.CompressedImage", t, compressed_image_msg(t, "cam", rgb))
+    ...     log.write("/servo/camera/image", COMPRESSED_IMAGE, t, compressed_image_msg(t, "cam", rgb))
     """
 
     def __init__(
@@ -276,6 +280,7 @@ class McapLogWriter:
         chunk_size: int = 1024 * 1024,
         compression: str = "zstd",
         fsync: bool = False,
+        live: LiveServer | None = None,
     ) -> None:
         if not flush_interval_s > 0:
             raise ValueError(f"flush_interval_s must be > 0, got {flush_interval_s!r}")
@@ -293,11 +298,13 @@ class McapLogWriter:
         self._chunk_size = int(chunk_size)
         self._compression = compression
         self._fsync = fsync
+        self._live = live if live is not None else active_live_server()
         self._fh: IO[bytes] | None = None
         self._writer: Writer | None = None
         self._closed = False
         self._schema_ids: dict[str, int] = {}
         self._schema_info: dict[str, tuple[bool, bool]] = {}
+        self._schema_data: dict[str, tuple[str, str, bytes]] = {}  # name -> (name, encoding, data)
         self._channels: dict[str, tuple[int, str]] = {}  # topic -> (channel id, schema name)
         self._chunk_t0: float | None = None  # simulated time span of the open chunk
         self._chunk_t1: float | None = None
@@ -471,49 +478,81 @@ class McapLogWriter:
         self._chunk_t0 = self._chunk_t1 = None
         self._flush_file()
 
-    def _check_topic(self, topic: str, schema_name: str) -> tuple[bool, bool]:
-        """Validate topic and schema name; ``(is_record, has_timestamp)`` of the schema (cached)."""
+    def _check_topic(self, topic: str, schema_name: str) -> None:
         known = self._channels.get(topic)
         if known is not None and known[1] != schema_name:
             raise SchemaError(f"topic {topic!r} already carries {known[1]}, not {schema_name}")
         if known is None and (not isinstance(topic, str) or not topic):
             raise SchemaError(f"topic must be a non-empty string, got {topic!r}")
+
+    def _record_info(self, schema_name: str) -> tuple[bool, bool]:
+        """``(is_record, has_timestamp)`` of a JSON schema (cached); SchemaError for unknown names."""
         info = self._schema_info.get(schema_name)
         if info is None:
-            props = get_schema(schema_name).get("properties", {})  # SchemaError for unknown names
+            props = get_schema(schema_name).get("properties", {})
             info = (is_record_schema(schema_name), "timestamp" in props)
             self._schema_info[schema_name] = info
         return info
 
-    def _channel(self, writer: Writer, topic: str, schema_name: str) -> int:
+    def _channel(self, writer: Writer, topic: str, schema: tuple[str, str, bytes], message_encoding: str) -> int:
         known = self._channels.get(topic)
         if known is not None:
             return known[0]
-        schema_id = self._schema_ids.get(schema_name)
+        name = schema[0]
+        schema_id = self._schema_ids.get(name)
         if schema_id is None:
-            schema_id = writer.register_schema(schema_name, SCHEMA_ENCODING, schema_bytes(schema_name))
-            self._schema_ids[schema_name] = schema_id
-        channel_id = writer.register_channel(topic, MESSAGE_ENCODING, schema_id)
-        self._channels[topic] = (channel_id, schema_name)
+            schema_id = writer.register_schema(*schema)
+            self._schema_ids[name] = schema_id
+            self._schema_data[name] = schema
+        channel_id = writer.register_channel(topic, message_encoding, schema_id)
+        self._channels[topic] = (channel_id, name)
         return channel_id
 
-    def write(self, topic: str, schema_name: str, t_sim_s: float, message: Mapping[str, Any]) -> None:
+    def _encode(
+        self, topic: str, schema_name: str, t_sim_s: float, message: Any
+    ) -> tuple[tuple[str, str, bytes], str, bytes]:
+        """``(schema, message encoding, bytes)`` of one message (see :meth:`write`)."""
+        if fox.is_foxglove_message(message):
+            schema = fox.schema_of(message)
+            if schema[0] != schema_name:
+                raise SchemaError(f"topic {topic!r}: a {schema[0]} message written as {schema_name}")
+            return schema, fox.MESSAGE_ENCODING, message.encode()
+        if schema_name.startswith("foxglove."):
+            raise SchemaError(
+                f"topic {topic!r}: {schema_name} messages are foxglove.messages objects "
+                f"(see vsplan.logging.foxglove), not {type(message).__name__}"
+            )
+        record, has_timestamp = self._record_info(schema_name)
+        msg = dict(message)
+        if has_timestamp and "timestamp" not in msg:
+            msg = {"timestamp": time_msg(t_sim_s), **msg}
+        try:
+            if record:
+                msg = normalize_record(schema_name, to_jsonable(msg, nan_to_null=True))
+            data = encode_message(msg, nan_to_null=record)
+        except SchemaError as exc:
+            raise SchemaError(f"topic {topic!r}: {exc}") from exc
+        schema = self._schema_data.get(schema_name) or (schema_name, SCHEMA_ENCODING, schema_bytes(schema_name))
+        return schema, MESSAGE_ENCODING, data
+
+    def write(self, topic: str, schema_name: str, t_sim_s: float, message: Any) -> None:
         """Write one message; the channel and its schema are registered on a topic's first message.
 
         Parameters
         ----------
         topic : str
-            Channel topic, e.g. ``"/camera/image"``.
+            Channel topic, e.g. ``"/servo/camera/image"``.
         schema_name : str
-            A registered schema (Foxglove well-known or declared with
-            :func:`~vsplan.logging.schemas.define_record_schema`). A topic keeps its first schema.
+            A Foxglove type (``"foxglove.CompressedImage"``, ...; the message is then a
+            ``foxglove.messages`` object, written with the SDK's protobuf schema and encoding) or a
+            vsplan record schema declared with :func:`~vsplan.logging.schemas.define_record_schema`
+            (the message is then a mapping, written as JSON). A topic keeps its first schema.
         t_sim_s : float
             Simulated time (s): ``log_time = publish_time = round(t_sim_s * 1e9)`` ns.
-        message : mapping
-            The message; numpy values are converted. A missing ``timestamp`` is filled in from
-            ``t_sim_s``. For record schemas NaN becomes null, multi-dimensional arrays are
-            flattened and all fields are checked; for Foxglove schemas the required fields are
-            checked and NaN is refused.
+        message : foxglove.messages object or mapping
+            For records numpy values are converted, a missing ``timestamp`` is filled in from
+            ``t_sim_s``, NaN becomes null, multi-dimensional arrays are flattened and all fields
+            are checked.
 
         Raises
         ------
@@ -524,22 +563,14 @@ class McapLogWriter:
         writer = self._require_open()
         assert self._fh is not None
         log_time = time_ns(t_sim_s)
-        record, has_timestamp = self._check_topic(topic, schema_name)
-        msg = dict(message)
-        if has_timestamp and "timestamp" not in msg:
-            msg = {"timestamp": time_msg(t_sim_s), **msg}
-        try:
-            if record:
-                msg = normalize_record(schema_name, to_jsonable(msg, nan_to_null=True))
-            else:
-                check_required_keys(schema_name, msg)
-            data = encode_message(msg, nan_to_null=record)
-        except SchemaError as exc:
-            raise SchemaError(f"topic {topic!r}: {exc}") from exc
+        self._check_topic(topic, schema_name)
+        schema, encoding, data = self._encode(topic, schema_name, t_sim_s, message)
         before = self._fh.tell()
-        channel_id = self._channel(writer, topic, schema_name)
+        channel_id = self._channel(writer, topic, schema, encoding)
         writer.add_message(channel_id, log_time, data, log_time, sequence=self._message_count)
         self._message_count += 1
+        if self._live is not None:
+            self._live.log(topic, schema, encoding, data, log_time)
         t = float(t_sim_s)
         if self._fh.tell() != before:
             # mcap closed the chunk itself (chunk_size): it is in the stream, push it to the OS

@@ -1,0 +1,58 @@
+"""The logs of a real run, as Foxglove reads them: every Foxglove-typed message against the official definition.
+
+One ``vsplan run --config configs/small/planned_planar.toml`` (about 10 s here) is shared by the tests.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from collections import Counter
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+
+from vsplan.logging import foxglove as fox
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = ROOT / "configs" / "small" / "planned_planar.toml"
+STAGES = ("calibrate", "plan", "servo")
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("fox") / "run"
+    res = subprocess.run(
+        [sys.executable, "-m", "vsplan", "run", "--config", str(CONFIG), "--out", str(out), "-q"],
+        capture_output=True, text=True, timeout=600, cwd=ROOT,
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    return out
+
+
+def _logs(run_dir: Path) -> list[Path]:
+    return [run_dir / f"{s}.mcap" for s in STAGES] + [run_dir / "analyze" / "analyze.mcap"]
+
+
+def test_every_foxglove_message_of_a_run_validates_against_the_official_definition(run_dir: Path) -> None:
+    checked: Counter[str] = Counter()
+    total_foxglove = 0
+    for path in _logs(run_dir):
+        with open(path, "rb") as fh:
+            for schema, channel, message in make_reader(fh).iter_messages():
+                assert schema is not None, f"{path}: {channel.topic} has no schema"
+                if not schema.name.startswith("foxglove."):
+                    assert (schema.encoding, channel.message_encoding) == ("jsonschema", "json"), channel.topic
+                    assert schema.name.startswith("vsplan."), channel.topic
+                    continue
+                total_foxglove += 1
+                assert channel.message_encoding == "protobuf", channel.topic
+                decoded = fox.check_official(schema.name, schema.encoding, schema.data, message.data)
+                checked[schema.name] += 1
+                if schema.name == fox.IMAGE_ANNOTATIONS:
+                    assert len(decoded["texts"]) == len(decoded["circles"]) > 0  # every point is labelled
+    assert sum(checked.values()) == total_foxglove > 0  # 100 % of the Foxglove-typed messages
+    for name in (fox.COMPRESSED_IMAGE, fox.CAMERA_CALIBRATION, fox.IMAGE_ANNOTATIONS, fox.FRAME_TRANSFORMS,
+                 fox.POSES_IN_FRAME):
+        assert checked[name] > 0, f"no {name} message in the run"
