@@ -56,3 +56,29 @@ def test_every_foxglove_message_of_a_run_validates_against_the_official_definiti
     for name in (fox.COMPRESSED_IMAGE, fox.CAMERA_CALIBRATION, fox.IMAGE_ANNOTATIONS, fox.FRAME_TRANSFORMS,
                  fox.POSES_IN_FRAME):
         assert checked[name] > 0, f"no {name} message in the run"
+
+
+def test_export_parquet_writes_one_table_per_topic(run_dir: Path) -> None:
+    import pandas as pd
+
+    from vsplan.logging import read_mcap, topic_frame
+
+    res = subprocess.run([sys.executable, "-m", "vsplan", "export", str(run_dir), "--to", "parquet"],
+                         capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert res.returncode == 0, res.stderr
+    written = [Path(line) for line in res.stdout.splitlines()]
+    expected = []
+    for path in _logs(run_dir):
+        log = read_mcap(path)
+        expected += [run_dir / "parquet" / log.stage / (t.strip("/").replace("/", "_") + ".parquet")
+                     for t in sorted(log.topics)]
+    assert written == expected and all(p.exists() for p in written)
+    servo = read_mcap(run_dir / "servo.mcap")
+    table = pd.read_parquet(run_dir / "parquet" / "servo" / "servo_state.parquet")
+    pd.testing.assert_frame_equal(table, topic_frame(servo, "/servo/state"), check_dtype=False)
+    again = subprocess.run([sys.executable, "-m", "vsplan", "export", str(run_dir)], capture_output=True, text=True,
+                           timeout=300, cwd=ROOT)
+    assert again.returncode == 2 and "--force" in again.stderr and again.stdout == ""  # nothing replaced
+    bad = subprocess.run([sys.executable, "-m", "vsplan", "export", str(run_dir), "--to", "csv", "--force"],
+                         capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert bad.returncode == 2 and "--to 'csv'" in bad.stderr

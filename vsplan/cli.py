@@ -33,6 +33,23 @@ SetOpt = Annotated[
     typer.Option("--set", help="Override a config value, e.g. --set servo.gain=0.3 (repeatable)."),
 ]
 SeedOpt = Annotated[int | None, typer.Option("--seed", help="Override the config's seed.")]
+LiveOpt = Annotated[bool, typer.Option(
+    "--live", help="Also stream the logged messages to Foxglove (WebSocket server; connect to ws://localhost:PORT).",
+)]  # fmt: skip
+PortOpt = Annotated[int, typer.Option("--port", help="Port of the --live WebSocket server.")]
+
+
+@contextmanager
+def _live(enabled: bool, port: int, quiet: bool):
+    """A Foxglove WebSocket server for the block if ``enabled`` (the writers inside feed it)."""
+    if not enabled:
+        yield
+        return
+    from vsplan.logging import live_view
+
+    with live_view(port) as server:
+        _say(quiet, f"live: Foxglove WebSocket server on ws://localhost:{server.port}")
+        yield
 
 
 def _parse_overrides(items: list[str] | None, seed: int | None) -> dict[str, Any]:
@@ -57,9 +74,9 @@ def _input_errors() -> tuple[type[BaseException], ...]:
     from vsplan.camera import InvalidInputError
     from vsplan.config import ConfigError
     from vsplan.geometry import NotRigidError
-    from vsplan.logging import LogError, LogExistsError
+    from vsplan.logging import LiveViewError, LogError, LogExistsError
 
-    return (ConfigError, InvalidInputError, NotRigidError, LogError, LogExistsError, FileNotFoundError)
+    return (ConfigError, InvalidInputError, NotRigidError, LogError, LogExistsError, FileNotFoundError, LiveViewError)
 
 
 def _one_line(text: str) -> str:
@@ -167,7 +184,7 @@ def plan(config: ConfigOpt, out: OutOpt, force: ForceOpt = False, quiet: QuietOp
 
 @app.command()
 def servo(config: ConfigOpt, out: OutOpt, force: ForceOpt = False, quiet: QuietOpt = False,
-          set_: SetOpt = None, seed: SeedOpt = None) -> None:
+          set_: SetOpt = None, seed: SeedOpt = None, live: LiveOpt = False, port: PortOpt = 8765) -> None:
     """Run the closed loop (trajectory-tracking IBVS, eq. 14-16, or a classical baseline) on the PyBullet
     eye-in-hand robot, rendering and measuring every frame. The outcome is recorded, not an exit code.
 
@@ -177,7 +194,7 @@ def servo(config: ConfigOpt, out: OutOpt, force: ForceOpt = False, quiet: QuietO
         from vsplan.stages.servo import run_servo_stage
 
         cfg = _load(config, set_, seed)
-        with _Progress(quiet, "servo: frames") as prog:
+        with _live(live, port, quiet), _Progress(quiet, "servo: frames") as prog:
             r = run_servo_stage(cfg, out, force=force, progress=prog)
         _say(quiet, f"servo: {r.outcome} ({r.message}) -> {out / 'servo.mcap'}")
 
@@ -199,15 +216,17 @@ def analyze(out: OutOpt, force: ForceOpt = False, quiet: QuietOpt = False) -> No
 
 @app.command()
 def run(config: ConfigOpt, out: OutOpt, force: ForceOpt = False, quiet: QuietOpt = False,
-        set_: SetOpt = None, seed: SeedOpt = None) -> None:
+        set_: SetOpt = None, seed: SeedOpt = None, live: LiveOpt = False, port: PortOpt = 8765) -> None:
     """Run calibrate, plan, servo and analyze in order.
 
-    Reads the config. Writes OUT/calibrate.mcap, plan.mcap, servo.mcap and OUT/analyze/.
+    Reads the config. Writes OUT/calibrate.mcap, plan.mcap, servo.mcap and OUT/analyze/. With --live every
+    stage also streams its messages to Foxglove while it writes them.
     """
-    calibrate(config, out, force, quiet, set_, seed)
-    plan(config, out, force, quiet, set_, seed)
-    servo(config, out, force, quiet, set_, seed)
-    analyze(out, force, quiet)
+    with _exit_codes(config), _live(live, port, quiet):
+        calibrate(config, out, force, quiet, set_, seed)
+        plan(config, out, force, quiet, set_, seed)
+        servo(config, out, force, quiet, set_, seed)
+        analyze(out, force, quiet)
 
 
 @app.command()
@@ -306,6 +325,29 @@ def recover(
             f"{dst}: recovered {res.messages} messages from {res.chunks_recovered} chunks "
             f"({res.chunks_dropped} damaged chunks dropped, {res.orphaned_messages} orphaned messages)"
         )
+
+
+@app.command()
+def export(
+    run_dir: Annotated[Path, typer.Argument(help="A run directory (vsplan run --out).")],
+    to: Annotated[str, typer.Option("--to", help="Format of the tables: parquet.")] = "parquet",
+    out: Annotated[Path | None, typer.Option("--out", "-o", help="Where to write (default RUN_DIR/parquet).")] = None,
+    force: ForceOpt = False,
+) -> None:
+    """Export every stage log of a run to one table per topic (pandas users' entry point):
+    OUT/<stage>/<topic>.parquet, column t (s) then the message fields flattened.
+
+    Reads RUN_DIR/*.mcap. Writes OUT/ (default RUN_DIR/parquet). Prints the tables written.
+    """
+    with _exit_codes():
+        from vsplan.logging.export import export_run
+
+        if to not in ("parquet",):
+            from vsplan.config import ConfigError
+
+            raise ConfigError(f"--to {to!r}: supported formats are parquet")
+        for path in export_run(run_dir, to, out, force=force):
+            typer.echo(str(path))
 
 
 @app.command()

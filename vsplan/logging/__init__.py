@@ -28,7 +28,7 @@ from vsplan.logging.foxglove import (
     joint_states_msg,
     poses_in_frame_msg,
 )
-from vsplan.logging.live import DEFAULT_PORT, LiveServer, live_view
+from vsplan.logging.live import DEFAULT_PORT, LiveServer, LiveViewError, live_view
 from vsplan.logging.reader import (
     McapLog,
     flatten_messages,
@@ -81,6 +81,7 @@ __all__ = [
     "Issue",
     "LogError",
     "LiveServer",
+    "LiveViewError",
     "LogExistsError",
     "McapLog",
     "McapLogWriter",

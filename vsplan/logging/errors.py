@@ -25,7 +25,7 @@ class LogError(Exception):
 
 
 class LogExistsError(FileExistsError):
-    """Refusing to replace an existing finished log (pass ``overwrite=True`` to allow it).
+    """Refusing to replace an existing file (the CLI's ``--force``, ``overwrite=True`` in Python, allows it).
 
     Attributes
     ----------
@@ -35,5 +35,5 @@ class LogExistsError(FileExistsError):
 
     def __init__(self, path: str | Path, detail: str = "") -> None:
         self.path = Path(path)
-        msg = f"{self.path}: a log already exists there; pass overwrite=True to replace it"
+        msg = f"{self.path}: already exists; use --force to replace it (overwrite=True from Python)"
         super().__init__(msg + (f" ({detail})" if detail else ""))

@@ -23,6 +23,10 @@ DEFAULT_PORT = 8765
 _ACTIVE: contextvars.ContextVar[LiveServer | None] = contextvars.ContextVar("vsplan_live_server", default=None)
 
 
+class LiveViewError(RuntimeError):
+    """The live server cannot start (e.g. its port is in use)."""
+
+
 class LiveServer:
     """A running Foxglove WebSocket server and the channels advertised on it.
 
@@ -39,8 +43,8 @@ class LiveServer:
         try:
             self._server = foxglove.start_server(name="vsplan", host=host, port=int(port), context=self._context)
         except Exception as exc:  # the SDK raises its own error type for a port in use
-            raise OSError(f"cannot start the Foxglove WebSocket server on {host}:{port}: {exc} "
-                          "(choose another --port)") from exc
+            raise LiveViewError(f"cannot start the Foxglove WebSocket server on {host}:{port}: {exc} "
+                                "(choose another --port)") from exc
         self._channels: dict[str, foxglove.Channel] = {}
 
     @property

@@ -23,9 +23,6 @@ from vsplan.sweep.config import ALL_METHODS
 from vsplan.sweep.run import SWEEP_FILE, TRIALS_FILE
 from vsplan.sweep.trial import OUTCOME_CATEGORIES
 
-#: Two-sided 95 % normal quantile.
-Z95 = 1.959963984540054
-
 #: Scenario columns the report breaks the success rate down by, with their labels.
 CALIBRATION_COLUMNS = {
     "intrinsics_error": "relative intrinsics error",
@@ -36,29 +33,26 @@ CALIBRATION_COLUMNS = {
 }
 
 
-def wilson_interval(k: int, n: int, z: float = Z95) -> tuple[float, float]:
-    """Wilson score interval of a binomial proportion ``k / n``.
+def wilson_interval(k: int, n: int, confidence_level: float = 0.95) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion ``k / n``, from scipy.
 
-    ``(p + z^2 / 2n -+ z sqrt(p (1 - p) / n + z^2 / 4n^2)) / (1 + z^2 / n)`` with ``p = k / n``; unlike the
-    normal approximation it stays inside [0, 1] and is not empty at ``k = 0`` or ``k = n``.
+    ``scipy.stats.binomtest(k, n).proportion_ci(method="wilson")``: ``(p + z^2 / 2n -+ z sqrt(p (1 - p) / n +
+    z^2 / 4n^2)) / (1 + z^2 / n)`` with ``p = k / n``; unlike the normal approximation it stays inside [0, 1]
+    and is not empty at ``k = 0`` or ``k = n``.
 
     Returns
     -------
     (float, float)
         Lower and upper bound; ``(nan, nan)`` for ``n = 0``.
     """
+    from scipy.stats import binomtest
+
     if n <= 0:
         return (math.nan, math.nan)
     if not 0 <= k <= n:
         raise ValueError(f"need 0 <= k <= n, got k={k}, n={n}")
-    p = k / n
-    z2 = z * z
-    denom = 1.0 + z2 / n
-    centre = (p + z2 / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n)) / denom
-    lo = 0.0 if k == 0 else max(0.0, centre - half)
-    hi = 1.0 if k == n else min(1.0, centre + half)
-    return (min(lo, p), max(hi, p))
+    ci = binomtest(int(k), int(n)).proportion_ci(confidence_level=confidence_level, method="wilson")
+    return (float(ci.low), float(ci.high))
 
 
 def _methods_in(df: pd.DataFrame) -> list[str]:

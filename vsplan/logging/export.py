@@ -1,0 +1,112 @@
+"""Export a run's MCAP logs to Parquet: one table per topic, for pandas / Arrow users.
+
+``vsplan export RUN --to parquet`` writes ``RUN/parquet/<stage>/<topic>.parquet`` (topic ``/servo/state`` ->
+``servo_state.parquet``), each the :func:`~vsplan.logging.reader.topic_frame` of that topic: column ``t``
+(log time, s of simulated time) then the message's fields flattened (``twist[0]``, ``timestamp.sec``, ...).
+Columns whose cells are nested structures Arrow cannot type uniformly (e.g. lists of annotation objects)
+are stored as JSON text; ``bytes`` fields (image data) stay binary.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+from vsplan.logging.errors import LogError, LogExistsError
+from vsplan.logging.reader import read_mcap, topic_frame
+
+#: Stage logs of a run directory, in pipeline order (relative paths).
+RUN_LOGS = ("calibrate.mcap", "plan.mcap", "servo.mcap", "analyze/analyze.mcap")
+
+FORMATS = ("parquet",)
+
+
+def topic_file_name(topic: str) -> str:
+    """``/servo/state`` -> ``servo_state.parquet``."""
+    return topic.strip("/").replace("/", "_") + ".parquet"
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, bytes):
+        return value.hex()
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_jsonable(v) for v in value]
+    return value
+
+
+def _arrow_table(frame):
+    import pyarrow as pa
+
+    try:
+        return pa.Table.from_pandas(frame, preserve_index=False)
+    except (pa.ArrowInvalid, pa.ArrowTypeError, pa.ArrowNotImplementedError):
+        pass
+    columns = {}
+    for name in frame.columns:
+        col = frame[name]
+        try:
+            columns[name] = pa.array(col.tolist(), from_pandas=True)
+        except (pa.ArrowInvalid, pa.ArrowTypeError, pa.ArrowNotImplementedError):
+            columns[name] = pa.array([None if v is None else json.dumps(_jsonable(v)) for v in col], pa.string())
+    return pa.table(columns)
+
+
+def export_run(run_dir: str | Path, to: str = "parquet", out_dir: str | Path | None = None,
+               force: bool = False) -> list[Path]:
+    """Write one Parquet table per topic of every stage log of ``run_dir``.
+
+    Parameters
+    ----------
+    run_dir : str or Path
+        A run directory (``vsplan run --out``).
+    to : {"parquet"}
+    out_dir : str or Path, optional
+        Default ``run_dir/parquet``.
+    force : bool
+        Replace tables that exist.
+
+    Returns
+    -------
+    list of Path
+        The tables written, in stage then topic order.
+
+    Raises
+    ------
+    LogError
+        No stage log in ``run_dir``, or an unreadable one.
+    LogExistsError
+        A table exists and ``force`` is false (nothing is written then).
+    ValueError
+        An unknown format.
+    """
+    if to not in FORMATS:
+        raise ValueError(f"--to {to!r}: supported formats are {', '.join(FORMATS)}")
+    run = Path(run_dir)
+    logs = [run / rel for rel in RUN_LOGS if (run / rel).exists()]
+    if not logs:
+        raise LogError(run, f"no stage log ({', '.join(RUN_LOGS)}) in this directory")
+    dest = Path(out_dir) if out_dir is not None else run / "parquet"
+    plan: list[tuple[Path, Any]] = []
+    for path in logs:
+        log = read_mcap(path)
+        stage = log.stage or path.stem
+        for topic in sorted(log.topics):
+            plan.append((dest / stage / topic_file_name(topic), topic_frame(log, topic)))
+    if not force:
+        for target, _ in plan:
+            if target.exists():
+                raise LogExistsError(target)
+    import pyarrow.parquet as pq
+
+    written = []
+    for target, frame in plan:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        tmp = target.with_name(target.name + ".partial")
+        pq.write_table(_arrow_table(frame), tmp)
+        os.replace(tmp, target)
+        written.append(target)
+    return written
