@@ -23,7 +23,6 @@ DT = 0.04
 #: timing does not depend on the planner's step length.
 SPEED = 160.0
 SETTINGS = ServoSettings(CASE.s_goal, np.eye(4), max_time_s=60.0)
-FAILED = {Outcome.FEATURE_LOST, Outcome.DIVERGED}
 
 
 def run(ctl_factory):
@@ -40,33 +39,57 @@ def describe(name, r):
     )
 
 
-@pytest.mark.parametrize("name", ["ibvs-desired", "pbvs"])
-def test_ibvs_with_desired_L_and_pbvs_fail(name):
+@pytest.mark.parametrize(("name", "frame"), [("ibvs-desired", 15), ("pbvs", 5)])
+def test_ibvs_with_desired_L_and_pbvs_fail(name, frame):
+    """A mark leaves the image at frame 15 (IBVS, L at s*) / 5 (PBVS), measured; one frame of margin."""
     if name == "pbvs":
         r = run(lambda p: PBVS(CASE.model_points, CASE.s_goal, K))
     else:
         r = run(lambda p: ClassicalIBVS(CASE.s_goal, Z_GOAL, K, interaction="desired"))
     describe(name, r)
-    assert not r.converged and r.outcome in FAILED
-    if r.outcome is Outcome.FEATURE_LOST:
-        assert "left the image" in r.message or "behind" in r.message
+    assert r.outcome is Outcome.FEATURE_LOST and "left the image" in r.message, r.message
+    assert abs(r.frame - frame) <= 1
 
 
-def test_ibvs_current_and_mean_for_the_record():
-    """IBVS with L at the current features: with the desired depths it loses a mark within a few frames;
-    with the true depths it converges after the classical camera retreat (about 2.8 m)."""
-    r_star = run(lambda p: ClassicalIBVS(CASE.s_goal, Z_GOAL, K, interaction="current"))
-    describe("ibvs-current (Z = Z*)", r_star)
-    r_true = run(lambda p: ClassicalIBVS(CASE.s_goal, Z_GOAL, K, interaction="current", current_depth=p.true_depths))
-    describe("ibvs-current (true Z)", r_true)
-    r_mean = run(lambda p: ClassicalIBVS(CASE.s_goal, Z_GOAL, K, interaction="mean", current_depth=p.true_depths))
-    describe("ibvs-mean (true Z)", r_mean)
-    r_25d = run(lambda p: Servo25D(CASE.s_goal, K, d_star_hat=CASE.d_star))
-    describe("2.5d (centroid reference)", r_25d)
-    assert r_star.outcome in FAILED
-    assert r_mean.outcome in FAILED
-    retreat = r_true.metrics.max_distance_m - r_true.metrics.initial_distance_m
-    assert r_true.outcome is not Outcome.CONVERGED or retreat > 1.0
+def test_ibvs_current_with_desired_depths_loses_a_mark():
+    """IBVS with L at the current features and the desired depths Z*: a mark leaves the image at frame 4
+    (measured; the projection plant is exact and deterministic, one frame of margin for the threshold)."""
+    r = run(lambda p: ClassicalIBVS(CASE.s_goal, Z_GOAL, K, interaction="current"))
+    describe("ibvs-current (Z = Z*)", r)
+    assert r.outcome is Outcome.FEATURE_LOST and "left the image" in r.message, r.message
+    assert abs(r.frame - 4) <= 1
+
+
+def test_ibvs_current_with_true_depths_converges_after_the_classical_retreat():
+    """IBVS with L at the current features and the true depths, on a free-flying camera (no joint limits):
+    it converges at frame 171 after retreating 2.82 m (0.81 -> 3.63 m from the target, measured), the
+    classical camera retreat of a rotation about the optical axis. On the gantry the same law hits a joint limit
+    (tests/test_servo_sim_paper.py)."""
+    r = run(lambda p: ClassicalIBVS(CASE.s_goal, Z_GOAL, K, interaction="current", current_depth=p.true_depths))
+    describe("ibvs-current (true Z)", r)
+    assert r.outcome is Outcome.CONVERGED, r.message
+    retreat = r.metrics.max_distance_m - r.metrics.initial_distance_m
+    assert retreat == pytest.approx(2.82, abs=0.1)  # 0.1 m: 3 frames of the retreat's peak speed
+    assert abs(r.frame - 171) <= 5  # the convergence frame of an exponential decay, +/-3 %
+
+
+def test_ibvs_mean_loses_a_mark():
+    """IBVS with the mean interaction matrix (true depths): a mark leaves the image at frame 6 (measured)."""
+    r = run(lambda p: ClassicalIBVS(CASE.s_goal, Z_GOAL, K, interaction="mean", current_depth=p.true_depths))
+    describe("ibvs-mean (true Z)", r)
+    assert r.outcome is Outcome.FEATURE_LOST and "left the image" in r.message, r.message
+    assert abs(r.frame - 6) <= 1
+
+
+def test_vs25d_converges_in_view():
+    """2.5D visual servoing (centroid reference, d*-hat = d*) converges here at frame 183 without retreat,
+    its closest mark 25.3 px from the border (measured)."""
+    r = run(lambda p: Servo25D(CASE.s_goal, K, d_star_hat=CASE.d_star))
+    describe("2.5d (centroid reference)", r)
+    assert r.outcome is Outcome.CONVERGED, r.message
+    assert r.metrics.max_distance_m - r.metrics.initial_distance_m < 1e-3
+    assert r.metrics.min_margin_px == pytest.approx(25.3, abs=2.0)  # 2 px: below a tenth of the margin
+    assert abs(r.frame - 183) <= 5
 
 
 def test_planned_method_known_target_keeps_the_target_in_view_and_converges():

@@ -98,17 +98,20 @@ def test_an_occluded_run_ends_feature_lost_at_the_occlusion():
 
 
 @pytest.mark.parametrize(
-    "settings",
-    [FaultSettings(drop_fraction=0.3), FaultSettings(latency_frames=1), FaultSettings(latency_frames=4)],
+    ("settings", "frame"),
+    # measured convergence frames (clean run: 123); +/-3 frames, ~2.5 % of the run
+    [(FaultSettings(drop_fraction=0.3), 122), (FaultSettings(latency_frames=1), 118),
+     (FaultSettings(latency_frames=4), 102)],
     ids=["drop30", "latency1", "latency4"],
 )
-def test_faulty_runs_converge_only_at_the_true_goal(settings):
+def test_faulty_runs_converge_only_at_the_true_goal(settings, frame):
     """Motion and ground truth pass through unchanged: 'converged' means the camera really is at the goal."""
     rng = np.random.default_rng(0)
     r = _servo(FaultyPlant(_plant(), settings, rng=rng))
     clean = _servo(_plant())
-    assert clean.converged and r.outcome in set(Outcome)
+    assert clean.converged and abs(clean.frame - 123) <= 3, (clean.outcome, clean.frame)
     assert r.converged, r.message
+    assert abs(r.frame - frame) <= 3, r.frame
     assert r.metrics.final_translation_error_mm <= 1.0 and r.metrics.final_rotation_error_deg <= 0.1
     n = min(len(r.record["s"]), len(clean.record["s"]))
     assert not np.array_equal(r.record["s"][:n], clean.record["s"][:n])  # the fault did change the run
@@ -154,12 +157,14 @@ def planned(tmp_path_factory):
                       stages=("calibrate", "plan"))  # fmt: skip
 
 
-def _servo_stage(planned, tmp_path, max_time_s: float = 10.0, **faults):
+def _servo_stage(planned, tmp_path, max_time_s: float = 10.0, seed: int | None = None, **faults):
     out = tmp_path / "run"
     out.mkdir(parents=True)
     for name in ("calibrate.mcap", "plan.mcap"):
         shutil.copy(planned / name, out / name)
     over = {f"faults.{k}": v for k, v in faults.items()} | {"servo.max_time_s": max_time_s}
+    if seed is not None:
+        over["seed"] = seed
     run_stages(ci_config("planned_known"), out, stages=("servo",), overrides=over)
     log = read_mcap(out / "servo.mcap")
     return log, log.array("/servo/state", "s"), log.messages("/servo/outcome")[-1][1]
@@ -195,10 +200,16 @@ def test_stage_latency_delays_the_features_by_one_frame(planned, tmp_path):
 
 
 def test_stage_pixel_noise_is_seeded_and_named_outcome(planned, tmp_path):
+    """2 px of centroid noise: the same seed gives the same run, another seed another one; the 0.5 px image
+    tolerance cannot be met, so the run ends ``timeout`` (README's fault table) at its time limit."""
     _, s, outcome = _servo_stage(planned, tmp_path, max_time_s=3.0, pixel_noise_px=2.0)
+    _, s_again, again = _servo_stage(planned, tmp_path / "again", max_time_s=3.0, pixel_noise_px=2.0)
+    _, s_other, _ = _servo_stage(planned, tmp_path / "other", max_time_s=3.0, pixel_noise_px=2.0, seed=1)
     _, s_clean, _ = _servo_stage(planned, tmp_path / "clean")
+    np.testing.assert_array_equal(s_again, s)  # seeded: a rerun is identical to the bit
+    assert {k: v for k, v in again.items() if k != "wall_time_s"} == {k: v for k, v in outcome.items() if k != "wall_time_s"}
+    assert not np.array_equal(s_other[0], s[0])  # ... and the noise does come from the seed
     d = (s[0] - s_clean[0]).ravel()
-    assert 0.5 < np.std(d) < 5.0  # 2 px noise on the first measurement
-    assert outcome["outcome"] in {"converged", "timeout"}  # 2 px of noise vs a 0.5 px tolerance: a named end
-    if outcome["outcome"] == "converged":
-        assert outcome["final_translation_error_mm"] <= 2.0
+    assert 0.5 < np.std(d) < 5.0  # 2 px noise on the first measurement (8 values, measured std 2.1 px)
+    assert outcome["outcome"] == "timeout"
+    assert outcome["frame"] == 75  # 3 s at 25 Hz

@@ -317,7 +317,15 @@ def test_unknown_implementation_is_refused():
 
 
 def test_warmup_and_lazy_numba_import():
-    assert fast.warmup() >= 0.0
+    """warmup() compiles (or loads) the kernel's one specialization, which both planners then use."""
+    seconds = fast.warmup()
+    assert isinstance(seconds, float) and np.isfinite(seconds)
+    dispatcher = fast.kernels().generate_path
+    compiled = list(dispatcher.signatures)
+    assert len(compiled) == 1, compiled  # ready after warmup: no compilation left for the first plan
+    plan_known_target(CASE.model_points, CASE.s_init, CASE.s_goal, K, SIZE)
+    plan_planar_target(CASE.s_init, CASE.s_goal, K, SIZE, CASE.d_star)
+    assert list(dispatcher.signatures) == compiled  # "both planners share one compiled specialization"
     code = "import sys, vsplan.planning; print('numba' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False", "import vsplan.planning must not import numba (it is loaded on the first fast plan)"

@@ -75,30 +75,34 @@ def resample_at_path_parameter(r, lam):
     return np.stack(cols, axis=1).reshape(len(lam), -1, 2)
 
 
-@pytest.mark.parametrize("error", [0.2, -0.2])
-def test_planar_with_20_percent_intrinsics_error(error):
-    """fx, fy, u0, v0 all off by +-20% (the paper's Figure 7 case).
+@pytest.mark.parametrize(("error", "measured_px"), [(0.2, 55.5), (-0.2, 60.1)])
+def test_planar_with_20_percent_intrinsics_error(error, measured_px):
+    """fx, fy, u0, v0 all off by +-20 % and d* by +20 % (the paper's Figure 7 case), alpha = 50 px (the
+    configs' value, for which the README states the numbers).
 
-    Bound: at equal path parameter the planned image trajectories may differ from the exact-intrinsics ones
-    by at most 20% of the longest image path of a point. Rationale: hypothesis H1 (sec. 3.2) would make them
-    identical; it does not hold exactly because the decomposition of the mis-calibrated homography yields a
-    different Euclidean motion, whose error is first order in the calibration error (20%), so the deviation
-    of the image paths is bounded by that fraction of their extent.
+    Hypothesis H1 (sec. 3.2) would make the planned image trajectories identical to the exact-intrinsics
+    ones; it does not hold exactly (the mis-calibrated homography decomposes into a different Euclidean
+    motion), so they are close, not identical. Measured at equal path parameter: at most 55.5 px (+20 %) /
+    60.1 px (-20 %) apart, 3.5-3.8 % of the longest point path (1580 px); bound: the measured value +/-15 %
+    (the barrier's zig-zag alone moves a resampled point by a few px). The plan stays 49.27 / 49.49 px
+    inside the image (README: "stays 49 px inside"): the barrier holds the points at alpha = 50 px less
+    at most one step.
     """
     K_hat = K.copy()
     K_hat[:2] *= 1.0 + error
     K_hat[2] = [0, 0, 1]
-    exact = plan_planar_target(CASE.s_init, CASE.s_goal, K, SIZE, CASE.d_star, alpha=30.0)
-    wrong = plan_planar_target(CASE.s_init, CASE.s_goal, K_hat, SIZE, 1.2 * CASE.d_star, alpha=30.0)
+    exact = plan_planar_target(CASE.s_init, CASE.s_goal, K, SIZE, CASE.d_star, alpha=50.0)
+    wrong = plan_planar_target(CASE.s_init, CASE.s_goal, K_hat, SIZE, 1.2 * CASE.d_star, alpha=50.0)
     assert wrong.converged, wrong.message
     np.testing.assert_allclose(wrong.features[0], CASE.s_init, atol=1e-6)
     assert np.abs(wrong.features[-1] - CASE.s_goal).max() < 0.5
-    assert wrong.margin_px.min() > 0
+    assert 49.0 < wrong.margin_px.min() < 50.0
     lam = np.linspace(0, 1, 1001)
     dist = np.linalg.norm(resample_at_path_parameter(wrong, lam) - resample_at_path_parameter(exact, lam), axis=2)
     path_len = np.linalg.norm(np.diff(exact.features, axis=0), axis=2).sum(axis=0).max()
-    print(f"error {error:+.0%}: max distance {dist.max():.1f} px, mean {dist.mean():.1f} px, path {path_len:.0f} px")
-    assert dist.max() <= 0.2 * path_len
+    print(f"error {error:+.0%}: max distance {dist.max():.1f} px, mean {dist.mean():.1f} px, path {path_len:.0f} px, "
+          f"min margin {wrong.margin_px.min():.2f} px")
+    assert dist.max() == pytest.approx(measured_px, rel=0.15)
 
 
 @pytest.mark.parametrize(("side", "alpha"), [(0.2, 80.0), (0.15, 100.0)])

@@ -20,7 +20,7 @@ differently moves a centroid by ~1 / blob area ~ 5e-3 px, which must not pass si
 * millimetres and degrees (pose errors, hand-eye error): ``1e-6``;
 * SI values (twist m/s and rad/s, Upsilon m and rad, depths, rho, distances): ``1e-8`` (a 1e-6 px feature
   change moves the twist by ~ lam Z / f * 1e-6 = 1e-8 m/s);
-* integers, booleans and strings (frame index, ``lost``, outcome): exact.
+* integers, booleans and strings (frame index, ``lost``, outcome, the tracking law's ``phase``): exact.
 
 The metrics (``metrics.json``) are summaries of the same values (max, min, last), computed through
 ``nanmax`` and norms: ``rtol = 1e-6``, ``atol = 1e-5`` in their own units; ``wall_time_s`` is ignored.
@@ -47,6 +47,9 @@ UPDATE = os.environ.get("VSPLAN_UPDATE_GOLDEN", "") not in ("", "0")
 #: case -> topics compared (baselines have no plan topics).
 CASES = {
     "planned_known": ["/calibration/result", "/plan/features", "/plan/state", "/servo/state", "/servo/outcome"],
+    "planned_known_10pct": [
+        "/calibration/result", "/plan/features", "/plan/state", "/servo/state", "/servo/outcome",
+    ],
     "planned_planar_20pct": [
         "/calibration/result", "/plan/features", "/plan/state", "/servo/state", "/servo/outcome",
     ],
@@ -64,7 +67,7 @@ TOPICS: dict[str, tuple[str, int, list[str]]] = {
     "/plan/state": ("plan", 10, ["k", r"upsilon\[\d\]", "margin_px", "step_length"]),
     "/servo/state": ("servo", 5, [
         "k", r"s\[\d+\]", r"s_star\[\d+\]", "error_px", "tracking_error_px", r"twist\[\d\]",
-        "translation_error_mm", "rotation_error_deg", "projected_margin_px", "distance_m", "lost",
+        "translation_error_mm", "rotation_error_deg", "projected_margin_px", "distance_m", "lost", "phase",
     ]),
     "/servo/outcome": ("servo", 1, [
         "outcome", "frame", "final_error_px", "final_translation_error_mm", "final_rotation_error_deg",
@@ -76,7 +79,7 @@ RTOL = 1e-9
 ATOL_PX = 1e-6
 ATOL_MM_DEG = 1e-6
 ATOL_SI = 1e-8
-EXACT = re.compile(r"^(k|frame|iterations|n_detected|lost|outcome)$")
+EXACT = re.compile(r"^(k|frame|iterations|n_detected|lost|outcome|phase)$")
 MM_DEG = re.compile(r"(_mm|_deg)$")
 SI = re.compile(r"^(twist|upsilon|eMc_estimated|z_star_m|rho)\[|^(distance_m|d_star_hat_m|path_parameter|step_length)$")
 METRICS_RTOL = 1e-6
@@ -122,7 +125,10 @@ def read_golden(path: Path) -> pd.DataFrame:
     """Read a golden CSV back."""
     if not path.exists():
         raise AssertionError(f"{path}: golden file missing; run `make update-golden` (and review the diff)")
-    return pd.read_csv(path, index_col="row")
+    frame = pd.read_csv(path, index_col="row")
+    if "phase" in frame:  # the frame after the outcome has no control phase: "" (written as an empty field)
+        frame["phase"] = frame["phase"].fillna("")
+    return frame
 
 
 def assert_matches_golden(case: str, topic: str, got: pd.DataFrame, want: pd.DataFrame) -> None:
@@ -219,7 +225,7 @@ def test_metrics_match_golden(runs, case):
 
 def test_the_cases_end_as_documented(runs):
     """The goldens hold what the configs' comments promise (a golden made from a broken run would not)."""
-    expected = {"planned_known": "converged", "planned_planar_20pct": "converged",
+    expected = {"planned_known": "converged", "planned_known_10pct": "converged", "planned_planar_20pct": "converged",
                 "ibvs_desired_paper": "feature_lost", "pbvs_small": "converged"}  # fmt: skip
     for case, outcome in expected.items():
         assert json.loads((GOLDEN / case / "metrics.json").read_text())["outcome"] == outcome, case
@@ -240,3 +246,27 @@ def test_a_changed_control_gain_fails_naming_topic_and_column(runs, tmp_path):
     assert text.startswith("planned_known /servo/state: "), text
     assert re.search(r'column name="[^"]+"', text), text
     compare_topic("planned_known", "/plan/features", out)  # the plan was not touched: still equal
+
+
+def test_the_final_phase_runs_in_the_golden(runs):
+    """planned_known_10pct tracks the plan, then servos on the final reference with ``final_gain``: measured
+    19 frames "track" and 13 "final" (the calibration error leaves ~2 px at the end of the path)."""
+    phases = read_golden(golden_path("planned_known_10pct", "/servo/state"))["phase"]
+    assert (phases == "final").sum() >= 2  # the golden keeps every 5th row: 13 final frames -> 3 rows
+    state = topic_frame(read_mcap(runs("planned_known_10pct") / "servo.mcap"), "/servo/state")
+    assert (state["phase"] == "track").sum() == 19 and (state["phase"] == "final").sum() == 13
+
+
+def test_a_changed_final_gain_fails_the_regression(runs, tmp_path):
+    """servo.final_gain 1.5 -> 2.0 on planned_known_10pct: the comparison of /servo/state fails (the known-target
+    case planned_known converges as its reference ends, so its final phase never runs and could not see it)."""
+    base = runs("planned_known_10pct")
+    out = tmp_path / "final_gain2"
+    out.mkdir()
+    for name in ("calibrate.mcap", "plan.mcap"):
+        shutil.copy(base / name, out / name)
+    run_stages(ci_config("planned_known_10pct"), out, stages=("servo",), overrides={"servo.final_gain": 2.0})
+    with pytest.raises(AssertionError) as info:
+        compare_topic("planned_known_10pct", "/servo/state", out)
+    assert str(info.value).startswith("planned_known_10pct /servo/state: "), str(info.value)
+    compare_topic("planned_known_10pct", "/plan/features", out)  # the plan was not touched: still equal

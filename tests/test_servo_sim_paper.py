@@ -1,166 +1,154 @@
-"""The paper's case (sec. 5, docs/paper_case.md) closed-loop on the PyBullet gantry at 640x480.
+"""The nine paper cases, ``configs/paper/*.toml``, through the pipeline: the outcomes the README's table states.
 
-The planner is fed with the features measured in the rendered desired and initial images; the loop
-renders, detects and tracks the marks at 25 Hz; the controller uses the estimates ``K_hat``, ``d*-hat``
-and ``eMc_hat`` while the simulator renders with the true ones (:func:`vsplan.servo.runner.run_experiment`).
+Each config is run as a user runs it (``vsplan calibrate``, ``plan``, ``servo`` on the PyBullet gantry at
+640x480, rendered images, blob centroids, 25 Hz) and its metrics are computed from the logs by the analysis
+stage (:func:`vsplan.stages.analyze.compute_metrics`, the numbers of ``figures/summary.md``). The only
+override is ``logging.image_every = 0`` (no JPEG frames in the log), which changes no result. The figures
+themselves are left to ``make reproduce-figures``.
 
-Planner: the default options except ``alpha = 45`` px. The planner works on points, the marks are disks of
-11-24 px radius at 640x480: with the default 30 px the planned centres come within 27 px of the border,
-3-16 px from a disk touching it, and with a 20 % calibration error (tracking error ~10 px) a disk
-touches the border near the end of the path. 45 px keeps 42 px (measured: no local minimum).
-
-Gains / timing: the :class:`~vsplan.servo.runner.ExperimentSettings` defaults (tracking ``lam = 8``,
-``lam_final = 1.5``, forward feed-forward, reference at 160 px/s; the reasons are in its docstring).
-Convergence: every feature within 0.5 px of the measured desired image and the camera within
-1 mm / 0.1 deg of the goal (exact parameters) or 2 mm / 0.2 deg (20 % error). The fixed point of the
-image-based law is ``s = s*``, which the true camera only shows at the goal pose whatever ``K_hat``: the
-calibration error changes how the loop gets there (tracking error ~10 px instead of < 1 px), not where it
-ends; measured at 0.5 px: 0.2-0.5 mm / 0.02-0.05 deg in the error case, so 2 mm / 0.2 deg is a margin of
-4x, not a tolerance that hides an offset.
-
-Run with ``pytest -s`` to see the numbers.
+Expected values are the README's (``make reproduce-figures``, measured on this machine with the locked
+versions of ``constraints.txt``); every bound below says the measured value and why its margin.
+The renderer, the detection and the kinematic robot are deterministic, so the frame at which a baseline loses
+a mark is exact; one frame of margin covers a mark that touches the border within a rounding of the threshold.
 """
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
+from typer.testing import CliRunner
 
-from vsplan.servo.loop import Outcome, ServoResult
-from vsplan.servo.runner import ExperimentSettings, capture_views, plan_from_views, run_experiment
+from vsplan.cli import app
+from vsplan.servo.runner import capture_views
 from vsplan.sim.scene import build_paper_scene
+from vsplan.stages.analyze import compute_metrics
 
 pytestmark = pytest.mark.slow
 
-ALPHA = 45.0
-FAILED = {Outcome.FEATURE_LOST, Outcome.DIVERGED}
-EXACT = ExperimentSettings(tol_translation_m=1e-3, tol_rotation_rad=float(np.deg2rad(0.1)))
-WITH_ERRORS = ExperimentSettings(tol_translation_m=2e-3, tol_rotation_rad=float(np.deg2rad(0.2)))
+PAPER = Path(__file__).resolve().parents[1] / "configs" / "paper"
+QUIET_LOG = ["--set", "logging.image_every=0"]
+
+#: README table, lost cases: case -> control iterations (frames) until a mark touched the border.
+LOST = {
+    "fig4c_no_repulsion": 24,
+    "ibvs_current": 14,
+    "ibvs_desired": 26,
+    "ibvs_mean": 13,
+    "pbvs": 8,
+}
+CONVERGED = ("fig5_known_target", "fig6_planar", "fig7_planar_20pct_error", "vs25d")
+
+
+def run_config(out: Path, name: str, extra: list[str] | None = None) -> dict:
+    """calibrate -> plan -> servo of ``configs/paper/<name>.toml`` into ``out``; the analysis metrics."""
+    runner = CliRunner()
+    for stage in ("calibrate", "plan", "servo"):
+        args = [stage, "--config", str(PAPER / f"{name}.toml"), "--out", str(out), "-q", *QUIET_LOG, *(extra or [])]
+        res = runner.invoke(app, args)
+        assert res.exit_code == 0, f"{stage} {name}: exit {res.exit_code}: {res.output}"
+    metrics, _ = compute_metrics(out)
+    print(
+        f"\n{name}: {metrics['outcome']} at frame {metrics['outcome_frame']} ({metrics['iterations']} control "
+        f"iterations): {metrics['outcome_message']}; "
+        f"final {metrics['final_feature_error_px']} px, {metrics['final_translation_error_mm']} mm, "
+        f"{metrics['final_rotation_error_deg']} deg; max tracking {metrics['max_tracking_error_px']} px; "
+        f"min margin {metrics['min_image_margin_px']} px (planned {metrics['planned_min_image_margin_px']}); "
+        f"retreat {metrics['camera_retreat_m']} m"
+    )
+    return metrics
 
 
 @pytest.fixture(scope="module")
-def paper():
+def paper_run(tmp_path_factory):
+    cache: dict[str, dict] = {}
+
+    def get(name: str) -> dict:
+        if name not in cache:
+            cache[name] = run_config(tmp_path_factory.mktemp(name), name)
+        return cache[name]
+
+    return get
+
+
+def test_every_paper_config_has_a_stated_outcome():
+    assert sorted(p.stem for p in PAPER.glob("*.toml")) == sorted([*LOST, *CONVERGED])
+
+
+@pytest.mark.parametrize("name", sorted(LOST))
+def test_lost_cases_lose_a_mark_at_the_stated_frame(paper_run, name):
+    """README: IBVS (L desired / current / mean) and PBVS lose a mark within 1.1 s (8 to 26 frames);
+    without the repulsive potential (Fig. 4c) the servo loses a mark after 24 frames."""
+    m = paper_run(name)
+    assert m["outcome"] == "feature_lost", m["outcome_message"]
+    assert "left the image" in m["outcome_message"]  # a mark really reached the border, not a tracking glitch
+    assert abs(m["iterations"] - LOST[name]) <= 1, m["iterations"]
+    assert 8 <= m["iterations"] <= 26
+
+
+def test_fig4c_planned_features_leave_the_image_by_321_px(paper_run):
+    m = paper_run("fig4c_no_repulsion")
+    assert m["plan_status"] == "converged"  # the attractive potential alone reaches the goal ...
+    # ... through points outside the image: measured -321.1 px; 5 px covers the detection of s_init (0.1 px)
+    assert -326.0 < m["planned_min_image_margin_px"] < -316.0
+    assert m["max_tracking_error_px"] < 1.0  # it tracked the plan (0.33 px) until the mark left
+
+
+def test_ibvs_current_with_true_depths_retreats_into_the_joint_limit(tmp_path):
+    """README: IBVS with the current L and the true depths retreats 0.50 m (0.81 -> 1.31 m from the target)
+    and hits the gantry's y joint limit (0.8 m) after 22 frames."""
+    m = run_config(tmp_path, "ibvs_current", ["--set", 'servo.ibvs_depth="true"'])
+    assert m["outcome"] == "joint_limit", m["outcome_message"]
+    assert "'y'" in m["outcome_message"]
+    assert abs(m["iterations"] - 22) <= 1, m["iterations"]
+    # measured 0.814 -> 1.31 m; 0.02 m is the camera's motion in one frame near the limit (0.5 m/s x 0.04 s)
+    assert m["initial_distance_m"] == pytest.approx(0.814, abs=0.005)
+    assert m["camera_retreat_m"] == pytest.approx(0.50, abs=0.02)
+
+
+@pytest.mark.parametrize("name", CONVERGED)
+def test_converged_cases_reach_the_goal_in_view(paper_run, name):
+    """README: the planned method (Fig. 5 known target, Fig. 6 planar, Fig. 7 planar with +20 % on the
+    intrinsics and d*) and 2.5D visual servoing converge on the paper's displacement."""
+    m = paper_run(name)
+    assert m["outcome"] == "converged", m["outcome_message"]
+    # The convergence rule (0.5 px, 2 mm, 0.2 deg: the configs' defaults) is checked on the logs again.
+    assert m["final_feature_error_px"] <= 0.5
+    assert m["final_translation_error_mm"] <= 2.0
+    assert m["final_rotation_error_deg"] <= 0.2
+    assert m["camera_retreat_m"] < 0.01  # no retreat (measured 0.0 m for all four)
+    # A disk (radius <= 24 px at 640x480) never touched the border: measured minimum margins 49.6 / 49.8 /
+    # 42.7 / 25.2 px (true mark centres); a disk touches the border below ~24 px.
+    assert m["min_image_margin_px"] > 24.0
+
+
+@pytest.mark.parametrize(
+    ("name", "max_tracking_px"),
+    [
+        # exact calibration: measured 0.35 / 0.37 px; the issue's target is <= 1 px
+        ("fig5_known_target", 1.0),
+        ("fig6_planar", 1.0),
+        # +20 % on K and d*: measured 12.07 px (H1 floor ~4.5 px + the feed-forward's lag, DESIGN.md);
+        # 13 px bounds it near the measured value (tracking improvements lower it: tighten then)
+        ("fig7_planar_20pct_error", 13.0),
+    ],
+)
+def test_planned_cases_track_the_plan(paper_run, name, max_tracking_px):
+    m = paper_run(name)
+    assert m["plan_status"] == "converged"
+    assert m["max_tracking_error_px"] <= max_tracking_px
+    # the barrier (alpha = 50 px) keeps the planned centres 49.3-49.4 px inside the image (measured)
+    assert m["planned_min_image_margin_px"] > 45.0
+    if name == "fig7_planar_20pct_error":
+        assert m["max_tracking_error_px"] > 2.0  # the 20 % errors are really there
+
+
+def test_measured_views_are_the_documented_images():
     with build_paper_scene(640, 480, robot="gantry") as scene:
-        yield scene, capture_views(scene, keep_images=False)
-
-
-def describe(name: str, r: ServoResult) -> str:
-    m = r.metrics
-    text = (
-        f"{name}: {r.outcome.value} after {m.sim_time_s:.2f} s ({r.frame} frames): {r.message}\n"
-        f"    final {m.final_error_px:.3f} px, {m.final_translation_error_mm:.3f} mm, "
-        f"{m.final_rotation_error_deg:.4f} deg; max tracking error {m.max_tracking_error_px:.2f} px; "
-        f"min margin {m.min_margin_px:.1f} px; retreat {m.max_distance_m - m.initial_distance_m:.3f} m "
-        f"(from {m.initial_distance_m:.3f} m); max joint velocity {m.max_joint_velocity:.2f}"
-    )
-    print("\n" + text)
-    return text
-
-
-def check_planned_run(r: ServoResult, settings: ExperimentSettings, max_tracking_px: float) -> None:
-    m = r.metrics
-    assert r.outcome is Outcome.CONVERGED, r.message
-    assert not r.record["lost"].any()
-    assert m.final_error_px <= 0.5
-    assert m.final_translation_error_mm <= settings.tol_translation_m * 1e3
-    assert m.final_rotation_error_deg <= np.degrees(settings.tol_rotation_rad)
-    assert np.isfinite(m.max_tracking_error_px) and m.max_tracking_error_px <= max_tracking_px
-    assert m.min_margin_px > 25.0  # a disk (radius <= 24 px) never came near the border
-    assert r.record["joint_positions"].shape[1] == 6
-
-
-def test_measured_views_are_the_documented_images(paper):
-    scene, views = paper
+        views = capture_views(scene, keep_images=False)
     # docs/paper_case.md: initial points (rounded to 0.1 px, perspective bias ~0.1 px) and desired square
     np.testing.assert_allclose(
         views.s_init, [[371.6, 420.8], [224.7, 404.8], [280.3, 308.5], [410.8, 315.7]], atol=0.35
     )
     np.testing.assert_allclose(views.s_goal, [[170, 90], [470, 90], [470, 390], [170, 390]], atol=0.2)
-
-
-def test_planned_method_known_target(paper):
-    scene, views = paper
-    K = scene.intrinsics.K
-    plan = plan_from_views(scene, views, "known", K, 0.4, alpha=ALPHA)
-    assert plan.converged, plan.message
-    r = run_experiment(scene, "tracking", plan, K, 0.4, scene.eMc, EXACT, views=views)
-    describe("planned (known target, exact parameters)", r)
-    check_planned_run(r, EXACT, max_tracking_px=1.5)
-
-
-def test_planned_method_planar_target_exact(paper):
-    scene, views = paper
-    K, d_star = scene.intrinsics.K, 0.4
-    plan = plan_from_views(scene, views, "planar", K, d_star, alpha=ALPHA)
-    assert plan.converged, plan.message
-    r = run_experiment(scene, "tracking", plan, K, d_star, scene.eMc, EXACT, views=views)
-    describe("planned (planar target, exact parameters)", r)
-    check_planned_run(r, EXACT, max_tracking_px=1.5)
-
-
-def test_planned_method_planar_target_with_20_percent_errors(paper):
-    """Fig. 7: +20 % on fx, fy, u0, v0 and on d*, used by the planner *and* the servo."""
-    scene, views = paper
-    K_hat = scene.intrinsics.scaled(1.2).K
-    d_hat = 1.2 * 0.4
-    plan = plan_from_views(scene, views, "planar", K_hat, d_hat, alpha=ALPHA)
-    assert plan.converged, plan.message
-    r = run_experiment(scene, "tracking", plan, K_hat, d_hat, scene.eMc, WITH_ERRORS, views=views)
-    describe("planned (planar target, +20 % on K and d*)", r)
-    # the planned images K_hat H K_hat^-1 p* are not exactly realizable by the true camera (best-fit
-    # residual up to 4.6 px) and the feed-forward is 20 % off: ~12 px measured
-    check_planned_run(r, WITH_ERRORS, max_tracking_px=20.0)
-    assert r.metrics.max_tracking_error_px > 2.0  # the errors are really there
-
-
-@pytest.mark.parametrize("method", ["ibvs_desired", "pbvs"])
-def test_ibvs_with_desired_L_and_pbvs_fail(paper, method):
-    """Sec. 5: "in this case classical image-based and position-based visual servoing fail"."""
-    scene, views = paper
-    K = scene.intrinsics.K
-    r = run_experiment(scene, method, None, K, 0.4, scene.eMc, ExperimentSettings(max_time_s=30.0), views=views)
-    describe(method, r)
-    assert r.outcome in FAILED, r.message
-    if r.outcome is Outcome.FEATURE_LOST:
-        assert "left the image" in r.message  # a mark really left the image, not a tracking glitch
-
-
-def test_ibvs_current_for_the_record(paper):
-    """IBVS with ``L`` at the current features: what it does is printed and pinned.
-
-    Measured: with the desired depths (what point IBVS without depth measurement has) a mark leaves the
-    image after ~0.6 s; with the true depths the camera retreats (the classical behaviour) until the
-    gantry's ``y`` joint stops at its limit after ~0.5 m of retreat. If a change makes it converge, the
-    retreat must show and the robot must have stayed within its joint limits.
-    """
-    scene, views = paper
-    K = scene.intrinsics.K
-    for depth in ("desired", "true"):
-        st = ExperimentSettings(ibvs_depth=depth, max_time_s=30.0)
-        r = run_experiment(scene, "ibvs_current", None, K, 0.4, scene.eMc, st, views=views)
-        describe(f"ibvs_current (depths: {depth})", r)
-        m = r.metrics
-        retreat = m.max_distance_m - m.initial_distance_m
-        q = r.record["joint_positions"]
-        q = q[np.all(np.isfinite(q), axis=1)]
-        inside = bool(np.all(q > scene.robot.lower) and np.all(q < scene.robot.upper))
-        print(f"    retreat {retreat:.3f} m; joints strictly inside their limits throughout: {inside}")
-        assert r.outcome is not Outcome.TIMEOUT, r.message
-        if r.converged:
-            assert retreat > 0.1 and inside
-        elif depth == "desired":
-            assert r.outcome is Outcome.FEATURE_LOST
-        else:
-            assert r.outcome in {Outcome.JOINT_LIMIT, Outcome.FEATURE_LOST}
-            assert retreat > 0.1
-
-
-def test_planned_method_without_repulsion_loses_the_target(paper):
-    """Fig. 5c: without the repulsive potential the planned features leave the image, and so do the marks."""
-    scene, views = paper
-    K = scene.intrinsics.K
-    plan = plan_from_views(scene, views, "known", K, 0.4, repulsion=False)
-    assert plan.margin_px.min() < 0
-    r = run_experiment(scene, "tracking", plan, K, 0.4, scene.eMc, EXACT, views=views)
-    describe("planned without repulsion", r)
-    assert r.outcome is Outcome.FEATURE_LOST and "left the image" in r.message

@@ -67,7 +67,10 @@ def test_small_sweep_summary_and_resume(scheduler, tmp_path):
         assert r.converged == (d["outcome"] == "converged").sum()
         assert (r.ci_low, r.ci_high) == pytest.approx(wilson_interval(r.converged, 6))
         assert r.converged + r.feature_lost + r.diverged + r.joint_limit + r.timeout + r.planning_failed + r.other == 6
-    assert table.set_index("method").loc["ibvs_desired", "converged"] == 0  # the paper's displacement
+    # the paper's displacement on 150-200 mm targets tilted <= 15 deg: the planned method converges on every
+    # trial (paper_random_targets: 1000/1000 in the README) and IBVS with L at s* on none (0/1000)
+    assert table.set_index("method").loc["planned_known", "converged"] == 6
+    assert table.set_index("method").loc["ibvs_desired", "converged"] == 0
 
     # the rows are those of a trial run in this process (determinism across workers)
     local = pd.DataFrame([row for i in range(6) for row in run_trial(cfg, i)])
@@ -114,7 +117,8 @@ def test_sweep_main_writes_the_report_and_refuses_bad_configs(scheduler, tmp_pat
     printed = capsys.readouterr().out
     assert "cli: 3 new trials" in printed and "planned_planar" in printed and "pbvs" in printed
     summary = (out / "summary.md").read_text()
-    assert "| planned_planar | 3 |" in summary and "| pbvs | 3 | 0 | 0.0% | [0.0%, 56.1%]" in summary
+    # planned_planar converges on all 3 (100 % on paper_random_targets), PBVS on none (0/1000)
+    assert "| planned_planar | 3 | 3 | 100.0% |" in summary and "| pbvs | 3 | 0 | 0.0% | [0.0%, 56.1%]" in summary
     assert "rejection rate" in summary
     for png in ("success_rate.png", "failure_causes.png"):
         assert (out / png).stat().st_size > 1000
