@@ -43,11 +43,11 @@ def test_load_config_file_errors(tmp_path):
 
 def test_overrides_apply_and_are_validated(tmp_path):
     f = tmp_path / "c.toml"
-    f.write_text('[servo]\ngain = 0.5\n')
-    cfg = load_config(f, {"servo.gain": 0.3, "seed": 4})
-    assert cfg.servo.gain == 0.3 and cfg.seed == 4
-    with pytest.raises(ConfigError, match=r"servo\.gain"):
-        load_config(f, {"servo.gain": -1})
+    f.write_text('[servo]\ntracking_gain = 0.5\n')
+    cfg = load_config(f, {"servo.tracking_gain": 0.3, "seed": 4})
+    assert cfg.servo.tracking_gain == 0.3 and cfg.seed == 4
+    with pytest.raises(ConfigError, match=r"servo\.tracking_gain"):
+        load_config(f, {"servo.tracking_gain": -1})
 
 
 def test_defaults_are_the_paper_case():

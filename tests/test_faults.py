@@ -47,7 +47,10 @@ def _drive(plant, frames: int) -> list:
 
 def _servo(plant, max_time_s: float = 20.0):
     ctl = ClassicalIBVS(CASE.s_goal, Z_GOAL, INTR.K, lam=1.0)
-    return run_servo(plant, ctl, ServoSettings(CASE.s_goal, np.eye(4), max_time_s=max_time_s))
+    # 1 mm / 0.1 deg (tighter than the 2 mm / 0.2 deg default): the runs are exact projections
+    settings = ServoSettings(CASE.s_goal, np.eye(4), max_time_s=max_time_s, tol_translation_m=1e-3,
+                             tol_rotation_rad=np.deg2rad(0.1))  # fmt: skip
+    return run_servo(plant, ctl, settings)
 
 
 def test_latency_delivers_the_measurement_of_l_frames_ago():

@@ -233,13 +233,13 @@ def test_the_cases_end_as_documented(runs):
 
 
 def test_a_changed_control_gain_fails_naming_topic_and_column(runs, tmp_path):
-    """servo.gain 8 -> 6 on planned_known: the comparison fails and names /servo/state and a column."""
+    """servo.tracking_gain 8 -> 6 on planned_known: the comparison fails and names /servo/state and a column."""
     base = runs("planned_known")
     out = tmp_path / "gain6"
     out.mkdir()
     for name in ("calibrate.mcap", "plan.mcap"):
         shutil.copy(base / name, out / name)
-    run_stages(ci_config("planned_known"), out, stages=("servo",), overrides={"servo.gain": 6.0})
+    run_stages(ci_config("planned_known"), out, stages=("servo",), overrides={"servo.tracking_gain": 6.0})
     with pytest.raises(AssertionError) as info:
         compare_topic("planned_known", "/servo/state", out)
     text = str(info.value)

@@ -6,23 +6,19 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from pydantic import ValidationError
 
 from vsplan.camera import InvalidInputError, PointBehindCameraError
+from vsplan.config import PlannerConfig, ServoConfig
+from vsplan.errors import TargetNotVisibleError
+from vsplan.experiment import plan_from_views, run_experiment
 from vsplan.geometry import NotRigidError
 from vsplan.planning.inputs import PointOutsideImageError
-from vsplan.servo.runner import (
-    ExperimentSettings,
-    TargetNotVisibleError,
-    _capture,
-    capture_views,
-    check_views,
-    plan_from_views,
-    run_experiment,
-)
 from vsplan.sim.plant import NoiseSettings
 from vsplan.sim.robots import UnreachablePoseError
 from vsplan.sim.scene import build_paper_scene
 from vsplan.sim.target import InvalidTargetError
+from vsplan.sim.views import capture_views, check_views, measure_views
 from vsplan.vision.blobs import BlobDetectorConfig
 
 SMALL = {"translation": (0.01, -0.01, -0.02), "thetau_deg": (0.0, 0.0, 5.0)}
@@ -114,21 +110,21 @@ def test_views_and_plan_that_do_not_fit(scene, views):
     three = type(views)(views.s_goal[:3], views.s_init[:3], None, None)
     with pytest.raises(InvalidInputError, match=r"views must hold \(4, 2\) points"):
         run_experiment(scene, "ibvs_desired", None, K, 0.4, scene.eMc, views=three)
-    plan = plan_from_views(scene, views, "planar", K, 0.4)
+    plan = plan_from_views(scene, views, "planned_planar", K, 0.4)
     moved = type(views)(views.s_goal + 8.0, views.s_init, None, None)
     with pytest.raises(InvalidInputError, match="plan ends 8.0 px from the measured desired image"):
-        run_experiment(scene, "tracking", plan, K, 0.4, scene.eMc, views=moved)
-    with pytest.raises(InvalidInputError, match="'tracking' needs a plan"):
-        run_experiment(scene, "tracking", None, K, 0.4, scene.eMc, views=views)
+        run_experiment(scene, "planned_planar", plan, K, 0.4, scene.eMc, views=moved)
+    with pytest.raises(InvalidInputError, match="'planned_planar' needs a plan"):
+        run_experiment(scene, "planned_planar", None, K, 0.4, scene.eMc, views=views)
     with pytest.raises(InvalidInputError, match="regulator without a plan"):
         run_experiment(scene, "pbvs", plan, K, 0.4, scene.eMc, views=views)
     with pytest.raises(InvalidInputError, match="unknown method 'ibvs'"):
         run_experiment(scene, "ibvs", None, K, 0.4, scene.eMc, views=views)
-    stalled = plan_from_views(scene, views, "planar", K, 0.4, max_iterations=3)
+    stalled = plan_from_views(scene, views, "planned_planar", K, 0.4, PlannerConfig(max_iterations=3))
     with pytest.raises(InvalidInputError, match="did not converge"):
-        run_experiment(scene, "tracking", stalled, K, 0.4, scene.eMc, views=views)
+        run_experiment(scene, "planned_planar", stalled, K, 0.4, scene.eMc, views=views)
     with pytest.raises(InvalidInputError, match=r"plan is for a \(640, 480\) image"):
-        run_experiment(scene, "tracking", replace(plan, image_size=(640, 480)), K, 0.4, scene.eMc, views=views)
+        run_experiment(scene, "planned_planar", replace(plan, image_size=(640, 480)), K, 0.4, scene.eMc, views=views)
 
 
 def test_bad_estimates_and_settings(scene, views):
@@ -139,12 +135,12 @@ def test_bad_estimates_and_settings(scene, views):
         run_experiment(scene, "vs25d", None, scene.intrinsics.scaled(2.5).K, 0.4, scene.eMc, views=views)
     with pytest.raises(InvalidInputError, match="focal lengths"):
         run_experiment(scene, "vs25d", None, np.diag([-400.0, 400.0, 1.0]), 0.4, scene.eMc, views=views)
-    with pytest.raises(InvalidInputError, match="settings.lam_final"):
-        ExperimentSettings(lam_final=0.0)
-    with pytest.raises(InvalidInputError, match="max_speed_px_s or plan_dt"):
-        ExperimentSettings(max_speed_px_s=100.0, plan_dt=0.04)
-    with pytest.raises(InvalidInputError, match="ibvs_depth"):
-        ExperimentSettings(ibvs_depth="guess")  # type: ignore[arg-type]
+    with pytest.raises(ValidationError, match="final_gain"):
+        ServoConfig(final_gain=0.0)
+    with pytest.raises(ValidationError, match="max_speed_px_s or servo.plan_dt_s"):
+        ServoConfig(max_speed_px_s=100.0, plan_dt_s=0.04)
+    with pytest.raises(ValidationError, match="ibvs_depth"):
+        ServoConfig(ibvs_depth="guess")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="rng"):
         run_experiment(scene, "vs25d", None, K, 0.4, scene.eMc, views=views, noise=NoiseSettings(feature_std_px=0.5))
 
@@ -152,4 +148,4 @@ def test_bad_estimates_and_settings(scene, views):
 def test_marks_not_detected_in_a_captured_image(scene):
     plant = scene.make_plant(detector=BlobDetectorConfig(min_area=100000))  # no blob is that large
     with pytest.raises(TargetNotVisibleError, match="desired image: not every mark is measured"):
-        _capture(plant, scene)
+        measure_views(plant, scene)

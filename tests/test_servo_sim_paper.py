@@ -21,8 +21,8 @@ import pytest
 from typer.testing import CliRunner
 
 from vsplan.cli import app
-from vsplan.servo.runner import capture_views
 from vsplan.sim.scene import build_paper_scene
+from vsplan.sim.views import capture_views
 from vsplan.stages.analyze import compute_metrics
 
 pytestmark = pytest.mark.slow

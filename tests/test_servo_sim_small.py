@@ -2,8 +2,8 @@
 
 The small displacement: the camera turned by ``u theta = (4, -5, 10)`` deg (12 deg) about the target
 centre, then shifted by (1, -1, -3) cm (the camera centre moves by about 6 cm). Every method of
-:data:`vsplan.servo.runner.METHODS` must converge with the default
-:class:`~vsplan.servo.runner.ExperimentSettings` (0.5 px, 2 mm, 0.2 deg), first with exact
+:data:`vsplan.methods.BUILTIN_METHODS` must converge with the default
+:class:`~vsplan.config.ServoConfig` (0.5 px, 2 mm, 0.2 deg), first with exact
 parameters, then with +20 % on ``fx, fy, u0, v0`` and ``d*`` and a hand-eye estimate 5 mm / 2.4 deg off.
 """
 
@@ -12,25 +12,21 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from vsplan.config import ServoConfig
+from vsplan.experiment import plan_from_views, run_experiment
 from vsplan.geometry import integrate_twist, make_pose, pose_error, rotvec_to_matrix, twist_transform
+from vsplan.methods import BUILTIN_METHODS
 from vsplan.servo.loop import Outcome
-from vsplan.servo.runner import (
-    METHODS,
-    ExperimentSettings,
-    capture_views,
-    make_plant,
-    plan_from_views,
-    run_experiment,
-)
 from vsplan.sim.plant import NoiseSettings
 from vsplan.sim.scene import build_paper_scene
+from vsplan.sim.views import capture_views, make_plant
 
 THETAU_DEG = np.array([4.0, -5.0, 10.0])
 OFFSET_M = np.array([0.01, -0.01, -0.03])
 #: Hand-eye estimate error: 5 mm, 2.4 deg.
 EMC_ERROR = make_pose(rotvec_to_matrix(np.deg2rad([1.0, -1.0, 2.0])), [0.003, -0.003, 0.003])
 #: Every method; the planned method on a known-target and on a planar-target plan.
-CASES = ["tracking:known", "tracking:planar", *(m for m in METHODS if m != "tracking")]
+CASES = [m.name for m in BUILTIN_METHODS]
 
 
 def small_displacement() -> np.ndarray:
@@ -51,9 +47,8 @@ def small():
 
 
 def run_case(scene, views, case, K_hat, d_hat, eMc_hat, settings=None, **kw):
-    method, _, target = case.partition(":")
-    plan = plan_from_views(scene, views, target, K_hat, d_hat) if method == "tracking" else None
-    return run_experiment(scene, method, plan, K_hat, d_hat, eMc_hat, settings, views=views, **kw)
+    plan = plan_from_views(scene, views, case, K_hat, d_hat) if case.startswith("planned") else None
+    return run_experiment(scene, case, plan, K_hat, d_hat, eMc_hat, settings, views=views, **kw)
 
 
 def describe(name, r):
@@ -122,12 +117,12 @@ def _noisy_run(seed: int):
     with small_scene() as scene:
         K_hat = scene.intrinsics.scaled(1.2).K
         views = capture_views(scene, noise=noise, rng=rng_views, keep_images=False)
-        plan = plan_from_views(scene, views, "planar", K_hat, 0.48)
+        plan = plan_from_views(scene, views, "planned_planar", K_hat, 0.48)
         # At 320x240 (f = 400 px) with 20 % intrinsics error, 0.1 px centroid noise and the 3 mm / 2.4 deg
         # hand-eye error, the pose settles ~1.7 mm / 0.24 deg from the goal at ~0.4 px image error (measured):
         # the pose tolerance of this run is 3 mm / 0.4 deg (the default 2 mm / 0.2 deg is for 640x480).
-        st = ExperimentSettings(max_time_s=10.0, tol_translation_m=3e-3, tol_rotation_rad=float(np.deg2rad(0.4)))
-        r = run_experiment(scene, "tracking", plan, K_hat, 0.48, scene.eMc @ EMC_ERROR, st, views=views,
+        st = ServoConfig(max_time_s=10.0, convergence_translation_mm=3.0, convergence_rotation_deg=0.4)
+        r = run_experiment(scene, "planned_planar", plan, K_hat, 0.48, scene.eMc @ EMC_ERROR, st, views=views,
                            noise=noise, rng=rng_servo)  # fmt: skip
     return views, plan, r
 
@@ -155,8 +150,7 @@ def test_on_frame_sees_every_frame_and_its_image(small):
     scene, views = small
     K = scene.intrinsics.K
     seen = []
-    st = ExperimentSettings(frame_images=True)
-    r = run_case(scene, views, "tracking:planar", K, 0.4, scene.eMc, st,
+    r = run_case(scene, views, "planned_planar", K, 0.4, scene.eMc, frame_images=True,
                  on_frame=lambda frame, info, image: seen.append((frame["k"], info.get("phase"), image)))  # fmt: skip
     assert r.converged and r.images is None
     assert [k for k, _, _ in seen] == list(range(r.frame + 1))

@@ -17,9 +17,9 @@ def test_defaults_are_the_paper_displacement_and_every_method():
     assert cfg.displacement.fixed_thetau_deg == (28.0, 78.0, 147.0)
     assert cfg.displacement.fixed_t_mm == pytest.approx((300.0, 550.0, 120.0))
     assert tuple(cfg.methods) == ALL_METHODS
-    assert cfg.camera.f == 800.0 and cfg.margin_px == 20.0 and cfg.alpha_px == 50.0
+    assert cfg.camera.focal_px == (800.0, 800.0) and cfg.margin_px == 20.0 and cfg.alpha_px == 50.0
     small = sweep_config_from_dict({"camera": {"width": 160, "height": 120}})
-    assert small.camera.f == 200.0 and small.margin_px == 5.0 and small.alpha_px == 12.5
+    assert small.camera.focal_px == (200.0, 200.0) and small.margin_px == 5.0 and small.alpha_px == 12.5
 
 
 def test_distributions_number_range_levels():
@@ -47,9 +47,10 @@ def test_distributions_number_range_levels():
         ({"displacement": {"rotation_deg": {"value": 90, "range": [0, 1]}}}, "displacement.rotation_deg", "exactly one"),
         ({"displacement": {"thetau_deg": [0, 0, 90], "rotation_deg": 90}}, "displacement", "not both"),
         ({"displacement": {"axis": [0, 0, 0], "rotation_deg": 90}}, "displacement.axis", "zero"),
-        ({"calibration": {"intrinsics_error": {"levels": [0.1, 1.5]}}}, "calibration.intrinsics_error", "[-0.9, 0.9]"),
-        ({"calibration": {"hand_eye_translation_mm": -1}}, "calibration.hand_eye_translation_mm", "[0, 1000]"),
-        ({"noise": {"pixel_sigma_px": {"levels": []}}}, "noise.pixel_sigma_px", "empty"),
+        ({"calibrate": {"intrinsics_error": {"levels": [0.1, 5.5]}}}, "calibrate.intrinsics_error", "(-0.9, 5)"),
+        ({"calibrate": {"hand_eye_translation_mm": -1}}, "calibrate.hand_eye_translation_mm", "[0, 1000]"),
+        ({"faults": {"pixel_noise_px": {"levels": []}}}, "faults.pixel_noise_px", "empty"),
+        ({"faults": {"pixel_noise_px": {"range": [0, 60]}}}, "faults.pixel_noise_px", "[0, 50]"),
         ({"servo": {"gain": 0}}, "servo.gain", "greater than 0"),
         ({"trials": 0}, "trials", "greater than or equal to 1"),
         ({"target": {"tilt_deg": float("nan")}}, "target.tilt_deg", "finite"),
@@ -93,7 +94,7 @@ def test_shipped_sweep_configs_load():
     axis = load_sweep_config(SWEEPS / "optical_axis_180.toml")
     assert axis.displacement.rotation_deg.bounds() == (180.0, 180.0) and axis.displacement.axis == (0.0, 0.0, 1.0)
     cal = load_sweep_config(SWEEPS / "calibration_error.toml")
-    assert cal.calibration.intrinsics_error.bounds() == (0.0, 0.4)
-    assert cal.calibration.d_star_error.bounds() == (0.0, 0.4)
+    assert cal.calibrate.intrinsics_error.bounds() == (0.0, 0.4)
+    assert cal.calibrate.d_star_error.bounds() == (0.0, 0.4)
     for name in names:
         load_sweep_config(SWEEPS / f"{name}.toml")

@@ -5,11 +5,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from vsplan.sweep.backends import make_backend
 from vsplan.sweep.config import sweep_config_from_dict
 from vsplan.sweep.report import write_report
 from vsplan.sweep.run import run_sweep
 from vsplan.sweep.scenarios import draw_scenario
-from vsplan.sweep.trial import make_backend
 
 TINY = {
     "name": "rendered_tiny",
@@ -20,7 +20,7 @@ TINY = {
     "camera": {"width": 160, "height": 120},
     "target": {"side_mm": {"range": [150, 200]}, "tilt_deg": {"range": [0, 10]}},
     # a 160x120 image resolves the pose to a few mm: loosen the pose tolerance accordingly
-    "servo": {"tol_translation_mm": 5.0, "tol_rotation_deg": 0.5, "max_time_s": 25.0},
+    "servo": {"convergence_translation_mm": 5.0, "convergence_rotation_deg": 0.5, "max_time_s": 25.0},
 }
 
 
@@ -48,7 +48,7 @@ def test_rendered_sweep_runs_through_run_sweep(tmp_path):
         known = by.loc[(t, "planned_known")]
         assert known["outcome"] == "converged", known["message"]
         assert known["final_translation_error_mm"] <= 5.0 and known["min_margin_px"] > 2.0
-        assert known["sim_time_s"] == pytest.approx(known["iterations"] * cfg.servo.dt_s)
+        assert known["sim_time_s"] == pytest.approx(known["iterations"] * cfg.servo.dt)
         ibvs = by.loc[(t, "ibvs_desired")]
         assert ibvs["outcome"] == "feature_lost" and "image border" in ibvs["message"]
     summary = write_report(tmp_path / "out").read_text()

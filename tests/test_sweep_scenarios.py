@@ -12,10 +12,10 @@ from vsplan.sweep.scenarios import ScenarioDrawError, draw_scenario
 RANDOM = {
     "displacement": {"rotation_deg": {"range": [90, 180]}, "translation_mm": {"range": [0, 800]}},
     "target": {"side_mm": {"range": [100, 200]}, "tilt_deg": {"range": [0, 20]}, "extra_marks": {"range": [0, 3]}},
-    "calibration": {"intrinsics_error": {"range": [0, 0.4]}, "intrinsics_model": "independent",
+    "calibrate": {"intrinsics_error": {"range": [0, 0.4]}, "intrinsics_model": "independent",
                     "d_star_error": {"levels": [-0.2, 0.2]}, "hand_eye_translation_mm": 5,
                     "hand_eye_rotation_deg": 2},
-    "noise": {"pixel_sigma_px": {"range": [0, 0.5]}},
+    "faults": {"pixel_noise_px": {"range": [0, 0.5]}},
 }  # fmt: skip
 
 

@@ -10,9 +10,10 @@ from vsplan.geometry import integrate_twist, make_pose, rotvec_to_matrix
 from vsplan.logging import read_mcap
 from vsplan.scenarios import paper_case
 from vsplan.servo.projection import ProjectionPlant
+from vsplan.sweep.backends import HandEyeErrorPlant
 from vsplan.sweep.config import sweep_config_from_dict
-from vsplan.sweep.fastplant import FastProjectionPlant, se3_exp_step
-from vsplan.sweep.trial import NONDETERMINISTIC_COLUMNS, HandEyeErrorPlant, run_trial
+from vsplan.sweep.fastplant import FastProjectionPlant
+from vsplan.sweep.trial import NONDETERMINISTIC_COLUMNS, run_trial
 
 PAPER_RANDOM = {"target": {"side_mm": {"range": [150, 200]}, "tilt_deg": {"range": [0, 15]},
                            "offset_mm": {"range": [0, 20]}}}  # fmt: skip
@@ -37,10 +38,6 @@ def test_fast_plant_moves_and_measures_like_projection_plant():
         fast.apply_camera_twist(T)
         np.testing.assert_allclose(fast.camera_pose(), ref.camera_pose(), rtol=0, atol=1e-12)
     assert 0 < n_lost < len(twists)  # both code paths of observe() were compared
-    M = make_pose(rotvec_to_matrix([0.3, -0.2, 1.0]), [0.1, 0.2, 0.3])
-    for T in ([0, 0, 0, np.pi / 0.04, 0, 0], [0.2, -0.1, 0.3, 0, 0, 1e-9]):
-        np.testing.assert_allclose(se3_exp_step(M, np.array(T, float), 0.04),
-                                   integrate_twist(M, T, 0.04), atol=1e-12)  # fmt: skip
 
 
 def test_hand_eye_error_plant_moves_the_believed_camera_frame_at_the_commanded_screw():
@@ -68,23 +65,23 @@ def test_paper_case_trial_rows_and_outcomes():
     for m in ("planned_known", "planned_planar"):  # sec. 5: the planned method keeps the target in view
         assert by[m]["outcome"] == "converged", by[m]["message"]
         assert by[m]["plan_status"] == "converged" and by[m]["plan_steps"] > 100
-        assert by[m]["final_error_px"] <= cfg.servo.tol_px and by[m]["min_margin_px"] > 10
-        assert by[m]["final_translation_error_mm"] <= cfg.servo.tol_translation_mm
+        assert by[m]["final_error_px"] <= cfg.servo.convergence_px and by[m]["min_margin_px"] > 10
+        assert by[m]["final_translation_error_mm"] <= cfg.servo.convergence_translation_mm
     for m in ("ibvs_desired", "pbvs"):  # sec. 5: "classical image-based and position-based visual servoing fail"
         assert by[m]["outcome"] == "feature_lost" and by[m]["category"] == "feature_lost"
         assert "left the image" in by[m]["message"] or "behind" in by[m]["message"]
     for r in rows:
         assert r["trial"] == 0 and r["rotation_deg"] == pytest.approx(168.75, abs=0.01)
-        assert r["iterations"] >= 0 and r["sim_time_s"] == pytest.approx(r["iterations"] * cfg.servo.dt_s)
+        assert r["iterations"] >= 0 and r["sim_time_s"] == pytest.approx(r["iterations"] * cfg.servo.dt)
         assert r["initial_distance_m"] == pytest.approx(np.linalg.norm(paper_case().gMi[:3, 3] - [0, 0, 0.4]))
 
 
 def test_trial_is_deterministic_with_noise_and_calibration_errors():
-    cfg = sweep_config_from_dict({"seed": 4, **PAPER_RANDOM, "noise": {"pixel_sigma_px": 0.2},
-                                  "calibration": {"intrinsics_error": 0.2, "d_star_error": 0.2,
+    cfg = sweep_config_from_dict({"seed": 4, **PAPER_RANDOM, "faults": {"pixel_noise_px": 0.2},
+                                  "calibrate": {"intrinsics_error": 0.2, "d_star_error": 0.2,
                                                   "hand_eye_rotation_deg": 1.0},
                                   "methods": ["planned_planar", "ibvs_current", "vs25d"],
-                                  "servo": {"tol_px": 1.0, "tol_translation_mm": 3.0, "tol_rotation_deg": 0.3}})  # fmt: skip
+                                  "servo": {"convergence_px": 1.0, "convergence_translation_mm": 3.0, "convergence_rotation_deg": 0.3}})  # fmt: skip
     a, b = run_trial(cfg, 3), run_trial(cfg, 3)
 
     def strip(rows):
@@ -98,7 +95,7 @@ def test_trial_is_deterministic_with_noise_and_calibration_errors():
 
 def test_paper_case_with_20_percent_calibration_errors():
     # Fig. 7: +20 % on the intrinsics and on d*; the planned methods still converge, the baselines do not.
-    cfg = sweep_config_from_dict({"calibration": {"intrinsics_error": 0.2, "d_star_error": 0.2},
+    cfg = sweep_config_from_dict({"calibrate": {"intrinsics_error": 0.2, "d_star_error": 0.2},
                                   "methods": ["planned_known", "planned_planar", "ibvs_desired", "pbvs"]})  # fmt: skip
     rows = {r["method"]: r for r in run_trial(cfg, 0)}
     assert rows["planned_known"]["intrinsics_error"] == 0.2 and rows["planned_known"]["d_star_error"] == 0.2
@@ -108,7 +105,7 @@ def test_paper_case_with_20_percent_calibration_errors():
 
 
 def test_planning_failure_is_an_outcome():
-    cfg = sweep_config_from_dict({"methods": ["planned_known", "ibvs_desired"], "planner": {"max_iterations": 5}})
+    cfg = sweep_config_from_dict({"methods": ["planned_known", "ibvs_desired"], "plan": {"max_iterations": 5}})
     known, ibvs = run_trial(cfg, 0)
     assert known["outcome"] == "planning_failed:iteration_cap" and known["category"] == "planning_failed"
     assert known["plan_status"] == "iteration_cap" and known["iterations"] == -1
@@ -117,7 +114,7 @@ def test_planning_failure_is_an_outcome():
 
 
 def test_trial_log_has_state_and_outcome_per_method(tmp_path):
-    cfg = sweep_config_from_dict({"methods": ["planned_known", "pbvs"], "planner": {"max_iterations": 5},
+    cfg = sweep_config_from_dict({"methods": ["planned_known", "pbvs"], "plan": {"max_iterations": 5},
                                   "servo": {"max_time_s": 2.0}})  # fmt: skip
     rows = run_trial(cfg, 0, log_dir=tmp_path)
     log = read_mcap(tmp_path / "trial-000000.mcap")

@@ -13,15 +13,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from vsplan.errors import InvalidInputError, PointBehindCameraError  # noqa: F401  (re-exported under the old name)
+
 Array = NDArray[np.float64]
-
-
-class InvalidInputError(ValueError):
-    """Input data that vsplan refuses: the message says which argument and what is wrong."""
-
-
-class PointBehindCameraError(InvalidInputError):
-    """A point that must be seen has a non-positive depth in the camera frame."""
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,15 @@
-"""Experiment configuration: pydantic models of the TOML files under ``configs/``.
+"""Configuration: pydantic models of the TOML files under ``configs/`` -- the one settings model of vsplan.
+
+An experiment (``vsplan run``, ``configs/paper``) and a sweep (``vsplan sweep``, ``configs/sweeps``,
+:mod:`vsplan.sweep.config`) share the sections defined here, with the same keys, units, validation and
+defaults: ``[camera]`` (:class:`CameraConfig`), the planner (:class:`PlannerConfig`, the experiment's
+``[plan]`` adds ``method``), the closed loop (:class:`ServoConfig`, the experiment's ``[servo]`` adds
+``method``), the calibration errors (:class:`CalibrationErrorConfig`) and the faults (:class:`FaultsConfig`).
+A sweep only turns some scalars into distributions and adds its acceptance rule. The library's defaults
+are these: the planner's come from :class:`vsplan.planning.PlannerOptions` (read here, never restated),
+the closed loop's are :class:`ServoConfig`'s (:class:`vsplan.servo.loop.ServoSettings` takes its defaults
+from it). ``tests/test_settings_defaults.py`` holds the three equal; ``docs/config.md`` is generated from
+these models (``python -m vsplan.config_doc``).
 
 Every model forbids unknown keys, so a typo is an error that names the field. Units are in the key names
 (``_m``, ``_mm``, ``_deg``, ``_px``, ``_s``, ``_hz``); inside vsplan everything is converted to SI.
@@ -13,11 +24,13 @@ from typing import Annotated, Any, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from vsplan.camera import Intrinsics
+from vsplan.errors import ConfigError
+from vsplan.planning.core import PlannerOptions, default_alpha
 from vsplan.scenarios import PAPER_THETAU_DEG
 
-
-class ConfigError(ValueError):
-    """A configuration file or value that vsplan refuses; the message names the file and the field."""
+#: The planner's defaults (:class:`vsplan.planning.PlannerOptions`); the config models read theirs from it.
+_PLANNER = PlannerOptions()
 
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
@@ -29,13 +42,22 @@ class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
 
 
+def default_focal_px(width: int) -> float:
+    """Focal length (px) when ``camera.fx`` / ``fy`` are not given: 800 px per 640 px of width.
+
+    The paper case's field of view at every image size (800 px at 640x480, 400 px at 320x240).
+    """
+    return 800.0 * width / 640.0
+
+
 class CameraConfig(_Model):
-    """The simulated (true) camera."""
+    """The simulated (true) camera; the estimate differs by the calibration errors."""
 
     width: Annotated[int, Field(gt=0)] = 640
     height: Annotated[int, Field(gt=0)] = 480
-    fx: Positive = 800.0
-    fy: Positive = 800.0
+    #: Focal lengths (px); default ``800 * width / 640`` (the paper case's field of view at any size).
+    fx: Positive | None = None
+    fy: Positive | None = None
     u0: Finite | None = None  #: default: width / 2
     v0: Finite | None = None  #: default: height / 2
 
@@ -51,6 +73,17 @@ class CameraConfig(_Model):
     def principal_point(self) -> tuple[float, float]:
         """``(u0, v0)`` in pixels."""
         return (self.width / 2 if self.u0 is None else self.u0, self.height / 2 if self.v0 is None else self.v0)
+
+    @property
+    def focal_px(self) -> tuple[float, float]:
+        """``(fx, fy)`` in pixels (defaults resolved)."""
+        f = default_focal_px(self.width)
+        return (f if self.fx is None else float(self.fx), f if self.fy is None else float(self.fy))
+
+    def intrinsics(self) -> Intrinsics:
+        """The true camera as :class:`~vsplan.camera.Intrinsics` (px)."""
+        (fx, fy), (u0, v0) = self.focal_px, self.principal_point
+        return Intrinsics(fx, fy, float(u0), float(v0), int(self.width), int(self.height))
 
 
 class HandEyeConfig(_Model):
@@ -109,7 +142,19 @@ class SimConfig(_Model):
     actuation: Literal["dynamic", "kinematic"] | None = None
 
 
-class CalibrateConfig(_Model):
+class CalibrationErrorConfig(_Model):
+    """Errors of what the planners and controllers are told (injected after calibration).
+
+    The sweep's ``[calibrate]`` section has these keys as distributions (:mod:`vsplan.sweep.config`).
+    """
+
+    #: Relative error put on fx, fy, u0, v0 (0.2 = the paper's +20 %): the estimate is ``(1 + e)`` times the truth.
+    intrinsics_error: Annotated[float, Field(gt=-0.9, lt=5.0, allow_inf_nan=False)] = 0.0
+    #: Relative error on the d* estimate given to the planar planner and the servo: ``d*-hat = (1 + e) d*``.
+    d_star_error: Annotated[float, Field(gt=-0.9, lt=5.0, allow_inf_nan=False)] = 0.0
+
+
+class CalibrateConfig(CalibrationErrorConfig):
     """Camera and hand-eye calibration in the simulator, then the injected errors of the experiment."""
 
     #: ``estimate``: cv2.calibrateCamera + cv2.calibrateHandEye on rendered pattern views;
@@ -120,58 +165,112 @@ class CalibrateConfig(_Model):
     pattern_cols: Annotated[int, Field(ge=3)] = 7
     pattern_rows: Annotated[int, Field(ge=3)] = 5
     square_m: Positive = 0.03
-    #: Relative error put on fx, fy, u0, v0 (0.2 = the paper's +20 %).
-    intrinsics_error: Annotated[float, Field(gt=-0.9, lt=5.0, allow_inf_nan=False)] = 0.0
-    #: Relative error on the d* estimate given to the planar planner and the servo.
-    d_star_error: Annotated[float, Field(gt=-0.9, lt=5.0, allow_inf_nan=False)] = 0.0
 
 
-class PlanConfig(_Model):
-    """Planner (sec. 2 / sec. 3); ``method = "none"`` for the classical baselines."""
+class PlannerConfig(_Model):
+    """The path generator (Eq. 1-3, sec. 2 / sec. 3); defaults from :class:`vsplan.planning.PlannerOptions`."""
 
-    method: Literal["known_target", "planar_target", "none"] = "known_target"
     #: Influence distance of the barrier (Eq. 3, px). It acts on the mark centres, so it must exceed the marks'
     #: image radius (~20 px for the paper's disks at 640x480) plus the tracking error, and stay below the
     #: desired image's margin (else the goal lies inside the barrier). Default: 50 px per 640 px of width.
     alpha_px: Positive | None = None
-    repulsion: bool = True
-    attractive_gain: Positive = 1.0
-    repulsive_gain: NonNegative = 1.0
-    step: Positive = 0.002
-    max_iterations: Annotated[int, Field(ge=1)] = 5000
-    stall_window: Annotated[int, Field(ge=2)] = 200
+    #: Use the field-of-view barrier (false: the paper's Fig. 4c, a straight line in Upsilon).
+    repulsion: bool = _PLANNER.repulsion
+    #: Gain of the attractive force, Eq. (2).
+    attractive_gain: Positive = _PLANNER.a
+    #: Weight of the repulsive force, Eq. (3).
+    repulsive_gain: NonNegative = _PLANNER.b
+    #: Nominal step length eps of Eq. (1), Upsilon units (m or d* for translation, rad for rotation).
+    step: Positive = _PLANNER.step
+    #: Iteration cap: the plan ends ``iteration_cap`` after this many steps.
+    max_iterations: Annotated[int, Field(ge=1)] = _PLANNER.max_iterations
+    #: Local-minimum detector window (steps).
+    stall_window: Annotated[int, Field(ge=2)] = _PLANNER.stall_window
 
     def alpha(self, width: int) -> float:
-        """``alpha_px``, or its default for an image ``width`` px wide."""
-        return self.alpha_px if self.alpha_px is not None else 50.0 * width / 640.0
+        """``alpha_px``, or its default for an image ``width`` px wide (:func:`vsplan.planning.core.default_alpha`)."""
+        return float(self.alpha_px) if self.alpha_px is not None else default_alpha(width)
+
+    def options(self, width: int) -> dict[str, Any]:
+        """Keyword arguments of :class:`vsplan.planning.PlannerOptions` for an image ``width`` px wide."""
+        return {
+            "alpha": self.alpha(width), "repulsion": self.repulsion, "a": self.attractive_gain,
+            "b": self.repulsive_gain, "step": self.step, "max_iterations": self.max_iterations,
+            "stall_window": self.stall_window,
+        }  # fmt: skip
 
 
+class PlanConfig(PlannerConfig):
+    """The experiment's planner: which one (sec. 2 / sec. 3), or ``method = "none"`` for the classical baselines."""
+
+    method: Literal["known_target", "planar_target", "none"] = "known_target"
+
+
+#: Closed-loop methods of an experiment's ``servo.method`` ("tracking" follows the plan of ``plan.method``).
 ServoMethod = Literal["tracking", "ibvs_current", "ibvs_desired", "ibvs_mean", "pbvs", "vs25d"]
 
 
 class ServoConfig(_Model):
-    """Closed loop (sec. 4) or a classical baseline; see :class:`vsplan.servo.runner.ExperimentSettings`."""
+    r"""The closed loop (sec. 4) and the regulators: timing, gains, measurement, termination.
 
-    method: ServoMethod = "tracking"
-    #: Gain lambda (1/s); default: 8 for tracking, 0.5 for the regulators (measured, see ExperimentSettings).
-    gain: Positive | None = None
-    #: Gain on the constant final reference after the planned path ends (the paper's "small gain").
+    The defaults are the ones measured to make the planned method converge robustly on the paper's case at
+    640x480 on the gantry, with exact parameters and with +20 % error on ``fx, fy, u0, v0`` and ``d*``
+    (``tests/test_servo_sim_paper.py``):
+
+    * **Reference timing** -- ``max_speed_px_s`` (default ``0.25 * width`` px/s, 160 px/s at 640x480):
+      the plan is re-parameterized by the image arc length of its fastest point and traversed at that
+      constant speed, so the duration does not depend on the planner's step. With ``plan_dt_s = 1 /
+      rate_hz`` (the paper's one sample per period) it does: with ``step = 0.002`` the paper's path
+      (1700-2200 samples) takes 68-88 s; at 160 px/s the reference moves 6.4 px per frame, 10-14 s.
+    * **Feed-forward** -- ``"forward"``: ``L-hat^+ (s*_{k+1} - s*_k) / dt``, the reference's motion over
+      the period the twist is applied; the paper's backward difference lags one frame. Measured on the
+      paper's case (known target, exact parameters): max tracking error 0.35 px forward, 6.4 px backward,
+      20.5 px without feed-forward.
+    * **Tracking gain** -- 8/s (``lam dt = 0.32``). With a 20 % calibration error the feed-forward is
+      wrong by ~20 % and the planned images are not exactly realizable (residual up to 4.6 px): max
+      tracking error 19.7 px at 4/s, 11.8 px at 8/s, 9.1 px at 12/s; 8 keeps the marks 38 px from the
+      border, far from the discrete loop's stability limit.
+    * **Final gain** -- 1.5/s on the constant final reference (sec. 5, "a small gain"): the error left at
+      the end of the path (0.2-0.4 px exact, 5.4 px with 20 % errors) is under 0.5 px in 1.8 s (5.6 s at 0.5).
+    * **Regulator gain** -- 0.5/s for IBVS, PBVS, 2.5D: on the paper's case 1/s saturates the wrist
+      (2 rad/s) and PBVS's first frame moves a mark 30.3 px (beyond the 30 px gate at 640x480), i.e. the
+      tracker, not the method, would fail.
+    * **Convergence** -- 0.5 px and the true camera within 2 mm / 0.2 deg of the goal: looser than the
+      pose error measured when the planned method reaches 0.5 px on the paper's case at 640x480
+      (0.2-0.6 mm, 0.02-0.08 deg), so there the pixel criterion decides; at 320x240 a 0.5 px residual
+      allows ~1.3 mm / 0.2 deg along the weakly observable ``t_x`` / ``w_y`` combination and the
+      regulators keep going until the pose criterion holds too.
+    """
+
+    #: Gain lambda of the regulators (IBVS, PBVS, 2.5D), 1/s.
+    gain: Positive = 0.5
+    #: Gain lambda of the trajectory tracking (Eq. 15), 1/s.
+    tracking_gain: Positive = 8.0
+    #: Gain on the constant final reference after the planned path ends (the paper's "small gain"), 1/s.
     final_gain: Positive = 1.5
     #: Feed-forward of the tracking law: "backward" is the paper's (s*_k - s*_{k-1})/dt, which lags one
     #: period; "forward" (s*_{k+1} - s*_k)/dt is the motion over the period the twist is applied.
     feedforward: Literal["forward", "backward", "none"] = "forward"
+    #: Control rate (frames per second): one image, one twist per period 1 / rate_hz.
     rate_hz: Positive = 25.0
-    substeps: Annotated[int, Field(ge=1)] = 4
+    #: Kinematic integration sub-steps per period (rendered robot).
+    substeps: Annotated[int, Field(ge=1, le=50)] = 4
+    #: Simulated-time budget (s): the run ends ``timeout`` after it.
     max_time_s: Positive = 60.0
     #: Reference timing: image speed of the fastest planned point (px/s); default 0.25 image widths/s.
     max_speed_px_s: Positive | None = None
     #: ... or seconds of reference per plan step (the paper's one step per period is 1/rate_hz).
     plan_dt_s: Positive | None = None
-    #: Depths in L(s, Z) of IBVS with the current / mean interaction matrix: "desired" or "true".
+    #: Depths in L(s, Z) of IBVS with the current / mean interaction matrix: "desired" (the desired depths
+    #: Z*-hat, point IBVS without a depth measurement) or "true" (the simulator's, a perfect depth sensor).
     ibvs_depth: Literal["desired", "true"] = "desired"
+    #: Convergence: every feature within this of the goal image (px) ...
     convergence_px: Positive = 0.5
+    #: ... and the true camera within this of the goal position (mm) ...
     convergence_translation_mm: Positive = 2.0
+    #: ... and orientation (deg).
     convergence_rotation_deg: Positive = 0.2
+    #: Divergence: camera-target distance beyond this (m).
     max_distance_m: Positive = 5.0
     #: Damping of the damped-least-squares inverse of the robot Jacobian.
     dls_damping: NonNegative = 1e-3
@@ -184,6 +283,39 @@ class ServoConfig(_Model):
             raise ValueError("give servo.max_speed_px_s or servo.plan_dt_s, not both")
         return self
 
+    @property
+    def dt(self) -> float:
+        """Control period (s)."""
+        return 1.0 / self.rate_hz
+
+    def gate(self, width: int) -> float:
+        """Tracking gate (px) for an image ``width`` px wide."""
+        return float(self.gate_px) if self.gate_px is not None else 15.0 * width / 320.0
+
+    def reference_timing(self, width: int) -> dict[str, float]:
+        """``{"plan_dt": s}`` or ``{"max_speed_px_s": px/s}`` for :class:`~vsplan.control.TrajectoryTrackingIBVS`.
+
+        Default (neither given): a quarter image width per second (160 px/s at 640 px, 80 px/s at 320 px:
+        the same camera motion).
+        """
+        if self.plan_dt_s is not None:
+            return {"plan_dt": float(self.plan_dt_s)}
+        speed = self.max_speed_px_s
+        return {"max_speed_px_s": float(speed) if speed is not None else 0.25 * width}
+
+
+class ExperimentServoConfig(ServoConfig):
+    """The experiment's closed loop: :class:`ServoConfig` and the one method it runs."""
+
+    #: "tracking" (the paper's, on the plan of plan.method) or a classical regulator (plan.method = "none").
+    method: ServoMethod = "tracking"
+
+    @model_validator(mode="after")
+    def _gain_of_the_method(self) -> ExperimentServoConfig:
+        if self.method == "tracking" and "gain" in self.model_fields_set:
+            raise ValueError("servo.gain is the regulators' gain; the tracking law's is servo.tracking_gain")
+        return self
+
 
 class FaultsConfig(_Model):
     """Fault injection in the servo loop (all off by default); see :mod:`vsplan.servo.faults`.
@@ -193,7 +325,7 @@ class FaultsConfig(_Model):
     """
 
     #: Gaussian noise on every measured centroid coordinate (px, standard deviation).
-    pixel_noise_px: NonNegative = 0.0
+    pixel_noise_px: Annotated[float, Field(ge=0, le=50, allow_inf_nan=False)] = 0.0
     #: Probability that a frame's measurement is not delivered: the controller reuses the previous one.
     drop_fraction: Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False)] = 0.0
     #: The controller is given the measurement of ``latency_frames`` frames ago.
@@ -231,7 +363,7 @@ class ExperimentConfig(_Model):
     sim: SimConfig = SimConfig()
     calibrate: CalibrateConfig = CalibrateConfig()
     plan: PlanConfig = PlanConfig()
-    servo: ServoConfig = ServoConfig()
+    servo: ExperimentServoConfig = ExperimentServoConfig()
     faults: FaultsConfig = FaultsConfig()
     logging: LoggingConfig = LoggingConfig()
 

@@ -10,15 +10,16 @@ This module imports neither PyBullet nor MCAP.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
+from vsplan.errors import NotRigidError  # noqa: F401  (re-exported under the old name)
+
 Array = NDArray[np.float64]
-
-
-class NotRigidError(ValueError):
-    """A matrix that should be a rigid transform (rotation + translation) is not one."""
+_I3 = np.eye(3)
 
 
 def skew(w: ArrayLike) -> Array:
@@ -185,20 +186,37 @@ def twist_transform(aMb: ArrayLike) -> Array:
 
 
 def integrate_twist(M: ArrayLike, T: ArrayLike, dt: float) -> Array:
-    """Pose after moving for ``dt`` (s) at the constant screw ``T`` (6,), expressed in the moving frame.
+    r"""Pose after moving for ``dt`` (s) at the constant screw ``T = (v, w)`` (6,), expressed in the moving frame.
 
-    Exact exponential map of SE(3): ``M @ exp(dt * [T])``. ``M`` is ``wMc`` (4, 4); returns (4, 4).
+    The exact exponential map of SE(3), ``M @ exp(dt [T])``, written out (the one SE(3) exponential of
+    vsplan; the plants call it once per control period). With ``w dt = theta u``:
+
+    .. math::
+
+        R = I + a [w]_\times + b [w]_\times^2, \quad V = I + b [w]_\times + c [w]_\times^2, \quad
+        a = \frac{\sin\theta}{\theta},\ b = \frac{1 - \cos\theta}{\theta^2},\
+        c = \frac{\theta - \sin\theta}{\theta^3}
+
+    (their series near 0), and the step is ``[R | V v dt]``. ``M`` is ``wMc`` (4, 4); returns (4, 4).
     """
-    T = np.asarray(T, dtype=float).reshape(6) * dt
-    v, w = T[:3], T[3:]
-    theta = float(np.linalg.norm(w))
-    R = rotvec_to_matrix(w)
-    if theta < 1e-12:
-        V = np.eye(3) + 0.5 * skew(w)
+    M = np.asarray(M, dtype=float)
+    vx, vy, vz, wx, wy, wz = (float(x) * dt for x in np.asarray(T, dtype=float).reshape(6))
+    th2 = wx * wx + wy * wy + wz * wz
+    if th2 < 1e-16:
+        a, b, c = 1.0 - th2 / 6.0, 0.5 - th2 / 24.0, 1.0 / 6.0 - th2 / 120.0
     else:
-        W = skew(w)
-        V = np.eye(3) + (1 - np.cos(theta)) / theta**2 * W + (theta - np.sin(theta)) / theta**3 * (W @ W)
-    return np.asarray(M, dtype=float) @ make_pose(R, V @ v)
+        th = math.sqrt(th2)
+        s, co = math.sin(th), math.cos(th)
+        a, b, c = s / th, (1.0 - co) / th2, (th - s) / (th2 * th)
+    W = np.array([[0.0, -wz, wy], [wz, 0.0, -wx], [-wy, wx, 0.0]])
+    W2 = W @ W
+    R = _I3 + a * W + b * W2
+    V = _I3 + b * W + c * W2
+    out = M.copy()
+    Rm = M[:3, :3]
+    out[:3, :3] = Rm @ R
+    out[:3, 3] = Rm @ (V @ np.array([vx, vy, vz])) + M[:3, 3]
+    return out
 
 
 def pose_error(aMb: ArrayLike, aMc: ArrayLike) -> tuple[float, float]:

@@ -17,13 +17,10 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from vsplan.camera import InvalidInputError, PointBehindCameraError, pixel_to_normalized
+from vsplan.camera import PointBehindCameraError, pixel_to_normalized
+from vsplan.errors import DegenerateGeometryError  # noqa: F401  (re-exported under the old name)
 
 Array = NDArray[np.float64]
-
-
-class DegenerateGeometryError(InvalidInputError):
-    """The points do not define the geometry (e.g. collinear, or no valid homography decomposition)."""
 
 
 @dataclass(frozen=True)

@@ -28,19 +28,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from vsplan.camera import InvalidInputError
+from vsplan.errors import UnreachablePoseError, URDFError  # noqa: F401  (re-exported under the old names)
 from vsplan.geometry import check_rigid, make_pose, matrix_to_rotvec, rotvec_to_matrix
 
 Array = NDArray[np.float64]
 
 JacobianFrame = Literal["world", "flange", "mixed"]
-
-
-class UnreachablePoseError(InvalidInputError):
-    """Inverse kinematics could not reach a pose within tolerance and the joint limits."""
-
-
-class URDFError(InvalidInputError):
-    """A URDF file that cannot be read as a serial chain (the message names the file and the element)."""
 
 
 @dataclass(frozen=True)

@@ -8,7 +8,7 @@ the plant (``observe`` / ``apply_camera_twist``). Target: <= 50 us per step (med
 
 Then, on the PyBullet paper scene (gantry): milliseconds per render + detection + tracking
 (``BulletPlant.observe``) at 640x480 and 320x240, at the desired and the initial pose; and the real-time
-factor of the whole rendered loop (:func:`vsplan.servo.runner.run_experiment`, planned method, known
+factor of the whole rendered loop (:func:`vsplan.experiment.run_experiment`, planned method, known
 target, 25 Hz) on the paper case at 640x480: simulated seconds / wall seconds. Target: >= 1.0.
 
 Run: ``.venv/bin/python experiments/benchmarks/servo_speed.py [--repeats 5] [--skip-rendered]``
@@ -106,8 +106,10 @@ def main() -> None:
 
 def rendered(observe_repeats: int = 20) -> None:
     """Render + detection cost per frame, and the real-time factor of the rendered loop at 640x480."""
-    from vsplan.servo.runner import ExperimentSettings, capture_views, make_plant, plan_from_views, run_experiment
+    from vsplan.config import PlannerConfig, ServoConfig
+    from vsplan.experiment import plan_from_views, run_experiment
     from vsplan.sim.scene import build_paper_scene
+    from vsplan.sim.views import capture_views, make_plant
 
     print("\nPyBullet gantry, paper scene: BulletPlant.observe() = render + blob detection + tracking")
     for width, height in ((640, 480), (320, 240)):
@@ -128,10 +130,10 @@ def rendered(observe_repeats: int = 20) -> None:
     with build_paper_scene(640, 480, robot="gantry") as scene:
         views = capture_views(scene, keep_images=False)
         K = scene.intrinsics.K
-        plan = plan_from_views(scene, views, "known", K, 0.4, alpha=45.0)
-        settings = ExperimentSettings(dt=1.0 / 25.0)
+        plan = plan_from_views(scene, views, "planned_known", K, 0.4, PlannerConfig(alpha_px=45.0))
+        settings = ServoConfig(rate_hz=25.0)
         t0 = time.perf_counter()
-        r = run_experiment(scene, "tracking", plan, K, 0.4, scene.eMc, settings, views=views)
+        r = run_experiment(scene, "planned_known", plan, K, 0.4, scene.eMc, settings, views=views)
         wall = time.perf_counter() - t0
     m = r.metrics
     frames = r.frame + 1

@@ -34,6 +34,8 @@ from mcap.records import (
     SummaryOffset,
 )
 
+from vsplan.errors import RecordError  # noqa: F401  (re-exported under the old name)
+
 try:  # lz4 is optional in mcap
     import lz4.frame as _lz4
 except ImportError:  # pragma: no cover
@@ -63,15 +65,6 @@ _READERS: dict[int, Callable[[ReadDataStream], McapRecord]] = {
 }
 
 MAX_CHUNK_UNCOMPRESSED = 4 * 2**30
-
-
-class RecordError(ValueError):
-    """A record that cannot be parsed or checked; ``kind`` says which check failed."""
-
-    def __init__(self, kind: str, detail: str) -> None:
-        self.kind = kind
-        self.detail = detail
-        super().__init__(detail)
 
 
 def opcode_name(opcode: int) -> str:

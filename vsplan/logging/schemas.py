@@ -24,6 +24,8 @@ from typing import Any
 
 import numpy as np
 
+from vsplan.errors import SchemaError  # noqa: F401  (re-exported under the old name)
+
 SCHEMA_ENCODING = "jsonschema"
 """MCAP schema encoding of every vsplan schema."""
 
@@ -35,10 +37,6 @@ PLAN_STATE = "vsplan.PlanState"
 SERVO_STATE = "vsplan.ServoState"
 SERVO_OUTCOME = "vsplan.ServoOutcome"
 CALIBRATION = "vsplan.Calibration"
-
-
-class SchemaError(ValueError):
-    """A schema that is unknown, conflicting or malformed, or a message that does not fit its schema."""
 
 
 # --------------------------------------------------------------------------------------------------

@@ -13,7 +13,7 @@ and the same path to rounding (``tests/test_planning_fast.py``). This module imp
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Protocol
 
 import numpy as np
@@ -25,14 +25,25 @@ from vsplan.planning.result import PlanResult, PlanStatus
 Array = NDArray[np.float64]
 
 
+def default_alpha(width: int) -> float:
+    """Barrier influence distance (px) when none is given: 50 px per 640 px of image width.
+
+    It acts on the mark centres, so it must exceed the marks' image radius (~20 px for the paper's disks at
+    640x480) plus the tracking error, and stay below the desired image's margin (else the goal lies inside
+    the barrier).
+    """
+    return 50.0 * width / 640.0
+
+
 @dataclass(frozen=True)
 class PlannerOptions:
     """Settings of the path generator.
 
     Attributes
     ----------
-    alpha : float
-        Influence distance of the image edges (px), Eq. (3).
+    alpha : float or None
+        Influence distance of the image edges (px), Eq. (3). None: :func:`default_alpha` of the image
+        width (resolved by :meth:`for_image`, which the planners call).
     repulsion : bool
         Use the field-of-view barrier. ``False`` reproduces the paper's Figure 4c (the path is a straight
         line in Upsilon and points may leave the image; no border check is made).
@@ -62,7 +73,7 @@ class PlannerOptions:
         ``stall_fraction * stall_window * step``, or the plan ends with ``LOCAL_MINIMUM``.
     """
 
-    alpha: float = 30.0
+    alpha: float | None = None
     repulsion: bool = True
     a: float = 1.0
     b: float = 1.0
@@ -75,7 +86,7 @@ class PlannerOptions:
 
     def __post_init__(self) -> None:
         checks = {
-            "alpha": self.alpha > 0,
+            "alpha": self.alpha is None or self.alpha > 0,
             "a": self.a > 0,
             "b": self.b >= 0,
             "step": self.step > 0,
@@ -86,8 +97,13 @@ class PlannerOptions:
             "stall_fraction": 0 <= self.stall_fraction < 1,
         }
         for name, ok in checks.items():
-            if not ok or not np.isfinite(float(getattr(self, name))):
-                raise ValueError(f"planner option {name}={getattr(self, name)!r} is out of range")
+            value = getattr(self, name)
+            if not ok or (value is not None and not np.isfinite(float(value))):
+                raise ValueError(f"planner option {name}={value!r} is out of range")
+
+    def for_image(self, width: int) -> PlannerOptions:
+        """These options with ``alpha`` resolved for an image ``width`` px wide (:func:`default_alpha`)."""
+        return self if self.alpha is not None else replace(self, alpha=default_alpha(width))
 
 
 class ImageModel(Protocol):

@@ -89,16 +89,17 @@ def _allocate(rows: int, npts: int) -> tuple[Array, ...]:
 
 
 def _model_data(model: ImageModel, K: Array) -> tuple[int, Array, Array, float]:
-    """``(kind, pts, nvec, d_star)`` of a known-target or planar-target model, for the kernel."""
-    from vsplan.planning.known import KnownTargetModel
-    from vsplan.planning.planar import PlanarTargetModel
+    """``(kind, pts, nvec, d_star)`` of a known-target or planar-target model, for the kernel.
 
+    The models are told apart by their data (``gP``: the known target's points in the goal frame;
+    ``m_star``, ``n_star``, ``d_star``: the planar target's), so this module does not import them.
+    """
     kn = kernels()
     if not np.array_equal(np.asarray(model.K, dtype=float), K):  # type: ignore[attr-defined]
         raise ValueError("the fast path needs the model's intrinsics to be the K given to the path generator")
-    if isinstance(model, KnownTargetModel):
+    if hasattr(model, "gP"):
         return kn.KNOWN, np.ascontiguousarray(model.gP, dtype=float), np.zeros(3), 1.0
-    if isinstance(model, PlanarTargetModel):
+    if all(hasattr(model, a) for a in ("m_star", "n_star", "d_star")):
         return (
             kn.PLANAR,
             np.ascontiguousarray(model.m_star, dtype=float),

@@ -6,13 +6,10 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from vsplan.camera import InvalidInputError, image_margin, validate_image_size, validate_K
+from vsplan.errors import PointOutsideImageError  # noqa: F401  (re-exported under the old name)
 from vsplan.homography import check_not_collinear
 
 Array = NDArray[np.float64]
-
-
-class PointOutsideImageError(InvalidInputError):
-    """An initial or desired image point lies on or outside the image border."""
 
 
 def as_points(x: ArrayLike, name: str, dim: int) -> Array:

@@ -132,6 +132,7 @@ def plan_known_target(
     opts = PlannerOptions(**options)
     check_implementation(implementation)
     si, sg, K, size = validate_views(s_init, s_goal, K, image_size)
+    opts = opts.for_image(size[0])
     oP = as_points(model_points, "model_points", 3)
     if oP.shape[0] != si.shape[0]:
         raise InvalidInputError(f"model_points has {oP.shape[0]} points but s_init has {si.shape[0]}")

@@ -114,6 +114,7 @@ def plan_planar_target(
     opts = PlannerOptions(**options)
     check_implementation(implementation)
     si, sg, K, size = validate_views(s_init, s_goal, K, image_size)
+    opts = opts.for_image(size[0])
     if not (np.isfinite(d_star) and d_star > 0):
         raise InvalidInputError(f"d_star must be a positive distance in metres, got {d_star}")
     motion, G, H = planar_motion_from_images(sg, si, K, n_prior)

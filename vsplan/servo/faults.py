@@ -41,7 +41,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from vsplan.camera import InvalidInputError
-from vsplan.servo.plant import ActuationResult, Array, Observation, Plant
+from vsplan.plant import ActuationResult, Array, Observation, Plant
 
 
 class Occluder(Protocol):

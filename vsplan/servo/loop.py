@@ -20,10 +20,15 @@ from typing import Any
 
 import numpy as np
 
-from vsplan.camera import InvalidInputError
+from vsplan._types import Array
+from vsplan.config import ServoConfig
 from vsplan.control.base import Controller
+from vsplan.errors import InvalidInputError
 from vsplan.geometry import check_rigid
-from vsplan.servo.plant import Array, Plant
+from vsplan.plant import Plant
+
+#: The closed loop's defaults: :class:`vsplan.config.ServoConfig`'s (the one place they are set).
+_DEFAULTS = ServoConfig()
 
 
 class Outcome(StrEnum):
@@ -45,7 +50,10 @@ class Outcome(StrEnum):
 
 @dataclass(frozen=True, eq=False)
 class ServoSettings:
-    """Termination rules of :func:`run_servo`.
+    """Termination rules of :func:`run_servo`: the goal and :class:`vsplan.config.ServoConfig`'s tolerances.
+
+    Build it with :meth:`from_config`; the defaults are :class:`~vsplan.config.ServoConfig`'s (60 s,
+    0.5 px, 2 mm, 0.2 deg, 5 m), converted to SI.
 
     Attributes
     ----------
@@ -73,13 +81,25 @@ class ServoSettings:
 
     s_goal: Array
     wMc_goal: Array
-    max_time_s: float = 30.0
-    tol_px: float = 0.5
-    tol_translation_m: float = 1e-3
-    tol_rotation_rad: float = float(np.deg2rad(0.1))
+    max_time_s: float = _DEFAULTS.max_time_s
+    tol_px: float = _DEFAULTS.convergence_px
+    tol_translation_m: float = _DEFAULTS.convergence_translation_mm / 1000.0
+    tol_rotation_rad: float = math.radians(_DEFAULTS.convergence_rotation_deg)
     max_error_px: float | None = None
-    max_distance_m: float = 5.0
+    max_distance_m: float = _DEFAULTS.max_distance_m
     keep_images: bool = False
+
+    @classmethod
+    def from_config(
+        cls, servo: ServoConfig, s_goal: Array, wMc_goal: Array, *, keep_images: bool = False
+    ) -> ServoSettings:
+        """The termination rules of ``servo`` (mm, deg -> m, rad) for the goal ``(s_goal, wMc_goal)``."""
+        return cls(
+            s_goal, wMc_goal, max_time_s=servo.max_time_s, tol_px=servo.convergence_px,
+            tol_translation_m=servo.convergence_translation_mm / 1000.0,
+            tol_rotation_rad=math.radians(servo.convergence_rotation_deg), max_distance_m=servo.max_distance_m,
+            keep_images=keep_images,
+        )  # fmt: skip
 
     def __post_init__(self) -> None:
         s = np.asarray(self.s_goal, dtype=float)

@@ -25,8 +25,8 @@ from vsplan.geometry import (
     rotvec_to_matrix,
     transform_points,
 )
+from vsplan.plant import ActuationResult, Array, Observation
 from vsplan.scenarios import PlanningCase
-from vsplan.servo.plant import ActuationResult, Array, Observation
 
 
 class ProjectionPlant:

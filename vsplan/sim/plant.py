@@ -18,7 +18,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from vsplan.camera import Intrinsics, InvalidInputError, project_points
 from vsplan.geometry import check_rigid, inv_pose, transform_points, twist_transform
-from vsplan.servo.plant import ActuationResult, Observation
+from vsplan.plant import ActuationResult, Observation
 from vsplan.sim.rendering import Lighting, Renderer
 from vsplan.sim.robots import Robot
 from vsplan.sim.target import PlanarTarget
@@ -169,6 +169,10 @@ class BulletPlant:
         return project_points(cP, self.K)
 
     # ------------------------------------------------------------ measuring
+    def true_depths(self) -> Array:
+        """True depths ``Z`` (m) of the mark centres at the current pose, shape (N,) (a perfect depth sensor)."""
+        return self.projected_marks()[1]
+
     def _check_reference(self, reference: ArrayLike) -> Array:
         ref = np.atleast_2d(np.asarray(reference, dtype=float))
         if ref.shape != (self.target.n_marks, 2) or not np.all(np.isfinite(ref)):

@@ -4,7 +4,7 @@ World z up; the table is the plane ``z ~ 0`` (a uniform dark background, or a qu
 ``table=True``); the target plate lies on it face up, its marks in the
 plane ``z = 0``; the goal camera sits ``goal_distance`` above the target looking straight down, so that
 ``gMo = [I | (0, 0, goal_distance)]``; the initial camera pose is ``wMi = wMg gMi`` with
-``gMi = [exp([u theta]_x) | -t]`` (the reading of DESIGN.md that keeps the target in the initial image).
+``gMi = [exp([u theta]_x) | -t]`` (the reading of docs/DESIGN.md that keeps the target in the initial image).
 
 Every parameter is an argument so that configuration files can drive the scene.
 """
@@ -251,9 +251,73 @@ def build_paper_scene(
     if np.any(tilt != 0):
         tilt_R = rotvec_to_matrix([tilt[0], 0.0, 0.0]) @ rotvec_to_matrix([0.0, tilt[1], 0.0])
         wMo = wMo @ make_pose(tilt_R, np.zeros(3))
+    oP = square_marks(target_side) if marks is None else marks
+    return build_scene(intr, oP, disk_radius, wMo, wMc_goal, wMc_init, robot=robot, eMc=eMc_, robot_base=robot_base,
+                       robot_visible=robot_visible, table=table, time_step=time_step, actuation=actuation,
+                       joint_margin=joint_margin)  # fmt: skip
+
+
+def build_scene(
+    intrinsics: Intrinsics,
+    marks: ArrayLike,
+    disk_radius: float,
+    wMo: ArrayLike,
+    wMc_goal: ArrayLike,
+    wMc_init: ArrayLike,
+    *,
+    robot: str = "gantry",
+    eMc: ArrayLike | None = None,
+    robot_base: ArrayLike | None = None,
+    robot_visible: bool = False,
+    table: bool = False,
+    time_step: float = 1.0 / 240.0,
+    actuation: str = "kinematic",
+    joint_margin: float | None = None,
+) -> PaperScene:
+    """Build a scene in PyBullet: world, target at ``wMo``, robot reaching both camera poses.
+
+    The one scene builder: :func:`build_paper_scene` (the pipeline) and the rendered sweep backend
+    (:class:`vsplan.sweep.backends.RenderedBackend`) compute their poses and call it.
+
+    Parameters
+    ----------
+    intrinsics : Intrinsics
+        True camera.
+    marks : array_like, shape (N, 2) or (N, 3)
+        Mark centres in the object frame (m), N >= 4 coplanar.
+    disk_radius : float
+        m.
+    wMo, wMc_goal, wMc_init : array_like, shape (4, 4)
+        Target, goal camera and initial camera poses in the world (m).
+    robot : {"gantry", "gantry6", "xarm6", "panda"}
+    eMc : array_like, shape (4, 4), optional
+        Hand-eye transform; :data:`DEFAULT_EMC` by default.
+    robot_base : array_like, shape (4, 4), optional
+        Robot base pose in the world. Default: the gantry centred between the two camera positions (on
+        the floor); an arm at the target's position + ``ARMS[robot].base_offset``.
+    robot_visible, table, time_step, actuation, joint_margin
+        See :func:`build_paper_scene`.
+
+    Returns
+    -------
+    PaperScene
+        The robot is left at ``q_goal``.
+
+    Raises
+    ------
+    UnreachablePoseError
+        If the robot cannot reach one of the two camera poses (the message says which).
+    """
+    if robot not in ROBOT_NAMES:
+        raise InvalidInputError(f"unknown robot {robot!r}; expected one of {ROBOT_NAMES}")
+    eMc_ = DEFAULT_EMC.copy() if eMc is None else check_rigid(eMc, "eMc").copy()
+    wMo = check_rigid(wMo, "wMo")
+    wMc_goal = check_rigid(wMc_goal, "wMc_goal")
+    wMc_init = check_rigid(wMc_init, "wMc_init")
+    intr = intrinsics
     if robot_base is None:
         if robot in ARMS:
-            base_t = np.asarray(target_position, dtype=float) + np.asarray(ARMS[robot].base_offset)
+            base_t = wMo[:3, 3] + np.asarray(ARMS[robot].base_offset)
         else:
             mid = 0.5 * (wMc_goal[:3, 3] + wMc_init[:3, 3])
             base_t = np.array([mid[0], mid[1], 0.0])
@@ -263,8 +327,7 @@ def build_paper_scene(
     margin = (ARM_JOINT_MARGIN if robot in ARMS else 0.0) if joint_margin is None else float(joint_margin)
     world = SimWorld(time_step=time_step, gravity=EARTH_GRAVITY if actuation == "dynamic" else (0.0, 0.0, 0.0))
     try:
-        oP = square_marks(target_side) if marks is None else marks
-        target = PlanarTarget(world, oP, disk_radius, wMo)
+        target = PlanarTarget(world, marks, disk_radius, wMo)
         table_id = None
         if table:
             table_top = float(wMo[2, 3]) - target.plate_gap - target.plate_thickness - 0.001

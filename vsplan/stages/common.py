@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from vsplan.camera import InvalidInputError
 from vsplan.config import ExperimentConfig
+from vsplan.errors import OutputExistsError, SceneConfigError, StageInputError  # noqa: F401  (re-exported)
 from vsplan.geometry import check_rigid, make_pose, rotvec_to_matrix
 from vsplan.logging import LogError, require_stage
 
@@ -29,25 +29,9 @@ STAGE_FILES = {
 }
 
 
-class StageInputError(InvalidInputError):
-    """A stage's input (a previous stage's log, the scene, the config) is unusable; names what and why."""
-
-
-class OutputExistsError(StageInputError):
-    """A stage would overwrite an existing output without ``force``."""
-
-
-class SceneConfigError(StageInputError):
-    """The config's scene cannot be built or seen (bad marks, unreachable pose, target not in an image).
-
-    The message starts with the config fields to change (``scene.marks_m: ...``); the CLI prefixes the
-    config file.
-    """
-
-
 def _scene_fields(cfg: ExperimentConfig, exc: BaseException) -> str:
     """The config fields an error of the scene points at."""
-    from vsplan.sim.target import InvalidTargetError
+    from vsplan.errors import InvalidTargetError
 
     if isinstance(exc, InvalidTargetError):
         return "scene.marks_m" if cfg.scene.marks_m is not None else "scene.target_side_m / scene.disk_radius_m"
@@ -66,14 +50,16 @@ def scene_errors(cfg: ExperimentConfig) -> Iterator[None]:
     Converted: :class:`~vsplan.sim.target.InvalidTargetError` (collinear or overlapping marks),
     :class:`~vsplan.sim.robots.UnreachablePoseError`, :class:`~vsplan.camera.PointBehindCameraError`,
     :class:`~vsplan.planning.inputs.PointOutsideImageError` and
-    :class:`~vsplan.servo.runner.TargetNotVisibleError` (a mark behind, outside or not detected in the
+    :class:`~vsplan.errors.TargetNotVisibleError` (a mark behind, outside or not detected in the
     initial or desired image).
     """
-    from vsplan.camera import PointBehindCameraError
-    from vsplan.planning.inputs import PointOutsideImageError
-    from vsplan.servo.runner import TargetNotVisibleError
-    from vsplan.sim.robots import UnreachablePoseError
-    from vsplan.sim.target import InvalidTargetError
+    from vsplan.errors import (
+        InvalidTargetError,
+        PointBehindCameraError,
+        PointOutsideImageError,
+        TargetNotVisibleError,
+        UnreachablePoseError,
+    )
 
     kinds = (InvalidTargetError, UnreachablePoseError, PointBehindCameraError, PointOutsideImageError,
              TargetNotVisibleError)  # fmt: skip
@@ -152,13 +138,14 @@ def build_scene(cfg: ExperimentConfig):
 
     sc, cam = cfg.scene, cfg.camera
     u0, v0 = cam.principal_point
+    fx, fy = cam.focal_px
     marks = None if sc.marks_m is None else np.column_stack((np.asarray(sc.marks_m), np.zeros(len(sc.marks_m))))
     with scene_errors(cfg):
         return build_paper_scene(
             width=cam.width,
             height=cam.height,
-            fx=cam.fx,
-            fy=cam.fy,
+            fx=fx,
+            fy=fy,
             u0=u0,
             v0=v0,
             target_side=sc.target_side_m,

@@ -35,9 +35,11 @@ from vsplan.logging import (
     read_mcap,
     record_msg,
 )
-from vsplan.planning import PlanResult, PlanStatus, plan_known_target, plan_planar_target
+from vsplan.methods import Knowledge, experiment_method
+from vsplan.methods import plan as plan_method
+from vsplan.planning import PlanResult, PlanStatus
 from vsplan.planning.joint_limits import ArmPlanningModel, planned_joints
-from vsplan.servo.runner import capture_views
+from vsplan.sim.views import capture_views
 from vsplan.stages.calibrate import load_calibration
 from vsplan.stages.common import StageInputError, build_scene, input_log, prepare_output, scene_errors
 from vsplan.stages.records import PLAN_RESULT
@@ -96,16 +98,11 @@ def run_plan(cfg: ExperimentConfig, run_dir: Path, *, force: bool = False) -> Pl
     finally:
         scene.close()
     s_init, s_goal = views.s_init, views.s_goal
-    options = dict(
-        alpha=pc.alpha(w), repulsion=pc.repulsion, a=pc.attractive_gain, b=pc.repulsive_gain, step=pc.step,
-        max_iterations=pc.max_iterations, stall_window=pc.stall_window,
-    )
     t0 = time.perf_counter()
     plan: PlanResult | None = None
-    if pc.method == "known_target":
-        plan = plan_known_target(oP, s_init, s_goal, calib.K_used, (w, h), **options)
-    elif pc.method == "planar_target":
-        plan = plan_planar_target(s_init, s_goal, calib.K_used, (w, h), calib.d_star_hat, **options)
+    if pc.method != "none":
+        knowledge = Knowledge(calib.K_used, calib.d_star_hat, oP, (w, h))
+        plan = plan_method(experiment_method(pc.method, "tracking"), knowledge, s_init, s_goal, pc)
     planning_time = time.perf_counter() - t0
     dt = plan_dt_of(cfg)
     q_plan = None

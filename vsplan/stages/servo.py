@@ -28,6 +28,7 @@ import numpy as np
 
 from vsplan.camera import image_margin, project_points
 from vsplan.config import ExperimentConfig, config_to_dict
+from vsplan.experiment import run_experiment
 from vsplan.geometry import inv_pose, transform_points
 from vsplan.logging import (
     CAMERA_CALIBRATION,
@@ -43,37 +44,15 @@ from vsplan.logging import (
     image_annotations_msg,
     record_msg,
 )
+from vsplan.methods import experiment_method
+from vsplan.plant import Plant
 from vsplan.servo.faults import FaultSettings, FaultyPlant
 from vsplan.servo.loop import ServoResult
-from vsplan.servo.plant import Plant
-from vsplan.servo.runner import CapturedViews, ExperimentSettings, check_views, run_experiment
 from vsplan.sim.plant import NoiseSettings
+from vsplan.sim.views import CapturedViews, check_views
 from vsplan.stages.calibrate import load_calibration
 from vsplan.stages.common import StageInputError, build_scene, prepare_output, scene_errors, stage_seed
 from vsplan.stages.plan import load_plan
-
-
-def experiment_settings(cfg: ExperimentConfig, frame_images: bool) -> ExperimentSettings:
-    """The runner's settings from the ``[servo]`` section."""
-    sc = cfg.servo
-    return ExperimentSettings(
-        dt=1.0 / sc.rate_hz,
-        substeps=sc.substeps,
-        lam=sc.gain,
-        lam_final=sc.final_gain,
-        feedforward=sc.feedforward,
-        max_speed_px_s=sc.max_speed_px_s,
-        plan_dt=sc.plan_dt_s,
-        ibvs_depth=sc.ibvs_depth,
-        max_time_s=sc.max_time_s,
-        tol_px=sc.convergence_px,
-        tol_translation_m=sc.convergence_translation_mm / 1000.0,
-        tol_rotation_rad=math.radians(sc.convergence_rotation_deg),
-        max_distance_m=sc.max_distance_m,
-        damping=sc.dls_damping,
-        gate_px=sc.gate_px,
-        frame_images=frame_images,
-    )
 
 
 def fault_settings(cfg: ExperimentConfig) -> FaultSettings:
@@ -107,8 +86,7 @@ def run_servo_stage(
     fault_rng = np.random.default_rng(seed.spawn(1)[0])
     noise = NoiseSettings(feature_std_px=cfg.faults.pixel_noise_px) if cfg.faults.pixel_noise_px > 0 else None
     every = cfg.logging.image_every
-    settings = experiment_settings(cfg, frame_images=every > 0)
-    dt = settings.dt
+    dt = cfg.servo.dt
     total = int(math.ceil(cfg.servo.max_time_s / dt))
     scene = build_scene(cfg)
     try:
@@ -173,9 +151,10 @@ def run_servo_stage(
 
             with scene_errors(cfg):
                 result = run_experiment(
-                    scene, cfg.servo.method, planin.plan, calib.K_used, calib.d_star_hat, calib.eMc_used, settings,
-                    views=views, noise=noise, rng=rng if noise is not None else None, on_frame=on_frame,
-                    wrap_plant=wrap_plant if faults.enabled else None,
+                    scene, experiment_method(cfg.plan.method, cfg.servo.method), planin.plan, calib.K_used,
+                    calib.d_star_hat, calib.eMc_used, cfg.servo, views=views, noise=noise,
+                    rng=rng if noise is not None else None, on_frame=on_frame,
+                    wrap_plant=wrap_plant if faults.enabled else None, frame_images=every > 0,
                 )
             if wrapped:
                 flog = wrapped[0].log

@@ -13,10 +13,19 @@ noise) and runs every method of ``methods`` on each. Every scalar that can vary 
     rotation_deg = { range = [90, 180] }    # angle of gRi, about a uniformly random axis
     translation_mm = { range = [0, 400] }   # |t|, uniformly random direction; gMi = [exp(u theta) | -t]
 
-    [calibration]
+    [calibrate]
     intrinsics_error = { levels = [0.0, 0.2, 0.4] }
 
-Unknown keys are refused and every error names its field (:class:`vsplan.config.ConfigError`). Units are
+The sections a sweep shares with an experiment are the experiment's models (:mod:`vsplan.config`), with
+the same keys, units, validation and defaults: ``[camera]`` (:class:`~vsplan.config.CameraConfig`),
+``[plan]`` (:class:`~vsplan.config.PlannerConfig`), ``[servo]`` (:class:`~vsplan.config.ServoConfig`);
+``[calibrate]`` and ``[faults]`` have the keys of :class:`~vsplan.config.CalibrationErrorConfig` and
+:class:`~vsplan.config.FaultsConfig` with a distribution allowed where a value is drawn per trial (checked
+against the experiment field's bounds). What only a sweep has: ``[displacement]`` and ``[target]`` (the
+scenario distributions), ``[acceptance]``, ``[rendered]``, and the per-trial hand-eye error and
+intrinsics error model in ``[calibrate]``.
+
+Unknown keys are refused and every error names its field (:class:`vsplan.errors.ConfigError`). Units are
 in the key names; inside vsplan everything is SI.
 """
 
@@ -24,28 +33,31 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Annotated, Any, Literal, get_args
+from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, field_validator, model_validator
+from pydantic import AfterValidator, BaseModel, BeforeValidator, Field, field_validator, model_validator
 
-from vsplan.config import read_toml, validate_model
+from vsplan.config import (
+    CalibrationErrorConfig,
+    CameraConfig,
+    FaultsConfig,
+    Finite,
+    NonNegative,
+    PlannerConfig,
+    Positive,
+    ServoConfig,
+    _Model,
+    read_toml,
+    validate_model,
+)
+from vsplan.methods import BUILTIN_METHODS, method_names
 from vsplan.scenarios import PAPER_THETAU_DEG, PAPER_TRANSLATION_M
 
-Method = Literal["planned_known", "planned_planar", "ibvs_current", "ibvs_desired", "ibvs_mean", "pbvs", "vs25d"]
-#: Every method a sweep can compare, in report order.
-ALL_METHODS: tuple[str, ...] = get_args(Method)
-#: Methods that plan image trajectories first (a planning failure is their outcome).
-PLANNED_METHODS: tuple[str, ...] = ("planned_known", "planned_planar")
+#: The built-in methods a sweep can compare, in report order (entry points add theirs, :mod:`vsplan.methods`).
+ALL_METHODS: tuple[str, ...] = tuple(m.name for m in BUILTIN_METHODS)
 
-Finite = Annotated[float, Field(allow_inf_nan=False)]
-Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 Vec3 = tuple[Finite, Finite, Finite]
-
-
-class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
 
 
 def _number_to_value(v: Any) -> Any:
@@ -129,24 +141,48 @@ def _within(d: _DistBase, lo: float, hi: float, *, lo_open: bool = False, hi_ope
     return d
 
 
+def _field_bounds(model: type[BaseModel], name: str) -> tuple[float, float, bool, bool]:
+    """``(lo, hi, lo_open, hi_open)`` of a scalar field of an experiment model (its pydantic constraints)."""
+    lo, hi, lo_open, hi_open = -math.inf, math.inf, False, False
+    for c in model.model_fields[name].metadata:
+        if getattr(c, "gt", None) is not None:
+            lo, lo_open = float(c.gt), True
+        if getattr(c, "ge", None) is not None:
+            lo, lo_open = float(c.ge), False
+        if getattr(c, "lt", None) is not None:
+            hi, hi_open = float(c.lt), True
+        if getattr(c, "le", None) is not None:
+            hi, hi_open = float(c.le), False
+    return lo, hi, lo_open, hi_open
+
+
+def _as_field(model: type[BaseModel], name: str) -> Any:
+    """A validator of a distribution whose every value must be a valid ``model.name`` (same bounds)."""
+
+    def check(cls: type, v: _DistBase) -> _DistBase:
+        lo, hi, lo_open, hi_open = _field_bounds(model, name)
+        return _within(v, lo, hi, lo_open=lo_open, hi_open=hi_open)
+
+    return check
+
+
+def _default(model: type[BaseModel], name: str) -> Any:
+    """The experiment model's default of ``name`` (one default per setting)."""
+    return model.model_fields[name].default
+
+
+def _registered(name: str) -> str:
+    """A method of the registry (built-in or entry point, :mod:`vsplan.methods`)."""
+    known = method_names()
+    if name not in known:
+        raise ValueError(f"unknown method {name!r}; registered: {', '.join(known)}")
+    return name
+
+
 def _unit_vector(v: Any) -> Any:
     if isinstance(v, tuple) and math.sqrt(sum(x * x for x in v)) < 1e-12:
         raise ValueError("a direction vector must not be zero")
     return v
-
-
-class CameraSpec(_Model):
-    """The true camera (the estimate differs by ``calibration.intrinsics_error``)."""
-
-    width: Annotated[int, Field(ge=32, le=4096)] = 640
-    height: Annotated[int, Field(ge=32, le=4096)] = 480
-    #: Focal length (px), ``fx = fy``; default ``800 * width / 640`` (the paper case's field of view).
-    focal_px: Positive | None = None
-
-    @property
-    def f(self) -> float:
-        """Focal length in pixels."""
-        return 800.0 * self.width / 640.0 if self.focal_px is None else float(self.focal_px)
 
 
 class DisplacementSpec(_Model):
@@ -267,12 +303,13 @@ class TargetSpec(_Model):
         return 1e-3 * mm
 
 
-class CalibrationSpec(_Model):
-    """Errors of what the controllers and planners are told, drawn per trial.
+class CalibrateSpec(_Model):
+    """Errors of what the controllers and planners are told, drawn per trial (the experiment's
+    :class:`~vsplan.config.CalibrationErrorConfig` keys as distributions, and the hand-eye error).
 
-    * ``intrinsics_error`` ``e``: with ``intrinsics_model = "scale"`` (the paper's Fig. 7) the estimate has
-      ``fx, fy, u0, v0`` all multiplied by ``1 + e``; with ``"independent"`` each of them by ``1 +/- e``
-      (random signs).
+    * ``intrinsics_error`` ``e``: with ``intrinsics_model = "scale"`` (the paper's Fig. 7, the experiment's
+      injection) the estimate has ``fx, fy, u0, v0`` all multiplied by ``1 + e``; with ``"independent"``
+      each of them by ``1 +/- e`` (random signs).
     * ``d_star_error`` ``e``: ``d*-hat = (1 + e) d*``; the desired depths the regulators use are
       ``(1 + e) Z*``.
     * ``hand_eye_translation_mm`` / ``hand_eye_rotation_deg``: the error of ``eMc-hat`` w.r.t. the true
@@ -280,16 +317,14 @@ class CalibrationSpec(_Model):
       ``eMc-hat``, so the true camera moves at ``twist_transform(eMc^-1 eMc-hat) T``.
     """
 
-    intrinsics_error: Dist = 0.0
+    intrinsics_error: Dist = _default(CalibrationErrorConfig, "intrinsics_error")
     intrinsics_model: Literal["scale", "independent"] = "scale"
-    d_star_error: Dist = 0.0
+    d_star_error: Dist = _default(CalibrationErrorConfig, "d_star_error")
     hand_eye_translation_mm: Dist = 0.0
     hand_eye_rotation_deg: Dist = 0.0
 
-    @field_validator("intrinsics_error", "d_star_error")
-    @classmethod
-    def _relative(cls, v: _Dist) -> _Dist:
-        return _within(v, -0.9, 0.9)
+    _intrinsics = field_validator("intrinsics_error")(_as_field(CalibrationErrorConfig, "intrinsics_error"))
+    _d_star = field_validator("d_star_error")(_as_field(CalibrationErrorConfig, "d_star_error"))
 
     @field_validator("hand_eye_translation_mm")
     @classmethod
@@ -302,16 +337,16 @@ class CalibrationSpec(_Model):
         return _within(v, 0.0, 180.0)
 
 
-class NoiseSpec(_Model):
-    """Measurement noise."""
+class FaultsSpec(_Model):
+    """Measurement faults (the experiment's :class:`~vsplan.config.FaultsConfig` keys).
+
+    ``pixel_noise_px`` may be a distribution (drawn per trial).
+    """
 
     #: Standard deviation of the Gaussian noise on every measured coordinate (px).
-    pixel_sigma_px: Dist = 0.0
+    pixel_noise_px: Dist = _default(FaultsConfig, "pixel_noise_px")
 
-    @field_validator("pixel_sigma_px")
-    @classmethod
-    def _sigma(cls, v: _Dist) -> _Dist:
-        return _within(v, 0.0, 50.0)
+    _noise = field_validator("pixel_noise_px")(_as_field(FaultsConfig, "pixel_noise_px"))
 
 
 class AcceptanceSpec(_Model):
@@ -323,59 +358,6 @@ class AcceptanceSpec(_Model):
     min_depth_m: Positive = 0.05
     #: Draws per trial before the sweep gives up (the distributions almost never keep the target in view).
     max_draws: Annotated[int, Field(ge=1)] = 100_000
-
-
-class ServoSpec(_Model):
-    """The closed loop (:func:`vsplan.servo.loop.run_servo`): timing, gains, termination.
-
-    Gains and reference timing left unset take the mode's defaults: projection mode
-    :data:`vsplan.sweep.trial.PROJECTION_DEFAULTS` (the paper's discretization: one plan sample per period,
-    backward feed-forward), rendered mode the defaults of :class:`vsplan.servo.runner.ExperimentSettings`
-    (measured on the gantry: reference at a quarter image width per second, forward feed-forward, tracking
-    gain 8/s, regulators 0.5/s). The gain used is in every row (``gain``).
-    """
-
-    dt_s: Positive = 0.04
-    #: Gain of the regulators (IBVS, PBVS, 2.5D), 1/s.
-    gain: Positive | None = None
-    #: Gain of the trajectory tracking (Eq. 15), 1/s.
-    tracking_gain: Positive | None = None
-    #: Gain on the constant final reference once the path has ended (the paper's "small gain").
-    final_gain: Positive | None = None
-    feedforward: Literal["backward", "forward", "none"] | None = None
-    #: Seconds of reference per plan sample, or ...
-    plan_dt_s: Positive | None = None
-    #: ... the image speed (px/s) of the fastest reference point (the plan re-parameterized by arc length).
-    max_speed_px_s: Positive | None = None
-    max_time_s: Positive = 30.0
-    tol_px: Positive = 0.5
-    tol_translation_mm: Positive = 1.0
-    tol_rotation_deg: Positive = 0.1
-    max_distance_m: Positive = 5.0
-    #: Depths of the current points in ``L(s, Z)`` for ``ibvs_current`` / ``ibvs_mean``: ``"desired"`` the
-    #: desired depths ``Z*-hat`` (point IBVS without a depth measurement), ``"true"`` the simulator's.
-    ibvs_depth: Literal["desired", "true"] = "desired"
-    #: Kinematic sub-steps per period (rendered mode).
-    substeps: Annotated[int, Field(ge=1, le=50)] = 4
-
-    @model_validator(mode="after")
-    def _one_timing(self) -> ServoSpec:
-        if self.plan_dt_s is not None and self.max_speed_px_s is not None:
-            raise ValueError("give plan_dt_s or max_speed_px_s, not both")
-        return self
-
-
-class PlannerSpec(_Model):
-    """Options of the path generator (:class:`vsplan.planning.PlannerOptions`)."""
-
-    #: Influence distance of the image border, Eq. (3) (px). Default: 50 px per 640 px of width, the
-    #: pipeline's (:class:`vsplan.config.PlanConfig`): the barrier acts on the mark centres and must exceed
-    #: the disks' image radius; a desired image closer than alpha to the border cannot be planned to.
-    alpha_px: Positive | None = None
-    step: Positive = 0.01
-    max_iterations: Annotated[int, Field(ge=1)] = 5000
-    stall_window: Annotated[int, Field(ge=2)] = 200
-    repulsion: bool = True
 
 
 class RenderedSpec(_Model):
@@ -394,17 +376,18 @@ class SweepConfig(_Model):
     #: ``"projection"``: free-flying camera, exact projections (:class:`~vsplan.servo.projection.ProjectionPlant`);
     #: ``"rendered"``: the PyBullet eye-in-hand robot, rendered images and blob tracking.
     mode: Literal["projection", "rendered"] = "projection"
-    methods: list[Method] = Field(default_factory=lambda: list(ALL_METHODS))
+    #: Methods of the registry (:mod:`vsplan.methods`, entry points included), in report order.
+    methods: list[Annotated[str, AfterValidator(_registered)]] = Field(default_factory=lambda: list(ALL_METHODS))
     #: Trials per Dask task (default: chosen from the number of trials and workers).
     batch_size: Annotated[int, Field(ge=1)] | None = None
-    camera: CameraSpec = CameraSpec()
+    camera: CameraConfig = CameraConfig()
     displacement: DisplacementSpec = DisplacementSpec()
     target: TargetSpec = TargetSpec()
-    calibration: CalibrationSpec = CalibrationSpec()
-    noise: NoiseSpec = NoiseSpec()
+    calibrate: CalibrateSpec = CalibrateSpec()
+    faults: FaultsSpec = FaultsSpec()
     acceptance: AcceptanceSpec = AcceptanceSpec()
-    servo: ServoSpec = ServoSpec()
-    planner: PlannerSpec = PlannerSpec()
+    servo: ServoConfig = ServoConfig()
+    plan: PlannerConfig = PlannerConfig()
     rendered: RenderedSpec = RenderedSpec()
 
     @field_validator("methods")
@@ -412,6 +395,7 @@ class SweepConfig(_Model):
     def _methods(cls, v: list[str]) -> list[str]:
         if not v:
             raise ValueError("at least one method is needed")
+
         dup = sorted({m for m in v if v.count(m) > 1})
         if dup:
             raise ValueError(f"methods listed twice: {dup}")
@@ -426,8 +410,7 @@ class SweepConfig(_Model):
     @property
     def alpha_px(self) -> float:
         """Planner influence distance (px) actually used."""
-        a = self.planner.alpha_px
-        return 50.0 * self.camera.width / 640.0 if a is None else float(a)
+        return self.plan.alpha(self.camera.width)
 
     def fingerprint(self) -> dict[str, Any]:
         """Everything that determines a trial's rows: the config without ``trials`` and ``batch_size``.

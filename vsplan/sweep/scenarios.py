@@ -26,7 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vsplan.camera import Intrinsics
-from vsplan.config import ConfigError
+from vsplan.errors import ScenarioDrawError  # noqa: F401  (re-exported under the old name)
 from vsplan.geometry import inv_pose, make_pose, matrix_to_rotvec, rotvec_to_matrix, transform_points
 from vsplan.sweep.config import SweepConfig
 
@@ -40,11 +40,6 @@ STREAM_VIEWS = 3
 
 #: Why a geometry draw was rejected (keys of ``Scenario.rejections``).
 REJECTION_REASONS = ("marks", "desired_view", "initial_view")
-
-
-class ScenarioDrawError(ConfigError):
-    """No acceptable scenario within ``acceptance.max_draws`` draws: the distributions keep the target out
-    of view (or the marks cannot be spaced); widen them or lower ``acceptance.margin_px``."""
 
 
 def trial_generator(seed: int, trial: int, stream: int) -> np.random.Generator:
@@ -66,10 +61,8 @@ def random_unit_vector(rng: np.random.Generator) -> Array:
 
 
 def true_intrinsics(cfg: SweepConfig) -> Intrinsics:
-    """The simulated camera of the sweep: ``fx = fy = camera.f``, principal point at the image centre."""
-    w, h = cfg.camera.width, cfg.camera.height
-    f = cfg.camera.f
-    return Intrinsics(f, f, w / 2.0, h / 2.0, w, h)
+    """The simulated camera of the sweep (:meth:`vsplan.config.CameraConfig.intrinsics`)."""
+    return cfg.camera.intrinsics()
 
 
 @dataclass(frozen=True, eq=False)
@@ -96,7 +89,7 @@ class Scenario:
     K_hat : ndarray, shape (3, 3)
         Estimated intrinsics given to planners and controllers.
     intrinsics_error : float
-        The drawn relative error level ``e`` (see :class:`~vsplan.sweep.config.CalibrationSpec`).
+        The drawn relative error level ``e`` (see :class:`~vsplan.sweep.config.CalibrateSpec`).
     d_star, d_star_hat : float
         True distance of the target plane to the goal camera (m), and its estimate.
     d_star_error : float
@@ -317,7 +310,7 @@ def draw_scenario(cfg: SweepConfig, trial: int) -> Scenario:
             "or lower acceptance.margin_px"
         )
 
-    cal = cfg.calibration
+    cal = cfg.calibrate
     crng = trial_generator(cfg.seed, trial, STREAM_CALIBRATION)
     e_K = cal.intrinsics_error.sample(crng)
     if cal.intrinsics_model == "scale":
@@ -333,7 +326,7 @@ def draw_scenario(cfg: SweepConfig, trial: int) -> Scenario:
     he_deg = cal.hand_eye_rotation_deg.sample(crng)
     he_axis = random_unit_vector(crng)
     cMc_hat = make_pose(_rotation_about(he_axis, np.deg2rad(he_deg)), 1e-3 * he_mm * he_dir)
-    noise = cfg.noise.pixel_sigma_px.sample(crng)
+    noise = cfg.faults.pixel_noise_px.sample(crng)
     gMo = geo["gMo"]
     d_star = float(abs(gMo[:3, 2] @ gMo[:3, 3]))
     return Scenario(

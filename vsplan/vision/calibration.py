@@ -11,14 +11,10 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from vsplan.camera import InvalidInputError
+from vsplan.errors import CalibrationError  # noqa: F401  (re-exported under the old name)
 from vsplan.geometry import make_pose
 
 Array = NDArray[np.float64]
-
-
-class CalibrationError(InvalidInputError):
-    """Calibration could not be done (too few usable views, degenerate motions...)."""
 
 
 def chessboard_points(cols: int, rows: int, square: float) -> Array:

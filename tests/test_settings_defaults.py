@@ -1,0 +1,100 @@
+"""One default per setting: the library, `vsplan run` (experiment TOML) and `vsplan sweep` (sweep TOML) agree.
+
+The planner's defaults live in :class:`vsplan.planning.PlannerOptions`, the closed loop's in
+:class:`vsplan.config.ServoConfig`; the experiment and sweep configs use those same section models, and the
+library functions read their defaults from them. Each assertion below compares values that used to be
+written in two or three places (and disagreed: step 0.002 vs 0.01, 60 vs 30 s, 2 vs 1 mm, 0.2 vs 0.1 deg).
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+from dataclasses import fields
+
+import numpy as np
+
+from vsplan.config import (
+    CalibrationErrorConfig,
+    CameraConfig,
+    ExperimentConfig,
+    PlannerConfig,
+    ServoConfig,
+    config_from_dict,
+)
+from vsplan.planning import PlannerOptions
+from vsplan.planning.core import default_alpha
+from vsplan.servo.loop import ServoSettings
+from vsplan.sim.scene import build_paper_scene
+from vsplan.sweep.config import SweepConfig, sweep_config_from_dict
+
+SHARED_PLANNER_KEYS = {"alpha_px", "repulsion", "attractive_gain", "repulsive_gain", "step", "max_iterations",
+                       "stall_window"}  # fmt: skip
+
+
+def test_experiment_and_sweep_share_the_section_models():
+    exp, sw = ExperimentConfig.model_fields, SweepConfig.model_fields
+    assert exp["camera"].annotation is sw["camera"].annotation is CameraConfig
+    assert issubclass(exp["servo"].annotation, sw["servo"].annotation) and sw["servo"].annotation is ServoConfig
+    assert issubclass(exp["plan"].annotation, sw["plan"].annotation) and sw["plan"].annotation is PlannerConfig
+    # the experiment's sections add only the one method an experiment runs
+    assert set(exp["servo"].annotation.model_fields) - set(ServoConfig.model_fields) == {"method"}
+    assert set(exp["plan"].annotation.model_fields) - set(PlannerConfig.model_fields) == {"method"}
+    assert set(PlannerConfig.model_fields) == SHARED_PLANNER_KEYS
+    # calibration errors and faults: the same keys (the sweep's may be distributions), same defaults
+    sweep_cal = sw["calibrate"].annotation.model_fields
+    for key in CalibrationErrorConfig.model_fields:
+        assert key in exp["calibrate"].annotation.model_fields and key in sweep_cal
+        assert sweep_cal[key].default == CalibrationErrorConfig.model_fields[key].default
+    assert "pixel_noise_px" in sw["faults"].annotation.model_fields
+
+
+def test_the_same_defaults_through_run_and_sweep():
+    exp = config_from_dict({})
+    sw = sweep_config_from_dict({})
+    for name in ServoConfig.model_fields:
+        assert getattr(exp.servo, name) == getattr(sw.servo, name), name
+    for name in PlannerConfig.model_fields:
+        assert getattr(exp.plan, name) == getattr(sw.plan, name), name
+    assert exp.camera == sw.camera
+    assert exp.plan.options(640) == sw.plan.options(640)
+    assert sw.calibrate.intrinsics_error.value == exp.calibrate.intrinsics_error
+    assert sw.calibrate.d_star_error.value == exp.calibrate.d_star_error
+    assert sw.faults.pixel_noise_px.value == exp.faults.pixel_noise_px
+
+
+def test_planner_defaults_come_from_the_library():
+    opts = PlannerOptions()
+    cfg = PlannerConfig()
+    assert (cfg.step, cfg.max_iterations, cfg.stall_window, cfg.repulsion) == (
+        opts.step, opts.max_iterations, opts.stall_window, opts.repulsion)  # fmt: skip
+    assert (cfg.attractive_gain, cfg.repulsive_gain) == (opts.a, opts.b)
+    # alpha: the library resolves the same per-width default as the configs (50 px per 640 px)
+    for width in (160, 320, 640, 1280):
+        assert opts.for_image(width).alpha == cfg.alpha(width) == default_alpha(width) == 50.0 * width / 640
+    # every PlannerOptions field the configs expose is one of theirs
+    exposed = {"alpha", "repulsion", "a", "b", "step", "max_iterations", "stall_window"}
+    assert exposed <= {f.name for f in fields(PlannerOptions)}
+    assert set(cfg.options(640)) == exposed
+
+
+def test_the_servo_loop_defaults_are_the_configs():
+    sv = ServoConfig()
+    st = ServoSettings(np.zeros((4, 2)), np.eye(4))
+    assert st.max_time_s == sv.max_time_s == 60.0
+    assert st.tol_px == sv.convergence_px
+    assert st.tol_translation_m == sv.convergence_translation_mm / 1000.0 == 2e-3
+    assert st.tol_rotation_rad == math.radians(sv.convergence_rotation_deg)
+    assert st.max_distance_m == sv.max_distance_m
+    built = ServoSettings.from_config(sv, np.zeros((4, 2)), np.eye(4))
+    for f in ("max_time_s", "tol_px", "tol_translation_m", "tol_rotation_rad", "max_distance_m"):
+        assert getattr(built, f) == getattr(st, f), f
+
+
+def test_the_camera_default_is_the_scene_builders():
+    sig = inspect.signature(build_paper_scene)
+    for width, height in ((640, 480), (320, 240)):
+        cam = CameraConfig(width=width, height=height)
+        assert sig.parameters["fx"].default is None  # build_paper_scene resolves the same 800 px per 640 px
+        assert cam.intrinsics().fx == cam.intrinsics().fy == 800.0 * width / 640
+        assert cam.principal_point == (width / 2, height / 2)

@@ -1,0 +1,193 @@
+"""The initial and desired images of a scene, measured in the simulator (what the planner is given).
+
+:func:`capture_views` puts the robot at ``q_goal`` and at ``q_init``, renders and measures the marks;
+:func:`check_views` refuses a scene whose cameras do not see every mark, before anything is rendered;
+:func:`make_plant` builds the :class:`~vsplan.sim.plant.BulletPlant` of an experiment from its
+:class:`~vsplan.config.ServoConfig`. The pipeline's plan stage, the servo runner and the rendered sweep
+backend all capture their views here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from vsplan._types import Array
+from vsplan.camera import image_margin, project_points
+from vsplan.config import ServoConfig
+from vsplan.errors import PointBehindCameraError, PointOutsideImageError, TargetNotVisibleError
+from vsplan.geometry import inv_pose, transform_points
+from vsplan.sim.plant import BulletPlant, NoiseSettings
+from vsplan.sim.scene import PaperScene
+
+
+@dataclass(frozen=True)
+class CapturedViews:
+    """The desired and initial images as measured in the simulator.
+
+    Attributes
+    ----------
+    s_goal, s_init : ndarray, shape (N, 2)
+        Measured mark centroids (px), target model order, with the robot at ``q_goal`` / ``q_init``.
+    image_goal, image_init : ndarray, shape (H, W, 3), uint8
+        The images they were measured in (with the plant's noise, if any).
+    """
+
+    s_goal: Array
+    s_init: Array
+    image_goal: NDArray[np.uint8] | None
+    image_init: NDArray[np.uint8] | None
+
+    @property
+    def n_marks(self) -> int:
+        """Number of marks ``N``."""
+        return int(self.s_goal.shape[0])
+
+
+def check_views(scene: PaperScene) -> None:
+    """Refuse a scene whose initial or desired camera does not see every mark (before rendering).
+
+    With the true intrinsics and poses: every mark centre must be in front of the camera and inside the
+    image with at least its disk radius (approximated by ``f r / Z``, px) of margin
+    (:func:`vsplan.camera.image_margin`).
+
+    Raises
+    ------
+    PointBehindCameraError
+        A mark is behind (or in the plane of) the initial or desired camera.
+    PointOutsideImageError
+        A mark (its disk) is not entirely inside the initial or desired image.
+    """
+    K = scene.intrinsics.K
+    w, h = scene.intrinsics.image_size
+    f = max(scene.intrinsics.fx, scene.intrinsics.fy)
+    for which, wMc in (("initial", scene.wMc_init), ("desired", scene.wMc_goal)):
+        cP = transform_points(inv_pose(wMc) @ scene.wMo, scene.oP)
+        Z = cP[:, 2]
+        if np.any(Z <= 0):
+            j = int(np.argmin(Z))
+            raise PointBehindCameraError(
+                f"{which} camera: target mark {j} is behind the camera (Z = {Z[j]:.3f} m); "
+                f"the target must be in front of both the initial and the desired camera"
+            )
+        p, _ = project_points(cP, K)
+        r = f * scene.target.disk_radius / Z
+        margin = image_margin(p, (w, h)) - r
+        if np.any(margin <= 0):
+            j = int(np.argmin(margin))
+            raise PointOutsideImageError(
+                f"{which} image: target mark {j} at ({p[j, 0]:.1f}, {p[j, 1]:.1f}) px (disk radius {r[j]:.1f} px) "
+                f"is not inside the {w}x{h} image"
+            )
+
+
+def make_plant(
+    scene: PaperScene,
+    eMc_hat: ArrayLike | None = None,
+    servo: ServoConfig | None = None,
+    noise: NoiseSettings | None = None,
+    rng: np.random.Generator | None = None,
+    *,
+    keep_images: bool = False,
+    supersample: int = 1,
+) -> BulletPlant:
+    """The :class:`BulletPlant` of an experiment: true ``K`` and ``eMc`` render, ``eMc_hat`` controls.
+
+    Parameters
+    ----------
+    scene : PaperScene
+    eMc_hat : array_like, shape (4, 4), optional
+        Hand-eye estimate used for the camera -> flange screw conversion (default: the true ``eMc``).
+    servo : ServoConfig, optional
+        ``rate_hz``, ``substeps``, ``dls_damping``, ``gate_px`` (defaults: :class:`ServoConfig`'s).
+    noise : NoiseSettings, optional
+    rng : numpy.random.Generator, optional
+        Required when ``noise`` is enabled.
+    keep_images : bool
+        Attach the rendered image to every observation.
+    supersample : int
+        Anti-aliasing factor of the renderer (1 = off).
+    """
+    sv = servo if servo is not None else ServoConfig()
+    return scene.make_plant(
+        dt=sv.dt, substeps=sv.substeps, noise=noise, rng=rng, gate=sv.gate(scene.intrinsics.width),
+        damping=sv.dls_damping, keep_images=keep_images, eMc_control=eMc_hat, supersample=supersample,
+    )  # fmt: skip
+
+
+def measure_views(plant: BulletPlant, scene: PaperScene, keep_images: bool = True) -> CapturedViews:
+    """Measure the desired (robot at ``q_goal``) then the initial image (robot at ``q_init``) with ``plant``.
+
+    Raises
+    ------
+    TargetNotVisibleError
+        A mark is not detected in one of the rendered images (touching the border, merged, ...).
+    """
+    out = {}
+    keep = plant.keep_images
+    plant.keep_images = keep_images
+    try:
+        for which, q in (("desired", scene.q_goal), ("initial", scene.q_init)):
+            scene.robot.set_joint_positions(q)
+            plant.reset_tracking()
+            obs = plant.observe()
+            if obs.lost is not None:
+                raise TargetNotVisibleError(f"{which} image: not every mark is measured: {obs.lost}")
+            out[which] = obs
+    finally:
+        plant.keep_images = keep
+    return CapturedViews(
+        s_goal=np.array(out["desired"].features, dtype=float),
+        s_init=np.array(out["initial"].features, dtype=float),
+        image_goal=out["desired"].image if keep_images else None,
+        image_init=out["initial"].image if keep_images else None,
+    )
+
+
+def capture_views(
+    scene: PaperScene,
+    noise: NoiseSettings | None = None,
+    rng: np.random.Generator | None = None,
+    servo: ServoConfig | None = None,
+    keep_images: bool = True,
+    supersample: int = 1,
+) -> CapturedViews:
+    """Measure the desired image (robot at ``q_goal``) and the initial image (robot at ``q_init``).
+
+    The correspondence is started against the pinhole projection of the model at the true pose (the
+    simulator standing in for an operator clicking the marks); the centroids themselves are measured in
+    the rendered images. The robot is left at ``q_init``.
+
+    Parameters
+    ----------
+    scene : PaperScene
+    noise : NoiseSettings, optional
+        Image / centroid noise of the capture.
+    rng : numpy.random.Generator, optional
+        Required with ``noise``.
+    servo : ServoConfig, optional
+        Plant settings (``gate_px``, ``rate_hz``, ...).
+    keep_images : bool
+        Return the two images too.
+    supersample : int
+        Renderer anti-aliasing factor.
+
+    Returns
+    -------
+    CapturedViews
+
+    Raises
+    ------
+    PointBehindCameraError, PointOutsideImageError
+        See :func:`check_views`.
+    TargetNotVisibleError
+        A mark is not detected in one of the rendered images (touching the border, merged, ...).
+    """
+    check_views(scene)
+    plant = make_plant(scene, servo=servo, noise=noise, rng=rng, supersample=supersample)
+    return measure_views(plant, scene, keep_images)
+
+
+__all__ = ["CapturedViews", "capture_views", "check_views", "make_plant", "measure_views"]

@@ -1,0 +1,220 @@
+"""The two simulators a sweep trial runs on: :class:`ProjectionBackend` and :class:`RenderedBackend`.
+
+A trial (:mod:`vsplan.sweep.trial`) needs from its backend the measured views and one closed-loop run per
+method; both backends build their controllers through the method registry
+(:func:`vsplan.methods.make_controller`) from what the system knows (``K_hat``, ``d*-hat``, the target
+model, the measured desired image, the plan) and the sweep's ``[servo]`` section
+(:class:`vsplan.config.ServoConfig`, the experiment's):
+
+* ``mode = "projection"`` (:class:`ProjectionBackend`): a free-flying camera with exact projections
+  (+ seeded pixel noise), :class:`~vsplan.sweep.fastplant.FastProjectionPlant`; marks are lost when they
+  leave the image; a hand-eye error through :class:`HandEyeErrorPlant`. The world is the goal camera frame.
+* ``mode = "rendered"`` (:class:`RenderedBackend`): the scenario as a :class:`~vsplan.sim.scene.PaperScene`
+  built by :func:`vsplan.sim.scene.build_scene` (z up, the goal camera looks straight down from
+  ``distance_m`` above the world origin, the robot carries the camera with
+  :data:`vsplan.sim.scene.DEFAULT_EMC`); the views are captured with
+  :func:`vsplan.sim.views.capture_views` (rendered images, blob detection) and every method is one
+  :func:`vsplan.experiment.run_experiment` (true ``K`` and ``eMc`` render, ``K_hat``, ``d*-hat`` and
+  ``eMc-hat = eMc cMc-hat`` control). PyBullet is imported when a rendered backend is made.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from vsplan._types import Array
+from vsplan.errors import InvalidInputError, UnreachablePoseError, UnreachableScenarioError, ViewError
+from vsplan.geometry import make_pose, twist_transform
+from vsplan.methods import ControllerInputs, Knowledge, make_controller
+from vsplan.planning import PlanResult
+from vsplan.plant import ActuationResult, Observation, Plant
+from vsplan.servo.loop import ServoResult, ServoSettings, run_servo
+from vsplan.sweep.config import SweepConfig
+from vsplan.sweep.fastplant import FastProjectionPlant
+from vsplan.sweep.scenarios import STREAM_NOISE, STREAM_VIEWS, Scenario, trial_generator
+
+
+class Backend(Protocol):
+    """What a trial needs from a simulator: the measured views, and one closed-loop run per method."""
+
+    def views(self) -> tuple[Array, Array]:
+        """Measured ``(s_init, s_goal)`` (px)."""
+        ...
+
+    def servo(self, method: str, plan: PlanResult | None, s_init: Array, s_goal: Array) -> tuple[ServoResult, float]:
+        """Run ``method`` from the initial pose (a fresh plant, the trial's noise stream); result and gain used."""
+        ...
+
+    def close(self) -> None: ...
+
+
+def knowledge(sc: Scenario) -> Knowledge:
+    """What the trial's planners and controllers are told: ``K_hat``, ``d*-hat``, the target model."""
+    return Knowledge(sc.K_hat, sc.d_star_hat, sc.model_points, sc.intrinsics.image_size)
+
+
+class HandEyeErrorPlant:
+    """A plant whose robot maps camera screws to the flange with a wrong hand-eye transform ``eMc-hat``.
+
+    The controller commands the screw ``T`` of the frame it believes is the camera (``c-hat``, at ``eMc-hat``
+    on the flange); the robot moves that frame at ``T``, so the true camera moves at
+    ``cVc-hat T = twist_transform(eMc^-1 eMc-hat) T``. Everything else is the wrapped plant's.
+
+    Parameters
+    ----------
+    plant : Plant
+    cMc_hat : array_like, shape (4, 4)
+        ``eMc^-1 eMc-hat``, the pose of the believed camera frame in the true one.
+    """
+
+    def __init__(self, plant: Plant, cMc_hat: ArrayLike) -> None:
+        self.inner = plant
+        self.K = plant.K
+        self.image_size = plant.image_size
+        self.dt = plant.dt
+        self._V = twist_transform(cMc_hat)
+
+    def observe(self) -> Observation:
+        """The wrapped plant's measurement."""
+        return self.inner.observe()
+
+    def apply_camera_twist(self, T: Array) -> ActuationResult:
+        """Move the true camera at ``cVc-hat T`` for one period."""
+        return self.inner.apply_camera_twist(self._V @ np.asarray(T, dtype=float))
+
+    def camera_pose(self) -> Array:
+        """True ``wMc``."""
+        return self.inner.camera_pose()
+
+    def target_pose(self) -> Array:
+        """True ``wMo``."""
+        return self.inner.target_pose()
+
+    def true_depths(self) -> Array:
+        """True depths of the marks (the wrapped plant's)."""
+        return self.inner.true_depths()  # type: ignore[attr-defined]
+
+
+class ProjectionBackend:
+    """Free-flying camera: the world is the goal camera frame (goal pose = identity)."""
+
+    def __init__(self, cfg: SweepConfig, sc: Scenario) -> None:
+        self.cfg = cfg
+        self.sc = sc
+
+    def _raw_plant(self, wMc0: Array, rng: np.random.Generator | None) -> FastProjectionPlant:
+        sc = self.sc
+        return FastProjectionPlant(
+            sc.model_points, sc.gMo, sc.intrinsics, wMc0, dt=self.cfg.servo.dt,
+            noise_px=sc.noise_px, rng=rng if sc.noise_px > 0 else None,
+        )  # fmt: skip
+
+    def views(self) -> tuple[Array, Array]:
+        """One noisy measurement of each image, from the trial's view stream."""
+        rng = trial_generator(self.cfg.seed, self.sc.trial, STREAM_VIEWS)
+        s_goal = self._raw_plant(np.eye(4), rng).observe().features
+        s_init = self._raw_plant(self.sc.gMi, rng).observe().features
+        return s_init, s_goal
+
+    def plant(self) -> Plant:
+        """A :class:`~vsplan.sweep.fastplant.FastProjectionPlant` (a ProjectionPlant) at ``gMi``.
+
+        Wrapped in :class:`HandEyeErrorPlant` when the scenario has a hand-eye error.
+        """
+        raw = self._raw_plant(self.sc.gMi, trial_generator(self.cfg.seed, self.sc.trial, STREAM_NOISE))
+        if np.allclose(self.sc.cMc_hat, np.eye(4), atol=0.0, rtol=0.0):
+            return raw
+        return HandEyeErrorPlant(raw, self.sc.cMc_hat)
+
+    def servo(self, method: str, plan: PlanResult | None, s_init: Array, s_goal: Array) -> tuple[ServoResult, float]:
+        """:func:`~vsplan.servo.loop.run_servo` of the method's controller on :meth:`plant`.
+
+        Convergence is judged on the measured desired image ``s_goal`` for every method.
+        """
+        sv = self.cfg.servo
+        plant = self.plant()
+        inputs = ControllerInputs(knowledge(self.sc), s_goal, plan, sv, current_depth=plant.true_depths)  # type: ignore[attr-defined]
+        ctl, gain = make_controller(method, inputs)
+        settings = ServoSettings.from_config(sv, s_goal, np.eye(4))
+        return run_servo(plant, ctl, settings), gain
+
+    def close(self) -> None:
+        """Nothing to release."""
+
+
+class RenderedBackend:
+    """PyBullet world of one trial (see the module docstring); close it to disconnect.
+
+    Raises
+    ------
+    UnreachableScenarioError
+        The robot cannot reach the goal or the initial camera pose.
+    """
+
+    def __init__(self, cfg: SweepConfig, sc: Scenario) -> None:
+        from vsplan.sim.plant import NoiseSettings
+        from vsplan.sim.scene import W_R_GOAL, build_scene
+
+        self.cfg = cfg
+        self.sc = sc
+        wMc_goal = make_pose(W_R_GOAL, [0.0, 0.0, float(sc.gMo[2, 3])])
+        try:
+            self.scene = build_scene(
+                sc.intrinsics, sc.model_points, 1e-3 * cfg.target.disk_radius_mm, wMc_goal @ sc.gMo, wMc_goal,
+                wMc_goal @ sc.gMi, robot=cfg.rendered.robot,
+            )  # fmt: skip
+        except UnreachablePoseError as exc:
+            raise UnreachableScenarioError(str(exc)) from None
+        self.eMc_hat = self.scene.eMc @ sc.cMc_hat
+        self.noise = NoiseSettings(feature_std_px=sc.noise_px)
+        self._views = None
+
+    def _rng(self, stream: int) -> np.random.Generator | None:
+        return trial_generator(self.cfg.seed, self.sc.trial, stream) if self.noise.enabled else None
+
+    def views(self) -> tuple[Array, Array]:
+        """The desired and initial images rendered and measured (:func:`~vsplan.sim.views.capture_views`).
+
+        Raises
+        ------
+        ViewError
+            A mark is not detected (or not inside the image) in one of them.
+        """
+        from vsplan.sim.views import capture_views
+
+        try:
+            self._views = capture_views(self.scene, self.noise, self._rng(STREAM_VIEWS), self.cfg.servo,
+                                        keep_images=False, supersample=self.cfg.rendered.supersample)  # fmt: skip
+        except InvalidInputError as exc:
+            raise ViewError(str(exc)) from None
+        return self._views.s_init, self._views.s_goal
+
+    def servo(self, method: str, plan: PlanResult | None, s_init: Array, s_goal: Array) -> tuple[ServoResult, float]:
+        """One :func:`~vsplan.experiment.run_experiment` (robot back at the initial joints, fresh plant)."""
+        from vsplan.experiment import run_experiment
+        from vsplan.methods import get_method
+
+        assert self._views is not None, "views() first"
+        result = run_experiment(
+            self.scene, method, plan, self.sc.K_hat, self.sc.d_star_hat, self.eMc_hat, self.cfg.servo,
+            views=self._views, noise=self.noise, rng=self._rng(STREAM_NOISE),
+            supersample=self.cfg.rendered.supersample,
+        )  # fmt: skip
+        return result, get_method(method).gain_value(self.cfg.servo)
+
+    def close(self) -> None:
+        """Disconnect the PyBullet client."""
+        self.scene.close()
+
+
+def make_backend(cfg: SweepConfig, sc: Scenario) -> Backend:
+    """The backend of ``cfg.mode`` for scenario ``sc``."""
+    if cfg.mode == "projection":
+        return ProjectionBackend(cfg, sc)
+    return RenderedBackend(cfg, sc)
+
+
+__all__ = ["Backend", "HandEyeErrorPlant", "ProjectionBackend", "RenderedBackend", "knowledge", "make_backend"]
