@@ -102,7 +102,7 @@ def test_planned_method_known_target_keeps_the_target_in_view_and_converges():
         assert r.converged, r.message
         assert r.metrics.min_margin_px > 10.0
     # Forward difference: at 160 px/s the reference moves 6.4 px per frame; the error left is the curvature of
-    # the path within a frame (the barrier's zig-zag, DESIGN.md), under a third of one frame's motion.
+    # the path within a frame (the barrier's zig-zag, docs/DESIGN.md), under a third of one frame's motion.
     assert r.metrics.max_tracking_error_px < 2.0
 
 

@@ -1,4 +1,4 @@
-"""Geometry: theta-u Jacobians by finite differences (DESIGN.md hazard 1), SE(3) helpers."""
+"""Geometry: theta-u Jacobians by finite differences (docs/DESIGN.md, "Hazards measured"), SE(3) helpers."""
 
 import numpy as np
 import pytest

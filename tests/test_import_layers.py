@@ -4,9 +4,9 @@ Layers (docs/DESIGN.md, "Layers"), lowest first; a module may import its own lay
 
     0 base      _types, errors
     1 math      geometry, camera, homography, scenarios
-    2 math      planning, control
+    2 math      planning, control, kinematics (URDF chains, numpy)
     3 settings  config (pydantic models of the TOML files, the defaults of the layers above), plant (interface)
-    4 world     vision, sim
+    4 world     vision, sim, robot_models (URDF assets)
     5 loop      servo (plant interface, loop, projection plant, faults)
     6 methods   methods (registry), experiment (one closed-loop run on the simulator)
     7 glue      stages, sweep
@@ -26,9 +26,9 @@ ROOT = Path(__file__).resolve().parents[1] / "vsplan"
 LAYERS: list[tuple[str, ...]] = [
     ("vsplan", "vsplan._types", "vsplan.errors"),
     ("vsplan.geometry", "vsplan.camera", "vsplan.homography", "vsplan.scenarios"),
-    ("vsplan.planning", "vsplan.control"),
+    ("vsplan.planning", "vsplan.control", "vsplan.kinematics"),
     ("vsplan.config", "vsplan.plant"),
-    ("vsplan.vision", "vsplan.sim"),
+    ("vsplan.vision", "vsplan.sim", "vsplan.robot_models"),
     ("vsplan.servo",),
     ("vsplan.methods", "vsplan.experiment"),
     ("vsplan.stages", "vsplan.sweep"),

@@ -1,5 +1,5 @@
-"""Sweep trials: one row per method, deterministic, planning failures as outcomes; the lean plant and the
-hand-eye error plant; per-trial MCAP logs."""
+"""Sweep trials: one row per method, deterministic, planning failures as outcomes; the hand-eye error plant;
+per-trial MCAP logs."""
 
 import math
 
@@ -12,32 +12,10 @@ from vsplan.scenarios import paper_case
 from vsplan.servo.projection import ProjectionPlant
 from vsplan.sweep.backends import HandEyeErrorPlant
 from vsplan.sweep.config import sweep_config_from_dict
-from vsplan.sweep.fastplant import FastProjectionPlant
 from vsplan.sweep.trial import NONDETERMINISTIC_COLUMNS, run_trial
 
 PAPER_RANDOM = {"target": {"side_mm": {"range": [150, 200]}, "tilt_deg": {"range": [0, 15]},
                            "offset_mm": {"range": [0, 20]}}}  # fmt: skip
-
-
-def test_fast_plant_moves_and_measures_like_projection_plant():
-    case = paper_case()
-    rng = np.random.default_rng(1)
-    twists = [rng.normal(0, [0.1, 0.1, 0.1, 0.5, 0.5, 0.5]) for _ in range(200)]
-    twists[10] = np.zeros(6)
-    twists[11] = np.array([0.0, 0.0, 0.0, 1e-10, 0.0, 0.0])
-    twists[12] = np.array([0.01, 0.0, 0.0, 0.0, 0.0, 0.0])
-    ref = ProjectionPlant.from_case(case, noise_px=0.3, rng=np.random.default_rng(7))
-    fast = FastProjectionPlant.from_case(case, noise_px=0.3, rng=np.random.default_rng(7))
-    n_lost = 0
-    for T in twists:
-        a, b = ref.observe(), fast.observe()
-        np.testing.assert_allclose(b.features, a.features, rtol=0, atol=1e-9)
-        assert a.lost == b.lost
-        n_lost += a.lost is not None
-        ref.apply_camera_twist(T)
-        fast.apply_camera_twist(T)
-        np.testing.assert_allclose(fast.camera_pose(), ref.camera_pose(), rtol=0, atol=1e-12)
-    assert 0 < n_lost < len(twists)  # both code paths of observe() were compared
 
 
 def test_hand_eye_error_plant_moves_the_believed_camera_frame_at_the_commanded_screw():

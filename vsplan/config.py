@@ -53,10 +53,13 @@ def default_focal_px(width: int) -> float:
 class CameraConfig(_Model):
     """The simulated (true) camera; the estimate differs by the calibration errors."""
 
+    #: Image width (px).
     width: Annotated[int, Field(gt=0)] = 640
+    #: Image height (px).
     height: Annotated[int, Field(gt=0)] = 480
     #: Focal lengths (px); default ``800 * width / 640`` (the paper case's field of view at any size).
     fx: Positive | None = None
+    #: Default: ``800 * width / 640``.
     fy: Positive | None = None
     u0: Finite | None = None  #: default: width / 2
     v0: Finite | None = None  #: default: height / 2
@@ -89,7 +92,9 @@ class CameraConfig(_Model):
 class HandEyeConfig(_Model):
     """``eMc``: camera optical frame in the flange frame."""
 
+    #: Position of the camera in the flange frame (m).
     translation_m: tuple[Finite, Finite, Finite] = (0.0, 0.0, 0.05)
+    #: Orientation of the camera in the flange frame: roll, pitch, yaw about x, y, z (deg).
     rpy_deg: tuple[Finite, Finite, Finite] = (0.0, 0.0, 0.0)
     #: Optional full 4x4 matrix (row-major); overrides translation/rpy. Checked to be rigid.
     matrix: list[list[Finite]] | None = None
@@ -110,11 +115,13 @@ class HandEyeConfig(_Model):
 class SceneConfig(_Model):
     """Robot, target and the displacement between the initial and desired camera poses."""
 
+    #: The eye-in-hand robot carrying the camera (configs/robots, vsplan.sim.robots).
     robot: Literal["gantry", "xarm6", "panda"] = "gantry"
     #: Side of the square target (m), used when ``marks_m`` is not given.
     target_side_m: Positive = 0.15
     #: Explicit mark centres in the target plane (object frame, metres), N >= 4.
     marks_m: list[tuple[Finite, Finite]] | None = None
+    #: Radius of the disk marks (m).
     disk_radius_m: Positive = 0.012
     #: Distance of the target plane to the goal camera along its optical axis (the true d*).
     goal_distance_m: Positive = 0.4
@@ -122,6 +129,7 @@ class SceneConfig(_Model):
     target_tilt_deg: tuple[Finite, Finite] = (0.0, 0.0)
     #: The paper's displacement: gMi = [exp(u theta) | -t].
     displacement_t_mm: tuple[Finite, Finite, Finite] = (300.0, 550.0, 120.0)
+    #: ... with u theta of the rotation gRi (deg).
     displacement_thetau_deg: tuple[Finite, Finite, Finite] = PAPER_THETAU_DEG
     hand_eye: HandEyeConfig = HandEyeConfig()
 
@@ -160,10 +168,15 @@ class CalibrateConfig(CalibrationErrorConfig):
     #: ``estimate``: cv2.calibrateCamera + cv2.calibrateHandEye on rendered pattern views;
     #: ``true``: skip estimation, start from the true intrinsics and eMc (errors are still injected).
     source: Literal["estimate", "true"] = "estimate"
+    #: Rendered views of the calibration pattern.
     n_poses: Annotated[int, Field(ge=15)] = 15
+    #: Calibration pattern.
     pattern: Literal["chessboard"] = "chessboard"
+    #: Inner corners per row of the chessboard.
     pattern_cols: Annotated[int, Field(ge=3)] = 7
+    #: Inner corners per column of the chessboard.
     pattern_rows: Annotated[int, Field(ge=3)] = 5
+    #: Side of a chessboard square (m).
     square_m: Positive = 0.03
 
 
@@ -203,6 +216,7 @@ class PlannerConfig(_Model):
 class PlanConfig(PlannerConfig):
     """The experiment's planner: which one (sec. 2 / sec. 3), or ``method = "none"`` for the classical baselines."""
 
+    #: "known_target" (sec. 2), "planar_target" (sec. 3) or "none" (a classical baseline, no plan).
     method: Literal["known_target", "planar_target", "none"] = "known_target"
 
 
@@ -334,7 +348,9 @@ class FaultsConfig(_Model):
     #: ``occlude_start_frame``; -1 = none. vsplan does not re-acquire a lost mark: the run ends
     #: ``feature_lost`` with the occlusion named.
     occlude_mark: Annotated[int, Field(ge=-1)] = -1
+    #: First occluded frame.
     occlude_start_frame: Annotated[int, Field(ge=0)] = 0
+    #: Number of occluded frames.
     occlude_frames: Annotated[int, Field(ge=0)] = 0
 
     @model_validator(mode="after")
@@ -349,14 +365,18 @@ class LoggingConfig(_Model):
 
     #: Write /camera/image every ``image_every`` frames (JPEG); 0 = never.
     image_every: Annotated[int, Field(ge=0)] = 1
+    #: JPEG quality of the logged images.
     jpeg_quality: Annotated[int, Field(ge=10, le=100)] = 80
+    #: Close an MCAP chunk at least this often (s of simulated time): a killed run keeps its log.
     flush_interval_s: Positive = 1.0
 
 
 class ExperimentConfig(_Model):
     """A whole experiment: one TOML file for calibrate -> plan -> servo -> analyze."""
 
+    #: Name of the experiment (in the logs and reports).
     name: str = "experiment"
+    #: The one seed: numpy SeedSequence spawned per stage.
     seed: Annotated[int, Field(ge=0)] = 0
     camera: CameraConfig = CameraConfig()
     scene: SceneConfig = SceneConfig()

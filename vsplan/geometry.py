@@ -1,6 +1,6 @@
 """Rigid-body geometry: SE(3) poses, theta-u rotation vectors and the Jacobians of the paper.
 
-Conventions (see ``DESIGN.md``): ``aMb`` is the 4x4 pose of frame ``b`` expressed in frame ``a``;
+Conventions (see ``docs/DESIGN.md``): ``aMb`` is the 4x4 pose of frame ``b`` expressed in frame ``a``;
 ``aRb``, ``atb`` its rotation and translation. Rotation vectors are ``u * theta`` (radians), built
 through :class:`scipy.spatial.transform.Rotation`. A velocity screw ``T = (v, w)`` (m/s, rad/s) is
 expressed in the moving frame (the camera frame for visual servoing), as in the interaction matrix.
@@ -116,7 +116,7 @@ def Lw_inverse(thetau: ArrayLike) -> Array:
 
     This is the paper's ``L_w^{-1}`` (sec. 2, from [11]) with the *opposite sign on the first-order term*:
     the printed sign maps to the angular velocity expressed in the goal frame (the left Jacobian of
-    SO(3)). ``tests/test_geometry.py`` decides the sign by finite differences (DESIGN.md hazard 1).
+    SO(3)). ``tests/test_geometry.py`` decides the sign by finite differences (docs/DESIGN.md, "Hazards measured").
 
     Parameters
     ----------
@@ -200,7 +200,7 @@ def integrate_twist(M: ArrayLike, T: ArrayLike, dt: float) -> Array:
     (their series near 0), and the step is ``[R | V v dt]``. ``M`` is ``wMc`` (4, 4); returns (4, 4).
     """
     M = np.asarray(M, dtype=float)
-    vx, vy, vz, wx, wy, wz = (float(x) * dt for x in np.asarray(T, dtype=float).reshape(6))
+    vx, vy, vz, wx, wy, wz = [x * dt for x in np.asarray(T, dtype=float).reshape(6).tolist()]
     th2 = wx * wx + wy * wy + wz * wz
     if th2 < 1e-16:
         a, b, c = 1.0 - th2 / 6.0, 0.5 - th2 / 24.0, 1.0 / 6.0 - th2 / 120.0

@@ -63,7 +63,7 @@ class PlannerOptions:
     displacement_fraction : float
         Step safety rule: no planned point may move by more than this fraction of its current distance to
         the image border in one step, and every point must stay strictly inside. Since a point moves along
-        a nearly straight segment within a step, it can then never cross the border (DESIGN.md hazard 2).
+        a nearly straight segment within a step, it can then never cross the border (docs/DESIGN.md, hazards).
     max_iterations : int
         Iteration cap (``ITERATION_CAP``).
     stall_window : int

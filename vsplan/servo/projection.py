@@ -139,14 +139,24 @@ class ProjectionPlant:
         return (self._wP - self._wMc[:3, 3]) @ self._wMc[:3, :3]
 
     def observe(self) -> Observation:
-        """Exact projections (+ noise) at the current pose; marks lost as described in the class docstring."""
+        """Exact projections (+ noise) at the current pose; marks lost as described in the class docstring.
+
+        The common case (every mark in front and inside) is tested on scalars first; the messages of lost
+        marks are built only when one is lost.
+        """
         cP = self._camera_points()
         Z = cP[:, 2]
+        w, h = self.image_size
+        if Z.min() > 0:
+            p = cP[:, :2] / Z[:, None] * self._f + self._pp
+            if min(p[:, 0].min(), w - p[:, 0].max(), p[:, 1].min(), h - p[:, 1].max()) >= self.blob_radius_px:
+                if self.noise_px > 0:
+                    p = p + self.rng.normal(0.0, self.noise_px, size=p.shape)
+                return Observation(features=p)
         front = Z > 0
         with np.errstate(divide="ignore", invalid="ignore"):
             p = cP[:, :2] / Z[:, None] * self._f + self._pp
         p[~front] = np.nan
-        w, h = self.image_size
         margin = np.minimum(np.minimum(p[:, 0], w - p[:, 0]), np.minimum(p[:, 1], h - p[:, 1]))
         lost = None
         bad_depth = np.flatnonzero(~front)
@@ -173,18 +183,19 @@ class ProjectionPlant:
         if T.shape != (6,) or not np.all(np.isfinite(T)):
             raise InvalidInputError(f"twist must be a finite (6,) vector, got {T!r}")
         self._wMc = integrate_twist(self._wMc, T, self.dt)
+        if self.position_limits is None:
+            return ActuationResult()
         limit = None
-        if self.position_limits is not None:
-            lo, hi = self.position_limits
-            t = self._wMc[:3, 3]
-            for i, axis in enumerate("xyz"):
-                if t[i] < lo[i]:
-                    limit = f"camera {axis} at lower limit {lo[i]:.3f} m"
-                elif t[i] > hi[i]:
-                    limit = f"camera {axis} at upper limit {hi[i]:.3f} m"
-                if limit is not None:
-                    break
-            self._wMc[:3, 3] = np.clip(t, lo, hi)
+        lo, hi = self.position_limits
+        t = self._wMc[:3, 3]
+        for i, axis in enumerate("xyz"):
+            if t[i] < lo[i]:
+                limit = f"camera {axis} at lower limit {lo[i]:.3f} m"
+            elif t[i] > hi[i]:
+                limit = f"camera {axis} at upper limit {hi[i]:.3f} m"
+            if limit is not None:
+                break
+        self._wMc[:3, 3] = np.clip(t, lo, hi)
         return ActuationResult(joint_limit=limit)
 
     def camera_pose(self) -> Array:

@@ -1,10 +1,14 @@
-"""The vsplan record schemas the stages write (declared once, used by writers and the analysis)."""
+"""The vsplan record schemas the stages write (declared once, used by writers and the analysis).
+
+The plan's (``/plan/result``, ``/plan/features``, ``/plan/state``) are declared with the mapping to
+:class:`~vsplan.planning.PlanResult` in :mod:`vsplan.stages.plan_record`.
+"""
 
 from __future__ import annotations
 
-from vsplan.logging import CALIBRATION, PLAN_FEATURES, PLAN_STATE, SERVO_OUTCOME, SERVO_STATE, define_record_schema
+from vsplan.logging import CALIBRATION, SERVO_OUTCOME, SERVO_STATE, define_record_schema
+from vsplan.stages.plan_record import PLAN_RESULT  # noqa: F401  (the plan's schemas are declared with its record)
 
-PLAN_RESULT = "vsplan.PlanResult"
 ANALYSIS_METRICS = "vsplan.Metrics"
 
 define_record_schema(
@@ -29,60 +33,6 @@ define_record_schema(
     },
     "Calibration result: true, estimated and used intrinsics (px), hand-eye (m), d* (m). "
     "intrinsics_estimation_error = estimate/truth - 1 for fx, fy, u0, v0.",
-)
-
-define_record_schema(
-    PLAN_RESULT,
-    {
-        "method": "string",
-        "status": "string",
-        "converged": "boolean",
-        "message": "string",
-        "steps": "integer",
-        "s_init": "number[][2]",
-        "s_goal": "number[][2]",
-        "model_points": "number[][3]",
-        "K_used": "number[3][3]",
-        "image_size": "integer[2]",
-        "d_star_hat_m": "number",
-        "n_star": "number[3]",
-        "endpoint_residual_px": "number[2]",
-        "alpha_px": "number",
-        "repulsion": "boolean",
-        "plan_dt_s": "number",
-        "planning_time_s": "number",
-        "min_margin_px": "number",
-        "robot": "string",
-        "min_joint_limit_margin_rad": "number",
-    },
-    "Planner input (measured initial/desired features, px) and result summary. method 'none' = no plan.",
-)
-
-define_record_schema(
-    PLAN_FEATURES,
-    {
-        "k": "integer",
-        "path_parameter": "number",
-        "s_star": "number[][2]",
-        "z_star_m": "number[]",
-        "rho": "number[]",
-    },
-    "Planned image points s*_k (px) and depths: Z*_k (m, known target) or rho_k = Z/d* (planar).",
-)
-
-define_record_schema(
-    PLAN_STATE,
-    {
-        "k": "integer",
-        "upsilon": "number[6]",
-        "force_attractive": "number[6]",
-        "force_repulsive": "number[6]",
-        "margin_px": "number",
-        "step_length": "number",
-        "joint_positions": "number[]",
-    },
-    "Planner state per step: Upsilon_k = [t, u theta], forces (Eq. 2, 3), smallest image margin (px), the robot's "
-    "joints along the plan (rad or m; vsplan.planning.joint_limits.planned_joints).",
 )
 
 define_record_schema(

@@ -7,7 +7,7 @@ model, the measured desired image, the plan) and the sweep's ``[servo]`` section
 (:class:`vsplan.config.ServoConfig`, the experiment's):
 
 * ``mode = "projection"`` (:class:`ProjectionBackend`): a free-flying camera with exact projections
-  (+ seeded pixel noise), :class:`~vsplan.sweep.fastplant.FastProjectionPlant`; marks are lost when they
+  (+ seeded pixel noise), :class:`~vsplan.servo.projection.ProjectionPlant`; marks are lost when they
   leave the image; a hand-eye error through :class:`HandEyeErrorPlant`. The world is the goal camera frame.
 * ``mode = "rendered"`` (:class:`RenderedBackend`): the scenario as a :class:`~vsplan.sim.scene.PaperScene`
   built by :func:`vsplan.sim.scene.build_scene` (z up, the goal camera looks straight down from
@@ -32,8 +32,8 @@ from vsplan.methods import ControllerInputs, Knowledge, make_controller
 from vsplan.planning import PlanResult
 from vsplan.plant import ActuationResult, Observation, Plant
 from vsplan.servo.loop import ServoResult, ServoSettings, run_servo
+from vsplan.servo.projection import ProjectionPlant
 from vsplan.sweep.config import SweepConfig
-from vsplan.sweep.fastplant import FastProjectionPlant
 from vsplan.sweep.scenarios import STREAM_NOISE, STREAM_VIEWS, Scenario, trial_generator
 
 
@@ -105,9 +105,9 @@ class ProjectionBackend:
         self.cfg = cfg
         self.sc = sc
 
-    def _raw_plant(self, wMc0: Array, rng: np.random.Generator | None) -> FastProjectionPlant:
+    def _raw_plant(self, wMc0: Array, rng: np.random.Generator | None) -> ProjectionPlant:
         sc = self.sc
-        return FastProjectionPlant(
+        return ProjectionPlant(
             sc.model_points, sc.gMo, sc.intrinsics, wMc0, dt=self.cfg.servo.dt,
             noise_px=sc.noise_px, rng=rng if sc.noise_px > 0 else None,
         )  # fmt: skip
@@ -120,7 +120,7 @@ class ProjectionBackend:
         return s_init, s_goal
 
     def plant(self) -> Plant:
-        """A :class:`~vsplan.sweep.fastplant.FastProjectionPlant` (a ProjectionPlant) at ``gMi``.
+        """A :class:`~vsplan.servo.projection.ProjectionPlant` at ``gMi``.
 
         Wrapped in :class:`HandEyeErrorPlant` when the scenario has a hand-eye error.
         """

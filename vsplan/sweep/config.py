@@ -194,11 +194,17 @@ class DisplacementSpec(_Model):
     paper's displacement: ``u theta = (28, 78, 147)`` deg, ``t = (300, 550, 120)`` mm.
     """
 
+    #: Fixed u theta of gRi (deg), or ...
     thetau_deg: Vec3 | None = None
+    #: ... the rotation angle (deg, within [0, 180]) ...
     rotation_deg: Dist | None = None
+    #: ... about this axis ("random": uniform on the sphere).
     axis: Literal["random"] | Vec3 = "random"
+    #: Fixed t (mm), or ...
     t_mm: Vec3 | None = None
+    #: ... the norm of t (mm, within [0, 5000]) ...
     translation_mm: Dist | None = None
+    #: ... along this direction ("random": uniform on the sphere).
     direction: Literal["random"] | Vec3 = "random"
 
     @field_validator("rotation_deg")
@@ -254,10 +260,15 @@ class TargetSpec(_Model):
     direction, ``distance_m`` is its depth along the goal optical axis.
     """
 
+    #: Side of the square of marks (mm, > 0).
     side_mm: Dist = 150.0
+    #: Tilt of the plate about a random axis in the goal image plane (deg, within [0, 80]).
     tilt_deg: Dist = 0.0
+    #: Rotation of the square in its plane (deg, within [-360, 360]).
     yaw_deg: Dist = 0.0
+    #: Sideways offset of the square centre from the goal optical axis, random direction (mm).
     offset_mm: Dist = 0.0
+    #: Depth of the target centre along the goal optical axis (m, within (0, 10]).
     distance_m: Dist = 0.4
     #: Extra marks drawn uniformly inside the square (not closer than ``min_separation_mm`` to another).
     extra_marks: IntDist = 0
@@ -317,10 +328,15 @@ class CalibrateSpec(_Model):
       ``eMc-hat``, so the true camera moves at ``twist_transform(eMc^-1 eMc-hat) T``.
     """
 
+    #: The experiment's calibrate.intrinsics_error (same bounds), drawn per trial.
     intrinsics_error: Dist = _default(CalibrationErrorConfig, "intrinsics_error")
+    #: "scale": fx, fy, u0, v0 all times 1 + e; "independent": each times 1 +/- e (random signs).
     intrinsics_model: Literal["scale", "independent"] = "scale"
+    #: The experiment's calibrate.d_star_error (same bounds), drawn per trial.
     d_star_error: Dist = _default(CalibrationErrorConfig, "d_star_error")
+    #: Translation error of eMc-hat, random direction (mm, within [0, 1000]).
     hand_eye_translation_mm: Dist = 0.0
+    #: Rotation error of eMc-hat, random axis (deg, within [0, 180]).
     hand_eye_rotation_deg: Dist = 0.0
 
     _intrinsics = field_validator("intrinsics_error")(_as_field(CalibrationErrorConfig, "intrinsics_error"))
@@ -343,7 +359,7 @@ class FaultsSpec(_Model):
     ``pixel_noise_px`` may be a distribution (drawn per trial).
     """
 
-    #: Standard deviation of the Gaussian noise on every measured coordinate (px).
+    #: The experiment's faults.pixel_noise_px (same bounds), drawn per trial.
     pixel_noise_px: Dist = _default(FaultsConfig, "pixel_noise_px")
 
     _noise = field_validator("pixel_noise_px")(_as_field(FaultsConfig, "pixel_noise_px"))
@@ -355,6 +371,7 @@ class AcceptanceSpec(_Model):
 
     #: Default: 20 px at 640 pixels wide, scaled with ``camera.width``.
     margin_px: NonNegative | None = None
+    #: Every mark at least this far in front of both cameras (m).
     min_depth_m: Positive = 0.05
     #: Draws per trial before the sweep gives up (the distributions almost never keep the target in view).
     max_draws: Annotated[int, Field(ge=1)] = 100_000
@@ -363,15 +380,20 @@ class AcceptanceSpec(_Model):
 class RenderedSpec(_Model):
     """PyBullet settings used when ``mode = "rendered"``."""
 
+    #: The eye-in-hand robot of the rendered mode.
     robot: Literal["gantry", "xarm6"] = "gantry"
+    #: Render at this many times the resolution and average (anti-aliasing; cost x supersample^2).
     supersample: Annotated[int, Field(ge=1, le=4)] = 1
 
 
 class SweepConfig(_Model):
     """A whole sweep (one TOML file)."""
 
+    #: Name of the sweep (in the report).
     name: str = "sweep"
+    #: The sweep seed: trial i draws from SeedSequence(seed, spawn_key=(i, stream)).
     seed: Annotated[int, Field(ge=0)] = 0
+    #: Number of scenarios drawn (each runs every method).
     trials: Annotated[int, Field(ge=1, le=10_000_000)] = 100
     #: ``"projection"``: free-flying camera, exact projections (:class:`~vsplan.servo.projection.ProjectionPlant`);
     #: ``"rendered"``: the PyBullet eye-in-hand robot, rendered images and blob tracking.
