@@ -11,11 +11,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from vsplan._types import Array
 from vsplan.errors import InvalidInputError, PointBehindCameraError  # noqa: F401  (re-exported under the old name)
-
-Array = NDArray[np.float64]
 
 
 @dataclass(frozen=True)

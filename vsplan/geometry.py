@@ -13,12 +13,12 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 from scipy.spatial.transform import Rotation
 
+from vsplan._types import Array
 from vsplan.errors import NotRigidError  # noqa: F401  (re-exported under the old name)
 
-Array = NDArray[np.float64]
 _I3 = np.eye(3)
 
 

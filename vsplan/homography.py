@@ -15,12 +15,11 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from vsplan._types import Array
 from vsplan.camera import PointBehindCameraError, pixel_to_normalized
 from vsplan.errors import DegenerateGeometryError  # noqa: F401  (re-exported under the old name)
-
-Array = NDArray[np.float64]
 
 
 @dataclass(frozen=True)

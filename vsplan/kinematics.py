@@ -25,13 +25,12 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from vsplan._types import Array
 from vsplan.camera import InvalidInputError
 from vsplan.errors import UnreachablePoseError, URDFError  # noqa: F401  (re-exported under the old names)
 from vsplan.geometry import check_rigid, make_pose, matrix_to_rotvec, rotvec_to_matrix
-
-Array = NDArray[np.float64]
 
 JacobianFrame = Literal["world", "flange", "mixed"]
 

@@ -8,12 +8,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 
+from vsplan._types import Array
 from vsplan.camera import Intrinsics, project_points
 from vsplan.geometry import inv_pose, make_pose, rotvec_to_matrix, transform_points
-
-Array = NDArray[np.float64]
 
 #: The paper's displacement between the initial and desired camera (sec. 5).
 PAPER_TRANSLATION_M = (0.300, 0.550, 0.120)

@@ -110,11 +110,20 @@ def cold_run(implementation: str, cache_dir: str) -> dict[str, float]:
 
 
 def main() -> None:
-    """Print the benchmark tables."""
+    """Print the benchmark tables (``--json``: one JSON object of the figures, the tables on stderr)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=30, help="timed plans per planner and implementation")
     parser.add_argument("--no-cold", action="store_true", help="skip the fresh-interpreter (cold) measurements")
+    parser.add_argument("--json", action="store_true", help="print one JSON object of the figures (table on stderr)")
     args = parser.parse_args()
+    from _report import report
+
+    with report(args.json) as figures:
+        run(args, figures)
+
+
+def run(args: argparse.Namespace, figures: dict) -> None:
+    """Measure and print; ``plan_known_ms``, ``plan_planar_ms`` (fast, whole plan) ... go into ``figures``."""
 
     t_warm = fast.warmup()  # first: imports numba, then compiles the kernel or loads it from the cache
     import numba
@@ -133,6 +142,9 @@ def main() -> None:
         assert r_ref.steps == r_fast.steps and r_ref.status == r_fast.status  # same path, not a timing check
         t_ref, t_fast = median_seconds(ref, args.repeats), median_seconds(fst, args.repeats)
         n = r_fast.steps
+        figures[f"plan_{kind}_ms"] = 1e3 * t_fast
+        figures[f"plan_{kind}_reference_ms"] = 1e3 * t_ref
+        figures[f"plan_{kind}_steps"] = int(n)
         print(
             f"  {kind:<8} {str(r_fast.status):<18} {n:5d}  {1e3 * t_ref:7.2f} ms {1e6 * t_ref / n:6.1f} us/step"
             f"  {1e3 * t_fast:6.3f} ms {1e6 * t_fast / n:5.2f} us/step  x{t_ref / t_fast:5.1f}"
@@ -158,7 +170,8 @@ def main() -> None:
             ("fast, numba cache filled", cold_run("fast", cache)),
             ("reference", cold_run("reference", cache)),
         ]
-    for label, t in rows:
+    for (label, t), key in zip(rows, ("cold_fast_compile", "cold_fast_cached", "cold_reference"), strict=True):
+        figures[f"{key}_first_plan_s"] = t["first_s"]
         print(
             f"  {label:<44} {t['import_s']:6.3f} s  {t['first_s']:7.3f} s  {1e3 * t['second_s']:7.2f} ms"
         )

@@ -11,7 +11,9 @@ Then, on the PyBullet paper scene (gantry): milliseconds per render + detection 
 factor of the whole rendered loop (:func:`vsplan.experiment.run_experiment`, planned method, known
 target, 25 Hz) on the paper case at 640x480: simulated seconds / wall seconds. Target: >= 1.0.
 
-Run: ``.venv/bin/python experiments/benchmarks/servo_speed.py [--repeats 5] [--skip-rendered]``
+Run: ``.venv/bin/python experiments/benchmarks/servo_speed.py [--repeats 5] [--skip-rendered] [--json]``
+(``--json``: the table on stderr, one JSON object on stdout: ``control_step_median_us``,
+``control_step_p90_us``, ``twist_us``, ``plant_us_per_frame``, ``rendered_rtf_640x480``, ...).
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import argparse
 import time
 
 import numpy as np
+from _report import report
 
 from vsplan.camera import interaction_matrix
 from vsplan.control import TrajectoryTrackingIBVS, pinv_full_rank
@@ -49,7 +52,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5, help="closed-loop runs to pool (default 5)")
     parser.add_argument("--skip-rendered", action="store_true", help="skip the PyBullet measurements")
+    parser.add_argument("--json", action="store_true", help="print one JSON object of the figures (table on stderr)")
     args = parser.parse_args()
+    with report(args.json) as figures:
+        run(args, figures)
+
+
+def run(args: argparse.Namespace, figures: dict) -> None:
+    """Measure and print; the named figures go into ``figures``."""
 
     case = paper_case()
     K = case.intrinsics.K
@@ -77,6 +87,8 @@ def main() -> None:
         f"p90 {np.percentile(t, 90):.1f} us, max {t.max():.1f} us   [target <= 50 us]"
     )
     print(f"plant (ProjectionPlant observe + apply + call overhead): ~{np.median(plant_us):.1f} us per frame")
+    figures.update(control_step_median_us=float(np.median(t)), control_step_p90_us=float(np.percentile(t, 90)),
+                   plant_us_per_frame=float(np.median(plant_us)), control_frames=int(frames))  # fmt: skip
 
     # twist alone, cycling through the tracking and final phases with the recorded measurements
     s_rec = r.record["s"]
@@ -87,7 +99,8 @@ def main() -> None:
         k = next(idx) % frames
         ctl.twist(s_rec[k], k)
 
-    print(f"controller.twist alone: {per_call_us(one_twist, 5000):.1f} us")
+    figures["twist_us"] = per_call_us(one_twist, 5000)
+    print(f"controller.twist alone: {figures['twist_us']:.1f} us")
 
     # the pseudo-inverse choice (L-hat^+ is precomputed per frame in the tracking controller, but the
     # classical IBVS with L at the current features needs it on every frame)
@@ -101,10 +114,10 @@ def main() -> None:
     TrajectoryTrackingIBVS.from_plan(plan, K, DT, max_speed_px_s=SPEED)
     print(f"construction (resampling + {plan.steps} precomputed L-hat^+): {(time.perf_counter() - t0) * 1e3:.2f} ms")
     if not args.skip_rendered:
-        rendered()
+        rendered(figures)
 
 
-def rendered(observe_repeats: int = 20) -> None:
+def rendered(figures: dict, observe_repeats: int = 20) -> None:
     """Render + detection cost per frame, and the real-time factor of the rendered loop at 640x480."""
     from vsplan.config import PlannerConfig, ServoConfig
     from vsplan.experiment import plan_from_views, run_experiment
@@ -126,6 +139,7 @@ def rendered(observe_repeats: int = 20) -> None:
                 ms = (time.perf_counter() - t0) / observe_repeats * 1e3
                 assert obs.lost is None, obs.lost
                 print(f"  {width}x{height} at the {name:7s} pose: {ms:6.1f} ms per render + detection")
+                figures[f"observe_ms_{width}x{height}_{name}"] = ms
 
     with build_paper_scene(640, 480, robot="gantry") as scene:
         views = capture_views(scene, keep_images=False)
@@ -137,6 +151,7 @@ def rendered(observe_repeats: int = 20) -> None:
         wall = time.perf_counter() - t0
     m = r.metrics
     frames = r.frame + 1
+    figures["rendered_rtf_640x480"] = m.sim_time_s / wall
     print(
         f"rendered loop, paper case 640x480, planned method (known target), 25 Hz: {r.outcome.value} after "
         f"{m.sim_time_s:.2f} s simulated ({frames} frames) in {wall:.2f} s wall: real-time factor "

@@ -11,7 +11,10 @@ the same pure-Python loop in 1 and in N processes at once (``machine parallel ca
 cores, less when something else is running). It prints and never asserts::
 
     .venv/bin/python experiments/benchmarks/sweep_scaling.py [--trials 300] [--workers 1,2] [--repeats 1] \
-        [--config configs/sweeps/paper_random_targets.toml]
+        [--config configs/sweeps/paper_random_targets.toml] [--json]
+
+``--json``: the table on stderr, one JSON object on stdout: ``sweep_trials_per_s`` (the largest worker count,
+median over the repeats), ``sweep_trials_per_s_<N>_workers``, ``machine_parallel_capacity``.
 """
 
 from __future__ import annotations
@@ -23,6 +26,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+from _report import report
 
 from vsplan.sweep.config import load_sweep_config
 from vsplan.sweep.run import run_sweep
@@ -58,11 +63,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", default="1,2", help="comma-separated worker counts")
     ap.add_argument("--batch-size", type=int, default=None, help="trials per task (default: automatic)")
     ap.add_argument("--repeats", type=int, default=1, help="runs per worker count, interleaved")
+    ap.add_argument("--json", action="store_true", help="print one JSON object of the figures (table on stderr)")
     args = ap.parse_args(argv)
+    with report(args.json) as figures:
+        return run(args, figures)
+
+
+def run(args: argparse.Namespace, figures: dict) -> int:
+    """Measure and print; the figures go into ``figures``."""
     counts = [int(x) for x in args.workers.split(",")]
     cfg = load_sweep_config(args.config, {"trials": args.trials})
     print(f"config {args.config.name}: {cfg.trials} trials x {len(cfg.methods)} methods, mode {cfg.mode}")
-    print(f"machine parallel capacity ({max(counts)} processes vs 1): {parallel_capacity(max(counts)):.2f}x")
+    capacity = parallel_capacity(max(counts))
+    figures["machine_parallel_capacity"] = capacity
+    print(f"machine parallel capacity ({max(counts)} processes vs 1): {capacity:.2f}x")
     rates: dict[int, list[float]] = {n: [] for n in counts}
     for rep in range(args.repeats):
         for n in counts:  # interleaved, so a slow spell of the machine hits every count alike
@@ -75,6 +89,9 @@ def main(argv: list[str] | None = None) -> int:
                   f"batch {run.batch_size} trials/task")  # fmt: skip
     base = counts[0]
     med = {n: statistics.median(r) for n, r in rates.items()}
+    figures.update({f"sweep_trials_per_s_{n}_workers": v for n, v in med.items()})
+    figures["sweep_trials_per_s"] = med[max(counts)]
+    figures["sweep_workers"] = max(counts)
     for n in counts[1:]:
         print(f"speed-up {n} vs {base} worker(s): {med[n] / med[base]:.2f}x (median rates {med[n]:.2f} vs "
               f"{med[base]:.2f} trials/s over {args.repeats} repeat(s))")

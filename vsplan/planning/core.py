@@ -17,12 +17,10 @@ from dataclasses import asdict, dataclass, replace
 from typing import Protocol
 
 import numpy as np
-from numpy.typing import NDArray
 
+from vsplan._types import Array
 from vsplan.planning.potentials import ImageLimits, repulsive_gradient_s
 from vsplan.planning.result import PlanResult, PlanStatus
-
-Array = NDArray[np.float64]
 
 
 def default_alpha(width: int) -> float:

@@ -19,13 +19,11 @@ from types import ModuleType
 from typing import Literal
 
 import numpy as np
-from numpy.typing import NDArray
 
+from vsplan._types import Array
 from vsplan.planning.core import ImageModel, PlannerOptions, generate_path
 from vsplan.planning.potentials import ImageLimits
 from vsplan.planning.result import PlanStatus
-
-Array = NDArray[np.float64]
 
 Implementation = Literal["fast", "reference"]
 #: Accepted values of the planners' ``implementation`` argument.

@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from vsplan._types import Array
 from vsplan.camera import InvalidInputError, image_margin, validate_image_size, validate_K
 from vsplan.errors import PointOutsideImageError  # noqa: F401  (re-exported under the old name)
 from vsplan.homography import check_not_collinear
-
-Array = NDArray[np.float64]
 
 
 def as_points(x: ArrayLike, name: str, dim: int) -> Array:

@@ -43,8 +43,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from vsplan._types import Array
 from vsplan.camera import InvalidInputError
 from vsplan.geometry import (
     Lw_inverse,
@@ -56,8 +57,6 @@ from vsplan.geometry import (
     twist_transform,
 )
 from vsplan.kinematics import KinematicChain
-
-Array = NDArray[np.float64]
 
 #: Damping ``mu`` (unitless, on singular values of O(0.1-1)) of the Newton steps of :meth:`ArmPlanningModel.track`.
 TRACK_DAMPING = 1e-4

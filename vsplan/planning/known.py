@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from vsplan._types import Array
 from vsplan.camera import (
     InvalidInputError,
     PointBehindCameraError,
@@ -25,8 +26,6 @@ from vsplan.planning.core import PlannerOptions, build_result, stack_poses
 from vsplan.planning.fast import Implementation, check_implementation, run_path_generator
 from vsplan.planning.inputs import as_points, validate_views
 from vsplan.planning.result import PlanResult
-
-Array = NDArray[np.float64]
 
 
 def estimate_pose(model_points: Array, s: Array, K: Array, name: str = "view") -> Array:

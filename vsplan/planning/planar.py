@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from vsplan._types import Array
 from vsplan.camera import InvalidInputError, pixel_to_normalized
 from vsplan.geometry import Lw_inverse, matrix_to_rotvec, rotvec_to_matrix
 from vsplan.homography import planar_motion_from_images, rho
@@ -12,8 +13,6 @@ from vsplan.planning.core import PlannerOptions, build_result, stack_poses
 from vsplan.planning.fast import Implementation, check_implementation, run_path_generator
 from vsplan.planning.inputs import validate_views
 from vsplan.planning.result import PlanResult
-
-Array = NDArray[np.float64]
 
 
 class PlanarTargetModel:

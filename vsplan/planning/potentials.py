@@ -10,9 +10,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
-Array = NDArray[np.float64]
+from vsplan._types import Array
 
 
 def attractive_potential(upsilon: ArrayLike, a: float = 1.0) -> float:

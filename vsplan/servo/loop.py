@@ -246,17 +246,12 @@ def run_servo(
     Rg_T = settings.wMc_goal[:3, :3].T.copy()
     tg = settings.wMc_goal[:3, 3].tolist()
     to = plant.target_pose()[:3, 3].tolist()
-    wh = np.array([w, h], dtype=float)
+    goal = s_goal.tolist()
+    tol_px, tol_t, tol_r = settings.tol_px, settings.tol_translation_m, settings.tol_rotation_rad
+    max_dist = settings.max_distance_m
     controller.reset()
 
-    rec: dict[str, list[Any]] = {
-        key: []
-        for key in (
-            "t", "k", "s", "s_star", "error_px", "tracking_error_px", "twist", "joint_positions",
-            "joint_velocities", "wMc", "translation_error_m", "rotation_error_rad", "margin_px",
-            "distance_m", "lost",
-        )
-    }  # fmt: skip
+    rows: list[tuple[Any, ...]] = []  # one tuple per frame, in the order of _RECORD_KEYS
     infos: list[dict[str, Any]] = []
     ctime: list[float] = []
     images: list[Any] | None = [] if settings.keep_images else None
@@ -265,48 +260,43 @@ def run_servo(
     n_joints: int | None = None
     iterations = 0
     k = 0
+    perf = time.perf_counter
     while True:
         obs = plant.observe()
         wMc = np.array(plant.camera_pose(), dtype=float)  # copies: the record must not alias plant buffers
-        c0 = time.perf_counter()
+        c0 = perf()
         s = np.array(obs.features, dtype=float)
         if s.shape != (n, 2):
             raise InvalidInputError(f"plant returned features of shape {s.shape}, expected {(n, 2)}")
+        sl = s.tolist()
+        err = math.sqrt(_max_sq_dist(sl, goal))
+        if err == err:  # the margin on scalars (what min(s.min(), (wh - s).min()) gives, bit for bit)
+            us, vs = [p[0] for p in sl], [p[1] for p in sl]
+            margin = min(min(us), min(vs), w - max(us), h - max(vs))
+        else:
+            margin = float(min(s.min(), (np.array([w, h], dtype=float) - s).min()))
         t = wMc[:3, 3].tolist()
-        d = s - s_goal
-        err = math.sqrt(np.einsum("ij,ij->i", d, d).max())
-        margin = float(min(s.min(), (wh - s).min()))
         et = math.dist(t, tg)
         er = _rotation_angle(Rg_T, wMc[:3, :3])
         dist = math.dist(t, to)
-        frame: dict[str, Any] = {
-            "t": k * dt, "k": k, "s": s, "s_star": nan_s, "error_px": err, "tracking_error_px": math.nan,
-            "twist": nan_T, "joint_positions": None, "joint_velocities": None, "wMc": wMc,
-            "translation_error_m": et, "rotation_error_rad": er, "margin_px": margin, "distance_m": dist,
-            "lost": obs.lost is not None,
-        }  # fmt: skip
+        s_star, tracking_err, T = nan_s, math.nan, nan_T
+        q = qd = None
+        lost = obs.lost is not None
         info: dict[str, Any] = {}
         outcome: Outcome | None = None
         message = ""
         if images is not None:
             images.append(obs.image)
 
-        if obs.lost is not None:
+        if lost:
             outcome, message = Outcome.FEATURE_LOST, obs.lost
         elif not math.isfinite(err):
             outcome, message = Outcome.DIVERGED, f"non-finite features at frame {k}"
         elif err > max_err:
             outcome, message = Outcome.DIVERGED, f"feature error {err:.1f} px > {max_err:.1f} px"
-        elif dist > settings.max_distance_m:
-            outcome, message = Outcome.DIVERGED, (
-                f"camera-target distance {dist:.3f} m > {settings.max_distance_m:.3f} m"
-            )
-        elif (
-            err <= settings.tol_px
-            and et <= settings.tol_translation_m
-            and er <= settings.tol_rotation_rad
-            and controller.reference_ended(k)
-        ):
+        elif dist > max_dist:
+            outcome, message = Outcome.DIVERGED, f"camera-target distance {dist:.3f} m > {max_dist:.3f} m"
+        elif err <= tol_px and et <= tol_t and er <= tol_r and controller.reference_ended(k):
             outcome, message = Outcome.CONVERGED, (
                 f"error {err:.3f} px, {et * 1e3:.3f} mm, {math.degrees(er):.4f} deg at t = {k * dt:.2f} s"
             )
@@ -318,41 +308,59 @@ def run_servo(
         else:
             T, info = controller.twist(s, k)
             T = np.asarray(T, dtype=float)
-            s_star = info.get("s_star")
-            if s_star is not None:
-                ds = s - s_star
-                frame["s_star"] = s_star
-                frame["tracking_error_px"] = math.sqrt(np.einsum("ij,ij->i", ds, ds).max())
-            frame["twist"] = T
-            if T.shape != (6,) or not math.isfinite(T.sum()):
+            ref = info.get("s_star")
+            if ref is not None:
+                s_star = ref
+                tracking_err = math.sqrt(_max_sq_dist(sl, np.asarray(ref, dtype=float).tolist()))
+            if T.shape != (6,) or not math.isfinite(sum(T.tolist())):
                 why = info.get("failure", "")
                 outcome, message = Outcome.DIVERGED, f"non-finite twist at frame {k}" + (f" ({why})" if why else "")
         if outcome is None:
-            c1 = time.perf_counter()
+            c1 = perf()
             act = plant.apply_camera_twist(T)
-            c0 += time.perf_counter() - c1  # exclude the plant from the compute time
+            c0 += perf() - c1  # exclude the plant from the compute time
             iterations += 1
-            frame["joint_positions"] = np.asarray(act.joint_positions, dtype=float)
-            frame["joint_velocities"] = np.asarray(act.joint_velocities, dtype=float)
+            q = np.asarray(act.joint_positions, dtype=float)
+            qd = np.asarray(act.joint_velocities, dtype=float)
             if n_joints is None:
-                n_joints = frame["joint_positions"].shape[0]
+                n_joints = q.shape[0]
             if act.joint_limit is not None:
                 outcome, message = Outcome.JOINT_LIMIT, act.joint_limit
-        for key, value in frame.items():
-            rec[key].append(value)
+        row = (k * dt, k, s, s_star, err, tracking_err, T, q, qd, wMc, et, er, margin, dist, lost)
+        rows.append(row)
         infos.append(info)
         if on_frame is not None:
-            on_frame(frame, info, obs.image)
-        ctime.append(time.perf_counter() - c0)
+            on_frame(dict(zip(_RECORD_KEYS, row, strict=True)), info, obs.image)
+        ctime.append(perf() - c0)
         if outcome is not None:
             break
         k += 1
 
-    return _finish(rec, infos, ctime, images, outcome, message, k, iterations, dt, n_joints or 0)
+    return _finish(rows, infos, ctime, images, outcome, message, k, iterations, dt, n_joints or 0)
+
+
+#: The keys of ``ServoResult.record`` (and of the frame dict given to ``on_frame``), in row order.
+_RECORD_KEYS = (
+    "t", "k", "s", "s_star", "error_px", "tracking_error_px", "twist", "joint_positions", "joint_velocities",
+    "wMc", "translation_error_m", "rotation_error_rad", "margin_px", "distance_m", "lost",
+)  # fmt: skip
+
+
+def _max_sq_dist(p: list[list[float]], q: list[list[float]]) -> float:
+    """``max_j |p_j - q_j|^2`` on nested lists (px^2): what ``np.einsum("ij,ij->i", d, d).max()`` gives for
+    ``d = p - q``, bit for bit, NaN included (a NaN term makes the result NaN), without numpy's per-call cost."""
+    m = 0.0
+    for (u, v), (a, b) in zip(p, q, strict=True):
+        du = u - a
+        dv = v - b
+        d2 = du * du + dv * dv
+        if d2 > m or d2 != d2:
+            m = d2
+    return m
 
 
 def _finish(
-    rec: dict[str, list[Any]],
+    rows: list[tuple[Any, ...]],
     infos: list[dict[str, Any]],
     ctime: list[float],
     images: list[Any] | None,
@@ -364,6 +372,7 @@ def _finish(
     n_joints: int,
 ) -> ServoResult:
     nan_j = np.full(n_joints, np.nan)
+    rec = dict(zip(_RECORD_KEYS, (list(col) for col in zip(*rows, strict=True)), strict=True))
     for key in ("joint_positions", "joint_velocities"):
         rec[key] = [nan_j if v is None else v for v in rec[key]]
     record: dict[str, Array] = {key: np.array(v) for key, v in rec.items()}

@@ -9,14 +9,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import NDArray
 
+from vsplan._types import Array
 from vsplan.geometry import check_rigid, make_pose, rotvec_to_matrix
 from vsplan.sim.pbutil import pose_to_pos_quat
 from vsplan.sim.scene import look_at
 from vsplan.sim.world import SimWorld
-
-Array = NDArray[np.float64]
 
 
 @dataclass

@@ -8,12 +8,11 @@ import sys
 from collections.abc import Iterator
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 from scipy.spatial.transform import Rotation
 
+from vsplan._types import Array
 from vsplan.geometry import make_pose
-
-Array = NDArray[np.float64]
 
 
 def pose_to_pos_quat(M: ArrayLike) -> tuple[list[float], list[float]]:

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from vsplan._types import Array
 from vsplan.camera import Intrinsics, InvalidInputError, project_points
 from vsplan.geometry import check_rigid, inv_pose, transform_points, twist_transform
 from vsplan.plant import ActuationResult, Observation
@@ -25,8 +26,6 @@ from vsplan.sim.target import PlanarTarget
 from vsplan.sim.world import SimWorld
 from vsplan.vision.blobs import BlobDetectorConfig, detect_blobs
 from vsplan.vision.tracking import MarkTracker, TrackResult
-
-Array = NDArray[np.float64]
 
 
 @dataclass(frozen=True)

@@ -17,10 +17,9 @@ import pybullet
 from numpy.typing import ArrayLike, NDArray
 from pybullet_utils.bullet_client import BulletClient
 
+from vsplan._types import Array
 from vsplan.camera import Intrinsics, InvalidInputError
 from vsplan.geometry import check_rigid, inv_pose
-
-Array = NDArray[np.float64]
 
 #: Rotation taking OpenGL camera coordinates to optical ones, ``cR_gl``: x kept, y and z flipped.
 _C_R_GL = np.diag([1.0, -1.0, -1.0])

@@ -23,8 +23,9 @@ from typing import Literal
 
 import numpy as np
 import pybullet
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from vsplan._types import Array
 from vsplan.camera import InvalidInputError
 from vsplan.geometry import check_rigid, matrix_to_rotvec
 from vsplan.kinematics import JacobianFrame, KinematicChain, UnreachablePoseError, scale_to_velocity_limits
@@ -32,8 +33,6 @@ from vsplan.planning.joint_limits import JointLimitPotential, null_space_avoidan
 from vsplan.robot_models import ARMS, ROBOT_NAMES, ArmSpec, gantry6_urdf_path, resolve_urdf
 from vsplan.sim.pbutil import pos_quat_to_pose, pose_to_pos_quat
 from vsplan.sim.world import SimWorld
-
-Array = NDArray[np.float64]
 
 
 @dataclass(frozen=True)

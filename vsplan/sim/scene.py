@@ -15,8 +15,9 @@ from dataclasses import dataclass
 from types import TracebackType
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from vsplan._types import Array
 from vsplan.camera import Intrinsics, InvalidInputError
 from vsplan.geometry import check_rigid, inv_pose, make_pose, rotvec_to_matrix
 from vsplan.scenarios import initial_pose_from_displacement
@@ -24,8 +25,6 @@ from vsplan.sim.plant import BulletPlant
 from vsplan.sim.robots import ARMS, ROBOT_NAMES, Robot, UnreachablePoseError, load_robot
 from vsplan.sim.target import PlanarTarget, square_marks
 from vsplan.sim.world import EARTH_GRAVITY, SimWorld
-
-Array = NDArray[np.float64]
 
 #: Goal camera orientation in the world: optical z down, x along world x, y along -world y.
 W_R_GOAL = np.diag([1.0, -1.0, -1.0])

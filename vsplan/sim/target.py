@@ -19,15 +19,14 @@ from typing import Literal
 
 import numpy as np
 import pybullet
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from vsplan._types import Array
 from vsplan.errors import InvalidTargetError  # noqa: F401  (re-exported under the old name)
 from vsplan.geometry import check_rigid, transform_points
 from vsplan.scenarios import square_target
 from vsplan.sim.pbutil import pose_to_pos_quat
 from vsplan.sim.world import SimWorld
-
-Array = NDArray[np.float64]
 
 
 def validate_marks(oP: ArrayLike, disk_radius: float) -> Array:

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from vsplan._types import Array
 from vsplan.config import ExperimentConfig, config_to_dict
 from vsplan.geometry import inv_pose, make_pose, pose_error
 from vsplan.logging import (
@@ -37,8 +38,6 @@ from vsplan.vision.calibration import (
     detect_chessboard,
     intrinsics_error,
 )
-
-Array = np.ndarray
 
 
 @dataclass(frozen=True)

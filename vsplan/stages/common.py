@@ -11,14 +11,12 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
-from numpy.typing import NDArray
 
+from vsplan._types import Array
 from vsplan.config import ExperimentConfig
 from vsplan.errors import OutputExistsError, SceneConfigError, StageInputError  # noqa: F401  (re-exported)
 from vsplan.geometry import check_rigid, make_pose, rotvec_to_matrix
 from vsplan.logging import LogError, require_stage
-
-Array = NDArray[np.float64]
 
 STAGES = ("calibrate", "plan", "servo", "analyze")
 STAGE_FILES = {

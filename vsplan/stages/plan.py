@@ -34,8 +34,6 @@ from vsplan.stages.calibrate import load_calibration
 from vsplan.stages.common import build_scene, input_log, prepare_output, scene_errors
 from vsplan.stages.plan_record import PlanInputs, read_plan, write_plan
 
-Array = np.ndarray
-
 
 def plan_dt_of(cfg: ExperimentConfig) -> float:
     """Time stamp spacing of the plan's per-step messages: ``servo.plan_dt_s`` or one control period.

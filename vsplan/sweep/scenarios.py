@@ -23,14 +23,12 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
+from vsplan._types import Array
 from vsplan.camera import Intrinsics
 from vsplan.errors import ScenarioDrawError  # noqa: F401  (re-exported under the old name)
 from vsplan.geometry import inv_pose, make_pose, matrix_to_rotvec, rotvec_to_matrix, transform_points
 from vsplan.sweep.config import SweepConfig
-
-Array = NDArray[np.float64]
 
 #: Stream numbers of a trial's seed sequence (``spawn_key = (trial, stream)``).
 STREAM_GEOMETRY = 0

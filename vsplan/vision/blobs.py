@@ -13,9 +13,8 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from vsplan._types import Array
 from vsplan.camera import InvalidInputError
-
-Array = NDArray[np.float64]
 
 
 @dataclass(frozen=True)

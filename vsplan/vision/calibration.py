@@ -11,10 +11,9 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from vsplan._types import Array
 from vsplan.errors import CalibrationError  # noqa: F401  (re-exported under the old name)
 from vsplan.geometry import make_pose
-
-Array = NDArray[np.float64]
 
 
 def chessboard_points(cols: int, rows: int, square: float) -> Array:

@@ -11,12 +11,11 @@ This module imports neither PyBullet nor MCAP.
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from vsplan._types import Array
 from vsplan.camera import PointBehindCameraError, project_points
 from vsplan.geometry import transform_points
-
-Array = NDArray[np.float64]
 
 
 def disk_boundary(centre_o: ArrayLike, radius: float, n: int = 4096) -> Array:

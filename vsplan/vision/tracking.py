@@ -23,10 +23,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import linear_sum_assignment
 
+from vsplan._types import Array
 from vsplan.camera import InvalidInputError
 from vsplan.vision.blobs import Blob, blob_centroids
-
-Array = NDArray[np.float64]
 
 #: Per-mark status values of :class:`TrackResult`.
 STATUSES = ("ok", "border", "missing", "merged", "jump")
