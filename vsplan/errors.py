@@ -22,7 +22,8 @@
       LogError                              an MCAP log that cannot be used; names the file
         SchemaError (ValueError)            unknown / conflicting schema, message that does not fit it
       RecordError (ValueError)              an MCAP record that cannot be parsed or checked
-      LogExistsError (FileExistsError)      refusing to replace a finished log
+      LogExistsError (FileExistsError)      refusing to replace an existing file without --force
+      LiveViewError (RuntimeError)          the live Foxglove server cannot start
       SweepTrialError (RuntimeError)        a sweep trial that cannot start (recorded as its outcome)
         ViewError                           the initial or desired image cannot be measured
         UnreachableScenarioError            the rendered robot cannot reach the goal or initial pose
@@ -156,6 +157,10 @@ class RecordError(VsplanError, ValueError):
         super().__init__(detail)
 
 
+class LiveViewError(VsplanError, RuntimeError):
+    """The live server cannot start (e.g. its port is in use)."""
+
+
 class SweepTrialError(VsplanError, RuntimeError):
     """A sweep trial that cannot start; recorded as the trial's outcome, the sweep goes on."""
 
@@ -174,6 +179,7 @@ __all__ = [
     "DegenerateGeometryError",
     "InvalidInputError",
     "InvalidTargetError",
+    "LiveViewError",
     "LogError",
     "LogExistsError",
     "NotRigidError",

@@ -18,13 +18,11 @@ from contextlib import contextmanager
 
 import foxglove
 
+from vsplan.errors import LiveViewError  # noqa: F401  (re-exported under the old name)
+
 DEFAULT_PORT = 8765
 
 _ACTIVE: contextvars.ContextVar[LiveServer | None] = contextvars.ContextVar("vsplan_live_server", default=None)
-
-
-class LiveViewError(RuntimeError):
-    """The live server cannot start (e.g. its port is in use)."""
 
 
 class LiveServer:
