@@ -18,6 +18,7 @@ from vsplan.config import (
     CalibrationErrorConfig,
     CameraConfig,
     ExperimentConfig,
+    FaultsConfig,
     PlannerConfig,
     ServoConfig,
     config_from_dict,
@@ -46,7 +47,8 @@ def test_experiment_and_sweep_share_the_section_models():
     for key in CalibrationErrorConfig.model_fields:
         assert key in exp["calibrate"].annotation.model_fields and key in sweep_cal
         assert sweep_cal[key].default == CalibrationErrorConfig.model_fields[key].default
-    assert "pixel_noise_px" in sw["faults"].annotation.model_fields
+    assert issubclass(sw["faults"].annotation, FaultsConfig)  # the same keys; pixel_noise_px drawn per trial
+    assert set(sw["faults"].annotation.model_fields) == set(FaultsConfig.model_fields)
 
 
 def test_the_same_defaults_through_run_and_sweep():
@@ -61,6 +63,9 @@ def test_the_same_defaults_through_run_and_sweep():
     assert sw.calibrate.intrinsics_error.value == exp.calibrate.intrinsics_error
     assert sw.calibrate.d_star_error.value == exp.calibrate.d_star_error
     assert sw.faults.pixel_noise_px.value == exp.faults.pixel_noise_px
+    for name in FaultsConfig.model_fields:
+        if name != "pixel_noise_px":
+            assert getattr(sw.faults, name) == getattr(exp.faults, name), name
 
 
 def test_planner_defaults_come_from_the_library():

@@ -106,3 +106,19 @@ def test_trial_log_has_state_and_outcome_per_method(tmp_path):
     case = paper_case()
     assert states[0]["error_px"] == pytest.approx(np.linalg.norm(case.s_init - case.s_goal, axis=1).max(), abs=1e-9)
     assert states[-1]["k"] == rows[1]["iterations"]
+
+
+def test_sweep_faults_are_the_experiments_and_are_injected():
+    """[faults] of a sweep: the experiment's keys; a latency makes the run differ, deterministically."""
+    base = {"methods": ["ibvs_desired"], "displacement": {"thetau_deg": [4.0, -5.0, 10.0], "t_mm": [10.0, -10.0, 20.0]}}
+    clean = run_trial(sweep_config_from_dict(base), 0)[0]
+    late_cfg = sweep_config_from_dict({**base, "faults": {"latency_frames": 3, "drop_fraction": 0.2}})
+    late, again = run_trial(late_cfg, 0)[0], run_trial(late_cfg, 0)[0]
+    assert clean["outcome"] == late["outcome"] == "converged"
+    assert late["iterations"] != clean["iterations"]  # measured: the stale measurements change the run
+    assert {k: v for k, v in late.items() if k not in NONDETERMINISTIC_COLUMNS} == {
+        k: v for k, v in again.items() if k not in NONDETERMINISTIC_COLUMNS}  # fmt: skip
+    hidden = run_trial(sweep_config_from_dict({**base, "faults": {"occlude_mark": 2, "occlude_start_frame": 5,
+                                                                  "occlude_frames": 3}}), 0)[0]  # fmt: skip
+    assert hidden["outcome"] == "feature_lost" and "occluded at frames 5..7" in hidden["message"]
+    assert hidden["iterations"] == 5

@@ -41,7 +41,11 @@ from typing import Any, Protocol
 import numpy as np
 
 from vsplan.camera import InvalidInputError
+from vsplan.config import FaultsConfig
 from vsplan.plant import ActuationResult, Array, Observation, Plant
+
+#: The faults' defaults (all off): :class:`vsplan.config.FaultsConfig`'s.
+_DEFAULTS = FaultsConfig()
 
 
 class Occluder(Protocol):
@@ -74,11 +78,19 @@ class FaultSettings:
         Number of occluded frames (0: no occlusion).
     """
 
-    drop_fraction: float = 0.0
-    latency_frames: int = 0
-    occlude_mark: int = -1
-    occlude_start_frame: int = 0
-    occlude_frames: int = 0
+    drop_fraction: float = _DEFAULTS.drop_fraction
+    latency_frames: int = _DEFAULTS.latency_frames
+    occlude_mark: int = _DEFAULTS.occlude_mark
+    occlude_start_frame: int = _DEFAULTS.occlude_start_frame
+    occlude_frames: int = _DEFAULTS.occlude_frames
+
+    @classmethod
+    def from_config(cls, faults: FaultsConfig) -> FaultSettings:
+        """The faults of a ``[faults]`` section (its pixel noise is the plant's, not here)."""
+        return cls(
+            drop_fraction=faults.drop_fraction, latency_frames=faults.latency_frames, occlude_mark=faults.occlude_mark,
+            occlude_start_frame=faults.occlude_start_frame, occlude_frames=faults.occlude_frames,
+        )  # fmt: skip
 
     def __post_init__(self) -> None:
         p = float(self.drop_fraction)

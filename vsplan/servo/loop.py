@@ -204,7 +204,12 @@ class ServoResult:
 
 def _rotation_angle(Ra_T: Array, Rb: Array) -> float:
     """Angle (rad) of ``Ra^T Rb`` (given ``Ra^T``), accurate near 0 and pi (atan2 of sine and cosine parts)."""
-    (d00, d01, d02), (d10, d11, d12), (d20, d21, d22) = (Ra_T @ Rb).tolist()
+    return _angle_of((Ra_T @ Rb).tolist())
+
+
+def _angle_of(D: list[list[float]]) -> float:
+    """Rotation angle (rad) of the rotation matrix ``D`` (nested lists)."""
+    (d00, d01, d02), (d10, d11, d12), (d20, d21, d22) = D
     c = 0.5 * (d00 + d11 + d22 - 1.0)
     sx, sy, sz = d21 - d12, d02 - d20, d10 - d01
     return math.atan2(0.5 * math.sqrt(sx * sx + sy * sy + sz * sz), c)
@@ -261,6 +266,7 @@ def run_servo(
     iterations = 0
     k = 0
     perf = time.perf_counter
+    stream = on_frame is not None
     while True:
         obs = plant.observe()
         wMc = np.array(plant.camera_pose(), dtype=float)  # copies: the record must not alias plant buffers
@@ -270,15 +276,16 @@ def run_servo(
             raise InvalidInputError(f"plant returned features of shape {s.shape}, expected {(n, 2)}")
         sl = s.tolist()
         err = math.sqrt(_max_sq_dist(sl, goal))
-        if err == err:  # the margin on scalars (what min(s.min(), (wh - s).min()) gives, bit for bit)
-            us, vs = [p[0] for p in sl], [p[1] for p in sl]
-            margin = min(min(us), min(vs), w - max(us), h - max(vs))
-        else:
-            margin = float(min(s.min(), (np.array([w, h], dtype=float) - s).min()))
         t = wMc[:3, 3].tolist()
         et = math.dist(t, tg)
-        er = _rotation_angle(Rg_T, wMc[:3, :3])
         dist = math.dist(t, to)
+        # Record-only values (margin, tracking error, rotation error) are computed once for all frames in
+        # _finish, vectorized with the same arithmetic, unless on_frame streams them frame by frame. The
+        # rotation error is computed here when a decision needs it.
+        er = margin = None
+        if stream:
+            margin = _margin(s, sl, w, h)
+            er = _rotation_angle(Rg_T, wMc[:3, :3])
         s_star, tracking_err, T = nan_s, math.nan, nan_T
         q = qd = None
         lost = obs.lost is not None
@@ -296,11 +303,17 @@ def run_servo(
             outcome, message = Outcome.DIVERGED, f"feature error {err:.1f} px > {max_err:.1f} px"
         elif dist > max_dist:
             outcome, message = Outcome.DIVERGED, f"camera-target distance {dist:.3f} m > {max_dist:.3f} m"
-        elif err <= tol_px and et <= tol_t and er <= tol_r and controller.reference_ended(k):
+        elif (
+            err <= tol_px
+            and et <= tol_t
+            and (er if er is not None else (er := _rotation_angle(Rg_T, wMc[:3, :3]))) <= tol_r
+            and controller.reference_ended(k)
+        ):
             outcome, message = Outcome.CONVERGED, (
                 f"error {err:.3f} px, {et * 1e3:.3f} mm, {math.degrees(er):.4f} deg at t = {k * dt:.2f} s"
             )
         elif k >= k_timeout:
+            er = er if er is not None else _rotation_angle(Rg_T, wMc[:3, :3])
             outcome, message = Outcome.TIMEOUT, (
                 f"no convergence after {k * dt:.2f} s (error {err:.2f} px, {et * 1e3:.2f} mm, "
                 f"{math.degrees(er):.3f} deg)"
@@ -311,7 +324,8 @@ def run_servo(
             ref = info.get("s_star")
             if ref is not None:
                 s_star = ref
-                tracking_err = math.sqrt(_max_sq_dist(sl, np.asarray(ref, dtype=float).tolist()))
+                if stream:
+                    tracking_err = math.sqrt(_max_sq_dist(sl, np.asarray(ref, dtype=float).tolist()))
             if T.shape != (6,) or not math.isfinite(sum(T.tolist())):
                 why = info.get("failure", "")
                 outcome, message = Outcome.DIVERGED, f"non-finite twist at frame {k}" + (f" ({why})" if why else "")
@@ -336,7 +350,7 @@ def run_servo(
             break
         k += 1
 
-    return _finish(rows, infos, ctime, images, outcome, message, k, iterations, dt, n_joints or 0)
+    return _finish(rows, infos, ctime, images, outcome, message, k, iterations, dt, n_joints or 0, Rg_T, (w, h))
 
 
 #: The keys of ``ServoResult.record`` (and of the frame dict given to ``on_frame``), in row order.
@@ -344,6 +358,15 @@ _RECORD_KEYS = (
     "t", "k", "s", "s_star", "error_px", "tracking_error_px", "twist", "joint_positions", "joint_velocities",
     "wMc", "translation_error_m", "rotation_error_rad", "margin_px", "distance_m", "lost",
 )  # fmt: skip
+
+
+def _margin(s: Array, sl: list[list[float]], w: float, h: float) -> float:
+    """Smallest distance (px) of a point to the image border: ``min(s.min(), (wh - s).min())``, bit for bit."""
+    us, vs = [p[0] for p in sl], [p[1] for p in sl]
+    m = min(min(us), min(vs), w - max(us), h - max(vs))
+    if m == m:
+        return m
+    return float(min(s.min(), (np.array([w, h], dtype=float) - s).min()))  # NaN: numpy's answer
 
 
 def _max_sq_dist(p: list[list[float]], q: list[list[float]]) -> float:
@@ -359,6 +382,31 @@ def _max_sq_dist(p: list[list[float]], q: list[list[float]]) -> float:
     return m
 
 
+def _record_only_columns(
+    record: dict[str, Array], late: dict[str, list[Any]], Rg_T: Array, image_size: tuple[int, int]
+) -> dict[str, Array]:
+    """``margin_px``, ``tracking_error_px``, ``rotation_error_rad`` of every frame, vectorized.
+
+    Each is what the per-frame expression gives, bit for bit: the margin ``min(s.min(), (wh - s).min())``
+    (a min is exact), the tracking error ``sqrt(max_j |s_j - s*_j|^2)`` with the same products and sums as
+    ``np.einsum`` (NaN where there is no reference), the rotation angle from the batched ``Rg^T wRc``
+    (numpy's batched matmul gives the per-matrix product exactly) with the scalar formula of
+    :func:`_rotation_angle`. So the margin and the tracking error equal the ones ``on_frame`` was given,
+    and a rotation error computed in the loop (for a decision, or for ``on_frame``) is kept as it is.
+    """
+    S = record["s"]
+    wh = np.array(image_size, dtype=float)
+    margin = np.minimum(S.min(axis=(1, 2)), (wh - S).min(axis=(1, 2)))
+    D = S - record["s_star"]
+    tracking = np.sqrt((D[..., 0] * D[..., 0] + D[..., 1] * D[..., 1]).max(axis=1))
+    rot = late["rotation_error_rad"]
+    todo = [i for i, v in enumerate(rot) if v is None]
+    if todo:
+        for i, Dm in zip(todo, np.matmul(Rg_T, record["wMc"][todo, :3, :3]).tolist(), strict=True):
+            rot[i] = _angle_of(Dm)
+    return {"margin_px": margin, "tracking_error_px": tracking, "rotation_error_rad": np.array(rot, dtype=float)}
+
+
 def _finish(
     rows: list[tuple[Any, ...]],
     infos: list[dict[str, Any]],
@@ -370,12 +418,17 @@ def _finish(
     iterations: int,
     dt: float,
     n_joints: int,
+    Rg_T: Array,
+    image_size: tuple[int, int],
 ) -> ServoResult:
     nan_j = np.full(n_joints, np.nan)
     rec = dict(zip(_RECORD_KEYS, (list(col) for col in zip(*rows, strict=True)), strict=True))
     for key in ("joint_positions", "joint_velocities"):
         rec[key] = [nan_j if v is None else v for v in rec[key]]
+    late = {key: rec.pop(key) for key in ("margin_px", "tracking_error_px", "rotation_error_rad")}
     record: dict[str, Array] = {key: np.array(v) for key, v in rec.items()}
+    record.update(_record_only_columns(record, late, Rg_T, image_size))
+    record = {key: record[key] for key in _RECORD_KEYS}
     record["k"] = record["k"].astype(int)
     record["lost"] = record["lost"].astype(bool)
     record["joint_positions"] = record["joint_positions"].reshape(len(infos), n_joints)

@@ -57,11 +57,7 @@ from vsplan.stages.plan import load_plan
 
 def fault_settings(cfg: ExperimentConfig) -> FaultSettings:
     """The :class:`FaultSettings` of the ``[faults]`` section (pixel noise is the plant's, not here)."""
-    fc = cfg.faults
-    return FaultSettings(
-        drop_fraction=fc.drop_fraction, latency_frames=fc.latency_frames, occlude_mark=fc.occlude_mark,
-        occlude_start_frame=fc.occlude_start_frame, occlude_frames=fc.occlude_frames,
-    )  # fmt: skip
+    return FaultSettings.from_config(cfg.faults)
 
 
 def run_servo_stage(

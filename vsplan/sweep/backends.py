@@ -6,6 +6,8 @@ method; both backends build their controllers through the method registry
 model, the measured desired image, the plan) and the sweep's ``[servo]`` section
 (:class:`vsplan.config.ServoConfig`, the experiment's):
 
+Both apply the sweep's ``[faults]`` (the experiment's keys) through :class:`vsplan.servo.faults.FaultyPlant`.
+
 * ``mode = "projection"`` (:class:`ProjectionBackend`): a free-flying camera with exact projections
   (+ seeded pixel noise), :class:`~vsplan.servo.projection.ProjectionPlant`; marks are lost when they
   leave the image; a hand-eye error through :class:`HandEyeErrorPlant`. The world is the goal camera frame.
@@ -31,10 +33,11 @@ from vsplan.geometry import make_pose, twist_transform
 from vsplan.methods import ControllerInputs, Knowledge, make_controller
 from vsplan.planning import PlanResult
 from vsplan.plant import ActuationResult, Observation, Plant
+from vsplan.servo.faults import FaultSettings, FaultyPlant
 from vsplan.servo.loop import ServoResult, ServoSettings, run_servo
 from vsplan.servo.projection import ProjectionPlant
 from vsplan.sweep.config import SweepConfig
-from vsplan.sweep.scenarios import STREAM_NOISE, STREAM_VIEWS, Scenario, trial_generator
+from vsplan.sweep.scenarios import STREAM_FAULTS, STREAM_NOISE, STREAM_VIEWS, Scenario, trial_generator
 
 
 class Backend(Protocol):
@@ -132,13 +135,19 @@ class ProjectionBackend:
     def servo(self, method: str, plan: PlanResult | None, s_init: Array, s_goal: Array) -> tuple[ServoResult, float]:
         """:func:`~vsplan.servo.loop.run_servo` of the method's controller on :meth:`plant`.
 
-        Convergence is judged on the measured desired image ``s_goal`` for every method.
+        Convergence is judged on the measured desired image ``s_goal`` for every method. The ``[faults]``
+        (drops, latency, occlusion) wrap the plant in a :class:`~vsplan.servo.faults.FaultyPlant` drawing from
+        the trial's fault stream; an occluded mark's feature is blanked (no renderer to hide it in).
         """
         sv = self.cfg.servo
         plant = self.plant()
         inputs = ControllerInputs(knowledge(self.sc), s_goal, plan, sv, current_depth=plant.true_depths)  # type: ignore[attr-defined]
         ctl, gain = make_controller(method, inputs)
         settings = ServoSettings.from_config(sv, s_goal, np.eye(4))
+        faults = FaultSettings.from_config(self.cfg.faults)
+        if faults.enabled:
+            rng = trial_generator(self.cfg.seed, self.sc.trial, STREAM_FAULTS)
+            plant = FaultyPlant(plant, faults, rng=rng)
         return run_servo(plant, ctl, settings), gain
 
     def close(self) -> None:
@@ -198,11 +207,26 @@ class RenderedBackend:
         from vsplan.methods import get_method
 
         assert self._views is not None, "views() first"
-        result = run_experiment(
-            self.scene, method, plan, self.sc.K_hat, self.sc.d_star_hat, self.eMc_hat, self.cfg.servo,
-            views=self._views, noise=self.noise, rng=self._rng(STREAM_NOISE),
-            supersample=self.cfg.rendered.supersample,
-        )  # fmt: skip
+        faults = FaultSettings.from_config(self.cfg.faults)
+        wrapped: list[FaultyPlant] = []
+
+        def wrap(plant: Plant) -> Plant:
+            from vsplan.sim.target import MarkOccluder
+
+            occluder = MarkOccluder(self.scene.target) if faults.occludes else None
+            rng = trial_generator(self.cfg.seed, self.sc.trial, STREAM_FAULTS)
+            wrapped.append(FaultyPlant(plant, faults, rng=rng, occluder=occluder))
+            return wrapped[-1]
+
+        try:
+            result = run_experiment(
+                self.scene, method, plan, self.sc.K_hat, self.sc.d_star_hat, self.eMc_hat, self.cfg.servo,
+                views=self._views, noise=self.noise, rng=self._rng(STREAM_NOISE),
+                supersample=self.cfg.rendered.supersample, wrap_plant=wrap if faults.enabled else None,
+            )  # fmt: skip
+        finally:
+            for w in wrapped:  # the next method starts with every mark visible
+                w.release()
         return result, get_method(method).gain_value(self.cfg.servo)
 
     def close(self) -> None:

@@ -353,10 +353,10 @@ class CalibrateSpec(_Model):
         return _within(v, 0.0, 180.0)
 
 
-class FaultsSpec(_Model):
-    """Measurement faults (the experiment's :class:`~vsplan.config.FaultsConfig` keys).
-
-    ``pixel_noise_px`` may be a distribution (drawn per trial).
+class FaultsSpec(FaultsConfig):
+    """Measurement faults: the experiment's :class:`~vsplan.config.FaultsConfig` (same keys, validation and
+    defaults; dropped frames, latency and an occluded mark injected by :class:`vsplan.servo.faults.FaultyPlant`
+    in both modes), with ``pixel_noise_px`` drawn per trial.
     """
 
     #: The experiment's faults.pixel_noise_px (same bounds), drawn per trial.

@@ -35,6 +35,7 @@ STREAM_GEOMETRY = 0
 STREAM_CALIBRATION = 1
 STREAM_NOISE = 2
 STREAM_VIEWS = 3
+STREAM_FAULTS = 4
 
 #: Why a geometry draw was rejected (keys of ``Scenario.rejections``).
 REJECTION_REASONS = ("marks", "desired_view", "initial_view")
