@@ -22,7 +22,9 @@ DT = 0.04
 #: Reference timing: the fastest planned point moves at 160 px/s (the runner's default at 640 px width), so the
 #: timing does not depend on the planner's step length.
 SPEED = 160.0
-SETTINGS = ServoSettings(CASE.s_goal, np.eye(4), max_time_s=60.0)
+# 1 mm / 0.1 deg (the loop's default is 2 mm / 0.2 deg): exact projections; the frames below were measured so
+SETTINGS = ServoSettings(CASE.s_goal, np.eye(4), max_time_s=60.0, tol_translation_m=1e-3,
+                         tol_rotation_rad=float(np.deg2rad(0.1)))  # fmt: skip
 
 
 def run(ctl_factory):

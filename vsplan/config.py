@@ -326,7 +326,7 @@ class ExperimentServoConfig(ServoConfig):
 
     @model_validator(mode="after")
     def _gain_of_the_method(self) -> ExperimentServoConfig:
-        if self.method == "tracking" and "gain" in self.model_fields_set:
+        if self.method == "tracking" and self.gain != ServoConfig.model_fields["gain"].default:
             raise ValueError("servo.gain is the regulators' gain; the tracking law's is servo.tracking_gain")
         return self
 
