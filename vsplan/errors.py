@@ -19,6 +19,7 @@
           SceneConfigError                  the config's scene cannot be built or seen
       ConfigError (ValueError)              a configuration file or value; names the file and the field
         ScenarioDrawError                   a sweep's distributions never keep the target in view
+        ScenarioFileError                   a sweep's scenario file cannot be used (file, column, row)
       LogError                              an MCAP log that cannot be used; names the file
         SchemaError (ValueError)            unknown / conflicting schema, message that does not fit it
       RecordError (ValueError)              an MCAP record that cannot be parsed or checked
@@ -110,6 +111,11 @@ class ScenarioDrawError(ConfigError):
     of view (or the marks cannot be spaced); widen them or lower ``acceptance.margin_px``."""
 
 
+class ScenarioFileError(ConfigError):
+    """A sweep's scenario file (``[scenarios] file``) that cannot be used: missing, unreadable, a missing
+    column, a non-finite value, a side <= 0, fewer rows than ``trials``; names the file, column and row."""
+
+
 class LogError(VsplanError):
     """An MCAP log that cannot be used: missing, not MCAP, truncated, corrupt, or of the wrong stage.
 
@@ -189,6 +195,7 @@ __all__ = [
     "PointOutsideImageError",
     "RecordError",
     "ScenarioDrawError",
+    "ScenarioFileError",
     "SceneConfigError",
     "SchemaError",
     "StageInputError",

@@ -31,6 +31,7 @@ in the key names; inside vsplan everything is SI.
 
 from __future__ import annotations
 
+import hashlib
 import math
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -262,7 +263,7 @@ class TargetSpec(_Model):
 
     #: Side of the square of marks (mm, > 0).
     side_mm: Dist = 150.0
-    #: Tilt of the plate about a random axis in the goal image plane (deg, within [0, 80]).
+    #: Tilt of the plate about a random axis in the goal image plane (deg, within [0, 90); 90 is edge-on).
     tilt_deg: Dist = 0.0
     #: Rotation of the square in its plane (deg, within [-360, 360]).
     yaw_deg: Dist = 0.0
@@ -285,7 +286,7 @@ class TargetSpec(_Model):
     @field_validator("tilt_deg")
     @classmethod
     def _tilt(cls, v: _Dist) -> _Dist:
-        return _within(v, 0.0, 80.0)
+        return _within(v, 0.0, 90.0, hi_open=True)
 
     @field_validator("yaw_deg")
     @classmethod
@@ -367,7 +368,9 @@ class FaultsSpec(FaultsConfig):
 
 class AcceptanceSpec(_Model):
     """Which drawn scenarios are kept: every mark in front of both cameras, its disk (radius
-    ``target.disk_radius_mm``) at least ``margin_px`` inside both images."""
+    ``target.disk_radius_mm``) at least ``margin_px`` inside both images, and both cameras on the marks'
+    side of the target plane (the marks are one-sided). A scenario-file row that fails is
+    ``invalid_scenario`` (:mod:`vsplan.sweep.scenarios`)."""
 
     #: Default: 20 px at 640 pixels wide, scaled with ``camera.width``.
     margin_px: NonNegative | None = None
@@ -375,6 +378,21 @@ class AcceptanceSpec(_Model):
     min_depth_m: Positive = 0.05
     #: Draws per trial before the sweep gives up (the distributions almost never keep the target in view).
     max_draws: Annotated[int, Field(ge=1)] = 100_000
+
+
+class ScenariosSpec(_Model):
+    """Explicit scenes instead of the random draw (:func:`vsplan.sweep.scenarios.read_scenario_file`).
+
+    ``file``: a CSV or Parquet file, one row per trial (row i = trial i): ``target_rotvec_x/y/z`` (rad) and
+    ``target_t_x/y/z`` (m), the target pose ``gMo`` in the goal camera frame (the square in the target's z = 0
+    plane, marks at ``(+/-side/2, +/-side/2, 0)``); ``side_m``; optionally ``initial_rotvec_x/y/z``,
+    ``initial_t_x/y/z`` for ``gMi`` (otherwise ``[displacement]``). ``[target]`` distributions are then
+    unused; ``[calibrate]``, ``[faults]``, the methods and the mode apply as for drawn trials. ``trials``
+    defaults to the number of rows. A relative path is relative to the sweep config's directory.
+    """
+
+    #: Scenario file (``.csv`` or ``.parquet``); None: draw the scenarios.
+    file: str | None = None
 
 
 class RenderedSpec(_Model):
@@ -411,6 +429,7 @@ class SweepConfig(_Model):
     servo: ServoConfig = ServoConfig()
     plan: PlannerConfig = PlannerConfig()
     rendered: RenderedSpec = RenderedSpec()
+    scenarios: ScenariosSpec = ScenariosSpec()
 
     @field_validator("methods")
     @classmethod
@@ -443,6 +462,12 @@ class SweepConfig(_Model):
         data = self.model_dump(mode="json")
         data.pop("trials")
         data.pop("batch_size")
+        if self.scenarios.file is not None:  # the file's content, not only its name, makes the rows
+            try:
+                digest = hashlib.sha256(Path(self.scenarios.file).read_bytes()).hexdigest()
+            except OSError:
+                digest = "unreadable"
+            data["scenarios"]["sha256"] = digest
         return data
 
 
@@ -465,4 +490,8 @@ def load_sweep_config(path: str | Path, overrides: dict[str, Any] | None = None)
     ConfigError
         Missing or unreadable file, TOML syntax error, unknown key, wrong type, out-of-range value.
     """
-    return sweep_config_from_dict(read_toml(path, overrides, what="sweep config"), str(path))
+    cfg = sweep_config_from_dict(read_toml(path, overrides, what="sweep config"), str(path))
+    scen = cfg.scenarios.file
+    if scen is not None and not Path(scen).is_absolute():  # relative to the config file's directory
+        cfg = cfg.model_copy(update={"scenarios": ScenariosSpec(file=str(Path(path).parent / scen))})
+    return cfg

@@ -1,10 +1,14 @@
 """Sweep report: ``DIR/summary.md`` and PNG figures from ``DIR/trials.parquet``.
 
 * success rate per method with Wilson 95 % score intervals (:func:`wilson_interval`);
-* success rate vs the rotation angle of the displacement (bins) and vs each calibration error / noise
-  level that varies in the sweep;
+* success rate vs the rotation angle of the displacement (bins), vs the target's tilt and size, and vs each
+  calibration error / noise level that varies in the sweep;
 * failure causes per method (``feature_lost`` / ``diverged`` / ``joint_limit`` / ``timeout`` /
-  ``planning_failed`` / other), and the planning failures by planner status.
+  ``planning_failed`` / other), the planning failures by class (:func:`vsplan.planning.failure_class`), and
+  every failure outcome with the first message of each (its cause).
+
+Scenario-file rows that fail the acceptance (outcome ``invalid_scenario``) are not trials of any method: they
+are counted on their own and left out of every rate.
 
 Figures are drawn with matplotlib's Agg canvas (no pyplot, no global backend change).
 """
@@ -21,7 +25,14 @@ import pandas as pd
 
 from vsplan.sweep.config import ALL_METHODS
 from vsplan.sweep.run import SWEEP_FILE, TRIALS_FILE
-from vsplan.sweep.trial import OUTCOME_CATEGORIES
+from vsplan.sweep.trial import INVALID_SCENARIO, OUTCOME_CATEGORIES
+
+#: Target columns the report breaks the success rate down by, with their labels.
+TARGET_COLUMNS = {
+    "tilt_deg": "target tilt (deg)",
+    "side_mm": "target side (mm)",
+    "distance_m": "target distance (m)",
+}
 
 #: Scenario columns the report breaks the success rate down by, with their labels.
 CALIBRATION_COLUMNS = {
@@ -60,8 +71,15 @@ def _methods_in(df: pd.DataFrame) -> list[str]:
     return [m for m in ALL_METHODS if m in present] + sorted(present - set(ALL_METHODS))
 
 
+def valid_rows(df: pd.DataFrame) -> pd.DataFrame:
+    """The rows of trials whose scenario is valid (outcome not :data:`INVALID_SCENARIO`)."""
+    return df[df["outcome"] != INVALID_SCENARIO]
+
+
 def summary_table(df: pd.DataFrame) -> pd.DataFrame:
     """One row per method: trials, successes, rate, Wilson 95 % interval, outcome counts, medians.
+
+    Rows of invalid scenario-file rows are left out (:func:`valid_rows`).
 
     Columns: ``method, trials, converged, success_rate, ci_low, ci_high``, one count per
     :data:`~vsplan.sweep.trial.OUTCOME_CATEGORIES` except ``converged``, then
@@ -69,6 +87,7 @@ def summary_table(df: pd.DataFrame) -> pd.DataFrame:
     minus the initial one) over the converged runs.
     """
     out = []
+    df = valid_rows(df)
     for m in _methods_in(df):
         d = df[df["method"] == m]
         n = len(d)
@@ -108,7 +127,11 @@ def binned_success(df: pd.DataFrame, column: str) -> pd.DataFrame | None:
     """Success rate per method and level/bin of ``column``; None if the column is constant.
 
     Columns: ``method, bin, trials, converged, success_rate, ci_low, ci_high`` (bins in increasing order).
+    Invalid scenario-file rows are left out.
     """
+    df = valid_rows(df)
+    if len(df) == 0:
+        return None
     grouped = _bins(df[column])
     if grouped is None:
         return None
@@ -186,6 +209,25 @@ def _plot_binned(panels: list[tuple[str, pd.DataFrame]], path: Path, title: str)
     fig.savefig(path)
 
 
+def failure_classes(df: pd.DataFrame) -> pd.DataFrame:
+    """Every non-converged outcome per method, with its count and the first message (its cause).
+
+    Planning failures are named by their class (``planning_failed:<class>``, :func:`vsplan.planning.failure_class`);
+    invalid scenario-file rows are left out. Columns: ``method, category, outcome, trials, message``.
+    """
+    d = valid_rows(df)
+    d = d[d["outcome"] != "converged"]
+    if len(d) == 0:
+        return pd.DataFrame(columns=["method", "category", "outcome", "trials", "message"])
+    rows = []
+    for m in _methods_in(d):
+        dm = d[d["method"] == m]
+        for (cat, outcome), g in dm.groupby(["category", "outcome"], sort=True):
+            rows.append({"method": m, "category": cat, "outcome": outcome, "trials": len(g),
+                         "message": str(g["message"].iloc[0])})  # fmt: skip
+    return pd.DataFrame(rows)
+
+
 def _plot_failures(table: pd.DataFrame, path: Path) -> None:
     fig = _figure()
     ax = fig.add_subplot()
@@ -227,14 +269,23 @@ def write_report(out: str | Path) -> Path:
     table = summary_table(df)
     per_trial = df.drop_duplicates("trial")
     n_trials = len(per_trial)
+    invalid = per_trial[per_trial["outcome"] == INVALID_SCENARIO]
     draws = int(per_trial["draws"].sum())
     md = [f"# Sweep `{name}`", ""]
     md.append(f"- mode: {cfg.get('mode', df['mode'].iloc[0])}, seed {cfg.get('seed', df['seed'].iloc[0])}, "
               f"{n_trials} trials x {len(table)} methods = {len(df)} runs")  # fmt: skip
-    rej = {c.removeprefix("rejected_"): int(per_trial[c].sum()) for c in per_trial.columns if c.startswith("rejected_")}
-    md.append(f"- scenario acceptance: {n_trials} accepted of {draws} draws, rejection rate "
-              f"{_pct(1 - n_trials / draws) if draws else 'n/a'} (rejected: "
-              + ", ".join(f"{k} {v}" for k, v in rej.items()) + ")")  # fmt: skip
+    scen = (cfg.get("scenarios") or {}).get("file")
+    if scen:
+        md.append(f"- scenarios: {n_trials} rows of `{Path(scen).name}`; {len(invalid)} fail the acceptance "
+                  f"(outcome `{INVALID_SCENARIO}`, not redrawn, left out of every rate)")  # fmt: skip
+        for r in invalid.itertuples():
+            md.append(f"  - trial {r.trial}: {r.message}")
+    else:
+        rej = {c.removeprefix("rejected_"): int(per_trial[c].sum()) for c in per_trial.columns
+               if c.startswith("rejected_")}  # fmt: skip
+        md.append(f"- scenario acceptance: {n_trials} accepted of {draws} draws, rejection rate "
+                  f"{_pct(1 - n_trials / draws) if draws else 'n/a'} (rejected: "
+                  + ", ".join(f"{k} {v}" for k, v in rej.items()) + ")")  # fmt: skip
     runs = meta.get("runs", [])
     if runs:
         total_new = sum(r["new_trials"] for r in runs)
@@ -264,6 +315,20 @@ def write_report(out: str | Path) -> Path:
         _plot_binned([("rotation angle of gRi (deg)", b)], out / "success_vs_rotation.png", name)
         md += ["", "![success vs rotation](success_vs_rotation.png)"]
 
+    md += ["", "## Success rate vs target tilt, size and distance", ""]
+    panels = []
+    for col, label in TARGET_COLUMNS.items():
+        b = binned_success(df, col) if col in df.columns else None
+        if b is None:
+            continue
+        panels.append((label, b))
+        md += [f"### {label}", "", _binned_md(b, label), ""]
+    if panels:
+        _plot_binned(panels, out / "success_vs_target.png", name)
+        md.append("![success vs target](success_vs_target.png)")
+    else:
+        md.append("The target's tilt, size and distance are fixed in this sweep.")
+
     md += ["", "## Success rate vs calibration error and noise", ""]
     panels = []
     for col, label in CALIBRATION_COLUMNS.items():
@@ -282,17 +347,20 @@ def write_report(out: str | Path) -> Path:
     md += ["", "## Failure causes", ""]
     _plot_failures(table, out / "failure_causes.png")
     md.append("![failure causes](failure_causes.png)")
-    pf = df[df["category"] == "planning_failed"]
+    fc = failure_classes(df)
+    pf = fc[fc["category"] == "planning_failed"]
     if len(pf):
-        md += ["", "Planning failures by planner status:", ""]
-        counts = pf.groupby(["method", "outcome"]).size().reset_index(name="n")
-        md.append(_md_table(["method", "outcome", "trials"], counts.values.tolist()))
-    other = df[df["category"] == "other"]
-    if len(other):
-        md += ["", "Other outcomes (first message of each):", ""]
-        firsts = other.groupby(["method", "outcome"]).agg(n=("trial", "size"), message=("message", "first"))
-        md.append(_md_table(["method", "outcome", "trials", "message"],
-                            [[m, o, r.n, r.message[:120]] for (m, o), r in firsts.iterrows()]))  # fmt: skip
+        md += ["", "Planning failures by class:", ""]
+        md.append(_md_table(["method", "class", "trials"],
+                            [[r.method, r.outcome.removeprefix("planning_failed:"), r.trials]
+                             for r in pf.itertuples()]))  # fmt: skip
+    if len(fc):
+        md += ["", "Every failure outcome, with the first message of each (its cause):", ""]
+        md.append(_md_table(["method", "outcome", "trials", "first message"],
+                            [[r.method, r.outcome, r.trials, r.message[:160].replace("|", "/")]
+                             for r in fc.itertuples()]))  # fmt: skip
+    else:
+        md += ["", "No failures."]
     path = out / "summary.md"
     path.write_text("\n".join(md) + "\n")
     return path

@@ -36,7 +36,7 @@ import pandas as pd
 
 from vsplan.config import ConfigError
 from vsplan.sweep.config import SweepConfig
-from vsplan.sweep.scenarios import draw_scenario
+from vsplan.sweep.scenarios import draw_scenario, trial_count
 from vsplan.sweep.trial import run_trials
 
 TRIALS_FILE = "trials.parquet"
@@ -56,7 +56,7 @@ class SweepRun:
     ----------
     out : Path
     trials : int
-        Trials of the sweep (``cfg.trials``).
+        Trials of the sweep (``cfg.trials``, or the scenario file's rows).
     done_before : int
         Trials found already done in ``out`` (skipped).
     new_trials : int
@@ -276,10 +276,11 @@ def run_sweep(
     out.mkdir(parents=True, exist_ok=True)
     meta = _check_sweep_file(cfg, out)
     _write_json(out / SWEEP_FILE, meta)
+    n_trials = trial_count(cfg)  # a bad scenario file fails here (ScenarioFileError is a ConfigError)
     draw_scenario(cfg, 0)  # fail fast on impossible distributions (ScenarioDrawError is a ConfigError)
     done = done_trials(out, cfg.methods)
-    pending = [i for i in range(cfg.trials) if i not in done]
-    n_done_before = cfg.trials - len(pending)
+    pending = [i for i in range(n_trials) if i not in done]
+    n_done_before = n_trials - len(pending)
     n_workers = 0
     bs = batch_size or cfg.batch_size or default_batch_size(len(pending), workers or default_workers())
     new = 0
@@ -295,7 +296,7 @@ def run_sweep(
         if batch_size is None and cfg.batch_size is None:
             bs = default_batch_size(len(pending), n_workers)
         batches = [pending[i : i + bs] for i in range(0, len(pending), bs)]
-        progress = _Progress(cfg.trials, n_done_before, list(cfg.methods), quiet)
+        progress = _Progress(n_trials, n_done_before, list(cfg.methods), quiet)
         try:
             new, t_compute = _execute(client, cfg, batches, n_workers, log_dir, out, progress)
         except KeyboardInterrupt:
@@ -311,7 +312,7 @@ def run_sweep(
     else:
         consolidate(out)
     wall = time.perf_counter() - t_start
-    run = SweepRun(out, cfg.trials, n_done_before, new, n_workers, bs, wall, t_compute,
+    run = SweepRun(out, n_trials, n_done_before, new, n_workers, bs, wall, t_compute,
                    new / t_compute if new and t_compute > 0 else math.nan, interrupted)  # fmt: skip
     meta["runs"].append(run.as_dict() | {"scheduler": scheduler or "local", "logs": bool(logs)})
     _write_json(out / SWEEP_FILE, meta)

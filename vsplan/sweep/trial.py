@@ -55,10 +55,16 @@ NONDETERMINISTIC_COLUMNS = ("wall_time_s", "plan_time_s")
 MESSAGE_CHARS = 240
 
 
+#: Outcome of every method on a scenario-file row that fails the acceptance (its own category: not a trial).
+INVALID_SCENARIO = "invalid_scenario"
+
+
 def outcome_category(outcome: str) -> str:
-    """The report group of an outcome string (one of :data:`OUTCOME_CATEGORIES`)."""
+    """The report group of an outcome string (one of :data:`OUTCOME_CATEGORIES`, or :data:`INVALID_SCENARIO`)."""
     if outcome.startswith("planning_failed"):
         return "planning_failed"
+    if outcome == INVALID_SCENARIO:
+        return INVALID_SCENARIO
     return outcome if outcome in OUTCOME_CATEGORIES else "other"
 
 
@@ -133,12 +139,18 @@ def run_trial(cfg: SweepConfig, trial: int, log_dir: str | Path | None = None) -
     list of dict
         One row per method, in ``cfg.methods`` order: the scenario parameters, ``outcome`` (``converged``,
         ``feature_lost``, ``diverged``, ``joint_limit``, ``timeout``, ``planning_failed:<status>``,
-        ``unreachable``, ``detection_failed``, ``error:<exception>``), ``category``
+        ``unreachable``, ``detection_failed``, ``error:<exception>``, ``invalid_scenario``), ``category``
         (:data:`OUTCOME_CATEGORIES`), ``message``, the plan columns and :data:`METRIC_COLUMNS`.
     """
     sc = draw_scenario(cfg, trial)
     rows: list[dict[str, Any]] = []
     results: list[tuple[str, ServoResult | None, dict[str, Any]]] = []
+    if sc.invalid:  # a scenario-file row that fails the acceptance: no method runs, nothing is redrawn
+        for method in cfg.methods:
+            row = _empty_row(cfg, sc, method)
+            _set_outcome(row, INVALID_SCENARIO, sc.invalid)
+            rows.append(row)
+        return rows
     try:
         backend = make_backend(cfg, sc)
     except UnreachableScenarioError as exc:
