@@ -154,3 +154,37 @@ def test_scenario_file_config_errors(tmp_path):
     # a relative path is relative to the sweep config's directory
     (tmp_path / "sweep.toml").write_text('[scenarios]\nfile = "two.csv"\n')
     assert trial_count(load_sweep_config(tmp_path / "sweep.toml")) == 2
+
+
+def test_report_counts_invalid_rows_apart_and_names_every_failure(tmp_path):
+    from vsplan.sweep.report import failure_classes, summary_table, write_report
+
+    rows = pd.DataFrame([_scene_row(), _scene_row(target_rotvec_x=math.pi), _scene_row(target_t_x=1.0)])
+    rows.to_csv(tmp_path / "scenes.csv", index=False)
+    cfg = sweep_config_from_dict({"methods": ["planned_known", "ibvs_desired"],
+                                  "scenarios": {"file": str(tmp_path / "scenes.csv")}})  # fmt: skip
+    out = tmp_path / "sweep"
+    out.mkdir()
+    df = pd.DataFrame([r for i in range(3) for r in run_trial(cfg, i)])
+    df.to_parquet(out / "trials.parquet", index=False)
+    table = summary_table(df).set_index("method")
+    assert list(table["trials"]) == [1, 1]  # the two invalid rows are no method's trials
+    assert table.loc["planned_known", "converged"] == 1 and table.loc["ibvs_desired", "converged"] == 0
+    fc = failure_classes(df)
+    assert fc[["method", "outcome", "trials"]].values.tolist() == [["ibvs_desired", "feature_lost", 1]]
+    assert "left the image" in fc["message"].iloc[0]
+    text = write_report(out).read_text()
+    assert "2 fail the acceptance" in text and "row 1: behind_plane" in text and "row 2: desired_view" in text
+    assert "| ibvs_desired | feature_lost | 1 |" in text
+
+
+def test_cli_refuses_a_bad_scenario_file_with_exit_code_2(tmp_path):
+    from typer.testing import CliRunner
+
+    from vsplan.cli import app
+
+    (tmp_path / "bad.csv").write_text("side_m\n0.1\n")
+    (tmp_path / "s.toml").write_text('[scenarios]\nfile = "bad.csv"\n')
+    res = CliRunner().invoke(app, ["sweep", "--config", str(tmp_path / "s.toml"), "--out", str(tmp_path / "o"), "-q"])
+    assert res.exit_code == 2, res.output
+    assert "bad.csv" in res.output and "missing column" in res.output

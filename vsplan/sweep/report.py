@@ -275,8 +275,9 @@ def write_report(out: str | Path) -> Path:
     md.append(f"- mode: {cfg.get('mode', df['mode'].iloc[0])}, seed {cfg.get('seed', df['seed'].iloc[0])}, "
               f"{n_trials} trials x {len(table)} methods = {len(df)} runs")  # fmt: skip
     scen = (cfg.get("scenarios") or {}).get("file")
-    if scen:
-        md.append(f"- scenarios: {n_trials} rows of `{Path(scen).name}`; {len(invalid)} fail the acceptance "
+    if scen or len(invalid):
+        where = f"`{Path(scen).name}`" if scen else "the scenario file"
+        md.append(f"- scenarios: {n_trials} rows of {where}; {len(invalid)} fail the acceptance "
                   f"(outcome `{INVALID_SCENARIO}`, not redrawn, left out of every rate)")  # fmt: skip
         for r in invalid.itertuples():
             md.append(f"  - trial {r.trial}: {r.message}")
