@@ -24,17 +24,15 @@ import time
 import numpy as np
 from _report import report
 
+from vsplan import methods
 from vsplan.camera import interaction_matrix
+from vsplan.config import PlannerConfig, ServoConfig
 from vsplan.control import TrajectoryTrackingIBVS, pinv_full_rank
-from vsplan.planning import plan_known_target
 from vsplan.scenarios import paper_case
 from vsplan.servo.loop import ServoSettings, run_servo
 from vsplan.servo.projection import ProjectionPlant
 
-DT = 0.04
-#: Reference speed of the fastest planned point (px/s): the runner's default at 640 px width, so the
-#: tracking time does not depend on the planner's step length.
-SPEED = 160.0
+DT = ServoConfig().dt
 
 
 def per_call_us(fn, n: int) -> float:
@@ -59,20 +57,30 @@ def main() -> None:
 
 
 def run(args: argparse.Namespace, figures: dict) -> None:
-    """Measure and print; the named figures go into ``figures``."""
+    """Measure and print; the named figures go into ``figures``.
 
+    The planned method (known target) of the registry with the default settings (:mod:`vsplan.methods`,
+    :class:`~vsplan.config.PlannerConfig`, :class:`~vsplan.config.ServoConfig`: 160 px/s at 640 px).
+    """
     case = paper_case()
     K = case.intrinsics.K
-    plan = plan_known_target(case.model_points, case.s_init, case.s_goal, K, case.intrinsics.image_size)
+    knowledge = methods.Knowledge(K, case.d_star, case.model_points, case.intrinsics.image_size)
+    plan = methods.plan("planned_known", knowledge, case.s_init, case.s_goal, PlannerConfig())
     if not plan.converged:
         raise SystemExit(f"planner did not converge on the paper case: {plan.message}")
-    settings = ServoSettings(case.s_goal, np.eye(4), max_time_s=60.0)
+    servo = ServoConfig()
+    settings = ServoSettings.from_config(servo, case.s_goal, np.eye(4))
+
+    def controller() -> TrajectoryTrackingIBVS:
+        inputs = methods.ControllerInputs(knowledge, case.s_goal, plan, servo)
+        return methods.make_controller("planned_known", inputs)[0]  # type: ignore[return-value]
+
     print(f"paper case: N = {case.model_points.shape[0]} points, plan of {plan.steps} steps, dt = {DT} s")
 
     times, frames, outcome = [], 0, None
     plant_us = []
     for _ in range(args.repeats):
-        ctl = TrajectoryTrackingIBVS.from_plan(plan, K, DT, max_speed_px_s=SPEED)
+        ctl = controller()
         plant = ProjectionPlant.from_case(case, dt=DT)
         t0 = time.perf_counter()
         r = run_servo(plant, ctl, settings)
@@ -92,7 +100,7 @@ def run(args: argparse.Namespace, figures: dict) -> None:
 
     # twist alone, cycling through the tracking and final phases with the recorded measurements
     s_rec = r.record["s"]
-    ctl = TrajectoryTrackingIBVS.from_plan(plan, K, DT, max_speed_px_s=SPEED)
+    ctl = controller()
     idx = iter(range(10**9))
 
     def one_twist() -> None:
@@ -111,7 +119,7 @@ def run(args: argparse.Namespace, figures: dict) -> None:
         f"(max difference {np.abs(np.linalg.pinv(L) - pinv_full_rank(L)).max():.1e})"
     )
     t0 = time.perf_counter()
-    TrajectoryTrackingIBVS.from_plan(plan, K, DT, max_speed_px_s=SPEED)
+    controller()
     print(f"construction (resampling + {plan.steps} precomputed L-hat^+): {(time.perf_counter() - t0) * 1e3:.2f} ms")
     if not args.skip_rendered:
         rendered(figures)

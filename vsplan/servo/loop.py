@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from vsplan._types import Array
+from vsplan.camera import image_margin
 from vsplan.config import ServoConfig
 from vsplan.control.base import Controller
 from vsplan.errors import InvalidInputError
@@ -284,7 +285,7 @@ def run_servo(
         # rotation error is computed here when a decision needs it.
         er = margin = None
         if stream:
-            margin = _margin(s, sl, w, h)
+            margin = float(image_margin(s, (w, h)).min())
             er = _rotation_angle(Rg_T, wMc[:3, :3])
         s_star, tracking_err, T = nan_s, math.nan, nan_T
         q = qd = None
@@ -360,15 +361,6 @@ _RECORD_KEYS = (
 )  # fmt: skip
 
 
-def _margin(s: Array, sl: list[list[float]], w: float, h: float) -> float:
-    """Smallest distance (px) of a point to the image border: ``min(s.min(), (wh - s).min())``, bit for bit."""
-    us, vs = [p[0] for p in sl], [p[1] for p in sl]
-    m = min(min(us), min(vs), w - max(us), h - max(vs))
-    if m == m:
-        return m
-    return float(min(s.min(), (np.array([w, h], dtype=float) - s).min()))  # NaN: numpy's answer
-
-
 def _max_sq_dist(p: list[list[float]], q: list[list[float]]) -> float:
     """``max_j |p_j - q_j|^2`` on nested lists (px^2): what ``np.einsum("ij,ij->i", d, d).max()`` gives for
     ``d = p - q``, bit for bit, NaN included (a NaN term makes the result NaN), without numpy's per-call cost."""
@@ -387,16 +379,15 @@ def _record_only_columns(
 ) -> dict[str, Array]:
     """``margin_px``, ``tracking_error_px``, ``rotation_error_rad`` of every frame, vectorized.
 
-    Each is what the per-frame expression gives, bit for bit: the margin ``min(s.min(), (wh - s).min())``
-    (a min is exact), the tracking error ``sqrt(max_j |s_j - s*_j|^2)`` with the same products and sums as
+    Each is what the per-frame expression gives, bit for bit: the margin (:func:`vsplan.camera.image_margin`,
+    a min is exact), the tracking error ``sqrt(max_j |s_j - s*_j|^2)`` with the same products and sums as
     ``np.einsum`` (NaN where there is no reference), the rotation angle from the batched ``Rg^T wRc``
     (numpy's batched matmul gives the per-matrix product exactly) with the scalar formula of
     :func:`_rotation_angle`. So the margin and the tracking error equal the ones ``on_frame`` was given,
     and a rotation error computed in the loop (for a decision, or for ``on_frame``) is kept as it is.
     """
     S = record["s"]
-    wh = np.array(image_size, dtype=float)
-    margin = np.minimum(S.min(axis=(1, 2)), (wh - S).min(axis=(1, 2)))
+    margin = image_margin(S.reshape(-1, 2), image_size).reshape(S.shape[:2]).min(axis=1)
     D = S - record["s_star"]
     tracking = np.sqrt((D[..., 0] * D[..., 0] + D[..., 1] * D[..., 1]).max(axis=1))
     rot = late["rotation_error_rad"]

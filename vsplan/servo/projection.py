@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from vsplan.camera import Intrinsics, InvalidInputError, validate_image_size, validate_K
+from vsplan.camera import Intrinsics, InvalidInputError, image_margin, validate_image_size, validate_K
 from vsplan.geometry import (
     check_rigid,
     integrate_twist,
@@ -149,7 +149,7 @@ class ProjectionPlant:
         w, h = self.image_size
         if Z.min() > 0:
             p = cP[:, :2] / Z[:, None] * self._f + self._pp
-            if min(p[:, 0].min(), w - p[:, 0].max(), p[:, 1].min(), h - p[:, 1].max()) >= self.blob_radius_px:
+            if image_margin(p, (w, h)).min() >= self.blob_radius_px:
                 if self.noise_px > 0:
                     p = p + self.rng.normal(0.0, self.noise_px, size=p.shape)
                 return Observation(features=p)
@@ -157,7 +157,7 @@ class ProjectionPlant:
         with np.errstate(divide="ignore", invalid="ignore"):
             p = cP[:, :2] / Z[:, None] * self._f + self._pp
         p[~front] = np.nan
-        margin = np.minimum(np.minimum(p[:, 0], w - p[:, 0]), np.minimum(p[:, 1], h - p[:, 1]))
+        margin = image_margin(p, (w, h))
         lost = None
         bad_depth = np.flatnonzero(~front)
         bad_margin = np.flatnonzero(front & (margin < self.blob_radius_px))

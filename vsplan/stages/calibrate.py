@@ -29,7 +29,7 @@ from vsplan.logging import (
     record_msg,
 )
 from vsplan.stages import records  # noqa: F401  (declares the record schemas)
-from vsplan.stages.common import StageInputError, build_scene, input_log, prepare_output, stage_seed
+from vsplan.stages.common import StageInputError, input_log, prepare_output, scene_from_config, stage_seed
 from vsplan.vision.calibration import (
     CalibrationError,
     calibrate_hand_eye,
@@ -86,7 +86,7 @@ def run_calibrate(
     out = prepare_output(run_dir, "calibrate", force)
     rng = np.random.default_rng(stage_seed(cfg, "calibrate"))
     cc = cfg.calibrate
-    scene = build_scene(cfg)
+    scene = scene_from_config(cfg)
     try:
         K_true = scene.intrinsics.K
         eMc_true = scene.eMc

@@ -125,7 +125,7 @@ def hand_eye_from_config(cfg: ExperimentConfig) -> Array:
     return make_pose(R, he.translation_m)
 
 
-def build_scene(cfg: ExperimentConfig):
+def scene_from_config(cfg: ExperimentConfig):
     """The simulated scene of the experiment (PyBullet; the robot is left at the goal pose).
 
     Returns

@@ -31,7 +31,7 @@ from vsplan.planning import PlanResult
 from vsplan.planning.joint_limits import ArmPlanningModel, planned_joints
 from vsplan.sim.views import capture_views
 from vsplan.stages.calibrate import load_calibration
-from vsplan.stages.common import build_scene, input_log, prepare_output, scene_errors
+from vsplan.stages.common import input_log, prepare_output, scene_errors, scene_from_config
 from vsplan.stages.plan_record import PlanInputs, read_plan, write_plan
 
 
@@ -48,7 +48,7 @@ def run_plan(cfg: ExperimentConfig, run_dir: Path, *, force: bool = False) -> Pl
     calib = load_calibration(run_dir)
     out = prepare_output(run_dir, "plan", force)
     pc = cfg.plan
-    scene = build_scene(cfg)
+    scene = scene_from_config(cfg)
     try:
         with scene_errors(cfg):  # named errors if a mark is behind a camera or outside an image
             views = capture_views(scene)

@@ -51,7 +51,7 @@ from vsplan.servo.loop import ServoResult
 from vsplan.sim.plant import NoiseSettings
 from vsplan.sim.views import CapturedViews, check_views
 from vsplan.stages.calibrate import load_calibration
-from vsplan.stages.common import StageInputError, build_scene, prepare_output, scene_errors, stage_seed
+from vsplan.stages.common import StageInputError, prepare_output, scene_errors, scene_from_config, stage_seed
 from vsplan.stages.plan import load_plan
 
 
@@ -84,7 +84,7 @@ def run_servo_stage(
     every = cfg.logging.image_every
     dt = cfg.servo.dt
     total = int(math.ceil(cfg.servo.max_time_s / dt))
-    scene = build_scene(cfg)
+    scene = scene_from_config(cfg)
     try:
         with scene_errors(cfg):  # refuse a target not seen by both cameras before the log is opened
             check_views(scene)

@@ -42,7 +42,7 @@ import numpy as np
 import pandas as pd
 
 from vsplan._types import Array
-from vsplan.camera import Intrinsics
+from vsplan.camera import Intrinsics, image_margin
 from vsplan.errors import ScenarioDrawError, ScenarioFileError  # noqa: F401  (re-exported under the old name)
 from vsplan.geometry import inv_pose, make_pose, matrix_to_rotvec, rotvec_to_matrix, transform_points
 from vsplan.sweep.config import SweepConfig
@@ -168,18 +168,14 @@ class Scenario:
     initial_rotvec: Array | None = None
 
     @property
-    def goal_depths(self) -> Array:
+    def true_goal_depths(self) -> Array:
         """True depths ``Z*`` (m) of the marks in the goal camera, shape (N,)."""
         return transform_points(self.gMo, self.model_points)[:, 2]
 
     def margins(self) -> tuple[float, float]:
         """Smallest distance (px) of a mark to the image border in the initial and the desired image."""
-        w, h = self.intrinsics.image_size
-
-        def m(s: Array) -> float:
-            return float(min(s[:, 0].min(), (w - s[:, 0]).min(), s[:, 1].min(), (h - s[:, 1]).min()))
-
-        return m(self.s_init), m(self.s_goal)
+        size = self.intrinsics.image_size
+        return float(image_margin(self.s_init, size).min()), float(image_margin(self.s_goal, size).min())
 
     def params(self) -> dict[str, Any]:
         """The scenario's scalar parameters, for a results row (units in the names)."""
@@ -252,10 +248,8 @@ def _visible(p: Array, Z: Array, size: tuple[int, int], margin: float, radius_px
     """
     if np.any(Z < min_depth) or not np.all(np.isfinite(p)):
         return False
-    w, h = size
     need = margin + radius_px_m / Z
-    m = np.minimum(np.minimum(p[:, 0], w - p[:, 0]), np.minimum(p[:, 1], h - p[:, 1]))
-    return bool(np.all(m >= need))
+    return bool(np.all(image_margin(p, size) >= need))
 
 
 def _draw_displacement(cfg: SweepConfig, rng: np.random.Generator) -> dict[str, Any]:
