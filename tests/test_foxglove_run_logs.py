@@ -1,6 +1,6 @@
 """The logs of a real run, as Foxglove reads them: every Foxglove-typed message against the official definition.
 
-One ``vsplan run --config configs/small/planned_planar.toml`` (about 10 s here) is shared by the tests.
+One ``vsplan run --config configs/small/planned_planar.toml`` (conftest's ``small_planar_run``) is shared.
 """
 
 from __future__ import annotations
@@ -16,19 +16,12 @@ from mcap.reader import make_reader
 from vsplan.logging import foxglove as fox
 
 ROOT = Path(__file__).resolve().parents[1]
-CONFIG = ROOT / "configs" / "small" / "planned_planar.toml"
 STAGES = ("calibrate", "plan", "servo")
 
 
-@pytest.fixture(scope="module")
-def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("fox") / "run"
-    res = subprocess.run(
-        [sys.executable, "-m", "vsplan", "run", "--config", str(CONFIG), "--out", str(out), "-q"],
-        capture_output=True, text=True, timeout=600, cwd=ROOT,
-    )  # fmt: skip
-    assert res.returncode == 0, res.stderr
-    return out
+@pytest.fixture
+def run_dir(small_planar_run: Path) -> Path:
+    return small_planar_run
 
 
 def _logs(run_dir: Path) -> list[Path]:
@@ -58,27 +51,28 @@ def test_every_foxglove_message_of_a_run_validates_against_the_official_definiti
         assert checked[name] > 0, f"no {name} message in the run"
 
 
-def test_export_parquet_writes_one_table_per_topic(run_dir: Path) -> None:
+def test_export_parquet_writes_one_table_per_topic(run_dir: Path, tmp_path: Path) -> None:
     import pandas as pd
 
     from vsplan.logging import read_mcap, topic_frame
 
-    res = subprocess.run([sys.executable, "-m", "vsplan", "export", str(run_dir), "--to", "parquet"],
+    dest = tmp_path / "pq"
+    res = subprocess.run([sys.executable, "-m", "vsplan", "export", str(run_dir), "--to", "parquet", "--out", str(dest)],
                          capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert res.returncode == 0, res.stderr
     written = [Path(line) for line in res.stdout.splitlines()]
     expected = []
     for path in _logs(run_dir):
         log = read_mcap(path)
-        expected += [run_dir / "parquet" / log.stage / (t.strip("/").replace("/", "_") + ".parquet")
+        expected += [dest / log.stage / (t.strip("/").replace("/", "_") + ".parquet")
                      for t in sorted(log.topics)]
     assert written == expected and all(p.exists() for p in written)
     servo = read_mcap(run_dir / "servo.mcap")
-    table = pd.read_parquet(run_dir / "parquet" / "servo" / "servo_state.parquet")
+    table = pd.read_parquet(dest / "servo" / "servo_state.parquet")
     pd.testing.assert_frame_equal(table, topic_frame(servo, "/servo/state"), check_dtype=False)
-    again = subprocess.run([sys.executable, "-m", "vsplan", "export", str(run_dir)], capture_output=True, text=True,
-                           timeout=300, cwd=ROOT)
+    again = subprocess.run([sys.executable, "-m", "vsplan", "export", str(run_dir), "-o", str(dest)],
+                           capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert again.returncode == 2 and "--force" in again.stderr and again.stdout == ""  # nothing replaced
-    bad = subprocess.run([sys.executable, "-m", "vsplan", "export", str(run_dir), "--to", "csv", "--force"],
+    bad = subprocess.run([sys.executable, "-m", "vsplan", "export", str(run_dir), "--to", "csv", "-o", str(dest)],
                          capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert bad.returncode == 2 and "--to 'csv'" in bad.stderr

@@ -49,8 +49,9 @@ def test_run_live_streams_advertised_channels_and_messages(tmp_path: Path) -> No
     port = _free_port()
     out = tmp_path / "run"
     proc = subprocess.Popen(
+        # servo held for its 4 s (100 frames, no convergence test) so that the stream outlasts the subscription
         [sys.executable, "-m", "vsplan", "run", "--config", str(CONFIG), "--out", str(out), "--live",
-         "--port", str(port), "-q"],
+         "--port", str(port), "-q", "--set", "servo.max_time_s=4", "--set", "servo.convergence_px=1e-9"],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     channels: dict[int, dict] = {}  # channel id -> advertised channel
@@ -94,8 +95,8 @@ def test_run_live_streams_advertised_channels_and_messages(tmp_path: Path) -> No
     assert (state["encoding"], state["schemaName"]) == ("json", "vsplan.ServoState")
     log = read_mcap(out / "servo.mcap")
     # A channel is advertised with its first message, so the client's subscription (one round trip later)
-    # misses the first few (3 of 19 measured here); from then on every message written to the file reaches
-    # it, the same record: the received ones are the file's last ones, in order.
+    # misses the first few (3 of 19 measured here on an idle machine); from then on every message written to
+    # the file reaches it, the same record: the received ones are the file's last ones, in order.
     got = [json.loads(p) for p in received["/servo/state"]]
     written = [m for _, m in log.messages("/servo/state")]
     assert len(got) >= len(written) // 2 and got == written[len(written) - len(got):]

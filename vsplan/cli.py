@@ -1,7 +1,11 @@
 """The ``vsplan`` command line: thin Typer wrappers over :mod:`vsplan.stages` (no logic here).
 
-Exit codes: 0 the stage ran (whatever the servo outcome, which is recorded), 2 bad usage, config or input,
-1 an internal failure.
+Output: results (one line per stage, tables, reports) on stdout; progress bars and notes on stderr, which
+``-q`` silences; errors on stderr, one line each. ``-h`` / ``--help`` on every command, ``vsplan --version``.
+
+Exit codes (:data:`EXIT_CODES`): 0 done (a stage ran, whatever the servo outcome, which is recorded; a
+healthy log; a recovery that kept messages), 1 an internal failure, a damaged log (``doctor``) or nothing
+recoverable (``recover``), 2 bad usage, config or input (the message names the file, field or flag).
 """
 
 from __future__ import annotations
@@ -17,12 +21,36 @@ from rich.console import Console
 
 from vsplan import __version__
 
+EXIT_CODES = {
+    0: "done (a stage ran, whatever the servo outcome; doctor: healthy; recover: messages kept)",
+    1: "internal failure; doctor: the log is damaged; recover: nothing could be recovered",
+    2: "bad usage, config or input (the message names the file, field or flag); doctor: not an MCAP file",
+}
+
 app = typer.Typer(
     add_completion=False,
     no_args_is_help=True,
-    help="Image-space path planning for robust visual servoing (Mezouar & Chaumette, ICRA 2000).",
+    context_settings={"help_option_names": ["-h", "--help"]},
+    help="Image-space path planning for robust visual servoing (Mezouar & Chaumette, ICRA 2000).\n\n"
+    "Results go to stdout, progress to stderr (-q silences it). Exit codes: "
+    + "; ".join(f"{k} {v}" for k, v in EXIT_CODES.items()) + ".",
 )
 err = Console(stderr=True)
+
+
+def _print_version(value: bool) -> None:
+    if value:
+        typer.echo(f"vsplan {__version__}")
+        raise typer.Exit(0)
+
+
+@app.callback()
+def _main_options(
+    version: Annotated[bool, typer.Option(
+        "--version", callback=_print_version, is_eager=True, help="Print the vsplan version and exit.",
+    )] = False,  # fmt: skip
+) -> None:
+    """Image-space path planning for robust visual servoing (Mezouar & Chaumette, ICRA 2000)."""
 
 ConfigOpt = Annotated[Path, typer.Option("--config", "-c", help="Experiment config (TOML), see configs/.")]
 OutOpt = Annotated[Path, typer.Option("--out", "-o", help="Run directory (created if missing).")]
@@ -48,7 +76,7 @@ def _live(enabled: bool, port: int, quiet: bool):
     from vsplan.logging import live_view
 
     with live_view(port) as server:
-        _say(quiet, f"live: Foxglove WebSocket server on ws://localhost:{server.port}")
+        _note(quiet, f"live: Foxglove WebSocket server on ws://localhost:{server.port}")
         yield
 
 
@@ -142,9 +170,20 @@ class _Progress:
             self._bar.__exit__(*exc)
 
 
-def _say(quiet: bool, text: str) -> None:
+def _note(quiet: bool, text: str) -> None:
+    """A progress note on stderr (silenced by -q)."""
     if not quiet:
         typer.echo(text, err=True)
+
+
+def _result(text: str) -> None:
+    """A result line on stdout (never silenced)."""
+    typer.echo(text)
+
+
+def _num(value: float | None, fmt: str = ".3g") -> str:
+    """A rounded number for a message (``"n/a"`` for None)."""
+    return "n/a" if value is None else format(float(value), fmt)
 
 
 @app.command()
@@ -161,8 +200,8 @@ def calibrate(config: ConfigOpt, out: OutOpt, force: ForceOpt = False, quiet: Qu
         cfg = _load(config, set_, seed)
         with _Progress(quiet, "calibrate: views") as prog:
             r = run_calibrate(cfg, out, force=force, progress=prog)
-        _say(quiet, f"calibrate: {r['n_detected']}/{r['n_views']} views, RMS {r['rms_reprojection_px']:.3f} px, "
-                    f"hand-eye error {r['hand_eye_error_mm']:.2f} mm -> {out / 'calibrate.mcap'}")
+        _result(f"calibrate: {r['n_detected']}/{r['n_views']} views, RMS {_num(r['rms_reprojection_px'])} px, "
+                f"hand-eye error {_num(r['hand_eye_error_mm'])} mm -> {out / 'calibrate.mcap'}")
 
 
 @app.command()
@@ -179,7 +218,7 @@ def plan(config: ConfigOpt, out: OutOpt, force: ForceOpt = False, quiet: QuietOp
         cfg = _load(config, set_, seed)
         p = run_plan(cfg, out, force=force)
         status = "no plan (baseline)" if p.plan is None else f"{p.plan.status}, {p.plan.steps} steps"
-        _say(quiet, f"plan: {p.method}: {status} -> {out / 'plan.mcap'}")
+        _result(f"plan: {p.method}: {status} -> {out / 'plan.mcap'}")
 
 
 @app.command()
@@ -196,7 +235,7 @@ def servo(config: ConfigOpt, out: OutOpt, force: ForceOpt = False, quiet: QuietO
         cfg = _load(config, set_, seed)
         with _live(live, port, quiet), _Progress(quiet, "servo: frames") as prog:
             r = run_servo_stage(cfg, out, force=force, progress=prog)
-        _say(quiet, f"servo: {r.outcome} ({r.message}) -> {out / 'servo.mcap'}")
+        _result(f"servo: {r.outcome} ({r.message}) -> {out / 'servo.mcap'}")
 
 
 @app.command()
@@ -210,8 +249,8 @@ def analyze(out: OutOpt, force: ForceOpt = False, quiet: QuietOpt = False) -> No
         from vsplan.stages.analyze import run_analyze
 
         m = run_analyze(out, force=force)
-        _say(quiet, f"analyze: {m['method']}: {m['outcome']}, final error {m['final_feature_error_px']} px "
-                    f"-> {out / 'analyze'}")
+        _result(f"analyze: {m['method']}: {m['outcome']}, final error {_num(m['final_feature_error_px'])} px "
+                f"-> {out / 'analyze'}")
 
 
 @app.command()
@@ -291,7 +330,8 @@ def doctor(file: Annotated[Path, typer.Argument(help="An MCAP file (or its .part
     """Check an MCAP log: magic, record framing, chunk and data/summary CRCs, the summary against a full
     scan; report truncation or corruption with the byte offset where the damage starts.
 
-    Reads FILE. Writes nothing. Exit code 0 healthy, 1 damaged, 2 not readable at all.
+    Reads FILE. Writes nothing. Prints the report. Exit code 0 healthy, 1 damaged, 2 not readable at all
+    (missing, or not an MCAP file).
     """
     with _exit_codes():
         from vsplan.logging import doctor as run_doctor
@@ -299,7 +339,10 @@ def doctor(file: Annotated[Path, typer.Argument(help="An MCAP file (or its .part
         if not file.exists():
             raise FileNotFoundError(f"{file}: no such file")
         report = run_doctor(file)
-        typer.echo(report.format())
+        _result(report.format())
+        if "magic" in report.kinds():
+            typer.echo(f"error: {file}: not an MCAP file (it does not start with the MCAP magic)", err=True)
+            raise typer.Exit(2)
         if not report.healthy:
             raise typer.Exit(1)
 
@@ -313,7 +356,7 @@ def recover(
     """Write a valid MCAP file holding every complete chunk (schemas, channels, messages, metadata) of a
     damaged or truncated one.
 
-    Reads SRC. Writes DST.
+    Reads SRC. Writes DST. Exit code 1 if no message could be recovered (DST then holds none).
     """
     with _exit_codes():
         from vsplan.logging import recover as run_recover
@@ -321,10 +364,18 @@ def recover(
         if not src.exists():
             raise FileNotFoundError(f"{src}: no such file")
         res = run_recover(src, dst, overwrite=force)
-        typer.echo(
+        _result(
             f"{dst}: recovered {res.messages} messages from {res.chunks_recovered} chunks "
             f"({res.chunks_dropped} damaged chunks dropped, {res.orphaned_messages} orphaned messages)"
         )
+        if res.messages == 0:
+            where = "" if res.damage_offset is None else f"; the damage starts at byte {res.damage_offset}"
+            typer.echo(
+                f"error: {src}: nothing recovered: no complete chunk holds a message{where} "
+                f"(a log cut inside its first chunk keeps nothing); {dst} holds no message",
+                err=True,
+            )
+            raise typer.Exit(1)
 
 
 @app.command()
@@ -347,7 +398,7 @@ def export(
 
             raise ConfigError(f"--to {to!r}: supported formats are parquet")
         for path in export_run(run_dir, to, out, force=force):
-            typer.echo(str(path))
+            _result(str(path))
 
 
 @app.command()

@@ -1,4 +1,5 @@
-"""Paper-style figures (matplotlib, headless PNG): the four panels of the paper's Figures 5-7 and Figure 4c."""
+"""Paper-style figures (matplotlib, headless PNG): the four panels of the paper's Figures 5-7, Figure 4(a)/(b)
+(the initial and desired images) and Figure 4c (planned trajectories)."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.axes import Axes  # noqa: E402
+from matplotlib.lines import Line2D  # noqa: E402
 
 COLORS = ["tab:red", "tab:blue", "tab:green", "tab:orange", "tab:purple", "tab:brown", "tab:pink", "tab:gray"]
 
@@ -111,8 +113,52 @@ def four_panel_figure(
     for i in range(error.shape[1]):
         ax.plot(t, error[:, i], lw=0.9, color=COLORS[(i // 2) % len(COLORS)], ls="-" if i % 2 == 0 else "--")
     ax.set_xlabel("t (s)")
+    ax.set_ylabel("px")
     ax.set_title(f"(d) error on pixel coordinates, {error_label}", fontsize=10)
     ax.grid(alpha=0.3)
+    ax.legend(handles=error_legend_handles(error.shape[1] // 2), fontsize=7, ncol=2, loc="upper right")
+    fig.suptitle(title, fontsize=11)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    save_figure(fig, path)
+
+
+def error_legend_handles(n_points: int) -> list[Line2D]:
+    """Legend of panel (d): one color per point, solid for the u coordinate, dashed for v."""
+    handles = [Line2D([], [], color=COLORS[j % len(COLORS)], lw=1.5, label=f"point {j}") for j in range(n_points)]
+    handles += [Line2D([], [], color="k", lw=1.0, ls="-", label="u"), Line2D([], [], color="k", lw=1.0, ls="--",
+                                                                          label="v")]
+    return handles
+
+
+def images_figure(
+    path: Path,
+    title: str,
+    image_init: np.ndarray,
+    image_goal: np.ndarray,
+    s_init: np.ndarray,
+    s_goal: np.ndarray,
+) -> None:
+    """Figure 4(a)/(b): the initial and desired camera images with the measured points.
+
+    Parameters
+    ----------
+    image_init, image_goal : ndarray of uint8, shape (H, W, 3)
+        The rendered initial and desired images (RGB), as logged in ``plan.mcap``.
+    s_init, s_goal : ndarray, shape (N, 2)
+        The measured initial and desired image points (px).
+    """
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.6))
+    for ax, img, pts, name in ((axes[0], image_init, s_init, "(a) initial image"),
+                               (axes[1], image_goal, s_goal, "(b) desired image")):
+        ax.imshow(img)
+        for j, (u, v) in enumerate(pts):
+            ax.plot(u, v, "+", color=COLORS[j % len(COLORS)], ms=10, mew=1.5)
+            ax.annotate(f"{j}", (u, v), xytext=(6, -6), textcoords="offset points", color=COLORS[j % len(COLORS)],
+                        fontsize=9)
+        ax.set_xlabel("u (px)")
+        ax.set_ylabel("v (px)")
+        ax.set_title(name, fontsize=10)
     fig.suptitle(title, fontsize=11)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
