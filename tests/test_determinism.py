@@ -46,6 +46,6 @@ def test_another_seed_changes_the_calibration(twin_runs, tmp_path):
     other = run_stages(ci_config(CASE), tmp_path / "seed1", stages=("calibrate",), overrides={"seed": 1})
     a = decoded(twin_runs[0] / "calibrate.mcap")
     b = decoded(other / "calibrate.mcap")
-    diff = first_difference(a["topics"]["/calibration/result"], b["topics"]["/calibration/result"])
+    diff = first_difference(a["topics"]["/calibrate/result"], b["topics"]["/calibrate/result"])
     assert diff is not None
     assert "K_estimated" in diff, diff

@@ -76,3 +76,86 @@ def test_export_parquet_writes_one_table_per_topic(run_dir: Path, tmp_path: Path
     bad = subprocess.run([sys.executable, "-m", "vsplan", "export", str(run_dir), "--to", "csv", "-o", str(dest)],
                          capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert bad.returncode == 2 and "--to 'csv'" in bad.stderr
+
+
+def _log_times(path: Path) -> dict[str, list[int]]:
+    out: dict[str, list[int]] = {}
+    with open(path, "rb") as fh:
+        for _, channel, message in make_reader(fh).iter_messages():
+            out.setdefault(channel.topic, []).append(message.log_time)
+    return out
+
+
+def test_one_topic_per_stage_and_one_timeline(run_dir: Path) -> None:
+    """No topic name appears in two stage logs; the stage logs follow each other on one time axis."""
+    from vsplan.logging import read_metadata
+    from vsplan.stages.timeline import TIMELINE_METADATA
+
+    times = {path: _log_times(path) for path in _logs(run_dir)}
+    seen: dict[str, Path] = {}
+    for path, topics in times.items():
+        stage = path.stem
+        for topic in topics:
+            assert topic not in seen, f"{topic} in {seen.get(topic)} and {path}"
+            assert topic.startswith(f"/{stage}/"), f"{path.name}: {topic} does not carry its stage"
+            seen[topic] = path
+    spans = []
+    for path, topics in times.items():
+        lo = min(min(v) for v in topics.values())
+        hi = max(max(v) for v in topics.values())
+        rec = read_metadata(path)[TIMELINE_METADATA]
+        start, end = round(float(rec["start_s"]) * 1e9), round(float(rec["end_s"]) * 1e9)
+        assert start <= lo <= hi <= end, f"{path.name}: messages {lo}..{hi} ns outside its span {start}..{end}"
+        spans.append((path.stem, lo, hi, start, end))
+    assert spans[0][3] == 0  # the run's time axis starts with the calibration
+    for (a, _, a_hi, _, a_end), (b, b_lo, _, b_start, _) in zip(spans, spans[1:], strict=False):
+        assert a_hi < b_lo, f"{a} and {b} overlap in log time"  # (measured: calibrate 0..14 s, plan 15..22.4 s, ...)
+        assert b_start == a_end, f"{b} does not start where {a} ended"
+
+
+def test_no_null_that_the_schema_does_not_explain(run_dir: Path) -> None:
+    """Every null in a vsplan record sits in a field whose schema says when it is null."""
+    import json
+
+    for path in _logs(run_dir):
+        with open(path, "rb") as fh:
+            for schema, channel, message in make_reader(fh).iter_messages():
+                if schema.encoding != "jsonschema":
+                    continue
+                props = json.loads(schema.data)["properties"]
+                for field, value in json.loads(message.data).items():
+                    has_null = value is None or (isinstance(value, list) and any(v is None for v in value))
+                    if has_null:
+                        assert "null" in props[field]["description"].split("(null stands for NaN)")[-1] or \
+                            "null for" in props[field]["description"], f"{channel.topic}.{field}: unexplained null"
+    last = read_mcap_last_state(run_dir)
+    assert last["commanded"] is False and last["phase"] == "stopped" and len(last["joint_positions"]) == 6
+    assert all(v is not None for v in last["joint_positions"])
+
+
+def read_mcap_last_state(run_dir: Path) -> dict:
+    from vsplan.logging import read_mcap
+
+    return read_mcap(run_dir / "servo.mcap").messages("/servo/state")[-1][1]
+
+
+def test_the_3d_scene_has_the_robot_target_frustum_and_paths(run_dir: Path) -> None:
+    from vsplan.logging import read_mcap
+
+    log = read_mcap(run_dir / "servo.mcap")
+    scene = log.messages("/servo/scene")
+    first = {e["id"]: e for e in scene[0][1]["entities"]}
+    assert {"target", "camera_frustum", "planned_path"} <= set(first)
+    assert len(first["target"]["cylinders"]) == 4 and len(first["target"]["cubes"]) == 1  # plate and 4 marks
+    assert len(first["camera_frustum"]["lines"][0]["points"]) == 16  # 4 edges from the centre + 4 of the image
+    plan_len = len(read_mcap(run_dir / "plan.mcap").messages("/plan/features"))
+    assert len(first["planned_path"]["lines"][0]["points"]) == plan_len
+    robots = [e for _, m in scene[1:] for e in m["entities"] if e["id"] == "robot"]
+    states = log.messages("/servo/state")
+    assert len(robots) == len(states)  # the robot's links on every frame
+    assert len(robots[0]["lines"][0]["points"]) >= 7  # base + the gantry's links
+    followed = [e for _, m in scene for e in m["entities"] if e["id"].startswith("followed_path/")]
+    assert len(followed) == len(states) - 1  # one segment per frame after the first
+    joints = log.messages("/servo/joint_states")
+    assert len(joints) == len(states) and len(joints[0][1]["joints"]) == 6
+    assert [j["position"] for j in joints[-1][1]["joints"]] == pytest.approx(states[-1][1]["joint_positions"])

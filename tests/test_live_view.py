@@ -102,7 +102,7 @@ def test_run_live_streams_advertised_channels_and_messages(tmp_path: Path) -> No
     assert len(got) >= len(written) // 2 and got == written[len(written) - len(got):]
     # (/servo/outcome, one message on a channel advertised with it as the run ends, is advertised only)
     # Foxglove-typed channels are advertised with the SDK's protobuf schema and decode with it
-    ann_topic = "/camera/features"
+    ann_topic = "/servo/camera/features"
     ann = topics[ann_topic]
     assert (ann["schemaName"], ann["encoding"], ann["schemaEncoding"]) == (fox.IMAGE_ANNOTATIONS, "protobuf", "protobuf")
     assert received[ann_topic], f"no {ann_topic} message received"

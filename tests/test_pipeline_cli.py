@@ -32,29 +32,32 @@ max_time_s = 20.0
 image_every = 10
 """
 
-EXPECTED_TOPICS = {
+EXPECTED_TOPICS = {  # every topic carries its stage: the logs of a run never share one
     "calibrate": {
-        "/camera/image": "foxglove.CompressedImage",
-        "/camera/calibration": "foxglove.CameraCalibration",
-        "/tf": "foxglove.FrameTransforms",
-        "/calibration/result": "vsplan.Calibration",
+        "/calibrate/camera/image": "foxglove.CompressedImage",
+        "/calibrate/camera/calibration": "foxglove.CameraCalibration",
+        "/calibrate/tf": "foxglove.FrameTransforms",
+        "/calibrate/result": "vsplan.Calibration",
     },
     "plan": {
-        "/camera/image": "foxglove.CompressedImage",
-        "/camera/desired_image": "foxglove.CompressedImage",
-        "/camera/calibration": "foxglove.CameraCalibration",
-        "/camera/features": "foxglove.ImageAnnotations",
-        "/tf": "foxglove.FrameTransforms",
+        "/plan/camera/image": "foxglove.CompressedImage",
+        "/plan/camera/desired_image": "foxglove.CompressedImage",
+        "/plan/camera/calibration": "foxglove.CameraCalibration",
+        "/plan/camera/features": "foxglove.ImageAnnotations",
+        "/plan/tf": "foxglove.FrameTransforms",
+        "/plan/scene": "foxglove.SceneUpdate",
         "/plan/path": "foxglove.PosesInFrame",
         "/plan/features": "vsplan.PlanFeatures",
         "/plan/state": "vsplan.PlanState",
         "/plan/result": "vsplan.PlanResult",
     },
     "servo": {
-        "/camera/image": "foxglove.CompressedImage",
-        "/camera/calibration": "foxglove.CameraCalibration",
-        "/camera/features": "foxglove.ImageAnnotations",
-        "/tf": "foxglove.FrameTransforms",
+        "/servo/camera/image": "foxglove.CompressedImage",
+        "/servo/camera/calibration": "foxglove.CameraCalibration",
+        "/servo/camera/features": "foxglove.ImageAnnotations",
+        "/servo/tf": "foxglove.FrameTransforms",
+        "/servo/scene": "foxglove.SceneUpdate",
+        "/servo/joint_states": "foxglove.JointStates",
         "/servo/state": "vsplan.ServoState",
         "/servo/outcome": "vsplan.ServoOutcome",
     },
@@ -119,9 +122,10 @@ def test_servo_log_is_per_frame_in_simulated_time(run_dir):
     states = log.messages("/servo/state")
     assert len(states) == mem["iterations"] + 1  # one record per observed frame, the last has no twist
     ts = [t for t, _ in states]
-    assert ts[0] == 0.0 and all(b - a == pytest.approx(0.04) for a, b in zip(ts, ts[1:], strict=False))
-    assert len(log.messages("/tf")) == len(states)
-    assert 0 < len(log.messages("/camera/image")) <= len(states) // 10 + 1
+    plan_end = float(read_mcap(out / "plan.mcap").metadata["vsplan.timeline"]["end_s"])
+    assert ts[0] == plan_end and all(b - a == pytest.approx(0.04) for a, b in zip(ts, ts[1:], strict=False))
+    assert len(log.messages("/servo/tf")) == len(log.messages("/servo/joint_states")) == len(states)
+    assert 0 < len(log.messages("/servo/camera/image")) <= len(states) // 10 + 1
 
 
 def test_analyze_reproduces_the_metrics_from_the_logs_alone(run_dir):
@@ -216,8 +220,16 @@ def test_foxglove_layout_refers_to_logged_topics(run_dir):
     text = json.dumps(layout["configById"])
     import re
 
-    used = set(re.findall(r'"(/[a-z_]+/[a-z_]+)', text)) | set(re.findall(r'"(/tf)"', text))
+    used = set(re.findall(r'"(/[a-z_]+(?:/[a-z_]+)+)', text))
     assert used and used <= topics, used - topics
+    cfg = layout["configById"]
+    image = next(v for k, v in cfg.items() if k.startswith("Image!"))["imageMode"]
+    assert image["imageTopic"] == "/servo/camera/image" and "/servo/camera/features" in image["annotations"]
+    scene = next(v for k, v in cfg.items() if k.startswith("3D!"))["topics"]
+    assert scene["/servo/scene"]["visible"] and scene["/servo/tf"]["visible"]  # robot, target, frustum, paths
+    plots = [p["value"] for k, v in cfg.items() if k.startswith("Plot!") for p in v["paths"]]
+    assert "/servo/state.error_px" in plots and "/servo/state.twist[0]" in plots
+    assert any(p.startswith("/servo/joint_states.joints[") for p in plots)
 
 
 def test_sweep_command_refuses_a_bad_config(tmp_path):

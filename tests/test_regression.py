@@ -46,20 +46,20 @@ UPDATE = os.environ.get("VSPLAN_UPDATE_GOLDEN", "") not in ("", "0")
 
 #: case -> topics compared (baselines have no plan topics).
 CASES = {
-    "planned_known": ["/calibration/result", "/plan/features", "/plan/state", "/servo/state", "/servo/outcome"],
+    "planned_known": ["/calibrate/result", "/plan/features", "/plan/state", "/servo/state", "/servo/outcome"],
     "planned_known_10pct": [
-        "/calibration/result", "/plan/features", "/plan/state", "/servo/state", "/servo/outcome",
+        "/calibrate/result", "/plan/features", "/plan/state", "/servo/state", "/servo/outcome",
     ],
     "planned_planar_20pct": [
-        "/calibration/result", "/plan/features", "/plan/state", "/servo/state", "/servo/outcome",
+        "/calibrate/result", "/plan/features", "/plan/state", "/servo/state", "/servo/outcome",
     ],
-    "ibvs_desired_paper": ["/calibration/result", "/servo/state", "/servo/outcome"],
-    "pbvs_small": ["/calibration/result", "/servo/state", "/servo/outcome"],
+    "ibvs_desired_paper": ["/calibrate/result", "/servo/state", "/servo/outcome"],
+    "pbvs_small": ["/calibrate/result", "/servo/state", "/servo/outcome"],
 }  # fmt: skip
 
 #: topic -> (stage log, keep every n-th row (and the last), column patterns kept).
 TOPICS: dict[str, tuple[str, int, list[str]]] = {
-    "/calibration/result": ("calibrate", 1, [
+    "/calibrate/result": ("calibrate", 1, [
         r"K_estimated\[[0245]\]", r"K_used\[[0245]\]", "rms_reprojection_px", "n_detected",
         r"eMc_estimated\[([0-9]|1[01])\]", "hand_eye_error_mm", "hand_eye_error_deg", "d_star_hat_m",
     ]),

@@ -141,16 +141,33 @@ def _load(config: Path, overrides: list[str] | None, seed: int | None):
 
 
 class _Progress:
-    """A rich progress bar on stderr (or nothing with --quiet)."""
+    """A rich progress bar on stderr (nothing with --quiet).
 
-    def __init__(self, quiet: bool, label: str) -> None:
+    The bar appears at the first ``progress(done, total)`` call of the stage (so it starts at ``0/N`` with
+    the stage's own total), and only once the stage has run ``delay_s`` seconds: quick stages show none.
+    """
+
+    def __init__(self, quiet: bool, label: str, delay_s: float = 0.0) -> None:
+        import time
+
         self.quiet = quiet
         self.label = label
+        self.delay_s = delay_s
+        self._t0 = time.monotonic()
         self._bar = None
         self._task = None
 
     def __enter__(self):
-        if not self.quiet:
+        return self
+
+    def __call__(self, done: int, total: int | None) -> None:
+        import time
+
+        if self.quiet:
+            return
+        if self._bar is None:
+            if time.monotonic() - self._t0 < self.delay_s:
+                return
             from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
             self._bar = Progress(
@@ -158,12 +175,8 @@ class _Progress:
                 TimeElapsedColumn(), console=err, transient=True,
             )
             self._bar.__enter__()
-            self._task = self._bar.add_task(self.label, total=None)
-        return self
-
-    def __call__(self, done: int, total: int | None) -> None:
-        if self._bar is not None:
-            self._bar.update(self._task, completed=done, total=total)
+            self._task = self._bar.add_task(self.label, total=total, completed=done)
+        self._bar.update(self._task, completed=done, total=total)
 
     def __exit__(self, *exc):
         if self._bar is not None:
@@ -216,7 +229,8 @@ def plan(config: ConfigOpt, out: OutOpt, force: ForceOpt = False, quiet: QuietOp
         from vsplan.stages.plan import run_plan
 
         cfg = _load(config, set_, seed)
-        p = run_plan(cfg, out, force=force)
+        with _Progress(quiet, "plan: writing the path", delay_s=1.0) as prog:  # shown if plan takes > 1 s
+            p = run_plan(cfg, out, force=force, progress=prog)
         status = "no plan (baseline)" if p.plan is None else f"{p.plan.status}, {p.plan.steps} steps"
         _result(f"plan: {p.method}: {status} -> {out / 'plan.mcap'}")
 
@@ -249,7 +263,7 @@ def analyze(out: OutOpt, force: ForceOpt = False, quiet: QuietOpt = False) -> No
         from vsplan.stages.analyze import run_analyze
 
         m = run_analyze(out, force=force)
-        _result(f"analyze: {m['method']}: {m['outcome']}, final error {_num(m['final_feature_error_px'])} px "
+        _result(f"analyze: {m['method']}: {m['outcome']}, final error {_num(m['final_feature_error_px'], '.3f')} px "
                 f"-> {out / 'analyze'}")
 
 

@@ -242,8 +242,11 @@ def parse_field_spec(spec: str) -> FieldSpec:
     return FieldSpec(m.group(1), dims)
 
 
-def _field_json_schema(spec: FieldSpec) -> dict[str, Any]:
-    """JSON schema of one record field, in the subset Foxglove understands (no null, no nested arrays)."""
+def _field_json_schema(spec: FieldSpec, note: str = "") -> dict[str, Any]:
+    """JSON schema of one record field, in the subset Foxglove understands (no null, no nested arrays).
+
+    ``note`` (e.g. when a value is null because it was not computed) is appended to the description.
+    """
     if not spec.shape:
         out: dict[str, Any] = {"type": spec.base}
         desc = f"{spec}" + (" (null stands for NaN)" if spec.base == "number" else "")
@@ -253,12 +256,14 @@ def _field_json_schema(spec: FieldSpec) -> dict[str, Any]:
             out["minItems"] = out["maxItems"] = spec.size
         desc = f"{spec}" + (", flattened in row-major order" if len(spec.shape) > 1 else "")
         desc += " (null stands for NaN)" if spec.base == "number" else ""
-    out["description"] = desc
+    out["description"] = desc + (f"; {note}" if note else "")
     out[SPEC_KEYWORD] = str(spec)
     return out
 
 
-def define_record_schema(name: str, fields: Mapping[str, str], description: str = "") -> dict[str, Any]:
+def define_record_schema(
+    name: str, fields: Mapping[str, str | tuple[str, str]], description: str = ""
+) -> dict[str, Any]:
     """Declare (and register) the schema of a flat vsplan record.
 
     Every record also has a ``timestamp`` field (Foxglove time of the simulated time), filled in by
@@ -271,8 +276,10 @@ def define_record_schema(name: str, fields: Mapping[str, str], description: str 
     ----------
     name : str
         Schema name, conventionally ``"vsplan.<Name>"`` (e.g. :data:`PLAN_STATE`).
-    fields : mapping of str to str
-        Field name -> field specification (see :func:`parse_field_spec`), in display order.
+    fields : mapping of str to (str or (str, str))
+        Field name -> field specification (see :func:`parse_field_spec`), in display order, or
+        ``(spec, note)``: the note is added to the field's description, e.g. to say when the value is
+        null because it was not computed.
     description : str, optional
         Free text stored in the schema.
 
@@ -289,15 +296,17 @@ def define_record_schema(name: str, fields: Mapping[str, str], description: str 
     if not fields:
         raise SchemaError(f"record schema {name!r} needs at least one field")
     parsed: dict[str, FieldSpec] = {}
-    for fname, spec in fields.items():
+    notes: dict[str, str] = {}
+    for fname, entry in fields.items():
         if not isinstance(fname, str) or not re.match(r"^[A-Za-z_][A-Za-z0-9_]*$", fname):
             raise SchemaError(f"record schema {name!r}: bad field name {fname!r} (use identifiers)")
         if fname == "timestamp":
             raise SchemaError(f"record schema {name!r}: 'timestamp' is reserved (it is always present)")
+        spec, notes[fname] = (entry, "") if isinstance(entry, str) else entry
         parsed[fname] = parse_field_spec(spec)
     properties: dict[str, Any] = {"timestamp": _time_schema("Simulated time of the record")}
     for fname, fspec in parsed.items():
-        properties[fname] = _field_json_schema(fspec)
+        properties[fname] = _field_json_schema(fspec, notes[fname])
     schema = {
         "title": name,
         "description": description or f"vsplan flat record {name}",

@@ -2,8 +2,9 @@
 
 Reads: ``plan.mcap`` and ``servo.mcap`` (and ``calibrate.mcap`` if present) of a run directory -- nothing
 else, so the metrics are reproducible from the logs alone. Writes: ``analyze/metrics.json``,
-``analyze/metrics.csv``, ``analyze/figure.png`` (the four panels of the paper's Figures 5-7),
-``analyze/planned_trajectories.png`` and ``analyze/analyze.mcap`` (the metrics as a record).
+``analyze/metrics.csv``, ``analyze/figure.png`` (the four panels of the paper's Figures 5-7, titled with the
+config's ``name``), ``analyze/initial_desired_images.png`` (Figure 4(a)/(b)), ``analyze/planned_trajectories.png``
+(Figure 4c) and ``analyze/analyze.mcap`` (the metrics as a record, at the end of the servo stage's span).
 """
 
 from __future__ import annotations
@@ -17,9 +18,11 @@ import numpy as np
 import pandas as pd
 
 from vsplan.logging import McapLogWriter, read_mcap, record_msg, topic_frame
+from vsplan.stages import topics as tp
 from vsplan.stages.common import OutputExistsError, StageInputError, input_log, prepare_output, stage_path
-from vsplan.stages.figures import four_panel_figure, trajectories_figure
+from vsplan.stages.figures import four_panel_figure, images_figure, trajectories_figure
 from vsplan.stages.records import ANALYSIS_METRICS
+from vsplan.stages.timeline import TIMELINE_METADATA, stage_span, stage_start_s, timeline_metadata
 
 METRIC_KEYS = (
     "method", "outcome", "converged", "final_feature_error_px", "final_translation_error_mm",
@@ -29,7 +32,10 @@ METRIC_KEYS = (
 
 
 #: Every file analyze writes in ``run_dir/analyze`` (``analyze.mcap`` last: it marks a finished analysis).
-ANALYZE_OUTPUTS = ("figure.png", "planned_trajectories.png", "metrics.json", "metrics.csv", "analyze.mcap")
+ANALYZE_OUTPUTS = (
+    "figure.png", "planned_trajectories.png", "initial_desired_images.png", "metrics.json", "metrics.csv",
+    "analyze.mcap",
+)
 
 
 def method_name(plan_method: str, repulsion: bool, servo_method: str) -> str:
@@ -68,7 +74,7 @@ def compute_metrics(run_dir: Path) -> tuple[dict, dict]:
     s = servo_log.array("/servo/state", "s")
     s_star = servo_log.array("/servo/state", "s_star")
     twist = servo_log.array("/servo/state", "twist")
-    t = state["t"].to_numpy()
+    t = state["t"].to_numpy() - stage_span(input_log(run_dir, "servo"))[0]  # servo time, 0 at its first frame
     observed = ~state["lost"].to_numpy(dtype=bool)
     err_goal = np.linalg.norm(s - s_goal[None], axis=2).max(axis=1)  # NaN on frames with a lost mark
     with np.errstate(invalid="ignore"):
@@ -111,8 +117,8 @@ def compute_metrics(run_dir: Path) -> tuple[dict, dict]:
     )
     calib_path = stage_path(run_dir, "calibrate")
     if calib_path.exists():
-        calib_log = read_mcap(input_log(run_dir, "calibrate"), topics=["/calibration/result"])
-        cal = calib_log.messages("/calibration/result")[-1][1]
+        calib_log = read_mcap(input_log(run_dir, "calibrate"), topics=[tp.CALIBRATION_RESULT])
+        cal = calib_log.messages(tp.CALIBRATION_RESULT)[-1][1]
         metrics["injected_intrinsics_error"] = cal["injected_intrinsics_error"]
         metrics["injected_d_star_error"] = cal["injected_d_star_error"]
         metrics["calibration_rms_px"] = cal["rms_reprojection_px"]
@@ -121,8 +127,20 @@ def compute_metrics(run_dir: Path) -> tuple[dict, dict]:
         "planned": planned, "s": s, "t": t, "twist": twist, "error": (s - ref).reshape(len(s), -1),
         "s_init": s_init, "s_goal": s_goal, "image_size": size,
         "error_label": "s - s* (px)" if np.isfinite(s_star).any() else "s - s_goal (px)",
+        "case": json.loads(servo_log.metadata["vsplan.run"]["config"]).get("name") or run_dir.name,
+        "images": _initial_desired_images(plan_log),
     }  # fmt: skip
     return metrics, series
+
+
+def _initial_desired_images(plan_log) -> tuple[np.ndarray, np.ndarray] | None:
+    """The initial and desired images logged by the plan stage (RGB), or None if the log has none."""
+    from vsplan.logging import decode_compressed_image
+
+    if tp.PLAN_INITIAL_IMAGE not in plan_log.topics or tp.PLAN_DESIRED_IMAGE not in plan_log.topics:
+        return None
+    return (decode_compressed_image(plan_log.messages(tp.PLAN_INITIAL_IMAGE)[0][1]),
+            decode_compressed_image(plan_log.messages(tp.PLAN_DESIRED_IMAGE)[0][1]))
 
 
 def _joint_margins(servo_log, plan_res: dict) -> dict:
@@ -168,23 +186,29 @@ def run_analyze(run_dir: Path, *, force: bool = False, title: str | None = None)
     except KeyError as err:
         raise StageInputError(f"{run_dir}: a log lacks the expected field {err}") from None
     adir.mkdir(parents=True, exist_ok=True)
-    label = title or f"{run_dir.name}: {metrics['method']} -> {metrics['outcome']}"
+    case = series["case"]
+    label = title or f"{case}: {metrics['method']} -> {metrics['outcome']}"
     four_panel_figure(
         adir / "figure.png", label, series["image_size"], series["planned"], series["s"], series["t"],
         series["twist"], series["error"], series["s_init"], series["s_goal"], series["error_label"],
     )
     if series["planned"] is not None:
         trajectories_figure(
-            adir / "planned_trajectories.png", f"{run_dir.name}: planned image trajectories",
+            adir / "planned_trajectories.png", f"{case}: planned image trajectories",
             series["image_size"], series["planned"], series["s_init"], series["s_goal"],
         )
     elif (adir / "planned_trajectories.png").exists():  # forced: a stale figure of an earlier, planned run
         (adir / "planned_trajectories.png").unlink()
+    if series["images"] is not None:  # Figure 4(a)/(b)
+        images_figure(adir / "initial_desired_images.png", f"{case}: initial and desired images",
+                      *series["images"], series["s_init"], series["s_goal"])
     _atomic_write(adir / "metrics.json", json.dumps(metrics, indent=2, sort_keys=False) + "\n")
     _atomic_write(adir / "metrics.csv", pd.DataFrame([metrics]).to_csv(index=False))
+    t_end = stage_start_s(run_dir, "analyze")  # an instant at the end of the servo stage
     with McapLogWriter(out, stage="analyze", overwrite=force) as log:
-        log.write("/analyze/metrics", ANALYSIS_METRICS, 0.0,
-                  record_msg(ANALYSIS_METRICS, 0.0, {"metrics_json": json.dumps(metrics)}))
+        log.write(tp.ANALYZE_METRICS, ANALYSIS_METRICS, t_end,
+                  record_msg(ANALYSIS_METRICS, t_end, {"metrics_json": json.dumps(metrics)}))
+        log.add_metadata(TIMELINE_METADATA, timeline_metadata(t_end, t_end))
     return metrics
 
 

@@ -1,8 +1,9 @@
 """Stage ``calibrate``: intrinsics and hand-eye from rendered chessboard views, then the injected errors.
 
-Reads: the config. Writes: ``calibrate.mcap`` with ``/camera/image`` (every calibration view),
-``/tf`` (world -> flange -> camera, world -> board, per view), ``/camera/calibration`` (the intrinsics the
-later stages use) and ``/calibration/result`` (``vsplan.Calibration``: true, estimated, used values).
+Reads: the config. Writes: ``calibrate.mcap`` with ``/calibrate/camera/image`` (every calibration view, one
+second apart from t = 0: the start of the run's timeline), ``/calibrate/tf`` (world -> flange -> camera,
+world -> board, per view), ``/calibrate/camera/calibration`` (the intrinsics the later stages use) and
+``/calibrate/result`` (``vsplan.Calibration``: true, estimated, used values) at the end of the stage.
 """
 
 from __future__ import annotations
@@ -29,7 +30,9 @@ from vsplan.logging import (
     record_msg,
 )
 from vsplan.stages import records  # noqa: F401  (declares the record schemas)
+from vsplan.stages import topics as tp
 from vsplan.stages.common import StageInputError, input_log, prepare_output, scene_from_config, stage_seed
+from vsplan.stages.timeline import CALIBRATION_VIEW_PERIOD_S, TIMELINE_METADATA, stage_start_s, timeline_metadata
 from vsplan.vision.calibration import (
     CalibrationError,
     calibrate_hand_eye,
@@ -84,6 +87,7 @@ def run_calibrate(
         The ``vsplan.Calibration`` record's values.
     """
     out = prepare_output(run_dir, "calibrate", force)
+    t0 = stage_start_s(run_dir, "calibrate")
     rng = np.random.default_rng(stage_seed(cfg, "calibrate"))
     cc = cfg.calibrate
     scene = scene_from_config(cfg)
@@ -107,10 +111,10 @@ def run_calibrate(
                     raise StageInputError(f"calibrate: {err}") from None
                 K_est, rms = est.K, est.rms_px
                 for i, (wMe, _wMc, _corners, image) in enumerate(views):
-                    t = float(i)
-                    log.write("/camera/image", COMPRESSED_IMAGE, t,
+                    t = t0 + i * CALIBRATION_VIEW_PERIOD_S
+                    log.write(tp.CALIBRATE["image"], COMPRESSED_IMAGE, t,
                               compressed_image_msg(t, "camera", image, quality=cfg.logging.jpeg_quality))
-                    log.write("/tf", FRAME_TRANSFORMS, t, frame_transforms_msg(t, [
+                    log.write(tp.CALIBRATE["tf"], FRAME_TRANSFORMS, t, frame_transforms_msg(t, [
                         ("world", "flange", wMe), ("flange", "camera", eMc_true), ("world", "board", board_pose),
                     ]))
             else:
@@ -138,9 +142,11 @@ def run_calibrate(
                 "d_star_hat_m": d_hat,
                 "injected_d_star_error": cc.d_star_error,
             }
-            calib = camera_calibration_msg(0.0, "camera", K_used, w, h)
-            log.write("/camera/calibration", CAMERA_CALIBRATION, 0.0, calib)
-            log.write("/calibration/result", CALIBRATION, 0.0, record_msg(CALIBRATION, 0.0, result))
+            t_end = t0 + max(len(views) - 1, 0) * CALIBRATION_VIEW_PERIOD_S  # the result comes with the last view
+            log.write(tp.CALIBRATE["calibration"], CAMERA_CALIBRATION, t_end,
+                      camera_calibration_msg(t_end, "camera", K_used, w, h))
+            log.write(tp.CALIBRATION_RESULT, CALIBRATION, t_end, record_msg(CALIBRATION, t_end, result))
+            log.add_metadata(TIMELINE_METADATA, timeline_metadata(t0, t_end + CALIBRATION_VIEW_PERIOD_S))
     finally:
         scene.close()
     return result
@@ -163,6 +169,8 @@ def _capture_views(scene, cfg: ExperimentConfig, rng: np.random.Generator, progr
     views = []
     attempts = 0
     q_prev = scene.q_goal
+    if progress is not None:
+        progress(0, cc.n_poses)
     while len(views) < cc.n_poses:
         attempts += 1
         if attempts > 20 * cc.n_poses:
@@ -189,10 +197,10 @@ def _capture_views(scene, cfg: ExperimentConfig, rng: np.random.Generator, progr
 def load_calibration(run_dir: Path) -> Calibration:
     """The calibration the later stages use, from ``run_dir/calibrate.mcap`` (checked)."""
     path = input_log(run_dir, "calibrate")
-    log = read_mcap(path, topics=["/calibration/result"])
-    msgs = log.topics.get("/calibration/result", [])
+    log = read_mcap(path, topics=[tp.CALIBRATION_RESULT])
+    msgs = log.topics.get(tp.CALIBRATION_RESULT, [])
     if not msgs:
-        raise StageInputError(f"{path}: no /calibration/result message")
+        raise StageInputError(f"{path}: no {tp.CALIBRATION_RESULT} message")
     rec = msgs[-1][1]
     return Calibration(
         K_used=np.asarray(rec["K_used"], dtype=float).reshape(3, 3),

@@ -1,16 +1,17 @@
 """Stage ``plan``: capture the initial and desired images in the simulator, extract the features, plan.
 
 Reads: the config and ``calibrate.mcap`` (the intrinsics, hand-eye and d* estimates the planner uses).
-Writes: ``plan.mcap`` with ``/camera/image`` (initial image), ``/camera/desired_image``, ``/camera/calibration``,
-``/plan/result`` (``vsplan.PlanResult``: measured features, status), and per path step ``k`` at simulated time
-``k * plan_dt``: ``/plan/features`` (``s*_k``, depths), ``/plan/state`` (Upsilon, forces, margin),
-``/camera/features`` (annotations: planned, initial, desired points), plus ``/plan/path`` (planned camera
-poses, world frame) and ``/tf`` at ``t = 0``.
+Writes: ``plan.mcap``, starting at ``t0``, where ``calibrate.mcap`` ended (:mod:`vsplan.stages.timeline`), with
+``/plan/camera/image`` (initial image), ``/plan/camera/desired_image``, ``/plan/camera/calibration``,
+``/plan/tf`` and ``/plan/scene`` (target, planned camera path) at ``t0``, and the plan's record
+(:mod:`vsplan.stages.plan_record`: ``/plan/result``, ``/plan/path``, per step ``k`` at ``t0 + k * plan_dt``
+``/plan/features``, ``/plan/state``, ``/plan/camera/features``).
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +21,7 @@ from vsplan.logging import (
     CAMERA_CALIBRATION,
     COMPRESSED_IMAGE,
     FRAME_TRANSFORMS,
+    SCENE_UPDATE,
     McapLogWriter,
     camera_calibration_msg,
     compressed_image_msg,
@@ -30,9 +32,12 @@ from vsplan.methods import plan as plan_method
 from vsplan.planning import PlanResult
 from vsplan.planning.joint_limits import ArmPlanningModel, planned_joints
 from vsplan.sim.views import capture_views
+from vsplan.stages import scene3d
+from vsplan.stages import topics as tp
 from vsplan.stages.calibrate import load_calibration
 from vsplan.stages.common import input_log, prepare_output, scene_errors, scene_from_config
 from vsplan.stages.plan_record import PlanInputs, read_plan, write_plan
+from vsplan.stages.timeline import TIMELINE_METADATA, stage_start_s, timeline_metadata
 
 
 def plan_dt_of(cfg: ExperimentConfig) -> float:
@@ -43,10 +48,17 @@ def plan_dt_of(cfg: ExperimentConfig) -> float:
     return cfg.servo.plan_dt_s if cfg.servo.plan_dt_s is not None else 1.0 / cfg.servo.rate_hz
 
 
-def run_plan(cfg: ExperimentConfig, run_dir: Path, *, force: bool = False) -> PlanInputs:
-    """Run the plan stage and write ``plan.mcap``."""
+def run_plan(
+    cfg: ExperimentConfig,
+    run_dir: Path,
+    *,
+    force: bool = False,
+    progress: Callable[[int, int], None] | None = None,
+) -> PlanInputs:
+    """Run the plan stage and write ``plan.mcap``; ``progress(k, steps)`` follows the writing of the path."""
     calib = load_calibration(run_dir)
     out = prepare_output(run_dir, "plan", force)
+    start = stage_start_s(run_dir, "plan")
     pc = cfg.plan
     scene = scene_from_config(cfg)
     try:
@@ -57,6 +69,7 @@ def run_plan(cfg: ExperimentConfig, run_dir: Path, *, force: bool = False) -> Pl
         wMc_goal, wMo = scene.wMc_goal, scene.wMo
         wMc_init = scene.wMc_init
         chain, q_init = scene.robot.chain, scene.q_init
+        target_entity = scene3d.target_entity(start, scene.target)  # plain data: usable once the scene is closed
     finally:
         scene.close()
     s_init, s_goal = views.s_init, views.s_goal
@@ -78,22 +91,30 @@ def run_plan(cfg: ExperimentConfig, run_dir: Path, *, force: bool = False) -> Pl
         flush_interval_s=cfg.logging.flush_interval_s,
     ) as log:
         q = cfg.logging.jpeg_quality
-        init_msg = compressed_image_msg(0.0, "camera", views.image_init, quality=q)
-        log.write("/camera/image", COMPRESSED_IMAGE, 0.0, init_msg)
+        init_msg = compressed_image_msg(start, "camera", views.image_init, quality=q)
+        log.write(tp.PLAN_INITIAL_IMAGE, COMPRESSED_IMAGE, start, init_msg)
         log.write(
-            "/camera/desired_image", COMPRESSED_IMAGE, 0.0,
-            compressed_image_msg(0.0, "camera_goal", views.image_goal, quality=q),
+            tp.PLAN_DESIRED_IMAGE, COMPRESSED_IMAGE, start,
+            compressed_image_msg(start, "camera_goal", views.image_goal, quality=q),
         )
-        log.write("/camera/calibration", CAMERA_CALIBRATION, 0.0,
-                  camera_calibration_msg(0.0, "camera", calib.K_used, w, h))
-        log.write("/tf", FRAME_TRANSFORMS, 0.0, frame_transforms_msg(0.0, [
+        log.write(tp.PLAN["calibration"], CAMERA_CALIBRATION, start,
+                  camera_calibration_msg(start, "camera", calib.K_used, w, h))
+        log.write(tp.PLAN["tf"], FRAME_TRANSFORMS, start, frame_transforms_msg(start, [
             ("world", "target", wMo), ("world", "camera_goal", wMc_goal), ("world", "camera_initial", wMc_init),
         ]))
+        entities = [target_entity]
+        if plan is not None:
+            path = np.array([(wMc_goal @ M)[:3, 3] for M in plan.gMk])
+            entities.append(scene3d.path_entity(start, "planned_path", path, "blue"))
+        log.write(tp.PLAN["scene"], SCENE_UPDATE, start, scene3d.scene_update(entities))
         inputs = PlanInputs(pc.method, s_init, s_goal, oP, plan, dt)
         margin = np.nan if q_plan is None else float(np.min(np.minimum(q_plan - chain.lower, chain.upper - q_plan)))
         write_plan(log, inputs, K_used=calib.K_used, image_size=(w, h), d_star_hat=calib.d_star_hat,
                    alpha_px=pc.alpha(w), repulsion=pc.repulsion, planning_time_s=planning_time, wMc_goal=wMc_goal,
-                   robot=cfg.scene.robot, q_plan=q_plan, min_joint_limit_margin_rad=margin)  # fmt: skip
+                   robot=cfg.scene.robot, q_plan=q_plan, min_joint_limit_margin_rad=margin, t0=start,
+                   progress=progress)  # fmt: skip
+        steps = 0 if plan is None else plan.steps
+        log.add_metadata(TIMELINE_METADATA, timeline_metadata(start, start + max(steps, 1) * dt))
     return inputs
 
 

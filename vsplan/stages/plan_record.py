@@ -2,9 +2,9 @@
 
 :data:`PLAN_RECORD` lists, once, where every field of a :class:`PlanResult` is stored: the per-step arrays
 in ``/plan/features`` (``vsplan.PlanFeatures``) and ``/plan/state`` (``vsplan.PlanState``), one message per
-path step ``k`` at simulated time ``k * plan_dt``, and the scalars in ``/plan/result``
-(``vsplan.PlanResult``, with the planner's inputs: the measured initial and desired features, the target
-model). :func:`write_plan` and :func:`read_plan` both walk that list, so the two cannot drift apart; the
+path step ``k`` at ``t0 + k * plan_dt`` (``t0``: the stage's start on the run's timeline), and the scalars
+in ``/plan/result`` (``vsplan.PlanResult``, with the planner's inputs: the measured initial and desired features, the
+target model). :func:`write_plan` and :func:`read_plan` both walk that list, so the two cannot drift apart; the
 schemas are declared here from it too. ``tests/test_plan_record.py`` round-trips a known-target and a
 planar-target plan exactly.
 """
@@ -12,6 +12,7 @@ planar-target plan exactly.
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -65,7 +66,10 @@ PLAN_RECORD: tuple[StepField, ...] = (
 )
 #: Per-step values that are not PlanResult fields (written for the reader of the log, not read back): the
 #: path parameter (derived) and the robot's joints along the plan (vsplan.planning.joint_limits.planned_joints).
-DERIVED_STEP_FIELDS = {"/plan/features": {"path_parameter": "number"}, "/plan/state": {"joint_positions": "number[]"}}
+DERIVED_STEP_FIELDS = {
+    "/plan/features": {"path_parameter": "number"},
+    "/plan/state": {"joint_positions": ("number[]", "empty when no arm model was planned along (q not computed)")},
+}
 TOPIC_SCHEMAS = {"/plan/features": PLAN_FEATURES, "/plan/state": PLAN_STATE}
 
 #: The scalars of ``/plan/result``: the planner's inputs and summary (PlanResult fields and the stage's).
@@ -81,17 +85,22 @@ RESULT_FIELDS = {
     "K_used": "number[3][3]",
     "image_size": "integer[2]",
     "d_star_hat_m": "number",
-    "n_star": "number[3]",
-    "endpoint_residual_px": "number[2]",
+    "n_star": ("number[3]", "null for the known-target planner and method 'none' (not computed)"),
+    "endpoint_residual_px": ("number[2]", "null for method 'none' (no plan is computed)"),
     "alpha_px": "number",
     "repulsion": "boolean",
     "planner_options": "string",
     "plan_dt_s": "number",
     "planning_time_s": "number",
-    "min_margin_px": "number",
+    "min_margin_px": ("number", "null for method 'none' (no plan is computed)"),
     "robot": "string",
-    "min_joint_limit_margin_rad": "number",
+    "min_joint_limit_margin_rad": ("number", "null for method 'none' (no plan is computed)"),
 }
+
+def _spec(f: StepField) -> str | tuple[str, str]:
+    """A step field's spec, with the note saying when it is null (a field of one planner only)."""
+    return f.spec if f.method is None else (f.spec, f"nulls unless the plan method is {f.method!r} (not computed)")
+
 
 define_record_schema(
     PLAN_RESULT, RESULT_FIELDS,
@@ -101,12 +110,12 @@ define_record_schema(
 define_record_schema(
     PLAN_FEATURES,
     {"k": "integer", **DERIVED_STEP_FIELDS["/plan/features"],
-     **{f.key: f.spec for f in PLAN_RECORD if f.topic == "/plan/features"}},
+     **{f.key: _spec(f) for f in PLAN_RECORD if f.topic == "/plan/features"}},
     "Planned image points s*_k (px) and depths: Z*_k (m, known target) or rho_k = Z/d* (planar).",
 )  # fmt: skip
 define_record_schema(
     PLAN_STATE,
-    {"k": "integer", **{f.key: f.spec for f in PLAN_RECORD if f.topic == "/plan/state"},
+    {"k": "integer", **{f.key: _spec(f) for f in PLAN_RECORD if f.topic == "/plan/state"},
      **DERIVED_STEP_FIELDS["/plan/state"]},
     "Planner state per step: Upsilon_k = [t, u theta], forces (Eq. 2, 3), smallest image margin (px), "
     "planned camera pose gMk in the goal frame (m), the robot's joints along the plan (rad or m; "
@@ -154,9 +163,13 @@ def write_plan(
     robot: str = "",
     q_plan: Array | None = None,
     min_joint_limit_margin_rad: float = float("nan"),
+    t0: float = 0.0,
+    progress: Callable[[int, int], None] | None = None,
 ) -> None:
-    """Write ``/plan/result`` and, for a plan, every step of :data:`PLAN_RECORD`, ``/camera/features`` and
-    ``/plan/path`` (the planned camera poses in the world frame, for Foxglove's 3D panel).
+    """Write ``/plan/result`` and ``/plan/path`` (the planned camera poses in the world frame) at ``t0`` and,
+    for a plan, every step ``k`` of :data:`PLAN_RECORD` and ``/plan/camera/features`` at ``t0 + k plan_dt``.
+
+    ``progress(k, steps)`` is called as the steps are written (from ``0``).
 
     ``q_plan`` (steps, n_joints): the robot's joints along the plan, written per step as ``joint_positions``
     (empty when None); ``robot`` and ``min_joint_limit_margin_rad`` go to ``/plan/result``.
@@ -185,14 +198,17 @@ def write_plan(
         "robot": robot,
         "min_joint_limit_margin_rad": min_joint_limit_margin_rad,
     }
-    log.write("/plan/result", PLAN_RESULT, 0.0, record_msg(PLAN_RESULT, 0.0, summary))
+    log.write("/plan/result", PLAN_RESULT, t0, record_msg(PLAN_RESULT, t0, summary))
     if plan is None:
         return
+    log.write("/plan/path", POSES_IN_FRAME, t0, poses_in_frame_msg(t0, "world", [wMc_goal @ M for M in plan.gMk]))
+    if progress is not None:
+        progress(0, plan.steps)
     nan_n = np.full(plan.features.shape[1], np.nan)  # depths / rho of the other method
     arrays = {f.attr: getattr(plan, f.attr) for f in PLAN_RECORD}
     lam = plan.path_parameter
     for k in range(plan.steps):
-        t = k * inputs.plan_dt
+        t = t0 + k * inputs.plan_dt
         for topic, schema in TOPIC_SCHEMAS.items():
             values: dict[str, Any] = {"k": k}
             if topic == "/plan/features":
@@ -204,9 +220,10 @@ def write_plan(
             if topic == "/plan/state":
                 values["joint_positions"] = [] if q_plan is None else q_plan[k]
             log.write(topic, schema, t, record_msg(schema, t, values))
-        log.write("/camera/features", IMAGE_ANNOTATIONS, t, image_annotations_msg(
+        log.write("/plan/camera/features", IMAGE_ANNOTATIONS, t, image_annotations_msg(
             t, {"planned": plan.features[k], "measured": inputs.s_init, "desired": inputs.s_goal}))  # fmt: skip
-    log.write("/plan/path", POSES_IN_FRAME, 0.0, poses_in_frame_msg(0.0, "world", [wMc_goal @ M for M in plan.gMk]))
+        if progress is not None and ((k + 1) % 50 == 0 or k + 1 == plan.steps):
+            progress(k + 1, plan.steps)
 
 
 def read_plan(path: Path) -> PlanInputs:

@@ -1,11 +1,14 @@
 """Stage ``servo``: the closed loop on the PyBullet eye-in-hand robot, every frame logged as it happens.
 
 Reads: the config, ``calibrate.mcap`` (K-hat, eMc-hat, d*-hat) and ``plan.mcap`` (the measured initial and
-desired features and the planned path). Writes: ``servo.mcap`` with, per control frame at simulated time
-``k dt``: ``/servo/state`` (``vsplan.ServoState``), ``/camera/features`` (measured, planned, desired points),
-``/camera/image`` (every ``logging.image_every`` frames), ``/tf`` (world -> flange -> camera, world -> target);
-``/camera/calibration`` at ``t = 0`` and ``/servo/outcome`` at the end. Messages are streamed, and chunks
-closed at least every ``logging.flush_interval_s`` of simulated time, so a killed run keeps its log.
+desired features and the planned path). Writes: ``servo.mcap``, starting at ``t0`` where ``plan.mcap`` ended
+(:mod:`vsplan.stages.timeline`), with per control frame at ``t0 + k dt``: ``/servo/state``
+(``vsplan.ServoState``), ``/servo/camera/features`` (measured, planned, desired points), ``/servo/camera/image``
+(every ``logging.image_every`` frames), ``/servo/tf`` (world -> flange -> camera, world -> target),
+``/servo/joint_states`` and ``/servo/scene`` (the robot's links, the followed path's new segment); at ``t0``
+``/servo/camera/calibration`` and ``/servo/scene`` (target, camera frustum, planned path), and
+``/servo/outcome`` at the end. Messages are streamed, and chunks closed at least every
+``logging.flush_interval_s`` of simulated time, so a killed run keeps its log.
 
 Faults (``[faults]``): ``pixel_noise_px`` is the plant's centroid noise; dropped frames, latency and the
 occlusion of a mark are injected by :class:`vsplan.servo.faults.FaultyPlant` around the plant (the
@@ -35,6 +38,8 @@ from vsplan.logging import (
     COMPRESSED_IMAGE,
     FRAME_TRANSFORMS,
     IMAGE_ANNOTATIONS,
+    JOINT_STATES,
+    SCENE_UPDATE,
     SERVO_OUTCOME,
     SERVO_STATE,
     McapLogWriter,
@@ -42,6 +47,7 @@ from vsplan.logging import (
     compressed_image_msg,
     frame_transforms_msg,
     image_annotations_msg,
+    joint_states_msg,
     record_msg,
 )
 from vsplan.methods import experiment_method
@@ -50,9 +56,12 @@ from vsplan.servo.faults import FaultSettings, FaultyPlant
 from vsplan.servo.loop import ServoResult
 from vsplan.sim.plant import NoiseSettings
 from vsplan.sim.views import CapturedViews, check_views
+from vsplan.stages import scene3d
+from vsplan.stages import topics as tp
 from vsplan.stages.calibrate import load_calibration
 from vsplan.stages.common import StageInputError, prepare_output, scene_errors, scene_from_config, stage_seed
 from vsplan.stages.plan import load_plan
+from vsplan.stages.timeline import TIMELINE_METADATA, stage_start_s, timeline_metadata
 
 
 def fault_settings(cfg: ExperimentConfig) -> FaultSettings:
@@ -76,6 +85,7 @@ def run_servo_stage(
             f"plan.method = {cfg.plan.method!r}; re-run `vsplan plan`"
         )
     out = prepare_output(run_dir, "servo", force)
+    t0 = stage_start_s(run_dir, "servo")
     seed = stage_seed(cfg, "servo")
     rng = np.random.default_rng(seed)
     faults = fault_settings(cfg)
@@ -110,37 +120,54 @@ def run_servo_stage(
             out, stage="servo", config=config_to_dict(cfg), seed=cfg.seed, overwrite=force,
             flush_interval_s=cfg.logging.flush_interval_s,
         ) as log:
-            log.write("/camera/calibration", CAMERA_CALIBRATION, 0.0,
-                      camera_calibration_msg(0.0, "camera", calib.K_used, *size))
+            log.write(tp.SERVO["calibration"], CAMERA_CALIBRATION, t0,
+                      camera_calibration_msg(t0, "camera", calib.K_used, *size))
+            planned_wMc = None if planin.plan is None else np.array([scene.wMc_goal @ M for M in planin.plan.gMk])
+            log.write(tp.SERVO["scene"], SCENE_UPDATE, t0, scene3d.static_scene(t0, scene, K_true, planned_wMc))
+            robot, client = scene.robot, scene.world.client
+            last_position: list[Any] = []
+            if progress is not None:
+                progress(0, total)
 
             def on_frame(frame: dict[str, Any], info: dict[str, Any], image: Any) -> None:
                 k = int(frame["k"])
-                t = float(frame["t"])
+                t = t0 + float(frame["t"])
                 wMc = frame["wMc"]
                 cP = transform_points(inv_pose(wMc) @ wMo, oP)
                 p_true, Z = project_points(cP, K_true)
                 proj_margin = float(np.where(Z > 0, image_margin(p_true, size), -np.inf).min())
-                q = frame["joint_positions"]
+                # after this frame's command; on the frame where the loop stops (no command) the robot's state
+                q = frame["joint_positions"] if frame["joint_positions"] is not None else robot.joint_positions()
                 qd = frame["joint_velocities"]
+                commanded = qd is not None
                 rec = {
                     "k": k, "s": frame["s"], "s_star": frame["s_star"], "error_px": frame["error_px"],
                     "tracking_error_px": frame["tracking_error_px"], "twist": frame["twist"],
-                    "joint_positions": [] if q is None else q, "joint_velocities": [] if qd is None else qd,
+                    "joint_positions": q, "joint_velocities": np.full(len(q), np.nan) if qd is None else qd,
                     "wMc": wMc, "translation_error_mm": 1e3 * frame["translation_error_m"],
                     "rotation_error_deg": math.degrees(frame["rotation_error_rad"]),
                     "margin_px": frame["margin_px"], "projected_margin_px": proj_margin,
                     "distance_m": frame["distance_m"], "lost": bool(frame["lost"]),
-                    "lambda": float(info.get("lambda", math.nan)), "phase": str(info.get("phase", "")),
+                    "lambda": float(info.get("lambda", math.nan)), "commanded": commanded,
+                    "phase": str(info.get("phase", "")) if commanded else "stopped",
                 }  # fmt: skip
-                log.write("/servo/state", SERVO_STATE, t, record_msg(SERVO_STATE, t, rec))
-                log.write("/camera/features", IMAGE_ANNOTATIONS, t, image_annotations_msg(
+                log.write(tp.SERVO_STATE, SERVO_STATE, t, record_msg(SERVO_STATE, t, rec))
+                log.write(tp.SERVO["features"], IMAGE_ANNOTATIONS, t, image_annotations_msg(
                     t, {"measured": frame["s"], "planned": frame["s_star"], "desired": planin.s_goal}))
-                log.write("/tf", FRAME_TRANSFORMS, t, frame_transforms_msg(t, [
+                log.write(tp.SERVO["tf"], FRAME_TRANSFORMS, t, frame_transforms_msg(t, [
                     ("world", "flange", wMc @ inv_pose(eMc_true)), ("flange", "camera", eMc_true),
                     ("world", "target", wMo),
                 ]))
+                log.write(tp.SERVO_JOINTS, JOINT_STATES, t, joint_states_msg(t, robot.joint_names, q, qd))
+                entities = [scene3d.robot_entity(t, scene3d.link_origins(client, robot.body, robot.base_pose),
+                                                 robot.name)]
+                if last_position:  # the followed camera path grows by one segment per frame
+                    entities.append(scene3d.path_entity(t, f"followed_path/{k}", [last_position[0], wMc[:3, 3]],
+                                                        "green"))
+                last_position[:] = [wMc[:3, 3].copy()]
+                log.write(tp.SERVO["scene"], SCENE_UPDATE, t, scene3d.scene_update(entities))
                 if every and image is not None and k % every == 0:
-                    log.write("/camera/image", COMPRESSED_IMAGE, t,
+                    log.write(tp.SERVO["image"], COMPRESSED_IMAGE, t,
                               compressed_image_msg(t, "camera", image, quality=cfg.logging.jpeg_quality))
                 if progress is not None:
                     progress(k + 1, total)
@@ -162,8 +189,8 @@ def run_servo_stage(
                 })  # fmt: skip
             wall = time.perf_counter() - t_wall
             m = result.metrics
-            t_end = result.frame * dt
-            log.write("/servo/outcome", SERVO_OUTCOME, t_end, record_msg(SERVO_OUTCOME, t_end, {
+            t_end = t0 + result.frame * dt
+            log.write(tp.SERVO_OUTCOME, SERVO_OUTCOME, t_end, record_msg(SERVO_OUTCOME, t_end, {
                 "method": cfg.servo.method, "outcome": str(result.outcome), "converged": result.converged,
                 "message": result.message, "frame": result.frame, "final_error_px": m.final_error_px,
                 "final_translation_error_mm": m.final_translation_error_mm,
@@ -173,6 +200,7 @@ def run_servo_stage(
                 "max_joint_velocity": m.max_joint_velocity, "iterations": m.iterations, "sim_time_s": m.sim_time_s,
                 "wall_time_s": wall, "rate_hz": cfg.servo.rate_hz,
             }))  # fmt: skip
+            log.add_metadata(TIMELINE_METADATA, timeline_metadata(t0, t_end + dt))
     finally:
         scene.close()
     return result
