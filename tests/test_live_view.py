@@ -74,9 +74,11 @@ def test_run_live_streams_advertised_channels_and_messages(tmp_path: Path) -> No
                         new = []
                         for ch in msg["channels"]:
                             channels[ch["id"]] = ch
-                            subs[len(subs) + 1] = ch["id"]
-                            new.append({"id": len(subs), "channelId": ch["id"]})
-                        ws.send(json.dumps({"op": "subscribe", "subscriptions": new}))
+                            if ch["topic"].startswith("/servo/"):  # what a viewer of the servo displays
+                                subs[len(subs) + 1] = ch["id"]
+                                new.append({"id": len(subs), "channelId": ch["id"]})
+                        if new:
+                            ws.send(json.dumps({"op": "subscribe", "subscriptions": new}))
                     continue
                 assert frame[0] == 1, f"unexpected binary opcode {frame[0]}"
                 sub_id, _log_time = struct.unpack_from("<IQ", frame, 1)
@@ -95,11 +97,13 @@ def test_run_live_streams_advertised_channels_and_messages(tmp_path: Path) -> No
     assert (state["encoding"], state["schemaName"]) == ("json", "vsplan.ServoState")
     log = read_mcap(out / "servo.mcap")
     # A channel is advertised with its first message, so the client's subscription (one round trip later)
-    # misses the first few (3 of 19 measured here on an idle machine); from then on every message written to
-    # the file reaches it, the same record: the received ones are the file's last ones, in order.
-    got = [json.loads(p) for p in received["/servo/state"]]
+    # misses the first few (3 of 19 on an idle machine); the server drops what a slow client has not read
+    # when the run ends. What arrives is the file's records, byte for byte, in order and without a gap.
+    got = [json.loads(p) for p in received.get("/servo/state", [])]
     written = [m for _, m in log.messages("/servo/state")]
-    assert len(got) >= len(written) // 2 and got == written[len(written) - len(got):]
+    assert len(got) >= 10, f"{len(got)} of {len(written)} /servo/state messages received"
+    first = written.index(got[0])
+    assert got == written[first:first + len(got)]
     # (/servo/outcome, one message on a channel advertised with it as the run ends, is advertised only)
     # Foxglove-typed channels are advertised with the SDK's protobuf schema and decode with it
     ann_topic = "/servo/camera/features"

@@ -22,6 +22,9 @@ from vsplan.errors import LiveViewError  # noqa: F401  (re-exported under the ol
 
 DEFAULT_PORT = 8765
 
+BACKLOG = 8192
+"""Messages buffered per client (the SDK's default is 1024; a plan stage writes thousands in a second)."""
+
 _ACTIVE: contextvars.ContextVar[LiveServer | None] = contextvars.ContextVar("vsplan_live_server", default=None)
 
 
@@ -39,7 +42,10 @@ class LiveServer:
     def __init__(self, port: int = DEFAULT_PORT, host: str = "127.0.0.1") -> None:
         self._context = foxglove.Context()
         try:
-            self._server = foxglove.start_server(name="vsplan", host=host, port=int(port), context=self._context)
+            self._server = foxglove.start_server(
+                name="vsplan", host=host, port=int(port), context=self._context,
+                message_backlog_size=BACKLOG,  # per client; the oldest messages go first when a viewer lags
+            )  # fmt: skip
         except Exception as exc:  # the SDK raises its own error type for a port in use
             raise LiveViewError(f"cannot start the Foxglove WebSocket server on {host}:{port}: {exc} "
                                 "(choose another --port)") from exc
