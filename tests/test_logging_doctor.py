@@ -306,7 +306,7 @@ def test_sigkilled_writer_loses_at_most_the_open_chunk(tmp_path: Path) -> None:
 
 
 def test_doctor_decodes_every_message_with_its_schema(tmp_path: Path) -> None:
-    """JSON records and Foxglove protobuf messages are decoded; one that is not the official type is named."""
+    """JSON records and Foxglove protobuf messages are decoded (with the schema in the file); a bad one is named."""
     from mcap.writer import Writer
 
     good = fox.frame_transforms_msg(0.0, [("world", "camera", np.eye(4))])
@@ -327,4 +327,4 @@ def test_doctor_decodes_every_message_with_its_schema(tmp_path: Path) -> None:
     rep = doctor(path)
     assert rep.messages == {"/tf": 2, "/x": 2} and rep.decoded == {"/tf": 1, "/x": 1}
     assert [i.kind for i in rep.issues] == ["message_decode", "message_decode"]
-    assert "not in the official schema" in rep.format() and "topic '/x'" in rep.format()
+    assert "not in the stored schema" in rep.format() and "topic '/x'" in rep.format()

@@ -80,7 +80,7 @@ class Issue:
         ``chunk_records``, ``attachment_crc``, ``message_index``, ``data_crc``, ``summary_crc``,
         ``summary_missing``, ``summary_mismatch``, ``footer``, ``trailing`` or ``message_decode``
         (a message that does not decode with its channel's schema: JSON for vsplan records, the
-        official Foxglove definition for ``foxglove.*`` types).
+        protobuf descriptor stored in the file for ``foxglove.*`` types, strictly: no unknown field).
     detail : str
         Human-readable explanation.
     """
@@ -115,8 +115,8 @@ class DoctorReport:
     messages : dict of str to int
         Messages per topic in intact chunks (full scan).
     decoded : dict of str to int
-        Of those, messages per topic that decode with their schema (JSON, or protobuf checked against
-        the official Foxglove definition).
+        Of those, messages per topic that decode with their schema (JSON, or protobuf with the
+        descriptor stored in the file).
     summary_messages : dict of str to int or None
         Messages per topic according to the summary's Statistics record.
     metadata : list of str
@@ -443,10 +443,7 @@ def _decode_problem(ch: Channel | None, schema: Schema | None, data: bytes) -> s
         if ch.message_encoding == "json":
             json.loads(data)
         elif ch.message_encoding == "protobuf" and schema is not None and schema.encoding == "protobuf":
-            if schema.name.startswith("foxglove."):
-                fox.check_official(schema.name, schema.encoding, schema.data, data)
-            else:
-                fox.decode(schema.name, schema.data, data)
+            fox.check_message(schema.name, schema.data, data)  # with the file's own schema (any SDK version)
         else:
             enc = schema.encoding if schema is not None else "none"
             return f"{where}: no decoder for message encoding {ch.message_encoding!r} / schema encoding {enc!r}"

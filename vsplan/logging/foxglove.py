@@ -153,13 +153,36 @@ def _unknown_fields(msg: Any, path: str) -> list[str]:
     return out
 
 
+def check_message(name: str, descriptor_set: bytes, data: bytes, what: str = "the stored schema") -> dict[str, Any]:
+    """Strictly decode one protobuf message with ``descriptor_set``; return it decoded.
+
+    The message must parse, hold no field the schema does not define (at any depth), and re-serialize to
+    exactly the stored bytes (nothing lost or reinterpreted).
+
+    Raises
+    ------
+    SchemaError
+        Which check failed, and where.
+    """
+    cls = message_class(name, bytes(descriptor_set))
+    try:
+        msg = cls.FromString(bytes(data))
+    except DecodeError as exc:
+        raise SchemaError(f"{name}: message does not parse with {what}: {exc}") from exc
+    unknown = _unknown_fields(msg, name)
+    if unknown:
+        raise SchemaError(f"{name}: fields not in {what} at {', '.join(unknown)}")
+    if msg.SerializeToString(deterministic=True) != bytes(data):
+        raise SchemaError(f"{name}: message does not re-encode to the same bytes with {what}")
+    return message_to_dict(msg)
+
+
 def check_official(name: str, schema_encoding: str, schema_data: bytes, data: bytes) -> dict[str, Any]:
     """Validate one Foxglove-typed message against Foxglove's official definition; return it decoded.
 
-    The official definition is the one the installed ``foxglove-sdk`` ships (:func:`official_schema`).
-    The checks: the schema stored with the message *is* that definition (same encoding, same bytes); the
-    message parses with it; every field it holds is defined there (no unknown field, at any depth); and
-    re-serializing the parsed message gives back exactly the stored bytes (nothing lost or reinterpreted).
+    The official definition is the one the installed ``foxglove-sdk`` ships (:func:`official_schema`). The
+    schema stored with the message must *be* that definition (same encoding, same bytes), and the message
+    must pass :func:`check_message` with it.
 
     Raises
     ------
@@ -169,17 +192,7 @@ def check_official(name: str, schema_encoding: str, schema_data: bytes, data: by
     encoding, official = official_schema(name)
     if (schema_encoding, bytes(schema_data)) != (encoding, official):
         raise SchemaError(f"{name}: the stored schema is not the foxglove-sdk's {encoding} definition")
-    cls = message_class(name, official)
-    try:
-        msg = cls.FromString(bytes(data))
-    except DecodeError as exc:
-        raise SchemaError(f"{name}: message does not parse with the official schema: {exc}") from exc
-    unknown = _unknown_fields(msg, name)
-    if unknown:
-        raise SchemaError(f"{name}: fields not in the official schema at {', '.join(unknown)}")
-    if msg.SerializeToString(deterministic=True) != bytes(data):
-        raise SchemaError(f"{name}: message does not re-encode to the same bytes with the official schema")
-    return message_to_dict(msg)
+    return check_message(name, official, data, "the official schema")
 
 
 # --------------------------------------------------------------------------------------------------
