@@ -2,7 +2,7 @@
 
 Same cases as the shipped configs (the paper's displacement, flange-mounted camera with a rotated hand-eye
 transform, dynamic actuation), at half the image size and half the focal length (the same field of view), with
-``calibrate.source = "true"`` (the estimation is exercised by tests/test_pipeline_cli.py; here the arm is). Each
+``calibrate.source = "ground_truth"`` (the estimation is exercised by tests/test_pipeline_cli.py; here the arm is). Each
 run takes ~10-15 s of simulated time. Measured at this size: converged, joint margins 0.8-0.9 rad (xArm6) and
 0.5-0.7 rad (Panda) all the way.
 """
@@ -24,7 +24,7 @@ from vsplan.stages.servo import run_servo_stage
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs" / "robots"
 SMALL = {"camera.width": 320, "camera.height": 240, "camera.fx": 400.0, "camera.fy": 400.0,
-         "calibrate.source": "true", "logging.image_every": 0}
+         "calibrate.source": "ground_truth", "logging.image_every": 0}
 
 
 @pytest.mark.parametrize("case", ["xarm6_fig5", "panda_fig7"])

@@ -138,3 +138,19 @@ def test_exit_1_internal_failure(monkeypatch: pytest.MonkeyPatch, tmp_path: Path
     monkeypatch.setattr(analyze, "run_analyze", boom)
     res = CliRunner().invoke(app, ["analyze", "--out", str(tmp_path)])
     assert res.exit_code == 1 and "internal error: RuntimeError: simulated bug" in res.output
+
+
+def test_enum_values_survive_toml_and_old_names_are_refused_naming_the_new(tmp_path: Path) -> None:
+    from vsplan.cli import _parse_overrides
+    from vsplan.config import ConfigError, load_config
+
+    cfg_path = ROOT / "configs/small/planned_planar.toml"
+    assert _parse_overrides(["servo.ibvs_depth=true_depth"], None) == {"servo.ibvs_depth": "true_depth"}
+    assert load_config(cfg_path, {"servo.ibvs_depth": "true_depth"}).servo.ibvs_depth == "true_depth"
+    assert load_config(cfg_path, {"calibrate.source": "ground_truth"}).calibrate.source == "ground_truth"
+    for key, old, new in (("servo.ibvs_depth", "true", "true_depth"), ("servo.ibvs_depth", "desired", "estimated"),
+                          ("calibrate.source", "true", "ground_truth")):
+        with pytest.raises(ConfigError, match=f"was renamed '{new}'"):
+            load_config(cfg_path, _parse_overrides([f"{key}={old}"], None))  # `true` arrives as a TOML boolean
+    res = _vsplan("plan", "--config", str(cfg_path), "--out", str(tmp_path), "--set", "servo.ibvs_depth=true")
+    assert res.returncode == 2 and "'true_depth'" in res.stderr

@@ -52,7 +52,7 @@ def test_plan_and_controller_from_the_registry():
         methods.plan("pbvs", kn, case.s_init, case.s_goal, PlannerConfig())
     with pytest.raises(InvalidInputError, match="true depths"):
         methods.make_controller("ibvs_current", methods.ControllerInputs(kn, case.s_goal, None,
-                                                                         ServoConfig(ibvs_depth="true")))  # fmt: skip
+                                                                         ServoConfig(ibvs_depth="true_depth")))  # fmt: skip
 
 
 def test_goal_depths_are_d_star_hat_for_the_prior_normal():

@@ -98,7 +98,7 @@ def test_fig4c_planned_features_leave_the_image_by_321_px(paper_run):
 def test_ibvs_current_with_true_depths_retreats_into_the_joint_limit(tmp_path):
     """README: IBVS with the current L and the true depths retreats 0.50 m (0.81 -> 1.31 m from the target)
     and hits the gantry's y joint limit (0.8 m) after 22 frames."""
-    m = run_config(tmp_path, "ibvs_current", ["--set", 'servo.ibvs_depth="true"'])
+    m = run_config(tmp_path, "ibvs_current", ["--set", "servo.ibvs_depth=true_depth"])
     assert m["outcome"] == "joint_limit", m["outcome_message"]
     assert "'y'" in m["outcome_message"]
     assert abs(m["iterations"] - 22) <= 1, m["iterations"]

@@ -38,6 +38,17 @@ Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 
 
+def _refuse_renamed(key: str, value: object, renamed: dict[str, str], allowed: tuple[str, ...]) -> object:
+    """Refuse a renamed enum value (old names TOML retyped: an unquoted ``true`` is a boolean), naming the new."""
+    old = "true" if value is True else value
+    if isinstance(old, str) and old in renamed:
+        raise ValueError(
+            f"{key} = {old!r} was renamed {renamed[old]!r} (a bare true is a TOML boolean); "
+            f"use one of {', '.join(repr(a) for a in allowed)}"
+        )
+    return value
+
+
 class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
 
@@ -166,8 +177,13 @@ class CalibrateConfig(CalibrationErrorConfig):
     """Camera and hand-eye calibration in the simulator, then the injected errors of the experiment."""
 
     #: ``estimate``: cv2.calibrateCamera + cv2.calibrateHandEye on rendered pattern views;
-    #: ``true``: skip estimation, start from the true intrinsics and eMc (errors are still injected).
-    source: Literal["estimate", "true"] = "estimate"
+    #: ``ground_truth``: skip estimation, start from the true intrinsics and eMc (errors are still injected).
+    source: Literal["estimate", "ground_truth"] = "estimate"
+
+    @field_validator("source", mode="before")
+    @classmethod
+    def _renamed_source(cls, value: object) -> object:
+        return _refuse_renamed("calibrate.source", value, {"true": "ground_truth"}, ("estimate", "ground_truth"))
     #: Rendered views of the calibration pattern.
     n_poses: Annotated[int, Field(ge=15)] = 15
     #: Calibration pattern.
@@ -275,9 +291,15 @@ class ServoConfig(_Model):
     max_speed_px_s: Positive | None = None
     #: ... or seconds of reference per plan step (the paper's one step per period is 1/rate_hz).
     plan_dt_s: Positive | None = None
-    #: Depths in L(s, Z) of IBVS with the current / mean interaction matrix: "desired" (the desired depths
-    #: Z*-hat, point IBVS without a depth measurement) or "true" (the simulator's, a perfect depth sensor).
-    ibvs_depth: Literal["desired", "true"] = "desired"
+    #: Depths in L(s, Z) of IBVS with the current / mean interaction matrix: "estimated" (the desired depths
+    #: Z*-hat, point IBVS without a depth measurement) or "true_depth" (the simulator's, a perfect depth sensor).
+    ibvs_depth: Literal["estimated", "true_depth"] = "estimated"
+
+    @field_validator("ibvs_depth", mode="before")
+    @classmethod
+    def _renamed_ibvs_depth(cls, value: object) -> object:
+        return _refuse_renamed("servo.ibvs_depth", value, {"desired": "estimated", "true": "true_depth"},
+                               ("estimated", "true_depth"))
     #: Convergence: every feature within this of the goal image (px) ...
     convergence_px: Positive = 0.5
     #: ... and the true camera within this of the goal position (mm) ...

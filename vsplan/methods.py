@@ -19,7 +19,7 @@ name               plans                                       controller
 A controller is built only from what a real system knows (:class:`Knowledge`): the estimated intrinsics
 ``K_hat``, the estimated ``d*-hat``, the target model, the measured desired image, the plan -- never the
 simulator's truth, except the current depths of ``ibvs_current`` / ``ibvs_mean`` with
-``servo.ibvs_depth = "true"`` (a perfect depth sensor, given as a callback by the plant).
+``servo.ibvs_depth = "true_depth"`` (a perfect depth sensor, given as a callback by the plant).
 
 A user's package registers its own method without editing vsplan through the entry point group
 ``vsplan.methods``: each entry point names a :class:`MethodSpec` (or a callable returning one), e.g. in its
@@ -89,7 +89,7 @@ class ControllerInputs:
         Gains, timing, ``ibvs_depth``.
     current_depth : callable or None
         ``() -> (N,)`` true depths (m) of the marks at the current pose, when the plant can give them
-        (used only with ``servo.ibvs_depth = "true"``).
+        (used only with ``servo.ibvs_depth = "true_depth"``).
     """
 
     knowledge: Knowledge
@@ -187,9 +187,9 @@ def _ibvs(interaction: str) -> BuildFunction:
     def build(x: ControllerInputs) -> Controller:
         kn = x.knowledge
         depth = None
-        if interaction != "desired" and x.servo.ibvs_depth == "true":
+        if interaction != "desired" and x.servo.ibvs_depth == "true_depth":
             if x.current_depth is None:
-                raise InvalidInputError("servo.ibvs_depth = 'true' needs a plant that measures the true depths")
+                raise InvalidInputError("servo.ibvs_depth = 'true_depth' needs a plant that measures the true depths")
             depth = x.current_depth
         Z_hat = goal_depths(x.s_goal, kn.K_hat, kn.d_star_hat)
         return ClassicalIBVS(x.s_goal, Z_hat, kn.K_hat, lam=x.servo.gain, interaction=interaction, current_depth=depth)
