@@ -154,3 +154,37 @@ def test_enum_values_survive_toml_and_old_names_are_refused_naming_the_new(tmp_p
             load_config(cfg_path, _parse_overrides([f"{key}={old}"], None))  # `true` arrives as a TOML boolean
     res = _vsplan("plan", "--config", str(cfg_path), "--out", str(tmp_path), "--set", "servo.ibvs_depth=true")
     assert res.returncode == 2 and "'true_depth'" in res.stderr
+
+
+def test_progress_bar_starts_at_0_of_n_and_waits_its_delay(monkeypatch: pytest.MonkeyPatch) -> None:
+    import vsplan.cli as cli
+
+    clock = [100.0]
+    monkeypatch.setattr("time.monotonic", lambda: clock[0])
+    bar = cli._Progress(quiet=False, label="plan: writing the path", delay_s=1.0)
+    with bar:
+        bar(0, 186)
+        assert bar._bar is None  # a stage quicker than 1 s shows no bar
+        clock[0] += 1.5
+        bar(0, 186)
+        task = bar._bar.tasks[0]
+        assert (task.completed, task.total) == (0, 186)  # "0/186", not "0/None"
+        bar(50, 186)
+        assert bar._bar.tasks[0].completed == 50
+    quiet = cli._Progress(quiet=True, label="x")
+    with quiet:
+        quiet(0, 5)
+    assert quiet._bar is None
+
+
+def test_plan_reports_progress_from_0_to_its_steps(small_planar_run: Path, tmp_path: Path) -> None:
+    from vsplan.config import load_config
+    from vsplan.stages.plan import run_plan
+
+    run = tmp_path / "run"
+    shutil.copytree(small_planar_run, run)
+    calls: list[tuple[int, int]] = []
+    p = run_plan(load_config(ROOT / "configs/small/planned_planar.toml"), run, force=True,
+                 progress=lambda k, n: calls.append((k, n)))
+    assert calls[0] == (0, p.plan.steps) and calls[-1] == (p.plan.steps, p.plan.steps)
+    assert [k for k, _ in calls] == sorted(k for k, _ in calls)
