@@ -385,7 +385,7 @@ class FaultsConfig(_Model):
 class LoggingConfig(_Model):
     """What the servo stage writes besides its state."""
 
-    #: Write /camera/image every ``image_every`` frames (JPEG); 0 = never.
+    #: Write /servo/camera/image every ``image_every`` frames (JPEG); 0 = never.
     image_every: Annotated[int, Field(ge=0)] = 1
     #: JPEG quality of the logged images.
     jpeg_quality: Annotated[int, Field(ge=10, le=100)] = 80
