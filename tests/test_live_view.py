@@ -8,6 +8,7 @@ it subscribes to every channel the server advertises and decodes the binary ``Me
 from __future__ import annotations
 
 import json
+import re
 import socket
 import struct
 import subprocess
@@ -57,19 +58,35 @@ def test_run_live_streams_advertised_channels_and_messages(tmp_path: Path) -> No
     channels: dict[int, dict] = {}  # channel id -> advertised channel
     subs: dict[int, int] = {}  # subscription id -> channel id
     received: dict[str, list[bytes]] = {}
+    closed: list[str] = []
     try:
         ws = _connect(port, proc, time.monotonic() + 60)
         with ws:
             assert ws.subprotocol == "foxglove.sdk.v1"
-            while True:
+            deadline = time.monotonic() + 600
+            while time.monotonic() < deadline:
                 try:
-                    frame = ws.recv(timeout=30)
-                except TimeoutError:
-                    break
-                except Exception:  # the connection closes when the run ends and the server stops
+                    frame = ws.recv(timeout=1)
+                except TimeoutError:  # silence (e.g. the calibration, whose channels are not subscribed)
+                    if proc.poll() is not None:
+                        break
+                    continue
+                except Exception as exc:  # the connection closes when the run ends and the server stops
+                    closed.append(repr(exc))
                     break
                 if isinstance(frame, str):
                     msg = json.loads(frame)
+                    unknown = re.fullmatch(r"Unknown channel ID: (\d+)", str(msg.get("message", "")))
+                    if msg.get("op") == "status" and unknown and int(unknown.group(1)) in channels:
+                        # foxglove-sdk 0.30 can advertise a channel before it accepts subscriptions to it
+                        # (measured: 2 of 4 runs answered one subscribe so); subscribe again, as a viewer would
+                        cid = int(unknown.group(1))
+                        subs[len(subs) + 1] = cid
+                        time.sleep(0.01)
+                        ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": len(subs), "channelId": cid}]}))
+                        continue
+                    if msg.get("op") not in ("advertise", "unadvertise", "serverInfo"):
+                        closed.append(frame[:300])
                     if msg.get("op") == "advertise":
                         new = []
                         for ch in msg["channels"]:
@@ -101,7 +118,8 @@ def test_run_live_streams_advertised_channels_and_messages(tmp_path: Path) -> No
     # when the run ends. What arrives is the file's records, byte for byte, in order and without a gap.
     got = [json.loads(p) for p in received.get("/servo/state", [])]
     written = [m for _, m in log.messages("/servo/state")]
-    assert len(got) >= 10, f"{len(got)} of {len(written)} /servo/state messages received"
+    assert len(got) >= 10, (f"{len(got)} of {len(written)} /servo/state messages received; got "
+                            f"{ {k: len(v) for k, v in received.items()} }, subscribed {len(subs)}, closed {closed}")
     first = written.index(got[0])
     assert got == written[first:first + len(got)]
     # (/servo/outcome, one message on a channel advertised with it as the run ends, is advertised only)
