@@ -7,6 +7,7 @@ does is printed (``pytest -s``) and asserted, so a change in behaviour shows up 
 import numpy as np
 import pytest
 
+from vsplan.config import ServoConfig
 from vsplan.control import PBVS, ClassicalIBVS, Servo25D, TrajectoryTrackingIBVS
 from vsplan.geometry import transform_points
 from vsplan.planning import plan_known_target, plan_planar_target
@@ -19,9 +20,10 @@ K = CASE.intrinsics.K
 SIZE = CASE.intrinsics.image_size
 Z_GOAL = transform_points(CASE.gMo, CASE.model_points)[:, 2]
 DT = 0.04
-#: Reference timing: the fastest planned point moves at 160 px/s (the runner's default at 640 px width), so the
-#: timing does not depend on the planner's step length.
-SPEED = 160.0
+#: Reference timing and gains: the defaults at 640 px width (ServoConfig): the smoothed plan timed at <= 160 px/s
+#: and 320 px/s^2, camera <= 0.25 m/s, 43 deg/s; lambda = 12, lambda_I = 72.
+LIMITS = ServoConfig().reference_timing(640)["limits"]
+LAM, LAM_I = ServoConfig().tracking_gain, ServoConfig().integral
 # 1 mm / 0.1 deg (the loop's default is 2 mm / 0.2 deg): exact projections; the frames below were measured so
 SETTINGS = ServoSettings(CASE.s_goal, np.eye(4), max_time_s=60.0, tol_translation_m=1e-3,
                          tol_rotation_rad=float(np.deg2rad(0.1)))  # fmt: skip
@@ -98,21 +100,21 @@ def test_planned_method_known_target_keeps_the_target_in_view_and_converges():
     plan = plan_known_target(CASE.model_points, CASE.s_init, CASE.s_goal, K, SIZE)
     assert plan.converged, plan.message
     for ff in ("backward", "forward"):
-        r = run(lambda p, ff=ff: TrajectoryTrackingIBVS.from_plan(plan, K, DT, feedforward=ff, max_speed_px_s=SPEED))
+        r = run(lambda p, ff=ff: TrajectoryTrackingIBVS.from_plan(
+            plan, K, DT, feedforward=ff, lam=LAM, lam_final=1.5, integral_gain=LAM_I, limits=LIMITS))
         describe(f"planned + tracking IBVS (feed-forward {ff})", r)
         print(f"   max tracking error {r.metrics.max_tracking_error_px:.2f} px")
         assert r.converged, r.message
         assert r.metrics.min_margin_px > 10.0
-    # Forward difference: at 160 px/s the reference moves 6.4 px per frame; the error left is the curvature of
-    # the path within a frame (the barrier's zig-zag, docs/DESIGN.md), under a third of one frame's motion.
-    assert r.metrics.max_tracking_error_px < 2.0
+    # Forward difference, exact calibration: measured 0.14 px (the bound for the exact case: 1 px).
+    assert r.metrics.max_tracking_error_px < 1.0
 
 
 def test_planned_method_without_repulsion_loses_the_target():
     # Sec. 5 / Fig. 4c: without the repulsive potential the features leave the image.
     plan = plan_known_target(CASE.model_points, CASE.s_init, CASE.s_goal, K, SIZE, repulsion=False)
     assert plan.margin_px.min() < 0
-    r = run(lambda p: TrajectoryTrackingIBVS.from_plan(plan, K, DT, max_speed_px_s=SPEED))
+    r = run(lambda p: TrajectoryTrackingIBVS.from_plan(plan, K, DT, lam=LAM, integral_gain=LAM_I, limits=LIMITS))
     describe("planned without repulsion", r)
     assert r.outcome is Outcome.FEATURE_LOST
 
@@ -123,8 +125,17 @@ def test_planned_method_planar_target_with_20_percent_errors():
     d_hat = 1.2 * CASE.d_star
     plan = plan_planar_target(CASE.s_init, CASE.s_goal, K_hat, SIZE, d_hat)
     assert plan.converged, plan.message
-    r = run(lambda p: TrajectoryTrackingIBVS.from_plan(plan, K_hat, DT, d_star_hat=d_hat, lam=3.0, max_speed_px_s=SPEED))
-    describe("planar plan + tracking, 20 % errors", r)
-    print(f"   max tracking error {r.metrics.max_tracking_error_px:.2f} px")
-    assert r.converged, r.message
-    assert r.metrics.min_margin_px > 5.0
+    errs = {}
+    for li in (0.0, LAM_I):
+        r = run(lambda p, li=li: TrajectoryTrackingIBVS.from_plan(
+            plan, K_hat, DT, d_star_hat=d_hat, lam=LAM, lam_final=1.5, feedforward="forward", integral_gain=li,
+            limits=LIMITS))
+        describe(f"planar plan + tracking, 20 % errors, lambda_I = {li}", r)
+        print(f"   max tracking error {r.metrics.max_tracking_error_px:.2f} px")
+        assert r.converged, r.message
+        assert r.metrics.min_margin_px > 5.0
+        errs[li] = r.metrics.max_tracking_error_px
+    # Measured: 11.15 px proportional only, 5.31 px with the integral; the H1 floor of this plan (best-fit
+    # true-camera residual of the planned images) is 4.58 px: the integral leaves 0.7 px above it.
+    assert errs[LAM_I] < 5.5
+    assert errs[0.0] > 1.8 * errs[LAM_I]

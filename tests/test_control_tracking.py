@@ -2,12 +2,14 @@
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from vsplan.camera import Intrinsics, InvalidInputError, interaction_matrix, pixel_to_normalized
 from vsplan.control import TrajectoryTrackingIBVS
+from vsplan.control.timing import PathLimits, fastest_point_arc, smooth_path, smoothing_scale, time_path
 from vsplan.geometry import inv_pose, make_pose, pose_from_thetau
-from vsplan.planning import PlanResult, PlanStatus
-from vsplan.scenarios import make_case, square_target
+from vsplan.planning import PlanResult, PlanStatus, plan_planar_target
+from vsplan.scenarios import make_case, paper_case, square_target
 from vsplan.servo.loop import Outcome, ServoSettings, run_servo
 from vsplan.servo.projection import ProjectionPlant, straight_line_reference
 
@@ -87,21 +89,65 @@ def test_twist_is_the_discretized_eq_16():
         np.testing.assert_allclose(info["s_star"], s[kk])
 
 
-def test_arc_length_parameterisation_bounds_the_reference_speed():
+def test_time_law_respects_the_pixel_speed_and_acceleration_limits():
     s, Z = reference(steps=40, profile="linear")
-    v = 60.0
-    ctl = TrajectoryTrackingIBVS(s, Z, K, DT, max_speed_px_s=v)
+    v, a = 60.0, 120.0
+    ctl = TrajectoryTrackingIBVS(s, Z, K, DT, limits=PathLimits(v, a))
     speed = np.linalg.norm(np.diff(ctl.s_ref, axis=0), axis=2).max(axis=1) / DT
+    # every point's frame-averaged speed is bounded by v; the path parameter (the fastest point's arc length)
+    # accelerates by at most a (1 % slack: the profile is integrated on a 0.25 px grid)
     assert speed.max() <= v * (1 + 1e-9)
-    # constant speed, except the last partial frame; frames that straddle a plan sample cut the corner
-    assert speed[:-1].min() > 0.99 * v
-    assert np.mean(np.abs(speed[:-1] - v) < 1e-6 * v) > 0.5
+    t = np.arange(ctl.K_end + 1) * DT
+    sig = ctl.timed.sigma_at(t)
+    assert np.abs(np.diff(sig, 2)).max() / DT**2 <= 1.01 * a
+    assert speed[0] < 0.05 * v and speed[-1] < 0.1 * v  # from rest to rest
     np.testing.assert_allclose(ctl.s_ref[0], s[0])
     np.testing.assert_allclose(ctl.s_ref[-1], s[-1])
-    arc = np.linalg.norm(np.diff(s, axis=0), axis=2).max(axis=1).sum()
-    assert ctl.K_end == int(np.ceil(arc / (v * DT)))
+    # a straight line needs no smoothing, and the fastest rest-to-rest profile is a trapezoid: L / v + v / a
+    assert ctl.timed.path.sigma_steps == 0.0
+    arc = ctl.timed.sigma[-1]
+    assert ctl.timed.duration_s == pytest.approx(arc / v + v / a, rel=2e-3)
+    assert ctl.K_end == int(np.ceil(ctl.timed.duration_s / DT - 1e-9))
     r = track(ctl)
     assert r.converged, r.message
+
+
+def test_time_law_respects_the_camera_speed_limits():
+    s, Z, wMc = straight_line_reference(CASE.model_points, GMO, K, GMI, np.eye(4), 60, profile="linear")
+    lim = PathLimits(1e4, None, max_speed_m_s=0.05, max_speed_rad_s=0.2)
+    timed = time_path(smooth_path(s, Z, wMc), lim)
+    t = timed.time_s
+    dtr = np.linalg.norm(np.diff(wMc[:, :3, 3], axis=0), axis=1)
+    R = Rotation.from_matrix(wMc[:, :3, :3])
+    dth = (R[:-1].inv() * R[1:]).magnitude()
+    # a straight line in Upsilon at a linear profile: both rates are constant, the tighter one binds
+    # (1e-3 slack: the sample times are interpolated from the 0.25 px grid; measured 2.4e-4 over)
+    assert (dtr / np.diff(t)).max() <= 0.05 * (1 + 1e-3)
+    assert (dth / np.diff(t)).max() <= 0.2 * (1 + 1e-3)
+    binding = max(dtr.sum() / 0.05, dth.sum() / 0.2)
+    # (3e-3: the profile is integrated on the 0.25 px grid, where the bound steps between plan segments;
+    # measured 1.3e-3)
+    assert timed.duration_s == pytest.approx(binding, rel=3e-3)
+
+
+def test_smoothing_removes_the_barrier_zigzag_of_the_paper_plan():
+    """DESIGN.md: the paper barrier's path zig-zags (step-by-step arc ~2-3.6x the arc sampled every 50 steps)."""
+    case = paper_case()
+    plan = plan_planar_target(case.s_init, case.s_goal, case.intrinsics.K, case.intrinsics.image_size, case.d_star)
+    sm = smooth_path(plan.features, plan.reference_depths(case.d_star), plan.gMk)
+    raw = fastest_point_arc(plan.features)[-1]
+    idx = np.unique(np.r_[np.arange(0, plan.steps, 50), plan.steps - 1])
+    coarse = fastest_point_arc(plan.features[idx])[-1]
+    smooth = fastest_point_arc(sm.features)[-1]
+    print(f"\nsigma {sm.sigma_steps} steps: arc {raw:.0f} px raw, {smooth:.0f} px smoothed, {coarse:.0f} px every 50 steps;"
+          f" max deviation {sm.max_deviation_px:.2f} px")
+    # measured: 1606 px raw, 803 px smoothed, 753 px every 50 steps (which also cuts the path's bends);
+    # deviation 1.31 px, the zig-zag's own amplitude
+    assert raw > 1.8 * smooth
+    assert smooth < 1.1 * coarse
+    assert sm.max_deviation_px < 2.5
+    np.testing.assert_array_equal(sm.features[[0, -1]], plan.features[[0, -1]])
+    assert smoothing_scale(sm.features) <= 1.0  # nothing left to smooth
 
 
 def test_plan_dt_slows_the_reference_down():
@@ -113,6 +159,8 @@ def test_plan_dt_slows_the_reference_down():
     np.testing.assert_allclose(ctl.Z_ref[1::2], 0.5 * (Z[:-1] + Z[1:]))
     with pytest.raises(InvalidInputError):
         TrajectoryTrackingIBVS(s, Z, K, DT, plan_dt=DT, max_speed_px_s=10.0)
+    with pytest.raises(InvalidInputError):
+        TrajectoryTrackingIBVS(s, Z, K, DT, limits=PathLimits(10.0), max_speed_px_s=10.0)
 
 
 def _plan_like(status):
@@ -153,3 +201,37 @@ def test_input_validation():
         TrajectoryTrackingIBVS(s, Z, K, DT, feedforward="sideways")
     with pytest.raises(InvalidInputError):
         TrajectoryTrackingIBVS(s, Z, K, 0.0)
+
+
+def test_integral_action_removes_the_lag_of_a_wrong_feed_forward():
+    """Eq. (15) with integral action: with K_hat and d*-hat 20 % wrong the proportional law lags by
+    ~Delta v / lambda; the integral absorbs the feed-forward error (reference smooth, so no H1 floor here)."""
+    s, Z = reference(steps=101)
+    K_hat = Intrinsics(960.0, 960.0, 384.0, 288.0, 640, 480).K
+    lim = PathLimits(80.0, 160.0)
+    errs = {}
+    for li in (0.0, 72.0):
+        ctl = TrajectoryTrackingIBVS(s, 1.2 * Z, K_hat, DT, lam=12.0, lam_final=1.5, feedforward="forward",
+                                     limits=lim, integral_gain=li)  # fmt: skip
+        r = track(ctl)
+        assert r.converged, r.message
+        errs[li] = tracking_phase_error(r, ctl)
+    print(f"\nmax tracking error with 20 % errors: {errs[0.0]:.2f} px proportional, {errs[72.0]:.2f} px with integral")
+    # measured: 3.38 px proportional, 0.98 px with integral
+    assert errs[72.0] < 0.4 * errs[0.0]
+
+
+def test_integral_is_reset_and_dropped_after_the_reference():
+    s, Z = reference(steps=21, profile="linear")
+    ctl = TrajectoryTrackingIBVS(s, Z, K, DT, lam=2.0, integral_gain=1.0, limits=PathLimits(100.0, 200.0))
+    meas = ctl.s_ref[0] + 2.0
+    T0, i0 = ctl.twist(meas, 0)
+    T1, i1 = ctl.twist(meas, 0)  # same input: the integral has grown by dt * e
+    np.testing.assert_allclose(i1["integral"], -1.0 * DT * (ctl.L_pinv[0] @ i0["error"]), rtol=1e-12)
+    ctl.reset()
+    T2, _ = ctl.twist(meas, 0)
+    np.testing.assert_allclose(T2, T0, rtol=1e-12)
+    _, info = ctl.twist(meas, ctl.K_end + 1)  # the final phase starts from a zero integral
+    assert info["phase"] == "final" and not np.any(info["integral"])
+    _, info = ctl.twist(meas, ctl.K_end + 2)
+    np.testing.assert_allclose(info["integral"], -(0.5 / 2.0) ** 2 * DT * (ctl.L_pinv[-1] @ info["error"]), rtol=1e-12)

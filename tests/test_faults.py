@@ -199,7 +199,10 @@ def test_stage_latency_delays_the_features_by_one_frame(planned, tmp_path):
     _, s_clean, clean = _servo_stage(planned, tmp_path / "clean")
     np.testing.assert_array_equal(s[1], s[0])  # frame 1 is given frame 0's image
     np.testing.assert_array_equal(s[0], s_clean[0])
-    assert outcome["outcome"] == "converged" and outcome["frame"] > clean["frame"]
+    # the controller acts on an image one period old: it lags the reference more (both converge on the frame
+    # the short reference ends; measured max tracking error larger with the delay)
+    assert outcome["outcome"] == "converged" and outcome["frame"] >= clean["frame"]
+    assert outcome["max_tracking_error_px"] > clean["max_tracking_error_px"]
 
 
 def test_stage_pixel_noise_is_seeded_and_named_outcome(planned, tmp_path):

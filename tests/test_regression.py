@@ -250,11 +250,12 @@ def test_a_changed_control_gain_fails_naming_topic_and_column(runs, tmp_path):
 
 def test_the_final_phase_runs_in_the_golden(runs):
     """planned_known_10pct tracks the plan, then servos on the final reference with ``final_gain``: measured
-    19 frames "track" and 13 "final" (the calibration error leaves ~2 px at the end of the path)."""
+    31 frames "track" and 18 "final" (the integral tracking law leaves ~0.5 px at the end of the path, the
+    case's tolerance is 0.1 px)."""
     phases = read_golden(golden_path("planned_known_10pct", "/servo/state"))["phase"]
-    assert (phases == "final").sum() >= 2  # the golden keeps every 5th row: 13 final frames -> 3 rows
+    assert (phases == "final").sum() >= 2  # the golden keeps every 5th row: 18 final frames -> 3-4 rows
     state = topic_frame(read_mcap(runs("planned_known_10pct") / "servo.mcap"), "/servo/state")
-    assert (state["phase"] == "track").sum() == 19 and (state["phase"] == "final").sum() == 13
+    assert (state["phase"] == "track").sum() == 31 and (state["phase"] == "final").sum() == 18
 
 
 def test_a_changed_final_gain_fails_the_regression(runs, tmp_path):

@@ -15,6 +15,7 @@ from dataclasses import fields
 import numpy as np
 
 from vsplan.config import (
+    REGULATOR_TIME_S,
     CalibrationErrorConfig,
     CameraConfig,
     ExperimentConfig,
@@ -86,7 +87,9 @@ def test_planner_defaults_come_from_the_library():
 def test_the_servo_loop_defaults_are_the_configs():
     sv = ServoConfig()
     st = ServoSettings(np.zeros((4, 2)), np.eye(4))
-    assert st.max_time_s == sv.max_time_s == 60.0
+    # no budget given: the regulators' 60 s, and for a tracking reference its duration + settle_s (the loop)
+    assert sv.max_time_s is None and st.max_time_s == REGULATOR_TIME_S == 60.0
+    assert st.settle_s is None and ServoSettings.from_config(sv, np.zeros((4, 2)), np.eye(4)).settle_s == sv.settle_s
     assert st.tol_px == sv.convergence_px
     assert st.tol_translation_m == sv.convergence_translation_mm / 1000.0 == 2e-3
     assert st.tol_rotation_rad == math.radians(sv.convergence_rotation_deg)

@@ -224,6 +224,10 @@ class PlanConfig(PlannerConfig):
 ServoMethod = Literal["tracking", "ibvs_current", "ibvs_desired", "ibvs_mean", "pbvs", "vs25d"]
 
 
+#: Time budget of a run without a tracking reference when ``servo.max_time_s`` is not given (s).
+REGULATOR_TIME_S = 60.0
+
+
 class ServoConfig(_Model):
     r"""The closed loop (sec. 4) and the regulators: timing, gains, measurement, termination.
 
@@ -231,19 +235,27 @@ class ServoConfig(_Model):
     640x480 on the gantry, with exact parameters and with +20 % error on ``fx, fy, u0, v0`` and ``d*``
     (``tests/test_servo_sim_paper.py``):
 
-    * **Reference timing** -- ``max_speed_px_s`` (default ``0.25 * width`` px/s, 160 px/s at 640x480):
-      the plan is re-parameterized by the image arc length of its fastest point and traversed at that
-      constant speed, so the duration does not depend on the planner's step. With ``plan_dt_s = 1 /
-      rate_hz`` (the paper's one sample per period) it does: with ``step = 0.002`` the paper's path
-      (1700-2200 samples) takes 68-88 s; at 160 px/s the reference moves 6.4 px per frame, 10-14 s.
+    * **Reference timing** -- the time law of :mod:`vsplan.control.timing`: the plan is smoothed (the
+      barrier's zig-zag averaged out: on the paper's plans the step-by-step arc length is 2.0-2.3x that of
+      the smoothed path) and timed from rest to rest with the fastest planned point at <= ``max_speed_px_s``
+      (default 0.25 image widths/s, 160 px/s at 640x480) and <= ``max_accel_px_s2`` (default 0.5 widths/s^2),
+      and the planned camera at <= 0.25 m/s, 43 deg/s, 0.5 m/s^2, 86 deg/s^2 (the gantry's joints allow
+      0.5 m/s and 2 rad/s). The paper's Fig. 5-7 paths then take 5.7-6.6 s; timed at constant speed along the
+      zig-zag they moved at ~40 % of the intended 160 px/s (10-14 s). ``plan_dt_s = 1 / rate_hz`` is the
+      paper's one raw sample per period instead (68-88 s for the paper's 1700-2200 samples).
+    * **Time budget** -- ``max_time_s`` unset: the tracking reference's duration plus ``settle_s`` (10 s), so
+      a converged plan never times out for lack of time (the regulators: 60 s).
     * **Feed-forward** -- ``"forward"``: ``L-hat^+ (s*_{k+1} - s*_k) / dt``, the reference's motion over
-      the period the twist is applied; the paper's backward difference lags one frame. Measured on the
-      paper's case (known target, exact parameters): max tracking error 0.35 px forward, 6.4 px backward,
-      20.5 px without feed-forward.
-    * **Tracking gain** -- 8/s (``lam dt = 0.32``). With a 20 % calibration error the feed-forward is
-      wrong by ~20 % and the planned images are not exactly realizable (residual up to 4.6 px): max
-      tracking error 19.7 px at 4/s, 11.8 px at 8/s, 9.1 px at 12/s; 8 keeps the marks 38 px from the
-      border, far from the discrete loop's stability limit.
+      the period the twist is applied; the paper's backward difference lags one frame (measured on a smooth
+      reference, ``tests/test_control_tracking.py``: 1.16 px forward, 3.10 px backward, 118 px without).
+    * **Tracking gains** -- ``tracking_gain = 12``/s (``lam dt = 0.48``) and ``integral_gain`` =
+      ``tracking_gain^2 / 2`` = 72/s^2 (damping ratio 1/sqrt(2) of the nominal loop). With a 20 % calibration
+      error the feed-forward is ~20 % wrong; the proportional term alone leaves a lag ~ ``Delta v / lam``, the
+      integral absorbs it (:class:`~vsplan.control.TrajectoryTrackingIBVS`). Measured on the paper's case
+      (planar plan, +20 % on ``K`` and ``d*``): projection mode 10.9 px proportional only, 5.10 px with the
+      integral, against an H1 floor of 4.79 px (the best-fit true-camera residual of the planned images); on
+      the gantry at 640x480 12.07 -> 5.29 px (floor 4.53 px; gain 16 with twice the integral gain gives
+      5.22 px: what is left is not lag). Exact calibration: 0.25 px on the gantry.
     * **Final gain** -- 1.5/s on the constant final reference (sec. 5, "a small gain"): the error left at
       the end of the path (0.2-0.4 px exact, 5.4 px with 20 % errors) is under 0.5 px in 1.8 s (5.6 s at 0.5).
     * **Regulator gain** -- 0.5/s for IBVS, PBVS, 2.5D: on the paper's case 1/s saturates the wrist
@@ -259,7 +271,9 @@ class ServoConfig(_Model):
     #: Gain lambda of the regulators (IBVS, PBVS, 2.5D), 1/s.
     gain: Positive = 0.5
     #: Gain lambda of the trajectory tracking (Eq. 15), 1/s.
-    tracking_gain: Positive = 8.0
+    tracking_gain: Positive = 12.0
+    #: Integral gain lambda_I of the tracking law (1/s^2); default tracking_gain^2 / 2; 0: the paper's law.
+    integral_gain: NonNegative | None = None
     #: Gain on the constant final reference after the planned path ends (the paper's "small gain"), 1/s.
     final_gain: Positive = 1.5
     #: Feed-forward of the tracking law: "backward" is the paper's (s*_k - s*_{k-1})/dt, which lags one
@@ -269,11 +283,25 @@ class ServoConfig(_Model):
     rate_hz: Positive = 25.0
     #: Kinematic integration sub-steps per period (rendered robot).
     substeps: Annotated[int, Field(ge=1, le=50)] = 4
-    #: Simulated-time budget (s): the run ends ``timeout`` after it.
-    max_time_s: Positive = 60.0
-    #: Reference timing: image speed of the fastest planned point (px/s); default 0.25 image widths/s.
+    #: Simulated-time budget (s): the run ends ``timeout`` after it. Default: the tracking reference's
+    #: duration + settle_s; 60 s for the regulators.
+    max_time_s: Positive | None = None
+    #: Time allowed after the tracking reference has ended, when max_time_s is not given (s).
+    settle_s: Positive = 10.0
+    #: Reference timing (vsplan.control.timing): the smoothed plan is timed from rest to rest within these
+    #: limits. Image speed of the fastest planned point (px/s); default 0.25 image widths/s ...
     max_speed_px_s: Positive | None = None
-    #: ... or seconds of reference per plan step (the paper's one step per period is 1/rate_hz).
+    #: ... and its acceleration (px/s^2); default 0.5 image widths/s^2.
+    max_accel_px_s2: Positive | None = None
+    #: Speed of the planned camera (m/s; a planar plan's translation is scaled by d*-hat).
+    max_speed_m_s: Positive = 0.25
+    #: Angular speed of the planned camera (deg/s).
+    max_speed_deg_s: Positive = 43.0
+    #: Acceleration of the planned camera (m/s^2).
+    max_accel_m_s2: Positive = 0.5
+    #: Angular acceleration of the planned camera (deg/s^2).
+    max_accel_deg_s2: Positive = 86.0
+    #: ... or seconds of reference per raw plan step instead (the paper's one step per period is 1/rate_hz).
     plan_dt_s: Positive | None = None
     #: Depths in L(s, Z) of IBVS with the current / mean interaction matrix: "desired" (the desired depths
     #: Z*-hat, point IBVS without a depth measurement) or "true" (the simulator's, a perfect depth sensor).
@@ -295,6 +323,8 @@ class ServoConfig(_Model):
     def _one_timing(self) -> ServoConfig:
         if self.max_speed_px_s is not None and self.plan_dt_s is not None:
             raise ValueError("give servo.max_speed_px_s or servo.plan_dt_s, not both")
+        if self.max_accel_px_s2 is not None and self.plan_dt_s is not None:
+            raise ValueError("give servo.max_accel_px_s2 (the time law) or servo.plan_dt_s, not both")
         return self
 
     @property
@@ -306,16 +336,27 @@ class ServoConfig(_Model):
         """Tracking gate (px) for an image ``width`` px wide."""
         return float(self.gate_px) if self.gate_px is not None else 15.0 * width / 320.0
 
-    def reference_timing(self, width: int) -> dict[str, float]:
-        """``{"plan_dt": s}`` or ``{"max_speed_px_s": px/s}`` for :class:`~vsplan.control.TrajectoryTrackingIBVS`.
+    def reference_timing(self, width: int) -> dict[str, Any]:
+        """``{"plan_dt": s}`` or ``{"limits": PathLimits}`` for :class:`~vsplan.control.TrajectoryTrackingIBVS`.
 
-        Default (neither given): a quarter image width per second (160 px/s at 640 px, 80 px/s at 320 px:
-        the same camera motion).
+        The limits' defaults scale with the image width (160 px/s and 320 px/s^2 at 640 px, half at 320 px:
+        the same camera motion); the camera limits are converted to rad.
         """
+        from vsplan.control.timing import PathLimits
+
         if self.plan_dt_s is not None:
             return {"plan_dt": float(self.plan_dt_s)}
-        speed = self.max_speed_px_s
-        return {"max_speed_px_s": float(speed) if speed is not None else 0.25 * width}
+        v = self.max_speed_px_s if self.max_speed_px_s is not None else 0.25 * width
+        a = self.max_accel_px_s2 if self.max_accel_px_s2 is not None else 0.5 * width
+        return {"limits": PathLimits(
+            float(v), float(a), max_speed_m_s=self.max_speed_m_s, max_accel_m_s2=self.max_accel_m_s2,
+            max_speed_rad_s=math.radians(self.max_speed_deg_s), max_accel_rad_s2=math.radians(self.max_accel_deg_s2),
+        )}  # fmt: skip
+
+    @property
+    def integral(self) -> float:
+        """The tracking law's integral gain ``lambda_I`` (1/s^2): ``integral_gain`` or ``tracking_gain^2 / 2``."""
+        return float(self.integral_gain) if self.integral_gain is not None else 0.5 * self.tracking_gain**2
 
 
 class ExperimentServoConfig(ServoConfig):

@@ -179,7 +179,7 @@ def _tracking(x: ControllerInputs) -> Controller:
     sv, kn = x.servo, x.knowledge
     return TrajectoryTrackingIBVS.from_plan(
         x.plan, kn.K_hat, sv.dt, d_star_hat=kn.d_star_hat, lam=sv.tracking_gain, lam_final=sv.final_gain,
-        feedforward=sv.feedforward, **sv.reference_timing(kn.image_size[0]),
+        feedforward=sv.feedforward, integral_gain=sv.integral, **sv.reference_timing(kn.image_size[0]),
     )  # fmt: skip
 
 

@@ -16,43 +16,73 @@ from numpy.typing import ArrayLike
 
 from vsplan.camera import InvalidInputError, interaction_matrix
 from vsplan.control.base import Array, NormalizedCamera, check_depths, check_positive, pinv_full_rank
+from vsplan.control.timing import PathLimits, TimedPath, smooth_path, time_path
 from vsplan.planning.result import PlanResult
 
 
 class TrajectoryTrackingIBVS:
-    r"""Track planned image trajectories ``s*_k`` with the task function of Eq. (14)-(16).
+    r"""Track planned image trajectories ``s*(t)`` with the task function of Eq. (14)-(16), plus integral action.
 
-    Task function and law (sec. 4)::
+    **The paper's law** (sec. 4). With the task function
 
-        e = L-hat^+ (s - s*(t))                                            (14)
-        T = -lambda e - de/dt,  de/dt = -L-hat^+ ds*/dt                    (15), (16)
-        T = -lambda L-hat^+ (s_k - s*_k) + L-hat^+ (s*_k - s*_{k-1}) / dt   (discretized)
+    .. math::
 
-    with ``L-hat = L(s*_k, Z*_k)`` (Eq. 4) evaluated at the *current desired* point of the trajectory
-    (known target: the planned depths ``Z*_k``; planar target: ``Z*_k = rho_k * d*-hat``, Eq. 8-9).
-    ``s`` and ``s*`` are converted to normalized coordinates with the estimated intrinsics ``K_hat``; the
-    error, ``L-hat`` and the feed-forward are all computed in normalized coordinates.
+       \mathbf{e} = \widehat{\mathbf{L}}^+ (\mathbf{s}(t) - \mathbf{s}^*(t))          \quad (14)
 
-    After the reference has reached its last sample, servoing continues on the constant final reference
-    with the gain ``lam_final`` and no feed-forward (sec. 5: "servoing is prolonged with a small gain and
-    a constant reference") until the loop declares convergence.
+    and ``T = -lambda e - de/dt`` (Eq. 15) with ``de/dt = -L-hat^+ ds*/dt`` (Eq. 16), the discretized law is
+    ``T = -lambda L-hat^+ (s_k - s*_k) + L-hat^+ (s*_{k+1} - s*_k) / dt`` (forward difference; the paper's is
+    backward). ``L-hat = L(s*_k, Z*_k)`` (Eq. 4) at the *current desired* point (known target: the planned
+    depths ``Z*_k``; planar target: ``Z*_k = rho_k d*-hat``, Eq. 8-9). Pixels are normalized with the
+    estimated intrinsics ``K_hat``.
 
-    **Time parameterisation of the plan** (the paper leaves it open; the plan is a sequence of samples, not
-    a trajectory in time). Exactly one of:
+    **Why it lags under calibration error.** The true camera moves the image as ``ds/dt = L T``. With
+    ``L L-hat^+ = I + Delta`` on the range of ``L-hat`` (``Delta`` ~ 20 % with 20 % errors on ``K`` and
+    ``d*``: the feed-forward is scaled by ``d*-hat / d*`` in translation and distorted by ``K_hat``), the
+    error ``e`` obeys
 
-    * ``plan_dt`` (default: the control period ``dt``): the reference advances one plan sample every
-      ``plan_dt`` seconds; between samples it is interpolated linearly in pixels (and depths). With
-      ``plan_dt == dt`` frame ``k`` uses plan sample ``k`` exactly, which is the paper's discretization.
-    * ``max_speed_px_s``: the path is re-parameterized by its image arc length, measured as the
-      displacement of the *fastest* point, ``c_i = sum_{l <= i} max_j |s*_{l,j} - s*_{l-1,j}|`` (px), and
-      traversed at the constant rate ``max_speed_px_s``. No image point of the reference then moves faster
-      than ``max_speed_px_s`` px/s, whatever the step lengths ``epsilon_k`` of the planner were.
+    .. math::
 
-    The reference at every control frame ``0 .. K_end`` (``K_end`` = frame where the reference reaches its
-    last sample) is resampled once at construction, and ``L-hat^+`` and the feed-forward term are
-    precomputed for every frame (they depend only on the reference), so :meth:`twist` costs two small
-    matrix-vector products. ``L-hat^+`` is computed from the normal equations
-    (:func:`vsplan.control.base.pinv_full_rank`).
+       \dot{\mathbf{e}} = -\lambda (\mathbf{I} + \Delta)\, \mathbf{e}
+           + \Delta\, \widehat{\mathbf{L}}^+ \dot{\mathbf{s}}^*,
+
+    so with the proportional term alone it settles at ``e ~ Delta L-hat^+ ds*/dt / lambda``: proportional to the
+    reference speed and to the calibration error (on the Fig. 7 case, 7-8 px of the 12 px maximum error; the
+    rest, ~4.5 px, is the H1 floor: no true camera pose reproduces the planned images exactly).
+
+    **Integral action** (this class, ``integral_gain = lambda_I > 0``): Eq. (15) becomes
+
+    .. math::
+
+       \mathbf{T} = -\lambda\, \mathbf{e} - \lambda_I \int_0^t \mathbf{e}\, d\tau
+           + \widehat{\mathbf{L}}^+ \frac{\partial \mathbf{s}^*}{\partial t}
+
+    (discretized: ``xi_{k+1} = xi_k + dt e_k``, ``T_k = -lambda e_k - lambda_I xi_k + L-hat^+ ds*_k/dt``). The
+    error now obeys ``e-ddot = -(I + Delta)(lambda e-dot + lambda_I e) + d/dt(Delta L-hat^+ ds*/dt)``: a
+    feed-forward error that is constant or slowly varying is absorbed by the integral, and the error left
+    is driven by its *rate of change* (the reference's acceleration, which the time law bounds) instead of
+    its size. ``lambda_I = lambda^2 / 4`` places both poles at ``-lambda / 2`` (critically damped with the
+    nominal model). The integral acts on ``e = L-hat^+ (s - s*)``, i.e. only in the 6 directions the camera
+    can move: the part of ``s - s*`` no camera motion removes (the H1 floor) cannot wind it up. The integral
+    acts while the reference moves; it estimates the feed-forward's error, which vanishes with the
+    feed-forward when the time law brings the reference to rest, so once the reference has ended it is
+    reset (measured on the Fig. 7 case in projection mode: the twist changes by 0.004 m/s there) and
+    servoing continues on the constant final reference with the gain ``lam_final``, no feed-forward (sec. 5,
+    "servoing is prolonged with a small gain and a constant reference") and the integral gain scaled by
+    ``(lam_final / lam)^2`` (same damping ratio), which removes a constant actuation bias (a dynamically
+    actuated arm stalled 0.63 px from the goal with the proportional term alone).
+
+    **Time parameterisation** (the paper leaves it open). Exactly one of:
+
+    * ``limits`` (a :class:`~vsplan.control.timing.PathLimits`; ``max_speed_px_s`` alone is a shorthand for
+      a pixel speed limit without acceleration limit): the plan is smoothed (its barrier zig-zag averaged
+      out) and timed from rest to rest within the image and camera speed and acceleration limits
+      (:mod:`vsplan.control.timing`); needs ``gMk`` for the camera limits.
+    * ``plan_dt`` (default: the control period ``dt``, the paper's discretization): the raw plan advances
+      one sample every ``plan_dt`` seconds, linearly interpolated in between.
+
+    The reference at every control frame ``0 .. K_end`` is resampled once at construction, and ``L-hat^+``
+    and the feed-forward are precomputed for every frame, so :meth:`twist` costs a few small matrix-vector
+    products. ``L-hat^+`` comes from the normal equations (:func:`vsplan.control.base.pinv_full_rank`).
 
     Parameters
     ----------
@@ -71,22 +101,31 @@ class TrajectoryTrackingIBVS:
     feedforward : {"backward", "forward", "none"} or bool
         The estimate of ``L-hat^+ ds*/dt``. ``"backward"`` (or True, the default): the paper's
         ``L-hat^+ (s*_k - s*_{k-1}) / dt``. ``"forward"``: ``L-hat^+ (s*_{k+1} - s*_k) / dt``, the motion the
-        reference makes over the period the twist is applied (no one-frame lag: the tracking error of the
-        linearized loop then obeys ``e_{k+1} = (1 - lambda dt) e_k`` even where the reference accelerates;
-        not the paper's). ``"none"`` (or False): pure feedback, for comparison.
+        reference makes over the period the twist is applied (no one-frame lag). ``"none"`` (or False):
+        pure feedback, for comparison.
     plan_dt : float, optional
-        Seconds per plan sample (see above). Default ``dt``.
+        Seconds per raw plan sample (see above). Default ``dt`` when no ``limits`` are given.
     max_speed_px_s : float, optional
-        Arc-length re-parameterization at this image speed (px/s). Exclusive with ``plan_dt``.
+        Shorthand for ``limits = PathLimits(max_speed_px_s)``.
+    limits : PathLimits, optional
+        Time law of the smoothed plan. Exclusive with ``plan_dt`` and ``max_speed_px_s``.
+    gMk : array_like, shape (steps, 4, 4), optional
+        Planned camera poses (``PlanResult.gMk``), for the camera speed limits.
+    integral_gain : float
+        ``lambda_I`` (1/s^2), >= 0; 0 is the paper's proportional law.
 
     Attributes
     ----------
     K_end : int
         Control frame at which the reference reaches its last sample.
+    duration_s : float
+        ``K_end * dt``: how long the reference lasts (s).
     s_ref : ndarray, shape (K_end + 1, N, 2)
         The reference at every control frame (px).
     Z_ref : ndarray, shape (K_end + 1, N)
         Its depths (m).
+    timed : TimedPath or None
+        The smoothed, timed plan (time-law mode).
     """
 
     def __init__(
@@ -100,6 +139,9 @@ class TrajectoryTrackingIBVS:
         feedforward: bool | str = True,
         plan_dt: float | None = None,
         max_speed_px_s: float | None = None,
+        limits: PathLimits | None = None,
+        gMk: ArrayLike | None = None,
+        integral_gain: float = 0.0,
     ) -> None:
         s_star = np.asarray(s_star, dtype=float)
         if s_star.ndim != 3 or s_star.shape[2] != 2 or s_star.shape[0] < 1:
@@ -112,6 +154,9 @@ class TrajectoryTrackingIBVS:
         self.dt = check_positive(dt, "dt")
         self.lam = check_positive(lam, "lam")
         self.lam_final = check_positive(lam_final, "lam_final")
+        self.integral_gain = float(integral_gain)
+        if not (math.isfinite(self.integral_gain) and self.integral_gain >= 0):
+            raise InvalidInputError(f"integral_gain must be finite and >= 0, got {integral_gain}")
         if feedforward is True:
             feedforward = "backward"
         elif feedforward is False:
@@ -119,23 +164,36 @@ class TrajectoryTrackingIBVS:
         if feedforward not in ("backward", "forward", "none"):
             raise InvalidInputError(f"feedforward must be 'backward', 'forward' or 'none', got {feedforward!r}")
         self.feedforward = str(feedforward)
-        if plan_dt is not None and max_speed_px_s is not None:
-            raise InvalidInputError("give plan_dt or max_speed_px_s, not both")
+        if sum(x is not None for x in (plan_dt, max_speed_px_s, limits)) > 1:
+            raise InvalidInputError("give one of plan_dt, max_speed_px_s or limits")
+        if max_speed_px_s is not None:
+            limits = PathLimits(check_positive(max_speed_px_s, "max_speed_px_s"))
+        self.limits = limits
+        self.max_speed_px_s = None if limits is None else limits.max_speed_px_s
         self.plan_dt = self.dt if plan_dt is None else check_positive(plan_dt, "plan_dt")
-        self.max_speed_px_s = None if max_speed_px_s is None else check_positive(max_speed_px_s, "max_speed_px_s")
         self._norm = NormalizedCamera(K_hat)
         self.K_hat = self._norm.K_hat
         self.n_points = int(s_star.shape[1])
 
-        u = self._reference_parameter(s_star)  # fractional plan index at each control frame
+        self.timed: TimedPath | None = None
+        if limits is not None:
+            self.timed = time_path(smooth_path(s_star, Z_star, gMk), limits)
+            s_path, Z_path = self.timed.path.features, self.timed.path.depths
+            k_end = math.ceil(self.timed.duration_s / self.dt - 1e-9)
+            u = self.timed.sample_index(np.arange(k_end + 1) * self.dt)
+        else:
+            s_path, Z_path = s_star, Z_star
+            u = self._sample_parameter(s_star.shape[0])
         self.K_end = int(u.shape[0] - 1)
+        self.duration_s = self.K_end * self.dt
         self.ref_index = u
-        i0 = np.minimum(np.floor(u).astype(int), s_star.shape[0] - 1)
-        i1 = np.minimum(i0 + 1, s_star.shape[0] - 1)
+        last = s_path.shape[0] - 1
+        i0 = np.minimum(np.floor(u).astype(int), last)
+        i1 = np.minimum(i0 + 1, last)
         f = (u - i0)[:, None, None]
-        self.s_ref = (1.0 - f) * s_star[i0] + f * s_star[i1]
-        self.Z_ref = (1.0 - f[:, :, 0]) * Z_star[i0] + f[:, :, 0] * Z_star[i1]
-        if self.max_speed_px_s is None and self.plan_dt == self.dt:
+        self.s_ref = (1.0 - f) * s_path[i0] + f * s_path[i1]
+        self.Z_ref = (1.0 - f[:, :, 0]) * Z_path[i0] + f[:, :, 0] * Z_path[i1]
+        if limits is None and self.plan_dt == self.dt:
             self.s_ref = s_star.copy()  # exact samples, no interpolation round-off
             self.Z_ref = Z_star.copy()
 
@@ -154,6 +212,8 @@ class TrajectoryTrackingIBVS:
             ds[:-1] = diff
         self.ff = np.einsum("kij,kj->ki", self.L_pinv, ds)
         self._flat_ref = self.x_ref.reshape(n_frames, 2 * n)
+        self._xi = np.zeros(6)
+        self._final = False
 
     @classmethod
     def from_plan(
@@ -181,7 +241,7 @@ class TrajectoryTrackingIBVS:
             A plan that did not reach the goal (local minimum, iteration cap, ...) is refused unless True.
         **kwargs
             Passed to the constructor (``lam``, ``lam_final``, ``feedforward``, ``plan_dt``,
-            ``max_speed_px_s``).
+            ``max_speed_px_s``, ``limits``, ``integral_gain``); ``gMk`` defaults to ``plan.gMk`` in time-law mode.
 
         Raises
         ------
@@ -195,28 +255,22 @@ class TrajectoryTrackingIBVS:
             Z = plan.reference_depths(d_star_hat)
         except ValueError as exc:
             raise InvalidInputError(str(exc)) from exc
+        if kwargs.get("limits") is not None or kwargs.get("max_speed_px_s") is not None:
+            kwargs.setdefault("gMk", plan.gMk)
         return cls(plan.features, Z, K_hat, dt, **kwargs)
 
-    def _reference_parameter(self, s_star: Array) -> Array:
-        """Fractional plan index ``u_k`` at every control frame ``k = 0 .. K_end``, shape (K_end + 1,)."""
-        steps = s_star.shape[0]
+    def _sample_parameter(self, steps: int) -> Array:
+        """Fractional plan index ``u_k`` at every control frame ``k = 0 .. K_end`` at ``plan_dt`` per sample."""
         if steps == 1:
             return np.zeros(1)
-        if self.max_speed_px_s is None:
-            ratio = self.dt / self.plan_dt
-            k_end = math.ceil((steps - 1) / ratio - 1e-9)
-            return np.minimum(np.arange(k_end + 1) * ratio, steps - 1.0)
-        seg = np.linalg.norm(np.diff(s_star, axis=0), axis=2).max(axis=1)  # (steps-1,) px, fastest point
-        arc = np.concatenate(([0.0], np.cumsum(seg)))
-        if arc[-1] <= 0:
-            return np.zeros(1)
-        keep = np.concatenate(([True], seg > 0))  # strictly increasing abscissa for np.interp
-        k_end = math.ceil(arc[-1] / (self.max_speed_px_s * self.dt) - 1e-9)
-        c = np.minimum(np.arange(k_end + 1) * self.max_speed_px_s * self.dt, arc[-1])
-        return np.interp(c, arc[keep], np.arange(steps, dtype=float)[keep])
+        ratio = self.dt / self.plan_dt
+        k_end = math.ceil((steps - 1) / ratio - 1e-9)
+        return np.minimum(np.arange(k_end + 1) * ratio, steps - 1.0)
 
     def reset(self) -> None:
-        """Stateless: the reference is indexed by the frame number."""
+        """Clear the integral of the error (the reference itself is indexed by the frame number)."""
+        self._xi = np.zeros(6)
+        self._final = False
 
     def reference_ended(self, k: int) -> bool:
         """True from the frame where the reference reaches its last sample (``k >= K_end``)."""
@@ -239,20 +293,31 @@ class TrajectoryTrackingIBVS:
         info : dict
             ``phase`` ("track" up to ``K_end``, then "final"), ``s_star`` (N, 2) px, ``error`` (2N,) the
             normalized error ``x - x*_k``, ``lambda``, ``ref_index`` (fractional plan index),
-            ``feedforward`` (6,) the feed-forward screw actually added.
+            ``feedforward`` (6,) the feed-forward screw actually added, ``integral`` (6,) the integral term
+            ``-lambda_I xi`` added.
         """
         tracking = k <= self.K_end
         kk = k if tracking else self.K_end
         e = (self._norm(s)).reshape(-1) - self._flat_ref[kk]
         P = self.L_pinv[kk]
+        task = P @ e  # Eq. (14)
+        integral = -self.integral_gain * self._xi
         if tracking:
             lam = self.lam
             ff = self.ff[kk]
-            T = ff - lam * (P @ e)
+            T = ff - lam * task + integral
+            self._xi = self._xi + self.dt * task
         else:
             lam = self.lam_final
             ff = np.zeros(6)
-            T = -lam * (P @ e)
+            if k == self.K_end + 1 or not self._final:
+                self._xi = np.zeros(6)  # the feed-forward error it absorbed has ended with the reference
+                self._final = True
+            gain_i = self.integral_gain * (self.lam_final / self.lam) ** 2  # same damping ratio
+            integral = -gain_i * self._xi
+            T = -lam * task + integral
+            self._xi = self._xi + self.dt * task
+
         info = {
             "phase": "track" if tracking else "final",
             "s_star": self.s_ref[kk],
@@ -260,5 +325,6 @@ class TrajectoryTrackingIBVS:
             "lambda": lam,
             "ref_index": float(self.ref_index[kk]),
             "feedforward": ff,
+            "integral": integral,
         }
         return T, info

@@ -22,7 +22,7 @@ import numpy as np
 
 from vsplan._types import Array
 from vsplan.camera import image_margin
-from vsplan.config import ServoConfig
+from vsplan.config import REGULATOR_TIME_S, ServoConfig
 from vsplan.control.base import Controller
 from vsplan.errors import InvalidInputError
 from vsplan.geometry import check_rigid
@@ -78,17 +78,22 @@ class ServoSettings:
         Divergence: camera-to-target-origin distance beyond this (m).
     keep_images : bool
         Keep ``Observation.image`` of every frame in ``ServoResult.images``.
+    settle_s : float or None
+        If given and the controller has a ``duration_s`` (a tracking reference), the timeout is that duration
+        plus ``settle_s``, re-read every frame, instead of ``max_time_s``: a converged plan never times out
+        for lack of time (``servo.max_time_s`` unset).
     """
 
     s_goal: Array
     wMc_goal: Array
-    max_time_s: float = _DEFAULTS.max_time_s
+    max_time_s: float = REGULATOR_TIME_S
     tol_px: float = _DEFAULTS.convergence_px
     tol_translation_m: float = _DEFAULTS.convergence_translation_mm / 1000.0
     tol_rotation_rad: float = math.radians(_DEFAULTS.convergence_rotation_deg)
     max_error_px: float | None = None
     max_distance_m: float = _DEFAULTS.max_distance_m
     keep_images: bool = False
+    settle_s: float | None = None
 
     @classmethod
     def from_config(
@@ -96,7 +101,8 @@ class ServoSettings:
     ) -> ServoSettings:
         """The termination rules of ``servo`` (mm, deg -> m, rad) for the goal ``(s_goal, wMc_goal)``."""
         return cls(
-            s_goal, wMc_goal, max_time_s=servo.max_time_s, tol_px=servo.convergence_px,
+            s_goal, wMc_goal, max_time_s=servo.max_time_s if servo.max_time_s is not None else REGULATOR_TIME_S,
+            settle_s=servo.settle_s if servo.max_time_s is None else None, tol_px=servo.convergence_px,
             tol_translation_m=servo.convergence_translation_mm / 1000.0,
             tol_rotation_rad=math.radians(servo.convergence_rotation_deg), max_distance_m=servo.max_distance_m,
             keep_images=keep_images,
@@ -114,6 +120,8 @@ class ServoSettings:
                 raise InvalidInputError(f"settings.{name} must be finite and > 0, got {v}")
         if self.max_error_px is not None and not (np.isfinite(self.max_error_px) and self.max_error_px > 0):
             raise InvalidInputError(f"settings.max_error_px must be > 0, got {self.max_error_px}")
+        if self.settle_s is not None and not (np.isfinite(self.settle_s) and self.settle_s > 0):
+            raise InvalidInputError(f"settings.settle_s must be > 0, got {self.settle_s}")
 
 
 @dataclass(frozen=True)
@@ -248,7 +256,11 @@ def run_servo(
     dt = float(plant.dt)
     w, h = plant.image_size
     max_err = settings.max_error_px if settings.max_error_px is not None else math.hypot(w, h)
-    k_timeout = max(0, math.ceil(settings.max_time_s / dt - 1e-9))
+    budget_s = settings.max_time_s
+    duration = getattr(controller, "duration_s", None)
+    if settings.settle_s is not None and duration is not None:
+        budget_s = float(duration) + settings.settle_s  # the reference's duration + the settle allowance
+    k_timeout = max(0, math.ceil(budget_s / dt - 1e-9))
     Rg_T = settings.wMc_goal[:3, :3].T.copy()
     tg = settings.wMc_goal[:3, 3].tolist()
     to = plant.target_pose()[:3, 3].tolist()

@@ -83,7 +83,7 @@ def run_servo_stage(
     noise = NoiseSettings(feature_std_px=cfg.faults.pixel_noise_px) if cfg.faults.pixel_noise_px > 0 else None
     every = cfg.logging.image_every
     dt = cfg.servo.dt
-    total = int(math.ceil(cfg.servo.max_time_s / dt))
+    total = int(math.ceil(cfg.servo.max_time_s / dt)) if cfg.servo.max_time_s is not None else None
     scene = scene_from_config(cfg)
     try:
         with scene_errors(cfg):  # refuse a target not seen by both cameras before the log is opened
