@@ -32,7 +32,7 @@ QUIET_LOG = ["--set", "logging.image_every=0"]
 
 #: README table, lost cases: case -> control iterations (frames) until a mark touched the border.
 LOST = {
-    "fig4c_no_repulsion": 24,
+    "fig4c_no_repulsion": 30,
     "ibvs_current": 14,
     "ibvs_desired": 26,
     "ibvs_mean": 13,
@@ -79,12 +79,14 @@ def test_every_paper_config_has_a_stated_outcome():
 @pytest.mark.parametrize("name", sorted(LOST))
 def test_lost_cases_lose_a_mark_at_the_stated_frame(paper_run, name):
     """README: IBVS (L desired / current / mean) and PBVS lose a mark within 1.1 s (8 to 26 frames);
-    without the repulsive potential (Fig. 4c) the servo loses a mark after 24 frames."""
+    without the repulsive potential (Fig. 4c) the servo loses a mark after 30 frames (its reference starts
+    from rest, vsplan.control.timing)."""
     m = paper_run(name)
     assert m["outcome"] == "feature_lost", m["outcome_message"]
     assert "left the image" in m["outcome_message"]  # a mark really reached the border, not a tracking glitch
     assert abs(m["iterations"] - LOST[name]) <= 1, m["iterations"]
-    assert 8 <= m["iterations"] <= 26
+    if name != "fig4c_no_repulsion":
+        assert 8 <= m["iterations"] <= 26
 
 
 def test_fig4c_planned_features_leave_the_image_by_321_px(paper_run):
@@ -92,7 +94,7 @@ def test_fig4c_planned_features_leave_the_image_by_321_px(paper_run):
     assert m["plan_status"] == "converged"  # the attractive potential alone reaches the goal ...
     # ... through points outside the image: measured -321.1 px; 5 px covers the detection of s_init (0.1 px)
     assert -326.0 < m["planned_min_image_margin_px"] < -316.0
-    assert m["max_tracking_error_px"] < 1.0  # it tracked the plan (0.33 px) until the mark left
+    assert m["max_tracking_error_px"] < 1.0  # it tracked the plan (0.22 px) until the mark left
 
 
 def test_ibvs_current_with_true_depths_retreats_into_the_joint_limit(tmp_path):
@@ -118,20 +120,20 @@ def test_converged_cases_reach_the_goal_in_view(paper_run, name):
     assert m["final_translation_error_mm"] <= 2.0
     assert m["final_rotation_error_deg"] <= 0.2
     assert m["camera_retreat_m"] < 0.01  # no retreat (measured 0.0 m for all four)
-    # A disk (radius <= 24 px at 640x480) never touched the border: measured minimum margins 49.6 / 49.8 /
-    # 42.7 / 25.2 px (true mark centres); a disk touches the border below ~24 px.
+    # A disk (radius <= 24 px at 640x480) never touched the border: measured minimum margins 50.7 / 50.5 /
+    # 46.5 / 25.2 px (true mark centres); a disk touches the border below ~24 px.
     assert m["min_image_margin_px"] > 24.0
 
 
 @pytest.mark.parametrize(
     ("name", "max_tracking_px"),
     [
-        # exact calibration: measured 0.35 / 0.37 px; the issue's target is <= 1 px
+        # exact calibration: measured 0.25 / 0.25 px; the issue's target is <= 1 px
         ("fig5_known_target", 1.0),
         ("fig6_planar", 1.0),
-        # +20 % on K and d*: measured 12.07 px (H1 floor ~4.5 px + the feed-forward's lag, DESIGN.md);
-        # 13 px bounds it near the measured value (tracking improvements lower it: tighten then)
-        ("fig7_planar_20pct_error", 13.0),
+        # +20 % on K and d*: measured 5.29 px with the integral tracking law (12.07 px with the paper's
+        # proportional law); the H1 floor of this plan is 4.53 px. 5.5 px bounds it near the measured value.
+        ("fig7_planar_20pct_error", 5.5),
     ],
 )
 def test_planned_cases_track_the_plan(paper_run, name, max_tracking_px):
