@@ -31,7 +31,7 @@ def test_builtins_in_report_order_and_their_gains():
     assert [m.name for m in methods.BUILTIN_METHODS] == [
         "planned_known", "planned_planar", "ibvs_current", "ibvs_desired", "ibvs_mean", "pbvs", "vs25d"]  # fmt: skip
     sv = ServoConfig()
-    assert methods.get_method("planned_known").gain_value(sv) == sv.tracking_gain == 8.0
+    assert methods.get_method("planned_known").gain_value(sv) == sv.tracking_gain == 12.0
     assert methods.get_method("pbvs").gain_value(sv) == sv.gain == 0.5
     assert set(methods.planned_methods()) >= {"planned_known", "planned_planar"}
     with pytest.raises(InvalidInputError, match="unknown method 'ibvs'"):
@@ -43,7 +43,7 @@ def test_plan_and_controller_from_the_registry():
     plan = methods.plan("planned_known", kn, case.s_init, case.s_goal, PlannerConfig())
     assert plan.converged and np.abs(plan.features[-1] - case.s_goal).max() < 1.0
     ctl, gain = methods.make_controller("planned_known", methods.ControllerInputs(kn, case.s_goal, plan, ServoConfig()))
-    assert isinstance(ctl, TrajectoryTrackingIBVS) and gain == 8.0
+    assert isinstance(ctl, TrajectoryTrackingIBVS) and gain == 12.0
     ibvs, _ = methods.make_controller("ibvs_mean", methods.ControllerInputs(kn, case.s_goal, None, ServoConfig()))
     assert isinstance(ibvs, ClassicalIBVS)
     with pytest.raises(InvalidInputError, match="needs a plan"):
