@@ -3,7 +3,7 @@
 Layers (docs/DESIGN.md, "Layers"), lowest first; a module may import its own layer and the ones below::
 
     0 base      _types, errors
-    1 math      geometry, camera, homography, scenarios
+    1 math      geometry, camera, homography, scenarios, estimates
     2 math      planning, control, kinematics (URDF chains, numpy)
     3 settings  config (pydantic models of the TOML files, the defaults of the layers above), plant (interface)
     4 world     vision, sim, robot_models (URDF assets)
@@ -25,7 +25,7 @@ ROOT = Path(__file__).resolve().parents[1] / "vsplan"
 
 LAYERS: list[tuple[str, ...]] = [
     ("vsplan", "vsplan._types", "vsplan.errors"),
-    ("vsplan.geometry", "vsplan.camera", "vsplan.homography", "vsplan.scenarios"),
+    ("vsplan.geometry", "vsplan.camera", "vsplan.homography", "vsplan.scenarios", "vsplan.estimates"),
     ("vsplan.planning", "vsplan.control", "vsplan.kinematics"),
     ("vsplan.config", "vsplan.plant"),
     ("vsplan.vision", "vsplan.sim", "vsplan.robot_models"),

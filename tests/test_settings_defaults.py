@@ -13,6 +13,7 @@ import math
 from dataclasses import fields
 
 import numpy as np
+import pytest
 
 from vsplan.config import (
     CalibrationErrorConfig,
@@ -103,3 +104,21 @@ def test_the_camera_default_is_the_scene_builders():
         assert sig.parameters["fx"].default is None  # build_paper_scene resolves the same 800 px per 640 px
         assert cam.intrinsics().fx == cam.intrinsics().fy == 800.0 * width / 640
         assert cam.principal_point == (width / 2, height / 2)
+
+
+def test_the_experiment_injects_the_sweeps_calibration_errors(tmp_path):
+    """The hand-eye error and the independent intrinsics model of a sweep's [calibrate] work in an experiment."""
+    from vsplan.geometry import pose_error
+    from vsplan.stages.calibrate import load_calibration, run_calibrate
+
+    cfg = config_from_dict({"camera": {"width": 320, "height": 240}, "calibrate": {
+        "source": "true", "intrinsics_error": 0.1, "intrinsics_model": "independent",
+        "hand_eye_translation_mm": 3.0, "hand_eye_rotation_deg": 1.5}})  # fmt: skip
+    rec = run_calibrate(cfg, tmp_path)
+    cal = load_calibration(tmp_path)
+    K, K_used = np.asarray(rec["K_true"]).reshape(3, 3), cal.K_used
+    ratios = np.array([K_used[0, 0] / K[0, 0], K_used[1, 1] / K[1, 1], K_used[0, 2] / K[0, 2], K_used[1, 2] / K[1, 2]])
+    np.testing.assert_allclose(np.abs(ratios - 1.0), 0.1, rtol=1e-12)  # each of fx, fy, u0, v0 by 1 +/- 10 %
+    dt, dr = pose_error(np.asarray(rec["eMc_true"]).reshape(4, 4), cal.eMc_used)
+    assert dt * 1e3 == pytest.approx(3.0, abs=1e-9) and math.degrees(dr) == pytest.approx(1.5, abs=1e-9)
+    assert rec["injected_hand_eye_translation_mm"] == 3.0 and rec["intrinsics_model"] == "independent"

@@ -158,8 +158,16 @@ class CalibrationErrorConfig(_Model):
 
     #: Relative error put on fx, fy, u0, v0 (0.2 = the paper's +20 %): the estimate is ``(1 + e)`` times the truth.
     intrinsics_error: Annotated[float, Field(gt=-0.9, lt=5.0, allow_inf_nan=False)] = 0.0
+    #: "scale": fx, fy, u0, v0 all times 1 + e (the paper's Fig. 7); "independent": each times 1 +/- e
+    #: (random signs, drawn once from the seed).
+    intrinsics_model: Literal["scale", "independent"] = "scale"
     #: Relative error on the d* estimate given to the planar planner and the servo: ``d*-hat = (1 + e) d*``.
     d_star_error: Annotated[float, Field(gt=-0.9, lt=5.0, allow_inf_nan=False)] = 0.0
+    #: Translation error of the hand-eye estimate eMc-hat, random direction (mm): the robot maps the commanded
+    #: camera screw to the flange with eMc-hat, so the true camera moves at twist_transform(eMc^-1 eMc-hat) T.
+    hand_eye_translation_mm: Annotated[float, Field(ge=0, le=1000, allow_inf_nan=False)] = 0.0
+    #: Rotation error of eMc-hat, random axis (deg).
+    hand_eye_rotation_deg: Annotated[float, Field(ge=0, le=180, allow_inf_nan=False)] = 0.0
 
 
 class CalibrateConfig(CalibrationErrorConfig):

@@ -15,6 +15,7 @@ import numpy as np
 
 from vsplan._types import Array
 from vsplan.config import ExperimentConfig, config_to_dict
+from vsplan.estimates import estimated_intrinsics, hand_eye_error, intrinsics_factors, random_unit_vector
 from vsplan.geometry import inv_pose, make_pose, pose_error
 from vsplan.logging import (
     CALIBRATION,
@@ -61,12 +62,20 @@ class Calibration:
     K_true: Array
 
 
-def inject_intrinsics_error(K: Array, rel: float) -> Array:
-    """``fx, fy, u0, v0`` all multiplied by ``1 + rel`` (the paper's Figure 7 error model)."""
-    out = np.asarray(K, dtype=float).copy()
-    out[:2] *= 1.0 + rel
-    out[2] = [0.0, 0.0, 1.0]
-    return out
+def inject_errors(cfg: ExperimentConfig, K_est: Array, eMc_est: Array) -> tuple[Array, Array]:
+    """``(K_used, eMc_used)``: the estimates with the ``[calibrate]`` errors (:mod:`vsplan.estimates`).
+
+    The random parts (the signs of ``intrinsics_model = "independent"``, the hand-eye error's direction and
+    axis) are drawn from their own generator, spawned from the calibrate stage's seed: the capture's stream is
+    unchanged, and with no error the estimates are returned as they are.
+    """
+    cc = cfg.calibrate
+    rng = np.random.default_rng(stage_seed(cfg, "calibrate").spawn(1)[0])
+    K_used = estimated_intrinsics(K_est, intrinsics_factors(cc.intrinsics_error, cc.intrinsics_model, rng))
+    direction, axis = random_unit_vector(rng), random_unit_vector(rng)
+    if cc.hand_eye_translation_mm == 0 and cc.hand_eye_rotation_deg == 0:
+        return K_used, eMc_est
+    return K_used, eMc_est @ hand_eye_error(cc.hand_eye_translation_mm, cc.hand_eye_rotation_deg, direction, axis)
 
 
 def run_calibrate(
@@ -115,7 +124,7 @@ def run_calibrate(
                     ]))
             else:
                 K_est, eMc_est, rms = K_true.copy(), eMc_true.copy(), 0.0
-            K_used = inject_intrinsics_error(K_est, cc.intrinsics_error)
+            K_used, eMc_used = inject_errors(cfg, K_est, eMc_est)
             d_true = float(cfg.scene.goal_distance_m)
             d_hat = d_true * (1.0 + cc.d_star_error)
             he_t, he_r = pose_error(eMc_est, eMc_true)
@@ -132,11 +141,15 @@ def run_calibrate(
                 "n_detected": sum(v[2] is not None for v in views),
                 "eMc_true": eMc_true,
                 "eMc_estimated": eMc_est,
+                "eMc_used": eMc_used,
                 "hand_eye_error_mm": he_t * 1e3,
                 "hand_eye_error_deg": float(np.degrees(he_r)),
                 "d_star_true_m": d_true,
                 "d_star_hat_m": d_hat,
                 "injected_d_star_error": cc.d_star_error,
+                "intrinsics_model": cc.intrinsics_model,
+                "injected_hand_eye_translation_mm": cc.hand_eye_translation_mm,
+                "injected_hand_eye_rotation_deg": cc.hand_eye_rotation_deg,
             }
             calib = camera_calibration_msg(0.0, "camera", K_used, w, h)
             log.write("/camera/calibration", CAMERA_CALIBRATION, 0.0, calib)
@@ -196,7 +209,7 @@ def load_calibration(run_dir: Path) -> Calibration:
     rec = msgs[-1][1]
     return Calibration(
         K_used=np.asarray(rec["K_used"], dtype=float).reshape(3, 3),
-        eMc_used=np.asarray(rec["eMc_estimated"], dtype=float).reshape(4, 4),
+        eMc_used=np.asarray(rec["eMc_used"], dtype=float).reshape(4, 4),
         d_star_hat=float(rec["d_star_hat_m"]),
         K_true=np.asarray(rec["K_true"], dtype=float).reshape(3, 3),
     )

@@ -25,13 +25,18 @@ define_record_schema(
         "n_detected": "integer",
         "eMc_true": "number[4][4]",
         "eMc_estimated": "number[4][4]",
+        "eMc_used": "number[4][4]",
         "hand_eye_error_mm": "number",
         "hand_eye_error_deg": "number",
         "d_star_true_m": "number",
         "d_star_hat_m": "number",
         "injected_d_star_error": "number",
+        "intrinsics_model": "string",
+        "injected_hand_eye_translation_mm": "number",
+        "injected_hand_eye_rotation_deg": "number",
     },
-    "Calibration result: true, estimated and used intrinsics (px), hand-eye (m), d* (m). "
+    "Calibration result: true, estimated and used intrinsics (px), hand-eye (m; used = estimated with the "
+    "injected error), d* (m). "
     "intrinsics_estimation_error = estimate/truth - 1 for fx, fy, u0, v0.",
 )
 

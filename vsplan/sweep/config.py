@@ -316,8 +316,8 @@ class TargetSpec(_Model):
 
 
 class CalibrateSpec(_Model):
-    """Errors of what the controllers and planners are told, drawn per trial (the experiment's
-    :class:`~vsplan.config.CalibrationErrorConfig` keys as distributions, and the hand-eye error).
+    """Errors of what the controllers and planners are told, drawn per trial: the experiment's
+    :class:`~vsplan.config.CalibrationErrorConfig` keys, the numbers as distributions (same bounds).
 
     * ``intrinsics_error`` ``e``: with ``intrinsics_model = "scale"`` (the paper's Fig. 7, the experiment's
       injection) the estimate has ``fx, fy, u0, v0`` all multiplied by ``1 + e``; with ``"independent"``
@@ -331,27 +331,19 @@ class CalibrateSpec(_Model):
 
     #: The experiment's calibrate.intrinsics_error (same bounds), drawn per trial.
     intrinsics_error: Dist = _default(CalibrationErrorConfig, "intrinsics_error")
-    #: "scale": fx, fy, u0, v0 all times 1 + e; "independent": each times 1 +/- e (random signs).
-    intrinsics_model: Literal["scale", "independent"] = "scale"
+    #: The experiment's calibrate.intrinsics_model.
+    intrinsics_model: Literal["scale", "independent"] = _default(CalibrationErrorConfig, "intrinsics_model")
     #: The experiment's calibrate.d_star_error (same bounds), drawn per trial.
     d_star_error: Dist = _default(CalibrationErrorConfig, "d_star_error")
-    #: Translation error of eMc-hat, random direction (mm, within [0, 1000]).
-    hand_eye_translation_mm: Dist = 0.0
-    #: Rotation error of eMc-hat, random axis (deg, within [0, 180]).
-    hand_eye_rotation_deg: Dist = 0.0
+    #: The experiment's calibrate.hand_eye_translation_mm (same bounds), drawn per trial.
+    hand_eye_translation_mm: Dist = _default(CalibrationErrorConfig, "hand_eye_translation_mm")
+    #: The experiment's calibrate.hand_eye_rotation_deg (same bounds), drawn per trial.
+    hand_eye_rotation_deg: Dist = _default(CalibrationErrorConfig, "hand_eye_rotation_deg")
 
     _intrinsics = field_validator("intrinsics_error")(_as_field(CalibrationErrorConfig, "intrinsics_error"))
     _d_star = field_validator("d_star_error")(_as_field(CalibrationErrorConfig, "d_star_error"))
-
-    @field_validator("hand_eye_translation_mm")
-    @classmethod
-    def _he_t(cls, v: _Dist) -> _Dist:
-        return _within(v, 0.0, 1000.0)
-
-    @field_validator("hand_eye_rotation_deg")
-    @classmethod
-    def _he_r(cls, v: _Dist) -> _Dist:
-        return _within(v, 0.0, 180.0)
+    _he_t = field_validator("hand_eye_translation_mm")(_as_field(CalibrationErrorConfig, "hand_eye_translation_mm"))
+    _he_r = field_validator("hand_eye_rotation_deg")(_as_field(CalibrationErrorConfig, "hand_eye_rotation_deg"))
 
 
 class FaultsSpec(FaultsConfig):

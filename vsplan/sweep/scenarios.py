@@ -44,6 +44,7 @@ import pandas as pd
 from vsplan._types import Array
 from vsplan.camera import Intrinsics, image_margin
 from vsplan.errors import ScenarioDrawError, ScenarioFileError  # noqa: F401  (re-exported under the old name)
+from vsplan.estimates import estimated_intrinsics, hand_eye_error, intrinsics_factors, random_unit_vector
 from vsplan.geometry import inv_pose, make_pose, matrix_to_rotvec, rotvec_to_matrix, transform_points
 from vsplan.sweep.config import SweepConfig
 
@@ -75,15 +76,6 @@ def trial_generator(seed: int, trial: int, stream: int) -> np.random.Generator:
     .spawn(stream + 1)[stream]`` gives, computed directly (no other trial's sequence is made).
     """
     return np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(int(trial), int(stream))))
-
-
-def random_unit_vector(rng: np.random.Generator) -> Array:
-    """Uniform direction on the unit sphere, shape (3,)."""
-    while True:
-        v = rng.normal(size=3)
-        n = float(np.linalg.norm(v))
-        if n > 1e-9:
-            return v / n
 
 
 def true_intrinsics(cfg: SweepConfig) -> Intrinsics:
@@ -342,19 +334,13 @@ def _calibration(cfg: SweepConfig, trial: int, K: Array, gMo: Array) -> dict[str
     cal = cfg.calibrate
     crng = trial_generator(cfg.seed, trial, STREAM_CALIBRATION)
     e_K = cal.intrinsics_error.sample(crng)
-    if cal.intrinsics_model == "scale":
-        factors = np.full(4, 1.0 + e_K)
-    else:
-        factors = 1.0 + e_K * crng.choice([-1.0, 1.0], size=4)
-    K_hat = np.array([[K[0, 0] * factors[0], 0.0, K[0, 2] * factors[2]],
-                      [0.0, K[1, 1] * factors[1], K[1, 2] * factors[3]],
-                      [0.0, 0.0, 1.0]])  # fmt: skip
+    K_hat = estimated_intrinsics(K, intrinsics_factors(e_K, cal.intrinsics_model, crng))
     e_d = cal.d_star_error.sample(crng)
     he_mm = cal.hand_eye_translation_mm.sample(crng)
     he_dir = random_unit_vector(crng)
     he_deg = cal.hand_eye_rotation_deg.sample(crng)
     he_axis = random_unit_vector(crng)
-    cMc_hat = make_pose(_rotation_about(he_axis, np.deg2rad(he_deg)), 1e-3 * he_mm * he_dir)
+    cMc_hat = hand_eye_error(he_mm, he_deg, he_dir, he_axis)
     noise = cfg.faults.pixel_noise_px.sample(crng)
     d_star = float(abs(gMo[:3, 2] @ gMo[:3, 3]))
     return {
