@@ -1,0 +1,123 @@
+"""The occlusion potential (vsplan.planning.occlusion): its force is minus its gradient, in both planners.
+
+``V_o`` is evaluated through each planner's own image model (projection for sec. 2, Eq. (11) for sec. 3) and
+the occluder's vertices in that planner's translation units (m, or d*); its central-difference gradient is
+compared with ``F_o`` (relative error < 1e-6) at >= 50 random poses where some mark is within the margin
+of a silhouette (else ``F_o = 0`` trivially). Measured worst relative error (h = 1e-6): 3.6e-7 (known), 5.7e-8 (planar), the O(h^2) truncation of the log barrier.
+"""
+
+import numpy as np
+import pytest
+
+from vsplan.geometry import make_pose
+from vsplan.homography import planar_motion_from_images
+from vsplan.planning.known import KnownTargetModel
+from vsplan.planning.occlusion import (
+    OccludedGoalError,
+    OcclusionPotential,
+    box_vertices,
+    check_goal_visible,
+    point_polygon,
+)
+from vsplan.planning.planar import PlanarTargetModel
+from vsplan.scenarios import paper_case
+
+CASE = paper_case()
+K = CASE.intrinsics.K
+MARGIN = 150.0
+#: A box 6 x 5 x 2 cm, 15 cm in front of the target's centre (target frame: z away from the goal camera).
+OCCLUDER_oMb = make_pose(np.eye(3), [0.01, -0.02, -0.15])
+BOX = box_vertices((0.06, 0.05, 0.02), OCCLUDER_oMb)
+
+
+def setups():
+    gX = BOX @ CASE.gMo[:3, :3].T + CASE.gMo[:3, 3]
+    gP = CASE.model_points @ CASE.gMo[:3, :3].T + CASE.gMo[:3, 3]
+    known = KnownTargetModel(gP, K)
+    motion, _, _ = planar_motion_from_images(CASE.s_goal, CASE.s_init, K)
+    planar = PlanarTargetModel(CASE.s_goal, motion.n_star, K, d_star=CASE.d_star)
+    return {
+        "known": (known, OcclusionPotential([gX], K, margin_px=MARGIN), 1.0),
+        "planar": (planar, OcclusionPotential([gX / CASE.d_star], K, margin_px=MARGIN), CASE.d_star),
+    }
+
+
+def sample_poses(model, pot, tscale, rng, n):
+    """Random Upsilon with every mark in front, outside every silhouette, and some mark within the margin."""
+    out = []
+    while len(out) < n:
+        ups = np.concatenate((rng.normal(scale=0.08, size=3) / tscale, rng.normal(scale=0.3, size=3)))
+        p, depth, _ = model.features(ups)
+        if np.any(depth <= 0):
+            continue
+        D = pot.distances(ups, p, depth)
+        if np.all(D[np.isfinite(D)] > 2.0) and np.any(D < MARGIN - 1.0):
+            out.append(ups)
+    return out
+
+
+def potential(model, pot, ups):
+    p, depth, _ = model.features(ups)
+    return pot.potential(ups, p, depth)
+
+
+@pytest.mark.parametrize("name", ["known", "planar"])
+def test_occlusion_force_is_minus_gradient(name):
+    model, pot, tscale = setups()[name]
+    rng = np.random.default_rng(13)
+    h = 1e-6
+    worst = 0.0
+    for ups in sample_poses(model, pot, tscale, rng, 50):
+        p, depth, gRc = model.features(ups)
+        F = pot.force(model, ups, p, depth, gRc)
+        g = np.empty(6)
+        for i in range(6):
+            e = np.zeros(6)
+            e[i] = h
+            g[i] = (potential(model, pot, ups + e) - potential(model, pot, ups - e)) / (2 * h)
+        assert np.linalg.norm(F) > 0
+        worst = max(worst, np.linalg.norm(F + g) / np.linalg.norm(g))
+    assert worst < 1e-6, worst
+
+
+def test_known_and_planar_potentials_agree():
+    """The same camera pose in m (known) and in d* units (planar) gives the same silhouettes and ``V_o``."""
+    s = setups()
+    (mk, pk, _), (mp, pp, _) = s["known"], s["planar"]
+    rng = np.random.default_rng(3)
+    for ups in sample_poses(mk, pk, 1.0, rng, 10):
+        ups_p = np.concatenate((ups[:3] / CASE.d_star, ups[3:]))
+        assert mk.features(ups)[0] == pytest.approx(mp.features(ups_p)[0], abs=1e-6)
+        assert potential(mk, pk, ups) == pytest.approx(potential(mp, pp, ups_p), rel=1e-9)
+
+
+def test_point_polygon_signed_distance():
+    q = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]])
+    hull = np.array([0, 1, 2, 3])
+    assert point_polygon(np.array([5.0, 13.0]), q, hull).distance == pytest.approx(3.0)
+    assert point_polygon(np.array([13.0, 14.0]), q, hull).distance == pytest.approx(5.0)
+    inner = point_polygon(np.array([5.0, 8.0]), q, hull)
+    assert inner.distance == pytest.approx(-2.0)
+
+
+def test_occluder_behind_the_marks_is_inactive():
+    """A box behind the target plane (from the camera) cannot hide a mark: no pair is active, V_o = 0."""
+    gX = box_vertices((0.3, 0.3, 0.02), make_pose(np.eye(3), [0.0, 0.0, 0.6]))
+    gP = CASE.model_points @ CASE.gMo[:3, :3].T + CASE.gMo[:3, 3]
+    model = KnownTargetModel(gP, K)
+    pot = OcclusionPotential([gX], K, margin_px=MARGIN)
+    p, depth, gRc = model.features(np.zeros(6))
+    assert np.all(np.isinf(pot.distances(np.zeros(6), p, depth)))
+    assert pot.potential(np.zeros(6), p, depth) == 0.0
+    assert not np.any(pot.force(model, np.zeros(6), p, depth, gRc))
+
+
+def test_goal_hidden_is_a_named_error():
+    """A plate over mark 0 at the goal: OccludedGoalError names the mark and the occluder."""
+    gP = CASE.model_points @ CASE.gMo[:3, :3].T + CASE.gMo[:3, 3]
+    plate = box_vertices((0.04, 0.04, 0.0), make_pose(np.eye(3), gP[0] * 0.6))
+    model = KnownTargetModel(gP, K)
+    pot = OcclusionPotential([plate], K, margin_px=20.0)
+    p, depth, _ = model.features(np.zeros(6))
+    with pytest.raises(OccludedGoalError, match="mark 0 is hidden by occluder 0"):
+        check_goal_visible(pot, p, depth)
