@@ -25,6 +25,7 @@ from vsplan.scenarios import paper_case
 CASE = paper_case()
 K = CASE.intrinsics.K
 MARGIN = 150.0
+CLEAR = 10.0
 #: A box 6 x 5 x 2 cm, 15 cm in front of the target's centre (target frame: z away from the goal camera).
 OCCLUDER_oMb = make_pose(np.eye(3), [0.01, -0.02, -0.15])
 BOX = box_vertices((0.06, 0.05, 0.02), OCCLUDER_oMb)
@@ -37,8 +38,9 @@ def setups():
     motion, _, _ = planar_motion_from_images(CASE.s_goal, CASE.s_init, K)
     planar = PlanarTargetModel(CASE.s_goal, motion.n_star, K, d_star=CASE.d_star)
     return {
-        "known": (known, OcclusionPotential([gX], K, margin_px=MARGIN), 1.0),
-        "planar": (planar, OcclusionPotential([gX / CASE.d_star], K, margin_px=MARGIN), CASE.d_star),
+        "known": (known, OcclusionPotential([gX], K, margin_px=MARGIN, clearance_px=CLEAR), 1.0),
+        "planar": (planar, OcclusionPotential([gX / CASE.d_star], K, margin_px=MARGIN, clearance_px=CLEAR),
+                   CASE.d_star),
     }
 
 
@@ -51,7 +53,7 @@ def sample_poses(model, pot, tscale, rng, n):
         if np.any(depth <= 0):
             continue
         D = pot.distances(ups, p, depth)
-        if np.all(D[np.isfinite(D)] > 2.0) and np.any(D < MARGIN - 1.0):
+        if np.all(D[np.isfinite(D)] > CLEAR + 2.0) and np.any(D < CLEAR + MARGIN - 1.0):
             out.append(ups)
     return out
 

@@ -27,6 +27,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from vsplan.camera import Intrinsics
 from vsplan.errors import ConfigError
 from vsplan.planning.core import PlannerOptions, default_alpha
+from vsplan.planning.occlusion import box_vertices, occluder_pose
 from vsplan.scenarios import PAPER_THETAU_DEG
 
 #: The planner's defaults (:class:`vsplan.planning.PlannerOptions`); the config models read theirs from it.
@@ -112,6 +113,33 @@ class HandEyeConfig(_Model):
         return v
 
 
+class OccluderConfig(_Model):
+    """A scene occluder (:mod:`vsplan.sim.occluder`): a dark box or plate, posed in the **target frame**.
+
+    The target frame's z axis points away from the camera (docs/paper_case.md), so an occluder between the
+    camera and the target has ``position_m[2] < 0``.
+    """
+
+    #: "box" (``size_m[2] > 0``) or "plate" (``size_m[2] = 0``; rendered 1 mm thick).
+    kind: Literal["box", "plate"] = "box"
+    #: Centre in the target frame (m).
+    position_m: tuple[Finite, Finite, Finite]
+    #: Orientation in the target frame, roll-pitch-yaw (deg): R = Rz(yaw) Ry(pitch) Rx(roll).
+    rpy_deg: tuple[Finite, Finite, Finite] = (0.0, 0.0, 0.0)
+    #: Side lengths along its own x, y, z axes (m).
+    size_m: tuple[Positive, Positive, NonNegative]
+
+    @model_validator(mode="after")
+    def _kind_matches_size(self):
+        if (self.kind == "plate") != (self.size_m[2] == 0):
+            raise ValueError(f"size_m: a {self.kind} needs size_m[2] {'= 0' if self.kind == 'plate' else '> 0'}")
+        return self
+
+    def vertices(self):
+        """Vertices (8, 3) (box) or (4, 3) (plate) in the target frame (m)."""
+        return box_vertices(self.size_m, occluder_pose(self.position_m, self.rpy_deg))
+
+
 class SceneConfig(_Model):
     """Robot, target and the displacement between the initial and desired camera poses."""
 
@@ -132,6 +160,8 @@ class SceneConfig(_Model):
     #: ... with u theta of the rotation gRi (deg).
     displacement_thetau_deg: tuple[Finite, Finite, Finite] = PAPER_THETAU_DEG
     hand_eye: HandEyeConfig = HandEyeConfig()
+    #: Occluders in the scene ([[scene.occluders]] tables); the planners avoid them (``plan.occlusion_avoidance``).
+    occluders: list[OccluderConfig] = []
 
     @field_validator("marks_m")
     @classmethod
@@ -199,6 +229,24 @@ class PlannerConfig(_Model):
     max_iterations: Annotated[int, Field(ge=1)] = _PLANNER.max_iterations
     #: Local-minimum detector window (steps).
     stall_window: Annotated[int, Field(ge=2)] = _PLANNER.stall_window
+    #: Add the occlusion potential of the scene's occluders (vsplan.planning.occlusion) to Eq. (1).
+    occlusion_avoidance: bool = True
+    #: Clearance of the occlusion potential (px): its barrier is singular when a mark centre is this close to
+    #: an occluder's silhouette (the marks' image radius). Default: 24 px per 640 px of width.
+    occlusion_clearance_px: NonNegative | None = None
+    #: Influence distance of the occlusion potential beyond the clearance (px; absorbs the tracking error).
+    #: Default: 40 px per 640 px of width.
+    occlusion_margin_px: Positive | None = None
+    #: Gain b_o of the occlusion potential.
+    occlusion_gain: NonNegative = 1.0
+
+    def occlusion_options(self) -> dict[str, float | None]:
+        """Margin, clearance and gain keywords of the planners' occlusion potential (None: the planners'
+        defaults for the image width, :func:`vsplan.planning.occlusion.default_margin` / ``default_clearance``)."""
+        return {
+            "occlusion_margin_px": self.occlusion_margin_px, "occlusion_clearance_px": self.occlusion_clearance_px,
+            "occlusion_gain": float(self.occlusion_gain),
+        }  # fmt: skip
 
     def alpha(self, width: int) -> float:
         """``alpha_px``, or its default for an image ``width`` px wide (:func:`vsplan.planning.core.default_alpha`)."""

@@ -66,12 +66,18 @@ class Knowledge:
         The target model ``oP`` (m) (the known-target planner, PBVS).
     image_size : tuple of int
         ``(width, height)`` (px).
+    occluders : tuple of ndarray, each (V, 3)
+        Vertices of the scene's occluders in the target frame (m) (the known-target planner).
+    occluders_goal : tuple of ndarray, each (V, 3)
+        The same in the goal camera frame (m) (the planar planner scales them by ``d*-hat``).
     """
 
     K_hat: Array
     d_star_hat: float
     model_points: Array
     image_size: tuple[int, int]
+    occluders: tuple = ()
+    occluders_goal: tuple = ()
 
 
 @dataclass(frozen=True)
@@ -164,12 +170,21 @@ def goal_depths(s_goal: Array, K_hat: Array, d_star_hat: float, n_star: ArrayLik
 # ----------------------------------------------------------------------------------- the built-ins
 def _plan_known(kn: Knowledge, s_init: Array, s_goal: Array, planner: PlannerConfig) -> PlanResult:
     opts = planner.options(kn.image_size[0])
-    return plan_known_target(kn.model_points, s_init, s_goal, kn.K_hat, kn.image_size, **opts)
+    return plan_known_target(kn.model_points, s_init, s_goal, kn.K_hat, kn.image_size,
+                             **_occlusion(planner, kn, kn.occluders), **opts)  # fmt: skip
 
 
 def _plan_planar(kn: Knowledge, s_init: Array, s_goal: Array, planner: PlannerConfig) -> PlanResult:
     opts = planner.options(kn.image_size[0])
-    return plan_planar_target(s_init, s_goal, kn.K_hat, kn.image_size, kn.d_star_hat, **opts)
+    return plan_planar_target(s_init, s_goal, kn.K_hat, kn.image_size, kn.d_star_hat,
+                              **_occlusion(planner, kn, kn.occluders_goal), **opts)  # fmt: skip
+
+
+def _occlusion(planner: PlannerConfig, kn: Knowledge, occluders: tuple) -> dict:
+    """The planners' occlusion keywords: the occluders if ``planner.occlusion_avoidance``, margin, clearance, gain."""
+    if not (planner.occlusion_avoidance and occluders):
+        return {}
+    return {"occluders": list(occluders), **planner.occlusion_options()}
 
 
 def _tracking(x: ControllerInputs) -> Controller:

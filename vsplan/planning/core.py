@@ -19,6 +19,7 @@ from typing import Protocol
 import numpy as np
 
 from vsplan._types import Array
+from vsplan.planning.occlusion import OcclusionPotential, check_goal_visible
 from vsplan.planning.potentials import ImageLimits, repulsive_gradient_s
 from vsplan.planning.result import PlanResult, PlanStatus
 
@@ -135,8 +136,14 @@ def generate_path(
     K: Array,
     image_size: tuple[int, int],
     opts: PlannerOptions,
+    occlusion: OcclusionPotential | None = None,
 ) -> dict:
     """Run Eq. (1) from ``upsilon_init`` to the goal ``Upsilon = 0``.
+
+    With ``occlusion`` (:mod:`vsplan.planning.occlusion`) its force ``F_o`` is added to ``F_a + F_r`` and a
+    step must also keep every mark outside every occluder's silhouette (``step_safe``); a desired mark within
+    the margin raises :class:`~vsplan.planning.occlusion.OccludedGoalError`, and a plan that cannot step, or
+    stalls, while ``F_o`` acts ends ``OCCLUDED``.
 
     Returns
     -------
@@ -153,7 +160,22 @@ def generate_path(
         return lim.margin(p[:, 0] - u0, p[:, 1] - v0)
 
     ups = np.array(upsilon_init, dtype=float)
+    if occlusion is not None and len(occlusion):
+        check_goal_visible(occlusion, *model.features(np.zeros(6))[:2])
+        check_goal_visible(occlusion, *model.features(ups)[:2], name="initial",
+                           required_px=occlusion.clearance_px, upsilon=ups)
+    else:
+        occlusion = None
+
+    def occ_force(ups: Array, p: Array, depth: Array, gRc: Array) -> Array:
+        return np.zeros(6) if occlusion is None else occlusion.force(model, ups, p, depth, gRc)
+
+    def occ_ok(p: Array, depth: Array, cand: Array, p_new: Array, depth_new: Array) -> bool:
+        return occlusion is None or occlusion.step_safe(ups, p, depth, p_new, depth_new, cand,
+                                                         opts.displacement_fraction)
+
     p, depth, gRc = model.features(ups)
+    rec_fo: list[Array] = []
     rec_u, rec_p, rec_d, rec_R = [ups.copy()], [p], [depth], [gRc]
     rec_fa, rec_fr, rec_m, rec_eps = [], [], [margins(p)], [0.0]
     dist = [float(np.linalg.norm(ups))]
@@ -162,40 +184,48 @@ def generate_path(
     for k in range(opts.max_iterations):
         fa = -opts.a * ups
         fr = repulsive_force(model, ups, p, depth, gRc, K, lim) * opts.b if opts.repulsion else np.zeros(6)
+        fo = occ_force(ups, p, depth, gRc)
+        rec_fo.append(fo)
         rec_fa.append(fa)
         rec_fr.append(fr)
         d = dist[-1]
-        if d <= opts.step and not np.any(fr):
+        if d <= opts.step and not np.any(fr) and not np.any(fo):
             # Final step: straight onto the goal (F is along -Upsilon there, so this is Eq. (1) with eps = d).
             target = np.zeros(6)
             p_new, depth_new, R_new = model.features(target)
             ok = (not opts.repulsion) or _safe(p, p_new, depth_new, margins, opts)
-            if ok:
+            if ok and occ_ok(p, depth, target, p_new, depth_new):
                 ups, p, depth, gRc = target, p_new, depth_new, R_new
                 _append(rec_u, rec_p, rec_d, rec_R, rec_m, rec_eps, ups, p, depth, gRc, margins(p), d)
                 dist.append(0.0)
                 rec_fa.append(np.zeros(6))
                 rec_fr.append(np.zeros(6))
+                rec_fo.append(np.zeros(6))
                 status, message = PlanStatus.CONVERGED, f"goal reached in {k + 1} steps"
                 break
-        F = fa + fr
+        F = fa + fr + fo
         nF = float(np.linalg.norm(F))
         if nF == 0.0:
             status, message = PlanStatus.LOCAL_MINIMUM, f"zero total force at step {k}"
             break
         direction = F / nF
-        eps = min(opts.step, d) if not np.any(fr) else opts.step
+        eps = min(opts.step, d) if not (np.any(fr) or np.any(fo)) else opts.step
         while True:
             cand = ups + eps * direction
             p_new, depth_new, R_new = model.features(cand)
-            if not opts.repulsion or _safe(p, p_new, depth_new, margins, opts):
+            image_ok = not opts.repulsion or _safe(p, p_new, depth_new, margins, opts)
+            if image_ok and occ_ok(p, depth, cand, p_new, depth_new):
                 break
             eps *= 0.5
             if eps < opts.min_step:
-                status = PlanStatus.STEP_COLLAPSE
-                message = f"no border-safe step longer than {opts.min_step:g} at step {k}"
+                if image_ok:
+                    status = PlanStatus.OCCLUDED
+                    message = f"no step longer than {opts.min_step:g} keeps the marks off the occluders at step {k}"
+                else:
+                    status = PlanStatus.STEP_COLLAPSE
+                    message = f"no border-safe step longer than {opts.min_step:g} at step {k}"
                 break
-        if status == PlanStatus.STEP_COLLAPSE:
+        if status in (PlanStatus.STEP_COLLAPSE, PlanStatus.OCCLUDED):
             break
         ups, p, depth, gRc = cand, p_new, depth_new, R_new
         _append(rec_u, rec_p, rec_d, rec_R, rec_m, rec_eps, ups, p, depth, gRc, margins(p), eps)
@@ -211,6 +241,10 @@ def generate_path(
                 f"no progress over the last {W} steps at step {k + 1}: ||Upsilon|| = {dist[-1]:.4f}, "
                 f"best {min(dist):.4f}"
             )
+            if np.any(fo):
+                status = PlanStatus.OCCLUDED
+                gap = occlusion.min_distance(ups, p, depth)  # type: ignore[union-attr]
+                message += f"; stalled against an occluder (a mark {gap:.1f} px from it)"
             break
 
     # Forces at the last sample (for a complete per-step record).
@@ -219,7 +253,18 @@ def generate_path(
         rec_fr.append(
             repulsive_force(model, ups, p, depth, gRc, K, lim) * opts.b if opts.repulsion else np.zeros(6)
         )
+        rec_fo.append(occ_force(ups, p, depth, gRc))
+    extra = {}
+    if occlusion is not None:
+        P, D = np.array(rec_p), np.array(rec_d)
+        extra = {
+            "force_occlusion": np.array(rec_fo[: len(rec_u)]),
+            "occlusion_margin_px": np.array(
+                [occlusion.min_distance(u, pk, dk) for u, pk, dk in zip(rec_u, P, D, strict=True)]
+            ),
+        }
     return {
+        **extra,
         "status": status,
         "message": message,
         "upsilon": np.array(rec_u),

@@ -22,6 +22,7 @@ import numpy as np
 
 from vsplan._types import Array
 from vsplan.planning.core import ImageModel, PlannerOptions, generate_path
+from vsplan.planning.occlusion import OcclusionPotential
 from vsplan.planning.potentials import ImageLimits
 from vsplan.planning.result import PlanStatus
 
@@ -189,8 +190,15 @@ def run_path_generator(
     image_size: tuple[int, int],
     opts: PlannerOptions,
     implementation: str = "fast",
+    occlusion: OcclusionPotential | None = None,
 ) -> dict:
-    """:func:`generate_path_fast` (``"fast"``) or the reference :func:`~vsplan.planning.core.generate_path`."""
-    if check_implementation(implementation) == "reference":
-        return generate_path(model, upsilon_init, K, image_size, opts)
+    """:func:`generate_path_fast` (``"fast"``) or the reference :func:`~vsplan.planning.core.generate_path`.
+
+    With occluders (``occlusion``, :mod:`vsplan.planning.occlusion`) the reference runs whatever
+    ``implementation`` says: the compiled kernel has no occlusion term (cost: ``experiments/benchmarks/
+    plan_occlusion.py``).
+    """
+    check_implementation(implementation)
+    if implementation == "reference" or (occlusion is not None and len(occlusion)):
+        return generate_path(model, upsilon_init, K, image_size, opts, occlusion=occlusion)
     return generate_path_fast(model, upsilon_init, K, image_size, opts)

@@ -25,6 +25,7 @@ from vsplan.homography import DegenerateGeometryError
 from vsplan.planning.core import PlannerOptions, build_result, stack_poses
 from vsplan.planning.fast import Implementation, check_implementation, run_path_generator
 from vsplan.planning.inputs import as_points, validate_views
+from vsplan.planning.occlusion import occlusion_potential
 from vsplan.planning.result import PlanResult
 
 
@@ -93,6 +94,10 @@ def plan_known_target(
     iMo: ArrayLike | None = None,
     gMo: ArrayLike | None = None,
     implementation: Implementation = "fast",
+    occluders: list | None = None,
+    occlusion_margin_px: float | None = None,
+    occlusion_gain: float = 1.0,
+    occlusion_clearance_px: float | None = None,
     **options,
 ) -> PlanResult:
     """Plan image trajectories for a known target (sec. 2).
@@ -114,6 +119,13 @@ def plan_known_target(
         ``"fast"`` (default) runs Eq. (1) in the compiled kernel of :mod:`vsplan.planning.fast`;
         ``"reference"`` runs the readable :func:`~vsplan.planning.core.generate_path` with
         :class:`KnownTargetModel`. Both give the same path (to rounding).
+    occluders : list of array_like, each (V, 3), optional
+        Vertices of convex occluders in the **target frame** (m); their pose in the goal frame follows from
+        ``gMo``. Adds the occlusion potential (:mod:`vsplan.planning.occlusion`; the reference path generator
+        runs then).
+    occlusion_margin_px, occlusion_gain, occlusion_clearance_px : float or None
+        Margin ``m`` (px), gain ``b_o`` and clearance ``c`` (px) of the occlusion potential; None: their
+        defaults for the image width (:func:`~vsplan.planning.occlusion.default_margin`, ``default_clearance``).
     **options
         Fields of :class:`~vsplan.planning.core.PlannerOptions` (``alpha`` px, ``repulsion``, ``step``, ...).
 
@@ -150,7 +162,12 @@ def plan_known_target(
     ups0 = np.concatenate((gMi[:3, 3], matrix_to_rotvec(gMi[:3, :3])))
     gP = oP @ poses["gMo"][:3, :3].T + poses["gMo"][:3, 3]
     model = KnownTargetModel(gP, K)
-    path = run_path_generator(model, ups0, K, size, opts, implementation)
+    occlusion = None
+    if occluders:
+        gMo = poses["gMo"]
+        gX = [np.asarray(X, dtype=float) @ gMo[:3, :3].T + gMo[:3, 3] for X in occluders]
+        occlusion = occlusion_potential(gX, K, size[0], occlusion_margin_px, occlusion_gain, occlusion_clearance_px)
+    path = run_path_generator(model, ups0, K, size, opts, implementation, occlusion=occlusion)
     gMk = stack_poses(path["gRc"], path["upsilon"][:, :3])
     return build_result(
         "known_target", path, si, sg, K, size, opts, gMk=gMk, depths=path["depth"], d_star=None

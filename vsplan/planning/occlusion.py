@@ -18,11 +18,12 @@ its projected vertices). With ``d_jo`` the signed distance (px, positive outside
 
 .. math::
 
-    V_o(\Upsilon) = b_o \sum_{j, o \text{ active}} \phi_m(d_{jo}), \qquad
+    V_o(\Upsilon) = b_o \sum_{j, o \text{ active}} \phi_m(d_{jo} - c), \qquad
     \phi_m(d) = -\ln x + (x - 1) - \tfrac12 (x - 1)^2, \ x = d / m < 1; \quad \phi_m(d) = 0, \ d \ge m
 
-(``m`` the margin in px: the log barrier of Eq. (3) minus its first two Taylor terms at ``d = m``, so
-``phi = phi' = phi'' = 0`` at the margin and ``phi -> +inf`` at the silhouette's edge). A pair ``(j, o)`` is
+(``c`` the clearance in px, the marks' image radius, so that a disk never touches the silhouette; ``m``
+the margin in px: the log barrier of Eq. (3) minus its first two Taylor terms at ``d = m``, so
+``phi = phi' = phi'' = 0`` at the margin and ``phi -> +inf`` as the gap ``d - c`` closes). A pair ``(j, o)`` is
 active when some vertex of ``o`` is nearer the camera than mark ``j`` (``min_v Z_v < Z_j``; an occluder behind
 the mark cannot hide it), and an occluder entirely behind the camera is inactive. An active occluder with
 vertices on both sides of the camera plane has an unbounded silhouette: the pose is refused
@@ -33,7 +34,7 @@ Its force is mapped to the planner's variables like the field-of-view barrier's 
 .. math::
 
     F_o = -\Big(\frac{\partial V_o}{\partial \Upsilon}\Big)^T
-        = -b_o \sum \phi_m'(d_{jo}) \Big( n^T \frac{\partial s_j}{\partial \Upsilon}
+        = -b_o \sum \phi_m'(d_{jo} - c) \Big( n^T \frac{\partial s_j}{\partial \Upsilon}
           - \sum_{v \in e} w_v\, n^T \frac{\partial q_v}{\partial \Upsilon} \Big)^T ,
 
 with ``n`` the unit vector from the nearest point of ``P_o``'s boundary to ``s_j`` (signed: outward),
@@ -56,11 +57,31 @@ from numpy.typing import ArrayLike
 
 from vsplan._types import Array
 from vsplan.camera import InvalidInputError, interaction_matrix
-from vsplan.geometry import Lw_inverse, rotvec_to_matrix
+from vsplan.geometry import Lw_inverse, make_pose, matrix_to_rotvec, rotvec_to_matrix
 
 #: Nearest camera depth (in the planner's translation units) of an occluder vertex that still projects; an
 #: active occluder with a vertex nearer than this makes the pose unsafe.
 Z_NEAR = 1e-3
+
+
+def default_margin(width: int) -> float:
+    """Occlusion margin (px) when none is given: 40 px per 640 px of image width.
+
+    The influence distance beyond the clearance: it absorbs the tracking error (~12 px measured on the 20 %
+    calibration case, docs/DESIGN.md) and deflects the path early enough: on configs/paper/fig5_occluder a
+    20 px margin ends in a local minimum against the plate (``OCCLUDED``, the mark 43 px from it), 40 and
+    80 px converge (measured).
+    """
+    return 40.0 * width / 640.0
+
+
+def default_clearance(width: int) -> float:
+    """Occlusion clearance (px) when none is given: 24 px per 640 px of image width.
+
+    The barrier acts on the mark centres: the paper's disks (12 mm) are <= 24 px in radius at 640x480 at
+    the cases' distances (docs/DESIGN.md), so a centre this far from a silhouette leaves its disk whole.
+    """
+    return 24.0 * width / 640.0
 
 
 class OccludedGoalError(InvalidInputError):
@@ -86,6 +107,45 @@ def box_vertices(size: ArrayLike, pose: ArrayLike) -> Array:
     signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
     corners = np.unique(signs * h, axis=0)
     return corners @ pose[:3, :3].T + pose[:3, 3]
+
+
+def occluder_pose(position: ArrayLike, rpy_deg: ArrayLike = (0.0, 0.0, 0.0)) -> Array:
+    """Pose (4, 4) of an occluder from its centre (3,) m and roll-pitch-yaw (3,) deg: ``R = Rz Ry Rx``."""
+    r, p, y = np.deg2rad(np.asarray(rpy_deg, dtype=float).reshape(3))
+    R = rotvec_to_matrix([0, 0, y]) @ rotvec_to_matrix([0, p, 0]) @ rotvec_to_matrix([r, 0, 0])
+    return make_pose(R, np.asarray(position, dtype=float).reshape(3))
+
+
+def occlusion_margins(wMc: ArrayLike, K: ArrayLike, wP: ArrayLike, wX: list) -> Array:
+    """Smallest signed distance (px) of the marks' true images to an occluder silhouette, per camera pose.
+
+    Parameters
+    ----------
+    wMc : array_like, shape (F, 4, 4)
+        Camera poses in the world (m).
+    K : array_like, shape (3, 3)
+        True intrinsics.
+    wP : array_like, shape (N, 3)
+        Mark centres in the world (m).
+    wX : list of array_like, each (V, 3)
+        Occluder vertices in the world (m).
+
+    Returns
+    -------
+    ndarray, shape (F,)
+        ``min_jo d_jo`` (the module's ``d``; ``+inf`` when no occluder can hide a mark): a mark centre is
+        behind an occluder where it is <= 0, and its disk is partly hidden where it is below the disk's
+        image radius.
+    """
+    pot = OcclusionPotential(list(wX), K, margin_px=1.0)
+    wP = np.asarray(wP, dtype=float)
+    out = []
+    for M in np.asarray(wMc, dtype=float).reshape(-1, 4, 4):
+        ups = np.concatenate((M[:3, 3], matrix_to_rotvec(M[:3, :3])))
+        cP = (wP - M[:3, 3]) @ M[:3, :3]
+        p = cP[:, :2] / cP[:, 2:3] * np.diag(pot.K)[:2] + pot.K[:2, 2]
+        out.append(pot.min_distance(ups, p, cP[:, 2]))
+    return np.array(out)
 
 
 def barrier_term(d: ArrayLike, margin: float) -> tuple[Array, Array]:
@@ -136,36 +196,47 @@ class PointPolygon:
     weights: tuple[float, ...]
 
 
-def point_polygon(s: Array, q: Array, hull: Array) -> PointPolygon:
-    """Signed distance of ``s`` (2,) to the convex polygon ``q[hull]`` (CCW), with its derivative data.
+def points_polygon(S: Array, q: Array, hull: Array) -> tuple[Array, Array, Array, Array, Array]:
+    """Signed distances of the points ``S`` (N, 2) to the convex polygon ``q[hull]`` (CCW) and their derivatives.
 
-    ``d distance / d q_v = -w_v normal`` for the vertices of the nearest edge (the nearest point's parameter
-    drops out: the normal is orthogonal to the edge), which :meth:`OcclusionPotential.force` uses.
+    Returns
+    -------
+    distance : ndarray, shape (N,)
+        Signed distance (px): positive outside, negative inside.
+    normal : ndarray, shape (N, 2)
+        ``d distance / d s``: the unit vector from the nearest boundary point to ``s`` (sign included).
+    ia, ib : ndarray of int, shape (N,)
+        Indices (into ``q``) of the nearest edge's ends.
+    t : ndarray, shape (N,)
+        The nearest point is ``(1 - t) q_ia + t q_ib``; ``d distance / d q_ia = -(1 - t) normal`` and
+        ``d distance / d q_ib = -t normal`` (the parameter's own derivative drops out: the normal is
+        orthogonal to the edge, or ``t`` is clamped at a vertex).
     """
-    best = (np.inf, None, (), ())
-    n = len(hull)
-    inside = n >= 3
-    for i in range(n):
-        ia, ib = int(hull[i]), int(hull[(i + 1) % n]) if n > 1 else int(hull[i])
-        a, b = q[ia], q[ib]
-        e = b - a
-        ee = float(e @ e)
-        t = 0.0 if ee == 0.0 else min(1.0, max(0.0, float((s - a) @ e) / ee))
-        c = a + t * e
-        r = s - c
-        dist = float(np.hypot(r[0], r[1]))
-        if n >= 3 and e[0] * (s[1] - a[1]) - e[1] * (s[0] - a[0]) < 0:
-            inside = False
-        if dist < best[0]:
-            verts, w = ((ia,), (1.0,)) if t in (0.0, 1.0) and ee > 0 else ((ia, ib), (1.0 - t, t))
-            if t == 1.0:
-                verts = (ib,)
-            best = (dist, r, verts, w)
-    dist, r, verts, w = best
-    if dist == 0.0:
-        return PointPolygon(0.0, np.zeros(2), verts, w)
-    sign = -1.0 if inside else 1.0
-    return PointPolygon(sign * dist, sign * r / dist, verts, w)
+    A = q[hull]
+    nxt = np.concatenate((hull[1:], hull[:1]))
+    B = q[nxt]
+    E = B - A  # (M, 2)
+    ee = np.einsum("ij,ij->i", E, E)
+    R0 = S[:, None, :] - A[None]  # (N, M, 2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        T = np.clip(np.where(ee > 0, np.einsum("nmk,mk->nm", R0, E) / ee, 0.0), 0.0, 1.0)
+    Rv = R0 - T[..., None] * E[None]
+    dist = np.hypot(Rv[..., 0], Rv[..., 1])
+    k = np.argmin(dist, axis=1)
+    n = np.arange(len(S))
+    d = dist[n, k]
+    cross = E[None, :, 0] * R0[..., 1] - E[None, :, 1] * R0[..., 0]
+    inside = np.all(cross >= 0, axis=1) if len(hull) >= 3 else np.zeros(len(S), dtype=bool)
+    sign = np.where(inside, -1.0, 1.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        normal = np.where(d[:, None] > 0, sign[:, None] * Rv[n, k] / d[:, None], 0.0)
+    return sign * d, normal, hull[k], nxt[k], T[n, k]
+
+
+def point_polygon(s: Array, q: Array, hull: Array) -> PointPolygon:
+    """:func:`points_polygon` for one point ``s`` (2,)."""
+    d, nrm, ia, ib, t = points_polygon(np.asarray(s, dtype=float).reshape(1, 2), q, hull)
+    return PointPolygon(float(d[0]), nrm[0], (int(ia[0]), int(ib[0])), (1.0 - float(t[0]), float(t[0])))
 
 
 @dataclass
@@ -180,17 +251,23 @@ class OcclusionPotential:
     K : array_like, shape (3, 3)
         Intrinsics the planner uses.
     margin_px : float
-        Margin ``m`` (px): the barrier acts on marks closer than this to a silhouette. It acts on the mark
-        centres, so it must exceed the marks' image radius plus the tracking error.
+        Margin ``m`` (px): the barrier acts on marks whose gap ``d - c`` to a silhouette is below it (it
+        absorbs the tracking error).
     gain : float
         ``b_o``.
+    clearance_px : float
+        ``c`` (px): the barrier is singular at ``d = c``, not ``0``; it acts on the mark centres, so ``c`` is
+        the marks' image radius (a disk whose centre is ``c`` outside the silhouette is not clipped). The
+        potential is then ``phi_m(d - c)``.
     """
 
     occluders: list
     K: ArrayLike
     margin_px: float = 40.0
     gain: float = 1.0
+    clearance_px: float = 0.0
     _X: list = field(init=False, repr=False)
+    _memo: list = field(init=False, repr=False, default_factory=list)
 
     def __post_init__(self) -> None:
         self.K = np.asarray(self.K, dtype=float)
@@ -198,6 +275,8 @@ class OcclusionPotential:
             raise InvalidInputError(f"occlusion margin_px must be > 0, got {self.margin_px}")
         if not (np.isfinite(self.gain) and self.gain >= 0):
             raise InvalidInputError(f"occlusion gain must be >= 0, got {self.gain}")
+        if not (np.isfinite(self.clearance_px) and self.clearance_px >= 0):
+            raise InvalidInputError(f"occlusion clearance_px must be >= 0, got {self.clearance_px}")
         self._X = []
         for i, X in enumerate(self.occluders):
             X = np.asarray(X, dtype=float)
@@ -230,20 +309,30 @@ class OcclusionPotential:
         return out
 
     def _pairs(self, upsilon: Array, p: Array, depth: Array):
-        """Active ``(j, o, PointPolygon, q, Z)``, or ``None`` if an active occluder straddles the camera plane."""
+        """Per occluder that can hide a mark: ``(o, j, points_polygon(...), q, Z)`` with ``j`` the active marks.
+
+        ``None`` if an active occluder straddles the camera plane. The last two results are memoized (the
+        path generator asks for the force and the step rule at the same poses).
+        """
+        key = np.asarray(upsilon, dtype=float).tobytes() + np.asarray(p, dtype=float).tobytes()
+        for k, v in self._memo:
+            if k == key:
+                return v
+        v = self._compute_pairs(upsilon, p, depth)
+        self._memo = [(key, v), *self._memo[:1]]
+        return v
+
+    def _compute_pairs(self, upsilon: Array, p: Array, depth: Array):
         pairs = []
         for o, (q, Z) in enumerate(self.project(upsilon)):
             if np.all(Z <= Z_NEAR):
                 continue
-            zmin = float(Z.min())
-            active = [j for j in range(len(p)) if zmin < depth[j]]
-            if not active:
+            j = np.flatnonzero(float(Z.min()) < depth)
+            if not len(j):
                 continue
             if np.any(Z <= Z_NEAR):
                 return None
-            hull = convex_polygon(q)
-            for j in active:
-                pairs.append((j, o, point_polygon(p[j], q, hull), q, Z))
+            pairs.append((o, j, points_polygon(p[j], q, convex_polygon(q)), q, Z))
         return pairs
 
     def distances(self, upsilon: Array, p: Array, depth: Array) -> Array:
@@ -256,8 +345,8 @@ class OcclusionPotential:
         if pairs is None:
             D[:] = -np.inf
             return D
-        for j, o, pp, _, _ in pairs:
-            D[j, o] = pp.distance
+        for o, j, pp, _, _ in pairs:
+            D[j, o] = pp[0]
         return D
 
     def min_distance(self, upsilon: Array, p: Array, depth: Array) -> float:
@@ -271,7 +360,7 @@ class OcclusionPotential:
         d = D[np.isfinite(D) | (D < 0)]
         if d.size == 0:
             return 0.0
-        return self.gain * float(np.sum(barrier_term(d, self.margin_px)[0]))
+        return self.gain * float(np.sum(barrier_term(d - self.clearance_px, self.margin_px)[0]))
 
     def vertex_jacobian(self, upsilon: Array, q: Array, Z: Array, gRc: Array) -> Array:
         """``dq_v/dUpsilon = diag(f) L(q_v, Z_v) M_Upsilon``, Eq. (4) with ``M_Upsilon = diag(gRc^T, Lw^-1)``.
@@ -304,46 +393,67 @@ class OcclusionPotential:
             raise InvalidInputError("an occluder straddles the camera plane: its silhouette is unbounded")
         grad = np.zeros(6)
         Js = None
-        Jq: dict[int, Array] = {}
-        for j, o, pp, q, Z in pairs:
-            if pp.distance >= self.margin_px:
+        for o, j, (dist, normal, ia, ib, t), q, Z in pairs:
+            gap = dist - self.clearance_px
+            near = gap < self.margin_px
+            if not np.any(near):
                 continue
-            if pp.distance <= 0:
-                raise InvalidInputError(f"mark {j} is inside occluder {o}'s silhouette: V_o is infinite")
+            if np.any(gap <= 0):
+                raise InvalidInputError(f"mark {int(j[np.argmin(gap)])} is within {self.clearance_px:g} px of "
+                                        f"occluder {o}'s silhouette: V_o is infinite")
             if Js is None:
-                Js = model.jacobian(upsilon, p, depth, gRc)
-            if o not in Jq:
-                Jq[o] = self.vertex_jacobian(upsilon, q, Z, gRc)
-            dphi = float(barrier_term(pp.distance, self.margin_px)[1])
-            g = pp.normal @ Js[2 * j : 2 * j + 2]
-            for v, w in zip(pp.vertices, pp.weights, strict=True):
-                g = g - w * (pp.normal @ Jq[o][2 * v : 2 * v + 2])
-            grad += dphi * g
+                Js = model.jacobian(upsilon, p, depth, gRc).reshape(-1, 2, 6)
+            Jq = self.vertex_jacobian(upsilon, q, Z, gRc).reshape(-1, 2, 6)
+            dphi = barrier_term(gap[near], self.margin_px)[1]
+            nrm, tt = normal[near], t[near]
+            g = (np.einsum("nk,nkc->nc", nrm, Js[j[near]])
+                 - (1.0 - tt)[:, None] * np.einsum("nk,nkc->nc", nrm, Jq[ia[near]])
+                 - tt[:, None] * np.einsum("nk,nkc->nc", nrm, Jq[ib[near]]))  # fmt: skip
+            grad += dphi @ g
         return -self.gain * grad
 
     def step_safe(self, upsilon: Array, p: Array, depth: Array, p_new: Array, depth_new: Array, upsilon_new: Array,
                   fraction: float) -> bool:
-        """Step rule: no active silhouette straddles the camera, every mark stays outside every silhouette, and
-        no mark's distance to a silhouette shrinks by more than ``fraction`` of its current value in one step
-        (the image-border rule of :class:`vsplan.planning.core.PlannerOptions`, applied to the silhouettes).
+        """Step rule: no active silhouette straddles the camera, every mark keeps a gap ``d - c > 0`` to every
+        silhouette, and no gap shrinks by more than ``fraction`` of its current value in one step (the
+        image-border rule of :class:`vsplan.planning.core.PlannerOptions`, applied to the silhouettes).
         """
-        D_new = self.distances(upsilon_new, p_new, depth_new)
+        D_new = self.distances(upsilon_new, p_new, depth_new) - self.clearance_px
         if np.any(D_new <= 0):
             return False
-        D = self.distances(upsilon, p, depth)
+        D = self.distances(upsilon, p, depth) - self.clearance_px
         both = np.isfinite(D) & np.isfinite(D_new)
         return bool(np.all(D[both] - D_new[both] <= fraction * D[both]))
 
 
-def check_goal_visible(pot: OcclusionPotential, p_goal: Array, depth_goal: Array, name: str = "desired") -> None:
-    """Raise :class:`OccludedGoalError` if a ``name`` mark is within the margin of an occluder at ``Upsilon = 0``.
+def occlusion_potential(
+    vertices: list, K: ArrayLike, width: int, margin_px: float | None = None, gain: float = 1.0,
+    clearance_px: float | None = None,
+) -> OcclusionPotential:
+    """An :class:`OcclusionPotential` with ``margin_px`` / ``clearance_px`` defaulting to
+    :func:`default_margin` / :func:`default_clearance` of the image ``width`` (px)."""
+    return OcclusionPotential(
+        list(vertices), K, margin_px=default_margin(width) if margin_px is None else float(margin_px), gain=gain,
+        clearance_px=default_clearance(width) if clearance_px is None else float(clearance_px),
+    )
 
-    The goal is then not a minimum of ``V_a + V_o`` (or the mark is hidden there): no plan can reach it.
+
+def check_goal_visible(
+    pot: OcclusionPotential, p: Array, depth: Array, name: str = "desired", required_px: float | None = None,
+    upsilon: Array | None = None,
+) -> None:
+    """Raise :class:`OccludedGoalError` if a ``name`` mark is within ``required_px`` of an occluder's silhouette.
+
+    ``required_px`` defaults to the clearance plus the margin: a desired mark within it puts the goal inside
+    the barrier, so it is not a minimum of ``V_a + V_o`` (or the mark is hidden there) and no plan can reach
+    it. The initial view is checked with ``required_px = clearance`` (a clipped mark: ``V_o`` is infinite
+    there). ``upsilon``: the pose of ``p`` (default the goal, 0).
     """
-    D = pot.distances(np.zeros(6), p_goal, depth_goal)
+    required = pot.clearance_px + pot.margin_px if required_px is None else float(required_px)
+    D = pot.distances(np.zeros(6) if upsilon is None else np.asarray(upsilon, dtype=float), p, depth)
     j, o = np.unravel_index(int(np.argmin(D)), D.shape)
-    if D[j, o] <= pot.margin_px:
-        what = "hidden by" if D[j, o] <= 0 else f"within the {pot.margin_px:g} px margin of"
+    if D[j, o] <= required:
+        what = "hidden by" if D[j, o] <= 0 else f"within {required:g} px of"
         raise OccludedGoalError(
             f"{name} mark {j} is {what} occluder {o} (signed distance {D[j, o]:.1f} px): no path avoids it"
         )

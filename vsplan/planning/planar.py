@@ -12,6 +12,7 @@ from vsplan.homography import planar_motion_from_images, rho
 from vsplan.planning.core import PlannerOptions, build_result, stack_poses
 from vsplan.planning.fast import Implementation, check_implementation, run_path_generator
 from vsplan.planning.inputs import validate_views
+from vsplan.planning.occlusion import occlusion_potential
 from vsplan.planning.result import PlanResult
 
 
@@ -80,6 +81,10 @@ def plan_planar_target(
     *,
     n_prior: ArrayLike = (0.0, 0.0, 1.0),
     implementation: Implementation = "fast",
+    occluders: list | None = None,
+    occlusion_margin_px: float | None = None,
+    occlusion_gain: float = 1.0,
+    occlusion_clearance_px: float | None = None,
     **options,
 ) -> PlanResult:
     """Plan image trajectories for an unknown planar target (sec. 3).
@@ -102,6 +107,13 @@ def plan_planar_target(
         ``"fast"`` (default) runs Eq. (1) in the compiled kernel of :mod:`vsplan.planning.fast`;
         ``"reference"`` runs the readable :func:`~vsplan.planning.core.generate_path` with
         :class:`PlanarTargetModel`. Both give the same path (to rounding).
+    occluders : list of array_like, each (V, 3), optional
+        Vertices of convex occluders in the **goal camera frame** (m). They are scaled like the translation,
+        ``gX / d*`` with the ``d_star`` estimate, so the planner works in ``t / d*`` only
+        (:mod:`vsplan.planning.occlusion`; the reference path generator runs then).
+    occlusion_margin_px, occlusion_gain, occlusion_clearance_px : float or None
+        Margin ``m`` (px), gain ``b_o`` and clearance ``c`` (px) of the occlusion potential; None: their
+        defaults for the image width (:func:`~vsplan.planning.occlusion.default_margin`, ``default_clearance``).
     **options
         Fields of :class:`~vsplan.planning.core.PlannerOptions`.
 
@@ -119,7 +131,11 @@ def plan_planar_target(
     motion, G, H = planar_motion_from_images(sg, si, K, n_prior)
     ups0 = np.concatenate((motion.gtc_over_d, matrix_to_rotvec(motion.gRc)))
     model = PlanarTargetModel(sg, motion.n_star, K, d_star)
-    path = run_path_generator(model, ups0, K, size, opts, implementation)
+    occlusion = None
+    if occluders:
+        gX = [np.asarray(X, dtype=float) / d_star for X in occluders]
+        occlusion = occlusion_potential(gX, K, size[0], occlusion_margin_px, occlusion_gain, occlusion_clearance_px)
+    path = run_path_generator(model, ups0, K, size, opts, implementation, occlusion=occlusion)
     gMk = stack_poses(path["gRc"], d_star * path["upsilon"][:, :3])
     return build_result(
         "planar_target", path, si, sg, K, size, opts, gMk=gMk, rho=path["depth"], d_star=float(d_star),

@@ -22,6 +22,8 @@ class PlanStatus(StrEnum):
     STEP_COLLAPSE = "step_collapse"
     #: A planned point went behind the camera (only possible without the barrier).
     DEGENERATE = "degenerate_geometry"
+    #: No step, or no progress, keeps every mark out of an occluder's silhouette (vsplan.planning.occlusion).
+    OCCLUDED = "occluded"
 
 
 @dataclass

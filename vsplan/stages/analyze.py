@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from scipy.spatial.transform import Rotation
 
 from vsplan.logging import McapLogWriter, read_mcap, record_msg, topic_frame
 from vsplan.stages.common import OutputExistsError, StageInputError, input_log, prepare_output, stage_path
@@ -106,6 +107,7 @@ def compute_metrics(run_dir: Path) -> tuple[dict, dict]:
         "joint_limit_reached": outcome["outcome"] == "joint_limit",
         **_joint_margins(servo_log, res),
     }  # fmt: skip
+    metrics.update(_occlusion_metrics(plan_log, servo_log, res, state))
     metrics["camera_retreat_m"] = (
         None if metrics["max_distance_m"] is None else metrics["max_distance_m"] - metrics["initial_distance_m"]
     )
@@ -123,6 +125,32 @@ def compute_metrics(run_dir: Path) -> tuple[dict, dict]:
         "error_label": "s - s* (px)" if np.isfinite(s_star).any() else "s - s_goal (px)",
     }  # fmt: skip
     return metrics, series
+
+
+def _occlusion_metrics(plan_log, servo_log, res: dict, state: pd.DataFrame) -> dict:
+    """With scene occluders: the smallest signed distance (px) of a true mark centre to an occluder's
+    silhouette over the run, and the first frame where a mark centre is behind one (None if never)."""
+    from vsplan.config import ExperimentConfig
+    from vsplan.planning.occlusion import occlusion_margins
+
+    cfg = ExperimentConfig.model_validate(json.loads(servo_log.metadata["vsplan.run"]["config"]))
+    if not cfg.scene.occluders:
+        return {}
+    tf = next(x for x in plan_log.messages("/tf")[0][1]["transforms"] if x["child_frame_id"] == "target")
+    q, t = tf["rotation"], tf["translation"]
+    wMo = np.eye(4)
+    wMo[:3, :3] = Rotation.from_quat([q["x"], q["y"], q["z"], q["w"]]).as_matrix()
+    wMo[:3, 3] = [t["x"], t["y"], t["z"]]
+    oP = np.asarray(res["model_points"], dtype=float).reshape(-1, 3)
+    wX = [o.vertices() @ wMo[:3, :3].T + wMo[:3, 3] for o in cfg.scene.occluders]
+    wMc = servo_log.array("/servo/state", "wMc").reshape(-1, 4, 4)
+    ok = np.all(np.isfinite(wMc.reshape(len(wMc), -1)), axis=1)
+    d = occlusion_margins(wMc[ok], cfg.camera.intrinsics().K, oP @ wMo[:3, :3].T + wMo[:3, 3], wX)
+    hidden = np.flatnonzero(d <= 0)
+    return {
+        "min_occluder_margin_px": _finite_or_none(d.min()) if len(d) else None,
+        "first_occluded_frame": int(state["k"].to_numpy()[ok][hidden[0]]) if len(hidden) else None,
+    }
 
 
 def _joint_margins(servo_log, plan_res: dict) -> dict:

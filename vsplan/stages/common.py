@@ -139,7 +139,7 @@ def scene_from_config(cfg: ExperimentConfig):
     fx, fy = cam.focal_px
     marks = None if sc.marks_m is None else np.column_stack((np.asarray(sc.marks_m), np.zeros(len(sc.marks_m))))
     with scene_errors(cfg):
-        return build_paper_scene(
+        scene = build_paper_scene(
             width=cam.width,
             height=cam.height,
             fx=fx,
@@ -157,6 +157,18 @@ def scene_from_config(cfg: ExperimentConfig):
             eMc=hand_eye_from_config(cfg),
             actuation=cfg.actuation,
         )
+    if sc.occluders:
+        from vsplan.sim.occluder import SceneOccluders
+
+        SceneOccluders(scene.world, occluder_specs(cfg), scene.wMo)
+    return scene
+
+
+def occluder_specs(cfg: ExperimentConfig) -> list:
+    """The scene's occluders (:class:`vsplan.sim.occluder.OccluderSpec`) from ``[[scene.occluders]]``."""
+    from vsplan.sim.occluder import OccluderSpec
+
+    return [OccluderSpec.from_position_rpy(o.size_m, o.position_m, o.rpy_deg) for o in cfg.scene.occluders]
 
 
 def flat(M: Array) -> list[float]:

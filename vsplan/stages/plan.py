@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from vsplan.config import ExperimentConfig, config_to_dict
+from vsplan.geometry import inv_pose
 from vsplan.logging import (
     CAMERA_CALIBRATION,
     COMPRESSED_IMAGE,
@@ -29,9 +30,10 @@ from vsplan.methods import Knowledge, experiment_method
 from vsplan.methods import plan as plan_method
 from vsplan.planning import PlanResult
 from vsplan.planning.joint_limits import ArmPlanningModel, planned_joints
+from vsplan.sim.occluder import occluder_vertices
 from vsplan.sim.views import capture_views
 from vsplan.stages.calibrate import load_calibration
-from vsplan.stages.common import input_log, prepare_output, scene_errors, scene_from_config
+from vsplan.stages.common import input_log, occluder_specs, prepare_output, scene_errors, scene_from_config
 from vsplan.stages.plan_record import PlanInputs, read_plan, write_plan
 
 
@@ -63,7 +65,10 @@ def run_plan(cfg: ExperimentConfig, run_dir: Path, *, force: bool = False) -> Pl
     t0 = time.perf_counter()
     plan: PlanResult | None = None
     if pc.method != "none":
-        knowledge = Knowledge(calib.K_used, calib.d_star_hat, oP, (w, h))
+        oX = [occluder_vertices(spec) for spec in occluder_specs(cfg)]
+        gMo = inv_pose(wMc_goal) @ wMo  # the occluders' pose in the goal camera frame (planar planner)
+        knowledge = Knowledge(calib.K_used, calib.d_star_hat, oP, (w, h), tuple(oX),
+                              tuple(X @ gMo[:3, :3].T + gMo[:3, 3] for X in oX))  # fmt: skip
         plan = plan_method(experiment_method(pc.method, "tracking"), knowledge, s_init, s_goal, pc)
     planning_time = time.perf_counter() - t0
     dt = plan_dt_of(cfg)
