@@ -39,6 +39,9 @@ LOST = {
     "pbvs": 8,
 }
 CONVERGED = ("fig5_known_target", "fig6_planar", "fig7_planar_20pct_error", "vs25d")
+#: README, "Planning around an occluder": the Fig. 5 case with a plate on mark 2's straight path, with and
+#: without the occlusion potential (configs/paper/fig5_occluder*.toml).
+OCCLUDER = {"fig5_occluder": "converged", "fig5_occluder_no_avoidance": "feature_lost"}
 
 
 def run_config(out: Path, name: str, extra: list[str] | None = None) -> dict:
@@ -73,7 +76,7 @@ def paper_run(tmp_path_factory):
 
 
 def test_every_paper_config_has_a_stated_outcome():
-    assert sorted(p.stem for p in PAPER.glob("*.toml")) == sorted([*LOST, *CONVERGED])
+    assert sorted(p.stem for p in PAPER.glob("*.toml")) == sorted([*LOST, *CONVERGED, *OCCLUDER])
 
 
 @pytest.mark.parametrize("name", sorted(LOST))
@@ -152,3 +155,20 @@ def test_measured_views_are_the_documented_images():
         views.s_init, [[371.6, 420.8], [224.7, 404.8], [280.3, 308.5], [410.8, 315.7]], atol=0.35
     )
     np.testing.assert_allclose(views.s_goal, [[170, 90], [470, 90], [470, 390], [170, 390]], atol=0.2)
+
+
+@pytest.mark.parametrize("name", sorted(OCCLUDER))
+def test_occluder_cases_have_the_stated_outcome(paper_run, name):
+    """README: with the occlusion potential the plan goes around the plate and the run converges, the true
+    mark centres >= 50.4 px (measured) from its silhouette (a disk is <= 24 px in radius); without it, mark 2's
+    centre goes behind the plate at frame 159 and the tracker loses it at frame 160."""
+    m = paper_run(name)
+    assert m["plan_status"] == "converged"
+    assert m["outcome"] == OCCLUDER[name], m["outcome_message"]
+    if name == "fig5_occluder":
+        assert m["first_occluded_frame"] is None
+        assert m["min_occluder_margin_px"] > 24.0
+        assert m["final_feature_error_px"] <= 0.5
+    else:
+        assert "mark 2 not detected" in m["outcome_message"]
+        assert abs(m["first_occluded_frame"] - 159) <= 1 and abs(m["outcome_frame"] - 160) <= 1

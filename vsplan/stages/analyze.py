@@ -107,7 +107,8 @@ def compute_metrics(run_dir: Path) -> tuple[dict, dict]:
         "joint_limit_reached": outcome["outcome"] == "joint_limit",
         **_joint_margins(servo_log, res),
     }  # fmt: skip
-    metrics.update(_occlusion_metrics(plan_log, servo_log, res, state))
+    occ_metrics, silhouettes = _occlusion_metrics(plan_log, servo_log, res, state)
+    metrics.update(occ_metrics)
     metrics["camera_retreat_m"] = (
         None if metrics["max_distance_m"] is None else metrics["max_distance_m"] - metrics["initial_distance_m"]
     )
@@ -123,19 +124,21 @@ def compute_metrics(run_dir: Path) -> tuple[dict, dict]:
         "planned": planned, "s": s, "t": t, "twist": twist, "error": (s - ref).reshape(len(s), -1),
         "s_init": s_init, "s_goal": s_goal, "image_size": size,
         "error_label": "s - s* (px)" if np.isfinite(s_star).any() else "s - s_goal (px)",
+        "silhouettes": silhouettes,
     }  # fmt: skip
     return metrics, series
 
 
-def _occlusion_metrics(plan_log, servo_log, res: dict, state: pd.DataFrame) -> dict:
+def _occlusion_metrics(plan_log, servo_log, res: dict, state: pd.DataFrame) -> tuple[dict, list]:
     """With scene occluders: the smallest signed distance (px) of a true mark centre to an occluder's
-    silhouette over the run, and the first frame where a mark centre is behind one (None if never)."""
+    silhouette over the run, the first frame where a mark centre is behind one (None if never), and the
+    silhouettes at 8 frames evenly spread over the run (for the image-plane figures)."""
     from vsplan.config import ExperimentConfig
-    from vsplan.planning.occlusion import occlusion_margins
+    from vsplan.planning.occlusion import OcclusionPotential, occlusion_margins
 
     cfg = ExperimentConfig.model_validate(json.loads(servo_log.metadata["vsplan.run"]["config"]))
     if not cfg.scene.occluders:
-        return {}
+        return {}, []
     tf = next(x for x in plan_log.messages("/tf")[0][1]["transforms"] if x["child_frame_id"] == "target")
     q, t = tf["rotation"], tf["translation"]
     wMo = np.eye(4)
@@ -145,12 +148,18 @@ def _occlusion_metrics(plan_log, servo_log, res: dict, state: pd.DataFrame) -> d
     wX = [o.vertices() @ wMo[:3, :3].T + wMo[:3, 3] for o in cfg.scene.occluders]
     wMc = servo_log.array("/servo/state", "wMc").reshape(-1, 4, 4)
     ok = np.all(np.isfinite(wMc.reshape(len(wMc), -1)), axis=1)
-    d = occlusion_margins(wMc[ok], cfg.camera.intrinsics().K, oP @ wMo[:3, :3].T + wMo[:3, 3], wX)
+    K = cfg.camera.intrinsics().K
+    d = occlusion_margins(wMc[ok], K, oP @ wMo[:3, :3].T + wMo[:3, 3], wX)
     hidden = np.flatnonzero(d <= 0)
+    pot = OcclusionPotential(wX, K)
+    silhouettes = []
+    for M in wMc[ok][np.linspace(0, int(ok.sum()) - 1, 8).astype(int)] if ok.any() else []:
+        ups = np.concatenate((M[:3, 3], Rotation.from_matrix(M[:3, :3]).as_rotvec()))
+        silhouettes += [poly for poly in pot.silhouettes(ups) if poly is not None]
     return {
         "min_occluder_margin_px": _finite_or_none(d.min()) if len(d) else None,
         "first_occluded_frame": int(state["k"].to_numpy()[ok][hidden[0]]) if len(hidden) else None,
-    }
+    }, silhouettes
 
 
 def _joint_margins(servo_log, plan_res: dict) -> dict:
@@ -200,6 +209,7 @@ def run_analyze(run_dir: Path, *, force: bool = False, title: str | None = None)
     four_panel_figure(
         adir / "figure.png", label, series["image_size"], series["planned"], series["s"], series["t"],
         series["twist"], series["error"], series["s_init"], series["s_goal"], series["error_label"],
+        silhouettes=series["silhouettes"],
     )
     if series["planned"] is not None:
         trajectories_figure(

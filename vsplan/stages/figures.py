@@ -40,13 +40,18 @@ def _image_axes(ax: Axes, size: tuple[int, int], title: str) -> None:
     ax.set_title(title, fontsize=10)
 
 
-def plot_trajectories(ax: Axes, traj: np.ndarray, size: tuple[int, int], title: str, s_init=None, s_goal=None) -> None:
+def plot_trajectories(ax: Axes, traj: np.ndarray, size: tuple[int, int], title: str, s_init=None, s_goal=None,
+                      silhouettes=None) -> None:
     """Image trajectories of N points, shape (steps, N, 2) px, with the image border.
 
     The axes show the image plus a quarter of its size around it, widened (up to 3 image sizes) to show
-    trajectories that leave the image (Figure 4c).
+    trajectories that leave the image (Figure 4c). ``silhouettes``: occluder silhouettes (list of (M, 2) px
+    polygons, e.g. at a few camera poses along the run), drawn as grey patches.
     """
     _image_axes(ax, size, title)
+    for i, poly in enumerate(silhouettes or []):
+        ax.add_patch(plt.Polygon(poly, closed=True, color="0.4", alpha=0.18, lw=0.6,
+                                 label="occluder silhouettes" if i == 0 else None))
     if traj is not None and len(traj) and np.isfinite(traj).any():
         w, h = size
         lo = np.clip(np.nanmin(traj.reshape(-1, 2), axis=0), [-3 * w, -3 * h], None)
@@ -76,6 +81,7 @@ def four_panel_figure(
     s_init: np.ndarray,
     s_goal: np.ndarray,
     error_label: str = "s - s* (px)",
+    silhouettes: list | None = None,
 ) -> None:
     """The paper's panels: (a) planned, (b) followed trajectories, (c) velocities (cm/s, deg/s), (d) pixel error.
 
@@ -90,13 +96,15 @@ def four_panel_figure(
         Camera screw (m/s, rad/s).
     error : ndarray, shape (F, 2N)
         Pixel error per coordinate (px).
+    silhouettes : list of ndarray, each (M, 2), optional
+        Occluder silhouettes (px) drawn in panels (a) and (b) (:func:`plot_trajectories`).
     """
     fig, axes = plt.subplots(2, 2, figsize=(11, 8.5))
     if planned is None:
         _image_axes(axes[0, 0], size, "(a) planned trajectories: none (classical servo)")
     else:
-        plot_trajectories(axes[0, 0], planned, size, "(a) planned trajectories", s_init, s_goal)
-    plot_trajectories(axes[0, 1], followed, size, "(b) followed trajectories", s_init, s_goal)
+        plot_trajectories(axes[0, 0], planned, size, "(a) planned trajectories", s_init, s_goal, silhouettes)
+    plot_trajectories(axes[0, 1], followed, size, "(b) followed trajectories", s_init, s_goal, silhouettes)
     ax = axes[1, 0]
     ok = np.all(np.isfinite(twist), axis=1)
     names = ["vx (cm/s)", "vy (cm/s)", "vz (cm/s)", "wx (deg/s)", "wy (deg/s)", "wz (deg/s)"]

@@ -1,0 +1,89 @@
+"""Cost of the occlusion potential (vsplan.planning.occlusion): the paper case with fig5_occluder's plate.
+
+With occluders the planners run the reference path generator (the compiled kernel has no occlusion term), so
+this prints, for the known-target planner (sec. 2) and the planar one (sec. 3):
+
+* the plan without occluders, compiled (``implementation="fast"``) and reference;
+* the plan with the plate (reference path generator + ``F_o``): ms per plan, steps, us per step;
+* one evaluation of ``F_o`` (projection, convex hull, distances, Jacobians) in us.
+
+It prints and never asserts on timings::
+
+    .venv/bin/python experiments/benchmarks/plan_occlusion.py [--repeats 3] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import numpy as np
+from _report import report
+
+from vsplan.geometry import inv_pose
+from vsplan.planning import plan_known_target, plan_planar_target
+from vsplan.planning.known import KnownTargetModel
+from vsplan.planning.occlusion import box_vertices, occluder_pose, occlusion_potential
+from vsplan.scenarios import paper_case
+
+CASE = paper_case()
+K = CASE.intrinsics.K
+SIZE = CASE.intrinsics.image_size
+#: configs/paper/fig5_occluder.toml's plate, target frame (m).
+PLATE = box_vertices((0.04, 0.04, 0.0), occluder_pose((-0.125, -0.0645, -0.2625)))
+
+
+def _time(f, repeats: int) -> tuple[float, object]:
+    out, ts = None, []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = f()
+        ts.append(time.perf_counter() - t0)
+    return statistics.median(ts), out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--json", action="store_true", help="print one JSON object of named figures on stdout")
+    args = ap.parse_args()
+    poses = {"iMo": inv_pose(CASE.gMi) @ CASE.gMo, "gMo": CASE.gMo}
+    gX = PLATE @ CASE.gMo[:3, :3].T + CASE.gMo[:3, 3]
+    planners = {
+        "known": lambda **kw: plan_known_target(CASE.model_points, CASE.s_init, CASE.s_goal, K, SIZE, **poses,
+                                                occluders=kw.pop("occ", None) and [PLATE], **kw),
+        "planar": lambda **kw: plan_planar_target(CASE.s_init, CASE.s_goal, K, SIZE, CASE.d_star,
+                                                  occluders=kw.pop("occ", None) and [gX], **kw),
+    }  # fmt: skip
+    with report(args.json) as figures:
+        print(f"{'planner':8s} {'case':26s} {'ms/plan':>9s} {'steps':>6s} {'us/step':>8s}  status")
+        for name, plan in planners.items():
+            plan(implementation="fast")  # warm the compiled kernel
+            for case, kw in (("no occluder, fast", {"implementation": "fast"}),
+                             ("no occluder, reference", {"implementation": "reference"}),
+                             ("plate (reference + F_o)", {"occ": True})):  # fmt: skip
+                dt, res = _time(lambda kw=kw, plan=plan: plan(**dict(kw)), args.repeats)
+                steps = len(res.upsilon)
+                print(f"{name:8s} {case:26s} {dt * 1e3:9.1f} {steps:6d} {dt / steps * 1e6:8.1f}  {res.status}")
+                key = case.split(",")[0].split(" (")[0].replace(" ", "_") + ("_" + kw["implementation"] if
+                                                                               "implementation" in kw else "")
+                figures[f"{name}_{key}_ms"] = dt * 1e3
+                figures[f"{name}_{key}_steps"] = steps
+        gP = CASE.model_points @ CASE.gMo[:3, :3].T + CASE.gMo[:3, 3]
+        model = KnownTargetModel(gP, K)
+        pot = occlusion_potential([gX], K, SIZE[0], margin_px=200.0)
+        ups = np.array([0.1, 0.2, 0.05, 0.3, 0.5, 0.8])
+        p, depth, R = model.features(ups)
+        n = 300
+        t0 = time.perf_counter()
+        for _ in range(n):
+            pot._memo.clear()
+            pot.force(model, ups, p, depth, R)
+        us = (time.perf_counter() - t0) / n * 1e6
+        print(f"one F_o evaluation (1 plate, 4 marks): {us:.0f} us")
+        figures["force_us"] = us
+
+
+if __name__ == "__main__":
+    main()
