@@ -19,7 +19,7 @@ from vsplan.config import load_config
 from vsplan.logging import read_mcap
 from vsplan.sim.rendering import Renderer
 from vsplan.stages.analyze import compute_metrics
-from vsplan.stages.common import build_scene
+from vsplan.stages.common import scene_from_config
 from vsplan.vision.blobs import detect_blobs
 
 pytestmark = pytest.mark.slow
@@ -51,7 +51,7 @@ def test_fig5_occluder_converges_with_every_mark_seen(tmp_path):
     bare = cfg.model_copy(update={"scene": cfg.scene.model_copy(update={"occluders": []})})
     wMc = read_mcap(tmp_path / "servo.mcap").array("/servo/state", "wMc").reshape(-1, 4, 4)
     wMc = wMc[np.all(np.isfinite(wMc.reshape(len(wMc), -1)), axis=1)]
-    with_plate, without = build_scene(cfg), build_scene(bare)
+    with_plate, without = scene_from_config(cfg), scene_from_config(bare)
     try:
         r1 = Renderer(with_plate.world.client, with_plate.intrinsics)
         r0 = Renderer(without.world.client, without.intrinsics)
