@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from scipy.spatial.transform import Rotation
 
 from vsplan.logging import McapLogWriter, read_mcap, record_msg, topic_frame
 from vsplan.stages import topics as tp
@@ -112,6 +113,8 @@ def compute_metrics(run_dir: Path) -> tuple[dict, dict]:
         "joint_limit_reached": outcome["outcome"] == "joint_limit",
         **_joint_margins(servo_log, res),
     }  # fmt: skip
+    occ_metrics, silhouettes = _occlusion_metrics(plan_log, servo_log, res, state)
+    metrics.update(occ_metrics)
     metrics["camera_retreat_m"] = (
         None if metrics["max_distance_m"] is None else metrics["max_distance_m"] - metrics["initial_distance_m"]
     )
@@ -129,6 +132,7 @@ def compute_metrics(run_dir: Path) -> tuple[dict, dict]:
         "error_label": "s - s* (px)" if np.isfinite(s_star).any() else "s - s_goal (px)",
         "case": json.loads(servo_log.metadata["vsplan.run"]["config"]).get("name") or run_dir.name,
         "images": _initial_desired_images(plan_log),
+        "silhouettes": silhouettes,
     }  # fmt: skip
     return metrics, series
 
@@ -141,6 +145,39 @@ def _initial_desired_images(plan_log) -> tuple[np.ndarray, np.ndarray] | None:
         return None
     return (decode_compressed_image(plan_log.messages(tp.PLAN_INITIAL_IMAGE)[0][1]),
             decode_compressed_image(plan_log.messages(tp.PLAN_DESIRED_IMAGE)[0][1]))
+
+
+def _occlusion_metrics(plan_log, servo_log, res: dict, state: pd.DataFrame) -> tuple[dict, list]:
+    """With scene occluders: the smallest signed distance (px) of a true mark centre to an occluder's
+    silhouette over the run, the first frame where a mark centre is behind one (None if never), and the
+    silhouettes at 8 frames evenly spread over the run (for the image-plane figures)."""
+    from vsplan.config import ExperimentConfig
+    from vsplan.planning.occlusion import OcclusionPotential, occlusion_margins
+
+    cfg = ExperimentConfig.model_validate(json.loads(servo_log.metadata["vsplan.run"]["config"]))
+    if not cfg.scene.occluders:
+        return {}, []
+    tf = next(x for x in plan_log.messages(tp.PLAN["tf"])[0][1]["transforms"] if x["child_frame_id"] == "target")
+    q, t = tf["rotation"], tf["translation"]
+    wMo = np.eye(4)
+    wMo[:3, :3] = Rotation.from_quat([q["x"], q["y"], q["z"], q["w"]]).as_matrix()
+    wMo[:3, 3] = [t["x"], t["y"], t["z"]]
+    oP = np.asarray(res["model_points"], dtype=float).reshape(-1, 3)
+    wX = [o.vertices() @ wMo[:3, :3].T + wMo[:3, 3] for o in cfg.scene.occluders]
+    wMc = servo_log.array("/servo/state", "wMc").reshape(-1, 4, 4)
+    ok = np.all(np.isfinite(wMc.reshape(len(wMc), -1)), axis=1)
+    K = cfg.camera.intrinsics().K
+    d = occlusion_margins(wMc[ok], K, oP @ wMo[:3, :3].T + wMo[:3, 3], wX)
+    hidden = np.flatnonzero(d <= 0)
+    pot = OcclusionPotential(wX, K)
+    silhouettes = []
+    for M in wMc[ok][np.linspace(0, int(ok.sum()) - 1, 8).astype(int)] if ok.any() else []:
+        ups = np.concatenate((M[:3, 3], Rotation.from_matrix(M[:3, :3]).as_rotvec()))
+        silhouettes += [poly for poly in pot.silhouettes(ups) if poly is not None]
+    return {
+        "min_occluder_margin_px": _finite_or_none(d.min()) if len(d) else None,
+        "first_occluded_frame": int(state["k"].to_numpy()[ok][hidden[0]]) if len(hidden) else None,
+    }, silhouettes
 
 
 def _joint_margins(servo_log, plan_res: dict) -> dict:
@@ -191,6 +228,7 @@ def run_analyze(run_dir: Path, *, force: bool = False, title: str | None = None)
     four_panel_figure(
         adir / "figure.png", label, series["image_size"], series["planned"], series["s"], series["t"],
         series["twist"], series["error"], series["s_init"], series["s_goal"], series["error_label"],
+        silhouettes=series["silhouettes"],
     )
     if series["planned"] is not None:
         trajectories_figure(
