@@ -43,7 +43,7 @@ def test_experiment_and_sweep_share_the_section_models():
     # the experiment's sections add only the one method an experiment runs
     assert set(exp["servo"].annotation.model_fields) - set(ServoConfig.model_fields) == {"method"}
     assert set(exp["plan"].annotation.model_fields) - set(PlannerConfig.model_fields) == {"method"}
-    assert set(PlannerConfig.model_fields) == SHARED_PLANNER_KEYS
+    assert SHARED_PLANNER_KEYS <= set(PlannerConfig.model_fields)  # (+ the occlusion potential's keys)
     # calibration errors and faults: the same keys (the sweep's may be distributions), same defaults
     sweep_cal = sw["calibrate"].annotation.model_fields
     for key in CalibrationErrorConfig.model_fields:
@@ -115,7 +115,7 @@ def test_the_experiment_injects_the_sweeps_calibration_errors(tmp_path):
     from vsplan.stages.calibrate import load_calibration, run_calibrate
 
     cfg = config_from_dict({"camera": {"width": 320, "height": 240}, "calibrate": {
-        "source": "true", "intrinsics_error": 0.1, "intrinsics_model": "independent",
+        "source": "ground_truth", "intrinsics_error": 0.1, "intrinsics_model": "independent",
         "hand_eye_translation_mm": 3.0, "hand_eye_rotation_deg": 1.5}})  # fmt: skip
     rec = run_calibrate(cfg, tmp_path)
     cal = load_calibration(tmp_path)
