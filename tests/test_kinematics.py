@@ -78,7 +78,7 @@ def test_velocity_scaling_keeps_direction():
 
 
 @pytest.mark.parametrize("name", ["xarm6", "panda"])
-def test_dynamic_actuation_holds_against_gravity_lags_and_follows(name):
+def test_dynamic_actuation_holds_against_gravity_lags_and_catches_up(name):
     """Velocity motors with the URDF's efforts: the arm holds still, then reaches the commanded velocity."""
     with SimWorld(gravity=EARTH_GRAVITY) as world:
         robot = load_robot(world, name, base_pose=BASE, actuation="dynamic")
@@ -87,13 +87,15 @@ def test_dynamic_actuation_holds_against_gravity_lags_and_follows(name):
         q0 = np.asarray(ARMS[name].home)
         robot.set_joint_positions(q0)
         q, _, hit = robot.step_joint_velocities(np.zeros(robot.n_dof), 0.2)
-        assert hit is None and np.abs(q - q0).max() < 5e-3  # measured < 1e-3 rad of sag in 0.2 s
+        assert hit is None and np.abs(q - q0).max() < 5e-4  # measured <= 1.2e-4 rad of sag in 0.2 s
         qdot = np.full(robot.n_dof, 1.5)  # rad/s, within every velocity limit
         _, v1, _ = robot.step_joint_velocities(qdot, 0.01)
         # effort-limited acceleration: over the first 10 ms the shoulder joints lag (measured: mean velocity
         # 0.16 rad/s on the xArm6's joint 2, -0.37 on the Panda's joint 3, dragged by the others)
         assert np.min(v1 / qdot) < 0.5
-        for _ in range(6):
-            _, v2, _ = robot.step_joint_velocities(qdot, 0.01)
-        assert np.abs(v2 - qdot).max() < 0.05  # caught up after 70 ms (measured < 1e-3)
+        vs = [robot.step_joint_velocities(qdot, 0.01)[1] for _ in range(40)]
+        # the drive's position loop catches up (measured peak 2.4 rad/s on the xArm6's joint 2 at 70 ms), then
+        # the joints run at the command (measured |v - qdot| < 2e-3 rad/s after 0.3 s)
+        assert np.abs(vs[-1] - qdot).max() < 0.02
+        assert max(np.abs(v).max() for v in vs) <= robot.max_velocity.max() + 1e-6  # URDF limit (maxJointVelocity)
         assert world.time_step <= 1.0 / 240.0 + 1e-12

@@ -145,3 +145,27 @@ def test_null_space_motion_does_not_move_the_flange():
     z = null_space_avoidance(J, JointLimitPotential(chain.lower, chain.upper).gradient(q), 1.0)
     assert np.linalg.norm(z) > 1e-3 and np.linalg.norm(J @ z) < 1e-10 * np.linalg.norm(z) + 1e-12
     assert np.allclose(null_space_avoidance(_chain("xarm6").jacobian(q[:6], "flange"), np.ones(6), 1.0), 0, atol=1e-9)
+
+
+@pytest.mark.parametrize("name", ["xarm6", "panda"])
+def test_compiled_kernels_match_the_numpy_reference(name):
+    from vsplan.planning import _joint_limit_kernels as jk
+    from vsplan.planning.joint_limits import TRACK_DAMPING, TRACK_MAX_STEP
+
+    rng = np.random.default_rng(5)
+    for _ in range(3):
+        model, ups = _model(name, rng, null_gain=1.0)
+        (O, A, rev, tip, base, lo, hi, beta, s, wMg, cMe, eVc, gain, ng, ns) = model.kernel_data()
+        q = model.q_init
+        T = np.empty((4, 4))
+        Jm = np.empty((6, model.chain.n_dof))
+        jk.chain_fk_jacobian(O, A, rev, tip, base, q, T, Jm)
+        assert np.allclose(T, model.chain.fk(q), atol=1e-12)
+        assert np.allclose(Jm, model.chain.jacobian(q, "mixed"), atol=1e-12)
+        F = np.empty(6)
+        assert jk.force(O, A, rev, tip, base, lo, hi, beta, ups, s, eVc, q, gain, F)
+        assert np.allclose(F, model.force(ups, q), rtol=1e-9, atol=1e-9 * np.abs(F).max())
+        u2 = ups + 0.003 * rng.normal(size=6)
+        qk = np.empty_like(q)
+        jk.track(O, A, rev, tip, base, lo, hi, beta, u2, s, wMg, cMe, q, 3, TRACK_DAMPING, TRACK_MAX_STEP, ng, ns, qk)
+        assert np.allclose(qk, model.track(u2, q), atol=1e-10)

@@ -173,6 +173,9 @@ class SceneConfig(_Model):
     hand_eye: HandEyeConfig = HandEyeConfig()
     #: Occluders in the scene ([[scene.occluders]] tables); the planners avoid them (``plan.occlusion_avoidance``).
     occluders: list[OccluderConfig] = []
+    #: Robot base position relative to the target (world frame, z up, m); default: the robot's own
+    #: (``vsplan.robot_models.ARMS[robot].base_offset``; the gantry is centred between the two camera poses).
+    robot_base_m: tuple[Finite, Finite, Finite] | None = None
 
     @field_validator("marks_m")
     @classmethod
@@ -271,6 +274,10 @@ class PlannerConfig(_Model):
             "occlusion_margin_px": self.occlusion_margin_px, "occlusion_clearance_px": self.occlusion_clearance_px,
             "occlusion_gain": float(self.occlusion_gain),
         }  # fmt: skip
+    #: Joint-limit potential in the plan (T-RA 2002; vsplan.planning.joint_limits): its gain b_q (0 = off) ...
+    joint_limit_gain: NonNegative = 0.0
+    #: ... and its active zone at each end of a joint's range, as a fraction of the range.
+    joint_limit_zone: Annotated[float, Field(gt=0, lt=0.5, allow_inf_nan=False)] = 0.1
 
     def alpha(self, width: int) -> float:
         """``alpha_px``, or its default for an image ``width`` px wide (:func:`vsplan.planning.core.default_alpha`)."""

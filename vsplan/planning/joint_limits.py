@@ -271,6 +271,21 @@ class ArmPlanningModel:
             q = q + dq
         return q
 
+    def kernel_data(self) -> tuple:
+        """Arguments of :mod:`vsplan.planning._joint_limit_kernels` for this model.
+
+        ``(origins, axes, revolute, tip, base, lower, upper, beta, scale, wMg, cMe, eVc, gain, null_gain,
+        null_step)``.
+        """
+        ch = self.chain
+        c = np.ascontiguousarray
+        return (
+            c(np.array([j.origin for j in ch.joints])), c(np.array([j.axis for j in ch.joints])),
+            np.array([j.kind == "revolute" for j in ch.joints]), c(ch.tip_offset), c(ch.base_pose),
+            c(self.potential.lower), c(self.potential.upper), c(self.potential.beta), self.s, c(self.wMg),
+            c(self.cMe), c(self.eVc), self.gain, self.null_gain, self.null_step,
+        )
+
     def residual(self, upsilon: ArrayLike, q: ArrayLike) -> float:
         """Pose residual ``||(dt, dr)||`` (m and rad) of the flange at ``q`` from its planned pose at ``Upsilon``."""
         return float(np.linalg.norm(_pose_residual(self.chain.fk(q), self.flange_pose(upsilon))))

@@ -301,6 +301,7 @@ def run_servo(
             er = _rotation_angle(Rg_T, wMc[:3, :3])
         s_star, tracking_err, T = nan_s, math.nan, nan_T
         q = qd = None
+        saturated = False
         lost = obs.lost is not None
         info: dict[str, Any] = {}
         outcome: Outcome | None = None
@@ -349,11 +350,12 @@ def run_servo(
             iterations += 1
             q = np.asarray(act.joint_positions, dtype=float)
             qd = np.asarray(act.joint_velocities, dtype=float)
+            saturated = bool(act.saturated)
             if n_joints is None:
                 n_joints = q.shape[0]
             if act.joint_limit is not None:
                 outcome, message = Outcome.JOINT_LIMIT, act.joint_limit
-        row = (k * dt, k, s, s_star, err, tracking_err, T, q, qd, wMc, et, er, margin, dist, lost)
+        row = (k * dt, k, s, s_star, err, tracking_err, T, q, qd, wMc, et, er, margin, dist, lost, saturated)
         rows.append(row)
         infos.append(info)
         if on_frame is not None:
@@ -369,7 +371,7 @@ def run_servo(
 #: The keys of ``ServoResult.record`` (and of the frame dict given to ``on_frame``), in row order.
 _RECORD_KEYS = (
     "t", "k", "s", "s_star", "error_px", "tracking_error_px", "twist", "joint_positions", "joint_velocities",
-    "wMc", "translation_error_m", "rotation_error_rad", "margin_px", "distance_m", "lost",
+    "wMc", "translation_error_m", "rotation_error_rad", "margin_px", "distance_m", "lost", "velocity_saturated",
 )  # fmt: skip
 
 
@@ -434,6 +436,7 @@ def _finish(
     record = {key: record[key] for key in _RECORD_KEYS}
     record["k"] = record["k"].astype(int)
     record["lost"] = record["lost"].astype(bool)
+    record["velocity_saturated"] = record["velocity_saturated"].astype(bool)
     record["joint_positions"] = record["joint_positions"].reshape(len(infos), n_joints)
     record["joint_velocities"] = record["joint_velocities"].reshape(len(infos), n_joints)
 

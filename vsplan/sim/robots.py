@@ -106,6 +106,9 @@ ACTUATIONS: tuple[str, ...] = ("kinematic", "dynamic")
 #: Lowest physics rate of the dynamic actuation (Hz): each control sub-step is split into at least
 #: ``ceil(duration * MIN_PHYSICS_RATE_HZ)`` ``stepSimulation`` calls.
 MIN_PHYSICS_RATE_HZ = 240.0
+#: Gains of the dynamic joint drives (PyBullet's motor: unitless position and velocity error weights).
+DRIVE_POSITION_GAIN = 0.1
+DRIVE_VELOCITY_GAIN = 1.0
 #: Largest joint speed (rad/s) of the redundant arms' null-space joint-limit avoidance.
 NULL_SPACE_MAX_SPEED = 0.3
 #: A dynamic joint closer than this to a position limit while commanded outwards is reported at the limit.
@@ -197,6 +200,7 @@ class Robot:
         self.max_velocity = self.chain.max_velocity.copy()
         self.max_effort = self.chain.max_effort.copy()
         self.joint_potential = JointLimitPotential(self.lower, self.upper)
+        self._q_ref = np.zeros(self.n_dof)
         if actuation == "dynamic":
             for jt in self.joints:  # PyBullet clamps motor velocities at maxJointVelocity (default 100 rad/s)
                 c.changeDynamics(self.body, jt.index, maxJointVelocity=jt.max_velocity, jointDamping=0.0,
@@ -234,15 +238,26 @@ class Robot:
         c = self.world.client
         for jt, qi, vi in zip(self.joints, q, v, strict=True):
             c.resetJointState(self.body, jt.index, float(qi), float(vi))
+        self._q_ref = q.copy()
         if self.actuation == "dynamic":
             self._command(v)
 
     def _command(self, qdot: Array) -> None:
-        """Velocity motors at ``qdot`` with the URDF's effort limits; other movable joints held."""
+        """Joint drives at velocity ``qdot`` along the reference ``_q_ref``, the URDF's effort limits; other
+        movable joints held.
+
+        Each joint's motor is PyBullet's constraint motor ``kp (q_ref - q) + kv (qdot - qdot_measured)``
+        (:data:`DRIVE_POSITION_GAIN`, :data:`DRIVE_VELOCITY_GAIN`) with the force bounded by the URDF's
+        effort: a velocity-commanded servo drive whose position loop rejects gravity's sag, as a real arm's
+        joint controller does (a pure velocity motor drifts by ~1e-3 rad/s under gravity, measured on both
+        arms, which leaves a 0.8 px steady-state error at 640x480).
+        """
         c = self.world.client
         c.setJointMotorControlArray(
-            self.body, self.joint_indices, pybullet.VELOCITY_CONTROL,
-            targetVelocities=qdot.tolist(), forces=self.max_effort.tolist(),
+            self.body, self.joint_indices, pybullet.POSITION_CONTROL,
+            targetPositions=self._q_ref.tolist(), targetVelocities=qdot.tolist(),
+            forces=self.max_effort.tolist(),
+            positionGains=[DRIVE_POSITION_GAIN] * self.n_dof, velocityGains=[DRIVE_VELOCITY_GAIN] * self.n_dof,
         )
         if self._other_movable:
             states = c.getJointStates(self.body, self._other_movable)
@@ -418,9 +433,10 @@ class Robot:
         """Move the joints at ``qdot`` for ``duration`` seconds.
 
         ``"kinematic"``: ``q += qdot duration`` exactly, a joint that would pass a position limit stops at it.
-        ``"dynamic"``: the velocity motors get ``qdot`` (max force = the URDF's effort) and the physics runs
-        ``ceil(duration * 240)`` steps of ``duration / n`` seconds (:meth:`SimWorld.advance`); inertia,
-        gravity, the effort limits and PyBullet's joint-limit constraints decide the motion.
+        ``"dynamic"``: the joint drives get ``qdot`` (max force = the URDF's effort, see :meth:`_command`) and
+        the physics runs ``ceil(duration * 240)`` steps of ``duration / n`` seconds
+        (:meth:`SimWorld.physics_steps`); inertia, gravity, the effort limits and PyBullet's joint-limit
+        constraints decide the motion.
 
         Parameters
         ----------
@@ -443,8 +459,12 @@ class Robot:
             raise InvalidInputError(f"duration must be > 0 s, got {duration}")
         q = self.joint_positions()
         if self.actuation == "dynamic":
-            self._command(qdot)
-            self.world.advance(duration, MIN_PHYSICS_RATE_HZ)
+            n = self.world.physics_steps(duration, MIN_PHYSICS_RATE_HZ)
+            h = duration / n
+            for _ in range(n):
+                self._q_ref = np.clip(self._q_ref + qdot * h, self.lower, self.upper)
+                self._command(qdot)
+                self.world.step()
             q_new = self.joint_positions()
             tol = LIMIT_TOLERANCE
         else:

@@ -69,20 +69,19 @@ class SimWorld:
         for _ in range(int(n)):
             self.client.stepSimulation()
 
-    def advance(self, duration: float, min_rate_hz: float = 240.0) -> int:
-        """Advance the physics by exactly ``duration`` seconds in ``n = ceil(duration * min_rate_hz)`` steps.
+    def physics_steps(self, duration: float, min_rate_hz: float = 240.0) -> int:
+        """Set the time step so that ``duration`` seconds are ``n = ceil(duration * min_rate_hz)`` steps; return n.
 
-        The time step becomes ``duration / n`` (>= ``min_rate_hz``; set only when it changes, so a fixed
-        control period keeps one time step). Returns ``n``.
+        The time step becomes ``duration / n`` (a rate >= ``min_rate_hz``); it is set only when it changes, so
+        a fixed control period keeps one time step. The caller then runs :meth:`step` ``n`` times.
         """
         if not (np.isfinite(duration) and duration > 0) or not (np.isfinite(min_rate_hz) and min_rate_hz > 0):
-            raise InvalidInputError(f"advance: duration and min_rate_hz must be > 0, got {duration}, {min_rate_hz}")
+            raise InvalidInputError(f"duration and min_rate_hz must be > 0, got {duration}, {min_rate_hz}")
         n = max(1, int(np.ceil(duration * min_rate_hz - 1e-9)))
         h = duration / n
         if abs(h - self.time_step) > 1e-15:
             self.time_step = h
             self.client.setTimeStep(h)
-        self.step(n)
         return n
 
     def add_table(

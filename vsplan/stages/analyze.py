@@ -112,6 +112,7 @@ def compute_metrics(run_dir: Path) -> tuple[dict, dict]:
         ),
         "joint_limit_reached": outcome["outcome"] == "joint_limit",
         **_joint_margins(servo_log, res),
+        "velocity_saturated_frames": int(state["velocity_saturated"].sum()) if "velocity_saturated" in state else 0,
     }  # fmt: skip
     occ_metrics, silhouettes = _occlusion_metrics(plan_log, servo_log, res, state)
     metrics.update(occ_metrics)
@@ -199,6 +200,25 @@ def _joint_margins(servo_log, plan_res: dict) -> dict:
     }
 
 
+def _joints_figure(run_dir: Path, path: Path, title: str, series: dict) -> None:
+    """Image trajectories next to the joints against their limits (:mod:`vsplan.stages.joint_figure`)."""
+    from vsplan.robot_models import chain_for
+    from vsplan.stages.joint_figure import joints_figure
+
+    servo_log = read_mcap(input_log(run_dir, "servo"), topics=["/servo/state"])
+    chain = chain_for(json.loads(servo_log.metadata["vsplan.run"]["config"])["scene"]["robot"])
+    n = chain.n_dof
+    rows = servo_log.arrays("/servo/state", "joint_positions")
+    q = np.array([x if len(x) == n else np.full(n, np.nan) for x in rows])
+    q_planned = None
+    if series["planned"] is not None:
+        plan_log = read_mcap(input_log(run_dir, "plan"), topics=["/plan/state"])
+        qp = [x for x in plan_log.arrays("/plan/state", "joint_positions") if len(x) == n]
+        q_planned = np.array(qp) if qp else None
+    joints_figure(path, title, series["image_size"], series["planned"], series["s"], series["s_init"],
+                  series["s_goal"], series["t"], q, q_planned, chain.lower, chain.upper, chain.joint_names)
+
+
 def run_analyze(run_dir: Path, *, force: bool = False, title: str | None = None) -> dict:
     """Run the analysis stage: metrics.json/.csv, figures and analyze.mcap in ``run_dir/analyze``.
 
@@ -240,6 +260,7 @@ def run_analyze(run_dir: Path, *, force: bool = False, title: str | None = None)
     if series["images"] is not None:  # Figure 4(a)/(b)
         images_figure(adir / "initial_desired_images.png", f"{case}: initial and desired images",
                       *series["images"], series["s_init"], series["s_goal"])
+    _joints_figure(run_dir, adir / "joints.png", label, series)
     _atomic_write(adir / "metrics.json", json.dumps(metrics, indent=2, sort_keys=False) + "\n")
     _atomic_write(adir / "metrics.csv", pd.DataFrame([metrics]).to_csv(index=False))
     t_end = stage_start_s(run_dir, "analyze")  # an instant at the end of the servo stage

@@ -156,6 +156,7 @@ def scene_from_config(cfg: ExperimentConfig):
             robot=sc.robot,
             eMc=hand_eye_from_config(cfg),
             actuation=cfg.actuation,
+            robot_base=None if sc.robot_base_m is None else make_pose(np.eye(3), sc.robot_base_m),
         )
     if sc.occluders:
         from vsplan.sim.occluder import SceneOccluders
