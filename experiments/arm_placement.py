@@ -20,20 +20,13 @@ import numpy as np
 
 from vsplan.geometry import inv_pose, make_pose, matrix_to_rotvec, rotvec_to_matrix
 from vsplan.kinematics import KinematicChain, UnreachablePoseError
-from vsplan.sim.robots import ARMS, resolve_urdf
+from vsplan.robot_models import ARM_HAND_EYE, ARMS, resolve_urdf
 from vsplan.sim.scene import ARM_JOINT_MARGIN, paper_camera_poses
-
-#: Hand-eye transform of configs/robots/*.toml: camera 7 cm off the flange axis, 3 cm out, turned 90 deg
-#: about the flange z axis and tilted 10 deg.
-HAND_EYE_T = (0.07, 0.0, 0.03)
-HAND_EYE_RPY_DEG = (-10.0, 0.0, 90.0)
 
 
 def hand_eye() -> np.ndarray:
-    """``eMc`` of the robot configs, R = Rz(yaw) Ry(pitch) Rx(roll) as in the configs."""
-    r, p, y = np.deg2rad(HAND_EYE_RPY_DEG)
-    R = rotvec_to_matrix([0, 0, y]) @ rotvec_to_matrix([0, p, 0]) @ rotvec_to_matrix([r, 0, 0])
-    return make_pose(R, HAND_EYE_T)
+    """``eMc`` of the robot configs (:data:`vsplan.robot_models.ARM_HAND_EYE`)."""
+    return ARM_HAND_EYE.copy()
 
 
 def path_margin(chain: KinematicChain, home: np.ndarray, wMe_goal: np.ndarray, wMe_init: np.ndarray,

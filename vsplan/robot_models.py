@@ -11,10 +11,12 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
+import numpy as np
 import pybullet_data
 from numpy.typing import ArrayLike
 
 from vsplan.camera import InvalidInputError
+from vsplan.geometry import make_pose, rotvec_to_matrix
 from vsplan.kinematics import KinematicChain
 
 
@@ -66,6 +68,13 @@ ARMS: dict[str, ArmSpec] = {
 
 
 
+#: Hand-eye transform ``eMc`` of the arm cases (configs/robots, the rendered sweeps, experiments/arm_placement.py):
+#: a flange-mounted camera 7 cm off the flange axis, 3 cm out, turned 90 deg about the flange z axis and tilted
+#: 10 deg (``rpy_deg = (-10, 0, 90)``, ``R = Rz(yaw) Ry(pitch) Rx(roll)``).
+ARM_HAND_EYE = make_pose(
+    rotvec_to_matrix([0.0, 0.0, np.pi / 2]) @ rotvec_to_matrix([np.deg2rad(-10.0), 0.0, 0.0]), [0.07, 0.0, 0.03]
+)
+
 #: Robot names accepted by :func:`chain_for` and :func:`vsplan.sim.robots.load_robot`.
 ROBOT_NAMES = ("gantry", "gantry6", *ARMS)
 
@@ -80,4 +89,4 @@ def chain_for(name: str, base_pose: ArrayLike | None = None) -> KinematicChain:
     raise InvalidInputError(f"unknown robot {name!r}; expected one of {ROBOT_NAMES}")
 
 
-__all__ = ["ARMS", "ROBOT_NAMES", "ArmSpec", "chain_for", "gantry6_urdf_path", "resolve_urdf"]
+__all__ = ["ARM_HAND_EYE", "ARMS", "ROBOT_NAMES", "ArmSpec", "chain_for", "gantry6_urdf_path", "resolve_urdf"]

@@ -33,6 +33,7 @@ from vsplan.geometry import make_pose, twist_transform
 from vsplan.methods import ControllerInputs, Knowledge, make_controller
 from vsplan.planning import PlanResult
 from vsplan.plant import ActuationResult, Observation, Plant
+from vsplan.robot_models import ARM_HAND_EYE, ARMS
 from vsplan.servo.faults import FaultSettings, FaultyPlant
 from vsplan.servo.loop import ServoResult, ServoSettings, run_servo
 from vsplan.servo.projection import ProjectionPlant
@@ -170,10 +171,12 @@ class RenderedBackend:
         self.cfg = cfg
         self.sc = sc
         wMc_goal = make_pose(W_R_GOAL, [0.0, 0.0, float(sc.gMo[2, 3])])
+        arm = cfg.rendered.robot in ARMS  # the arms as in configs/robots: flange-mounted camera, dynamics
         try:
             self.scene = build_scene(
                 sc.intrinsics, sc.model_points, 1e-3 * cfg.target.disk_radius_mm, wMc_goal @ sc.gMo, wMc_goal,
-                wMc_goal @ sc.gMi, robot=cfg.rendered.robot,
+                wMc_goal @ sc.gMi, robot=cfg.rendered.robot, eMc=ARM_HAND_EYE if arm else None,
+                actuation="dynamic" if arm else "kinematic",
             )  # fmt: skip
         except UnreachablePoseError as exc:
             raise UnreachableScenarioError(str(exc)) from None

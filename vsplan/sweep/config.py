@@ -390,8 +390,9 @@ class ScenariosSpec(_Model):
 class RenderedSpec(_Model):
     """PyBullet settings used when ``mode = "rendered"``."""
 
-    #: The eye-in-hand robot of the rendered mode.
-    robot: Literal["gantry", "xarm6"] = "gantry"
+    #: The eye-in-hand robot of the rendered mode; the arms run with dynamic actuation and the hand-eye
+    #: transform of configs/robots (vsplan.sweep.rendered).
+    robot: Literal["gantry", "xarm6", "panda"] = "gantry"
     #: Render at this many times the resolution and average (anti-aliasing; cost x supersample^2).
     supersample: Annotated[int, Field(ge=1, le=4)] = 1
 
