@@ -36,9 +36,11 @@ regression: $(STAMP)
 update-golden: $(STAMP)
 	VSPLAN_UPDATE_GOLDEN=1 $(BIN)/pytest -q tests/test_regression.py
 
-# Every configs/paper case through calibrate -> plan -> servo -> analyze; figures/ + figures/summary.md.
+# Every configs/paper case through calibrate -> plan -> servo -> analyze; figures/ + figures/summary.md;
+# then the arm cases of configs/robots into figures/robots/ (with the joints against their limits).
 reproduce-figures: $(STAMP)
 	$(BIN)/python experiments/reproduce_figures.py --configs configs/paper --runs runs/paper --figures figures
+	$(BIN)/python experiments/reproduce_figures.py --configs configs/robots --runs runs/robots --figures figures/robots
 
 # Re-resolve the newest versions pyproject's ranges allow in a scratch venv and write them to constraints.txt.
 # Then `make venv` installs them; run `make update-golden` and review the diff if results moved.

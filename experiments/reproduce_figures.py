@@ -98,6 +98,8 @@ def main(argv: list[str] | None = None) -> int:
         m["case_wall_time_s"] = wall
         rows.append(m)
         shutil.copyfile(run_dir / "analyze" / "figure.png", args.figures / f"{name}.png")
+        if (run_dir / "analyze" / "joints.png").exists():  # the arm cases: joints against their limits
+            shutil.copyfile(run_dir / "analyze" / "joints.png", args.figures / f"{name}_joints.png")
         if name.startswith("fig4c") and (run_dir / "analyze" / "planned_trajectories.png").exists():
             shutil.copyfile(run_dir / "analyze" / "planned_trajectories.png", args.figures / "fig4c_planned.png")
     extra = {}
@@ -124,6 +126,22 @@ def main(argv: list[str] | None = None) -> int:
             f"{fmt(m['max_tracking_error_px'])} | {fmt(m['min_image_margin_px'], 1)} | "
             f"{fmt(m['planned_min_image_margin_px'], 1)} | {m['iterations']} |"
         )
+    arms = [m for m in rows if m.get("robot") not in (None, "gantry")]
+    if arms:
+        lines += [
+            "",
+            "Arm cases (`*_joints.png`: joints against their limits along the plan and the servo):",
+            "",
+            "| case | robot | actuation | outcome | max tracking error (px) | min joint margin planned / executed "
+            "(rad) | velocity-saturated frames |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for m in arms:
+            lines.append(
+                f"| {m['case']} | {m['robot']} | {m.get('actuation', '')} | {m['outcome']} | "
+                f"{fmt(m['max_tracking_error_px'])} | {fmt(m.get('planned_min_joint_limit_margin_rad'), 3)} / "
+                f"{fmt(m.get('min_joint_limit_margin_rad'), 3)} | {m.get('velocity_saturated_frames', '')} |"
+            )
     if "fig6_fig7_planned_max_distance_px" in extra:
         lines += [
             "",

@@ -193,8 +193,12 @@ def _joint_margins(servo_log, plan_res: dict) -> dict:
         for q in servo_log.arrays("/servo/state", "joint_positions") if len(q) == chain.n_dof and np.isfinite(q).all()
     ]  # fmt: skip
     planned = plan_res.get("min_joint_limit_margin_rad")
+    from vsplan.config import config_from_dict
+
+    actuation = config_from_dict(json.loads(servo_log.metadata["vsplan.run"]["config"])).actuation
     return {
         "robot": robot,
+        "actuation": actuation,
         "min_joint_limit_margin_rad": min(worst) if worst else None,
         "planned_min_joint_limit_margin_rad": _finite_or_none(planned) if planned is not None else None,
     }
