@@ -169,3 +169,51 @@ def test_compiled_kernels_match_the_numpy_reference(name):
         qk = np.empty_like(q)
         jk.track(O, A, rev, tip, base, lo, hi, beta, u2, s, wMg, cMe, q, 3, TRACK_DAMPING, TRACK_MAX_STEP, ng, ns, qk)
         assert np.allclose(qk, model.track(u2, q), atol=1e-10)
+
+
+@pytest.fixture(scope="module")
+def joint_limits_case():
+    """configs/robots/xarm6_joint_limits.toml's geometry, exact projections (no simulator)."""
+    from vsplan.camera import project_points
+    from vsplan.geometry import transform_points
+    from vsplan.robot_models import ARM_HAND_EYE, ARMS, chain_for
+    from vsplan.sim.scene import paper_camera_poses
+    from vsplan.sim.target import square_marks
+
+    wMo, wMg, wMi = paper_camera_poses()
+    oP = square_marks(0.15)
+    K = np.array([[800.0, 0, 320], [0, 800.0, 240], [0, 0, 1]])
+    s_i = project_points(transform_points(inv_pose(wMi) @ wMo, oP), K)[0]
+    s_g = project_points(transform_points(inv_pose(wMg) @ wMo, oP), K)[0]
+    chain = chain_for("xarm6", make_pose(np.eye(3), [-0.5, 0.1, 0.15]))
+    cMe = inv_pose(ARM_HAND_EYE)
+    q_goal = chain.ik(wMg @ cMe, q0=np.asarray(ARMS["xarm6"].home), margin=0.15)
+    q_init = chain.ik_continuation(wMi @ cMe, q_goal, margin=0.15)
+    return oP, s_i, s_g, K, chain, q_init
+
+
+def test_the_joint_limit_potential_keeps_the_plan_inside_the_limits(joint_limits_case):
+    from vsplan.planning import PlanStatus, plan_known_target
+    from vsplan.planning.joint_limits import JointLimitSettings
+    from vsplan.robot_models import ARM_HAND_EYE
+
+    oP, s_i, s_g, K, chain, q_init = joint_limits_case
+    plans = {}
+    for impl in ("fast", "reference"):
+        for gain in (0.0, 1.0):
+            js = JointLimitSettings(chain, ARM_HAND_EYE, q_init, gain=gain)
+            plans[impl, gain] = plan_known_target(oP, s_i, s_g, K, (640, 480), alpha=50, implementation=impl, joints=js)
+    # without the potential the planned path drives joint 3 (elbow) into its upper limit: a named failure
+    off = plans["fast", 0.0]
+    assert off.status == PlanStatus.JOINT_LIMIT and "joints inside their limits" in off.message
+    assert off.min_joint_limit_margin < 0.01  # measured 1e-4: the step rule stops it at the limit
+    # with it the plan reaches the goal with every joint >= 0.3 rad inside (measured 0.403) and the image kept
+    on = plans["fast", 1.0]
+    assert on.converged and on.min_joint_limit_margin > 0.3 and on.margin_px.min() > 0
+    assert np.abs(on.force_joint_limit).max() > 0
+    # the compiled kernel and the reference agree
+    for gain in (0.0, 1.0):
+        f, r = plans["fast", gain], plans["reference", gain]
+        assert f.status == r.status and f.steps == r.steps
+        assert np.allclose(f.joint_positions, r.joint_positions, atol=1e-8)
+        assert np.allclose(f.upsilon, r.upsilon, atol=1e-10)

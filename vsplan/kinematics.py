@@ -344,6 +344,41 @@ class KinematicChain:
         order = np.lexsort((d, -np.round(m, 3)))
         return sols[int(order[0])]
 
+    def ik_continuation(
+        self, wMe_desired: ArrayLike, q_start: ArrayLike, margin: float = 0.0, samples: int = 60
+    ) -> Array:
+        """Joints at ``wMe_desired`` reached *continuously* from ``q_start``: Newton from sample to sample along the
+        straight interpolation of the tip pose (translation linear, rotation along its geodesic).
+
+        This is the configuration a motion from ``q_start`` to the pose ends in (the branch, and for revolute
+        joints with more than one turn of range, the turn), which :meth:`ik` from random starts does not know.
+
+        Raises
+        ------
+        UnreachablePoseError
+            The interpolated path leaves the workspace or the joint limits, or the end is closer than
+            ``margin`` to a limit.
+        """
+        wMe_des = check_rigid(wMe_desired, "wMe_desired")
+        q = self.check_q(q_start, "q_start")
+        M0 = self.fk(q)
+        D = np.linalg.inv(M0) @ wMe_des
+        w = matrix_to_rotvec(D[:3, :3])
+        for lam in np.linspace(0.0, 1.0, int(samples) + 1)[1:]:
+            M = M0 @ make_pose(rotvec_to_matrix(lam * w), lam * D[:3, 3])
+            q, res = self._newton(M, q, self.lower, self.upper, 30, 0.0)
+            if res[0] > 1e-6 or res[1] > 1e-6:
+                raise UnreachablePoseError(
+                    f"{self.name}: the straight tip path to t = {np.round(wMe_des[:3, 3], 4).tolist()} m leaves the "
+                    f"workspace or the joint limits at {lam:.0%} of the way"
+                )
+        if self.margins(q).min() < margin:
+            raise UnreachablePoseError(
+                f"{self.name}: the tip pose reached continuously is {self.margins(q).min():.3f} from a joint limit "
+                f"(< {margin:g})"
+            )
+        return q
+
     def _newton(
         self, wMe_des: Array, q: Array, lo: Array, hi: Array, max_iter: int, null_gain: float
     ) -> tuple[Array, tuple[float, float]]:

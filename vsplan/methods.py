@@ -47,6 +47,7 @@ from vsplan.control import PBVS, ClassicalIBVS, Servo25D, TrajectoryTrackingIBVS
 from vsplan.control.base import Controller
 from vsplan.errors import InvalidInputError, PointBehindCameraError
 from vsplan.planning import PlanResult, plan_known_target, plan_planar_target
+from vsplan.planning.joint_limits import JointLimitSettings
 
 #: Entry point group through which other packages register methods.
 ENTRY_POINT_GROUP = "vsplan.methods"
@@ -70,6 +71,9 @@ class Knowledge:
         Vertices of the scene's occluders in the target frame (m) (the known-target planner).
     occluders_goal : tuple of ndarray, each (V, 3)
         The same in the goal camera frame (m) (the planar planner scales them by ``d*-hat``).
+    joints : JointLimitSettings or None
+        The robot as the planner may know it (T-RA 2002: joints at the initial image, kinematics, hand-eye
+        estimate, joint-limit gain); ``None``: the paper's planner, which knows nothing of the robot.
     """
 
     K_hat: Array
@@ -78,6 +82,7 @@ class Knowledge:
     image_size: tuple[int, int]
     occluders: tuple = ()
     occluders_goal: tuple = ()
+    joints: JointLimitSettings | None = None
 
 
 @dataclass(frozen=True)
@@ -170,13 +175,13 @@ def goal_depths(s_goal: Array, K_hat: Array, d_star_hat: float, n_star: ArrayLik
 # ----------------------------------------------------------------------------------- the built-ins
 def _plan_known(kn: Knowledge, s_init: Array, s_goal: Array, planner: PlannerConfig) -> PlanResult:
     opts = planner.options(kn.image_size[0])
-    return plan_known_target(kn.model_points, s_init, s_goal, kn.K_hat, kn.image_size,
+    return plan_known_target(kn.model_points, s_init, s_goal, kn.K_hat, kn.image_size, joints=kn.joints,
                              **_occlusion(planner, kn, kn.occluders), **opts)  # fmt: skip
 
 
 def _plan_planar(kn: Knowledge, s_init: Array, s_goal: Array, planner: PlannerConfig) -> PlanResult:
     opts = planner.options(kn.image_size[0])
-    return plan_planar_target(s_init, s_goal, kn.K_hat, kn.image_size, kn.d_star_hat,
+    return plan_planar_target(s_init, s_goal, kn.K_hat, kn.image_size, kn.d_star_hat, joints=kn.joints,
                               **_occlusion(planner, kn, kn.occluders_goal), **opts)  # fmt: skip
 
 

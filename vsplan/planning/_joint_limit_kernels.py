@@ -20,8 +20,22 @@ import numpy as np
 from numba import njit
 
 from vsplan.planning._kernels import lw_inverse, rotvec_to_matrix
+from vsplan.planning.joint_limits import TRACK_DAMPING, TRACK_MAX_STEP  # noqa: F401  (used by _kernels)
 
 _jit = njit(cache=True, nogil=True, error_model="numpy")
+
+
+
+@_jit
+def joints_safe(q: np.ndarray, q_new: np.ndarray, lower: np.ndarray, upper: np.ndarray, frac: float) -> bool:
+    """:func:`vsplan.planning.joint_limits.joint_step_safe`: inside the limits, each joint moving by at most
+    ``frac`` of its distance to its nearest limit."""
+    for i in range(q.shape[0]):
+        m = min(q[i] - lower[i], upper[i] - q[i])
+        m_new = min(q_new[i] - lower[i], upper[i] - q_new[i])
+        if not m_new > 0.0 or not abs(q_new[i] - q[i]) <= frac * m:
+            return False
+    return True
 
 
 @_jit
@@ -334,6 +348,9 @@ def force(
             Mt[r, c] = scale * Rc[r, c]  # (s gRc^T)^T
             Mt[3 + r, 3 + c] = Li[c, r]
     f = _mv(Mt, y)
+    nonzero = False
     for c in range(6):
         out[c] = -gain * f[c]
-    return True
+        if out[c] != 0.0:
+            nonzero = True
+    return nonzero

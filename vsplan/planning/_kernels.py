@@ -40,6 +40,7 @@ ZERO_FORCE = 2
 STEP_COLLAPSE = 3
 DEGENERATE = 4
 STALL = 5
+JOINT_LIMIT = 6
 
 _jit = njit(cache=True, nogil=True, error_model="numpy")
 
@@ -364,6 +365,24 @@ def generate_path(
     max_iterations: int,
     stall_window: int,
     stall_fraction: float,
+    jl: bool,
+    jO: np.ndarray,
+    jA: np.ndarray,
+    jrev: np.ndarray,
+    jtip: np.ndarray,
+    jbase: np.ndarray,
+    jlo: np.ndarray,
+    jhi: np.ndarray,
+    jbeta: np.ndarray,
+    js: float,
+    jwMg: np.ndarray,
+    jcMe: np.ndarray,
+    jeVc: np.ndarray,
+    jgain: float,
+    jng: float,
+    jns: float,
+    Q: np.ndarray,
+    FQ: np.ndarray,
     U: np.ndarray,
     P: np.ndarray,
     D: np.ndarray,
@@ -378,7 +397,10 @@ def generate_path(
     ``U[0]`` holds ``Upsilon_0``. The per-sample outputs ``U`` (M, 6), ``P`` (M, N, 2), ``D`` (M, N),
     ``RR`` (M, 3, 3), ``FA``/``FR`` (M, 6), ``EPS`` (M,), ``DIST`` (M,) need ``M >= max_iterations + 1``
     rows. Same step policy, final step and stall detection as
-    :func:`vsplan.planning.core.generate_path`.
+    :func:`vsplan.planning.core.generate_path`. With ``jl`` (the robot: the ``j*`` arguments are
+    :meth:`~vsplan.planning.joint_limits.ArmPlanningModel.kernel_data`, ``Q[0]`` the initial joints) the joints
+    are tracked into ``Q`` (M, n), the joint-limit force ``F_q`` (``FQ``, M x 6) joins ``F_a + F_r`` and a
+    step must keep the joints inside their limits (:func:`vsplan.planning.joint_limits.joint_step_safe`).
 
     Returns
     -------
@@ -401,6 +423,7 @@ def generate_path(
     threshold = stall_fraction * stall_window * step
     prefix_min = np.inf  # min(DIST[: steps - stall_window]), kept up to date as steps grows
     forces_done = False
+    image_ok = True
     for k in range(max_iterations):
         cur = steps - 1
         nxt = steps
@@ -419,20 +442,30 @@ def generate_path(
         for i in range(6):
             if FR[cur, i] != 0.0:
                 fr_any = True
+        fq_any = False
+        if jl:
+            fq_any = jk.force(jO, jA, jrev, jtip, jbase, jlo, jhi, jbeta, ups, js, jeVc, Q[cur], jgain, FQ[cur])
         for j in range(npts):
             m_cur[j] = _margin(P[cur, j, 0], P[cur, j, 1], u0, v0, u_m, u_M, v_m, v_M)
         d = DIST[cur]
-        if d <= step and not fr_any:
+        if d <= step and not fr_any and not fq_any:
             # Final step straight onto the goal (Eq. (1) with eps = d).
             for i in range(6):
                 U[nxt, i] = 0.0
             features(kind, pts, nvec, fx, fy, u0, v0, U[nxt], P[nxt], D[nxt], RR[nxt])
-            if (not repulsion) or _safe(P[cur], m_cur, P[nxt], D[nxt], u0, v0, u_m, u_M, v_m, v_M, frac):
+            ok = (not repulsion) or _safe(P[cur], m_cur, P[nxt], D[nxt], u0, v0, u_m, u_M, v_m, v_M, frac)
+            if jl and ok:
+                jk.track(jO, jA, jrev, jtip, jbase, jlo, jhi, jbeta, U[nxt], js, jwMg, jcMe, Q[cur], 1,
+                         jk.TRACK_DAMPING, jk.TRACK_MAX_STEP, jng, jns, Q[nxt])
+                ok = jk.joints_safe(Q[cur], Q[nxt], jlo, jhi, frac)
+            if ok:
                 EPS[nxt] = d
                 DIST[nxt] = 0.0
                 for i in range(6):
                     FA[nxt, i] = 0.0
                     FR[nxt, i] = 0.0
+                    if jl:
+                        FQ[nxt, i] = 0.0
                 steps += 1
                 status = CONVERGED
                 k_end = k
@@ -440,6 +473,8 @@ def generate_path(
                 break
         for i in range(6):
             F[i] = FA[cur, i] + FR[cur, i]
+            if jl:
+                F[i] += FQ[cur, i]
         nF = _norm6(F)
         if nF == 0.0:
             status = ZERO_FORCE
@@ -448,7 +483,7 @@ def generate_path(
             break
         for i in range(6):
             direc[i] = F[i] / nF
-        if not fr_any:
+        if not fr_any and not fq_any:
             eps = d if d < step else step
         else:
             eps = step
@@ -457,14 +492,20 @@ def generate_path(
             for i in range(6):
                 U[nxt, i] = ups[i] + eps * direc[i]
             features(kind, pts, nvec, fx, fy, u0, v0, U[nxt], P[nxt], D[nxt], RR[nxt])
-            if (not repulsion) or _safe(P[cur], m_cur, P[nxt], D[nxt], u0, v0, u_m, u_M, v_m, v_M, frac):
+            image_ok = (not repulsion) or _safe(P[cur], m_cur, P[nxt], D[nxt], u0, v0, u_m, u_M, v_m, v_M, frac)
+            joints_ok = True
+            if jl:
+                jk.track(jO, jA, jrev, jtip, jbase, jlo, jhi, jbeta, U[nxt], js, jwMg, jcMe, Q[cur], 1,
+                         jk.TRACK_DAMPING, jk.TRACK_MAX_STEP, jng, jns, Q[nxt])
+                joints_ok = jk.joints_safe(Q[cur], Q[nxt], jlo, jhi, frac)
+            if image_ok and joints_ok:
                 break
             eps *= 0.5
             if eps < min_step:
                 collapse = True
                 break
         if collapse:
-            status = STEP_COLLAPSE
+            status = JOINT_LIMIT if image_ok else STEP_COLLAPSE
             k_end = k
             forces_done = True
             break
@@ -506,4 +547,9 @@ def generate_path(
         else:
             for i in range(6):
                 FR[last, i] = 0.0
+        if jl:
+            jk.force(jO, jA, jrev, jtip, jbase, jlo, jhi, jbeta, U[last], js, jeVc, Q[last], jgain, FQ[last])
     return status, k_end, steps
+
+
+from vsplan.planning import _joint_limit_kernels as jk  # noqa: E402  (it imports this module's helpers)

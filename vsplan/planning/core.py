@@ -19,6 +19,7 @@ from typing import Protocol
 import numpy as np
 
 from vsplan._types import Array
+from vsplan.planning.joint_limits import ArmPlanningModel, joint_step_safe
 from vsplan.planning.occlusion import OcclusionPotential, check_goal_visible
 from vsplan.planning.potentials import ImageLimits, repulsive_gradient_s
 from vsplan.planning.result import PlanResult, PlanStatus
@@ -137,6 +138,7 @@ def generate_path(
     image_size: tuple[int, int],
     opts: PlannerOptions,
     occlusion: OcclusionPotential | None = None,
+    joints: ArmPlanningModel | None = None,
 ) -> dict:
     """Run Eq. (1) from ``upsilon_init`` to the goal ``Upsilon = 0``.
 
@@ -144,6 +146,11 @@ def generate_path(
     step must also keep every mark outside every occluder's silhouette (``step_safe``); a desired mark within
     the margin raises :class:`~vsplan.planning.occlusion.OccludedGoalError`, and a plan that cannot step, or
     stalls, while ``F_o`` acts ends ``OCCLUDED``.
+
+    With ``joints`` (the robot, :mod:`vsplan.planning.joint_limits`) the joints are tracked along the path,
+    the joint-limit force ``F_q`` is added as well (T-RA 2002) and a step must also keep every joint inside its
+    limits (:func:`~vsplan.planning.joint_limits.joint_step_safe`); when only the joints forbid every step the
+    plan ends ``JOINT_LIMIT``.
 
     Returns
     -------
@@ -176,6 +183,15 @@ def generate_path(
 
     p, depth, gRc = model.features(ups)
     rec_fo: list[Array] = []
+    q = None if joints is None else joints.q_init.copy()
+    rec_q, rec_fq = [q], []
+
+    def joint_force(ups: Array, q: Array | None) -> Array:
+        return np.zeros(6) if joints is None else joints.force(ups, q)
+
+    def joints_ok(q: Array | None, q_new: Array | None) -> bool:
+        return joints is None or joint_step_safe(joints, q, q_new, opts.displacement_fraction)
+
     rec_u, rec_p, rec_d, rec_R = [ups.copy()], [p], [depth], [gRc]
     rec_fa, rec_fr, rec_m, rec_eps = [], [], [margins(p)], [0.0]
     dist = [float(np.linalg.norm(ups))]
@@ -186,49 +202,62 @@ def generate_path(
         fr = repulsive_force(model, ups, p, depth, gRc, K, lim) * opts.b if opts.repulsion else np.zeros(6)
         fo = occ_force(ups, p, depth, gRc)
         rec_fo.append(fo)
+        fq = joint_force(ups, q)
         rec_fa.append(fa)
         rec_fr.append(fr)
+        rec_fq.append(fq)
         d = dist[-1]
-        if d <= opts.step and not np.any(fr) and not np.any(fo):
+        if d <= opts.step and not np.any(fr) and not np.any(fo) and not np.any(fq):
             # Final step: straight onto the goal (F is along -Upsilon there, so this is Eq. (1) with eps = d).
             target = np.zeros(6)
             p_new, depth_new, R_new = model.features(target)
-            ok = (not opts.repulsion) or _safe(p, p_new, depth_new, margins, opts)
+            q_new = None if joints is None else joints.track(target, q, iterations=1)
+            ok = ((not opts.repulsion) or _safe(p, p_new, depth_new, margins, opts)) and joints_ok(q, q_new)
             if ok and occ_ok(p, depth, target, p_new, depth_new):
-                ups, p, depth, gRc = target, p_new, depth_new, R_new
+                ups, p, depth, gRc, q = target, p_new, depth_new, R_new, q_new
                 _append(rec_u, rec_p, rec_d, rec_R, rec_m, rec_eps, ups, p, depth, gRc, margins(p), d)
+                rec_q.append(q)
                 dist.append(0.0)
                 rec_fa.append(np.zeros(6))
                 rec_fr.append(np.zeros(6))
                 rec_fo.append(np.zeros(6))
+                rec_fq.append(np.zeros(6))
                 status, message = PlanStatus.CONVERGED, f"goal reached in {k + 1} steps"
                 break
-        F = fa + fr + fo
+        F = fa + fr + fo + fq
         nF = float(np.linalg.norm(F))
         if nF == 0.0:
             status, message = PlanStatus.LOCAL_MINIMUM, f"zero total force at step {k}"
             break
         direction = F / nF
-        eps = min(opts.step, d) if not (np.any(fr) or np.any(fo)) else opts.step
+        eps = min(opts.step, d) if not (np.any(fr) or np.any(fo) or np.any(fq)) else opts.step
         while True:
             cand = ups + eps * direction
             p_new, depth_new, R_new = model.features(cand)
+            q_new = None if joints is None else joints.track(cand, q, iterations=1)
             image_ok = not opts.repulsion or _safe(p, p_new, depth_new, margins, opts)
-            if image_ok and occ_ok(p, depth, cand, p_new, depth_new):
+            occ_pass = occ_ok(p, depth, cand, p_new, depth_new) if image_ok else False
+            if image_ok and occ_pass and joints_ok(q, q_new):
                 break
             eps *= 0.5
             if eps < opts.min_step:
                 if image_ok:
-                    status = PlanStatus.OCCLUDED
-                    message = f"no step longer than {opts.min_step:g} keeps the marks off the occluders at step {k}"
+                    if not occ_pass:
+                        status = PlanStatus.OCCLUDED
+                        message = f"no step longer than {opts.min_step:g} keeps the marks off the occluders at step {k}"
+                    else:
+                        status = PlanStatus.JOINT_LIMIT
+                        message = (f"no step longer than {opts.min_step:g} keeps the joints inside their limits at "
+                                   f"step {k}")
                 else:
                     status = PlanStatus.STEP_COLLAPSE
                     message = f"no border-safe step longer than {opts.min_step:g} at step {k}"
                 break
-        if status in (PlanStatus.STEP_COLLAPSE, PlanStatus.OCCLUDED):
+        if status in (PlanStatus.STEP_COLLAPSE, PlanStatus.OCCLUDED, PlanStatus.JOINT_LIMIT):
             break
-        ups, p, depth, gRc = cand, p_new, depth_new, R_new
+        ups, p, depth, gRc, q = cand, p_new, depth_new, R_new, q_new
         _append(rec_u, rec_p, rec_d, rec_R, rec_m, rec_eps, ups, p, depth, gRc, margins(p), eps)
+        rec_q.append(q)
         dist.append(float(np.linalg.norm(ups)))
         if not opts.repulsion and np.any(depth <= 0):
             status, message = PlanStatus.DEGENERATE, f"a point went behind the camera at step {k + 1}"
@@ -254,6 +283,7 @@ def generate_path(
             repulsive_force(model, ups, p, depth, gRc, K, lim) * opts.b if opts.repulsion else np.zeros(6)
         )
         rec_fo.append(occ_force(ups, p, depth, gRc))
+        rec_fq.append(joint_force(ups, q))
     extra = {}
     if occlusion is not None:
         P, D = np.array(rec_p), np.array(rec_d)
@@ -263,6 +293,13 @@ def generate_path(
                 [occlusion.min_distance(u, pk, dk) for u, pk, dk in zip(rec_u, P, D, strict=True)]
             ),
         }
+    if joints is not None:
+        Q = np.array(rec_q)
+        extra.update({
+            "joints": Q,
+            "joint_margin": joints.potential.margins(Q).min(axis=1),
+            "force_joint_limit": np.array(rec_fq[: len(rec_u)]),
+        })
     return {
         **extra,
         "status": status,
@@ -352,5 +389,8 @@ def build_result(method: str, path: dict, s_init, s_goal, K, image_size, opts: P
         endpoint_residual_px=resid,
         message=message,
         options=asdict(opts),
+        joint_positions=path.get("joints"),
+        joint_margin=path.get("joint_margin"),
+        force_joint_limit=path.get("force_joint_limit"),
         **extra,
     )

@@ -22,6 +22,7 @@ import numpy as np
 
 from vsplan._types import Array
 from vsplan.planning.core import ImageModel, PlannerOptions, generate_path
+from vsplan.planning.joint_limits import ArmPlanningModel
 from vsplan.planning.occlusion import OcclusionPotential
 from vsplan.planning.potentials import ImageLimits
 from vsplan.planning.result import PlanStatus
@@ -68,9 +69,23 @@ def warmup() -> float:
     out[0][0] = [0.01, 0.0, 0.0, 0.0, 0.0, 0.01]
     kn.generate_path(
         kn.KNOWN, pts, np.zeros(3), 1.0, 800.0, 800.0, 320.0, 240.0, -320.0, 320.0, -240.0, 240.0, 30.0, True,
-        1.0, 1.0, 0.01, 1e-7, 0.5, m - 1, 200, 0.05, *out,
+        1.0, 1.0, 0.01, 1e-7, 0.5, m - 1, 200, 0.05, *_joint_args(None, m), *out,
     )
     return time.perf_counter() - t0
+
+
+def _joint_args(joints: ArmPlanningModel | None, rows: int) -> tuple:
+    """The kernel's joint-limit arguments (``jl, jO, ..., Q, FQ``): the robot's, or empty ones (``jl = False``)."""
+    if joints is None:
+        e1 = np.zeros(0)
+        return (False, np.zeros((0, 4, 4)), np.zeros((0, 3)), np.zeros(0, dtype=bool), np.eye(4), np.eye(4), e1, e1,
+                e1, 1.0, np.eye(4), np.eye(4), np.eye(6), 0.0, 0.0, 0.0, np.zeros((1, 0)),
+                np.zeros((1, 6)))  # fmt: skip
+    O, A, rev, tip, base, lo, hi, beta, s, wMg, cMe, eVc, gain, ng, ns = joints.kernel_data()
+    Q = np.empty((rows, joints.chain.n_dof))
+    Q[0] = joints.q_init
+    return (True, O, A, rev, tip, base, lo, hi, beta, float(s), wMg, cMe, eVc, float(gain), float(ng), float(ns), Q,
+            np.zeros((rows, 6)))  # fmt: skip
 
 
 def _allocate(rows: int, npts: int) -> tuple[Array, ...]:
@@ -114,8 +129,10 @@ def generate_path_fast(
     K: Array,
     image_size: tuple[int, int],
     opts: PlannerOptions,
+    joints: ArmPlanningModel | None = None,
 ) -> dict:
-    """Compiled :func:`vsplan.planning.core.generate_path`: Eq. (1) with ``F = F_a + F_r`` (Eq. 2, 3).
+    """Compiled :func:`vsplan.planning.core.generate_path`: Eq. (1) with ``F = F_a + F_r`` (Eq. 2, 3)
+    (``+ F_q`` with ``joints``, the T-RA 2002 joint-limit force).
 
     Parameters
     ----------
@@ -141,15 +158,22 @@ def generate_path_fast(
     rows = int(opts.max_iterations) + 1
     out = _allocate(rows, pts.shape[0])
     out[0][0] = np.asarray(upsilon_init, dtype=float).reshape(6)
+    jargs = _joint_args(joints, rows)
     code, k, steps = kn.generate_path(
         kind, pts, nvec, d_star, fx, fy, u0, v0, lim.u_m, lim.u_M, lim.v_m, lim.v_M, lim.alpha,
         bool(opts.repulsion), float(opts.a), float(opts.b), float(opts.step), float(opts.min_step),
         float(opts.displacement_fraction), int(opts.max_iterations), int(opts.stall_window),
-        float(opts.stall_fraction), *out,
+        float(opts.stall_fraction), *jargs, *out,
     )
     U, P, D, RR, FA, FR, EPS, DIST = (x[:steps].copy() for x in out)
     status, message = _status_message(code, k, DIST, opts)
+    out_joints = {}
+    if joints is not None:
+        Q = jargs[-2][:steps].copy()
+        out_joints = {"joints": Q, "joint_margin": joints.potential.margins(Q).min(axis=1),
+                      "force_joint_limit": jargs[-1][:steps].copy()}
     return {
+        **out_joints,
         "status": status,
         "message": message,
         "upsilon": U,
@@ -170,6 +194,10 @@ def _status_message(code: int, k: int, dist: Array, opts: PlannerOptions) -> tup
         return PlanStatus.CONVERGED, f"goal reached in {k + 1} steps"
     if code == kn.ZERO_FORCE:
         return PlanStatus.LOCAL_MINIMUM, f"zero total force at step {k}"
+    if code == kn.JOINT_LIMIT:
+        return PlanStatus.JOINT_LIMIT, (
+            f"no step longer than {opts.min_step:g} keeps the joints inside their limits at step {k}"
+        )
     if code == kn.STEP_COLLAPSE:
         return PlanStatus.STEP_COLLAPSE, f"no border-safe step longer than {opts.min_step:g} at step {k}"
     if code == kn.DEGENERATE:
@@ -191,14 +219,15 @@ def run_path_generator(
     opts: PlannerOptions,
     implementation: str = "fast",
     occlusion: OcclusionPotential | None = None,
+    joints: ArmPlanningModel | None = None,
 ) -> dict:
     """:func:`generate_path_fast` (``"fast"``) or the reference :func:`~vsplan.planning.core.generate_path`.
 
     With occluders (``occlusion``, :mod:`vsplan.planning.occlusion`) the reference runs whatever
     ``implementation`` says: the compiled kernel has no occlusion term (cost: ``experiments/benchmarks/
-    plan_occlusion.py``).
+    plan_occlusion.py``). The joint-limit term (``joints``) is in both.
     """
     check_implementation(implementation)
     if implementation == "reference" or (occlusion is not None and len(occlusion)):
-        return generate_path(model, upsilon_init, K, image_size, opts, occlusion=occlusion)
-    return generate_path_fast(model, upsilon_init, K, image_size, opts)
+        return generate_path(model, upsilon_init, K, image_size, opts, occlusion=occlusion, joints=joints)
+    return generate_path_fast(model, upsilon_init, K, image_size, opts, joints)

@@ -58,10 +58,16 @@ from vsplan.geometry import (
 )
 from vsplan.kinematics import KinematicChain
 
-#: Damping ``mu`` (unitless, on singular values of O(0.1-1)) of the Newton steps of :meth:`ArmPlanningModel.track`.
+#: Damping ``mu`` (unitless, on singular values of O(0.1-1)) of the Newton steps of :meth:`ArmPlanningModel.track`
+#: and the largest joint motion of one step (rad or m); the compiled kernels use the same values.
 TRACK_DAMPING = 1e-4
-#: Largest joint motion of one Newton step of :meth:`ArmPlanningModel.track` (rad or m).
 TRACK_MAX_STEP = 0.2
+
+#: The zones end at this fraction of the goal configuration's margins (:class:`JointLimitPotential`).
+GOAL_ZONE_FRACTION = 0.5
+#: Samples of the straight path in ``Upsilon`` along which the goal joints are estimated
+#: (:meth:`JointLimitSettings.model`).
+GOAL_TRACK_SAMPLES = 50
 
 #: Default width of the active zone at each end of a joint's range, as a fraction of the range.
 DEFAULT_ZONE_FRACTION = 0.1
@@ -77,11 +83,17 @@ class JointLimitPotential:
         Joint limits ``q_im``, ``q_iM`` (rad or m).
     zone_fraction : float
         ``rho`` in (0, 0.5): the zone ``beta_i = rho (q_iM - q_im)`` at each end where the potential acts.
+    goal_margins : ndarray, shape (n,), optional
+        Margins of the goal configuration: each zone is limited to ``GOAL_ZONE_FRACTION`` of it,
+        ``beta_i = min(rho (q_iM - q_im), 0.5 d_i(q_goal))``, so that ``V_q`` and its force vanish at the goal
+        (else the goal is not a minimum of the total potential and the plan cannot end there -- the joint
+        analogue of DESIGN.md's "a desired point closer to the border than alpha").
     """
 
     lower: Array
     upper: Array
     zone_fraction: float = DEFAULT_ZONE_FRACTION
+    goal_margins: Array | None = None
 
     def __post_init__(self) -> None:
         lo = np.asarray(self.lower, dtype=float).reshape(-1)
@@ -96,7 +108,10 @@ class JointLimitPotential:
     @property
     def beta(self) -> Array:
         """Width of the active zone of each joint (rad or m), shape (n,)."""
-        return self.zone_fraction * (self.upper - self.lower)
+        b = self.zone_fraction * (self.upper - self.lower)
+        if self.goal_margins is None:
+            return b
+        return np.minimum(b, GOAL_ZONE_FRACTION * np.maximum(np.asarray(self.goal_margins, dtype=float), 0.0))
 
     def margins(self, q: ArrayLike) -> Array:
         """``d_i = min(q_i - q_im, q_iM - q_i)``, shape (n,); negative outside the limits."""
@@ -296,6 +311,67 @@ def _pose_residual(wMe: Array, wMe_des: Array) -> Array:
     return np.concatenate([wMe_des[:3, 3] - wMe[:3, 3], matrix_to_rotvec(wMe_des[:3, :3] @ wMe[:3, :3].T)])
 
 
+@dataclass(frozen=True)
+class JointLimitSettings:
+    """What the planner needs to add the joint-limit force to Eq. (1): the robot and its state.
+
+    Attributes
+    ----------
+    chain : KinematicChain
+        Robot kinematics with its base pose.
+    eMc : ndarray, shape (4, 4)
+        Hand-eye transform the planner believes in.
+    q_init : ndarray, shape (n,)
+        Joints at the initial camera pose.
+    gain : float
+        ``b_q`` (0: the joints are tracked and reported, no force).
+    zone_fraction : float
+        ``rho`` of :class:`JointLimitPotential`.
+    """
+
+    chain: KinematicChain
+    eMc: Array
+    q_init: Array
+    gain: float = 1.0
+    zone_fraction: float = DEFAULT_ZONE_FRACTION
+
+    def model(self, upsilon_init: ArrayLike, translation_scale: float) -> ArmPlanningModel:
+        """The :class:`ArmPlanningModel` of a plan starting at ``upsilon_init``.
+
+        The goal joints are estimated by tracking the straight path ``Upsilon_0 -> 0`` (``GOAL_TRACK_SAMPLES``
+        samples, the same branch the plan will follow) and the potential's zones are limited by their margins
+        (:class:`JointLimitPotential`, ``goal_margins``).
+        """
+        free = ArmPlanningModel(self.chain, self.eMc, self.q_init, upsilon_init, translation_scale, gain=0.0,
+                                null_gain=0.0)  # fmt: skip
+        u0 = np.asarray(upsilon_init, dtype=float).reshape(6)
+        q = free.q_init
+        lams = np.linspace(1.0, 0.0, GOAL_TRACK_SAMPLES + 1)[1:]
+        try:  # the compiled track (numba) when available: ~50x faster than the numpy reference
+            from vsplan.planning import _joint_limit_kernels as jk
+
+            O, A, rev, tip, base, lo, hi, beta, s, wMg, cMe, _, _, _, _ = free.kernel_data()
+            qk = np.empty_like(q)
+            for lam in lams:
+                jk.track(O, A, rev, tip, base, lo, hi, beta, lam * u0, s, wMg, cMe, q, 2, TRACK_DAMPING,
+                         TRACK_MAX_STEP, 0.0, 0.0, qk)  # fmt: skip
+                q = qk.copy()
+        except ImportError:  # pragma: no cover - numba is a declared dependency
+            for lam in lams:
+                q = free.track(lam * u0, q, iterations=2)
+        pot = JointLimitPotential(self.chain.lower, self.chain.upper, self.zone_fraction,
+                                  goal_margins=free.potential.margins(q))  # fmt: skip
+        return ArmPlanningModel(self.chain, self.eMc, self.q_init, upsilon_init, translation_scale, pot, self.gain)
+
+
+def joint_step_safe(model: ArmPlanningModel, q: Array, q_new: Array, fraction: float) -> bool:
+    """Joint step rule of the plan: every joint stays inside its limits and moves by at most ``fraction`` of
+    its current distance to the nearest limit (so a step never crosses a limit, like the image border rule)."""
+    m = model.potential.margins(q)
+    m_new = model.potential.margins(q_new)
+    return bool(np.all(m_new > 0) and np.all(np.abs(q_new - q) <= fraction * m))
+
+
 def planned_joints(model: ArmPlanningModel, upsilon: ArrayLike) -> Array:
     """Joints along a planned path: ``q_0 = model.q_init``, ``q_k = model.track(Upsilon_k, q_{k-1})``.
 
@@ -318,6 +394,8 @@ def planned_joints(model: ArmPlanningModel, upsilon: ArrayLike) -> Array:
 
 __all__ = [
     "ArmPlanningModel",
+    "JointLimitSettings",
+    "joint_step_safe",
     "DEFAULT_ZONE_FRACTION",
     "JointLimitPotential",
     "camera_pose_of",

@@ -25,6 +25,7 @@ from vsplan.homography import DegenerateGeometryError
 from vsplan.planning.core import PlannerOptions, build_result, stack_poses
 from vsplan.planning.fast import Implementation, check_implementation, run_path_generator
 from vsplan.planning.inputs import as_points, validate_views
+from vsplan.planning.joint_limits import JointLimitSettings
 from vsplan.planning.occlusion import occlusion_potential
 from vsplan.planning.result import PlanResult
 
@@ -98,6 +99,7 @@ def plan_known_target(
     occlusion_margin_px: float | None = None,
     occlusion_gain: float = 1.0,
     occlusion_clearance_px: float | None = None,
+    joints: JointLimitSettings | None = None,
     **options,
 ) -> PlanResult:
     """Plan image trajectories for a known target (sec. 2).
@@ -126,6 +128,10 @@ def plan_known_target(
     occlusion_margin_px, occlusion_gain, occlusion_clearance_px : float or None
         Margin ``m`` (px), gain ``b_o`` and clearance ``c`` (px) of the occlusion potential; None: their
         defaults for the image width (:func:`~vsplan.planning.occlusion.default_margin`, ``default_clearance``).
+    joints : JointLimitSettings, optional
+        The robot (T-RA 2002): its joints are tracked along the plan (``PlanResult.joint_positions``,
+        ``joint_margin``) and, with ``joints.gain > 0``, the joint-limit force is added to Eq. (1); a plan that
+        cannot keep the joints inside their limits ends ``JOINT_LIMIT``.
     **options
         Fields of :class:`~vsplan.planning.core.PlannerOptions` (``alpha`` px, ``repulsion``, ``step``, ...).
 
@@ -162,12 +168,13 @@ def plan_known_target(
     ups0 = np.concatenate((gMi[:3, 3], matrix_to_rotvec(gMi[:3, :3])))
     gP = oP @ poses["gMo"][:3, :3].T + poses["gMo"][:3, 3]
     model = KnownTargetModel(gP, K)
+    arm = None if joints is None else joints.model(ups0, 1.0)
     occlusion = None
     if occluders:
         gMo = poses["gMo"]
         gX = [np.asarray(X, dtype=float) @ gMo[:3, :3].T + gMo[:3, 3] for X in occluders]
         occlusion = occlusion_potential(gX, K, size[0], occlusion_margin_px, occlusion_gain, occlusion_clearance_px)
-    path = run_path_generator(model, ups0, K, size, opts, implementation, occlusion=occlusion)
+    path = run_path_generator(model, ups0, K, size, opts, implementation, occlusion=occlusion, joints=arm)
     gMk = stack_poses(path["gRc"], path["upsilon"][:, :3])
     return build_result(
         "known_target", path, si, sg, K, size, opts, gMk=gMk, depths=path["depth"], d_star=None

@@ -12,6 +12,7 @@ from vsplan.homography import planar_motion_from_images, rho
 from vsplan.planning.core import PlannerOptions, build_result, stack_poses
 from vsplan.planning.fast import Implementation, check_implementation, run_path_generator
 from vsplan.planning.inputs import validate_views
+from vsplan.planning.joint_limits import JointLimitSettings
 from vsplan.planning.occlusion import occlusion_potential
 from vsplan.planning.result import PlanResult
 
@@ -85,6 +86,7 @@ def plan_planar_target(
     occlusion_margin_px: float | None = None,
     occlusion_gain: float = 1.0,
     occlusion_clearance_px: float | None = None,
+    joints: JointLimitSettings | None = None,
     **options,
 ) -> PlanResult:
     """Plan image trajectories for an unknown planar target (sec. 3).
@@ -114,6 +116,10 @@ def plan_planar_target(
     occlusion_margin_px, occlusion_gain, occlusion_clearance_px : float or None
         Margin ``m`` (px), gain ``b_o`` and clearance ``c`` (px) of the occlusion potential; None: their
         defaults for the image width (:func:`~vsplan.planning.occlusion.default_margin`, ``default_clearance``).
+    joints : JointLimitSettings, optional
+        The robot (T-RA 2002): its joints are tracked along the plan (``PlanResult.joint_positions``,
+        ``joint_margin``) and, with ``joints.gain > 0``, the joint-limit force is added to Eq. (1); a plan that
+        cannot keep the joints inside their limits ends ``JOINT_LIMIT``.
     **options
         Fields of :class:`~vsplan.planning.core.PlannerOptions`.
 
@@ -131,11 +137,12 @@ def plan_planar_target(
     motion, G, H = planar_motion_from_images(sg, si, K, n_prior)
     ups0 = np.concatenate((motion.gtc_over_d, matrix_to_rotvec(motion.gRc)))
     model = PlanarTargetModel(sg, motion.n_star, K, d_star)
+    arm = None if joints is None else joints.model(ups0, float(d_star))
     occlusion = None
     if occluders:
         gX = [np.asarray(X, dtype=float) / d_star for X in occluders]
         occlusion = occlusion_potential(gX, K, size[0], occlusion_margin_px, occlusion_gain, occlusion_clearance_px)
-    path = run_path_generator(model, ups0, K, size, opts, implementation, occlusion=occlusion)
+    path = run_path_generator(model, ups0, K, size, opts, implementation, occlusion=occlusion, joints=arm)
     gMk = stack_poses(path["gRc"], d_star * path["upsilon"][:, :3])
     return build_result(
         "planar_target", path, si, sg, K, size, opts, gMk=gMk, rho=path["depth"], d_star=float(d_star),

@@ -24,6 +24,9 @@ class PlanStatus(StrEnum):
     DEGENERATE = "degenerate_geometry"
     #: No step, or no progress, keeps every mark out of an occluder's silhouette (vsplan.planning.occlusion).
     OCCLUDED = "occluded"
+    #: No step keeps both every point inside the image and every joint inside its limits (T-RA 2002 sequel,
+    #: :mod:`vsplan.planning.joint_limits`).
+    JOINT_LIMIT = "joint_limit"
 
 
 @dataclass
@@ -65,6 +68,13 @@ class PlanResult:
         residual is blended out along the path so the trajectory starts and ends on the measurements.
     message : str
         Human-readable detail on the status.
+    joint_positions : ndarray, shape (steps, n) or None
+        The robot's joints along the plan (rad or m) when the planner knew the robot
+        (:class:`~vsplan.planning.joint_limits.JointLimitSettings`).
+    joint_margin : ndarray, shape (steps,) or None
+        Smallest distance of a joint to its limit at each step (rad or m).
+    force_joint_limit : ndarray, shape (steps, 6) or None
+        The joint-limit force ``F_q`` (T-RA 2002) at each step (Upsilon units).
     """
 
     method: str
@@ -85,6 +95,14 @@ class PlanResult:
     endpoint_residual_px: tuple[float, float] = (0.0, 0.0)
     message: str = ""
     options: dict = field(default_factory=dict)
+    joint_positions: Array | None = None
+    joint_margin: Array | None = None
+    force_joint_limit: Array | None = None
+
+    @property
+    def min_joint_limit_margin(self) -> float | None:
+        """Smallest distance of any joint to its limit along the plan (rad or m), or None without a robot."""
+        return None if self.joint_margin is None else float(np.min(self.joint_margin))
 
     @property
     def converged(self) -> bool:

@@ -380,6 +380,19 @@ class Robot:
             raise UnreachablePoseError(f"{self.name}: flange pose wMe={describe_pose(wMe_des)}: {exc}") from None
         return self._wrap_into_limits(q, q_ref, margin)
 
+    def solve_ik_from(self, wMe_desired: ArrayLike, q_from: ArrayLike, margin: float = 0.0) -> Array:
+        """Joints at ``wMe_desired`` connected to ``q_from`` by the straight flange path
+        (:meth:`vsplan.kinematics.KinematicChain.ik_continuation`), else :meth:`solve_ik` from ``q_from``.
+
+        A robot moving from ``q_from`` to the pose ends in that configuration (branch and turn of every
+        revolute joint); an independent IK solution may differ by 2 pi on a joint and put the motion
+        through a limit.
+        """
+        try:
+            return self.chain.ik_continuation(wMe_desired, q_from, margin=margin)
+        except UnreachablePoseError:
+            return self.solve_ik(wMe_desired, q0=q_from, margin=margin)
+
     def _wrap_into_limits(self, q: Array, q_ref: Array, margin: float) -> Array:
         """Shift revolute joints by multiples of 2 pi inside their (shrunk) limits, closest to ``q_ref``."""
         q = q.copy()

@@ -338,7 +338,9 @@ def build_scene(
         except UnreachablePoseError as exc:
             raise UnreachablePoseError(f"desired camera pose is outside the {robot}'s workspace: {exc}") from None
         try:
-            q_init = rob.solve_ik(wMc_init @ eMc_inv, q0=q_goal, margin=margin)
+            # an arm starts in the configuration its motion to the goal ends from (robots.Robot.solve_ik_from)
+            q_init = (rob.solve_ik_from(wMc_init @ eMc_inv, q_goal, margin=margin) if robot in ARMS
+                      else rob.solve_ik(wMc_init @ eMc_inv, q0=q_goal, margin=margin))  # fmt: skip
         except UnreachablePoseError as exc:
             raise UnreachablePoseError(f"initial camera pose is outside the {robot}'s workspace: {exc}") from None
         rob.set_joint_positions(q_goal)

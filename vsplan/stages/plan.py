@@ -31,7 +31,7 @@ from vsplan.logging import (
 from vsplan.methods import Knowledge, experiment_method
 from vsplan.methods import plan as plan_method
 from vsplan.planning import PlanResult
-from vsplan.planning.joint_limits import ArmPlanningModel, planned_joints
+from vsplan.planning.joint_limits import ArmPlanningModel, JointLimitSettings, planned_joints
 from vsplan.sim.occluder import occluder_vertices
 from vsplan.sim.views import capture_views
 from vsplan.stages import scene3d
@@ -75,18 +75,26 @@ def run_plan(
     finally:
         scene.close()
     s_init, s_goal = views.s_init, views.s_goal
+    # T-RA 2002: with a joint-limit gain the planner knows the robot (its joints at the initial image, the
+    # hand-eye estimate) and keeps the joints inside their limits; without, the joints are only predicted below.
+    joints = None
+    if pc.joint_limit_gain > 0:
+        joints = JointLimitSettings(chain, calib.eMc_used, q_init, gain=pc.joint_limit_gain,
+                                    zone_fraction=pc.joint_limit_zone)  # fmt: skip
     t0 = time.perf_counter()
     plan: PlanResult | None = None
     if pc.method != "none":
         oX = [occluder_vertices(spec) for spec in occluder_specs(cfg)]
         gMo = inv_pose(wMc_goal) @ wMo  # the occluders' pose in the goal camera frame (planar planner)
         knowledge = Knowledge(calib.K_used, calib.d_star_hat, oP, (w, h), tuple(oX),
-                              tuple(X @ gMo[:3, :3].T + gMo[:3, 3] for X in oX))  # fmt: skip
+                              tuple(X @ gMo[:3, :3].T + gMo[:3, 3] for X in oX), joints=joints)  # fmt: skip
         plan = plan_method(experiment_method(pc.method, "tracking"), knowledge, s_init, s_goal, pc)
     planning_time = time.perf_counter() - t0
     dt = plan_dt_of(cfg)
     q_plan = None
-    if plan is not None:
+    if plan is not None and plan.joint_positions is not None:
+        q_plan = plan.joint_positions
+    elif plan is not None:
         scale = calib.d_star_hat if pc.method == "planar_target" else 1.0
         arm = ArmPlanningModel(chain, calib.eMc_used, q_init, plan.upsilon[0], translation_scale=scale)
         q_plan = planned_joints(arm, plan.upsilon)

@@ -59,20 +59,14 @@ define_record_schema(
         "projected_margin_px": "number",
         "distance_m": "number",
         "lost": "boolean",
-<<<<<<< HEAD
+        "velocity_saturated": ("boolean", "the joint velocities of this period were scaled down (whole vector, "
+                               "direction kept) to the URDF's velocity limits"),
         "lambda": ("number", "null for controllers without a gain schedule and where the loop stops"),
         "commanded": ("boolean", "false on the frame where the loop stops (outcome reached): no command is computed"),
         "phase": ("string", "the tracking law's phase ('' for the regulators); 'stopped' where the loop stops"),
-=======
-        "velocity_saturated": "boolean",
-        "lambda": "number",
-        "phase": "string",
->>>>>>> c616d70 (Dynamic drives with a position loop along the integrated velocity command (gravity sag 1e-3 -> 5e-5 rad/s; the 640x480 xarm6_fig7 case stalled at 0.79 px with pure velocity motors), compiled joint-limit kernels checked against numpy, joints-vs-limits figure in analyze, per-frame velocity_saturated in /servo/state, scene.robot_base_m and plan.joint_limit_gain/zone config keys)
     },
     "Closed loop per frame: measured s and reference s* (px), camera twist (m/s, rad/s), joints, true pose. "
-    "margin_px: measured points; projected_margin_px: true projections of the mark centres (negative outside). "
-    "velocity_saturated: the joint velocities of this period were scaled down (whole vector, direction kept) to "
-    "the URDF's velocity limits.",
+    "margin_px: measured points; projected_margin_px: true projections of the mark centres (negative outside).",
 )
 
 define_record_schema(

@@ -148,13 +148,9 @@ def run_servo_stage(
                     "rotation_error_deg": math.degrees(frame["rotation_error_rad"]),
                     "margin_px": frame["margin_px"], "projected_margin_px": proj_margin,
                     "distance_m": frame["distance_m"], "lost": bool(frame["lost"]),
-<<<<<<< HEAD
+                    "velocity_saturated": bool(frame["velocity_saturated"]),
                     "lambda": float(info.get("lambda", math.nan)), "commanded": commanded,
                     "phase": str(info.get("phase", "")) if commanded else "stopped",
-=======
-                    "velocity_saturated": bool(frame["velocity_saturated"]),
-                    "lambda": float(info.get("lambda", math.nan)), "phase": str(info.get("phase", "")),
->>>>>>> c616d70 (Dynamic drives with a position loop along the integrated velocity command (gravity sag 1e-3 -> 5e-5 rad/s; the 640x480 xarm6_fig7 case stalled at 0.79 px with pure velocity motors), compiled joint-limit kernels checked against numpy, joints-vs-limits figure in analyze, per-frame velocity_saturated in /servo/state, scene.robot_base_m and plan.joint_limit_gain/zone config keys)
                 }  # fmt: skip
                 log.write(tp.SERVO_STATE, SERVO_STATE, t, record_msg(SERVO_STATE, t, rec))
                 log.write(tp.SERVO["features"], IMAGE_ANNOTATIONS, t, image_annotations_msg(
