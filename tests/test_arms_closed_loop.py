@@ -44,3 +44,20 @@ def test_arm_converges_in_closed_loop_with_dynamics_inside_its_joint_limits(case
     qs = read_mcap(tmp_path / "servo.mcap", topics=["/servo/state"]).arrays("/servo/state", "joint_positions")
     q = np.array([x for x in qs if len(x)])  # the last frame (convergence test, no motion) has none
     assert len(q) > 100 and q.shape[1] == chain.n_dof and np.all(q > chain.lower) and np.all(q < chain.upper)
+
+
+@pytest.mark.parametrize(("case", "outcome"), [("xarm6_no_joint_limits", "joint_limit"), ("xarm6_joint_limits", "converged")])
+def test_the_joint_limit_pair_at_ci_size(case, outcome, tmp_path):
+    """Without the joint-limit potential the paper's plan drives the xArm6's elbow (joint 3) into its upper limit
+    and the servo stops there; with it the plan keeps every joint >= 0.3 rad inside and the run converges
+    (measured at 640x480: joint_limit at 6.0 s / converged at 12.8 s with 0.40 rad of margin)."""
+    cfg = load_config(CONFIGS / f"{case}.toml", SMALL)
+    run_calibrate(cfg, tmp_path)
+    run_plan(cfg, tmp_path)
+    run_servo_stage(cfg, tmp_path)
+    m = run_analyze(tmp_path)
+    assert m["outcome"] == outcome, m["outcome_message"]
+    if outcome == "joint_limit":
+        assert "joint3" in m["outcome_message"] and m["planned_min_joint_limit_margin_rad"] < 0
+    else:
+        assert m["min_joint_limit_margin_rad"] > 0.3 and m["planned_min_joint_limit_margin_rad"] > 0.3
