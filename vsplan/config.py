@@ -274,10 +274,6 @@ class PlannerConfig(_Model):
             "occlusion_margin_px": self.occlusion_margin_px, "occlusion_clearance_px": self.occlusion_clearance_px,
             "occlusion_gain": float(self.occlusion_gain),
         }  # fmt: skip
-    #: Joint-limit potential in the plan (T-RA 2002; vsplan.planning.joint_limits): its gain b_q (0 = off) ...
-    joint_limit_gain: NonNegative = 0.0
-    #: ... and its active zone at each end of a joint's range, as a fraction of the range.
-    joint_limit_zone: Annotated[float, Field(gt=0, lt=0.5, allow_inf_nan=False)] = 0.1
 
     def alpha(self, width: int) -> float:
         """``alpha_px``, or its default for an image ``width`` px wide (:func:`vsplan.planning.core.default_alpha`)."""
@@ -297,6 +293,11 @@ class PlanConfig(PlannerConfig):
 
     #: "known_target" (sec. 2), "planar_target" (sec. 3) or "none" (a classical baseline, no plan).
     method: Literal["known_target", "planar_target", "none"] = "known_target"
+    #: Joint-limit potential in the plan (T-RA 2002; vsplan.planning.joint_limits): its gain b_q (0 = off, the
+    #: paper's planner) ... (experiment only: the sweeps' planner knows no robot)
+    joint_limit_gain: NonNegative = 0.0
+    #: ... and its active zone at each end of a joint's range, as a fraction of the range.
+    joint_limit_zone: Annotated[float, Field(gt=0, lt=0.5, allow_inf_nan=False)] = 0.1
 
 
 #: Closed-loop methods of an experiment's ``servo.method`` ("tracking" follows the plan of ``plan.method``).

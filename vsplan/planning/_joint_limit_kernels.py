@@ -19,10 +19,47 @@ import math
 import numpy as np
 from numba import njit
 
-from vsplan.planning._kernels import lw_inverse, rotvec_to_matrix
-from vsplan.planning.joint_limits import TRACK_DAMPING, TRACK_MAX_STEP  # noqa: F401  (used by _kernels)
-
 _jit = njit(cache=True, nogil=True, error_model="numpy")
+
+
+@_jit
+def rotvec_to_matrix(w0: float, w1: float, w2: float, R: np.ndarray) -> None:
+    """``R = exp([w]_x)`` (3, 3) by Rodrigues' formula (series below 1e-8 rad), into ``R``.
+
+    (The planner's kernel has its own, scipy-identical evaluation; this module must not import it: the
+    planner's kernel imports this one.)
+    """
+    th = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+    if th < 1e-8:
+        a, b = 1.0, 0.5
+    else:
+        a, b = math.sin(th) / th, (1.0 - math.cos(th)) / (th * th)
+    K = ((0.0, -w2, w1), (w2, 0.0, -w0), (-w1, w0, 0.0))
+    for r in range(3):
+        for c in range(3):
+            k2 = K[r][0] * K[0][c] + K[r][1] * K[1][c] + K[r][2] * K[2][c]
+            R[r, c] = (1.0 if r == c else 0.0) + a * K[r][c] + b * k2
+
+
+@_jit
+def lw_inverse(w0: float, w1: float, w2: float, Li: np.ndarray) -> None:
+    """``Lw^-1 = I - theta/2 sinc^2(theta/2) [u]_x + (1 - sinc theta) [u]_x^2`` (sec. 2; the sign of the
+    first-order term as :func:`vsplan.geometry.Lw_inverse` decides it), into ``Li`` (3, 3)."""
+    th = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+    for r in range(3):
+        for c in range(3):
+            Li[r, c] = 1.0 if r == c else 0.0
+    if th < 1e-12:
+        return
+    ux, uy, uz = w0 / th, w1 / th, w2 / th
+    s = math.sin(0.5 * th) / (0.5 * th)
+    c1 = 0.5 * th * s * s
+    c2 = 1.0 - math.sin(th) / th
+    U = ((0.0, -uz, uy), (uz, 0.0, -ux), (-uy, ux, 0.0))
+    for r in range(3):
+        for c in range(3):
+            u2 = U[r][0] * U[0][c] + U[r][1] * U[1][c] + U[r][2] * U[2][c]
+            Li[r, c] = Li[r, c] - c1 * U[r][c] + c2 * u2
 
 
 

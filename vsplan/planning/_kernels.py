@@ -28,6 +28,9 @@ import math
 import numpy as np
 from numba import njit
 
+from vsplan.planning import _joint_limit_kernels as jk
+from vsplan.planning.joint_limits import TRACK_DAMPING, TRACK_MAX_STEP
+
 #: Image models (``kind`` argument).
 KNOWN = 0
 PLANAR = 1
@@ -456,7 +459,7 @@ def generate_path(
             ok = (not repulsion) or _safe(P[cur], m_cur, P[nxt], D[nxt], u0, v0, u_m, u_M, v_m, v_M, frac)
             if jl and ok:
                 jk.track(jO, jA, jrev, jtip, jbase, jlo, jhi, jbeta, U[nxt], js, jwMg, jcMe, Q[cur], 1,
-                         jk.TRACK_DAMPING, jk.TRACK_MAX_STEP, jng, jns, Q[nxt])
+                         TRACK_DAMPING, TRACK_MAX_STEP, jng, jns, Q[nxt])
                 ok = jk.joints_safe(Q[cur], Q[nxt], jlo, jhi, frac)
             if ok:
                 EPS[nxt] = d
@@ -496,7 +499,7 @@ def generate_path(
             joints_ok = True
             if jl:
                 jk.track(jO, jA, jrev, jtip, jbase, jlo, jhi, jbeta, U[nxt], js, jwMg, jcMe, Q[cur], 1,
-                         jk.TRACK_DAMPING, jk.TRACK_MAX_STEP, jng, jns, Q[nxt])
+                         TRACK_DAMPING, TRACK_MAX_STEP, jng, jns, Q[nxt])
                 joints_ok = jk.joints_safe(Q[cur], Q[nxt], jlo, jhi, frac)
             if image_ok and joints_ok:
                 break
@@ -551,5 +554,3 @@ def generate_path(
             jk.force(jO, jA, jrev, jtip, jbase, jlo, jhi, jbeta, U[last], js, jeVc, Q[last], jgain, FQ[last])
     return status, k_end, steps
 
-
-from vsplan.planning import _joint_limit_kernels as jk  # noqa: E402  (it imports this module's helpers)

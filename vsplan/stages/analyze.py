@@ -4,7 +4,8 @@ Reads: ``plan.mcap`` and ``servo.mcap`` (and ``calibrate.mcap`` if present) of a
 else, so the metrics are reproducible from the logs alone. Writes: ``analyze/metrics.json``,
 ``analyze/metrics.csv``, ``analyze/figure.png`` (the four panels of the paper's Figures 5-7, titled with the
 config's ``name``), ``analyze/initial_desired_images.png`` (Figure 4(a)/(b)), ``analyze/planned_trajectories.png``
-(Figure 4c) and ``analyze/analyze.mcap`` (the metrics as a record, at the end of the servo stage's span).
+(Figure 4c), ``analyze/joints.png`` (the joints against their limits) and ``analyze/analyze.mcap`` (the metrics as a
+record, at the end of the servo stage's span).
 """
 
 from __future__ import annotations
@@ -34,8 +35,8 @@ METRIC_KEYS = (
 
 #: Every file analyze writes in ``run_dir/analyze`` (``analyze.mcap`` last: it marks a finished analysis).
 ANALYZE_OUTPUTS = (
-    "figure.png", "planned_trajectories.png", "initial_desired_images.png", "metrics.json", "metrics.csv",
-    "analyze.mcap",
+    "figure.png", "planned_trajectories.png", "initial_desired_images.png", "joints.png", "metrics.json",
+    "metrics.csv", "analyze.mcap",
 )
 
 
