@@ -64,7 +64,7 @@ def main() -> None:
         b = np.asarray(ARMS[robot].base_offset if base is None else base)
         chain = chain_for(robot, make_pose(np.eye(3), b))
         q_goal = chain.ik(wMg @ cMe, q0=np.asarray(ARMS[robot].home), margin=ARM_JOINT_MARGIN)
-        q_init = chain.ik(wMi @ cMe, q0=q_goal, margin=ARM_JOINT_MARGIN)
+        q_init = chain.ik_continuation(wMi @ cMe, q_goal, margin=ARM_JOINT_MARGIN)  # as the scene does
         row: dict = {"plan_without_robot_ms": base_ms}
         for gain in (0.0, 1.0):
             js = JointLimitSettings(chain, ARM_HAND_EYE, q_init, gain=gain)
