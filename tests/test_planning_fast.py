@@ -2,9 +2,9 @@
 
 The reference is the readable ``core.generate_path`` with ``KnownTargetModel`` / ``PlanarTargetModel``
 (checked by finite differences in test_planning_forces.py). Both implementations run the same equations
-(Eq. 1-3, 9-11), step policy and stall detection; they may differ only by floating-point rounding, so here
-they must agree on the status, the number of steps and the message, on the features to 1e-9 px and on
-Upsilon to 1e-12, on the paper case, on the local-minimum case, on every status, and on random cases.
+(Eq. 1-3, 9-11), both barriers, step policy and stall detection; they may differ only by floating-point
+rounding, so here they must agree on the status, the number of steps and the message, on the features to
+1e-9 px and on Upsilon to 1e-12, on the paper case, on every status, and on random cases.
 No timing is asserted (experiments/benchmarks/plan_speed.py measures the speed).
 """
 
@@ -18,10 +18,10 @@ from vsplan.camera import image_margin
 from vsplan.geometry import Lw_inverse, make_pose, rotvec_to_matrix
 from vsplan.homography import planar_motion_from_images
 from vsplan.planning import PlanStatus, fast, plan_known_target, plan_planar_target
-from vsplan.planning.core import PlannerOptions, generate_path, repulsive_force
+from vsplan.planning.core import PlannerOptions, generate_path, image_rate, repulsive_force
 from vsplan.planning.known import KnownTargetModel
 from vsplan.planning.planar import PlanarTargetModel
-from vsplan.planning.potentials import ImageLimits
+from vsplan.planning.potentials import ImageLimits, influence_distances
 from vsplan.scenarios import make_case, paper_case
 
 CASE = paper_case()
@@ -68,19 +68,12 @@ def check(kind, case, **opts):
 
 
 @pytest.mark.parametrize("kind", ["known", "planar"])
+@pytest.mark.parametrize("barrier", ["smooth", "paper"])
 @pytest.mark.parametrize("repulsion", [True, False])
-@pytest.mark.parametrize("alpha", [20.0, 30.0, 50.0])
-def test_paper_case(kind, alpha, repulsion):
-    f = check(kind, CASE, alpha=alpha, repulsion=repulsion)
+@pytest.mark.parametrize("alpha", [20.0, 50.0])
+def test_paper_case(kind, alpha, repulsion, barrier):
+    f = check(kind, CASE, alpha=alpha, repulsion=repulsion, barrier=barrier)
     assert f.status == PlanStatus.CONVERGED
-
-
-@pytest.mark.parametrize("kind", ["known", "planar"])
-def test_local_minimum_case(kind):
-    """side=0.2, alpha=80 (test_planning_paper.py): the goal lies inside the barrier; the path stalls."""
-    f = check(kind, paper_case(side=0.2), alpha=80.0)
-    if kind == "known":
-        assert f.status == PlanStatus.LOCAL_MINIMUM
 
 
 @pytest.mark.parametrize("kind", ["known", "planar"])
@@ -88,11 +81,11 @@ def test_local_minimum_case(kind):
     ("opts", "status"),
     [
         ({"max_iterations": 50}, PlanStatus.ITERATION_CAP),
-        ({"alpha": 20.0, "step": 0.01, "min_step": 0.01}, PlanStatus.STEP_COLLAPSE),
-        ({"alpha": 20.0, "step": 0.05}, PlanStatus.CONVERGED),
-        ({"alpha": 30.0, "step": 0.05, "min_step": 0.05}, PlanStatus.STEP_COLLAPSE),
+        ({"alpha": 20.0, "step_px": 8.0, "min_step_px": 8.0}, PlanStatus.STEP_COLLAPSE),
+        ({"alpha": 20.0, "step_px": 8.0}, PlanStatus.CONVERGED),
+        ({"alpha": 200.0, "stall_window": 10, "stall_fraction": 0.99}, PlanStatus.LOCAL_MINIMUM),
         ({"alpha": 40.0, "a": 0.3, "b": 2.5, "displacement_fraction": 0.2}, None),
-        ({"alpha": 120.0, "stall_window": 50, "stall_fraction": 0.2}, None),
+        ({"alpha": 120.0, "barrier": "paper", "goal_fraction": 0.9}, None),
     ],
 )
 def test_statuses_and_options(kind, opts, status):
@@ -116,19 +109,18 @@ def test_point_behind_camera_case():
 def test_ill_conditioned_symmetric_case():
     """With the barrier, ``behind_case`` follows a symmetric path that is unstable in its symmetric components.
 
-    Rounding-level differences grow along it (the reference itself moves by ~1e-6 when ``s_init`` is changed
-    by 1e-15 relative), so 1e-12 agreement cannot be asked for; fast and reference must still end alike and
-    be closer to each other than the reference is to its own 1e-15-perturbed run.
+    Rounding-level differences grow along it: the reference moves by more than 1e-9 (here it even takes one
+    step more or less) when ``s_init`` is changed by 1e-15 relative. Fast and reference sum every product in
+    the same order (``geometry.seq_matmul``), so they still agree to the tolerances of ``assert_same_plan``.
     """
     case = behind_case()
     f = plan("known", case, "fast")
     r = plan("known", case, "reference")
-    g = plan_known_target(case.model_points, case.s_init * (1 + 1e-15), case.s_goal, K, SIZE, implementation="reference")
-    assert (f.status, f.steps, f.message) == (r.status, r.steps, r.message) == (g.status, g.steps, g.message)
+    assert_same_plan(f, r)
     assert f.status == PlanStatus.CONVERGED
-    assert np.abs(f.upsilon - r.upsilon).max() < 1e-9
-    assert np.abs(f.upsilon - r.upsilon).max() < 1e-2 * np.abs(g.upsilon - r.upsilon).max()
-    np.testing.assert_allclose(f.features, r.features, rtol=0, atol=1e-6)
+    g = plan_known_target(case.model_points, case.s_init * (1 + 1e-15), case.s_goal, K, SIZE, implementation="reference")
+    assert g.status == PlanStatus.CONVERGED
+    assert g.steps != r.steps or np.abs(g.upsilon - r.upsilon).max() > 1e-9
 
 
 # --- random cases ------------------------------------------------------------------------------------------
@@ -156,8 +148,9 @@ def random_case(rng, planar):
 def random_options(rng):
     return {
         "alpha": float(rng.uniform(15, 120)),
+        "barrier": str(rng.choice(["smooth", "paper"])),
         "repulsion": bool(rng.random() < 0.8),
-        "step": float(rng.choice([0.005, 0.01, 0.02])),
+        "step_px": float(rng.choice([2.5, 5.0, 10.0])),  # coarse steps keep the reference runs short
         "a": float(rng.uniform(0.5, 2.0)),
         "b": float(rng.uniform(0.5, 2.0)),
         "displacement_fraction": float(rng.uniform(0.2, 0.8)),
@@ -211,11 +204,13 @@ def test_random_cases(kind):
 
 
 def test_random_cases_cover_several_outcomes():
-    """The random set is not trivial: it has converged and local-minimum plans, with and without the barrier."""
+    """The random set is not trivial: both barriers, with and without repulsion, and plans that convergence."""
     seen = set()
     for case, opts, _ in RANDOM:
-        seen.add((plan("known", case, "fast", **opts).status, opts["repulsion"]))
-    assert {(PlanStatus.CONVERGED, True), (PlanStatus.CONVERGED, False), (PlanStatus.LOCAL_MINIMUM, True)} <= seen
+        seen.add((plan("known", case, "fast", **opts).status, opts["repulsion"], opts["barrier"]))
+    assert {
+        (PlanStatus.CONVERGED, True, "smooth"), (PlanStatus.CONVERGED, True, "paper"), (PlanStatus.CONVERGED, False, "smooth")
+    } <= seen
 
 
 # --- the raw path and the kernel's pieces -----------------------------------------------------------------
@@ -231,12 +226,15 @@ def models():
 def test_path_dicts_agree(kind):
     """generate_path_fast returns generate_path's dictionary, including depth, gRc and margin_px."""
     model = models()[kind]
-    ups0 = np.array([0.1, -0.2, 0.05, 0.3, -0.6, 1.2])
-    opts = PlannerOptions(alpha=40.0)
+    ups0 = np.array([0.01, 0.01, 0.0, 0.05, -0.05, 0.2])  # image inside, barrier active on the way
+    if kind == "planar":
+        ups0[:3] /= 0.37
+    opts = PlannerOptions(alpha=150.0)
     f = fast.generate_path_fast(model, ups0, K, SIZE, opts)
     r = generate_path(model, ups0, K, SIZE, opts)
     assert f.keys() == r.keys()
     assert (f["status"], f["message"]) == (r["status"], r["message"])
+    assert f["max_iterations"] == r["max_iterations"]
     for key in ("upsilon", "features", "depth", "gRc", "force_attractive", "force_repulsive", "margin_px", "step_length"):
         assert f[key].shape == r[key].shape, key
         np.testing.assert_allclose(f[key], r[key], rtol=1e-10, atol=1e-10, err_msg=key)
@@ -257,15 +255,19 @@ def test_rotation_and_lw_inverse_match_geometry():
         np.testing.assert_allclose(Li, Lw_inverse(w), rtol=0, atol=1e-14)
 
 
+@pytest.mark.parametrize("barrier", ["smooth", "paper"])
 @pytest.mark.parametrize("kind", ["known", "planar"])
-def test_kernel_features_and_repulsive_force_match_models(kind):
+def test_kernel_features_jacobian_and_repulsive_force_match_models(kind, barrier):
     model = models()[kind]
     kn = fast.kernels()
     code, pts, nvec, d_star = fast._model_data(model, K)
     lim = ImageLimits.from_intrinsics(K, SIZE, 150.0)
+    pg = model.features(np.zeros(6))[0]
+    alpha_je = influence_distances(pg[:, 0] - K[0, 2], pg[:, 1] - K[1, 2], lim, 0.5)
     rng = np.random.default_rng(9)
     n = pts.shape[0]
     p, depth, R, Li, g, fr = np.empty((n, 2)), np.empty(n), np.empty((3, 3)), np.empty((3, 3)), np.empty(2 * n), np.empty(6)
+    J = np.empty((2 * n, 6))
     tscale = 1.0 if kind == "known" else CASE.d_star
     active = 0
     for _ in range(3000):
@@ -279,9 +281,17 @@ def test_kernel_features_and_repulsive_force_match_models(kind):
         np.testing.assert_allclose(R, R_ref, rtol=0, atol=1e-15)
         if np.any(depth <= 0) or image_margin(p, SIZE).min() <= 0:
             continue
-        args = (lim.u_m, lim.u_M, lim.v_m, lim.v_M, lim.alpha)
-        kn.repulsive_force(code, d_star, K[0, 0], K[1, 1], K[0, 2], K[1, 2], *args, 1.0, ups, p, depth, R, Li, g, fr)
-        fr_ref = repulsive_force(model, ups, p_ref, depth_ref, R_ref, K, lim)
+        kn.jacobian(code, d_star, K[0, 0], K[1, 1], K[0, 2], K[1, 2], ups, p, depth, R, Li, J)
+        J_ref = model.jacobian(ups, p_ref, depth_ref, R_ref)
+        np.testing.assert_allclose(J, J_ref, rtol=1e-12, atol=1e-12 * np.abs(J_ref).max())
+        direc = rng.normal(size=6)
+        assert kn.image_rate(J, direc) == pytest.approx(image_rate(J_ref, direc), rel=1e-12)
+        nz = kn.barrier_gradient(
+            kn.SMOOTH if barrier == "smooth" else kn.PAPER, K[0, 2], K[1, 2], lim.u_m, lim.u_M, lim.v_m, lim.v_M,
+            alpha_je, p, g,
+        )
+        kn.repulsive_force(J, g, 1.0, nz, fr)
+        fr_ref = repulsive_force(model, ups, p_ref, depth_ref, R_ref, K, lim, alpha_je, barrier)
         np.testing.assert_allclose(fr, fr_ref, rtol=1e-10, atol=1e-10 * max(1.0, np.abs(fr_ref).max()))
         active += bool(np.any(fr_ref))
     assert active == 30

@@ -52,10 +52,12 @@ def test_without_barrier_points_leave_the_image_figure_4c(kind):
 
 @pytest.mark.parametrize("kind", ["known", "planar"])
 def test_step_policy_never_crosses_the_border(kind):
-    """Even with a step 5x the default, the border-safe policy keeps every planned point inside."""
-    r = plan(kind, alpha=20.0, step=0.05)
+    """Even with steps 20x the default (20 px), the border-safe policy keeps every planned point inside."""
+    r = plan(kind, alpha=20.0, step_px=20.0)
+    assert r.converged, r.message
     assert r.margin_px.min() > 0
-    assert r.step_length.max() <= 0.05 + 1e-12
+    disp = np.linalg.norm(np.diff(r.features, axis=0), axis=2).max(axis=1)
+    assert disp.max() <= 1.05 * 20.0  # first-order step; measured <= 1.033x at 1 px
 
 
 def test_planar_trajectories_do_not_depend_on_d_star():
@@ -105,13 +107,13 @@ def test_planar_with_20_percent_intrinsics_error(error, measured_px):
     assert dist.max() == pytest.approx(measured_px, rel=0.15)
 
 
-@pytest.mark.parametrize(("side", "alpha"), [(0.2, 80.0), (0.15, 100.0)])
-def test_local_minimum_is_reported_not_converged(side, alpha):
-    """A large influence distance makes the goal itself lie inside the barrier: the path stalls near it."""
-    case = paper_case(side=side)
-    r = plan_known_target(case.model_points, case.s_init, case.s_goal, K, SIZE, alpha=alpha)
+def test_no_progress_is_reported_not_converged():
+    """A stall detector asking more progress than the path makes ends the plan ``local_minimum`` (class
+    ``no_progress``), never ``converged``. (The former natural cases -- the goal within alpha of the border --
+    converge now: tests/test_planning_policy.py.)"""
+    r = plan("known", alpha=200.0, stall_window=10, stall_fraction=0.99)
     assert r.status == PlanStatus.LOCAL_MINIMUM, r.message
-    assert not r.converged
+    assert not r.converged and r.failure_class == "no_progress"
     assert np.linalg.norm(r.upsilon[-1]) > 1e-3
     assert r.margin_px.min() > 0
 

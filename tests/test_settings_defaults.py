@@ -31,8 +31,8 @@ from vsplan.servo.loop import ServoSettings
 from vsplan.sim.scene import build_paper_scene
 from vsplan.sweep.config import SweepConfig, sweep_config_from_dict
 
-SHARED_PLANNER_KEYS = {"alpha_px", "repulsion", "attractive_gain", "repulsive_gain", "step", "max_iterations",
-                       "stall_window"}  # fmt: skip
+SHARED_PLANNER_KEYS = {"alpha_px", "barrier", "goal_fraction", "repulsion", "attractive_gain", "repulsive_gain",
+                       "step_px", "max_iterations", "stall_window"}  # fmt: skip
 
 
 def test_experiment_and_sweep_share_the_section_models():
@@ -73,14 +73,15 @@ def test_the_same_defaults_through_run_and_sweep():
 def test_planner_defaults_come_from_the_library():
     opts = PlannerOptions()
     cfg = PlannerConfig()
-    assert (cfg.step, cfg.max_iterations, cfg.stall_window, cfg.repulsion) == (
-        opts.step, opts.max_iterations, opts.stall_window, opts.repulsion)  # fmt: skip
+    assert (cfg.step_px, cfg.max_iterations, cfg.stall_window, cfg.repulsion) == (
+        opts.step_px, opts.max_iterations, opts.stall_window, opts.repulsion)  # fmt: skip
+    assert (cfg.barrier, cfg.goal_fraction) == (opts.barrier, opts.goal_fraction) == ("smooth", 0.5)
     assert (cfg.attractive_gain, cfg.repulsive_gain) == (opts.a, opts.b)
     # alpha: the library resolves the same per-width default as the configs (50 px per 640 px)
     for width in (160, 320, 640, 1280):
         assert opts.for_image(width).alpha == cfg.alpha(width) == default_alpha(width) == 50.0 * width / 640
     # every PlannerOptions field the configs expose is one of theirs
-    exposed = {"alpha", "repulsion", "a", "b", "step", "max_iterations", "stall_window"}
+    exposed = {"alpha", "barrier", "goal_fraction", "repulsion", "a", "b", "step_px", "max_iterations", "stall_window"}
     assert exposed <= {f.name for f in fields(PlannerOptions)}
     assert set(cfg.options(640)) == exposed
 

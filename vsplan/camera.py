@@ -136,7 +136,12 @@ def project_points(cP: ArrayLike, K: ArrayLike) -> tuple[Array, Array]:
 
 
 def interaction_matrix(x: ArrayLike, Z: ArrayLike) -> Array:
-    """Point interaction matrix in normalized coordinates, Eq. (4), stacked for ``n`` points.
+    r"""Point interaction matrix in normalized coordinates, Eq. (4), stacked for ``n`` points.
+
+    .. math:: \mathbf{L}(\mathbf{p}, Z) = \begin{pmatrix} -\frac{1}{Z} & 0 & \frac{x}{Z} & xy & -(1+x^2) & y \\
+              0 & -\frac{1}{Z} & \frac{y}{Z} & 1+y^2 & -xy & -x \end{pmatrix}, \quad
+              \mathbf{L}(\mathbf{s}, \mathbf{Z}) = [\mathbf{L}^T(p_1, Z_1) \dots \mathbf{L}^T(p_n, Z_n)]^T
+              \qquad (4)
 
     ``ds/dt = L T`` with ``s = (x1, y1, ..., xn, yn)`` and ``T = (v, w)`` the camera screw in the
     camera frame (m/s, rad/s)::
@@ -174,7 +179,9 @@ def interaction_matrix(x: ArrayLike, Z: ArrayLike) -> Array:
 
 
 def interaction_matrix_pixels(p: ArrayLike, Z: ArrayLike, K: ArrayLike) -> Array:
-    """Interaction matrix of pixel coordinates, shape (2n, 6): ``diag(fx, fy, ...) @ L(x, Z)``.
+    r"""Interaction matrix of pixel coordinates, Eq. (4) in pixels, shape (2n, 6): ``diag(fx, fy, ...) @ L(x, Z)``.
+
+    .. math:: \frac{\partial (u, v)}{\partial \mathbf{r}} = \mathrm{diag}(f_x, f_y) \mathbf{L}(\mathbf{p}, Z) \qquad (4)
 
     Parameters
     ----------

@@ -237,20 +237,25 @@ class CalibrateConfig(CalibrationErrorConfig):
 class PlannerConfig(_Model):
     """The path generator (Eq. 1-3, sec. 2 / sec. 3); defaults from :class:`vsplan.planning.PlannerOptions`."""
 
-    #: Influence distance of the barrier (Eq. 3, px). It acts on the mark centres, so it must exceed the marks'
-    #: image radius (~20 px for the paper's disks at 640x480) plus the tracking error, and stay below the
-    #: desired image's margin (else the goal lies inside the barrier). Default: 50 px per 640 px of width.
+    #: Influence distance of the barrier (Eq. 3, px). It acts on the mark centres, so it should exceed the marks'
+    #: image radius (~20 px for the paper's disks at 640x480) plus the tracking error; each point's distance to
+    #: each edge is limited by ``goal_fraction`` of its desired distance, so the goal is never inside the
+    #: barrier. Default: 50 px per 640 px of width.
     alpha_px: Positive | None = None
+    #: ``"smooth"``: the C2 variant of Eq. (3); ``"paper"``: Eq. (3) as printed (the path chatters at the edge of C).
+    barrier: Literal["smooth", "paper"] = _PLANNER.barrier
+    #: Each point's influence distance to an edge is at most this fraction of its desired distance to it.
+    goal_fraction: Annotated[float, Field(gt=0, lt=1, allow_inf_nan=False)] = _PLANNER.goal_fraction
     #: Use the field-of-view barrier (false: the paper's Fig. 4c, a straight line in Upsilon).
     repulsion: bool = _PLANNER.repulsion
     #: Gain of the attractive force, Eq. (2).
     attractive_gain: Positive = _PLANNER.a
     #: Weight of the repulsive force, Eq. (3).
     repulsive_gain: NonNegative = _PLANNER.b
-    #: Nominal step length eps of Eq. (1), Upsilon units (m or d* for translation, rad for rotation).
-    step: Positive = _PLANNER.step
-    #: Iteration cap: the plan ends ``iteration_cap`` after this many steps.
-    max_iterations: Annotated[int, Field(ge=1)] = _PLANNER.max_iterations
+    #: Step policy of Eq. (1): image displacement (px) of the fastest planned point per step.
+    step_px: Positive = _PLANNER.step_px
+    #: Iteration cap; default (none given): derived from the problem (:func:`vsplan.planning.core.iteration_budget`).
+    max_iterations: Annotated[int, Field(ge=1)] | None = _PLANNER.max_iterations
     #: Local-minimum detector window (steps).
     stall_window: Annotated[int, Field(ge=2)] = _PLANNER.stall_window
     #: Add the occlusion potential of the scene's occluders (vsplan.planning.occlusion) to Eq. (1).
@@ -279,9 +284,9 @@ class PlannerConfig(_Model):
     def options(self, width: int) -> dict[str, Any]:
         """Keyword arguments of :class:`vsplan.planning.PlannerOptions` for an image ``width`` px wide."""
         return {
-            "alpha": self.alpha(width), "repulsion": self.repulsion, "a": self.attractive_gain,
-            "b": self.repulsive_gain, "step": self.step, "max_iterations": self.max_iterations,
-            "stall_window": self.stall_window,
+            "alpha": self.alpha(width), "barrier": self.barrier, "goal_fraction": self.goal_fraction,
+            "repulsion": self.repulsion, "a": self.attractive_gain, "b": self.repulsive_gain,
+            "step_px": self.step_px, "max_iterations": self.max_iterations, "stall_window": self.stall_window,
         }  # fmt: skip
 
 
@@ -307,14 +312,14 @@ class ServoConfig(_Model):
     640x480 on the gantry, with exact parameters and with +20 % error on ``fx, fy, u0, v0`` and ``d*``
     (``tests/test_servo_sim_paper.py``):
 
-    * **Reference timing** -- the time law of :mod:`vsplan.control.timing`: the plan is smoothed (the
-      barrier's zig-zag averaged out: on the paper's plans the step-by-step arc length is 2.0-2.3x that of
-      the smoothed path) and timed from rest to rest with the fastest planned point at <= ``max_speed_px_s``
-      (default 0.25 image widths/s, 160 px/s at 640x480) and <= ``max_accel_px_s2`` (default 0.5 widths/s^2),
+    * **Reference timing** -- the time law of :mod:`vsplan.control.timing`: the plan is smoothed (with
+      Eq. (3) as printed the step-by-step arc length was 2.0-2.3x that of the smoothed path; with the
+      default smooth barrier 1.01-1.02x) and timed from rest to rest with the fastest planned point at
+      <= ``max_speed_px_s`` (default 0.25 image widths/s, 160 px/s at 640x480) and <= ``max_accel_px_s2`` (default 0.5 widths/s^2),
       and the planned camera at <= 0.25 m/s, 43 deg/s, 0.5 m/s^2, 86 deg/s^2 (the gantry's joints allow
       0.5 m/s and 2 rad/s). The paper's Fig. 5-7 paths then take 5.7-6.6 s; timed at constant speed along the
       zig-zag they moved at ~40 % of the intended 160 px/s (10-14 s). ``plan_dt_s = 1 / rate_hz`` is the
-      paper's one raw sample per period instead (68-88 s for the paper's 1700-2200 samples).
+      paper's one raw sample per period instead (~33 s for the paper's 830-840 samples of 1 px).
     * **Time budget** -- ``max_time_s`` unset: the tracking reference's duration plus ``settle_s`` (10 s), so
       a converged plan never times out for lack of time (the regulators: 60 s).
     * **Feed-forward** -- ``"forward"``: ``L-hat^+ (s*_{k+1} - s*_k) / dt``, the reference's motion over

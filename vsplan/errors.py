@@ -8,7 +8,8 @@
         PointOutsideImageError              a point that must be seen is outside the image
         NotRigidError                       a matrix that should be a rigid transform is not one
         PlanningError                       a planner cannot start from its inputs
-          DegenerateGeometryError           collinear points, a camera behind the target plane, ...
+          DegenerateGeometryError           collinear points, no pose / homography, ...
+            CameraBehindPlaneError          the initial camera behind the target plane (det H <= 0)
         CalibrationError                    the calibration procedure cannot estimate K or eMc
         InvalidTargetError                  marks that cannot make a target (collinear, overlapping)
         UnreachablePoseError                a camera pose outside the robot's workspace
@@ -64,6 +65,15 @@ class PlanningError(InvalidInputError):
 
 class DegenerateGeometryError(PlanningError):
     """Geometry from which no estimate can be made (collinear points, camera behind the target plane, ...)."""
+
+
+class CameraBehindPlaneError(DegenerateGeometryError):
+    """The current (initial) camera is behind the target plane: ``det H <= 0`` (Eq. 7).
+
+    ``det H = 1 - n*^T gtc / d*`` is positive exactly when the camera is on the goal camera's side of the
+    plane. ``cv2.decomposeHomographyMat`` assumes ``det H > 0``; given ``det H < 0`` it silently decomposes
+    ``-H`` and no candidate is the true motion. A one-sided target cannot be seen from behind.
+    """
 
 
 class CalibrationError(InvalidInputError):

@@ -22,6 +22,26 @@ from vsplan.errors import NotRigidError  # noqa: F401  (re-exported under the ol
 _I3 = np.eye(3)
 
 
+def seq_matmul(A: ArrayLike, B: ArrayLike) -> Array:
+    """Matrix product ``A @ B`` with every entry summed in index order ``k = 0, 1, ...``.
+
+    Shapes (m, k) x (k, n) -> (m, n); a 1-D ``A`` or ``B`` is a row or column vector (the result is then
+    1-D). BLAS (``@``) may fuse or reorder the sums; the planner's compiled kernel sums in order, and a
+    rounding difference grows along a planned path. With this product the planner's readable reference and
+    its kernel agree to the last bit (``tests/test_planning_fast.py``).
+    """
+    A = np.asarray(A, dtype=float)
+    B = np.asarray(B, dtype=float)
+    a2 = A if A.ndim == 2 else A[None, :]
+    b2 = B if B.ndim == 2 else B[:, None]
+    out = (a2[:, :, None] * b2[None, :, :]).sum(axis=1)
+    if A.ndim == 1:
+        out = out[0]
+    if B.ndim == 1:
+        out = out[..., 0]
+    return out
+
+
 def skew(w: ArrayLike) -> Array:
     """Antisymmetric cross-product matrix ``[w]_x``.
 
@@ -107,7 +127,10 @@ def sinc(x: float) -> float:
 
 
 def Lw_inverse(thetau: ArrayLike) -> Array:
-    """Matrix mapping ``d(u theta)/dt`` to the angular velocity in the *moving* frame, shape (3, 3).
+    r"""Matrix mapping ``d(u theta)/dt`` to the angular velocity in the *moving* frame, shape (3, 3) (sec. 2).
+
+    .. math:: L_w^{-1} = \mathbf{I}_3 - \frac{\theta}{2} \mathrm{sinc}^2\left(\frac{\theta}{2}\right)
+              [\mathbf{u}]_\wedge + (1 - \mathrm{sinc}\,\theta) [\mathbf{u}]_\wedge^2
 
     With ``R = gRc = exp([u theta]_x)`` and ``dR/dt = R [w]_x`` (``w`` in the camera frame, as in the
     interaction matrix), ``w = Lw_inverse(u theta) @ d(u theta)/dt`` where::
@@ -128,11 +151,12 @@ def Lw_inverse(thetau: ArrayLike) -> Array:
     ndarray, shape (3, 3)
     """
     thetau = np.asarray(thetau, dtype=float).reshape(3)
-    theta = float(np.linalg.norm(thetau))
+    theta = math.sqrt(thetau[0] * thetau[0] + thetau[1] * thetau[1] + thetau[2] * thetau[2])
     if theta < 1e-12:
         return np.eye(3)
     ux = skew(thetau / theta)
-    return np.eye(3) - 0.5 * theta * sinc(0.5 * theta) ** 2 * ux + (1.0 - sinc(theta)) * (ux @ ux)
+    ux2 = seq_matmul(ux, ux)  # [u]_x^2, summed in order (as the planner's kernel)
+    return np.eye(3) - 0.5 * theta * sinc(0.5 * theta) ** 2 * ux + (1.0 - sinc(theta)) * ux2
 
 
 def Lw(thetau: ArrayLike) -> Array:
@@ -146,7 +170,10 @@ def Lw(thetau: ArrayLike) -> Array:
 
 
 def M_upsilon(thetau: ArrayLike, R_gc: ArrayLike, d_star: float = 1.0) -> Array:
-    """Jacobian ``M_Upsilon = dr/dUpsilon``, shape (6, 6): the camera screw per unit ``dUpsilon``.
+    r"""Jacobian ``M_Upsilon = dr/dUpsilon``, shape (6, 6): camera screw per ``dUpsilon`` (sec. 2, Eq. (4); Eq. 10).
+
+    .. math:: \mathbf{M}_\Upsilon(d^*) = \begin{bmatrix} d^* {}^g\mathbf{R}_c^T & \mathbf{0}_{3\times 3} \\
+              \mathbf{0}_{3\times 3} & L_w^{-1} \end{bmatrix} \qquad (10)
 
     Sec. 2 (``d_star = 1``, ``Upsilon = [gtc, u theta]``) and Eq. (10) (``Upsilon = [gtc / d*, u theta]``)::
 

@@ -19,7 +19,8 @@ from numpy.typing import ArrayLike
 
 from vsplan._types import Array
 from vsplan.camera import PointBehindCameraError, pixel_to_normalized
-from vsplan.errors import DegenerateGeometryError  # noqa: F401  (re-exported under the old name)
+from vsplan.errors import CameraBehindPlaneError, DegenerateGeometryError  # noqa: F401  (re-exported)
+from vsplan.geometry import seq_matmul
 
 
 @dataclass(frozen=True)
@@ -62,7 +63,9 @@ def check_not_collinear(p: Array, name: str, tol: float = 1e-6) -> None:
 
 
 def estimate_homography(p_star: ArrayLike, p: ArrayLike) -> Array:
-    """Projective homography ``G`` with ``mu_j p_j = G p*_j`` (Eq. 5), from N >= 4 correspondences.
+    r"""Projective homography ``G`` with ``mu_j p_j = G p*_j`` (Eq. 5), from N >= 4 correspondences.
+
+    .. math:: \mu_j \mathbf{p}_j = \mathbf{G}_\pi \mathbf{p}_j^* \qquad (5)
 
     Least squares (``cv2.findHomography`` with method 0) on all points; ``G`` is normalized to
     ``G[2, 2] = 1``.
@@ -112,7 +115,9 @@ def _refine_homography(G: Array, p_star: Array, p: Array, iterations: int = 5) -
 
 
 def euclidean_homography(G: ArrayLike, K: ArrayLike, m_star: ArrayLike | None = None) -> Array:
-    """Euclidean homography ``H = A^-1 G A`` (Eq. 6), scaled so that it equals ``R + t n^T`` exactly.
+    r"""Euclidean homography ``H = A^-1 G A`` (Eq. 6), scaled so that it equals ``R + t n^T`` exactly.
+
+    .. math:: \mathbf{H}_\pi = \mathbf{A}^{-1} \mathbf{G}_\pi \mathbf{A} \qquad (6)
 
     The scale is fixed by the middle singular value (``sigma_2(R + t n^T) = 1``) and the sign by positive
     depth ratios: ``H m*_j = (Z_j / Z*_j) m_j`` must have a positive third component for the points
@@ -129,7 +134,9 @@ def euclidean_homography(G: ArrayLike, K: ArrayLike, m_star: ArrayLike | None = 
 
 
 def decompose_homography(H: ArrayLike) -> list[PlanarMotion]:
-    """All decompositions of a Euclidean homography (``cv2.decomposeHomographyMat``, up to 4), Eq. (7).
+    r"""All decompositions of a Euclidean homography (``cv2.decomposeHomographyMat``, up to 4), Eq. (7).
+
+    .. math:: \mathbf{H}_\pi = {}^c\mathbf{R}_g + \frac{{}^c\mathbf{t}_g}{d^*} \mathbf{n}^{*T} \qquad (7)
 
     When ``H`` is (numerically) a rotation -- the camera at the goal position, ``t/d* -> 0`` -- OpenCV returns
     a single candidate with a zero normal: the normal is unobservable. Such candidates are dropped, so the
@@ -216,6 +223,12 @@ def planar_motion_from_images(
 ) -> tuple[PlanarMotion, Array, Array]:
     """``(R, t/d*, n*)`` between the desired and current images of a planar target, Eq. (5)-(7).
 
+    Raises
+    ------
+    CameraBehindPlaneError
+        If ``det H <= 0``: the current camera is behind the plane (``cv2.decomposeHomographyMat`` would
+        decompose ``-H``).
+
     Returns
     -------
     motion : PlanarMotion
@@ -230,6 +243,12 @@ def planar_motion_from_images(
     m_star = pixel_to_normalized(p_star, K)
     G = estimate_homography(p_star, p)
     H = euclidean_homography(G, K, m_star)
+    det = float(np.linalg.det(H))
+    if not det > 0:
+        raise CameraBehindPlaneError(
+            f"initial camera behind the target plane (det H = {det:.3g} <= 0, H = A^-1 G A of Eq. 6 with the "
+            "depth ratios made positive): the marks cannot be seen from there"
+        )
     candidates = decompose_homography(H)
     if not candidates:  # pure rotation: the normal is unobservable, take the prior
         return motion_with_known_normal(H, n_prior), G, H
@@ -237,9 +256,67 @@ def planar_motion_from_images(
 
 
 def rho(motion_gRc: Array, t_d: Array, n_star: Array, m: Array) -> Array:
-    """``rho_j = Z_j / d*``, Eq. (8), for the current normalized points ``m`` (N, 2); shape (N,).
+    r"""``rho_j = Z_j / d*``, Eq. (8), for the current normalized points ``m`` (N, 2); shape (N,).
+
+    .. math:: \rho_j = \frac{Z_j}{d^*} = \frac{1 + \mathbf{n}^{*T} {}^c\mathbf{R}_g^T ({}^c\mathbf{t}_g / d^*)}
+              {\mathbf{n}^{*T} {}^c\mathbf{R}_g^T \mathbf{A}^{-1} \mathbf{p}_j} \qquad (8)
 
     ``rho_j = (1 - n*^T t_{d*}) / (n*^T gRc m_j)`` -- Eq. (8) with ``cRg^T (ctg / d*) = -t_{d*}``.
     """
     mh = np.column_stack((m, np.ones(len(m))))
-    return (1.0 - n_star @ t_d) / (mh @ (motion_gRc.T @ n_star))
+    return (1.0 - seq_matmul(n_star, t_d)) / seq_matmul(mh, seq_matmul(np.asarray(motion_gRc).T, n_star))
+
+
+def homography_from_motion(gRc: ArrayLike, t_d: ArrayLike, n_star: ArrayLike) -> Array:
+    r"""Euclidean homography of the plane from the motion, Eq. (7), shape (3, 3).
+
+    .. math:: \mathbf{H}_\pi = {}^g\mathbf{R}_c^T - {}^g\mathbf{R}_c^T \mathbf{t}_{d^*} \mathbf{n}^{*T}
+              \qquad (7)
+
+    Parameters
+    ----------
+    gRc : array_like, shape (3, 3)
+    t_d : array_like, shape (3,)
+        ``t_{d*} = gtc / d*`` (unitless).
+    n_star : array_like, shape (3,)
+        Unit plane normal in the goal frame.
+    """
+    R = np.asarray(gRc, dtype=float)
+    return R.T - np.outer(seq_matmul(R.T, t_d), np.asarray(n_star, dtype=float))
+
+
+def transfer_points(H: ArrayLike, m_star: ArrayLike) -> Array:
+    r"""Current normalized points from the desired ones through ``H``, Eq. (11) (and (13)), shape (N, 2).
+
+    .. math:: \mu_j \mathbf{p}_{j,k} = \mathbf{G}_{\pi,k} \mathbf{p}^*_j = \mathbf{A} \mathbf{H}_{\pi,k}
+              \mathbf{A}^{-1} \mathbf{p}^*_j \qquad (11)
+
+    written in normalized coordinates ``m = A^-1 p``: ``mu_j m_j = H m*_j``, then divided by the last
+    component. With an estimate ``A~`` of the intrinsics this is Eq. (13) (the planner's ``K`` is ``A~``).
+
+    Parameters
+    ----------
+    H : array_like, shape (3, 3)
+    m_star : array_like, shape (N, 2) or (N, 3)
+        Desired normalized points (homogeneous if 3 columns).
+    """
+    m = np.asarray(m_star, dtype=float)
+    if m.shape[1] == 2:
+        m = np.column_stack((m, np.ones(len(m))))
+    mh = seq_matmul(m, np.asarray(H, dtype=float).T)
+    return np.column_stack((mh[:, 0] / mh[:, 2], mh[:, 1] / mh[:, 2]))
+
+
+def miscalibrated_homography(H: ArrayLike, K_true: ArrayLike, K_hat: ArrayLike) -> Array:
+    r"""Euclidean homography estimated with wrong intrinsics ``A~``, Eq. (12), shape (3, 3).
+
+    .. math:: \hat{\mathbf{H}}_{\pi} = \tilde{\mathbf{A}}^{-1} \mathbf{A} \mathbf{H}_{\pi}
+              \mathbf{A}^{-1} \tilde{\mathbf{A}} \qquad (12)
+
+    Under hypothesis H1 this error propagates along the path, and Eq. (13) (:func:`transfer_points` with
+    ``A~``) gives back the true images: ``A~ H^_k A~^-1 = A H_k A^-1`` (the planned trajectories do not depend
+    on the intrinsics; ``tests/test_homography.py``).
+    """
+    Kt = np.asarray(K_true, dtype=float)
+    Kh = np.asarray(K_hat, dtype=float)
+    return np.linalg.solve(Kh, Kt @ np.asarray(H, dtype=float) @ np.linalg.solve(Kt, Kh))

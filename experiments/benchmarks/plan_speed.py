@@ -1,7 +1,7 @@
 """Speed of the planners on the paper case (sec. 5): fast (compiled) path vs the reference implementation.
 
 Plans the paper case (``vsplan.scenarios.paper_case()``) with both planners (known target, sec. 2; planar
-target, sec. 3), alpha = 30 px, repulsion on, and prints per planner:
+target, sec. 3) with the library defaults (smooth barrier, alpha 50 px, 1 px steps), and prints per planner:
 
 * warm whole plans (``plan_known_target`` / ``plan_planar_target``: pose or homography estimation, Eq. (1)
   loop, PlanResult): median ms per plan, us per step, speed-up of ``implementation="fast"`` over
@@ -38,7 +38,6 @@ from vsplan.planning.known import KnownTargetModel, estimate_pose
 from vsplan.planning.planar import PlanarTargetModel
 from vsplan.scenarios import paper_case
 
-ALPHA = 30.0
 CASE = paper_case()
 K = CASE.intrinsics.K
 SIZE = CASE.intrinsics.image_size
@@ -52,7 +51,7 @@ from vsplan.scenarios import paper_case
 c = paper_case()
 t1 = time.perf_counter()
 plan = lambda: plan_known_target(c.model_points, c.s_init, c.s_goal, c.intrinsics.K, c.intrinsics.image_size,
-                                 alpha=30.0, implementation=sys.argv[1])
+                                 implementation=sys.argv[1])
 plan()
 t2 = time.perf_counter()
 plan()
@@ -76,10 +75,10 @@ def planners(implementation: str) -> dict[str, Callable[[], object]]:
     """The two public entry points on the paper case."""
     return {
         "known": lambda: plan_known_target(
-            CASE.model_points, CASE.s_init, CASE.s_goal, K, SIZE, alpha=ALPHA, implementation=implementation
+            CASE.model_points, CASE.s_init, CASE.s_goal, K, SIZE, implementation=implementation
         ),
         "planar": lambda: plan_planar_target(
-            CASE.s_init, CASE.s_goal, K, SIZE, CASE.d_star, alpha=ALPHA, implementation=implementation
+            CASE.s_init, CASE.s_goal, K, SIZE, CASE.d_star, implementation=implementation
         ),
     }
 
@@ -130,7 +129,7 @@ def run(args: argparse.Namespace, figures: dict) -> None:
 
     print(
         f"python {platform.python_version()}, numpy {np.__version__}, numba {numba.__version__}, "
-        f"{platform.machine()}, {os.cpu_count()} cpu(s); paper case, alpha = {ALPHA:g} px, repulsion on, "
+        f"{platform.machine()}, {os.cpu_count()} cpu(s); paper case, library defaults, "
         f"median of {args.repeats}"
     )
     print(f"fast kernel ready in {t_warm:.3f} s in this process (numba import + compile or cache load)\n")
@@ -151,7 +150,7 @@ def run(args: argparse.Namespace, figures: dict) -> None:
         )
 
     print("\nEq. (1) loop only (generate_path)      reference          fast   speed-up")
-    opts = PlannerOptions(alpha=ALPHA)
+    opts = PlannerOptions()
     for kind, (model, ups0) in loop_inputs().items():
         n = len(generate_path(model, ups0, K, SIZE, opts)["upsilon"])
         t_ref = median_seconds(lambda m=model, u=ups0: generate_path(m, u, K, SIZE, opts), args.repeats)

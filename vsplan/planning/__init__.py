@@ -10,6 +10,14 @@ PyBullet nor MCAP.
 from vsplan.planning.core import PlannerOptions
 from vsplan.planning.known import plan_known_target
 from vsplan.planning.planar import plan_planar_target
-from vsplan.planning.result import PlanResult, PlanStatus
+from vsplan.planning.result import FAILURE_CLASSES, PlanResult, PlanStatus, failure_class
 
-__all__ = ["PlanResult", "PlanStatus", "PlannerOptions", "plan_known_target", "plan_planar_target"]
+__all__ = [
+    "FAILURE_CLASSES",
+    "PlanResult",
+    "PlanStatus",
+    "PlannerOptions",
+    "failure_class",
+    "plan_known_target",
+    "plan_planar_target",
+]

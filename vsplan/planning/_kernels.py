@@ -8,10 +8,12 @@ same order of floating-point operations, so that the two paths agree to rounding
 * ``gRc = exp([u theta]_x)`` is built like :class:`scipy.spatial.transform.Rotation` (quaternion with the
   same small-angle series, then the same quaternion-to-matrix formula);
 * ``Lw^-1`` is :func:`vsplan.geometry.Lw_inverse` with ``np.sinc``'s ``sin(pi x) / (pi x)`` evaluation;
-* the repulsive force is ``F_r = -b J^T (dV_r/ds)^T`` with ``J = ds/dUpsilon`` formed row by row
-  (``L M_Upsilon``, sec. 2 and Eq. 9-10) and never stored;
-* the step policy, the final step onto the goal and the stall detector are those of
-  :func:`vsplan.planning.core.generate_path`, branch for branch.
+* ``J = ds/dUpsilon = L M_Upsilon`` (sec. 2 and Eq. 9-10) is formed row by row (:func:`jacobian`); the
+  repulsive force is ``F_r = -b J^T (dV_r/ds)^T`` (:func:`repulsive_force`) and the step policy's image rate
+  ``max_j ||J_j F/||F|| ||`` (:func:`image_rate`) use it;
+* the barrier gradient (Eq. 3 or its smooth variant, :func:`barrier_gradient`), the step policy, the final
+  step onto the goal and the stall detector are those of :func:`vsplan.planning.core.generate_path`, branch
+  for branch.
 
 This module imports numba; :mod:`vsplan.planning.fast` imports it lazily, on the first fast plan, so that
 ``import vsplan.planning`` does not pay for numba. ``cache=True`` stores the machine code in
@@ -28,9 +30,14 @@ import math
 import numpy as np
 from numba import njit
 
-#: Image models (``kind`` argument).
-KNOWN = 0
-PLANAR = 1
+from vsplan.planning import kinds as _kinds
+
+#: Image models (``kind`` argument): :mod:`vsplan.planning.kinds`.
+KNOWN = _kinds.KNOWN
+PLANAR = _kinds.PLANAR
+#: Barriers (``barrier`` argument): :data:`vsplan.planning.potentials.BARRIERS`.
+SMOOTH = 0
+PAPER = 1
 
 #: Status codes returned by :func:`generate_path`; :mod:`vsplan.planning.fast` maps them to
 #: :class:`~vsplan.planning.result.PlanStatus` and the reference's messages.
@@ -196,108 +203,167 @@ def _margin(pu: float, pv: float, u0: float, v0: float, u_m: float, u_M: float, 
 
 
 @_jit
-def repulsive_force(
+def jacobian(
     kind: int,
     d_star: float,
     fx: float,
     fy: float,
     u0: float,
     v0: float,
-    u_m: float,
-    u_M: float,
-    v_m: float,
-    v_M: float,
-    alpha: float,
-    b: float,
     ups: np.ndarray,
     p: np.ndarray,
     depth: np.ndarray,
     R: np.ndarray,
     Li: np.ndarray,
-    g: np.ndarray,
-    out: np.ndarray,
+    J: np.ndarray,
 ) -> None:
-    """``F_r = -b J^T (dV_r/ds)^T`` (sec. 2; sec. 3.2 with Eq. 9-10) into ``out`` (6,).
+    """``J = ds/dUpsilon = L M_Upsilon`` (2N, 6) into ``J``, px per Upsilon unit; ``Li`` (3, 3) is scratch.
 
-    ``(dV_r/ds)`` of Eq. (3) in centred pixels, zero outside the influence region ``C``; ``J = L M_Upsilon``
-    with ``L`` of Eq. (4) (known target, depth ``Z``) or of Eq. (9) (planar target, ``rho`` and ``d*``),
-    both in pixels, and ``M_Upsilon = diag(d* gRc^T, Lw^-1)`` (Eq. 10; ``d* = 1`` for sec. 2). ``Li`` (3, 3)
-    and ``g`` (2N,) are scratch.
+    :func:`vsplan.planning.known.known_target_jacobian` (``L`` of Eq. 4, ``M_Upsilon`` of sec. 2) or
+    :func:`vsplan.planning.planar.planar_target_jacobian` (Eq. 9-10: ``Z = rho d*``,
+    ``M_Upsilon = diag(d* gRc^T, Lw^-1)``); ``d_star = 1`` for the known target.
     """
-    n = p.shape[0]
-    for c in range(6):
-        out[c] = 0.0
-    mmin = np.inf
-    for j in range(n):
-        m = _margin(p[j, 0], p[j, 1], u0, v0, u_m, u_M, v_m, v_M)
-        if m < mmin or m != m:
-            mmin = m
-    if not mmin <= alpha:  # outside C (Eq. 3): no repulsion
-        return
-    nonzero = False
-    for j in range(n):
-        uc = p[j, 0] - u0
-        vc = p[j, 1] - v0
-        g[2 * j] = 0.5 * (1.0 / (u_M - uc) + 1.0 / (u_m - uc))
-        g[2 * j + 1] = 0.5 * (1.0 / (v_M - vc) + 1.0 / (v_m - vc))
-        if g[2 * j] != 0.0 or g[2 * j + 1] != 0.0:
-            nonzero = True
-    if not nonzero:
-        return
     lw_inverse(ups[3], ups[4], ups[5], Li)
-    acc0 = 0.0
-    acc1 = 0.0
-    acc2 = 0.0
-    acc3 = 0.0
-    acc4 = 0.0
-    acc5 = 0.0
+    n = p.shape[0]
     for j in range(n):
         x = (p[j, 0] - u0) / fx
         y = (p[j, 1] - v0) / fy
-        Z = depth[j]
+        iz = 1.0 / (depth[j] * d_star)
         for row in range(2):
-            # One row of L (Eq. 4 or Eq. 9) in pixels: translation part l0..l2, rotation part l3..l5.
-            if kind == KNOWN:
-                iz = 1.0 / Z
-                if row == 0:
-                    l0, l1, l2 = -iz, 0.0, x * iz
-                    l3, l4, l5 = x * y, -(1.0 + x * x), y
-                else:
-                    l0, l1, l2 = 0.0, -iz, y * iz
-                    l3, l4, l5 = 1.0 + y * y, -x * y, -x
+            # One row of L (Eq. 4 / Eq. 9) in pixels: translation part l0..l2, rotation part l3..l5.
+            if row == 0:
+                l0, l1, l2 = -iz, 0.0, x * iz
+                l3, l4, l5 = x * y, -(1.0 + x * x), y
+                f = fx
             else:
-                if row == 0:
-                    l0, l1, l2 = -1.0 / Z / d_star, 0.0, x / Z / d_star
-                    l3, l4, l5 = x * y, -1.0 - x * x, y
-                else:
-                    l0, l1, l2 = 0.0, -1.0 / Z / d_star, y / Z / d_star
-                    l3, l4, l5 = 1.0 + y * y, -x * y, -x
-            f = fx if row == 0 else fy
+                l0, l1, l2 = 0.0, -iz, y * iz
+                l3, l4, l5 = 1.0 + y * y, -x * y, -x
+                f = fy
             l0 *= f
             l1 *= f
             l2 *= f
             l3 *= f
             l4 *= f
             l5 *= f
-            gi = g[2 * j + row]
-            # Row of J = L M_Upsilon: translation block L_v (d* gRc^T), rotation block L_w Lw^-1.
-            if kind == KNOWN:
-                acc0 += (l0 * R[0, 0] + l1 * R[0, 1] + l2 * R[0, 2]) * gi
-                acc1 += (l0 * R[1, 0] + l1 * R[1, 1] + l2 * R[1, 2]) * gi
-                acc2 += (l0 * R[2, 0] + l1 * R[2, 1] + l2 * R[2, 2]) * gi
-            else:
-                acc0 += (l0 * (d_star * R[0, 0]) + l1 * (d_star * R[0, 1]) + l2 * (d_star * R[0, 2])) * gi
-                acc1 += (l0 * (d_star * R[1, 0]) + l1 * (d_star * R[1, 1]) + l2 * (d_star * R[1, 2])) * gi
-                acc2 += (l0 * (d_star * R[2, 0]) + l1 * (d_star * R[2, 1]) + l2 * (d_star * R[2, 2])) * gi
-            acc3 += (l3 * Li[0, 0] + l4 * Li[1, 0] + l5 * Li[2, 0]) * gi
-            acc4 += (l3 * Li[0, 1] + l4 * Li[1, 1] + l5 * Li[2, 1]) * gi
-            acc5 += (l3 * Li[0, 2] + l4 * Li[1, 2] + l5 * Li[2, 2]) * gi
-    out[0] = -acc0 * b
-    out[1] = -acc1 * b
-    out[2] = -acc2 * b
-    out[3] = -acc3 * b
-    out[4] = -acc4 * b
-    out[5] = -acc5 * b
+            r = 2 * j + row
+            for c in range(3):
+                J[r, c] = l0 * (d_star * R[c, 0]) + l1 * (d_star * R[c, 1]) + l2 * (d_star * R[c, 2])
+                J[r, 3 + c] = l3 * Li[0, c] + l4 * Li[1, c] + l5 * Li[2, c]
+
+
+@_jit
+def _dphi(d: float, alpha: float) -> float:
+    """``phi'(d)`` of the smooth barrier term (:func:`vsplan.planning.potentials.smooth_barrier_term`)."""
+    if d <= 0.0:
+        return -np.inf
+    x = d / alpha
+    if x < 1.0:
+        t = 1.0 - x
+        return -(t * t) / d
+    return 0.0
+
+
+@_jit
+def barrier_gradient(
+    barrier: int,
+    u0: float,
+    v0: float,
+    u_m: float,
+    u_M: float,
+    v_m: float,
+    v_M: float,
+    alpha_je: np.ndarray,
+    p: np.ndarray,
+    g: np.ndarray,
+) -> bool:
+    """``(dV_r/ds)^T`` (2N,) of Eq. (3) (``PAPER``) or its C2 variant (``SMOOTH``) into ``g``, 1/px.
+
+    :func:`vsplan.planning.potentials.repulsive_gradient_s` with the per-point, per-edge influence distances
+    ``alpha_je`` (N, 4). Returns whether ``g`` has a non-zero entry.
+    """
+    n = p.shape[0]
+    nonzero = False
+    if barrier == SMOOTH:
+        for j in range(n):
+            uc = p[j, 0] - u0
+            vc = p[j, 1] - v0
+            g[2 * j] = 0.5 * (_dphi(uc - u_m, alpha_je[j, 0]) - _dphi(u_M - uc, alpha_je[j, 1]))
+            g[2 * j + 1] = 0.5 * (_dphi(vc - v_m, alpha_je[j, 2]) - _dphi(v_M - vc, alpha_je[j, 3]))
+            if g[2 * j] != 0.0 or g[2 * j + 1] != 0.0:
+                nonzero = True
+        return nonzero
+    in_c = False
+    for j in range(n):
+        uc = p[j, 0] - u0
+        vc = p[j, 1] - v0
+        if (
+            uc - u_m <= alpha_je[j, 0]
+            or u_M - uc <= alpha_je[j, 1]
+            or vc - v_m <= alpha_je[j, 2]
+            or v_M - vc <= alpha_je[j, 3]
+        ):
+            in_c = True
+    for j in range(n):
+        if in_c:
+            uc = p[j, 0] - u0
+            vc = p[j, 1] - v0
+            g[2 * j] = 0.5 * (1.0 / (u_M - uc) + 1.0 / (u_m - uc))
+            g[2 * j + 1] = 0.5 * (1.0 / (v_M - vc) + 1.0 / (v_m - vc))
+        else:
+            g[2 * j] = 0.0
+            g[2 * j + 1] = 0.0
+        if g[2 * j] != 0.0 or g[2 * j + 1] != 0.0:
+            nonzero = True
+    return nonzero
+
+
+@_jit
+def repulsive_force(J: np.ndarray, g: np.ndarray, b: float, nonzero: bool, out: np.ndarray) -> None:
+    """``F_r = -b J^T g`` (sec. 2; sec. 3.2) into ``out`` (6,).
+
+    :func:`vsplan.planning.core.repulsive_force_from_jacobian`; ``nonzero``: whether ``g`` has a non-zero entry.
+    """
+    for c in range(6):
+        out[c] = 0.0
+    if not nonzero:
+        return
+    rows = J.shape[0]
+    for c in range(6):
+        acc = 0.0
+        for r in range(rows):
+            acc += J[r, c] * g[r]
+        out[c] = -acc * b
+
+
+@_jit
+def attractive_force(a: float, ups: np.ndarray, out: np.ndarray) -> None:
+    """``F_a = -a Upsilon``, Eq. (2), into ``out`` (6,)."""
+    for i in range(6):
+        out[i] = -a * ups[i]
+
+
+@_jit
+def image_rate(J: np.ndarray, direc: np.ndarray) -> float:
+    """``max_j ||J_j d||`` (px per Upsilon unit): :func:`vsplan.planning.core.image_rate`."""
+    n = J.shape[0] // 2
+    best = 0.0
+    for j in range(n):
+        a0 = 0.0
+        a1 = 0.0
+        for c in range(6):
+            a0 += J[2 * j, c] * direc[c]
+            a1 += J[2 * j + 1, c] * direc[c]
+        h = math.hypot(a0, a1)
+        if h > best or h != h:
+            best = h
+    return best
+
+
+@_jit
+def path_step(ups: np.ndarray, direc: np.ndarray, eps: float, out: np.ndarray) -> None:
+    """``Upsilon_{k+1} = Upsilon_k + eps_k F / ||F||``, Eq. (1), into ``out`` (6,); ``direc = F / ||F||``."""
+    for i in range(6):
+        out[i] = ups[i] + eps * direc[i]
 
 
 @_jit
@@ -341,6 +407,26 @@ def _norm6(x: np.ndarray) -> float:
 
 
 @_jit
+def _forces(
+    kind, pts, d_star, fx, fy, u0, v0, u_m, u_M, v_m, v_M, alpha_je, barrier, repulsion, a, b, ups, p, depth, R,
+    Li, J, g, fa, fr,
+) -> bool:
+    """Jacobian ``J`` and forces ``F_a``, ``F_r`` at one sample; returns whether ``F_r`` is non-zero."""
+    jacobian(kind, d_star, fx, fy, u0, v0, ups, p, depth, R, Li, J)
+    attractive_force(a, ups, fa)
+    if repulsion:
+        nz = barrier_gradient(barrier, u0, v0, u_m, u_M, v_m, v_M, alpha_je, p, g)
+        repulsive_force(J, g, b, nz, fr)
+    else:
+        for i in range(6):
+            fr[i] = 0.0
+    for i in range(6):
+        if fr[i] != 0.0:
+            return True
+    return False
+
+
+@_jit
 def generate_path(
     kind: int,
     pts: np.ndarray,
@@ -354,16 +440,18 @@ def generate_path(
     u_M: float,
     v_m: float,
     v_M: float,
-    alpha: float,
+    alpha_je: np.ndarray,
+    barrier: int,
     repulsion: bool,
     a: float,
     b: float,
-    step: float,
-    min_step: float,
+    step_px: float,
+    min_step_px: float,
     frac: float,
     max_iterations: int,
     stall_window: int,
     stall_fraction: float,
+    far_diagonals: float,
     U: np.ndarray,
     P: np.ndarray,
     D: np.ndarray,
@@ -372,13 +460,14 @@ def generate_path(
     FR: np.ndarray,
     EPS: np.ndarray,
     DIST: np.ndarray,
+    ARC: np.ndarray,
 ) -> tuple[int, int, int]:
     """Eq. (1) ``Upsilon_{k+1} = Upsilon_k + eps_k F / ||F||`` with ``F = F_a + F_r`` (Eq. 2-3), in place.
 
     ``U[0]`` holds ``Upsilon_0``. The per-sample outputs ``U`` (M, 6), ``P`` (M, N, 2), ``D`` (M, N),
-    ``RR`` (M, 3, 3), ``FA``/``FR`` (M, 6), ``EPS`` (M,), ``DIST`` (M,) need ``M >= max_iterations + 1``
-    rows. Same step policy, final step and stall detection as
-    :func:`vsplan.planning.core.generate_path`.
+    ``RR`` (M, 3, 3), ``FA``/``FR`` (M, 6), ``EPS``, ``DIST``, ``ARC`` (M,) need ``M >= max_iterations + 1``
+    rows. Same step policy (``eps_k = step_px / max_j ||J_j F/||F|| ||``, halved until border-safe), final
+    step and stall detection as :func:`vsplan.planning.core.generate_path`.
 
     Returns
     -------
@@ -388,6 +477,7 @@ def generate_path(
     """
     npts = pts.shape[0]
     Li = np.empty((3, 3))
+    J = np.empty((2 * npts, 6))
     g = np.empty(2 * npts)
     F = np.empty(6)
     direc = np.empty(6)
@@ -395,49 +485,25 @@ def generate_path(
     features(kind, pts, nvec, fx, fy, u0, v0, U[0], P[0], D[0], RR[0])
     EPS[0] = 0.0
     DIST[0] = _norm6(U[0])
+    ARC[0] = 0.0
     status = ITERATION_CAP
     k_end = max_iterations
     steps = 1
-    threshold = stall_fraction * stall_window * step
-    prefix_min = np.inf  # min(DIST[: steps - stall_window]), kept up to date as steps grows
+    W = stall_window
+    far = far_diagonals * math.hypot(u_M - u_m, v_M - v_m)
+    prefix_min = np.inf  # min(DIST[: steps - W]), kept up to date as steps grows
     forces_done = False
     for k in range(max_iterations):
         cur = steps - 1
         nxt = steps
         ups = U[cur]
-        for i in range(6):
-            FA[cur, i] = -a * ups[i]
-        if repulsion:
-            repulsive_force(
-                kind, d_star, fx, fy, u0, v0, u_m, u_M, v_m, v_M, alpha, b, ups, P[cur], D[cur], RR[cur], Li, g,
-                FR[cur],
-            )
-        else:
-            for i in range(6):
-                FR[cur, i] = 0.0
-        fr_any = False
-        for i in range(6):
-            if FR[cur, i] != 0.0:
-                fr_any = True
+        fr_any = _forces(
+            kind, pts, d_star, fx, fy, u0, v0, u_m, u_M, v_m, v_M, alpha_je, barrier, repulsion, a, b, ups,
+            P[cur], D[cur], RR[cur], Li, J, g, FA[cur], FR[cur],
+        )
         for j in range(npts):
             m_cur[j] = _margin(P[cur, j, 0], P[cur, j, 1], u0, v0, u_m, u_M, v_m, v_M)
         d = DIST[cur]
-        if d <= step and not fr_any:
-            # Final step straight onto the goal (Eq. (1) with eps = d).
-            for i in range(6):
-                U[nxt, i] = 0.0
-            features(kind, pts, nvec, fx, fy, u0, v0, U[nxt], P[nxt], D[nxt], RR[nxt])
-            if (not repulsion) or _safe(P[cur], m_cur, P[nxt], D[nxt], u0, v0, u_m, u_M, v_m, v_M, frac):
-                EPS[nxt] = d
-                DIST[nxt] = 0.0
-                for i in range(6):
-                    FA[nxt, i] = 0.0
-                    FR[nxt, i] = 0.0
-                steps += 1
-                status = CONVERGED
-                k_end = k
-                forces_done = True
-                break
         for i in range(6):
             F[i] = FA[cur, i] + FR[cur, i]
         nF = _norm6(F)
@@ -448,19 +514,35 @@ def generate_path(
             break
         for i in range(6):
             direc[i] = F[i] / nF
-        if not fr_any:
-            eps = d if d < step else step
-        else:
-            eps = step
+        rate = image_rate(J, direc)
+        if (not fr_any) and rate * d <= step_px:
+            # Final step straight onto the goal (Eq. (1) with eps = d).
+            for i in range(6):
+                U[nxt, i] = 0.0
+            features(kind, pts, nvec, fx, fy, u0, v0, U[nxt], P[nxt], D[nxt], RR[nxt])
+            if (not repulsion) or _safe(P[cur], m_cur, P[nxt], D[nxt], u0, v0, u_m, u_M, v_m, v_M, frac):
+                EPS[nxt] = d
+                DIST[nxt] = 0.0
+                ARC[nxt] = ARC[cur] + d
+                for i in range(6):
+                    FA[nxt, i] = 0.0
+                    FR[nxt, i] = 0.0
+                steps += 1
+                status = CONVERGED
+                k_end = k
+                forces_done = True
+                break
+        eps = step_px / rate if rate > 0 else d
+        if (not fr_any) and d < eps:
+            eps = d
         collapse = False
         while True:
-            for i in range(6):
-                U[nxt, i] = ups[i] + eps * direc[i]
+            path_step(ups, direc, eps, U[nxt])
             features(kind, pts, nvec, fx, fy, u0, v0, U[nxt], P[nxt], D[nxt], RR[nxt])
             if (not repulsion) or _safe(P[cur], m_cur, P[nxt], D[nxt], u0, v0, u_m, u_M, v_m, v_M, frac):
                 break
             eps *= 0.5
-            if eps < min_step:
+            if not eps * rate >= min_step_px:  # NaN-safe: an infinite or undefined rate collapses too
                 collapse = True
                 break
         if collapse:
@@ -470,17 +552,17 @@ def generate_path(
             break
         EPS[nxt] = eps
         DIST[nxt] = _norm6(U[nxt])
+        ARC[nxt] = ARC[cur] + eps
         steps += 1
         if not repulsion:
             behind = False
             for j in range(npts):
-                if D[nxt, j] <= 0:
+                if D[nxt, j] <= 0 or math.hypot(P[nxt, j, 0] - u0, P[nxt, j, 1] - v0) > far:
                     behind = True
             if behind:
                 status = DEGENERATE
                 k_end = k
                 break
-        W = stall_window
         if steps > W:
             v = DIST[steps - W - 1]
             if v < prefix_min:
@@ -489,21 +571,15 @@ def generate_path(
             for i in range(steps - W, steps):
                 if DIST[i] < wmin:
                     wmin = DIST[i]
-            if prefix_min - wmin < threshold:
+            if prefix_min - wmin < stall_fraction * (ARC[steps - 1] - ARC[steps - 1 - W]):
                 status = STALL
                 k_end = k
                 break
     if not forces_done:
         # Forces at the last sample (for a complete per-step record).
         last = steps - 1
-        for i in range(6):
-            FA[last, i] = -a * U[last, i]
-        if repulsion:
-            repulsive_force(
-                kind, d_star, fx, fy, u0, v0, u_m, u_M, v_m, v_M, alpha, b, U[last], P[last], D[last], RR[last],
-                Li, g, FR[last],
-            )
-        else:
-            for i in range(6):
-                FR[last, i] = 0.0
+        _forces(
+            kind, pts, d_star, fx, fy, u0, v0, u_m, u_M, v_m, v_M, alpha_je, barrier, repulsion, a, b, U[last],
+            P[last], D[last], RR[last], Li, J, g, FA[last], FR[last],
+        )
     return status, k_end, steps

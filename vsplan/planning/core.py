@@ -1,18 +1,28 @@
-"""The potential-field path generator shared by both planners: Eq. (1) with a border-safe step policy.
+"""The potential-field path generator shared by both planners: Eq. (1) with an image-space step policy.
 
 A planner supplies an :class:`ImageModel`: the planned image points ``s(Upsilon)`` (pixels) and their
 Jacobian ``ds/dUpsilon`` (Eq. (4)/(9) times ``M_Upsilon``, sec. 2 / Eq. (10)). This module turns them into
 the path ``Upsilon_0 .. Upsilon_K`` by
 
-    Upsilon_{k+1} = Upsilon_k + eps_k F(Upsilon_k) / ||F(Upsilon_k)||        (Eq. 1)
+    Upsilon_{k+1} = Upsilon_k + eps_k F(Upsilon_k) / ||F(Upsilon_k)||        (Eq. 1, :func:`path_step`)
 
-with ``F = F_a + F_r`` (Eq. 2, Eq. 3). :func:`generate_path` is the readable reference; the planners run
+with ``F = F_a + F_r`` (Eq. 2, Eq. 3 and its smooth variant, :mod:`vsplan.planning.potentials`).
+
+**Step policy** (:class:`PlannerOptions`): ``eps_k`` is chosen so that the fastest planned point moves by
+``step_px`` pixels (first order, ``eps_k = step_px / max_j ||J_j F / ||F|| ||``), then halved until the step
+is border-safe. A step so defined does not depend on the parameterization (``t`` in metres for sec. 2,
+``t / d*`` for sec. 3), the target size or its distance: known-target and planar plans of one scene take
+comparable numbers of steps (issue 10; a fixed length in Upsilon units took 1,600 vs 5,800-9,300 steps).
+The iteration budget follows from the problem (:func:`iteration_budget`).
+
+:func:`generate_path` is the readable reference; the planners run
 :func:`vsplan.planning.fast.generate_path_fast` by default, a compiled transcription with the same contract
 and the same path to rounding (``tests/test_planning_fast.py``). This module imports neither PyBullet nor MCAP.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, replace
 from typing import Protocol
 
@@ -20,78 +30,104 @@ import numpy as np
 
 from vsplan._types import Array
 from vsplan.planning.occlusion import OcclusionPotential, check_goal_visible
-from vsplan.planning.potentials import ImageLimits, repulsive_gradient_s
+from vsplan.planning.potentials import (
+    BARRIERS,
+    Barrier,
+    ImageLimits,
+    attractive_force,
+    influence_distances,
+    repulsive_gradient_s,
+)
 from vsplan.planning.result import PlanResult, PlanStatus
+
+#: Without the barrier, a planned point farther than this many image diagonals from the principal point is
+#: about to pass behind the camera (its image diverges as Z -> 0+): the plan ends ``DEGENERATE`` (the paper's
+#: Figure 4c path reaches 0.7 diagonals).
+FAR_DIAGONALS = 4.0
 
 
 def default_alpha(width: int) -> float:
-    """Barrier influence distance (px) when none is given: 50 px per 640 px of image width.
+    """Barrier influence distance (px) when none is given: 50 px per 640 px of image width (Eq. 3).
 
-    It acts on the mark centres, so it must exceed the marks' image radius (~20 px for the paper's disks at
-    640x480) plus the tracking error, and stay below the desired image's margin (else the goal lies inside
-    the barrier).
+    It acts on the mark centres, so it should exceed the marks' image radius (~20 px for the paper's disks at
+    640x480) plus the tracking error; close to the goal it is limited by the desired margins
+    (:func:`~vsplan.planning.potentials.influence_distances`), so the goal is never inside the barrier.
     """
     return 50.0 * width / 640.0
 
 
 @dataclass(frozen=True)
 class PlannerOptions:
-    """Settings of the path generator.
+    """Settings of the path generator: the single source of the planner's defaults.
 
     Attributes
     ----------
     alpha : float or None
-        Influence distance of the image edges (px), Eq. (3). None: :func:`default_alpha` of the image
-        width (resolved by :meth:`for_image`, which the planners call).
+        Influence distance of the image edges (px), Eq. (3); ``None``: :func:`default_alpha` of the image
+        width (resolved by :meth:`for_image`).
+        Each point's distance is further limited by its desired margin (``goal_fraction``).
+    barrier : {"smooth", "paper"}
+        ``"smooth"``: the C2 variant of Eq. (3) (:func:`~vsplan.planning.potentials.smooth_barrier_term`);
+        ``"paper"``: Eq. (3) as printed, discontinuous at the edge of its set ``C`` (the path chatters there:
+        step-by-step arc length 2.85x / 3.02x the arc sampled every 50 steps on the paper case).
+    goal_fraction : float
+        ``alpha_je = min(alpha, goal_fraction * d*_je)`` with ``d*_je`` the desired point's distance to each
+        edge (:func:`~vsplan.planning.potentials.influence_distances`): the barrier vanishes at the goal.
     repulsion : bool
         Use the field-of-view barrier. ``False`` reproduces the paper's Figure 4c (the path is a straight
-        line in Upsilon and points may leave the image; no border check is made).
+        line in Upsilon and points may leave the image; no border check is made; a point going behind the
+        camera, or beyond :data:`FAR_DIAGONALS` image diagonals, ends the plan ``DEGENERATE``).
     a : float
         Attractive gain of Eq. (2).
     b : float
         Weight of the repulsive force (the paper uses 1).
-    step : float
-        Nominal step length ``eps`` of Eq. (1), in Upsilon units (m or d* for translation, rad for rotation).
-        Where the barrier switches on and off at the edge of its region ``C`` (Eq. 3 is discontinuous there),
-        the path zig-zags with an amplitude proportional to ``eps``: measured on the paper's case, the largest
-        second difference of the planned points is 15.6 px at 0.01, 4.1 px at 0.002 (the default, ~1700
-        steps, ~4 ms per plan with the compiled kernel).
-    min_step : float
-        The step policy halves ``eps`` until the step is safe; below ``min_step`` the plan fails with
-        ``STEP_COLLAPSE``.
+    step_px : float
+        Step policy: the image displacement (px) of the fastest planned point per step (first order).
+    min_step_px : float
+        The policy halves a step until it is border-safe; when the fastest point would move less than this
+        (px), the plan fails with ``STEP_COLLAPSE``.
     displacement_fraction : float
         Step safety rule: no planned point may move by more than this fraction of its current distance to
         the image border in one step, and every point must stay strictly inside. Since a point moves along
         a nearly straight segment within a step, it can then never cross the border (docs/DESIGN.md, hazards).
-    max_iterations : int
-        Iteration cap (``ITERATION_CAP``).
+    max_iterations : int or None
+        Iteration cap (``ITERATION_CAP``); ``None``: :func:`iteration_budget`.
+    budget_factor : float
+        Multiple of the shortest plausible path in the derived budget (:func:`iteration_budget`).
     stall_window : int
         Local-minimum detector: over this many steps, ...
     stall_fraction : float
-        ... the best distance to the goal ``||Upsilon||`` must improve by at least
-        ``stall_fraction * stall_window * step``, or the plan ends with ``LOCAL_MINIMUM``.
+        ... the best distance to the goal ``||Upsilon||`` must improve by at least ``stall_fraction`` times the
+        length travelled in Upsilon over the window, or the plan ends with ``LOCAL_MINIMUM``.
     """
 
     alpha: float | None = None
+    barrier: Barrier = "smooth"
+    goal_fraction: float = 0.5
     repulsion: bool = True
     a: float = 1.0
     b: float = 1.0
-    step: float = 0.002
-    min_step: float = 1e-7
+    step_px: float = 1.0
+    min_step_px: float = 1e-6
     displacement_fraction: float = 0.5
-    max_iterations: int = 5000
+    max_iterations: int | None = None
+    budget_factor: float = 4.0
     stall_window: int = 200
     stall_fraction: float = 0.05
 
     def __post_init__(self) -> None:
+        if self.barrier not in BARRIERS:
+            raise ValueError(f"planner option barrier={self.barrier!r} must be one of {BARRIERS}")
         checks = {
             "alpha": self.alpha is None or self.alpha > 0,
+            "goal_fraction": 0 < self.goal_fraction < 1,
             "a": self.a > 0,
             "b": self.b >= 0,
-            "step": self.step > 0,
-            "min_step": 0 < self.min_step <= self.step,
+            "step_px": self.step_px > 0,
+            "min_step_px": 0 < self.min_step_px <= self.step_px,
             "displacement_fraction": 0 < self.displacement_fraction < 1,
-            "max_iterations": self.max_iterations >= 1,
+            "max_iterations": self.max_iterations is None or self.max_iterations >= 1,
+            "budget_factor": self.budget_factor >= 1,
             "stall_window": self.stall_window >= 2,
             "stall_fraction": 0 <= self.stall_fraction < 1,
         }
@@ -116,18 +152,74 @@ class ImageModel(Protocol):
         """``ds/dUpsilon`` in pixels per Upsilon unit, shape (2N, 6)."""
         ...
 
+    def kernel_data(self) -> tuple[int, Array, Array, float]:
+        """``(kind, pts, nvec, d_star)`` for the compiled kernel (:mod:`vsplan.planning._kernels`)."""
+        ...
 
-def repulsive_force(
-    model: ImageModel, upsilon: Array, p: Array, depth: Array, gRc: Array, K: Array, lim: ImageLimits
-) -> Array:
-    """``F_r = -M^T L^T (dV_r/ds)^T`` (sec. 2, and sec. 3.2 with Eq. 9-10), shape (6,).
 
-    ``(dV_r/ds)`` is taken in centred pixels; ``ds/dUpsilon = L M`` comes from the model.
+def vec_norm(x: Array) -> float:
+    """Euclidean norm of a short vector, summed in order (the kernel's ``_norm6``)."""
+    return math.sqrt(float((x * x).sum()))
+
+
+def path_step(upsilon: Array, force: Array, eps: float) -> Array:
+    r"""One increment of the path, Eq. (1), shape (6,).
+
+    .. math:: \Upsilon_{k+1} = \Upsilon_k + \varepsilon_k \frac{\mathbf{F}(\Upsilon_k)}{\|\mathbf{F}(\Upsilon_k)\|}
+              \qquad (1)
     """
-    g = repulsive_gradient_s(p[:, 0] - K[0, 2], p[:, 1] - K[1, 2], lim)
+    return upsilon + eps * (force / vec_norm(force))
+
+
+def repulsive_force_from_jacobian(J: Array, g: Array, b: float = 1.0) -> Array:
+    r"""Repulsive force of the barrier Eq. (3) (sec. 2; sec. 3.2 with Eq. 9-10), shape (6,).
+
+    .. math:: \mathbf{F}_r = -\mathbf{M}_\Upsilon^T \mathbf{L}^T \left(\frac{\partial V_r}{\partial
+              \mathbf{s}}\right)^T = -\mathbf{J}_s^T \left(\frac{\partial V_r}{\partial \mathbf{s}}\right)^T
+
+    ``J`` is ``ds/dUpsilon = L M_Upsilon`` (2N, 6) in px per Upsilon unit, ``g = (dV_r/ds)^T`` (2N,) in 1/px.
+    """
     if not np.any(g):
         return np.zeros(6)
-    return -(model.jacobian(upsilon, p, depth, gRc).T @ g)
+    return -(J * g[:, None]).sum(axis=0) * b
+
+
+def repulsive_force(
+    model: ImageModel,
+    upsilon: Array,
+    p: Array,
+    depth: Array,
+    gRc: Array,
+    K: Array,
+    lim: ImageLimits,
+    alpha_je: Array | None = None,
+    barrier: Barrier = "smooth",
+) -> Array:
+    """``F_r = -M^T L^T (dV_r/ds)^T`` for the model's image at ``upsilon``, shape (6,) (b = 1)."""
+    g = repulsive_gradient_s(p[:, 0] - K[0, 2], p[:, 1] - K[1, 2], lim, alpha_je, barrier)
+    return repulsive_force_from_jacobian(model.jacobian(upsilon, p, depth, gRc), g)
+
+
+def image_rate(J: Array, direction: Array) -> float:
+    """Image speed of the fastest point per unit step along ``direction`` (6,): ``max_j ||J_j d||`` (px)."""
+    v = (J * direction[None, :]).sum(axis=1)
+    return float(np.max(np.hypot(v[0::2], v[1::2])))
+
+
+def iteration_budget(p_init: Array, p_goal: Array, thetau_init: Array, image_size: tuple[int, int],
+                     opts: PlannerOptions) -> int:
+    """Iteration cap derived from the problem when ``opts.max_iterations`` is ``None``.
+
+    A lower bound of the fastest point's image path is ``L0 = max_j ||p_j,init - p_j,goal||`` plus the arc
+    ``theta_init * r`` that a point at the image's half diagonal ``r`` sweeps through the initial rotation
+    angle; the budget is ``ceil(budget_factor * L0 / step_px) + stall_window`` steps.
+    """
+    if opts.max_iterations is not None:
+        return int(opts.max_iterations)
+    w, h = image_size
+    disp = float(np.max(np.hypot(p_init[:, 0] - p_goal[:, 0], p_init[:, 1] - p_goal[:, 1])))
+    L0 = disp + float(np.linalg.norm(thetau_init)) * 0.5 * math.hypot(w, h)
+    return int(math.ceil(opts.budget_factor * L0 / opts.step_px)) + int(opts.stall_window)
 
 
 def generate_path(
@@ -138,7 +230,7 @@ def generate_path(
     opts: PlannerOptions,
     occlusion: OcclusionPotential | None = None,
 ) -> dict:
-    """Run Eq. (1) from ``upsilon_init`` to the goal ``Upsilon = 0``.
+    """Run Eq. (1) from ``upsilon_init`` to the goal ``Upsilon = 0`` (readable reference).
 
     With ``occlusion`` (:mod:`vsplan.planning.occlusion`) its force ``F_o`` is added to ``F_a + F_r`` and a
     step must also keep every mark outside every occluder's silhouette (``step_safe``); a desired mark within
@@ -148,94 +240,119 @@ def generate_path(
     Returns
     -------
     dict
-        ``status``, ``message`` and per-step arrays ``upsilon`` (steps, 6), ``features`` (steps, N, 2),
-        ``depth`` (steps, N), ``gRc`` (steps, 3, 3), ``force_attractive``/``force_repulsive`` (steps, 6),
-        ``margin_px`` (steps,), ``step_length`` (steps,).
+        ``status``, ``message``, ``max_iterations`` (the budget used) and per-step arrays ``upsilon``
+        (steps, 6), ``features`` (steps, N, 2), ``depth`` (steps, N), ``gRc`` (steps, 3, 3),
+        ``force_attractive``/``force_repulsive`` (steps, 6), ``margin_px`` (steps,), ``step_length`` (steps,).
     """
     K = np.asarray(K, dtype=float)
+    opts = opts.for_image(image_size[0])
     lim = ImageLimits.from_intrinsics(K, image_size, opts.alpha)
     u0, v0 = K[0, 2], K[1, 2]
+    p_goal = model.features(np.zeros(6))[0]
+    alpha_je = influence_distances(p_goal[:, 0] - u0, p_goal[:, 1] - v0, lim, opts.goal_fraction)
 
     def margins(p: Array) -> Array:
         return lim.margin(p[:, 0] - u0, p[:, 1] - v0)
+
+    def forces(ups: Array, p: Array, depth: Array, gRc: Array) -> tuple[Array, Array, Array]:
+        J = model.jacobian(ups, p, depth, gRc)
+        fa = attractive_force(ups, opts.a)
+        if opts.repulsion:
+            g = repulsive_gradient_s(p[:, 0] - u0, p[:, 1] - v0, lim, alpha_je, opts.barrier)
+            fr = repulsive_force_from_jacobian(J, g, opts.b)
+        else:
+            fr = np.zeros(6)
+        return J, fa, fr
 
     ups = np.array(upsilon_init, dtype=float)
     if occlusion is not None and len(occlusion):
         check_goal_visible(occlusion, *model.features(np.zeros(6))[:2])
         check_goal_visible(occlusion, *model.features(ups)[:2], name="initial",
-                           required_px=occlusion.clearance_px, upsilon=ups)
+                           required_px=occlusion.clearance_px, upsilon=ups)  # fmt: skip
     else:
         occlusion = None
 
     def occ_force(ups: Array, p: Array, depth: Array, gRc: Array) -> Array:
         return np.zeros(6) if occlusion is None else occlusion.force(model, ups, p, depth, gRc)
 
-    def occ_ok(p: Array, depth: Array, cand: Array, p_new: Array, depth_new: Array) -> bool:
+    def occ_ok(ups: Array, p: Array, depth: Array, cand: Array, p_new: Array, depth_new: Array) -> bool:
         return occlusion is None or occlusion.step_safe(ups, p, depth, p_new, depth_new, cand,
-                                                         opts.displacement_fraction)
+                                                         opts.displacement_fraction)  # fmt: skip
 
     p, depth, gRc = model.features(ups)
     rec_fo: list[Array] = []
+    budget = iteration_budget(p, p_goal, ups[3:], image_size, opts)
     rec_u, rec_p, rec_d, rec_R = [ups.copy()], [p], [depth], [gRc]
-    rec_fa, rec_fr, rec_m, rec_eps = [], [], [margins(p)], [0.0]
-    dist = [float(np.linalg.norm(ups))]
-    status, message = PlanStatus.ITERATION_CAP, f"no convergence within {opts.max_iterations} steps"
+    rec_fa, rec_fr, rec_eps = [], [], [0.0]
+    dist = [vec_norm(ups)]
+    arc = [0.0]  # cumulative Upsilon length travelled, per sample
+    status, message = PlanStatus.ITERATION_CAP, f"no convergence within {budget} steps"
+    W = opts.stall_window
+    far = FAR_DIAGONALS * math.hypot(lim.u_M - lim.u_m, lim.v_M - lim.v_m)
 
-    for k in range(opts.max_iterations):
-        fa = -opts.a * ups
-        fr = repulsive_force(model, ups, p, depth, gRc, K, lim) * opts.b if opts.repulsion else np.zeros(6)
+    for k in range(budget):
+        J, fa, fr = forces(ups, p, depth, gRc)
         fo = occ_force(ups, p, depth, gRc)
-        rec_fo.append(fo)
         rec_fa.append(fa)
         rec_fr.append(fr)
+        rec_fo.append(fo)
         d = dist[-1]
-        if d <= opts.step and not np.any(fr) and not np.any(fo):
+        F = fa + fr + fo
+        nF = vec_norm(F)
+        if nF == 0.0:
+            status, message = PlanStatus.LOCAL_MINIMUM, f"zero total force at step {k}"
+            break
+        direction = F / nF
+        rate = image_rate(J, direction)
+        no_fr = not (np.any(fr) or np.any(fo))
+        if no_fr and rate * d <= opts.step_px:
             # Final step: straight onto the goal (F is along -Upsilon there, so this is Eq. (1) with eps = d).
             target = np.zeros(6)
             p_new, depth_new, R_new = model.features(target)
             ok = (not opts.repulsion) or _safe(p, p_new, depth_new, margins, opts)
-            if ok and occ_ok(p, depth, target, p_new, depth_new):
+            if ok and occ_ok(ups, p, depth, target, p_new, depth_new):
                 ups, p, depth, gRc = target, p_new, depth_new, R_new
-                _append(rec_u, rec_p, rec_d, rec_R, rec_m, rec_eps, ups, p, depth, gRc, margins(p), d)
+                _append(rec_u, rec_p, rec_d, rec_R, rec_eps, ups, p, depth, gRc, d)
                 dist.append(0.0)
+                arc.append(arc[-1] + d)
                 rec_fa.append(np.zeros(6))
                 rec_fr.append(np.zeros(6))
                 rec_fo.append(np.zeros(6))
                 status, message = PlanStatus.CONVERGED, f"goal reached in {k + 1} steps"
                 break
-        F = fa + fr + fo
-        nF = float(np.linalg.norm(F))
-        if nF == 0.0:
-            status, message = PlanStatus.LOCAL_MINIMUM, f"zero total force at step {k}"
-            break
-        direction = F / nF
-        eps = min(opts.step, d) if not (np.any(fr) or np.any(fo)) else opts.step
+        eps = opts.step_px / rate if rate > 0 else d
+        if no_fr and d < eps:
+            eps = d
         while True:
-            cand = ups + eps * direction
+            cand = path_step(ups, F, eps)
             p_new, depth_new, R_new = model.features(cand)
             image_ok = not opts.repulsion or _safe(p, p_new, depth_new, margins, opts)
-            if image_ok and occ_ok(p, depth, cand, p_new, depth_new):
+            if image_ok and occ_ok(ups, p, depth, cand, p_new, depth_new):
                 break
             eps *= 0.5
-            if eps < opts.min_step:
+            if not eps * rate >= opts.min_step_px:  # NaN-safe: an infinite or undefined rate collapses too
                 if image_ok:
                     status = PlanStatus.OCCLUDED
-                    message = f"no step longer than {opts.min_step:g} keeps the marks off the occluders at step {k}"
+                    message = (
+                        f"no step moving a point more than {opts.min_step_px:g} px keeps the marks off the "
+                        f"occluders at step {k}"
+                    )
                 else:
                     status = PlanStatus.STEP_COLLAPSE
-                    message = f"no border-safe step longer than {opts.min_step:g} at step {k}"
+                    message = f"no border-safe step moving a point more than {opts.min_step_px:g} px at step {k}"
                 break
         if status in (PlanStatus.STEP_COLLAPSE, PlanStatus.OCCLUDED):
             break
         ups, p, depth, gRc = cand, p_new, depth_new, R_new
-        _append(rec_u, rec_p, rec_d, rec_R, rec_m, rec_eps, ups, p, depth, gRc, margins(p), eps)
-        dist.append(float(np.linalg.norm(ups)))
-        if not opts.repulsion and np.any(depth <= 0):
+        _append(rec_u, rec_p, rec_d, rec_R, rec_eps, ups, p, depth, gRc, eps)
+        dist.append(vec_norm(ups))
+        arc.append(arc[-1] + eps)
+        if not opts.repulsion and (np.any(depth <= 0) or np.any(np.hypot(p[:, 0] - u0, p[:, 1] - v0) > far)):
+            # Without the barrier, a point's image diverges as it approaches the camera plane (Z -> 0+).
             status, message = PlanStatus.DEGENERATE, f"a point went behind the camera at step {k + 1}"
             break
         n = len(dist)
-        W = opts.stall_window
-        if n > W and min(dist[: n - W]) - min(dist[n - W :]) < opts.stall_fraction * W * opts.step:
+        if n > W and min(dist[: n - W]) - min(dist[n - W :]) < opts.stall_fraction * (arc[-1] - arc[n - 1 - W]):
             status = PlanStatus.LOCAL_MINIMUM
             message = (
                 f"no progress over the last {W} steps at step {k + 1}: ||Upsilon|| = {dist[-1]:.4f}, "
@@ -248,32 +365,33 @@ def generate_path(
             break
 
     # Forces at the last sample (for a complete per-step record).
-    while len(rec_fa) < len(rec_u):
-        rec_fa.append(-opts.a * ups)
-        rec_fr.append(
-            repulsive_force(model, ups, p, depth, gRc, K, lim) * opts.b if opts.repulsion else np.zeros(6)
-        )
+    if len(rec_fa) < len(rec_u):
+        _, fa, fr = forces(ups, p, depth, gRc)
+        rec_fa.append(fa)
+        rec_fr.append(fr)
         rec_fo.append(occ_force(ups, p, depth, gRc))
+    feats = np.array(rec_p)
     extra = {}
     if occlusion is not None:
-        P, D = np.array(rec_p), np.array(rec_d)
+        D = np.array(rec_d)
         extra = {
             "force_occlusion": np.array(rec_fo[: len(rec_u)]),
             "occlusion_margin_px": np.array(
-                [occlusion.min_distance(u, pk, dk) for u, pk, dk in zip(rec_u, P, D, strict=True)]
+                [occlusion.min_distance(u, pk, dk) for u, pk, dk in zip(rec_u, feats, D, strict=True)]
             ),
         }
     return {
         **extra,
         "status": status,
         "message": message,
+        "max_iterations": budget,
         "upsilon": np.array(rec_u),
-        "features": np.array(rec_p),
+        "features": feats,
         "depth": np.array(rec_d),
         "gRc": np.array(rec_R),
         "force_attractive": np.array(rec_fa[: len(rec_u)]),
         "force_repulsive": np.array(rec_fr[: len(rec_u)]),
-        "margin_px": np.array([m.min() for m in rec_m]),
+        "margin_px": lim.margin(feats[:, :, 0] - u0, feats[:, :, 1] - v0).min(axis=1),
         "step_length": np.array(rec_eps),
     }
 
@@ -289,12 +407,11 @@ def _safe(p: Array, p_new: Array, depth_new: Array, margins, opts: PlannerOption
     return bool(np.all(disp <= opts.displacement_fraction * margins(p)))
 
 
-def _append(rec_u, rec_p, rec_d, rec_R, rec_m, rec_eps, ups, p, depth, gRc, m, eps) -> None:
+def _append(rec_u, rec_p, rec_d, rec_R, rec_eps, ups, p, depth, gRc, eps) -> None:
     rec_u.append(np.array(ups, dtype=float))
     rec_p.append(p)
     rec_d.append(depth)
     rec_R.append(gRc)
-    rec_m.append(m)
     rec_eps.append(float(eps))
 
 
@@ -329,15 +446,12 @@ def build_result(method: str, path: dict, s_init, s_goal, K, image_size, opts: P
     c = np.concatenate(([0.0], np.cumsum(dl)))
     lam = c / c[-1] if c[-1] > 0 else np.zeros_like(c)
     features, resid = blend_endpoints(path["features"], s_init, s_goal, lam, status == PlanStatus.CONVERGED)
+    opts = opts.for_image(image_size[0])
     lim = ImageLimits.from_intrinsics(K, image_size, opts.alpha)
     margin = lim.margin(features[:, :, 0] - K[0, 2], features[:, :, 1] - K[1, 2]).min(axis=1)
     message = path["message"]
-    goal_margin = float(lim.margin(s_goal[:, 0] - K[0, 2], s_goal[:, 1] - K[1, 2]).min())
-    if opts.repulsion and status != PlanStatus.CONVERGED and goal_margin <= opts.alpha:
-        message += (
-            f"; the desired image is {goal_margin:.1f} px from the border, within alpha = {opts.alpha:g} px: "
-            "the goal lies inside the barrier, so it is not a minimum of V (reduce alpha)"
-        )
+    # The options as used: alpha and the iteration budget resolved.
+    used = {**asdict(opts), "max_iterations": int(path["max_iterations"])}
     return PlanResult(
         method=method,
         status=status,
@@ -351,6 +465,6 @@ def build_result(method: str, path: dict, s_init, s_goal, K, image_size, opts: P
         image_size=tuple(int(x) for x in image_size),
         endpoint_residual_px=resid,
         message=message,
-        options=asdict(opts),
+        options=used,
         **extra,
     )

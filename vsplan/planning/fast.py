@@ -7,6 +7,9 @@ The readable reference is :func:`vsplan.planning.core.generate_path` driving an
 in a numba kernel, and returns the same dictionary; ``tests/test_planning_fast.py`` checks that both agree
 (same status and number of steps, features to 1e-9 px, ``Upsilon`` to 1e-12).
 
+The kernel does not import the model classes: a model hands it ``model.kernel_data()``
+(:mod:`vsplan.planning.kinds`), so that ``known.py`` / ``planar.py`` import this module and not the reverse.
+
 numba is imported on the first fast plan (not by ``import vsplan.planning``). The kernel is compiled once per
 installation and cached on disk (``cache=True``); a fresh process then loads it. :func:`warmup` does that
 ahead of time. This module imports neither PyBullet nor MCAP.
@@ -21,9 +24,9 @@ from typing import Literal
 import numpy as np
 
 from vsplan._types import Array
-from vsplan.planning.core import ImageModel, PlannerOptions, generate_path
+from vsplan.planning.core import FAR_DIAGONALS, ImageModel, PlannerOptions, generate_path, iteration_budget
 from vsplan.planning.occlusion import OcclusionPotential
-from vsplan.planning.potentials import ImageLimits
+from vsplan.planning.potentials import ImageLimits, influence_distances
 from vsplan.planning.result import PlanStatus
 
 Implementation = Literal["fast", "reference"]
@@ -66,15 +69,16 @@ def warmup() -> float:
     m = 3
     out = _allocate(m, pts.shape[0])
     out[0][0] = [0.01, 0.0, 0.0, 0.0, 0.0, 0.01]
+    alpha_je = np.full((pts.shape[0], 4), 30.0)
     kn.generate_path(
-        kn.KNOWN, pts, np.zeros(3), 1.0, 800.0, 800.0, 320.0, 240.0, -320.0, 320.0, -240.0, 240.0, 30.0, True,
-        1.0, 1.0, 0.01, 1e-7, 0.5, m - 1, 200, 0.05, *out,
+        kn.KNOWN, pts, np.zeros(3), 1.0, 800.0, 800.0, 320.0, 240.0, -320.0, 320.0, -240.0, 240.0, alpha_je,
+        kn.SMOOTH, True, 1.0, 1.0, 1.0, 1e-6, 0.5, m - 1, 200, 0.05, FAR_DIAGONALS, *out,
     )
     return time.perf_counter() - t0
 
 
 def _allocate(rows: int, npts: int) -> tuple[Array, ...]:
-    """Output buffers of the kernel: U, P, D, RR, FA, FR, EPS, DIST."""
+    """Output buffers of the kernel: U, P, D, RR, FA, FR, EPS, DIST, ARC."""
     return (
         np.zeros((rows, 6)),
         np.empty((rows, npts, 2)),
@@ -84,28 +88,17 @@ def _allocate(rows: int, npts: int) -> tuple[Array, ...]:
         np.empty((rows, 6)),
         np.empty(rows),
         np.empty(rows),
+        np.empty(rows),
     )
 
 
 def _model_data(model: ImageModel, K: Array) -> tuple[int, Array, Array, float]:
-    """``(kind, pts, nvec, d_star)`` of a known-target or planar-target model, for the kernel.
-
-    The models are told apart by their data (``gP``: the known target's points in the goal frame;
-    ``m_star``, ``n_star``, ``d_star``: the planar target's), so this module does not import them.
-    """
-    kn = kernels()
+    """``(kind, pts, nvec, d_star)`` of a model (``model.kernel_data()``), for the kernel."""
     if not np.array_equal(np.asarray(model.K, dtype=float), K):  # type: ignore[attr-defined]
         raise ValueError("the fast path needs the model's intrinsics to be the K given to the path generator")
-    if hasattr(model, "gP"):
-        return kn.KNOWN, np.ascontiguousarray(model.gP, dtype=float), np.zeros(3), 1.0
-    if all(hasattr(model, a) for a in ("m_star", "n_star", "d_star")):
-        return (
-            kn.PLANAR,
-            np.ascontiguousarray(model.m_star, dtype=float),
-            np.ascontiguousarray(model.n_star, dtype=float),
-            float(model.d_star),
-        )
-    raise TypeError(f"the fast path supports KnownTargetModel and PlanarTargetModel, not {type(model).__name__}")
+    if not hasattr(model, "kernel_data"):
+        raise TypeError(f"the fast path needs a model with kernel_data(), not {type(model).__name__}")
+    return model.kernel_data()
 
 
 def generate_path_fast(
@@ -119,9 +112,9 @@ def generate_path_fast(
 
     Parameters
     ----------
-    model : KnownTargetModel or PlanarTargetModel
-        Image model: ``s(Upsilon)`` by projection (sec. 2) or by Eq. (11); ``ds/dUpsilon`` by Eq. (4) or
-        Eq. (9) times ``M_Upsilon`` (Eq. 10). Its intrinsics must be ``K``.
+    model : ImageModel
+        Image model with ``kernel_data()``: ``s(Upsilon)`` by projection (sec. 2) or by Eq. (11);
+        ``ds/dUpsilon`` by Eq. (4) or Eq. (9) times ``M_Upsilon`` (Eq. 10). Its intrinsics must be ``K``.
     upsilon_init : ndarray, shape (6,)
         ``Upsilon_0``.
     K : ndarray, shape (3, 3)
@@ -134,24 +127,31 @@ def generate_path_fast(
         Same keys, shapes and values (to rounding) as :func:`vsplan.planning.core.generate_path`.
     """
     K = np.asarray(K, dtype=float)
+    opts = opts.for_image(image_size[0])
     lim = ImageLimits.from_intrinsics(K, image_size, opts.alpha)
     kind, pts, nvec, d_star = _model_data(model, K)
     kn = kernels()
     fx, fy, u0, v0 = float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
-    rows = int(opts.max_iterations) + 1
-    out = _allocate(rows, pts.shape[0])
-    out[0][0] = np.asarray(upsilon_init, dtype=float).reshape(6)
-    code, k, steps = kn.generate_path(
-        kind, pts, nvec, d_star, fx, fy, u0, v0, lim.u_m, lim.u_M, lim.v_m, lim.v_M, lim.alpha,
-        bool(opts.repulsion), float(opts.a), float(opts.b), float(opts.step), float(opts.min_step),
-        float(opts.displacement_fraction), int(opts.max_iterations), int(opts.stall_window),
-        float(opts.stall_fraction), *out,
+    ups0 = np.asarray(upsilon_init, dtype=float).reshape(6)
+    p_goal = model.features(np.zeros(6))[0]
+    alpha_je = np.ascontiguousarray(
+        influence_distances(p_goal[:, 0] - u0, p_goal[:, 1] - v0, lim, opts.goal_fraction), dtype=float
     )
-    U, P, D, RR, FA, FR, EPS, DIST = (x[:steps].copy() for x in out)
-    status, message = _status_message(code, k, DIST, opts)
+    budget = iteration_budget(model.features(ups0)[0], p_goal, ups0[3:], image_size, opts)
+    out = _allocate(budget + 1, pts.shape[0])
+    out[0][0] = ups0
+    code, k, steps = kn.generate_path(
+        kind, pts, nvec, d_star, fx, fy, u0, v0, lim.u_m, lim.u_M, lim.v_m, lim.v_M, alpha_je,
+        kn.SMOOTH if opts.barrier == "smooth" else kn.PAPER, bool(opts.repulsion), float(opts.a), float(opts.b),
+        float(opts.step_px), float(opts.min_step_px), float(opts.displacement_fraction), budget,
+        int(opts.stall_window), float(opts.stall_fraction), FAR_DIAGONALS, *out,
+    )
+    U, P, D, RR, FA, FR, EPS, DIST, _ = (x[:steps].copy() for x in out)
+    status, message = _status_message(code, k, DIST, opts, budget)
     return {
         "status": status,
         "message": message,
+        "max_iterations": budget,
         "upsilon": U,
         "features": P,
         "depth": D,
@@ -163,7 +163,7 @@ def generate_path_fast(
     }
 
 
-def _status_message(code: int, k: int, dist: Array, opts: PlannerOptions) -> tuple[PlanStatus, str]:
+def _status_message(code: int, k: int, dist: Array, opts: PlannerOptions, budget: int) -> tuple[PlanStatus, str]:
     """The reference's status and message for a kernel status code."""
     kn = kernels()
     if code == kn.CONVERGED:
@@ -171,7 +171,9 @@ def _status_message(code: int, k: int, dist: Array, opts: PlannerOptions) -> tup
     if code == kn.ZERO_FORCE:
         return PlanStatus.LOCAL_MINIMUM, f"zero total force at step {k}"
     if code == kn.STEP_COLLAPSE:
-        return PlanStatus.STEP_COLLAPSE, f"no border-safe step longer than {opts.min_step:g} at step {k}"
+        return PlanStatus.STEP_COLLAPSE, (
+            f"no border-safe step moving a point more than {opts.min_step_px:g} px at step {k}"
+        )
     if code == kn.DEGENERATE:
         return PlanStatus.DEGENERATE, f"a point went behind the camera at step {k + 1}"
     if code == kn.STALL:
@@ -180,7 +182,7 @@ def _status_message(code: int, k: int, dist: Array, opts: PlannerOptions) -> tup
             f"no progress over the last {W} steps at step {k + 1}: ||Upsilon|| = {dist[-1]:.4f}, "
             f"best {dist.min():.4f}"
         )
-    return PlanStatus.ITERATION_CAP, f"no convergence within {opts.max_iterations} steps"
+    return PlanStatus.ITERATION_CAP, f"no convergence within {budget} steps"
 
 
 def run_path_generator(

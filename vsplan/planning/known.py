@@ -10,21 +10,22 @@ from vsplan._types import Array
 from vsplan.camera import (
     InvalidInputError,
     PointBehindCameraError,
-    interaction_matrix,
-    pixel_to_normalized,
+    interaction_matrix_pixels,
 )
 from vsplan.geometry import (
-    Lw_inverse,
+    M_upsilon,
     check_rigid,
     inv_pose,
     make_pose,
     matrix_to_rotvec,
     rotvec_to_matrix,
+    seq_matmul,
 )
 from vsplan.homography import DegenerateGeometryError
 from vsplan.planning.core import PlannerOptions, build_result, stack_poses
 from vsplan.planning.fast import Implementation, check_implementation, run_path_generator
 from vsplan.planning.inputs import as_points, validate_views
+from vsplan.planning.kinds import KNOWN
 from vsplan.planning.occlusion import occlusion_potential
 from vsplan.planning.result import PlanResult
 
@@ -68,20 +69,31 @@ class KnownTargetModel:
     def features(self, upsilon: Array) -> tuple[Array, Array, Array]:
         """Planned pixels (N, 2), depths ``Z`` (N,) in metres, and ``gRc``."""
         R = rotvec_to_matrix(upsilon[3:])
-        cP = (self.gP - upsilon[:3]) @ R  # rows: gRc^T (gP - gtc)
+        cP = seq_matmul(self.gP - upsilon[:3], R)  # rows: gRc^T (gP - gtc)
         Z = cP[:, 2]
         p = np.column_stack((self.fx * cP[:, 0] / Z + self.u0, self.fy * cP[:, 1] / Z + self.v0))
         return p, Z, R
 
     def jacobian(self, upsilon: Array, p: Array, depth: Array, gRc: Array) -> Array:
-        """``ds/dUpsilon = diag(f) L(x, Z) M_Upsilon``, shape (2N, 6), px per (m, rad)."""
-        L = interaction_matrix(pixel_to_normalized(p, self.K), depth)
-        L[0::2] *= self.fx
-        L[1::2] *= self.fy
-        J = np.empty_like(L)
-        J[:, :3] = L[:, :3] @ gRc.T
-        J[:, 3:] = L[:, 3:] @ Lw_inverse(upsilon[3:])
-        return J
+        """``ds/dUpsilon`` (2N, 6), px per (m, rad): :func:`known_target_jacobian`."""
+        return known_target_jacobian(p, depth, self.K, upsilon[3:], gRc)
+
+    def kernel_data(self) -> tuple[int, Array, Array, float]:
+        """``(KNOWN, gP, 0, 1)`` for the compiled kernel (:mod:`vsplan.planning._kernels`)."""
+        return KNOWN, np.ascontiguousarray(self.gP, dtype=float), np.zeros(3), 1.0
+
+
+def known_target_jacobian(p: Array, Z: Array, K: Array, thetau: Array, gRc: Array) -> Array:
+    r"""Image Jacobian of the known-target parameterization (sec. 2), shape (2N, 6), px per (m, rad).
+
+    .. math:: \frac{\partial \mathbf{s}}{\partial \Upsilon} = \mathbf{L}(\mathbf{s}, \mathbf{Z})
+              \mathbf{M}_\Upsilon, \qquad \mathbf{M}_\Upsilon =
+              \begin{bmatrix} {}^g\mathbf{R}_c^T & 0 \\ 0 & L_w^{-1} \end{bmatrix}
+
+    with ``L`` of Eq. (4) in pixels (:func:`~vsplan.camera.interaction_matrix_pixels`) and ``M_Upsilon`` of
+    sec. 2 (:func:`~vsplan.geometry.M_upsilon`, ``d* = 1``); the product is :func:`~vsplan.geometry.seq_matmul`.
+    """
+    return seq_matmul(interaction_matrix_pixels(p, Z, K), M_upsilon(thetau, gRc, 1.0))
 
 
 def plan_known_target(

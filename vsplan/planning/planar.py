@@ -6,12 +6,13 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from vsplan._types import Array
-from vsplan.camera import InvalidInputError, pixel_to_normalized
-from vsplan.geometry import Lw_inverse, matrix_to_rotvec, rotvec_to_matrix
-from vsplan.homography import planar_motion_from_images, rho
+from vsplan.camera import InvalidInputError, interaction_matrix_pixels, pixel_to_normalized
+from vsplan.geometry import M_upsilon, matrix_to_rotvec, rotvec_to_matrix, seq_matmul
+from vsplan.homography import homography_from_motion, planar_motion_from_images, rho, transfer_points
 from vsplan.planning.core import PlannerOptions, build_result, stack_poses
 from vsplan.planning.fast import Implementation, check_implementation, run_path_generator
 from vsplan.planning.inputs import validate_views
+from vsplan.planning.kinds import PLANAR
 from vsplan.planning.occlusion import occlusion_potential
 from vsplan.planning.result import PlanResult
 
@@ -37,39 +38,43 @@ class PlanarTargetModel:
     def homography(self, upsilon: Array) -> tuple[Array, Array]:
         """Euclidean homography ``H_k`` (Eq. 7 from ``Upsilon_k``) and ``gRk``."""
         R = rotvec_to_matrix(upsilon[3:])
-        H = R.T - np.outer(R.T @ upsilon[:3], self.n_star)
-        return H, R
+        return homography_from_motion(R, upsilon[:3], self.n_star), R
 
     def features(self, upsilon: Array) -> tuple[Array, Array, Array]:
         """Planned pixels (N, 2) by Eq. (11), ``rho`` (N,) by Eq. (8), ``gRc``."""
         H, R = self.homography(upsilon)
-        mh = self.m_star @ H.T  # mu_j m_jk, normalized coordinates
-        x = mh[:, 0] / mh[:, 2]
-        y = mh[:, 1] / mh[:, 2]
-        r = rho(R, upsilon[:3], self.n_star, np.column_stack((x, y)))
-        p = np.column_stack((self.fx * x + self.u0, self.fy * y + self.v0))
+        m = transfer_points(H, self.m_star)
+        r = rho(R, upsilon[:3], self.n_star, m)
+        p = np.column_stack((self.fx * m[:, 0] + self.u0, self.fy * m[:, 1] + self.v0))
         return p, r, R
 
     def jacobian(self, upsilon: Array, p: Array, depth: Array, gRc: Array) -> Array:
-        """``J^T = L(s, d*) M_Upsilon(d*)``, Eq. (9)-(10), shape (2N, 6), px per Upsilon unit."""
-        x = (p[:, 0] - self.u0) / self.fx
-        y = (p[:, 1] - self.v0) / self.fy
-        n = len(x)
-        S = np.zeros((n, 2, 3))
-        S[:, 0, 0] = -1.0 / depth
-        S[:, 0, 2] = x / depth
-        S[:, 1, 1] = -1.0 / depth
-        S[:, 1, 2] = y / depth
-        Q = np.zeros((n, 2, 3))
-        Q[:, 0] = np.column_stack((x * y, -1.0 - x * x, y))
-        Q[:, 1] = np.column_stack((1.0 + y * y, -x * y, -x))
-        L = np.concatenate((S.reshape(2 * n, 3) / self.d_star, Q.reshape(2 * n, 3)), axis=1)  # Eq. (9)
-        L[0::2] *= self.fx
-        L[1::2] *= self.fy
-        M = np.zeros((6, 6))  # Eq. (10)
-        M[:3, :3] = self.d_star * gRc.T
-        M[3:, 3:] = Lw_inverse(upsilon[3:])
-        return L @ M
+        """``J^T = L(s, d*) M_Upsilon(d*)`` (2N, 6), px per Upsilon unit: :func:`planar_target_jacobian`."""
+        return planar_target_jacobian(p, depth, self.K, upsilon[3:], gRc, self.d_star)
+
+    def kernel_data(self) -> tuple[int, Array, Array, float]:
+        """``(PLANAR, m*, n*, d*)`` for the compiled kernel (:mod:`vsplan.planning._kernels`)."""
+        return (
+            PLANAR,
+            np.ascontiguousarray(self.m_star, dtype=float),
+            np.ascontiguousarray(self.n_star, dtype=float),
+            float(self.d_star),
+        )
+
+
+def planar_target_jacobian(p: Array, rho_: Array, K: Array, thetau: Array, gRc: Array, d_star: float) -> Array:
+    r"""Image Jacobian of the planar parameterization ``[t/d*, u theta]``, Eq. (9)-(10), (2N, 6) px per unit.
+
+    .. math:: \mathbf{J}^T = \mathbf{L}(\mathbf{s}, d^*) \mathbf{M}_\Upsilon(d^*), \quad
+              \mathbf{L}(\mathbf{s}, d^*) = \left[\tfrac{1}{d^*}\mathbf{S} \ \ \mathbf{Q}\right] \ (9), \quad
+              \mathbf{M}_\Upsilon(d^*) = \begin{bmatrix} d^* {}^g\mathbf{R}_c^T & 0 \\ 0 & L_w^{-1}
+              \end{bmatrix} \ (10)
+
+    ``L(s, d*)`` is Eq. (4)'s interaction matrix with ``Z_j = rho_j d*`` (its translation block is ``S / d*``,
+    its rotation block ``Q``), in pixels. ``d*`` cancels in the product (sec. 3.2, "Influence of d*"):
+    ``J = [gRc S^T ; Lw^-T Q^T]``, so the image trajectories do not depend on it.
+    """
+    return seq_matmul(interaction_matrix_pixels(p, rho_ * d_star, K), M_upsilon(thetau, gRc, d_star))
 
 
 def plan_planar_target(

@@ -2,27 +2,56 @@
 
 The repulsive potential is written in principal-point-centred pixel coordinates ``(u - u0, v - v0)``,
 so the image limits are ``u_m = -u0 < 0 < u_M = width - u0`` and ``v_m = -v0 < 0 < v_M = height - v0``.
+
+Two rules make the barrier of Eq. (3) usable on any scene (issue 10; docs/DESIGN.md, measured hazards):
+
+* **The goal is never inside the barrier.** Each point ``j`` and each image edge ``e`` (left, right, top,
+  bottom) has its own influence distance ``alpha_je = min(alpha, goal_fraction * d*_je)``, where ``d*_je`` is
+  the distance (px) of the *desired* point ``j`` to edge ``e`` (:func:`influence_distances`). The barrier
+  acts only where some ``d_je < alpha_je``; at the desired image every ``d_je = d*_je > alpha_je`` (for
+  ``goal_fraction < 1``), so ``V_r(s*) = 0`` and ``grad V_r(s*) = 0`` for *any* goal inside the image: the goal
+  is the minimum of ``V = V_a + V_r``. (With one ``alpha`` for all, a desired point within ``alpha`` of an edge
+  made the goal a point of the barrier and every plan stalled.) The barrier still tends to infinity at every
+  edge, so no planned point leaves the image.
+* **The barrier is smooth** (``barrier="smooth"``, the default). Eq. (3) switches on for *all* points when
+  *one* enters its set ``C``, a jump of ``V_r`` and of its gradient at the edge of ``C``; the planned path
+  zig-zags along that edge. The smooth variant keeps Eq. (3)'s log barrier (same ``1/(2 d)`` force close to an
+  edge) but blends each point-edge term to zero at ``d = alpha_je`` with a zero first and second derivative
+  (C2): :func:`smooth_barrier_term`. ``barrier="paper"`` is Eq. (3) as printed (with ``C`` defined by the
+  per-point distances above).
+
 This module imports neither PyBullet nor MCAP.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from vsplan._types import Array
 
+Barrier = Literal["smooth", "paper"]
+#: Accepted values of the ``barrier`` planner option.
+BARRIERS: tuple[str, ...] = ("smooth", "paper")
+
 
 def attractive_potential(upsilon: ArrayLike, a: float = 1.0) -> float:
-    """``V_a = 1/2 a ||Upsilon - Upsilon_g||^2`` with ``Upsilon_g = 0`` (sec. 2)."""
+    """``V_a = 1/2 a ||Upsilon - Upsilon_g||^2`` with ``Upsilon_g = 0`` (sec. 2).
+
+    .. math:: V_a = \\tfrac{1}{2} a \\|\\Upsilon\\|^2
+    """
     u = np.asarray(upsilon, dtype=float)
     return 0.5 * a * float(u @ u)
 
 
 def attractive_force(upsilon: ArrayLike, a: float = 1.0) -> Array:
-    """``F_a = -grad V_a = -a Upsilon``, Eq. (2); shape (6,)."""
+    """Attractive force of Eq. (2), shape (6,) in Upsilon units.
+
+    .. math:: \\mathbf{F}_a(\\Upsilon) = -\\nabla V_a = -a \\Upsilon \\qquad (2)
+    """
     return -a * np.asarray(upsilon, dtype=float)
 
 
@@ -35,7 +64,8 @@ class ImageLimits:
     u_m, u_M, v_m, v_M : float
         ``u_m = -u0``, ``u_M = width - u0``, ``v_m = -v0``, ``v_M = height - v0`` (px); ``u_m < 0 < u_M``.
     alpha : float
-        Distance of influence of the image edges (px), Eq. (3).
+        Distance of influence of the image edges (px), Eq. (3) (before the per-point limit of
+        :func:`influence_distances`).
     """
 
     u_m: float
@@ -56,52 +86,143 @@ class ImageLimits:
             raise ValueError(f"alpha must be > 0 px, got {alpha}")
         return cls(-u0, w - u0, -v0, h - v0, float(alpha))
 
+    def edge_distances(self, uc: ArrayLike, vc: ArrayLike) -> Array:
+        """Distances (px) of centred points to the left, right, top and bottom edges, (N,) -> (N, 4)."""
+        uc = np.asarray(uc, dtype=float)
+        vc = np.asarray(vc, dtype=float)
+        return np.column_stack((uc - self.u_m, self.u_M - uc, vc - self.v_m, self.v_M - vc))
+
     def margin(self, uc: Array, vc: Array) -> Array:
         """Distance (px) of centred points to the nearest edge, shape (N,) -> (N,); negative outside."""
         return np.minimum(np.minimum(uc - self.u_m, self.u_M - uc), np.minimum(vc - self.v_m, self.v_M - vc))
 
 
-def in_influence_region(uc: Array, vc: Array, lim: ImageLimits) -> bool:
-    """Whether ``s`` is in the set ``C`` of Eq. (3): some point within ``alpha`` of an image edge.
+def influence_distances(uc_goal: ArrayLike, vc_goal: ArrayLike, lim: ImageLimits, goal_fraction: float) -> Array:
+    """Per point and edge influence distances ``alpha_je = min(alpha, goal_fraction * d*_je)`` (px), (N, 4).
+
+    ``d*_je`` is the distance of the desired point ``j`` (centred pixels ``uc_goal, vc_goal``, shape (N,)) to
+    edge ``e`` (order of :meth:`ImageLimits.edge_distances`). With ``0 < goal_fraction < 1`` every desired point
+    lies outside the influence band of every edge, so the barrier vanishes at the goal (module docstring).
+
+    Raises
+    ------
+    ValueError
+        If a desired point is not strictly inside the image.
+    """
+    d_star = lim.edge_distances(uc_goal, vc_goal)
+    if np.any(d_star <= 0):
+        raise ValueError("every desired point must lie strictly inside the image")
+    return np.minimum(lim.alpha, goal_fraction * d_star)
+
+
+def in_influence_region(uc: ArrayLike, vc: ArrayLike, lim: ImageLimits, alpha_je: ArrayLike | None = None) -> bool:
+    """Whether ``s`` is in the set ``C`` of Eq. (3): some point within its influence distance of an edge.
 
     The printed definition (``u_j in [u_m alpha] cap [u_M - alpha u_M]``) is read as
-    ``u_j in [u_m, u_m + alpha] cup [u_M - alpha, u_M]`` (and the same for ``v``).
+    ``u_j in [u_m, u_m + alpha] cup [u_M - alpha, u_M]`` (and the same for ``v``), with ``alpha`` replaced by
+    the per-point, per-edge ``alpha_je`` (:func:`influence_distances`; ``lim.alpha`` everywhere if ``None``).
     """
-    return bool(np.min(lim.margin(uc, vc)) <= lim.alpha)
+    d = lim.edge_distances(uc, vc)
+    a = lim.alpha if alpha_je is None else np.asarray(alpha_je, dtype=float)
+    return bool(np.any(d <= a))
 
 
-def repulsive_potential(uc: ArrayLike, vc: ArrayLike, lim: ImageLimits) -> float:
-    """Field-of-view barrier ``V_r(s)``, Eq. (3).
+def smooth_barrier_term(d: ArrayLike, alpha: ArrayLike) -> tuple[Array, Array]:
+    """One point-edge term of the smooth barrier and its derivative in ``d``, elementwise.
 
-    ``V_r = 1/2 log prod_j 1 / ((1 - u_j/u_M)(1 - u_j/u_m)(1 - v_j/v_M)(1 - v_j/v_m))`` if ``s`` is in ``C``
-    (:func:`in_influence_region`), 0 otherwise; ``+inf`` if a point is on or outside an edge.
+    .. math::
+        \\phi(d) = -\\ln x + (x - 1) - \\tfrac{1}{2}(x - 1)^2, \\quad x = d / \\alpha < 1; \\qquad
+        \\phi(d) = 0, \\quad d \\ge \\alpha
+
+    ``phi`` is Eq. (3)'s log barrier ``-ln d`` minus its first two Taylor terms at ``d = alpha``, so that
+    ``phi = phi' = phi'' = 0`` there (C2), ``phi -> +inf`` as ``d -> 0``, and
+    ``phi'(d) = -(1 - x)^2 / d < 0`` (monotone; ``~ -1/d`` at the edge, as Eq. (3)).
+
+    Returns
+    -------
+    phi, dphi_dd : ndarray
+        Value and derivative (1/px); ``+inf`` and ``-inf`` where ``d <= 0``.
+    """
+    d = np.asarray(d, dtype=float)
+    alpha = np.broadcast_to(np.asarray(alpha, dtype=float), d.shape)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x = d / alpha
+        inside = x < 1.0
+        phi = np.where(inside, -np.log(x) + (x - 1.0) - 0.5 * (x - 1.0) ** 2, 0.0)
+        dphi = np.where(inside, -((1.0 - x) ** 2) / d, 0.0)
+    phi = np.where(d <= 0, np.inf, phi)
+    dphi = np.where(d <= 0, -np.inf, dphi)
+    return phi, dphi
+
+
+def repulsive_potential(
+    uc: ArrayLike, vc: ArrayLike, lim: ImageLimits, alpha_je: ArrayLike | None = None, barrier: Barrier = "smooth"
+) -> float:
+    """Field-of-view barrier ``V_r(s)``, Eq. (3) (``barrier="paper"``) or its C2 variant (``"smooth"``).
+
+    .. math::
+        V_r^{paper}(\\mathbf{s}) = \\tfrac{1}{2} \\log \\prod_{j=1}^n
+        \\frac{1}{(1 - \\frac{u_j}{u_M})(1 - \\frac{u_j}{u_m})(1 - \\frac{v_j}{v_M})(1 - \\frac{v_j}{v_m})}
+        \\ \\text{if}\\ \\mathbf{s} \\in C, \\ 0\\ \\text{else} \\qquad (3)
+
+    .. math::
+        V_r^{smooth}(\\mathbf{s}) = \\tfrac{1}{2} \\sum_{j=1}^n \\sum_{e=1}^4 \\phi_{\\alpha_{je}}(d_{je})
+
+    with ``d_je`` the distance of point ``j`` to edge ``e`` and ``phi`` of :func:`smooth_barrier_term`. ``C``
+    and the ``alpha_je`` are those of :func:`in_influence_region` / :func:`influence_distances`; both are
+    ``+inf`` if a point is on or outside an edge.
 
     Parameters
     ----------
     uc, vc : array_like, shape (N,)
         Principal-point-centred pixel coordinates.
     lim : ImageLimits
+    alpha_je : array_like, shape (N, 4), optional
+        Influence distances (px); ``lim.alpha`` everywhere if ``None``.
+    barrier : {"smooth", "paper"}
     """
     uc = np.asarray(uc, dtype=float)
     vc = np.asarray(vc, dtype=float)
-    if np.min(lim.margin(uc, vc)) <= 0:
+    d = lim.edge_distances(uc, vc)
+    a = np.broadcast_to(lim.alpha if alpha_je is None else np.asarray(alpha_je, dtype=float), d.shape)
+    if np.min(d) <= 0:
         return float("inf")
-    if not in_influence_region(uc, vc, lim):
+    if barrier == "smooth":
+        return 0.5 * float(np.sum(smooth_barrier_term(d, a)[0]))
+    _check_barrier(barrier)
+    if not np.any(d <= a):
         return 0.0
     f = (1 - uc / lim.u_M) * (1 - uc / lim.u_m) * (1 - vc / lim.v_M) * (1 - vc / lim.v_m)
     return -0.5 * float(np.sum(np.log(f)))
 
 
-def repulsive_gradient_s(uc: ArrayLike, vc: ArrayLike, lim: ImageLimits) -> Array:
-    """``(dV_r/ds)^T`` of Eq. (3), shape (2N,) ordered ``(u_1, v_1, ..., u_N, v_N)``, in 1/px.
+def repulsive_gradient_s(
+    uc: ArrayLike, vc: ArrayLike, lim: ImageLimits, alpha_je: ArrayLike | None = None, barrier: Barrier = "smooth"
+) -> Array:
+    """``(dV_r/ds)^T`` of :func:`repulsive_potential`, shape (2N,) ordered ``(u_1, v_1, ..., u_N, v_N)``, 1/px.
 
-    ``dV_r/du_j = 1/2 (1/(u_M - u_j) + 1/(u_m - u_j))`` (and the same for ``v``) inside ``C``, 0 outside.
+    Paper (Eq. 3): ``dV_r/du_j = 1/2 (1/(u_M - u_j) + 1/(u_m - u_j))`` (and the same for ``v``) inside ``C``,
+    0 outside. Smooth: ``dV_r/du_j = 1/2 (phi'(d_j,left) - phi'(d_j,right))`` and
+    ``dV_r/dv_j = 1/2 (phi'(d_j,top) - phi'(d_j,bottom))``.
     """
     uc = np.asarray(uc, dtype=float)
     vc = np.asarray(vc, dtype=float)
+    d = lim.edge_distances(uc, vc)
+    a = np.broadcast_to(lim.alpha if alpha_je is None else np.asarray(alpha_je, dtype=float), d.shape)
     g = np.zeros(2 * uc.size)
-    if not in_influence_region(uc, vc, lim):
+    if barrier == "smooth":
+        dphi = smooth_barrier_term(d, a)[1]
+        g[0::2] = 0.5 * (dphi[:, 0] - dphi[:, 1])
+        g[1::2] = 0.5 * (dphi[:, 2] - dphi[:, 3])
+        return g
+    _check_barrier(barrier)
+    if not np.any(d <= a):
         return g
     g[0::2] = 0.5 * (1.0 / (lim.u_M - uc) + 1.0 / (lim.u_m - uc))
     g[1::2] = 0.5 * (1.0 / (lim.v_M - vc) + 1.0 / (lim.v_m - vc))
     return g
+
+
+def _check_barrier(barrier: str) -> None:
+    if barrier not in BARRIERS:
+        raise ValueError(f"barrier must be one of {BARRIERS}, got {barrier!r}")

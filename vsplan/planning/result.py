@@ -14,7 +14,8 @@ class PlanStatus(StrEnum):
     """How a planning run ended. Only ``CONVERGED`` means the path reaches the goal."""
 
     CONVERGED = "converged"
-    #: No progress towards the goal over a window of steps (attractive and repulsive forces balance).
+    #: No progress towards the goal over a window of steps (attractive and repulsive forces balance), or a
+    #: zero total force. The goal itself is never a point of the barrier (``potentials.influence_distances``).
     LOCAL_MINIMUM = "local_minimum"
     #: The iteration cap was reached before the goal.
     ITERATION_CAP = "iteration_cap"
@@ -24,6 +25,61 @@ class PlanStatus(StrEnum):
     DEGENERATE = "degenerate_geometry"
     #: No step, or no progress, keeps every mark out of an occluder's silhouette (vsplan.planning.occlusion).
     OCCLUDED = "occluded"
+
+
+#: Failure classes (:func:`failure_class`), one name per way a plan can fail.
+FAILURE_CLASSES: tuple[str, ...] = (
+    "no_progress",  # LOCAL_MINIMUM: stalled short of the goal
+    "iteration_cap",  # ITERATION_CAP: the derived budget ran out
+    "step_collapse",  # STEP_COLLAPSE: no border-safe step
+    "degenerate_path",  # DEGENERATE: a planned point went behind the camera (no barrier)
+    "occluded",  # OCCLUDED: no step / no progress keeps the marks off an occluder
+    "occluded_view",  # OccludedGoalError: a desired or initial mark inside an occluder's silhouette
+    "behind_plane",  # CameraBehindPlaneError: initial camera behind the target plane (det H <= 0)
+    "point_behind_camera",  # PointBehindCameraError: a mark behind a camera, or no visible decomposition
+    "point_outside_image",  # PointOutsideImageError: an initial or desired mark outside its image
+    "degenerate_target",  # DegenerateGeometryError: collinear marks, no pose / homography
+    "invalid_input",  # any other InvalidInputError (shapes, NaN, K, d*)
+    "error",  # anything else (a bug)
+)
+
+_STATUS_CLASS = {
+    "local_minimum": "no_progress",
+    "iteration_cap": "iteration_cap",
+    "step_collapse": "step_collapse",
+    "degenerate_geometry": "degenerate_path",
+    "occluded": "occluded",
+}
+
+
+def failure_class(outcome: PlanResult | BaseException) -> str | None:
+    """Name of the failure class of a plan or of the exception a planner raised; ``None`` if converged.
+
+    Every planning failure maps to one of :data:`FAILURE_CLASSES`, so a sweep can count failures by class:
+    a :class:`PlanResult` by its status, an exception by its type (most specific first).
+    """
+    if isinstance(outcome, PlanResult):
+        return None if outcome.converged else _STATUS_CLASS[str(outcome.status)]
+    from vsplan.errors import (
+        CameraBehindPlaneError,
+        DegenerateGeometryError,
+        InvalidInputError,
+        PointBehindCameraError,
+        PointOutsideImageError,
+    )
+    from vsplan.planning.occlusion import OccludedGoalError
+
+    for cls, name in (
+        (OccludedGoalError, "occluded_view"),
+        (CameraBehindPlaneError, "behind_plane"),
+        (PointBehindCameraError, "point_behind_camera"),
+        (PointOutsideImageError, "point_outside_image"),
+        (DegenerateGeometryError, "degenerate_target"),
+        (InvalidInputError, "invalid_input"),
+    ):
+        if isinstance(outcome, cls):
+            return name
+    return "error"
 
 
 @dataclass
@@ -49,7 +105,8 @@ class PlanResult:
     margin_px : ndarray, shape (steps,)
         Smallest distance of a planned point to the image border (px); negative if a point is outside.
     step_length : ndarray, shape (steps,)
-        ``epsilon_k`` actually used to reach step k (0 for k = 0).
+        ``epsilon_k`` of Eq. (1) (Upsilon units) actually used to reach step k (0 for k = 0); the step policy
+        makes the fastest point move ``options["step_px"]`` px per step.
     K : ndarray, shape (3, 3)
         Intrinsics the planner used (the estimate, which may be wrong).
     image_size : tuple of int
@@ -90,6 +147,11 @@ class PlanResult:
     def converged(self) -> bool:
         """True only if the path reached the goal (``status == CONVERGED``)."""
         return self.status == PlanStatus.CONVERGED
+
+    @property
+    def failure_class(self) -> str | None:
+        """:func:`failure_class` of this plan (``None`` if converged)."""
+        return failure_class(self)
 
     @property
     def steps(self) -> int:
