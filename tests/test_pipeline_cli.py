@@ -123,7 +123,9 @@ def test_servo_log_is_per_frame_in_simulated_time(run_dir):
     assert len(states) == mem["iterations"] + 1  # one record per observed frame, the last has no twist
     ts = [t for t, _ in states]
     plan_end = float(read_mcap(out / "plan.mcap").metadata["vsplan.timeline"]["end_s"])
-    assert ts[0] == plan_end and all(b - a == pytest.approx(0.04) for a, b in zip(ts, ts[1:], strict=False))
+    # the servo starts when the plan ends (1e-9 s: the two clocks add 0.04 s steps in a different order)
+    assert ts[0] == pytest.approx(plan_end, abs=1e-9)
+    assert all(b - a == pytest.approx(0.04) for a, b in zip(ts, ts[1:], strict=False))
     assert len(log.messages("/servo/tf")) == len(log.messages("/servo/joint_states")) == len(states)
     assert 0 < len(log.messages("/servo/camera/image")) <= len(states) // 10 + 1
 
