@@ -77,18 +77,17 @@ def resample_at_path_parameter(r, lam):
     return np.stack(cols, axis=1).reshape(len(lam), -1, 2)
 
 
-@pytest.mark.parametrize(("error", "measured_px"), [(0.2, 55.5), (-0.2, 60.1)])
-def test_planar_with_20_percent_intrinsics_error(error, measured_px):
+@pytest.mark.parametrize(("error", "measured_px", "margin_px"), [(0.2, 57.5, 35.55), (-0.2, 72.7, 35.21)])
+def test_planar_with_20_percent_intrinsics_error(error, measured_px, margin_px):
     """fx, fy, u0, v0 all off by +-20 % and d* by +20 % (the paper's Figure 7 case), alpha = 50 px (the
     configs' value, for which the README states the numbers).
 
     Hypothesis H1 (sec. 3.2) would make the planned image trajectories identical to the exact-intrinsics
     ones; it does not hold exactly (the mis-calibrated homography decomposes into a different Euclidean
-    motion), so they are close, not identical. Measured at equal path parameter: at most 55.5 px (+20 %) /
-    60.1 px (-20 %) apart, 3.5-3.8 % of the longest point path (1580 px); bound: the measured value +/-15 %
-    (the barrier's zig-zag alone moves a resampled point by a few px). The plan stays 49.27 / 49.49 px
-    inside the image (README: "stays 49 px inside"): the barrier holds the points at alpha = 50 px less
-    at most one step.
+    motion), so they are close, not identical. Measured at equal path parameter: at most 57.5 px (+20 %) /
+    72.7 px (-20 %) apart, 8-10 % of the longest point path (721 px); bound: the measured value +/-15 %.
+    The plan stays 35.55 / 35.21 px inside the image (README): the smooth barrier (C2 at alpha = 50 px) holds
+    the points ~15 px inside its band; bound: the measured value +/- 1 px.
     """
     K_hat = K.copy()
     K_hat[:2] *= 1.0 + error
@@ -98,7 +97,7 @@ def test_planar_with_20_percent_intrinsics_error(error, measured_px):
     assert wrong.converged, wrong.message
     np.testing.assert_allclose(wrong.features[0], CASE.s_init, atol=1e-6)
     assert np.abs(wrong.features[-1] - CASE.s_goal).max() < 0.5
-    assert 49.0 < wrong.margin_px.min() < 50.0
+    assert wrong.margin_px.min() == pytest.approx(margin_px, abs=1.0)
     lam = np.linspace(0, 1, 1001)
     dist = np.linalg.norm(resample_at_path_parameter(wrong, lam) - resample_at_path_parameter(exact, lam), axis=2)
     path_len = np.linalg.norm(np.diff(exact.features, axis=0), axis=2).sum(axis=0).max()

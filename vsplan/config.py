@@ -312,14 +312,14 @@ class ServoConfig(_Model):
     640x480 on the gantry, with exact parameters and with +20 % error on ``fx, fy, u0, v0`` and ``d*``
     (``tests/test_servo_sim_paper.py``):
 
-    * **Reference timing** -- the time law of :mod:`vsplan.control.timing`: the plan is smoothed (with
-      Eq. (3) as printed the step-by-step arc length was 2.0-2.3x that of the smoothed path; with the
-      default smooth barrier 1.01-1.02x) and timed from rest to rest with the fastest planned point at
-      <= ``max_speed_px_s`` (default 0.25 image widths/s, 160 px/s at 640x480) and <= ``max_accel_px_s2`` (default 0.5 widths/s^2),
-      and the planned camera at <= 0.25 m/s, 43 deg/s, 0.5 m/s^2, 86 deg/s^2 (the gantry's joints allow
-      0.5 m/s and 2 rad/s). The paper's Fig. 5-7 paths then take 5.7-6.6 s; timed at constant speed along the
-      zig-zag they moved at ~40 % of the intended 160 px/s (10-14 s). ``plan_dt_s = 1 / rate_hz`` is the
-      paper's one raw sample per period instead (~33 s for the paper's 830-840 samples of 1 px).
+    * **Reference timing** -- the time law of :mod:`vsplan.control.timing`: the plan is smoothed (with Eq. (3)
+      as printed the step-by-step arc length was 2.0-2.3x that of the smoothed path; with the default smooth
+      barrier 1.01-1.02x) and timed from rest to rest with the fastest planned point at <= ``max_speed_px_s``
+      (default 0.25 image widths/s, 160 px/s at 640x480) and <= ``max_accel_px_s2`` (default 0.5 widths/s^2),
+      and the planned camera at <= 0.25 m/s, 43 deg/s, 0.5 m/s^2, 86 deg/s^2 (the gantry's joints allow 0.5 m/s
+      and 2 rad/s). The paper's Fig. 5-7 paths then take 5.7-6.6 s; timed at constant speed along the zig-zag
+      they moved at ~40 % of the intended 160 px/s (10-14 s). ``plan_dt_s = 1 / rate_hz`` is the paper's one raw
+      sample per period instead (~33 s for the paper's 830-840 samples of 1 px).
     * **Time budget** -- ``max_time_s`` unset: the tracking reference's duration plus ``settle_s`` (10 s), so
       a converged plan never times out for lack of time (the regulators: 60 s).
     * **Feed-forward** -- ``"forward"``: ``L-hat^+ (s*_{k+1} - s*_k) / dt``, the reference's motion over
