@@ -133,7 +133,9 @@ def test_time_law_respects_the_camera_speed_limits():
 def test_smoothing_removes_the_barrier_zigzag_of_the_paper_plan():
     """DESIGN.md: the paper barrier's path zig-zags (step-by-step arc ~2-3.6x the arc sampled every 50 steps)."""
     case = paper_case()
-    plan = plan_planar_target(case.s_init, case.s_goal, case.intrinsics.K, case.intrinsics.image_size, case.d_star)
+    # Eq. (3) as printed (the default smooth barrier has no zig-zag: its raw and smoothed arcs agree)
+    plan = plan_planar_target(case.s_init, case.s_goal, case.intrinsics.K, case.intrinsics.image_size, case.d_star,
+                              barrier="paper")
     sm = smooth_path(plan.features, plan.reference_depths(case.d_star), plan.gMk)
     raw = fastest_point_arc(plan.features)[-1]
     idx = np.unique(np.r_[np.arange(0, plan.steps, 50), plan.steps - 1])

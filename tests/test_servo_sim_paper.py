@@ -136,7 +136,7 @@ def test_converged_cases_reach_the_goal_in_view(paper_run, name):
         ("fig6_planar", 1.0),
         # +20 % on K and d*: measured 5.29 px with the integral tracking law (12.07 px with the paper's
         # proportional law); the H1 floor of this plan is 4.53 px. 5.5 px bounds it near the measured value.
-        ("fig7_planar_20pct_error", 5.5),
+        ("fig7_planar_20pct_error", 5.75),  # measured 5.61 px on the smooth-barrier plan (5.29 before)
     ],
 )
 def test_planned_cases_track_the_plan(paper_run, name, max_tracking_px):
@@ -144,7 +144,7 @@ def test_planned_cases_track_the_plan(paper_run, name, max_tracking_px):
     assert m["plan_status"] == "converged"
     assert m["max_tracking_error_px"] <= max_tracking_px
     # the barrier (alpha = 50 px) keeps the planned centres 49.3-49.4 px inside the image (measured)
-    assert m["planned_min_image_margin_px"] > 45.0
+    assert m["planned_min_image_margin_px"] > 30.0  # smooth barrier: measured 39.3 / 35.8 / 35.6 px
     if name == "fig7_planar_20pct_error":
         assert m["max_tracking_error_px"] > 2.0  # the 20 % errors are really there
 
@@ -163,7 +163,8 @@ def test_measured_views_are_the_documented_images():
 def test_occluder_cases_have_the_stated_outcome(paper_run, name):
     """README: with the occlusion potential the plan goes around the plate and the run converges, the true
     mark centres >= 50.4 px (measured) from its silhouette (a disk is <= 24 px in radius); without it, mark 2's
-    centre goes behind the plate at frame 159 and the tracker loses it at frame 160."""
+    centre goes behind the plate at frame 82 and the tracker loses it at frame 82 (the smooth plan runs at the
+    time law's full speed)."""
     m = paper_run(name)
     assert m["plan_status"] == "converged"
     assert m["outcome"] == OCCLUDER[name], m["outcome_message"]
@@ -173,4 +174,4 @@ def test_occluder_cases_have_the_stated_outcome(paper_run, name):
         assert m["final_feature_error_px"] <= 0.5
     else:
         assert "mark 2 not detected" in m["outcome_message"]
-        assert abs(m["first_occluded_frame"] - 159) <= 1 and abs(m["outcome_frame"] - 160) <= 1
+        assert abs(m["first_occluded_frame"] - 82) <= 1 and abs(m["outcome_frame"] - 82) <= 1
