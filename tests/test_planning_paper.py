@@ -52,10 +52,12 @@ def test_without_barrier_points_leave_the_image_figure_4c(kind):
 
 @pytest.mark.parametrize("kind", ["known", "planar"])
 def test_step_policy_never_crosses_the_border(kind):
-    """Even with a step 5x the default, the border-safe policy keeps every planned point inside."""
-    r = plan(kind, alpha=20.0, step=0.05)
+    """Even with steps 20x the default (20 px), the border-safe policy keeps every planned point inside."""
+    r = plan(kind, alpha=20.0, step_px=20.0)
+    assert r.converged, r.message
     assert r.margin_px.min() > 0
-    assert r.step_length.max() <= 0.05 + 1e-12
+    disp = np.linalg.norm(np.diff(r.features, axis=0), axis=2).max(axis=1)
+    assert disp.max() <= 1.05 * 20.0  # first-order step; measured <= 1.033x at 1 px
 
 
 def test_planar_trajectories_do_not_depend_on_d_star():
@@ -75,18 +77,17 @@ def resample_at_path_parameter(r, lam):
     return np.stack(cols, axis=1).reshape(len(lam), -1, 2)
 
 
-@pytest.mark.parametrize(("error", "measured_px"), [(0.2, 55.5), (-0.2, 60.1)])
-def test_planar_with_20_percent_intrinsics_error(error, measured_px):
+@pytest.mark.parametrize(("error", "measured_px", "margin_px"), [(0.2, 57.5, 35.55), (-0.2, 72.7, 35.21)])
+def test_planar_with_20_percent_intrinsics_error(error, measured_px, margin_px):
     """fx, fy, u0, v0 all off by +-20 % and d* by +20 % (the paper's Figure 7 case), alpha = 50 px (the
     configs' value, for which the README states the numbers).
 
     Hypothesis H1 (sec. 3.2) would make the planned image trajectories identical to the exact-intrinsics
     ones; it does not hold exactly (the mis-calibrated homography decomposes into a different Euclidean
-    motion), so they are close, not identical. Measured at equal path parameter: at most 55.5 px (+20 %) /
-    60.1 px (-20 %) apart, 3.5-3.8 % of the longest point path (1580 px); bound: the measured value +/-15 %
-    (the barrier's zig-zag alone moves a resampled point by a few px). The plan stays 49.27 / 49.49 px
-    inside the image (README: "stays 49 px inside"): the barrier holds the points at alpha = 50 px less
-    at most one step.
+    motion), so they are close, not identical. Measured at equal path parameter: at most 57.5 px (+20 %) /
+    72.7 px (-20 %) apart, 8-10 % of the longest point path (721 px); bound: the measured value +/-15 %.
+    The plan stays 35.55 / 35.21 px inside the image (README): the smooth barrier (C2 at alpha = 50 px) holds
+    the points ~15 px inside its band; bound: the measured value +/- 1 px.
     """
     K_hat = K.copy()
     K_hat[:2] *= 1.0 + error
@@ -96,7 +97,7 @@ def test_planar_with_20_percent_intrinsics_error(error, measured_px):
     assert wrong.converged, wrong.message
     np.testing.assert_allclose(wrong.features[0], CASE.s_init, atol=1e-6)
     assert np.abs(wrong.features[-1] - CASE.s_goal).max() < 0.5
-    assert 49.0 < wrong.margin_px.min() < 50.0
+    assert wrong.margin_px.min() == pytest.approx(margin_px, abs=1.0)
     lam = np.linspace(0, 1, 1001)
     dist = np.linalg.norm(resample_at_path_parameter(wrong, lam) - resample_at_path_parameter(exact, lam), axis=2)
     path_len = np.linalg.norm(np.diff(exact.features, axis=0), axis=2).sum(axis=0).max()
@@ -105,13 +106,13 @@ def test_planar_with_20_percent_intrinsics_error(error, measured_px):
     assert dist.max() == pytest.approx(measured_px, rel=0.15)
 
 
-@pytest.mark.parametrize(("side", "alpha"), [(0.2, 80.0), (0.15, 100.0)])
-def test_local_minimum_is_reported_not_converged(side, alpha):
-    """A large influence distance makes the goal itself lie inside the barrier: the path stalls near it."""
-    case = paper_case(side=side)
-    r = plan_known_target(case.model_points, case.s_init, case.s_goal, K, SIZE, alpha=alpha)
+def test_no_progress_is_reported_not_converged():
+    """A stall detector asking more progress than the path makes ends the plan ``local_minimum`` (class
+    ``no_progress``), never ``converged``. (The former natural cases -- the goal within alpha of the border --
+    converge now: tests/test_planning_policy.py.)"""
+    r = plan("known", alpha=200.0, stall_window=10, stall_fraction=0.99)
     assert r.status == PlanStatus.LOCAL_MINIMUM, r.message
-    assert not r.converged
+    assert not r.converged and r.failure_class == "no_progress"
     assert np.linalg.norm(r.upsilon[-1]) > 1e-3
     assert r.margin_px.min() > 0
 
