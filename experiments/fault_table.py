@@ -29,6 +29,19 @@ SETTINGS: list[tuple[str, str, dict[str, object]]] = [
     ("latency", "1 frame", {"faults.latency_frames": 1}),
     ("occlusion", "mark 2, frames 50-59", {"faults.occlude_mark": 2, "faults.occlude_start_frame": 50,
                                           "faults.occlude_frames": 10}),
+    ("occlusion", "marks 1, 2, frames 50-59", {"faults.occlude_mark": [1, 2], "faults.occlude_start_frame": 50,
+                                              "faults.occlude_frames": 10}),
+    ("push", "0.1 m/s x, 10 deg/s y for 0.2 s at 2 s", {
+        "faults.push_time_s": 2.0, "faults.push_duration_s": 0.2, "faults.push_twist": [0.1, 0, 0, 0, 10.0, 0],
+        "servo.replan_px": 20.0}),
+    ("push, no replanning", "same", {
+        "faults.push_time_s": 2.0, "faults.push_duration_s": 0.2, "faults.push_twist": [0.1, 0, 0, 0, 10.0, 0]}),
+    ("target move", "40 mm x, 10 deg z at 2 s", {
+        "faults.target_move_time_s": 2.0, "faults.target_move_t_mm": [40.0, 0, 0],
+        "faults.target_move_rotvec_deg": [0, 0, 10.0], "servo.replan_px": 20.0}),
+    ("target move, no replanning", "same", {
+        "faults.target_move_time_s": 2.0, "faults.target_move_t_mm": [40.0, 0, 0],
+        "faults.target_move_rotvec_deg": [0, 0, 10.0]}),
 ]  # fmt: skip
 
 
@@ -56,17 +69,19 @@ def main(argv: list[str] | None = None) -> int:
         for name in ("calibrate.mcap", "plan.mcap"):
             shutil.copy(base / name, out / name)
         t0 = time.perf_counter()
-        run_servo_stage(load_config(args.config, over), out, force=args.force)
+        res = run_servo_stage(load_config(args.config, over), out, force=args.force)
         m = run_analyze(out, force=args.force)
+        m["replans"] = len(res.events)
         rows.append((fault, setting, m, time.perf_counter() - t0))
     print(f"Faults on {args.config} ({w}x{h}), seed {cfg.seed}:\n")
     print("| fault | setting | outcome | frames | final error (px) | final pose error (mm / deg) "
-          "| max tracking error (px) |")  # fmt: skip
-    print("|---|---|---|---|---|---|---|")
+          "| max tracking error (px) | replans |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|")
     for fault, setting, m, _ in rows:
         pose = f"{_fmt(m['final_translation_error_mm'])} / {_fmt(m['final_rotation_error_deg'], 3)}"
         print(f"| {fault} | {setting} | {m['outcome']} | {m['outcome_frame']} | "
-              f"{_fmt(m['final_feature_error_px'])} | {pose} | {_fmt(m['max_tracking_error_px'])} |")  # fmt: skip
+              f"{_fmt(m['final_feature_error_px'])} | {pose} | {_fmt(m['max_tracking_error_px'])} | "
+              f"{m['replans']} |")  # fmt: skip
     return 0
 
 

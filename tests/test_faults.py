@@ -160,7 +160,7 @@ def planned(tmp_path_factory):
                       stages=("calibrate", "plan"))  # fmt: skip
 
 
-def _servo_stage(planned, tmp_path, max_time_s: float = 10.0, seed: int | None = None, **faults):
+def _servo_stage(planned, tmp_path, max_time_s: float = 10.0, seed: int | None = None, extra=None, **faults):
     out = tmp_path / "run"
     out.mkdir(parents=True)
     for name in ("calibrate.mcap", "plan.mcap"):
@@ -168,13 +168,16 @@ def _servo_stage(planned, tmp_path, max_time_s: float = 10.0, seed: int | None =
     over = {f"faults.{k}": v for k, v in faults.items()} | {"servo.max_time_s": max_time_s}
     if seed is not None:
         over["seed"] = seed
+    over |= extra or {}
     run_stages(ci_config("planned_known"), out, stages=("servo",), overrides=over)
     log = read_mcap(out / "servo.mcap")
     return log, log.array("/servo/state", "s"), log.messages("/servo/outcome")[-1][1]
 
 
 def test_stage_occlusion_is_physical_and_ends_feature_lost_naming_it(planned, tmp_path):
-    log, s, outcome = _servo_stage(planned, tmp_path, occlude_mark=2, occlude_start_frame=5, occlude_frames=10)
+    # servo.max_occlusion_s = 0: no servoing on the remaining marks (tests/test_occlusion_replanning.py has it)
+    log, s, outcome = _servo_stage(planned, tmp_path, occlude_mark=2, occlude_start_frame=5, occlude_frames=10,
+                                   extra={"servo.max_occlusion_s": 0.0})  # fmt: skip
     assert outcome["outcome"] == "feature_lost" and outcome["frame"] == 5
     assert outcome["message"].startswith("mark 2 not detected (occluded")  # the tracker's finding, from the image
     assert "mark 2 occluded at frames 5..14 (fault injection)" in outcome["message"]

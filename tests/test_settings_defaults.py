@@ -32,7 +32,8 @@ from vsplan.sim.scene import build_paper_scene
 from vsplan.sweep.config import SweepConfig, sweep_config_from_dict
 
 SHARED_PLANNER_KEYS = {"alpha_px", "repulsion", "attractive_gain", "repulsive_gain", "step", "max_iterations",
-                       "stall_window"}  # fmt: skip
+                       "stall_window", "occlusion_avoidance", "occlusion_gain", "occlusion_margin_px",
+                       "occlusion_clearance_px"}  # fmt: skip
 
 
 def test_experiment_and_sweep_share_the_section_models():

@@ -383,6 +383,12 @@ class ServoConfig(_Model):
     max_accel_deg_s2: Positive = 86.0
     #: ... or seconds of reference per raw plan step instead (the paper's one step per period is 1/rate_hz).
     plan_dt_s: Positive | None = None
+    #: Partial occlusion: servo on the measured marks (>= 3) while some are hidden, for at most this long (s);
+    #: 0: any unmeasured mark ends the run feature_lost (tracking only; the regulators need every mark).
+    max_occlusion_s: NonNegative = 1.0
+    #: Online replanning (tracking): plan again from the current image when the tracking error exceeds this
+    #: (px), or the reference is infeasible; unset: never replan.
+    replan_px: Positive | None = None
     #: Depths in L(s, Z) of IBVS with the current / mean interaction matrix: "estimated" (the desired depths
     #: Z*-hat, point IBVS without a depth measurement) or "true_depth" (the simulator's, a perfect depth sensor).
     ibvs_depth: Literal["estimated", "true_depth"] = "estimated"
@@ -471,18 +477,38 @@ class FaultsConfig(_Model):
     drop_fraction: Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False)] = 0.0
     #: The controller is given the measurement of ``latency_frames`` frames ago.
     latency_frames: Annotated[int, Field(ge=0, le=10)] = 0
-    #: Mark (model order) hidden by a dark disk in the scene during ``occlude_frames`` frames from
-    #: ``occlude_start_frame``; -1 = none. vsplan does not re-acquire a lost mark: the run ends
-    #: ``feature_lost`` with the occlusion named.
-    occlude_mark: Annotated[int, Field(ge=-1)] = -1
+    #: Mark(s) (model order) hidden by a dark disk in the scene during ``occlude_frames`` frames from
+    #: ``occlude_start_frame``; -1 = none. The tracking law servos on the others while they suffice
+    #: (servo.max_occlusion_s) and re-acquires the hidden ones.
+    occlude_mark: Annotated[int, Field(ge=-1)] | list[Annotated[int, Field(ge=0)]] = -1
     #: First occluded frame.
     occlude_start_frame: Annotated[int, Field(ge=0)] = 0
     #: Number of occluded frames.
     occlude_frames: Annotated[int, Field(ge=0)] = 0
+    #: Push: from this time (s) the camera screw push_twist is added to the command for push_duration_s.
+    push_time_s: NonNegative | None = None
+    #: Duration of the push (s).
+    push_duration_s: Positive = 0.2
+    #: The push's camera screw: (vx, vy, vz) m/s, (wx, wy, wz) deg/s, camera frame.
+    push_twist: tuple[Finite, Finite, Finite, Finite, Finite, Finite] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    #: Target move: at this time (s) the target plate moves by (target_move_t_mm, target_move_rotvec_deg).
+    target_move_time_s: NonNegative | None = None
+    #: Translation of the move, in the target's frame (mm).
+    target_move_t_mm: tuple[Finite, Finite, Finite] = (0.0, 0.0, 0.0)
+    #: Rotation of the move (rotation vector, deg), in the target's frame.
+    target_move_rotvec_deg: tuple[Finite, Finite, Finite] = (0.0, 0.0, 0.0)
+    #: The move is made at a constant screw over this long (s): the plate slides, the tracker follows it.
+    target_move_duration_s: Positive = 0.5
+
+    @property
+    def occluded_marks(self) -> tuple[int, ...]:
+        """The occluded marks (model order), empty for none."""
+        marks = [self.occlude_mark] if isinstance(self.occlude_mark, int) else list(self.occlude_mark)
+        return tuple(sorted({int(j) for j in marks if int(j) >= 0}))
 
     @model_validator(mode="after")
     def _occlusion_window(self) -> FaultsConfig:
-        if self.occlude_mark >= 0 and self.occlude_frames == 0:
+        if self.occluded_marks and self.occlude_frames == 0:
             raise ValueError("occlude_mark is set but occlude_frames = 0: give the number of occluded frames")
         return self
 
@@ -524,7 +550,7 @@ class ExperimentConfig(_Model):
     @model_validator(mode="after")
     def _consistent(self) -> ExperimentConfig:
         n_marks = 4 if self.scene.marks_m is None else len(self.scene.marks_m)
-        if self.faults.occlude_mark >= n_marks:
+        if any(j >= n_marks for j in self.faults.occluded_marks):
             raise ValueError(f"faults.occlude_mark = {self.faults.occlude_mark}: the target has {n_marks} marks")
         if self.servo.method == "tracking" and self.plan.method == "none":
             raise ValueError("servo.method = 'tracking' needs a plan: set plan.method to known_target or planar_target")

@@ -45,6 +45,7 @@ from vsplan._types import Array
 from vsplan.config import PlannerConfig, ServoConfig
 from vsplan.control import PBVS, ClassicalIBVS, Servo25D, TrajectoryTrackingIBVS
 from vsplan.control.base import Controller
+from vsplan.control.replanning import ReplanningTracker
 from vsplan.errors import InvalidInputError, PointBehindCameraError
 from vsplan.planning import PlanResult, plan_known_target, plan_planar_target
 from vsplan.planning.joint_limits import JointLimitSettings
@@ -193,14 +194,29 @@ def _occlusion(planner: PlannerConfig, kn: Knowledge, occluders: tuple) -> dict:
 
 
 def _tracking(x: ControllerInputs) -> Controller:
-    """Sec. 4, Eq. (14)-(16): track the planned image trajectories."""
+    """Sec. 4, Eq. (14)-(16): track the planned image trajectories; with ``servo.replan_px``, replan online."""
     if x.plan is None:
         raise InvalidInputError("a planned method needs a plan (PlanResult); got None")
     sv, kn = x.servo, x.knowledge
-    return TrajectoryTrackingIBVS.from_plan(
-        x.plan, kn.K_hat, sv.dt, d_star_hat=kn.d_star_hat, lam=sv.tracking_gain, lam_final=sv.final_gain,
-        feedforward=sv.feedforward, integral_gain=sv.integral, **sv.reference_timing(kn.image_size[0]),
-    )  # fmt: skip
+
+    def build(plan: PlanResult) -> TrajectoryTrackingIBVS:
+        return TrajectoryTrackingIBVS.from_plan(
+            plan, kn.K_hat, sv.dt, d_star_hat=kn.d_star_hat, lam=sv.tracking_gain, lam_final=sv.final_gain,
+            feedforward=sv.feedforward, integral_gain=sv.integral, **sv.reference_timing(kn.image_size[0]),
+        )  # fmt: skip
+
+    first = build(x.plan)
+    if sv.replan_px is None:
+        return first
+    plan0, s_goal = x.plan, np.array(x.plan.features[-1], dtype=float)
+
+    def replan(s_now: Array) -> PlanResult:
+        opts = dict(plan0.options)
+        if plan0.method == "known_target":
+            return plan_known_target(kn.model_points, s_now, s_goal, kn.K_hat, kn.image_size, **opts)
+        return plan_planar_target(s_now, s_goal, kn.K_hat, kn.image_size, kn.d_star_hat, **opts)
+
+    return ReplanningTracker(first, replan, build, sv.replan_px)
 
 
 def _ibvs(interaction: str) -> BuildFunction:

@@ -19,6 +19,9 @@ from vsplan.control.base import Array, NormalizedCamera, check_depths, check_pos
 from vsplan.control.timing import PathLimits, TimedPath, smooth_path, time_path
 from vsplan.planning.result import PlanResult
 
+#: Smallest singular value of the measured marks' ``L-hat``, relative to its largest, accepted as rank 6.
+RANK_TOL = 1e-6
+
 
 class TrajectoryTrackingIBVS:
     r"""Track planned image trajectories ``s*(t)`` with the task function of Eq. (14)-(16), plus integral action.
@@ -79,6 +82,11 @@ class TrajectoryTrackingIBVS:
       (:mod:`vsplan.control.timing`); needs ``gMk`` for the camera limits.
     * ``plan_dt`` (default: the control period ``dt``, the paper's discretization): the raw plan advances
       one sample every ``plan_dt`` seconds, linearly interpolated in between.
+
+    **Partial occlusion.** Marks given as NaN (not measured) are left out of Eq. (14): ``e`` and ``L-hat`` keep
+    the rows of the measured marks, which suffice while they give ``L-hat`` rank 6 (three points in general
+    position); otherwise the twist is NaN and ``info["lost"]`` says why. The feed-forward is the reference's
+    and keeps every mark. ``info["marks_used"]`` (N,) bool says which marks were used.
 
     The reference at every control frame ``0 .. K_end`` is resampled once at construction, and ``L-hat^+``
     and the feed-forward are precomputed for every frame, so :meth:`twist` costs a few small matrix-vector
@@ -201,6 +209,7 @@ class TrajectoryTrackingIBVS:
         n_frames, n = self.s_ref.shape[0], self.n_points
         self.x_ref = self._norm(self.s_ref.reshape(-1, 2)).reshape(n_frames, n, 2)
         L = interaction_matrix(self.x_ref.reshape(-1, 2), self.Z_ref.reshape(-1)).reshape(n_frames, 2 * n, 6)
+        self.L = L  # (frames, 2N, 6)
         self.L_pinv = pinv_full_rank(L)  # (frames, 6, 2N)
         # Feed-forward L-hat^+ (s*_k - s*_{k-1}) / dt with s*_{-1} = s*_0 (Eq. 16 discretized), or the
         # forward difference (s*_{k+1} - s*_k) / dt with s*_{K_end+1} = s*_{K_end}; zero for "none".
@@ -272,6 +281,9 @@ class TrajectoryTrackingIBVS:
         self._xi = np.zeros(6)
         self._final = False
 
+    #: :func:`vsplan.servo.loop.run_servo` may pass NaN rows for marks not measured (partial occlusion).
+    accepts_partial = True
+
     def reference_ended(self, k: int) -> bool:
         """True from the frame where the reference reaches its last sample (``k >= K_end``)."""
         return k >= self.K_end
@@ -282,7 +294,7 @@ class TrajectoryTrackingIBVS:
         Parameters
         ----------
         s : ndarray, shape (N, 2)
-            Measured points (px).
+            Measured points (px); NaN rows for marks not measured.
         k : int
             Control frame (time ``k * dt``).
 
@@ -291,7 +303,8 @@ class TrajectoryTrackingIBVS:
         T : ndarray, shape (6,)
             ``(v, w)`` in the camera frame (m/s, rad/s).
         info : dict
-            ``phase`` ("track" up to ``K_end``, then "final"), ``s_star`` (N, 2) px, ``error`` (2N,) the
+            ``phase`` ("track" up to ``K_end``, then "final"), ``s_star`` (N, 2) px, ``marks_used`` (N,) bool,
+            ``error`` (2N,) the
             normalized error ``x - x*_k``, ``lambda``, ``ref_index`` (fractional plan index),
             ``feedforward`` (6,) the feed-forward screw actually added, ``integral`` (6,) the integral term
             ``-lambda_I xi`` added.
@@ -299,8 +312,21 @@ class TrajectoryTrackingIBVS:
         tracking = k <= self.K_end
         kk = k if tracking else self.K_end
         e = (self._norm(s)).reshape(-1) - self._flat_ref[kk]
-        P = self.L_pinv[kk]
-        task = P @ e  # Eq. (14)
+        used = np.isfinite(e).reshape(-1, 2).all(axis=1)
+        if used.all():
+            P = self.L_pinv[kk]
+            task = P @ e  # Eq. (14)
+        else:  # partial occlusion: Eq. (14) on the measured marks, while their L-hat keeps rank 6
+            rows = np.repeat(used, 2)
+            Lv = self.L[kk][rows]
+            sv = np.linalg.svd(Lv, compute_uv=False) if Lv.shape[0] >= 6 else np.zeros(1)
+            if sv.size < 6 or sv[-1] < RANK_TOL * sv[0]:
+                missing = ", ".join(str(j) for j in np.flatnonzero(~used))
+                info = {"phase": "track" if tracking else "final", "s_star": self.s_ref[kk], "marks_used": used,
+                        "lost": f"marks {missing} not measured: the {int(used.sum())} measured marks do not give "
+                                f"a rank-6 interaction matrix"}  # fmt: skip
+                return np.full(6, np.nan), info
+            task = pinv_full_rank(Lv) @ e[rows]
         integral = -self.integral_gain * self._xi
         if tracking:
             lam = self.lam
@@ -326,5 +352,6 @@ class TrajectoryTrackingIBVS:
             "ref_index": float(self.ref_index[kk]),
             "feedforward": ff,
             "integral": integral,
+            "marks_used": used,
         }
         return T, info

@@ -78,6 +78,13 @@ class ServoSettings:
         Divergence: camera-to-target-origin distance beyond this (m).
     keep_images : bool
         Keep ``Observation.image`` of every frame in ``ServoResult.images``.
+    max_occlusion_s : float
+        Partial occlusion: with a controller that accepts unmeasured marks (``accepts_partial``, NaN rows of
+        ``s``), a frame where some marks are not measured does not end the run while at least ``min_marks``
+        are measured and the marks have been incomplete for at most this long (s). 0: any unmeasured mark
+        ends the run (``feature_lost``).
+    min_marks : int
+        Marks the task needs (3: points in general position give a rank-6 interaction matrix).
     settle_s : float or None
         If given and the controller has a ``duration_s`` (a tracking reference), the timeout is that duration
         plus ``settle_s``, re-read every frame, instead of ``max_time_s``: a converged plan never times out
@@ -94,6 +101,8 @@ class ServoSettings:
     max_distance_m: float = _DEFAULTS.max_distance_m
     keep_images: bool = False
     settle_s: float | None = None
+    max_occlusion_s: float = 0.0
+    min_marks: int = 3
 
     @classmethod
     def from_config(
@@ -103,6 +112,7 @@ class ServoSettings:
         return cls(
             s_goal, wMc_goal, max_time_s=servo.max_time_s if servo.max_time_s is not None else REGULATOR_TIME_S,
             settle_s=servo.settle_s if servo.max_time_s is None else None, tol_px=servo.convergence_px,
+            max_occlusion_s=servo.max_occlusion_s,
             tol_translation_m=servo.convergence_translation_mm / 1000.0,
             tol_rotation_rad=math.radians(servo.convergence_rotation_deg), max_distance_m=servo.max_distance_m,
             keep_images=keep_images,
@@ -122,6 +132,10 @@ class ServoSettings:
             raise InvalidInputError(f"settings.max_error_px must be > 0, got {self.max_error_px}")
         if self.settle_s is not None and not (np.isfinite(self.settle_s) and self.settle_s > 0):
             raise InvalidInputError(f"settings.settle_s must be > 0, got {self.settle_s}")
+        if not (np.isfinite(self.max_occlusion_s) and self.max_occlusion_s >= 0):
+            raise InvalidInputError(f"settings.max_occlusion_s must be >= 0, got {self.max_occlusion_s}")
+        if int(self.min_marks) < 1:
+            raise InvalidInputError(f"settings.min_marks must be >= 1, got {self.min_marks}")
 
 
 @dataclass(frozen=True)
@@ -185,7 +199,10 @@ class ServoResult:
         limit or a non-finite twist); ``joint_positions``, ``joint_velocities`` (F, J) (NaN where no
         actuation happened); ``wMc`` (F, 4, 4) true camera pose; ``translation_error_m``,
         ``rotation_error_rad`` (F,) vs ``wMc_goal``; ``margin_px`` (F,) smallest image margin of the
-        measured points; ``distance_m`` (F,) camera-target distance; ``lost`` (F,) bool.
+        measured points; ``distance_m`` (F,) camera-target distance; ``lost`` (F,) bool (some mark not
+        measured); ``marks_used`` (F, N) bool, the marks the controller used (none on frames without a twist).
+        On a partially occluded frame ``error_px`` is over the measured marks and the margin and tracking
+        error are NaN.
     info : list of dict
         The controller's ``info`` per frame (``{}`` on frames without a twist).
     metrics : ServoMetrics
@@ -194,6 +211,8 @@ class ServoResult:
         excluding ``plant.observe`` / ``plant.apply_camera_twist``). Not part of the deterministic record.
     images : list of ndarray or None
         ``Observation.image`` per frame when ``settings.keep_images``.
+    events : list of dict
+        The controller's events in order (``info["event"]``: a replan's ``t``, ``frame``, ``cause``, ...).
     """
 
     outcome: Outcome
@@ -204,6 +223,7 @@ class ServoResult:
     metrics: ServoMetrics
     compute_time_s: Array
     images: list[Any] | None = field(default=None)
+    events: list[dict[str, Any]] = field(default_factory=list)
 
     @property
     def converged(self) -> bool:
@@ -256,18 +276,30 @@ def run_servo(
     dt = float(plant.dt)
     w, h = plant.image_size
     max_err = settings.max_error_px if settings.max_error_px is not None else math.hypot(w, h)
-    budget_s = settings.max_time_s
-    duration = getattr(controller, "duration_s", None)
-    if settings.settle_s is not None and duration is not None:
-        budget_s = float(duration) + settings.settle_s  # the reference's duration + the settle allowance
-    k_timeout = max(0, math.ceil(budget_s / dt - 1e-9))
+    controller.reset()
+
+    def timeout_frame() -> int:
+        budget_s = settings.max_time_s
+        duration = getattr(controller, "duration_s", None)
+        if settings.settle_s is not None and duration is not None:
+            budget_s = float(duration) + settings.settle_s  # the reference's duration + the settle allowance
+        return max(0, math.ceil(budget_s / dt - 1e-9))
+
+    k_timeout = timeout_frame()
     Rg_T = settings.wMc_goal[:3, :3].T.copy()
     tg = settings.wMc_goal[:3, 3].tolist()
-    to = plant.target_pose()[:3, 3].tolist()
+    wMo = np.array(plant.target_pose(), dtype=float)
+    to = wMo[:3, 3].tolist()
+    moving = bool(getattr(plant, "moves_target", False))  # the goal pose moves with the target
+    oMc_goal = np.linalg.inv(wMo) @ settings.wMc_goal
+    partial_ok = bool(getattr(controller, "accepts_partial", False)) and settings.max_occlusion_s > 0
+    occluded = 0  # consecutive frames with some mark not measured
+    events: list[dict[str, Any]] = []
+    all_marks = np.ones(n, dtype=bool)
+    no_marks = np.zeros(n, dtype=bool)
     goal = s_goal.tolist()
     tol_px, tol_t, tol_r = settings.tol_px, settings.tol_translation_m, settings.tol_rotation_rad
     max_dist = settings.max_distance_m
-    controller.reset()
 
     rows: list[tuple[Any, ...]] = []  # one tuple per frame, in the order of _RECORD_KEYS
     infos: list[dict[str, Any]] = []
@@ -287,8 +319,29 @@ def run_servo(
         s = np.array(obs.features, dtype=float)
         if s.shape != (n, 2):
             raise InvalidInputError(f"plant returned features of shape {s.shape}, expected {(n, 2)}")
+        if moving:
+            wMo_k = plant.target_pose()
+            if not np.array_equal(wMo_k, wMo):
+                wMo = np.array(wMo_k, dtype=float)
+                wMg = wMo @ oMc_goal
+                Rg_T, tg, to = wMg[:3, :3].T.copy(), wMg[:3, 3].tolist(), wMo[:3, 3].tolist()
         sl = s.tolist()
-        err = math.sqrt(_max_sq_dist(sl, goal))
+        lost = obs.lost is not None
+        partial = False
+        if lost and partial_ok:
+            seen = np.isfinite(s).all(axis=1)
+            n_seen = int(seen.sum())
+            occluded += 1
+            # partial only where the plant marks the unmeasured marks NaN (a lost frame with every feature finite
+            # does not say which mark is lost)
+            partial = n_seen < n and n_seen >= settings.min_marks and occluded * dt <= settings.max_occlusion_s + 1e-9
+            if partial:
+                d = s[seen] - s_goal[seen]
+                err = math.sqrt(float(np.einsum("ij,ij->i", d, d).max()))
+        else:
+            occluded = 0
+        if not partial:
+            err = math.sqrt(_max_sq_dist(sl, goal))
         t = wMc[:3, 3].tolist()
         et = math.dist(t, tg)
         dist = math.dist(t, to)
@@ -302,15 +355,22 @@ def run_servo(
         s_star, tracking_err, T = nan_s, math.nan, nan_T
         q = qd = None
         saturated = False
-        lost = obs.lost is not None
+        used = no_marks
         info: dict[str, Any] = {}
         outcome: Outcome | None = None
         message = ""
         if images is not None:
             images.append(obs.image)
 
-        if lost:
+        if lost and not partial:
             outcome, message = Outcome.FEATURE_LOST, obs.lost
+            if partial_ok and n_seen == n:
+                pass
+            elif partial_ok and n_seen < settings.min_marks:
+                message += f" ({n_seen} of {n} marks measured, {settings.min_marks} needed)"
+            elif partial_ok:
+                message += (f" (marks incomplete for {occluded * dt:.2f} s > servo.max_occlusion_s = "
+                            f"{settings.max_occlusion_s:g} s)")  # fmt: skip
         elif not math.isfinite(err):
             outcome, message = Outcome.DIVERGED, f"non-finite features at frame {k}"
         elif err > max_err:
@@ -318,7 +378,8 @@ def run_servo(
         elif dist > max_dist:
             outcome, message = Outcome.DIVERGED, f"camera-target distance {dist:.3f} m > {max_dist:.3f} m"
         elif (
-            err <= tol_px
+            not lost
+            and err <= tol_px
             and et <= tol_t
             and (er if er is not None else (er := _rotation_angle(Rg_T, wMc[:3, :3]))) <= tol_r
             and controller.reference_ended(k)
@@ -335,12 +396,18 @@ def run_servo(
         else:
             T, info = controller.twist(s, k)
             T = np.asarray(T, dtype=float)
+            used = info.get("marks_used", all_marks)
+            if "event" in info:
+                events.append(dict(info["event"]))
+                k_timeout = timeout_frame()  # a new reference (replan) has a new duration
             ref = info.get("s_star")
             if ref is not None:
                 s_star = ref
                 if stream:
                     tracking_err = math.sqrt(_max_sq_dist(sl, np.asarray(ref, dtype=float).tolist()))
-            if T.shape != (6,) or not math.isfinite(sum(T.tolist())):
+            if info.get("lost"):
+                outcome, message = Outcome.FEATURE_LOST, f"{obs.lost}; {info['lost']}" if lost else str(info["lost"])
+            elif T.shape != (6,) or not math.isfinite(sum(T.tolist())):
                 why = info.get("failure", "")
                 outcome, message = Outcome.DIVERGED, f"non-finite twist at frame {k}" + (f" ({why})" if why else "")
         if outcome is None:
@@ -355,7 +422,7 @@ def run_servo(
                 n_joints = q.shape[0]
             if act.joint_limit is not None:
                 outcome, message = Outcome.JOINT_LIMIT, act.joint_limit
-        row = (k * dt, k, s, s_star, err, tracking_err, T, q, qd, wMc, et, er, margin, dist, lost, saturated)
+        row = (k * dt, k, s, s_star, err, tracking_err, T, q, qd, wMc, et, er, margin, dist, lost, saturated, used)
         rows.append(row)
         infos.append(info)
         if on_frame is not None:
@@ -365,13 +432,16 @@ def run_servo(
             break
         k += 1
 
-    return _finish(rows, infos, ctime, images, outcome, message, k, iterations, dt, n_joints or 0, Rg_T, (w, h))
+    result = _finish(rows, infos, ctime, images, outcome, message, k, iterations, dt, n_joints or 0, Rg_T, (w, h))
+    result.events = events
+    return result
 
 
 #: The keys of ``ServoResult.record`` (and of the frame dict given to ``on_frame``), in row order.
 _RECORD_KEYS = (
     "t", "k", "s", "s_star", "error_px", "tracking_error_px", "twist", "joint_positions", "joint_velocities",
     "wMc", "translation_error_m", "rotation_error_rad", "margin_px", "distance_m", "lost", "velocity_saturated",
+    "marks_used",
 )  # fmt: skip
 
 
@@ -437,6 +507,7 @@ def _finish(
     record["k"] = record["k"].astype(int)
     record["lost"] = record["lost"].astype(bool)
     record["velocity_saturated"] = record["velocity_saturated"].astype(bool)
+    record["marks_used"] = record["marks_used"].astype(bool).reshape(len(infos), -1)
     record["joint_positions"] = record["joint_positions"].reshape(len(infos), n_joints)
     record["joint_velocities"] = record["joint_velocities"].reshape(len(infos), n_joints)
 

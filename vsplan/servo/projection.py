@@ -206,6 +206,11 @@ class ProjectionPlant:
         """Ground-truth ``wMo``, shape (4, 4) (a copy)."""
         return self._wMo.copy()
 
+    def move_target(self, oMo: ArrayLike) -> None:
+        """Move the target by ``oMo'`` (4, 4), expressed in its own frame: ``wMo <- wMo oMo'``."""
+        self._wMo = self._wMo @ check_rigid(oMo, "oMo")
+        self._wP = transform_points(self._wMo, self.model_points)
+
     # --- extras ---------------------------------------------------------------------------------------
 
     def true_depths(self) -> Array:

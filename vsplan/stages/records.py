@@ -64,6 +64,8 @@ define_record_schema(
         "lambda": ("number", "null for controllers without a gain schedule and where the loop stops"),
         "commanded": ("boolean", "false on the frame where the loop stops (outcome reached): no command is computed"),
         "phase": ("string", "the tracking law's phase ('' for the regulators); 'stopped' where the loop stops"),
+        "marks_used": ("boolean[]", "per mark, whether the controller used it (partial occlusion); none where the "
+                       "loop stops"),
     },
     "Closed loop per frame: measured s and reference s* (px), camera twist (m/s, rad/s), joints, true pose. "
     "margin_px: measured points; projected_margin_px: true projections of the mark centres (negative outside).",

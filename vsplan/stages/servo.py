@@ -113,7 +113,7 @@ def run_servo_stage(
     try:
         K_true = scene.intrinsics.K
         size = scene.intrinsics.image_size
-        wMo, oP, eMc_true = scene.wMo, scene.oP, scene.eMc
+        oP, eMc_true = scene.oP, scene.eMc
         views = CapturedViews(s_goal=planin.s_goal, s_init=planin.s_init, image_goal=None, image_init=None)
         t_wall = time.perf_counter()
         with McapLogWriter(
@@ -133,6 +133,7 @@ def run_servo_stage(
                 k = int(frame["k"])
                 t = t0 + float(frame["t"])
                 wMc = frame["wMc"]
+                wMo = scene.target.wMo  # the target may move (fault target_move)
                 cP = transform_points(inv_pose(wMc) @ wMo, oP)
                 p_true, Z = project_points(cP, K_true)
                 proj_margin = float(np.where(Z > 0, image_margin(p_true, size), -np.inf).min())
@@ -151,6 +152,7 @@ def run_servo_stage(
                     "velocity_saturated": bool(frame["velocity_saturated"]),
                     "lambda": float(info.get("lambda", math.nan)), "commanded": commanded,
                     "phase": str(info.get("phase", "")) if commanded else "stopped",
+                    "marks_used": [bool(x) for x in frame["marks_used"]],
                 }  # fmt: skip
                 log.write(tp.SERVO_STATE, SERVO_STATE, t, record_msg(SERVO_STATE, t, rec))
                 log.write(tp.SERVO["features"], IMAGE_ANNOTATIONS, t, image_annotations_msg(
@@ -186,8 +188,12 @@ def run_servo_stage(
                     "drop_fraction": repr(faults.drop_fraction), "latency_frames": str(faults.latency_frames),
                     "occlusion": faults.describe_occlusion() if faults.occludes else "",
                     "dropped_frames": json.dumps(flog.dropped), "occluded_frames": json.dumps(flog.occluded),
+                    "pushed_frames": json.dumps(flog.pushed), "target_moved_frame": json.dumps(flog.target_moved),
                     "frames": str(flog.frames),
                 })  # fmt: skip
+            if result.events:
+                log.add_metadata("vsplan.events", {"events": json.dumps(result.events, default=str),
+                                                   "replans": str(len(result.events))})  # fmt: skip
             wall = time.perf_counter() - t_wall
             m = result.metrics
             t_end = t0 + result.frame * dt

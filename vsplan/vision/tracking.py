@@ -12,6 +12,12 @@
   * two marks claiming the same blob, or a blob whose area jumps (marks merged);
   * the nearest blob farther than the gate while enough blobs are seen (a jump).
 
+  A mark that is not measured keeps a predicted position: while at least three marks are measured, the
+  affine map that takes their previous positions to their current ones (least squares, exact for three) is
+  applied to the missing mark's previous position (between two frames the projective part of the image
+  motion is negligible), so a mark hidden for a while is re-acquired when its blob reappears within the
+  gate of the prediction (``TrackResult.predicted``).
+
 This module imports neither PyBullet nor MCAP.
 """
 
@@ -47,6 +53,9 @@ class TrackResult:
         Blob areas (px), NaN where not measured.
     frame : int
         Frame index (0 for the initialising frame).
+    predicted : ndarray, shape (N, 2) or None
+        Where the tracker expects every mark (px): the measurement where there is one, the prediction of
+        :class:`MarkTracker` for the others.
     """
 
     features: Array
@@ -54,6 +63,7 @@ class TrackResult:
     status: list[str]
     areas: Array
     frame: int
+    predicted: Array | None = None
 
 
 def match_to_reference(
@@ -90,6 +100,31 @@ def match_to_reference(
             index[r] = c
             dist[r] = D[r, c]
     return index, dist
+
+
+def propagate_affine(src: ArrayLike, dst: ArrayLike, points: ArrayLike) -> Array | None:
+    """Apply to ``points`` the affine map that best takes ``src`` to ``dst`` (least squares).
+
+    Parameters
+    ----------
+    src, dst : array_like, shape (M, 2)
+        Corresponding positions (px) in two frames, ``M >= 3``.
+    points : array_like, shape (P, 2)
+        Positions (px) in the first frame.
+
+    Returns
+    -------
+    ndarray, shape (P, 2) or None
+        ``A [p; 1]`` for each point, or None if the ``src`` points are (nearly) collinear.
+    """
+    src = np.asarray(src, dtype=float)
+    dst = np.asarray(dst, dtype=float)
+    pts = np.asarray(points, dtype=float)
+    X = np.column_stack((src, np.ones(len(src))))
+    if len(src) < 3 or np.linalg.matrix_rank(X, tol=1e-6 * max(1.0, float(np.abs(src).max()))) < 3:
+        return None
+    A, *_ = np.linalg.lstsq(X, dst, rcond=None)  # (3, 2)
+    return np.column_stack((pts, np.ones(len(pts)))) @ A
 
 
 @dataclass
@@ -235,11 +270,19 @@ class MarkTracker:
             feats[i] = b.centroid
             areas[i] = b.area
         ok = ~np.isnan(feats[:, 0])
+        prev = self._pos.copy()
         self._vel[ok] = feats[ok] - self._pos[ok]
-        self._vel[~ok] = 0.0
         self._pos[ok] = feats[ok]
         self._area[ok] = areas[ok]
-        return TrackResult(feats, self._compose(reasons), status, areas, self.frame)
+        miss = ~ok
+        if miss.any():
+            moved = propagate_affine(prev[ok], feats[ok], prev[miss]) if ok.sum() >= 3 else None
+            if moved is None:
+                self._vel[miss] = 0.0
+            else:
+                self._vel[miss] = moved - prev[miss]
+                self._pos[miss] = moved
+        return TrackResult(feats, self._compose(reasons), status, areas, self.frame, predicted=self._pos.copy())
 
     def _compose(self, reasons: list[str]) -> str | None:
         if not reasons:
