@@ -28,17 +28,17 @@ SETTINGS: list[tuple[str, str, dict[str, object]]] = [
     ("dropped frames", "30 %", {"faults.drop_fraction": 0.3}),
     ("latency", "1 frame", {"faults.latency_frames": 1}),
     ("occlusion", "mark 2, frames 50-59", {"faults.occlude_mark": 2, "faults.occlude_start_frame": 50,
-                                          "faults.occlude_frames": 10}),
+                                          "faults.occlude_frames": 10, "servo.max_occlusion_s": 1.0}),
     ("occlusion", "marks 1, 2, frames 50-59", {"faults.occlude_mark": [1, 2], "faults.occlude_start_frame": 50,
-                                              "faults.occlude_frames": 10}),
-    ("push", "0.1 m/s x, 10 deg/s y for 0.2 s at 2 s", {
-        "faults.push_time_s": 2.0, "faults.push_duration_s": 0.2, "faults.push_twist": [0.1, 0, 0, 0, 10.0, 0],
+                                              "faults.occlude_frames": 10, "servo.max_occlusion_s": 1.0}),
+    ("push", "0.2 m/s x, 20 deg/s y for 0.2 s at 2 s", {
+        "faults.push_time_s": 2.0, "faults.push_duration_s": 0.2, "faults.push_twist": [0.2, 0, 0, 0, 20.0, 0],
         "servo.replan_px": 20.0}),
     ("push, no replanning", "same", {
-        "faults.push_time_s": 2.0, "faults.push_duration_s": 0.2, "faults.push_twist": [0.1, 0, 0, 0, 10.0, 0]}),
-    ("target move", "40 mm x, 10 deg z at 2 s", {
+        "faults.push_time_s": 2.0, "faults.push_duration_s": 0.2, "faults.push_twist": [0.2, 0, 0, 0, 20.0, 0]}),
+    ("target move", "40 mm x, 10 deg z, from 2 s over 0.5 s", {
         "faults.target_move_time_s": 2.0, "faults.target_move_t_mm": [40.0, 0, 0],
-        "faults.target_move_rotvec_deg": [0, 0, 10.0], "servo.replan_px": 20.0}),
+        "faults.target_move_rotvec_deg": [0, 0, 10.0], "servo.replan_px": 10.0}),
     ("target move, no replanning", "same", {
         "faults.target_move_time_s": 2.0, "faults.target_move_t_mm": [40.0, 0, 0],
         "faults.target_move_rotvec_deg": [0, 0, 10.0]}),

@@ -190,7 +190,7 @@ def _servo_stage(planned, tmp_path, **over):
 
 def test_stage_servos_through_a_physical_occlusion_and_logs_the_marks_used(planned, tmp_path):
     log, outcome = _servo_stage(planned, tmp_path, **{"faults.occlude_mark": 2, "faults.occlude_start_frame": 5,
-                                                      "faults.occlude_frames": 10})  # fmt: skip
+                                                      "faults.occlude_frames": 10, "servo.max_occlusion_s": 1.0})  # fmt: skip
     assert outcome["outcome"] == "converged", outcome["message"]
     s = log.array("/servo/state", "s")
     used = np.array([m[1]["marks_used"] for m in log.messages("/servo/state")][: outcome["frame"]])

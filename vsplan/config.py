@@ -384,8 +384,8 @@ class ServoConfig(_Model):
     #: ... or seconds of reference per raw plan step instead (the paper's one step per period is 1/rate_hz).
     plan_dt_s: Positive | None = None
     #: Partial occlusion: servo on the measured marks (>= 3) while some are hidden, for at most this long (s);
-    #: 0: any unmeasured mark ends the run feature_lost (tracking only; the regulators need every mark).
-    max_occlusion_s: NonNegative = 1.0
+    #: 0 (default): any unmeasured mark ends the run feature_lost (tracking only; the regulators need every mark).
+    max_occlusion_s: NonNegative = 0.0
     #: Online replanning (tracking): plan again from the current image when the tracking error exceeds this
     #: (px), or the reference is infeasible; unset: never replan.
     replan_px: Positive | None = None
