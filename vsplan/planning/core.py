@@ -192,6 +192,11 @@ def generate_path(
     def joints_ok(q: Array | None, q_new: Array | None) -> bool:
         return joints is None or joint_step_safe(joints, q, q_new, opts.displacement_fraction)
 
+    rec_om = [] if occlusion is None else [occlusion.min_distance(ups, p, depth)]
+
+    def occ_record() -> None:
+        if occlusion is not None:  # the step rule has just evaluated this pose (memoized)
+            rec_om.append(occlusion.min_distance(ups, p, depth))
     rec_u, rec_p, rec_d, rec_R = [ups.copy()], [p], [depth], [gRc]
     rec_fa, rec_fr, rec_m, rec_eps = [], [], [margins(p)], [0.0]
     dist = [float(np.linalg.norm(ups))]
@@ -217,6 +222,7 @@ def generate_path(
                 ups, p, depth, gRc, q = target, p_new, depth_new, R_new, q_new
                 _append(rec_u, rec_p, rec_d, rec_R, rec_m, rec_eps, ups, p, depth, gRc, margins(p), d)
                 rec_q.append(q)
+                occ_record()
                 dist.append(0.0)
                 rec_fa.append(np.zeros(6))
                 rec_fr.append(np.zeros(6))
@@ -258,6 +264,7 @@ def generate_path(
         ups, p, depth, gRc, q = cand, p_new, depth_new, R_new, q_new
         _append(rec_u, rec_p, rec_d, rec_R, rec_m, rec_eps, ups, p, depth, gRc, margins(p), eps)
         rec_q.append(q)
+        occ_record()
         dist.append(float(np.linalg.norm(ups)))
         if not opts.repulsion and np.any(depth <= 0):
             status, message = PlanStatus.DEGENERATE, f"a point went behind the camera at step {k + 1}"
@@ -286,12 +293,9 @@ def generate_path(
         rec_fq.append(joint_force(ups, q))
     extra = {}
     if occlusion is not None:
-        P, D = np.array(rec_p), np.array(rec_d)
         extra = {
             "force_occlusion": np.array(rec_fo[: len(rec_u)]),
-            "occlusion_margin_px": np.array(
-                [occlusion.min_distance(u, pk, dk) for u, pk, dk in zip(rec_u, P, D, strict=True)]
-            ),
+            "occlusion_margin_px": np.array(rec_om),
         }
     if joints is not None:
         Q = np.array(rec_q)

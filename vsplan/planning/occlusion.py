@@ -137,7 +137,7 @@ def occlusion_margins(wMc: ArrayLike, K: ArrayLike, wP: ArrayLike, wX: list) -> 
         behind an occluder where it is <= 0, and its disk is partly hidden where it is below the disk's
         image radius.
     """
-    pot = OcclusionPotential(list(wX), K, margin_px=1.0)
+    pot = OcclusionPotential(list(wX), K, margin_px=1e9)  # every distance exact
     wP = np.asarray(wP, dtype=float)
     out = []
     for M in np.asarray(wMc, dtype=float).reshape(-1, 4, 4):
@@ -332,11 +332,26 @@ class OcclusionPotential:
                 continue
             if np.any(Z <= Z_NEAR):
                 return None
-            pairs.append((o, j, points_polygon(p[j], q, convex_polygon(q)), q, Z))
+            # Marks farther from the silhouette's bounding box than clearance + margin feel no force: their
+            # distance is reported as that lower bound (the hull is computed only for the others).
+            lo, hi = q.min(axis=0), q.max(axis=0)
+            out = np.maximum(np.maximum(lo - p[j], p[j] - hi), 0.0)
+            box = np.hypot(out[:, 0], out[:, 1])
+            near = box < self.clearance_px + self.margin_px
+            dist, normal = box.copy(), np.zeros((len(j), 2))
+            ia, ib, t = np.zeros(len(j), dtype=int), np.zeros(len(j), dtype=int), np.zeros(len(j))
+            if np.any(near):
+                dn, nn, an, bn, tn = points_polygon(p[j[near]], q, convex_polygon(q))
+                dist[near], normal[near], ia[near], ib[near], t[near] = dn, nn, an, bn, tn
+            pairs.append((o, j, (dist, normal, ia, ib, t), q, Z))
         return pairs
 
     def distances(self, upsilon: Array, p: Array, depth: Array) -> Array:
         """Signed distances ``d_jo`` (N, O) px of the marks to the silhouettes; ``+inf`` for inactive pairs.
+
+        Exact where ``d_jo < clearance + margin``; beyond, a lower bound >= ``clearance + margin`` (the
+        distance to the silhouette's bounding box), which the potential, its force and the step rule do not
+        distinguish.
 
         ``-inf`` everywhere if an active occluder straddles the camera plane.
         """

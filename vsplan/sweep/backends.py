@@ -38,6 +38,7 @@ from vsplan.servo.faults import FaultSettings, FaultyPlant
 from vsplan.servo.loop import ServoResult, ServoSettings, run_servo
 from vsplan.servo.projection import ProjectionPlant
 from vsplan.sweep.config import SweepConfig
+from vsplan.sweep.occluders import OccludingPlant, trial_occluders, with_occluders
 from vsplan.sweep.scenarios import STREAM_FAULTS, STREAM_NOISE, STREAM_VIEWS, Scenario, trial_generator
 
 
@@ -129,9 +130,10 @@ class ProjectionBackend:
         Wrapped in :class:`HandEyeErrorPlant` when the scenario has a hand-eye error.
         """
         raw = self._raw_plant(self.sc.gMi, trial_generator(self.cfg.seed, self.sc.trial, STREAM_NOISE))
-        if np.allclose(self.sc.cMc_hat, np.eye(4), atol=0.0, rtol=0.0):
-            return raw
-        return HandEyeErrorPlant(raw, self.sc.cMc_hat)
+        plant = raw if np.allclose(self.sc.cMc_hat, np.eye(4), atol=0.0, rtol=0.0) else HandEyeErrorPlant(
+            raw, self.sc.cMc_hat)
+        occluders = trial_occluders(self.cfg, self.sc)  # [occluders]: marks behind them are lost
+        return OccludingPlant(plant, occluders, self.sc.intrinsics.K) if occluders else plant
 
     def servo(self, method: str, plan: PlanResult | None, s_init: Array, s_goal: Array) -> tuple[ServoResult, float]:
         """:func:`~vsplan.servo.loop.run_servo` of the method's controller on :meth:`plant`.
@@ -142,7 +144,8 @@ class ProjectionBackend:
         """
         sv = self.cfg.servo
         plant = self.plant()
-        inputs = ControllerInputs(knowledge(self.sc), s_goal, plan, sv, current_depth=plant.true_depths)  # type: ignore[attr-defined]
+        kn = with_occluders(knowledge(self.sc), self.sc, trial_occluders(self.cfg, self.sc))
+        inputs = ControllerInputs(kn, s_goal, plan, sv, current_depth=plant.true_depths)  # type: ignore[attr-defined]
         ctl, gain = make_controller(method, inputs)
         settings = ServoSettings.from_config(sv, s_goal, np.eye(4))
         faults = FaultSettings.from_config(self.cfg.faults)

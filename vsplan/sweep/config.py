@@ -397,6 +397,37 @@ class RenderedSpec(_Model):
     supersample: Annotated[int, Field(ge=1, le=4)] = 1
 
 
+class OccludersSpec(_Model):
+    """Random occluders (issue 13, :mod:`vsplan.sweep.occluders`): square plates, each put on the line of sight
+    of a random mark from a point of the straight camera path, facing it; projection mode only. The planners
+    avoid them when ``plan.occlusion_avoidance`` (the default); a mark whose centre is behind one is lost.
+    """
+
+    #: Occluders per trial.
+    count: IntDist = 0
+    #: Side of each plate (mm).
+    size_mm: Dist = 40.0
+    #: Where on the straight camera path (0 = initial, 1 = goal camera centre) the line of sight starts.
+    path_fraction: Dist = {"range": [0.2, 0.8]}  # type: ignore[assignment]
+    #: Where on that line of sight (0 = the mark, 1 = the camera) the plate's centre lies.
+    depth_fraction: Dist = {"range": [0.3, 0.7]}  # type: ignore[assignment]
+
+    @field_validator("count")
+    @classmethod
+    def _count(cls, v: _IntDist) -> _IntDist:
+        return _within(v, 0, 10)
+
+    @field_validator("size_mm")
+    @classmethod
+    def _size(cls, v: _Dist) -> _Dist:
+        return _within(v, 0.0, 5000.0, lo_open=True)
+
+    @field_validator("path_fraction", "depth_fraction")
+    @classmethod
+    def _fraction(cls, v: _Dist) -> _Dist:
+        return _within(v, 0.0, 1.0, lo_open=True, hi_open=True)
+
+
 class SweepConfig(_Model):
     """A whole sweep (one TOML file)."""
 
@@ -423,6 +454,13 @@ class SweepConfig(_Model):
     plan: PlannerConfig = PlannerConfig()
     rendered: RenderedSpec = RenderedSpec()
     scenarios: ScenariosSpec = ScenariosSpec()
+    occluders: OccludersSpec = OccludersSpec()
+
+    @model_validator(mode="after")
+    def _occluders_in_projection(self):
+        if self.mode != "projection" and self.occluders.count.bounds()[1] > 0:
+            raise ValueError("occluders.count: random occluders are available in projection mode only")
+        return self
 
     @field_validator("methods")
     @classmethod

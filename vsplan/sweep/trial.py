@@ -29,6 +29,7 @@ from vsplan.methods import plan as plan_method
 from vsplan.servo.loop import ServoResult
 from vsplan.sweep.backends import Backend, knowledge, make_backend
 from vsplan.sweep.config import SweepConfig
+from vsplan.sweep.occluders import trial_occluders, with_occluders
 from vsplan.sweep.scenarios import Scenario, draw_scenario
 
 #: Outcome groups of the report; ``planning_failed:*`` and the rest (``error:*``, ``unreachable``,
@@ -76,6 +77,7 @@ def _empty_row(cfg: SweepConfig, sc: Scenario, method: str) -> dict[str, Any]:
     row.update({k: math.nan for k in METRIC_COLUMNS})
     row["iterations"] = -1
     row["gain"] = math.nan
+    row["n_occluders"] = len(trial_occluders(cfg, sc)) if not sc.invalid else 0
     return row
 
 
@@ -94,7 +96,8 @@ def run_method(
     if get_method(method).planned:
         t0 = time.perf_counter()
         try:
-            plan = plan_method(method, knowledge(sc), s_init, s_goal, cfg.plan)
+            kn = with_occluders(knowledge(sc), sc, trial_occluders(cfg, sc))
+            plan = plan_method(method, kn, s_init, s_goal, cfg.plan)
         except (InvalidInputError, ValueError) as exc:  # bad views, degenerate geometry, point behind the camera
             row["plan_time_s"] = time.perf_counter() - t0
             row["plan_status"] = type(exc).__name__

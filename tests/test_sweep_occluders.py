@@ -1,0 +1,77 @@
+"""The sweep's random occluders (``[occluders]``, vsplan.sweep.occluders), projection mode."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vsplan.errors import ConfigError
+from vsplan.geometry import inv_pose, matrix_to_rotvec, transform_points
+from vsplan.planning.occlusion import OcclusionPotential
+from vsplan.sweep.config import load_sweep_config, sweep_config_from_dict
+from vsplan.sweep.occluders import OccludingPlant, draw_occluders
+from vsplan.sweep.scenarios import draw_scenario
+from vsplan.sweep.trial import run_trial
+
+SWEEPS = Path(__file__).resolve().parents[1] / "configs" / "sweeps"
+
+
+def small(avoidance: bool = True, **over):
+    cfg = load_sweep_config(SWEEPS / "occluders.toml")
+    data = cfg.model_dump(mode="json")
+    data["methods"] = ["planned_known"]
+    data["plan"]["occlusion_avoidance"] = avoidance
+    data.update(over)
+    return sweep_config_from_dict(data)
+
+
+def test_occluders_are_drawn_on_a_line_of_sight_and_clear_of_both_views():
+    cfg = small()
+    for trial in range(5):
+        sc = draw_scenario(cfg, trial)
+        occ = draw_occluders(cfg, sc)
+        assert len(occ) == 1 and occ[0].shape == (4, 3)
+        again = draw_occluders(cfg, draw_scenario(cfg, trial))
+        assert np.array_equal(occ[0], again[0])  # deterministic in seed and trial
+        # the plate's side is 40 mm, and it lies between the marks and the initial camera path (0 < z < Z_mark)
+        side = np.linalg.norm(occ[0][1] - occ[0][0])
+        assert side == pytest.approx(0.040, rel=1e-9)
+        gP = transform_points(sc.gMo, sc.model_points)
+        assert 0 < occ[0][:, 2].max() < gP[:, 2].max()
+        pot = OcclusionPotential(list(occ), sc.intrinsics.K, margin_px=40.0, clearance_px=24.0)
+        assert pot.min_distance(np.zeros(6), sc.s_goal, gP[:, 2]) > 64.0
+        ups_i = np.concatenate((sc.gMi[:3, 3], matrix_to_rotvec(sc.gMi[:3, :3])))
+        iZ = transform_points(inv_pose(sc.gMi), gP)[:, 2]
+        assert pot.min_distance(ups_i, sc.s_init, iZ) > 64.0
+
+
+def test_a_mark_behind_an_occluder_is_lost_in_the_projection_plant():
+    from vsplan.servo.projection import ProjectionPlant
+
+    cfg = small()
+    sc = draw_scenario(cfg, 0)
+    gP = transform_points(sc.gMo, sc.model_points)
+    plate = gP[2] * 0.5 + np.array([[-0.01, -0.01, 0], [0.01, -0.01, 0], [0.01, 0.01, 0], [-0.01, 0.01, 0]])
+    raw = ProjectionPlant(sc.model_points, sc.gMo, sc.intrinsics, np.eye(4), dt=0.04)
+    obs = OccludingPlant(raw, (plate,), sc.intrinsics.K).observe()
+    assert obs.lost is not None and obs.lost.startswith("mark 2 hidden by occluder 0")
+    assert OccludingPlant(raw, (plate + [0.2, 0.2, 0.0],), sc.intrinsics.K).observe().lost is None
+
+
+def test_occluders_only_in_projection_mode():
+    data = small().model_dump(mode="json")
+    data["mode"] = "rendered"
+    with pytest.raises(ConfigError, match="projection mode only"):
+        sweep_config_from_dict(data)
+    data["mode"] = "projection"
+    data["occluders"]["depth_fraction"] = {"range": [0.0, 0.5]}
+    with pytest.raises(ConfigError, match="depth_fraction"):
+        sweep_config_from_dict(data)
+
+
+def test_trial_rows_count_the_occluders_and_the_planner_avoids_them():
+    rows = run_trial(small(), 0)
+    assert [r["n_occluders"] for r in rows] == [1]
+    assert rows[0]["outcome"] == "converged", rows[0]["message"]
