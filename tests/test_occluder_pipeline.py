@@ -40,7 +40,7 @@ def run(out: Path, name: str) -> dict:
 def test_fig5_occluder_converges_with_every_mark_seen(tmp_path):
     m = run(tmp_path, "fig5_occluder")
     assert m["plan_status"] == "converged" and m["outcome"] == "converged", m["outcome_message"]
-    # True mark centres stay clear of the plate's silhouette: measured 25.2 px at 320x240 (50.4 at 640x480);
+    # True mark centres stay clear of the plate's silhouette: measured 24.5 px at 320x240 (50.7 at 640x480);
     # a disk is <= 12 px in radius at 320x240, so > 12 px means no disk is clipped.
     assert m["min_occluder_margin_px"] > 12.0
     assert m["first_occluded_frame"] is None
@@ -72,7 +72,7 @@ def test_fig5_occluder_without_avoidance_loses_mark_2_behind_the_plate(tmp_path)
     assert m["plan_status"] == "converged"  # the plan of fig5_known_target: it ignores the plate
     assert m["outcome"] == "feature_lost", m["outcome_message"]
     assert "mark 2" in m["outcome_message"]
-    # the centre of mark 2 goes behind the plate one frame before the loss (measured at 640x480: 159, 160)
+    # the centre of mark 2 goes behind the plate one frame before the loss (measured at 640x480: 237, 238)
     assert m["first_occluded_frame"] is not None
     assert 0 <= m["outcome_frame"] - m["first_occluded_frame"] <= 3
     assert m["min_occluder_margin_px"] < 0
