@@ -554,8 +554,7 @@ def scenario_from_file(cfg: SweepConfig, trial: int) -> Scenario:
 
 def image_margin_min(s: Array, size: tuple[int, int]) -> float:
     """Smallest distance (px) of the points ``s`` (N, 2) to the image border (negative outside; NaN-safe)."""
-    w, h = size
-    m = np.minimum(np.minimum(s[:, 0], w - s[:, 0]), np.minimum(s[:, 1], h - s[:, 1]))
+    m = image_margin(s, size)
     return float(np.nanmin(m)) if np.isfinite(m).any() else float("nan")
 
 
