@@ -233,8 +233,6 @@ def build_paper_scene(
     UnreachablePoseError
         If the robot cannot reach one of the two camera poses (the message says which).
     """
-    if robot not in ROBOT_NAMES:
-        raise InvalidInputError(f"unknown robot {robot!r}; expected one of {ROBOT_NAMES}")
     scale = width / 640.0
     intr = Intrinsics(
         fx=800.0 * scale if fx is None else float(fx),
@@ -244,14 +242,13 @@ def build_paper_scene(
         width=int(width),
         height=int(height),
     )
-    eMc_ = DEFAULT_EMC.copy() if eMc is None else check_rigid(eMc, "eMc").copy()
     wMo, wMc_goal, wMc_init = paper_camera_poses(target_position, goal_distance, translation, thetau_deg)
     tilt = np.deg2rad(np.asarray(target_tilt_deg, dtype=float).reshape(2))
     if np.any(tilt != 0):
         tilt_R = rotvec_to_matrix([tilt[0], 0.0, 0.0]) @ rotvec_to_matrix([0.0, tilt[1], 0.0])
         wMo = wMo @ make_pose(tilt_R, np.zeros(3))
     oP = square_marks(target_side) if marks is None else marks
-    return build_scene(intr, oP, disk_radius, wMo, wMc_goal, wMc_init, robot=robot, eMc=eMc_, robot_base=robot_base,
+    return build_scene(intr, oP, disk_radius, wMo, wMc_goal, wMc_init, robot=robot, eMc=eMc, robot_base=robot_base,
                        robot_visible=robot_visible, table=table, time_step=time_step, actuation=actuation,
                        joint_margin=joint_margin)  # fmt: skip
 
