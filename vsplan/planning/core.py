@@ -298,6 +298,11 @@ def generate_path(
         return joints is None or joint_step_safe(joints, q, q_new, opts.displacement_fraction)
 
     budget = iteration_budget(p, p_goal, ups[3:], image_size, opts)
+    rec_om = [] if occlusion is None else [occlusion.min_distance(ups, p, depth)]
+
+    def occ_record() -> None:
+        if occlusion is not None:  # the step rule has just evaluated this pose (memoized)
+            rec_om.append(occlusion.min_distance(ups, p, depth))
     rec_u, rec_p, rec_d, rec_R = [ups.copy()], [p], [depth], [gRc]
     rec_fa, rec_fr, rec_eps = [], [], [0.0]
     dist = [vec_norm(ups)]
@@ -333,6 +338,7 @@ def generate_path(
                 ups, p, depth, gRc, q = target, p_new, depth_new, R_new, q_new
                 _append(rec_u, rec_p, rec_d, rec_R, rec_eps, ups, p, depth, gRc, d)
                 rec_q.append(q)
+                occ_record()
                 dist.append(0.0)
                 arc.append(arc[-1] + d)
                 rec_fa.append(np.zeros(6))
@@ -376,6 +382,7 @@ def generate_path(
         ups, p, depth, gRc, q = cand, p_new, depth_new, R_new, q_new
         _append(rec_u, rec_p, rec_d, rec_R, rec_eps, ups, p, depth, gRc, eps)
         rec_q.append(q)
+        occ_record()
         dist.append(vec_norm(ups))
         arc.append(arc[-1] + eps)
         if not opts.repulsion and (np.any(depth <= 0) or np.any(np.hypot(p[:, 0] - u0, p[:, 1] - v0) > far)):
@@ -405,12 +412,9 @@ def generate_path(
     feats = np.array(rec_p)
     extra = {}
     if occlusion is not None:
-        D = np.array(rec_d)
         extra = {
             "force_occlusion": np.array(rec_fo[: len(rec_u)]),
-            "occlusion_margin_px": np.array(
-                [occlusion.min_distance(u, pk, dk) for u, pk, dk in zip(rec_u, feats, D, strict=True)]
-            ),
+            "occlusion_margin_px": np.array(rec_om),
         }
     if joints is not None:
         Q = np.array(rec_q)
