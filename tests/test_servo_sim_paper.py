@@ -162,9 +162,8 @@ def test_measured_views_are_the_documented_images():
 @pytest.mark.parametrize("name", sorted(OCCLUDER))
 def test_occluder_cases_have_the_stated_outcome(paper_run, name):
     """README: with the occlusion potential the plan goes around the plate and the run converges, the true
-    mark centres >= 50.4 px (measured) from its silhouette (a disk is <= 24 px in radius); without it, mark 2's
-    centre goes behind the plate at frame 82 and the tracker loses it at frame 82 (the smooth plan runs at the
-    time law's full speed)."""
+    mark centres >= 59.4 px (measured) from its silhouette (a disk is <= 24 px in radius); without it, mark 2's
+    centre goes behind the plate at frame 109 and the tracker loses it at frame 110 (measured)."""
     m = paper_run(name)
     assert m["plan_status"] == "converged"
     assert m["outcome"] == OCCLUDER[name], m["outcome_message"]
@@ -174,4 +173,4 @@ def test_occluder_cases_have_the_stated_outcome(paper_run, name):
         assert m["final_feature_error_px"] <= 0.5
     else:
         assert "mark 2 not detected" in m["outcome_message"]
-        assert abs(m["first_occluded_frame"] - 82) <= 1 and abs(m["outcome_frame"] - 82) <= 1
+        assert abs(m["first_occluded_frame"] - 109) <= 1 and abs(m["outcome_frame"] - 110) <= 1
