@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from vsplan.planning import FAILURE_CLASSES
 from vsplan.sweep.config import ALL_METHODS
 from vsplan.sweep.run import SWEEP_FILE, TRIALS_FILE
 from vsplan.sweep.trial import INVALID_SCENARIO, OUTCOME_CATEGORIES
@@ -228,6 +229,27 @@ def failure_classes(df: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def planning_failure_counts(df: pd.DataFrame) -> pd.DataFrame | None:
+    """Planning failures per class (rows: every :data:`vsplan.planning.FAILURE_CLASSES` entry) and planned
+    method (columns); None if no planned method ran. Invalid scenario-file rows are left out."""
+    from vsplan.methods import get_method
+
+    d = valid_rows(df)
+    planned = [m for m in _methods_in(d) if _is_planned(m, get_method)]
+    if not planned:
+        return None
+    cls = d["outcome"].where(d["category"] == "planning_failed", "").str.removeprefix("planning_failed:")
+    counts = {m: [int(((d["method"] == m) & (cls == c)).sum()) for c in FAILURE_CLASSES] for m in planned}
+    return pd.DataFrame(counts, index=list(FAILURE_CLASSES))
+
+
+def _is_planned(method: str, get_method) -> bool:
+    try:
+        return bool(get_method(method).planned)
+    except Exception:  # a method of another installation's registry: not known here
+        return False
+
+
 def _plot_failures(table: pd.DataFrame, path: Path) -> None:
     fig = _figure()
     ax = fig.add_subplot()
@@ -349,12 +371,10 @@ def write_report(out: str | Path) -> Path:
     _plot_failures(table, out / "failure_causes.png")
     md.append("![failure causes](failure_causes.png)")
     fc = failure_classes(df)
-    pf = fc[fc["category"] == "planning_failed"]
-    if len(pf):
-        md += ["", "Planning failures by class:", ""]
-        md.append(_md_table(["method", "class", "trials"],
-                            [[r.method, r.outcome.removeprefix("planning_failed:"), r.trials]
-                             for r in pf.itertuples()]))  # fmt: skip
+    classes = planning_failure_counts(df)
+    if classes is not None:
+        md += ["", "Planning failures by class (:func:`vsplan.planning.failure_class`; every class listed):", ""]
+        md.append(_md_table(["class", *classes.columns], [[c, *map(int, r)] for c, r in classes.iterrows()]))
     if len(fc):
         md += ["", "Every failure outcome, with the first message of each (its cause):", ""]
         md.append(_md_table(["method", "outcome", "trials", "first message"],

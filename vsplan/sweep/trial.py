@@ -1,7 +1,8 @@
 """One sweep trial: one scenario x every method of the sweep, one results row per method.
 
 For each method: plan first if it is a planned method (:func:`vsplan.methods.plan`, with the *estimated*
-intrinsics ``K_hat`` and ``d*-hat``; a planning failure is the outcome ``planning_failed:<status>``), then
+intrinsics ``K_hat`` and ``d*-hat``; a planning failure is the outcome ``planning_failed:<class>``, its class
+from :func:`vsplan.planning.failure_class`, also in the ``planning_failure`` column), then
 one closed-loop run from the initial pose on a fresh plant of the trial's backend
 (:mod:`vsplan.sweep.backends`: projection or rendered), its controller built by the method registry.
 
@@ -26,6 +27,7 @@ from vsplan._types import Array
 from vsplan.errors import InvalidInputError, UnreachableScenarioError, ViewError
 from vsplan.methods import get_method
 from vsplan.methods import plan as plan_method
+from vsplan.planning import failure_class
 from vsplan.servo.loop import ServoResult
 from vsplan.sweep.backends import Backend, knowledge, make_backend
 from vsplan.sweep.config import SweepConfig
@@ -49,7 +51,7 @@ METRIC_COLUMNS = (
     "sim_time_s",
     "wall_time_s",
 )
-PLAN_COLUMNS = ("plan_status", "plan_steps", "plan_time_s", "plan_min_margin_px")
+PLAN_COLUMNS = ("plan_status", "plan_steps", "plan_time_s", "plan_min_margin_px", "planning_failure")
 
 #: Columns that differ between two runs of the same trial (timings).
 NONDETERMINISTIC_COLUMNS = ("wall_time_s", "plan_time_s")
@@ -73,7 +75,8 @@ def _empty_row(cfg: SweepConfig, sc: Scenario, method: str) -> dict[str, Any]:
     row: dict[str, Any] = {"method": method, "mode": cfg.mode, "seed": cfg.seed}
     row.update(sc.params())
     row.update({"outcome": "", "category": "", "message": ""})
-    row.update({"plan_status": "", "plan_steps": -1, "plan_time_s": math.nan, "plan_min_margin_px": math.nan})
+    row.update({"plan_status": "", "plan_steps": -1, "plan_time_s": math.nan, "plan_min_margin_px": math.nan,
+                "planning_failure": ""})  # fmt: skip
     row.update({k: math.nan for k in METRIC_COLUMNS})
     row["iterations"] = -1
     row["gain"] = math.nan
@@ -101,14 +104,16 @@ def run_method(
         except (InvalidInputError, ValueError) as exc:  # bad views, degenerate geometry, point behind the camera
             row["plan_time_s"] = time.perf_counter() - t0
             row["plan_status"] = type(exc).__name__
-            _set_outcome(row, f"planning_failed:{type(exc).__name__}", str(exc))
+            row["planning_failure"] = failure_class(exc)
+            _set_outcome(row, f"planning_failed:{row['planning_failure']}", str(exc))
             return row, None
         row["plan_time_s"] = time.perf_counter() - t0
         row["plan_status"] = str(plan.status)
         row["plan_steps"] = plan.steps
         row["plan_min_margin_px"] = float(np.min(plan.margin_px))
         if not plan.converged:
-            _set_outcome(row, f"planning_failed:{plan.status}", plan.message)
+            row["planning_failure"] = plan.failure_class
+            _set_outcome(row, f"planning_failed:{row['planning_failure']}", plan.message)
             return row, None
     t0 = time.perf_counter()
     try:
@@ -141,7 +146,7 @@ def run_trial(cfg: SweepConfig, trial: int, log_dir: str | Path | None = None) -
     -------
     list of dict
         One row per method, in ``cfg.methods`` order: the scenario parameters, ``outcome`` (``converged``,
-        ``feature_lost``, ``diverged``, ``joint_limit``, ``timeout``, ``planning_failed:<status>``,
+        ``feature_lost``, ``diverged``, ``joint_limit``, ``timeout``, ``planning_failed:<class>``,
         ``unreachable``, ``detection_failed``, ``error:<exception>``, ``invalid_scenario``), ``category``
         (:data:`OUTCOME_CATEGORIES`), ``message``, the plan columns and :data:`METRIC_COLUMNS`.
     """
