@@ -188,3 +188,25 @@ def test_cli_refuses_a_bad_scenario_file_with_exit_code_2(tmp_path):
     res = CliRunner().invoke(app, ["sweep", "--config", str(tmp_path / "s.toml"), "--out", str(tmp_path / "o"), "-q"])
     assert res.exit_code == 2, res.output
     assert "bad.csv" in res.output and "missing column" in res.output
+
+
+def test_planning_failures_are_rows_of_their_class_and_counted_in_the_report(tmp_path):
+    """An iteration cap of 10 steps on the paper's case: both planned methods end ``iteration_cap``
+    (:func:`vsplan.planning.failure_class`), and the summary counts them by class."""
+    from vsplan.planning import FAILURE_CLASSES
+    from vsplan.sweep.report import planning_failure_counts, write_report
+
+    cfg = sweep_config_from_dict({"trials": 1, "methods": ["planned_known", "planned_planar", "pbvs"],
+                                  "plan": {"max_iterations": 10}})  # fmt: skip
+    rows = run_trial(cfg, 0)
+    assert [r["outcome"] for r in rows[:2]] == ["planning_failed:iteration_cap"] * 2
+    assert [r["planning_failure"] for r in rows] == ["iteration_cap", "iteration_cap", ""]
+    df = pd.DataFrame(rows)
+    counts = planning_failure_counts(df)
+    assert list(counts.index) == list(FAILURE_CLASSES) and list(counts.columns) == ["planned_known", "planned_planar"]
+    assert counts.loc["iteration_cap"].tolist() == [1, 1] and counts.drop(index="iteration_cap").to_numpy().sum() == 0
+    out = tmp_path / "sweep"
+    out.mkdir()
+    df.to_parquet(out / "trials.parquet", index=False)
+    text = write_report(out).read_text()
+    assert "| iteration_cap | 1 | 1 |" in text and "| behind_plane | 0 | 0 |" in text
