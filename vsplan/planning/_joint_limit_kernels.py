@@ -8,59 +8,23 @@ the null-space descent of ``V_q`` for a redundant arm), ``JointLimitPotential.gr
 6x6 solves are written out (numba's BLAS/LAPACK calls cost more than the arithmetic at this size).
 
 The chain is passed as arrays (:meth:`vsplan.planning.joint_limits.ArmPlanningModel.kernel_data`): ``origins``
-(n, 4, 4), ``axes`` (n, 3), ``revolute`` (n,) bool, ``tip`` (4, 4), ``base`` (4, 4). This module imports neither
-PyBullet nor MCAP.
+(n, 4, 4), ``axes`` (n, 3), ``revolute`` (n,) bool, ``tip`` (4, 4), ``base`` (4, 4). Rotations (``exp``,
+``Lw^-1``) come from :mod:`vsplan.planning._so3_kernels`, shared with the planner's kernel. This module imports
+neither PyBullet nor MCAP.
 """
 
 from __future__ import annotations
 
 import math
+import sys
 
 import numpy as np
-from numba import njit
 
-_jit = njit(cache=True, nogil=True, error_model="numpy")
+from vsplan.planning import _kernel_cache
+from vsplan.planning import _so3_kernels as so3
+from vsplan.planning._so3_kernels import lw_inverse, rotvec_to_matrix
 
-
-@_jit
-def rotvec_to_matrix(w0: float, w1: float, w2: float, R: np.ndarray) -> None:
-    """``R = exp([w]_x)`` (3, 3) by Rodrigues' formula (series below 1e-8 rad), into ``R``.
-
-    (The planner's kernel has its own, scipy-identical evaluation; this module must not import it: the
-    planner's kernel imports this one.)
-    """
-    th = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
-    if th < 1e-8:
-        a, b = 1.0, 0.5
-    else:
-        a, b = math.sin(th) / th, (1.0 - math.cos(th)) / (th * th)
-    K = ((0.0, -w2, w1), (w2, 0.0, -w0), (-w1, w0, 0.0))
-    for r in range(3):
-        for c in range(3):
-            k2 = K[r][0] * K[0][c] + K[r][1] * K[1][c] + K[r][2] * K[2][c]
-            R[r, c] = (1.0 if r == c else 0.0) + a * K[r][c] + b * k2
-
-
-@_jit
-def lw_inverse(w0: float, w1: float, w2: float, Li: np.ndarray) -> None:
-    """``Lw^-1 = I - theta/2 sinc^2(theta/2) [u]_x + (1 - sinc theta) [u]_x^2`` (sec. 2; the sign of the
-    first-order term as :func:`vsplan.geometry.Lw_inverse` decides it), into ``Li`` (3, 3)."""
-    th = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
-    for r in range(3):
-        for c in range(3):
-            Li[r, c] = 1.0 if r == c else 0.0
-    if th < 1e-12:
-        return
-    ux, uy, uz = w0 / th, w1 / th, w2 / th
-    s = math.sin(0.5 * th) / (0.5 * th)
-    c1 = 0.5 * th * s * s
-    c2 = 1.0 - math.sin(th) / th
-    U = ((0.0, -uz, uy), (uz, 0.0, -ux), (-uy, ux, 0.0))
-    for r in range(3):
-        for c in range(3):
-            u2 = U[r][0] * U[0][c] + U[r][1] * U[1][c] + U[r][2] * U[2][c]
-            Li[r, c] = Li[r, c] - c1 * U[r][c] + c2 * u2
-
+_jit = _kernel_cache.kernel_jit
 
 
 @_jit
@@ -353,6 +317,24 @@ def track(
 
 
 @_jit
+def track_straight_path(
+    origins: np.ndarray, axes: np.ndarray, revolute: np.ndarray, tip: np.ndarray, base: np.ndarray,
+    lower: np.ndarray, upper: np.ndarray, beta: np.ndarray,
+    ups0: np.ndarray, lams: np.ndarray, scale: float, wMg: np.ndarray, cMe: np.ndarray,
+    q0: np.ndarray, iterations: int, damping: float, max_step: float, q_out: np.ndarray,
+) -> None:
+    """Joints at the end of the straight path ``Upsilon = lam_k Upsilon_0`` (``lams`` (m,), in order), tracked
+    sample by sample from ``q0`` by :func:`track` (no null-space motion), into ``q_out`` (n,)
+    (:meth:`vsplan.planning.joint_limits.JointLimitSettings.model`)."""
+    q = q0.copy()
+    for lam in lams:
+        track(origins, axes, revolute, tip, base, lower, upper, beta, lam * ups0, scale, wMg, cMe, q, iterations,
+              damping, max_step, 0.0, 0.0, q_out)
+        q[:] = q_out
+    q_out[:] = q
+
+
+@_jit
 def force(
     origins: np.ndarray, axes: np.ndarray, revolute: np.ndarray, tip: np.ndarray, base: np.ndarray,
     lower: np.ndarray, upper: np.ndarray, beta: np.ndarray,
@@ -391,3 +373,7 @@ def force(
         if out[c] != 0.0:
             nonzero = True
     return nonzero
+
+
+# Key the on-disk cache on this file and the rotation kernels it compiles in (:mod:`vsplan.planning._kernel_cache`).
+_kernel_cache.key_cache_on_sources(sys.modules[__name__], [so3])

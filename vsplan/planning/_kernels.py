@@ -5,9 +5,8 @@ Every function here is a scalar, loop-level transcription of the readable refere
 :class:`~vsplan.planning.planar.PlanarTargetModel`), with the same equations and, wherever it is cheap, the
 same order of floating-point operations, so that the two paths agree to rounding (``tests/test_planning_fast.py``):
 
-* ``gRc = exp([u theta]_x)`` is built like :class:`scipy.spatial.transform.Rotation` (quaternion with the
-  same small-angle series, then the same quaternion-to-matrix formula);
-* ``Lw^-1`` is :func:`vsplan.geometry.Lw_inverse` with ``np.sinc``'s ``sin(pi x) / (pi x)`` evaluation;
+* ``gRc = exp([u theta]_x)`` and ``Lw^-1`` come from :mod:`vsplan.planning._so3_kernels` (shared with the
+  joint-limit kernels), evaluated as scipy's ``Rotation`` and :func:`vsplan.geometry.Lw_inverse` do;
 * ``J = ds/dUpsilon = L M_Upsilon`` (sec. 2 and Eq. 9-10) is formed row by row (:func:`jacobian`); the
   repulsive force is ``F_r = -b J^T (dV_r/ds)^T`` (:func:`repulsive_force`) and the step policy's image rate
   ``max_j ||J_j F/||F|| ||`` (:func:`image_rate`) use it;
@@ -18,7 +17,9 @@ same order of floating-point operations, so that the two paths agree to rounding
 This module imports numba; :mod:`vsplan.planning.fast` imports it lazily, on the first fast plan, so that
 ``import vsplan.planning`` does not pay for numba. ``cache=True`` stores the machine code in
 ``__pycache__`` (or numba's user-wide cache when that is not writable), so a fresh process loads it instead
-of compiling again. ``error_model="numpy"`` gives IEEE results (inf/nan) for divisions by zero, as numpy
+of compiling again; the cache is keyed on the sources of every kernel module and constant it uses
+(:mod:`vsplan.planning._kernel_cache`), so an edit of any of them compiles afresh.
+``error_model="numpy"`` gives IEEE results (inf/nan) for divisions by zero, as numpy
 does in the reference (a point reaching ``Z = 0`` without the barrier). This module imports neither
 PyBullet nor MCAP.
 """
@@ -26,12 +27,16 @@ PyBullet nor MCAP.
 from __future__ import annotations
 
 import math
+import sys
 
 import numpy as np
-from numba import njit
 
 from vsplan.planning import _joint_limit_kernels as jk
+from vsplan.planning import _kernel_cache
+from vsplan.planning import _so3_kernels as so3
+from vsplan.planning import joint_limits as _joint_limits
 from vsplan.planning import kinds as _kinds
+from vsplan.planning._so3_kernels import lw_inverse, rotvec_to_matrix
 from vsplan.planning.joint_limits import TRACK_DAMPING, TRACK_MAX_STEP
 
 #: Image models (``kind`` argument): :mod:`vsplan.planning.kinds`.
@@ -51,79 +56,7 @@ DEGENERATE = 4
 STALL = 5
 JOINT_LIMIT = 6
 
-_jit = njit(cache=True, nogil=True, error_model="numpy")
-
-
-@_jit
-def rotvec_to_matrix(w0: float, w1: float, w2: float, R: np.ndarray) -> None:
-    """``R = exp([w]_x)`` (3, 3) from ``w = u theta`` (rad), written into ``R``.
-
-    Same evaluation as ``scipy.spatial.transform.Rotation.from_rotvec(w).as_matrix()``: unit quaternion
-    ``(w sin(theta/2)/theta, cos(theta/2))`` (Taylor series for ``theta <= 1e-3``), then the standard
-    quaternion-to-matrix formula.
-    """
-    angle = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
-    angle2 = angle * angle
-    if angle <= 1e-3:
-        scale = 0.5 - angle2 / 48.0 + angle2 * angle2 / 3840.0
-    else:
-        scale = math.sin(angle / 2.0) / angle
-    x = w0 * scale
-    y = w1 * scale
-    z = w2 * scale
-    w = math.cos(angle / 2.0)
-    x2 = x * x
-    y2 = y * y
-    z2 = z * z
-    w2 = w * w
-    xy = x * y
-    zw = z * w
-    xz = x * z
-    yw = y * w
-    yz = y * z
-    xw = x * w
-    R[0, 0] = x2 - y2 - z2 + w2
-    R[0, 1] = 2.0 * (xy - zw)
-    R[0, 2] = 2.0 * (xz + yw)
-    R[1, 0] = 2.0 * (xy + zw)
-    R[1, 1] = -x2 + y2 - z2 + w2
-    R[1, 2] = 2.0 * (yz - xw)
-    R[2, 0] = 2.0 * (xz - yw)
-    R[2, 1] = 2.0 * (yz + xw)
-    R[2, 2] = -x2 - y2 + z2 + w2
-
-
-@_jit
-def _sinc(x: float) -> float:
-    """``sin(x) / x`` evaluated as ``np.sinc(x / pi)`` does (``x != 0``)."""
-    y = np.pi * (x / np.pi)
-    return math.sin(y) / y
-
-
-@_jit
-def lw_inverse(w0: float, w1: float, w2: float, Li: np.ndarray) -> None:
-    """``Lw^-1 = I - theta/2 sinc^2(theta/2) [u]_x + (1 - sinc theta) [u]_x^2`` (sec. 2), into ``Li`` (3, 3).
-
-    :func:`vsplan.geometry.Lw_inverse` (sign of the first-order term as decided there by finite differences).
-    """
-    theta = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
-    for r in range(3):
-        for c in range(3):
-            Li[r, c] = 1.0 if r == c else 0.0
-    if theta < 1e-12:
-        return
-    ux = w0 / theta
-    uy = w1 / theta
-    uz = w2 / theta
-    s = _sinc(0.5 * theta)
-    c1 = 0.5 * theta * (s * s)
-    c2 = 1.0 - _sinc(theta)
-    # [u]_x and [u]_x^2 (the latter as the matrix product ux @ ux of the reference).
-    U = ((0.0, -uz, uy), (uz, 0.0, -ux), (-uy, ux, 0.0))
-    for r in range(3):
-        for c in range(3):
-            u2 = U[r][0] * U[0][c] + U[r][1] * U[1][c] + U[r][2] * U[2][c]
-            Li[r, c] = Li[r, c] - c1 * U[r][c] + c2 * u2
+_jit = _kernel_cache.kernel_jit
 
 
 @_jit
@@ -579,7 +512,7 @@ def generate_path(
             features(kind, pts, nvec, fx, fy, u0, v0, U[nxt], P[nxt], D[nxt], RR[nxt])
             image_ok = (not repulsion) or _safe(P[cur], m_cur, P[nxt], D[nxt], u0, v0, u_m, u_M, v_m, v_M, frac)
             joints_ok = True
-            if jl:
+            if jl and image_ok:  # (a step the image rule rejects is halved whatever the joints do)
                 jk.track(jO, jA, jrev, jtip, jbase, jlo, jhi, jbeta, U[nxt], js, jwMg, jcMe, Q[cur], 1,
                          TRACK_DAMPING, TRACK_MAX_STEP, jng, jns, Q[nxt])
                 joints_ok = jk.joints_safe(Q[cur], Q[nxt], jlo, jhi, frac)
@@ -630,3 +563,7 @@ def generate_path(
             jk.force(jO, jA, jrev, jtip, jbase, jlo, jhi, jbeta, U[last], js, jeVc, Q[last], jgain, FQ[last])
     return status, k_end, steps
 
+
+# The compiled code inlines the joint-limit and rotation kernels and reads constants of ``kinds`` and
+# ``joint_limits``: key its on-disk cache on all of their sources (:mod:`vsplan.planning._kernel_cache`).
+_kernel_cache.key_cache_on_sources(sys.modules[__name__], [jk, so3, _joint_limits, _kinds])

@@ -347,15 +347,14 @@ class JointLimitSettings:
         u0 = np.asarray(upsilon_init, dtype=float).reshape(6)
         q = free.q_init
         lams = np.linspace(1.0, 0.0, GOAL_TRACK_SAMPLES + 1)[1:]
-        try:  # the compiled track (numba) when available: ~50x faster than the numpy reference
+        try:  # the compiled track (numba) when available: one call, ~50x faster than the numpy reference
             from vsplan.planning import _joint_limit_kernels as jk
 
             O, A, rev, tip, base, lo, hi, beta, s, wMg, cMe, _, _, _, _ = free.kernel_data()
             qk = np.empty_like(q)
-            for lam in lams:
-                jk.track(O, A, rev, tip, base, lo, hi, beta, lam * u0, s, wMg, cMe, q, 2, TRACK_DAMPING,
-                         TRACK_MAX_STEP, 0.0, 0.0, qk)  # fmt: skip
-                q = qk.copy()
+            jk.track_straight_path(O, A, rev, tip, base, lo, hi, beta, u0, lams, s, wMg, cMe, q, 2, TRACK_DAMPING,
+                                   TRACK_MAX_STEP, qk)  # fmt: skip
+            q = qk
         except ImportError:  # pragma: no cover - numba is a declared dependency
             for lam in lams:
                 q = free.track(lam * u0, q, iterations=2)
