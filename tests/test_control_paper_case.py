@@ -24,6 +24,8 @@ DT = 0.04
 #: and 320 px/s^2, camera <= 0.25 m/s, 43 deg/s; lambda = 12, lambda_I = 72.
 LIMITS = ServoConfig().reference_timing(640)["limits"]
 LAM, LAM_I = ServoConfig().tracking_gain, ServoConfig().integral
+#: The regulators' gain (1/s) the frames below were measured with (the library's default is servo.gain's 0.5/s).
+REG = 1.0
 # 1 mm / 0.1 deg (the loop's default is 2 mm / 0.2 deg): exact projections; the frames below were measured so
 SETTINGS = ServoSettings(CASE.s_goal, np.eye(4), max_time_s=60.0, tol_translation_m=1e-3,
                          tol_rotation_rad=float(np.deg2rad(0.1)))  # fmt: skip
@@ -47,9 +49,9 @@ def describe(name, r):
 def test_ibvs_with_desired_L_and_pbvs_fail(name, frame):
     """A mark leaves the image at frame 15 (IBVS, L at s*) / 5 (PBVS), measured; one frame of margin."""
     if name == "pbvs":
-        r = run(lambda p: PBVS(CASE.model_points, CASE.s_goal, K))
+        r = run(lambda p: PBVS(CASE.model_points, CASE.s_goal, K, lam=REG))
     else:
-        r = run(lambda p: ClassicalIBVS(CASE.s_goal, Z_GOAL, K, interaction="desired"))
+        r = run(lambda p: ClassicalIBVS(CASE.s_goal, Z_GOAL, K, lam=REG, interaction="desired"))
     describe(name, r)
     assert r.outcome is Outcome.FEATURE_LOST and "left the image" in r.message, r.message
     assert abs(r.frame - frame) <= 1
@@ -58,7 +60,7 @@ def test_ibvs_with_desired_L_and_pbvs_fail(name, frame):
 def test_ibvs_current_with_desired_depths_loses_a_mark():
     """IBVS with L at the current features and the desired depths Z*: a mark leaves the image at frame 4
     (measured; the projection plant is exact and deterministic, one frame of margin for the threshold)."""
-    r = run(lambda p: ClassicalIBVS(CASE.s_goal, Z_GOAL, K, interaction="current"))
+    r = run(lambda p: ClassicalIBVS(CASE.s_goal, Z_GOAL, K, lam=REG, interaction="current"))
     describe("ibvs-current (Z = Z*)", r)
     assert r.outcome is Outcome.FEATURE_LOST and "left the image" in r.message, r.message
     assert abs(r.frame - 4) <= 1
@@ -69,7 +71,7 @@ def test_ibvs_current_with_true_depths_converges_after_the_classical_retreat():
     it converges at frame 171 after retreating 2.82 m (0.81 -> 3.63 m from the target, measured), the
     classical camera retreat of a rotation about the optical axis. On the gantry the same law hits a joint limit
     (tests/test_servo_sim_paper.py)."""
-    r = run(lambda p: ClassicalIBVS(CASE.s_goal, Z_GOAL, K, interaction="current", current_depth=p.true_depths))
+    r = run(lambda p: ClassicalIBVS(CASE.s_goal, Z_GOAL, K, REG, interaction="current", current_depth=p.true_depths))
     describe("ibvs-current (true Z)", r)
     assert r.outcome is Outcome.CONVERGED, r.message
     retreat = r.metrics.max_distance_m - r.metrics.initial_distance_m
@@ -79,7 +81,7 @@ def test_ibvs_current_with_true_depths_converges_after_the_classical_retreat():
 
 def test_ibvs_mean_loses_a_mark():
     """IBVS with the mean interaction matrix (true depths): a mark leaves the image at frame 6 (measured)."""
-    r = run(lambda p: ClassicalIBVS(CASE.s_goal, Z_GOAL, K, interaction="mean", current_depth=p.true_depths))
+    r = run(lambda p: ClassicalIBVS(CASE.s_goal, Z_GOAL, K, REG, interaction="mean", current_depth=p.true_depths))
     describe("ibvs-mean (true Z)", r)
     assert r.outcome is Outcome.FEATURE_LOST and "left the image" in r.message, r.message
     assert abs(r.frame - 6) <= 1
@@ -88,7 +90,7 @@ def test_ibvs_mean_loses_a_mark():
 def test_vs25d_converges_in_view():
     """2.5D visual servoing (centroid reference, d*-hat = d*) converges here at frame 183 without retreat,
     its closest mark 25.3 px from the border (measured)."""
-    r = run(lambda p: Servo25D(CASE.s_goal, K, d_star_hat=CASE.d_star))
+    r = run(lambda p: Servo25D(CASE.s_goal, K, d_star_hat=CASE.d_star, lam=REG))
     describe("2.5d (centroid reference)", r)
     assert r.outcome is Outcome.CONVERGED, r.message
     assert r.metrics.max_distance_m - r.metrics.initial_distance_m < 1e-3

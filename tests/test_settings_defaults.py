@@ -25,8 +25,10 @@ from vsplan.config import (
     ServoConfig,
     config_from_dict,
 )
+from vsplan.control import PBVS, ClassicalIBVS, Servo25D
 from vsplan.planning import PlannerOptions
 from vsplan.planning.core import default_alpha
+from vsplan.scenarios import paper_case
 from vsplan.servo.loop import ServoSettings
 from vsplan.sim.scene import build_paper_scene
 from vsplan.sweep.config import SweepConfig, sweep_config_from_dict
@@ -103,6 +105,23 @@ def test_the_servo_loop_defaults_are_the_configs():
     built = ServoSettings.from_config(sv, np.zeros((4, 2)), np.eye(4))
     for f in ("max_time_s", "tol_px", "tol_translation_m", "tol_rotation_rad", "max_distance_m"):
         assert getattr(built, f) == getattr(st, f), f
+
+
+def test_the_regulators_default_gain_is_the_configs():
+    """ClassicalIBVS, PBVS and Servo25D built without ``lam`` use ``servo.gain``'s default (0.5/s), the one
+    value (vsplan.control.base.REGULATOR_GAIN); they used to default to 1/s."""
+    gain = ServoConfig.model_fields["gain"].default
+    assert gain == ServoConfig().gain == 0.5
+    for cls in (ClassicalIBVS, PBVS, Servo25D):
+        assert inspect.signature(cls).parameters["lam"].default == gain, cls.__name__
+    case = paper_case()
+    K, s_goal = case.intrinsics.K, case.s_goal
+    built = (ClassicalIBVS(s_goal, np.full(4, case.d_star), K), PBVS(case.model_points, s_goal, K),
+             Servo25D(s_goal, K, d_star_hat=case.d_star))  # fmt: skip
+    for ctl in built:
+        assert ctl.lam == gain, type(ctl).__name__
+        T, info = ctl.twist(case.s_init, 0)
+        assert info["lambda"] == gain and np.all(np.isfinite(T)), type(ctl).__name__
 
 
 def test_the_camera_default_is_the_scene_builders():

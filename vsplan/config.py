@@ -25,6 +25,7 @@ from typing import Annotated, Any, Literal, TypeVar
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from vsplan.camera import Intrinsics
+from vsplan.control.base import REGULATOR_GAIN
 from vsplan.errors import ConfigError
 from vsplan.planning.core import PlannerOptions, default_alpha
 from vsplan.planning.occlusion import box_vertices, occluder_pose
@@ -354,7 +355,7 @@ class ServoConfig(_Model):
     """
 
     #: Gain lambda of the regulators (IBVS, PBVS, 2.5D), 1/s.
-    gain: Positive = 0.5
+    gain: Positive = REGULATOR_GAIN
     #: Gain lambda of the trajectory tracking (Eq. 15), 1/s.
     tracking_gain: Positive = 12.0
     #: Integral gain lambda_I of the tracking law (1/s^2); default tracking_gain^2 / 2; 0: the paper's law.

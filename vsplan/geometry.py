@@ -19,8 +19,6 @@ from scipy.spatial.transform import Rotation
 from vsplan._types import Array
 from vsplan.errors import NotRigidError  # noqa: F401  (re-exported under the old name)
 
-_I3 = np.eye(3)
-
 
 def seq_matmul(A: ArrayLike, B: ArrayLike) -> Array:
     """Matrix product ``A @ B`` with every entry summed in index order ``k = 0, 1, ...``.
@@ -66,6 +64,45 @@ def rotvec_to_matrix(thetau: ArrayLike) -> Array:
 def matrix_to_rotvec(R: ArrayLike) -> Array:
     """``u theta`` (rad), shape (3,), with ``theta`` in [0, pi], of a rotation matrix, shape (3, 3)."""
     return Rotation.from_matrix(np.asarray(R, dtype=float)).as_rotvec()
+
+
+def fast_matrix_to_rotvec(R: ArrayLike) -> Array:
+    r"""``u theta`` (rad), shape (3,), ``theta`` in [0, pi], of a rotation matrix (3, 3): scipy's algorithm on floats.
+
+    The per-frame conversion of the controllers (2.5D VS, PBVS), where :func:`matrix_to_rotvec`'s
+    ``Rotation`` object costs ~30x the arithmetic. The same steps as ``Rotation.from_matrix(R).as_rotvec()``:
+    the quaternion by Shepperd's method (from the largest of ``trace R, R_00, R_11, R_22``, which keeps the
+    square root away from 0), normalized, with ``q_w >= 0``, then
+
+    .. math:: \theta = 2\,\mathrm{atan2}(\lVert \mathbf{q}_v \rVert, q_w), \qquad
+              \mathbf{u}\theta = \frac{\theta}{\sin(\theta/2)} \mathbf{q}_v
+
+    (series ``2 + theta^2/12 + 7 theta^4/2880`` for ``theta <= 1e-3``). It agrees with scipy to rounding
+    (~1e-16) for rotation matrices; scipy would first project a matrix that is not orthonormal to 1e-12 onto
+    SO(3), this does not (the controllers' matrices come from OpenCV's decompositions, orthonormal to ~1e-15).
+    """
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = np.asarray(R, dtype=float).tolist()
+    tr = r00 + r11 + r22
+    best = max(r00, r11, r22, tr)
+    if best == tr:
+        x, y, z, w = r21 - r12, r02 - r20, r10 - r01, 1.0 + tr
+    elif best == r00:
+        x, y, z, w = 1.0 - tr + 2.0 * r00, r10 + r01, r20 + r02, r21 - r12
+    elif best == r11:
+        x, y, z, w = r10 + r01, 1.0 - tr + 2.0 * r11, r21 + r12, r02 - r20
+    else:
+        x, y, z, w = r20 + r02, r21 + r12, 1.0 - tr + 2.0 * r22, r10 - r01
+    nq = math.sqrt(x * x + y * y + z * z + w * w)
+    if w < 0:
+        nq = -nq
+    x, y, z, w = x / nq, y / nq, z / nq, w / nq
+    angle = 2.0 * math.atan2(math.sqrt(x * x + y * y + z * z), w)
+    if angle <= 1e-3:
+        a2 = angle * angle
+        scale = 2.0 + a2 / 12.0 + 7.0 * a2 * a2 / 2880.0
+    else:
+        scale = angle / math.sin(0.5 * angle)
+    return np.array((scale * x, scale * y, scale * z))
 
 
 def make_pose(R: ArrayLike, t: ArrayLike) -> Array:
@@ -160,13 +197,25 @@ def Lw_inverse(thetau: ArrayLike) -> Array:
 
 
 def Lw(thetau: ArrayLike) -> Array:
-    """Inverse of :func:`Lw_inverse`: ``d(u theta)/dt = Lw @ w``, shape (3, 3) (Malis' ``L_w``)."""
-    thetau = np.asarray(thetau, dtype=float).reshape(3)
-    theta = float(np.linalg.norm(thetau))
+    """Inverse of :func:`Lw_inverse`: ``d(u theta)/dt = Lw @ w``, shape (3, 3) (Malis' ``L_w``).
+
+    ``Lw = I + theta/2 [u]_x + (1 - sinc(theta) / sinc^2(theta/2)) [u]_x^2``, written out on floats
+    (``[u]_x^2 = u u^T - I``; the 2.5D controller evaluates it on every frame).
+    """
+    x, y, z = np.asarray(thetau, dtype=float).reshape(3).tolist()
+    theta = math.sqrt(x * x + y * y + z * z)
     if theta < 1e-12:
         return np.eye(3)
-    ux = skew(thetau / theta)
-    return np.eye(3) + 0.5 * theta * ux + (1.0 - sinc(theta) / sinc(0.5 * theta) ** 2) * (ux @ ux)
+    x, y, z = x / theta, y / theta, z / theta
+    h = 0.5 * theta
+    s2 = math.sin(h) / h
+    k = 1.0 - (math.sin(theta) / theta) / (s2 * s2)
+    hx, hy, hz = h * x, h * y, h * z
+    return np.array((
+        (1.0 - k * (y * y + z * z), -hz + k * x * y, hy + k * x * z),
+        (hz + k * x * y, 1.0 - k * (x * x + z * z), -hx + k * y * z),
+        (-hy + k * x * z, hx + k * y * z, 1.0 - k * (x * x + y * y)),
+    ))  # fmt: skip
 
 
 def M_upsilon(thetau: ArrayLike, R_gc: ArrayLike, d_star: float = 1.0) -> Array:
@@ -225,8 +274,12 @@ def integrate_twist(M: ArrayLike, T: ArrayLike, dt: float) -> Array:
         c = \frac{\theta - \sin\theta}{\theta^3}
 
     (their series near 0), and the step is ``[R | V v dt]``. ``M`` is ``wMc`` (4, 4); returns (4, 4).
+
+    The 3x3 products are written out on Python floats (``[w]_x^2 = w w^T - |w|^2 I``): called once per frame,
+    numpy's per-call cost of the dozen tiny array operations was ~4x the arithmetic. The result equals the
+    matrix form up to the rounding of the sums (a few 1e-16 relative; BLAS orders and fuses them differently).
     """
-    M = np.asarray(M, dtype=float)
+    (m00, m01, m02, m03), (m10, m11, m12, m13), (m20, m21, m22, m23), last = np.asarray(M, dtype=float).tolist()
     vx, vy, vz, wx, wy, wz = [x * dt for x in np.asarray(T, dtype=float).reshape(6).tolist()]
     th2 = wx * wx + wy * wy + wz * wz
     if th2 < 1e-16:
@@ -235,15 +288,26 @@ def integrate_twist(M: ArrayLike, T: ArrayLike, dt: float) -> Array:
         th = math.sqrt(th2)
         s, co = math.sin(th), math.cos(th)
         a, b, c = s / th, (1.0 - co) / th2, (th - s) / (th2 * th)
-    W = np.array([[0.0, -wz, wy], [wz, 0.0, -wx], [-wy, wx, 0.0]])
-    W2 = W @ W
-    R = _I3 + a * W + b * W2
-    V = _I3 + b * W + c * W2
-    out = M.copy()
-    Rm = M[:3, :3]
-    out[:3, :3] = Rm @ R
-    out[:3, 3] = Rm @ (V @ np.array([vx, vy, vz])) + M[:3, 3]
-    return out
+    # [w]_x^2 = w w^T - |w|^2 I
+    xx, yy, zz = -(wy * wy + wz * wz), -(wx * wx + wz * wz), -(wx * wx + wy * wy)
+    xy, xz, yz = wx * wy, wx * wz, wy * wz
+    # R = I + a W + b W^2 (rows)
+    r00, r01, r02 = 1.0 + b * xx, -a * wz + b * xy, a * wy + b * xz
+    r10, r11, r12 = a * wz + b * xy, 1.0 + b * yy, -a * wx + b * yz
+    r20, r21, r22 = -a * wy + b * xz, a * wx + b * yz, 1.0 + b * zz
+    # u = V v dt, V = I + b W + c W^2
+    ux = (1.0 + c * xx) * vx + (-b * wz + c * xy) * vy + (b * wy + c * xz) * vz
+    uy = (b * wz + c * xy) * vx + (1.0 + c * yy) * vy + (-b * wx + c * yz) * vz
+    uz = (-b * wy + c * xz) * vx + (b * wx + c * yz) * vy + (1.0 + c * zz) * vz
+    return np.array((
+        (m00 * r00 + m01 * r10 + m02 * r20, m00 * r01 + m01 * r11 + m02 * r21, m00 * r02 + m01 * r12 + m02 * r22,
+         m00 * ux + m01 * uy + m02 * uz + m03),
+        (m10 * r00 + m11 * r10 + m12 * r20, m10 * r01 + m11 * r11 + m12 * r21, m10 * r02 + m11 * r12 + m12 * r22,
+         m10 * ux + m11 * uy + m12 * uz + m13),
+        (m20 * r00 + m21 * r10 + m22 * r20, m20 * r01 + m21 * r11 + m22 * r21, m20 * r02 + m21 * r12 + m22 * r22,
+         m20 * ux + m21 * uy + m22 * uz + m23),
+        last,
+    ))  # fmt: skip
 
 
 def pose_error(aMb: ArrayLike, aMc: ArrayLike) -> tuple[float, float]:

@@ -11,6 +11,7 @@ plane, ``d* > 0``). This module imports neither PyBullet nor MCAP.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -19,8 +20,10 @@ from numpy.typing import ArrayLike
 
 from vsplan._types import Array
 from vsplan.camera import PointBehindCameraError, pixel_to_normalized
-from vsplan.errors import CameraBehindPlaneError, DegenerateGeometryError  # noqa: F401  (re-exported)
+from vsplan.errors import CameraBehindPlaneError, DegenerateGeometryError, InvalidInputError  # noqa: F401  (re-exported)
 from vsplan.geometry import seq_matmul
+
+_I3 = np.eye(3)
 
 
 @dataclass(frozen=True)
@@ -151,6 +154,122 @@ def decompose_homography(H: ArrayLike) -> list[PlanarMotion]:
             continue
         out.append(PlanarMotion(Rs[i], ts[i].reshape(3), nn / norm))
     return out
+
+
+def homography_4_points(m_star: Array, m: Array) -> Array:
+    r"""The homography ``H`` with ``mu_j m_j = H m*_j`` (Eq. 5) through exactly four correspondences, ``H[2, 2] = 1``.
+
+    .. math:: \mu_j \mathbf{m}_j = \mathbf{H} \mathbf{m}_j^* \qquad (5)
+
+    Four points in general position fix the eight unknowns of ``H`` (``h_33 = 1``): the direct linear
+    transformation (Hartley & Zisserman 2003, eq. (4.1), inhomogeneous form), one ``8 x 8`` solve
+    (``numpy.linalg.solve``, LU). Its solution is exact (the transfer error is zero up to rounding), which is what
+    :func:`estimate_homography`'s least squares and Gauss-Newton polish converge to for four points; it costs
+    ~1/30 of it and is what the 2.5D controller uses on every frame. Given normalized coordinates (points of
+    size ~1), the system is well conditioned.
+
+    Parameters
+    ----------
+    m_star, m : ndarray, shape (4, 2)
+        Desired and current points (normalized coordinates or pixels).
+
+    Returns
+    -------
+    ndarray, shape (3, 3)
+
+    Raises
+    ------
+    DegenerateGeometryError
+        Three of the points are collinear (the system is singular).
+    """
+    rows: list[tuple[float, ...]] = []
+    rhs: list[float] = []
+    for (xs, ys), (x, y) in zip(np.asarray(m_star, dtype=float).tolist(), np.asarray(m, dtype=float).tolist(),
+                                strict=True):  # fmt: skip
+        rows.append((xs, ys, 1.0, 0.0, 0.0, 0.0, -x * xs, -x * ys))
+        rows.append((0.0, 0.0, 0.0, xs, ys, 1.0, -y * xs, -y * ys))
+        rhs += (x, y)
+    if len(rows) != 8:
+        raise InvalidInputError(f"homography_4_points needs exactly 4 correspondences, got {len(rows) // 2}")
+    try:
+        h = np.linalg.solve(np.array(rows), np.array(rhs))
+    except np.linalg.LinAlgError:
+        raise DegenerateGeometryError("the four points do not determine a homography (three are collinear)") from None
+    if not np.all(np.isfinite(h)):
+        raise DegenerateGeometryError("the four points do not determine a homography (non-finite solution)")
+    return np.append(h, 1.0).reshape(3, 3)
+
+
+def normalize_euclidean(H: Array, m_star_h: Array) -> Array:
+    """``H`` scaled by ``1 / sigma_2(H)`` and signed so that the depth ratios ``(H m*_j)_3`` are positive.
+
+    The normalization of :func:`euclidean_homography` (``sigma_2(R + t n^T) = 1``, Eq. 7) for an ``H`` already
+    in normalized coordinates; ``m_star_h`` (N, 3) are the homogeneous desired points.
+    """
+    H = H / np.linalg.svd(H, compute_uv=False)[1]
+    h0, h1, h2 = H[2].tolist()
+    z = sorted(h0 * x + h1 * y + h2 * w for x, y, w in m_star_h.tolist())
+    k = len(z) // 2
+    if (z[k] if len(z) % 2 else z[k - 1] + z[k]) < 0:  # the sign of the median of the depth ratios
+        H = -H
+    return H
+
+
+def choose_motion(H: Array, m_star_h: Array, n_prior: Array) -> PlanarMotion | None:
+    """:func:`decompose_homography` then :func:`choose_decomposition`, on arrays (the per-frame path of 2.5D VS).
+
+    The same rule: candidates with a (near) zero normal are dropped; of those that put every point in front of
+    both cameras (``n*^T m*_j > 0`` and the third component of ``cRg m*_j / (n*^T m*_j) + ctg / d*`` positive,
+    as in :func:`candidate_depths`), the one whose normal is closest to ``n_prior`` (the first on a tie).
+    Evaluated on floats (up to 4 candidates x N points) instead of several small-array calls per candidate.
+
+    Parameters
+    ----------
+    H : ndarray, shape (3, 3)
+        Normalized Euclidean homography (Eq. 7).
+    m_star_h : ndarray, shape (N, 3)
+        Homogeneous normalized desired points.
+    n_prior : ndarray, shape (3,)
+        Unit prior normal.
+
+    Returns
+    -------
+    PlanarMotion or None
+        ``None`` when no candidate has a defined normal (``H`` is a rotation: :func:`motion_with_known_normal`).
+
+    Raises
+    ------
+    PointBehindCameraError
+        If no candidate puts every point in front of both cameras.
+    """
+    n, Rs, ts, ns = cv2.decomposeHomographyMat(np.asarray(H, dtype=np.float64), _I3)
+    pts = m_star_h.tolist()
+    p0, p1, p2 = (float(v) for v in n_prior)
+    best, best_dot = -1, -math.inf
+    normals = []
+    for i in range(n):
+        a, b, c = ns[i].reshape(3).tolist()
+        norm = math.sqrt(a * a + b * b + c * c)
+        normals.append((a / norm, b / norm, c / norm) if math.isfinite(norm) and norm >= 1e-9 else None)
+    if all(nn is None for nn in normals):
+        return None
+    for i, nn in enumerate(normals):
+        if nn is None:
+            continue
+        a, b, c = nn
+        r20, r21, r22 = Rs[i][2].tolist()
+        t2 = float(ts[i][2, 0])
+        for x, y, w in pts:
+            nd = a * x + b * y + c * w
+            if not (nd > 0 and (r20 * x + r21 * y + r22 * w) / nd + t2 > 0):
+                break
+        else:  # every point in front of both cameras
+            d = a * p0 + b * p1 + c * p2
+            if d > best_dot:
+                best, best_dot = i, d
+    if best < 0:
+        raise PointBehindCameraError("no decomposition of the homography puts every point in front of both cameras")
+    return PlanarMotion(Rs[best], ts[best].reshape(3), np.array(normals[best]))
 
 
 def motion_with_known_normal(H: ArrayLike, n: ArrayLike) -> PlanarMotion:

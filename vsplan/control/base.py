@@ -18,6 +18,11 @@ from numpy.typing import ArrayLike
 from vsplan._types import Array
 from vsplan.camera import InvalidInputError, validate_K
 
+#: Default gain lambda (1/s) of the regulators (:class:`~vsplan.control.ClassicalIBVS`, :class:`~vsplan.control.PBVS`,
+#: :class:`~vsplan.control.Servo25D`): the one value, which :class:`vsplan.config.ServoConfig` ``gain`` reads (0.5/s:
+#: on the paper's case 1/s saturates the wrist and moves a mark 30.3 px in PBVS's first frame; see there).
+REGULATOR_GAIN = 0.5
+
 
 @runtime_checkable
 class Controller(Protocol):

@@ -14,6 +14,7 @@ from numpy.typing import ArrayLike
 
 from vsplan.camera import InvalidInputError, interaction_matrix
 from vsplan.control.base import (
+    REGULATOR_GAIN,
     Array,
     NormalizedCamera,
     check_depths,
@@ -61,7 +62,7 @@ class ClassicalIBVS:
     K_hat : array_like, shape (3, 3)
         Estimated intrinsics (px).
     lam : float
-        Gain ``lambda`` (1/s).
+        Gain ``lambda`` (1/s); default :data:`vsplan.control.base.REGULATOR_GAIN` (``servo.gain``'s default).
     interaction : InteractionModel or str
         ``"desired"``, ``"current"`` or ``"mean"``.
     current_depth : callable, optional
@@ -73,7 +74,7 @@ class ClassicalIBVS:
         s_goal: ArrayLike,
         Z_goal: ArrayLike,
         K_hat: ArrayLike,
-        lam: float = 1.0,
+        lam: float = REGULATOR_GAIN,
         interaction: InteractionModel | str = InteractionModel.DESIRED,
         current_depth: Callable[[], ArrayLike] | None = None,
     ) -> None:

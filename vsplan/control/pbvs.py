@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from vsplan.camera import InvalidInputError, validate_K
-from vsplan.control.base import Array, check_features, check_positive
+from vsplan.control.base import REGULATOR_GAIN, Array, check_features, check_positive
 from vsplan.geometry import check_rigid, make_pose, matrix_to_rotvec
 from vsplan.planning.known import estimate_pose as estimate_pose_refined
 
@@ -95,7 +95,7 @@ class PBVS:
     K_hat : array_like, shape (3, 3)
         Estimated intrinsics (px).
     lam : float
-        Gain (1/s).
+        Gain (1/s); default :data:`vsplan.control.base.REGULATOR_GAIN` (``servo.gain``'s default).
     cdMo : array_like, shape (4, 4), optional
         Desired pose of the target in the goal camera; default: PnP on ``s_goal``.
     """
@@ -105,7 +105,7 @@ class PBVS:
         oP: ArrayLike,
         s_goal: ArrayLike,
         K_hat: ArrayLike,
-        lam: float = 1.0,
+        lam: float = REGULATOR_GAIN,
         cdMo: ArrayLike | None = None,
     ) -> None:
         self.oP = np.asarray(oP, dtype=float)

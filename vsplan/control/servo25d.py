@@ -9,21 +9,23 @@ This module imports neither PyBullet nor MCAP.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from vsplan.camera import InvalidInputError, PointBehindCameraError
-from vsplan.control.base import Array, NormalizedCamera, check_features, check_positive
-from vsplan.geometry import Lw, matrix_to_rotvec
+from vsplan.control.base import REGULATOR_GAIN, Array, NormalizedCamera, check_features, check_positive
+from vsplan.geometry import Lw, fast_matrix_to_rotvec
 from vsplan.homography import (
     DegenerateGeometryError,
-    choose_decomposition,
-    decompose_homography,
+    choose_motion,
     estimate_homography,
     euclidean_homography,
+    homography_4_points,
     motion_with_known_normal,
+    normalize_euclidean,
 )
 
 
@@ -43,18 +45,16 @@ def interaction_matrix_25d(x: float, y: float, Z: float, thetau: ArrayLike) -> A
     current camera's rotation in the desired frame). ``tests/test_control_servo25d.py`` checks it by
     finite differences.
     """
-    L = np.zeros((6, 6))
     iz = 1.0 / Z
-    L[0, 0] = -iz
-    L[0, 2] = x * iz
-    L[1, 1] = -iz
-    L[1, 2] = y * iz
-    L[2, 2] = -iz
-    L[0, 3:] = (x * y, -(1.0 + x * x), y)
-    L[1, 3:] = (1.0 + y * y, -x * y, -x)
-    L[2, 3:] = (-y, x, 0.0)
-    L[3:, 3:] = Lw(thetau)
-    return L
+    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = Lw(thetau).tolist()
+    return np.array((
+        (-iz, 0.0, x * iz, x * y, -(1.0 + x * x), y),
+        (0.0, -iz, y * iz, 1.0 + y * y, -x * y, -x),
+        (0.0, 0.0, -iz, -y, x, 0.0),
+        (0.0, 0.0, 0.0, a00, a01, a02),
+        (0.0, 0.0, 0.0, a10, a11, a12),
+        (0.0, 0.0, 0.0, a20, a21, a22),
+    ))  # fmt: skip
 
 
 class Servo25D:
@@ -78,6 +78,11 @@ class Servo25D:
     The estimate ``n*-hat`` is only updated while ``|ctg / d*| > t_min`` (the decomposition's normal is
     undefined as the translation vanishes near the goal); until the first update it is ``n_prior``.
 
+    With four points (a square target) the homography is the exact four-point one in normalized coordinates
+    (:func:`vsplan.homography.homography_4_points`; least squares would fit them exactly too) and the
+    decomposition is chosen on arrays (:func:`vsplan.homography.choose_motion`, the same rule); with more
+    points, :func:`~vsplan.homography.estimate_homography`'s least squares in pixels.
+
     Parameters
     ----------
     s_goal : array_like, shape (N, 2)
@@ -87,7 +92,7 @@ class Servo25D:
     d_star_hat : float
         Estimate of ``d*`` (m).
     lam : float
-        Gain (1/s).
+        Gain (1/s); default :data:`vsplan.control.base.REGULATOR_GAIN` (``servo.gain``'s default).
     reference : int or "centroid"
         The reference point: mark ``j``, or ``"centroid"``: the plane point seen at the centroid of the
         desired image points; its current image is ``H m*`` (a virtual point, central in the image).
@@ -102,7 +107,7 @@ class Servo25D:
         s_goal: ArrayLike,
         K_hat: ArrayLike,
         d_star_hat: float,
-        lam: float = 1.0,
+        lam: float = REGULATOR_GAIN,
         reference: int | str = "centroid",
         n_prior: ArrayLike = (0.0, 0.0, 1.0),
         t_min: float = 0.02,
@@ -129,6 +134,8 @@ class Servo25D:
                 raise InvalidInputError(f"reference index {j} out of range for {self.s_goal.shape[0]} points")
             self.ref_index = j
             self.m_ref_star = np.append(self.m_star[j], 1.0)
+        self._m_star_h = np.column_stack((self.m_star, np.ones(len(self.m_star))))
+        self._four = self.s_goal.shape[0] == 4
         self.reset()
 
     def reset(self) -> None:
@@ -148,33 +155,37 @@ class Servo25D:
         DegenerateGeometryError, PointBehindCameraError
             No homography / no admissible decomposition.
         """
-        G = estimate_homography(self.s_goal, s)
-        H = euclidean_homography(G, self.K_hat, self.m_star)
-        candidates = decompose_homography(H)
-        if candidates:
-            motion = choose_decomposition(candidates, self.m_star, self._n_chosen)
+        if self._four:
+            H = normalize_euclidean(homography_4_points(self.m_star, self._norm(s)), self._m_star_h)
+        else:
+            H = euclidean_homography(estimate_homography(self.s_goal, s), self.K_hat, self.m_star)
+        motion = choose_motion(H, self._m_star_h, self._n_chosen)
+        if motion is not None:
             self._n_chosen = motion.n_star
             degenerate = False
         else:
             # H is (numerically) a rotation, i.e. near the goal: the normal is unobservable.
             motion = motion_with_known_normal(H, self.n_hat)
             degenerate = True
-        if not degenerate and np.linalg.norm(motion.ctg_over_d) > self.t_min:
+        t0, t1, t2 = motion.ctg_over_d.tolist()
+        if not degenerate and math.sqrt(t0 * t0 + t1 * t1 + t2 * t2) > self.t_min:
             self.n_hat = motion.n_star
-        q = H @ self.m_ref_star
-        ratio = float(q[2])  # Z / Z* of the reference point
+        (h00, h01, h02), (h10, h11, h12), (h20, h21, h22) = H.tolist()
+        mx, my, _ = self.m_ref_star.tolist()
+        ratio = h20 * mx + h21 * my + h22  # Z / Z* of the reference point: (H m*)_3
         if self.ref_index is None:
-            x, y = q[0] / ratio, q[1] / ratio
+            x, y = (h00 * mx + h01 * my + h02) / ratio, (h10 * mx + h11 * my + h12) / ratio
         else:
-            x, y = self._norm(s[self.ref_index : self.ref_index + 1])[0]
-        tu = matrix_to_rotvec(motion.gRc)  # theta u of c*Rc
-        e = np.array([x - self.m_ref_star[0], y - self.m_ref_star[1], np.log(ratio), *tu])
+            x, y = self._norm(s[self.ref_index : self.ref_index + 1])[0].tolist()
+        tu = fast_matrix_to_rotvec(motion.gRc)  # theta u of c*Rc
+        log_ratio = math.log(ratio) if ratio > 0 else (-math.inf if ratio == 0 else math.nan)
+        e = np.array((x - mx, y - my, log_ratio, *tu.tolist()))
         info = {
             "H": H,
             "degenerate_h": degenerate,
             "ratio": ratio,
-            "x": float(x),
-            "y": float(y),
+            "x": x,
+            "y": y,
             "thetau": tu,
             "n_star": motion.n_star,
         }
@@ -202,7 +213,9 @@ class Servo25D:
             e, info = self.error(s)
         except (DegenerateGeometryError, PointBehindCameraError) as exc:
             return np.full(6, np.nan), {"phase": "regulate", "lambda": self.lam, "failure": str(exc)}
-        Z_star_hat = self.d_star_hat / float(self.n_hat @ self.m_ref_star)
+        n0, n1, n2 = self.n_hat.tolist()
+        mx, my, mz = self.m_ref_star.tolist()
+        Z_star_hat = self.d_star_hat / (n0 * mx + n1 * my + n2 * mz)
         Z_hat = info["ratio"] * Z_star_hat
         L = interaction_matrix_25d(info["x"], info["y"], Z_hat, e[3:])
         T = -self.lam * np.linalg.solve(L, e)

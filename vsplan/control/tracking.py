@@ -221,6 +221,8 @@ class TrajectoryTrackingIBVS:
             ds[:-1] = diff
         self.ff = np.einsum("kij,kj->ki", self.L_pinv, ds)
         self._flat_ref = self.x_ref.reshape(n_frames, 2 * n)
+        self._all_marks = np.ones(n, dtype=bool)
+        self._all_marks.flags.writeable = False  # shared by the frames' info["marks_used"]
         self._xi = np.zeros(6)
         self._final = False
 
@@ -312,8 +314,12 @@ class TrajectoryTrackingIBVS:
         tracking = k <= self.K_end
         kk = k if tracking else self.K_end
         e = (self._norm(s)).reshape(-1) - self._flat_ref[kk]
-        used = np.isfinite(e).reshape(-1, 2).all(axis=1)
-        if used.all():
+        if math.isfinite(e @ e):  # every mark measured (one dot product: NaN and inf propagate)
+            used, full = self._all_marks, True
+        else:
+            used = np.isfinite(e).reshape(-1, 2).all(axis=1)
+            full = bool(used.all())
+        if full:
             P = self.L_pinv[kk]
             task = P @ e  # Eq. (14)
         else:  # partial occlusion: Eq. (14) on the measured marks, while their L-hat keeps rank 6

@@ -10,6 +10,7 @@ This module imports neither PyBullet nor MCAP.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -27,6 +28,10 @@ from vsplan.geometry import (
 )
 from vsplan.plant import ActuationResult, Array, Observation
 from vsplan.scenarios import PlanningCase
+
+#: The (empty) joint state of a free-flying camera, shared by every ActuationResult (read-only).
+_NO_JOINTS = np.zeros(0)
+_NO_JOINTS.flags.writeable = False
 
 
 class ProjectionPlant:
@@ -149,7 +154,10 @@ class ProjectionPlant:
         w, h = self.image_size
         if Z.min() > 0:
             p = cP[:, :2] / Z[:, None] * self._f + self._pp
-            if image_margin(p, (w, h)).min() >= self.blob_radius_px:
+            # the smallest margin, min(x_min, w - x_max, y_min, h - y_max): what image_margin(p).min() gives
+            # (a rounded subtraction is monotone, so w - max(x) is the min of the w - x_j)
+            (x0, y0), (x1, y1) = p.min(axis=0).tolist(), p.max(axis=0).tolist()
+            if min(x0, w - x1, y0, h - y1) >= self.blob_radius_px:
                 if self.noise_px > 0:
                     p = p + self.rng.normal(0.0, self.noise_px, size=p.shape)
                 return Observation(features=p)
@@ -180,11 +188,11 @@ class ProjectionPlant:
             If ``T`` is not a finite (6,) vector (the loop checks before calling).
         """
         T = np.asarray(T, dtype=float)
-        if T.shape != (6,) or not np.all(np.isfinite(T)):
+        if T.shape != (6,) or not all(map(math.isfinite, T.tolist())):
             raise InvalidInputError(f"twist must be a finite (6,) vector, got {T!r}")
         self._wMc = integrate_twist(self._wMc, T, self.dt)
         if self.position_limits is None:
-            return ActuationResult()
+            return ActuationResult(_NO_JOINTS, _NO_JOINTS)
         limit = None
         lo, hi = self.position_limits
         t = self._wMc[:3, 3]

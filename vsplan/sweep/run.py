@@ -37,7 +37,7 @@ import pandas as pd
 from vsplan.config import ConfigError
 from vsplan.sweep.config import SweepConfig
 from vsplan.sweep.scenarios import draw_scenario, trial_count
-from vsplan.sweep.trial import run_trials
+from vsplan.sweep.trial import run_trials, warm_up
 
 TRIALS_FILE = "trials.parquet"
 SWEEP_FILE = "sweep.json"
@@ -68,7 +68,8 @@ class SweepRun:
     wall_time_s : float
         From the call to the consolidated ``trials.parquet`` (cluster start included).
     compute_time_s : float
-        From the first submitted task to the last result (cluster start excluded).
+        From the first submitted task to the last result (cluster start and the workers' warm-up excluded:
+        their imports and the planner's compiled kernel, :func:`vsplan.sweep.trial.warm_up`).
     trials_per_s : float
         ``new_trials / compute_time_s`` (NaN if nothing ran).
     interrupted : bool
@@ -334,6 +335,7 @@ def _execute(
     from distributed import as_completed
 
     [cfg_future] = client.scatter([cfg], broadcast=True)
+    client.run(warm_up)  # every worker's imports and compiled kernel, before the clock (like the cluster start)
     queue = list(reversed(batches))
     in_flight = max(2, 2 * n_workers)
     t0 = time.perf_counter()

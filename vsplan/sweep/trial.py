@@ -189,6 +189,16 @@ def run_trial(cfg: SweepConfig, trial: int, log_dir: str | Path | None = None) -
     return rows
 
 
+def warm_up() -> float:
+    """A worker's one-time start-up before its first trial: the imports of a trial and the planner's compiled
+    kernel loaded (:func:`vsplan.planning.fast.warmup`). Seconds it took (about 1-2 s in a fresh process)."""
+    t0 = time.perf_counter()
+    from vsplan.planning import fast
+
+    fast.warmup()
+    return time.perf_counter() - t0
+
+
 def run_trials(cfg: SweepConfig, trials: list[int], log_dir: str | None = None) -> list[dict[str, Any]]:
     """Run several trials in one process (the unit of work of a Dask task); rows of all of them."""
     rows: list[dict[str, Any]] = []
