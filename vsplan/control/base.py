@@ -118,6 +118,17 @@ class NormalizedCamera:
         self.K_hat = validate_K(K_hat).copy()
         self._pp = self.K_hat[:2, 2].copy()
         self._inv_f = 1.0 / np.array([self.K_hat[0, 0], self.K_hat[1, 1]])
+        self._tiles: dict[int, tuple[Array, Array]] = {}
 
     def __call__(self, s: Array) -> Array:
         return (s - self._pp) * self._inv_f
+
+    def flat(self, s: Array) -> Array:
+        """``self(s).reshape(-1)``, shape (2N,), element for element the same, without broadcasting (twice as fast
+        for a few points: the per-frame normalization of the tracking law)."""
+        f = s.ravel()
+        n = f.shape[0]
+        tiles = self._tiles.get(n)
+        if tiles is None:
+            tiles = self._tiles[n] = (np.tile(self._pp, n // 2), np.tile(self._inv_f, n // 2))
+        return (f - tiles[0]) * tiles[1]

@@ -223,6 +223,8 @@ class TrajectoryTrackingIBVS:
         self._flat_ref = self.x_ref.reshape(n_frames, 2 * n)
         self._all_marks = np.ones(n, dtype=bool)
         self._all_marks.flags.writeable = False  # shared by the frames' info["marks_used"]
+        # per-frame rows as lists of views (indexing a list is cheaper than slicing the stacked arrays per call)
+        self._rows = list(zip(self._flat_ref, self.L_pinv, self.ff, self.s_ref, self.ref_index.tolist(), strict=True))
         self._xi = np.zeros(6)
         self._final = False
 
@@ -313,22 +315,22 @@ class TrajectoryTrackingIBVS:
         """
         tracking = k <= self.K_end
         kk = k if tracking else self.K_end
-        e = (self._norm(s)).reshape(-1) - self._flat_ref[kk]
-        if math.isfinite(e @ e):  # every mark measured (one dot product: NaN and inf propagate)
+        flat_ref, P, ff, s_ref, ref_index = self._rows[kk]
+        e = self._norm.flat(s) - flat_ref
+        if math.isfinite(e.dot(e)):  # every mark measured (one dot product: NaN and inf propagate)
             used, full = self._all_marks, True
         else:
             used = np.isfinite(e).reshape(-1, 2).all(axis=1)
             full = bool(used.all())
         if full:
-            P = self.L_pinv[kk]
-            task = P @ e  # Eq. (14)
+            task = P.dot(e)  # Eq. (14) (ndarray.dot: the same product as @, at a third of the call cost)
         else:  # partial occlusion: Eq. (14) on the measured marks, while their L-hat keeps rank 6
             rows = np.repeat(used, 2)
             Lv = self.L[kk][rows]
             sv = np.linalg.svd(Lv, compute_uv=False) if Lv.shape[0] >= 6 else np.zeros(1)
             if sv.size < 6 or sv[-1] < RANK_TOL * sv[0]:
                 missing = ", ".join(str(j) for j in np.flatnonzero(~used))
-                info = {"phase": "track" if tracking else "final", "s_star": self.s_ref[kk], "marks_used": used,
+                info = {"phase": "track" if tracking else "final", "s_star": s_ref, "marks_used": used,
                         "lost": f"marks {missing} not measured: the {int(used.sum())} measured marks do not give "
                                 f"a rank-6 interaction matrix"}  # fmt: skip
                 return np.full(6, np.nan), info
@@ -336,8 +338,8 @@ class TrajectoryTrackingIBVS:
         integral = -self.integral_gain * self._xi
         if tracking:
             lam = self.lam
-            ff = self.ff[kk]
-            T = ff - lam * task + integral
+            T = ff - lam * task
+            T += integral
             self._xi = self._xi + self.dt * task
         else:
             lam = self.lam_final
@@ -352,10 +354,10 @@ class TrajectoryTrackingIBVS:
 
         info = {
             "phase": "track" if tracking else "final",
-            "s_star": self.s_ref[kk],
+            "s_star": s_ref,
             "error": e,
             "lambda": lam,
-            "ref_index": float(self.ref_index[kk]),
+            "ref_index": ref_index,
             "feedforward": ff,
             "integral": integral,
             "marks_used": used,

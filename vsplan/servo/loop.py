@@ -415,11 +415,10 @@ def run_servo(
             act = plant.apply_camera_twist(T)
             c0 += perf() - c1  # exclude the plant from the compute time
             iterations += 1
-            q = np.asarray(act.joint_positions, dtype=float)
-            qd = np.asarray(act.joint_velocities, dtype=float)
+            q, qd = act.joint_positions, act.joint_velocities  # made float arrays in _finish (stacked once)
             saturated = bool(act.saturated)
             if n_joints is None:
-                n_joints = q.shape[0]
+                n_joints = len(q)
             if act.joint_limit is not None:
                 outcome, message = Outcome.JOINT_LIMIT, act.joint_limit
         row = (k * dt, k, s, s_star, err, tracking_err, T, q, qd, wMc, et, er, margin, dist, lost, saturated, used)
@@ -502,6 +501,8 @@ def _finish(
         rec[key] = [nan_j if v is None else v for v in rec[key]]
     late = {key: rec.pop(key) for key in ("margin_px", "tracking_error_px", "rotation_error_rad")}
     record: dict[str, Array] = {key: np.array(v) for key, v in rec.items()}
+    for key in ("joint_positions", "joint_velocities"):
+        record[key] = np.asarray(record[key], dtype=float)
     record.update(_record_only_columns(record, late, Rg_T, image_size))
     record = {key: record[key] for key in _RECORD_KEYS}
     record["k"] = record["k"].astype(int)

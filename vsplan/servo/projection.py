@@ -127,6 +127,7 @@ class ProjectionPlant:
         f = self.K
         self._f = np.array([f[0, 0], f[1, 1]])
         self._pp = np.array([f[0, 2], f[1, 2]])
+        self._fl, self._ppl = tuple(self._f.tolist()), tuple(self._pp.tolist())
 
     @classmethod
     def from_case(cls, case: PlanningCase, **kwargs: Any) -> ProjectionPlant:
@@ -150,17 +151,20 @@ class ProjectionPlant:
         marks are built only when one is lost.
         """
         cP = self._camera_points()
-        Z = cP[:, 2]
         w, h = self.image_size
-        if Z.min() > 0:
-            p = cP[:, :2] / Z[:, None] * self._f + self._pp
-            # the smallest margin, min(x_min, w - x_max, y_min, h - y_max): what image_margin(p).min() gives
-            # (a rounded subtraction is monotone, so w - max(x) is the min of the w - x_j)
-            (x0, y0), (x1, y1) = p.min(axis=0).tolist(), p.max(axis=0).tolist()
-            if min(x0, w - x1, y0, h - y1) >= self.blob_radius_px:
+        pts = cP.tolist()
+        if all(z > 0 for _, _, z in pts):
+            # the projection on floats (the same divide, multiply, add per coordinate as the array expression
+            # below, so the same pixels) and image_margin's test, every mark at least blob_radius_px inside
+            (fx, fy), (u0, v0) = self._fl, self._ppl
+            uv = [(x / z * fx + u0, y / z * fy + v0) for x, y, z in pts]
+            r = self.blob_radius_px
+            if all(u >= r and w - u >= r and v >= r and h - v >= r for u, v in uv):
+                p = np.array(uv)
                 if self.noise_px > 0:
                     p = p + self.rng.normal(0.0, self.noise_px, size=p.shape)
                 return Observation(features=p)
+        Z = cP[:, 2]
         front = Z > 0
         with np.errstate(divide="ignore", invalid="ignore"):
             p = cP[:, :2] / Z[:, None] * self._f + self._pp
