@@ -3,7 +3,7 @@ cost of the rendered PyBullet loop.
 
 What is timed first: ``controller.twist`` plus the loop's per-frame bookkeeping (errors, margins, pose
 errors, convergence/divergence checks, recording), i.e. :attr:`ServoResult.compute_time_s`, which excludes
-the plant (``observe`` / ``apply_camera_twist``). Target: <= 50 us per step (median). Also printed:
+the plant (``observe`` / ``apply_camera_twist``). Target: <= 10 us per step (median; issue 9). Also printed:
 ``twist`` alone, the plant's cost, and the pseudo-inverse options.
 
 Then, on the PyBullet paper scene (gantry): milliseconds per render + detection + tracking
@@ -92,7 +92,7 @@ def run(args: argparse.Namespace, figures: dict) -> None:
     print(f"closed loop: {outcome.value} after {frames} frames, {args.repeats} runs pooled")
     print(
         f"control step (twist + loop bookkeeping): median {np.median(t):.1f} us, "
-        f"p90 {np.percentile(t, 90):.1f} us, max {t.max():.1f} us   [target <= 50 us]"
+        f"p90 {np.percentile(t, 90):.1f} us, max {t.max():.1f} us   [target <= 10 us]"
     )
     print(f"plant (ProjectionPlant observe + apply + call overhead): ~{np.median(plant_us):.1f} us per frame")
     figures.update(control_step_median_us=float(np.median(t)), control_step_p90_us=float(np.percentile(t, 90)),

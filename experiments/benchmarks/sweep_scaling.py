@@ -3,8 +3,8 @@
 Runs the same sweep (the same trials of the same config) with each worker count of ``--workers`` on an
 embedded ``LocalCluster(n_workers=N, threads_per_worker=1, processes=True)`` (workers with
 ``OMP/OPENBLAS/MKL_NUM_THREADS=1``), each into a fresh temporary directory, and prints per count the
-trial rate over the computing time (first task submitted to last result; the cluster start is printed
-apart) and the speed-up over the first count.
+trial rate over the computing time (first task submitted to last result; the cluster start and the workers'
+warm-up, :func:`vsplan.sweep.trial.warm_up`, are printed apart) and the speed-up over the first count.
 
 Because the speed-up can only be as good as the cores the machine actually gives, it first measures that:
 the same pure-Python loop in 1 and in N processes at once (``machine parallel capacity``; 2.0 on two idle
@@ -85,8 +85,8 @@ def run(args: argparse.Namespace, figures: dict) -> int:
             rates[n].append(run.trials_per_s)
             startup = run.wall_time_s - run.compute_time_s
             print(f"[{rep + 1}/{args.repeats}] {n} worker(s): {run.new_trials} trials in {run.compute_time_s:.1f} s "
-                  f"computing (+{startup:.1f} s cluster start/consolidation), {run.trials_per_s:.2f} trials/s, "
-                  f"batch {run.batch_size} trials/task")  # fmt: skip
+                  f"computing (+{startup:.1f} s cluster start, warm-up, consolidation), "
+                  f"{run.trials_per_s:.2f} trials/s, batch {run.batch_size} trials/task")  # fmt: skip
     base = counts[0]
     med = {n: statistics.median(r) for n, r in rates.items()}
     figures.update({f"sweep_trials_per_s_{n}_workers": v for n, v in med.items()})
