@@ -8,13 +8,17 @@ sweeps (both backends, :mod:`vsplan.sweep.backends`) and the benchmarks. A metho
 name               plans                                       controller
 =================  ==========================================  ================================================
 ``planned_known``  :func:`~vsplan.planning.plan_known_target`  :class:`~vsplan.control.TrajectoryTrackingIBVS`
-``planned_planar`` :func:`~vsplan.planning.plan_planar_target` :class:`~vsplan.control.TrajectoryTrackingIBVS`
+``planned_planar`` :func:`~vsplan.planning.plan_planar_target` :class:`~vsplan.control.TrajectoryTrackingIBVS` (*)
 ``ibvs_current``   --                                          :class:`~vsplan.control.ClassicalIBVS`, L(s, Z)
 ``ibvs_desired``   --                                          :class:`~vsplan.control.ClassicalIBVS`, L(s*, Z*)
 ``ibvs_mean``      --                                          :class:`~vsplan.control.ClassicalIBVS`, mean
 ``pbvs``           --                                          :class:`~vsplan.control.PBVS` (PnP, model)
 ``vs25d``          --                                          :class:`~vsplan.control.Servo25D` (homography)
 =================  ==========================================  ================================================
+
+(*) :class:`~vsplan.control.plane_normal.PlaneNormalCheck`: the decomposition of Eq. (7) leaves two plane
+normals; the tracking's first frames tell which one the target has, and a plan made with the other is
+replanned (the cause of the planar method's failures on tilted targets).
 
 A controller is built only from what a real system knows (:class:`Knowledge`): the estimated intrinsics
 ``K_hat``, the estimated ``d*-hat``, the target model, the measured desired image, the plan -- never the
@@ -45,6 +49,7 @@ from vsplan._types import Array
 from vsplan.config import PlannerConfig, ServoConfig
 from vsplan.control import PBVS, ClassicalIBVS, Servo25D, TrajectoryTrackingIBVS
 from vsplan.control.base import Controller
+from vsplan.control.plane_normal import PlaneNormalCheck
 from vsplan.control.replanning import ReplanningTracker
 from vsplan.errors import InvalidInputError, PointBehindCameraError
 from vsplan.planning import PlanResult, plan_known_target, plan_planar_target
@@ -194,10 +199,16 @@ def _occlusion(planner: PlannerConfig, kn: Knowledge, occluders: tuple) -> dict:
 
 
 def _tracking(x: ControllerInputs) -> Controller:
-    """Sec. 4, Eq. (14)-(16): track the planned image trajectories; with ``servo.replan_px``, replan online."""
+    """Sec. 4, Eq. (14)-(16): track the planned image trajectories; with ``servo.replan_px``, replan online.
+
+    A planar plan whose homography decomposition left another candidate normal (the two-fold ambiguity of
+    Eq. 7) is wrapped in :class:`~vsplan.control.plane_normal.PlaneNormalCheck`: the tracking's first frames
+    tell which normal the target has, and a rejected plan is replanned once with the other normal.
+    """
     if x.plan is None:
         raise InvalidInputError("a planned method needs a plan (PlanResult); got None")
     sv, kn = x.servo, x.knowledge
+    plan0, s_goal = x.plan, np.array(x.plan.features[-1], dtype=float)
 
     def build(plan: PlanResult) -> TrajectoryTrackingIBVS:
         return TrajectoryTrackingIBVS.from_plan(
@@ -205,18 +216,26 @@ def _tracking(x: ControllerInputs) -> Controller:
             feedforward=sv.feedforward, integral_gain=sv.integral, **sv.reference_timing(kn.image_size[0]),
         )  # fmt: skip
 
-    first = build(x.plan)
-    if sv.replan_px is None:
-        return first
-    plan0, s_goal = x.plan, np.array(x.plan.features[-1], dtype=float)
-
-    def replan(s_now: Array) -> PlanResult:
+    def replan_from(s_now: Array, n_prior: ArrayLike | None = None) -> PlanResult:
+        """A plan from the current image; a planar one with the decomposition prior ``n_prior`` if given."""
         opts = dict(plan0.options)
         if plan0.method == "known_target":
             return plan_known_target(kn.model_points, s_now, s_goal, kn.K_hat, kn.image_size, **opts)
-        return plan_planar_target(s_now, s_goal, kn.K_hat, kn.image_size, kn.d_star_hat, **opts)
+        extra = {} if n_prior is None else {"n_prior": np.asarray(n_prior, dtype=float)}
+        return plan_planar_target(s_now, s_goal, kn.K_hat, kn.image_size, kn.d_star_hat, **extra, **opts)
 
-    return ReplanningTracker(first, replan, build, sv.replan_px)
+    def controller(plan: PlanResult, n_prior: ArrayLike | None = None) -> Controller:
+        first = build(plan)
+        if sv.replan_px is None:
+            return first
+        return ReplanningTracker(first, lambda s_now: replan_from(s_now, n_prior), build, sv.replan_px)
+
+    def switched(plan: PlanResult) -> Controller:  # after a rejected normal: later replans keep the new one
+        return controller(plan, plan.n_star)
+
+    if plan0.method == "known_target" or plan0.n_star is None:
+        return controller(plan0)
+    return PlaneNormalCheck(plan0, switched, replan_from, kn.K_hat, first=controller(plan0))
 
 
 def _ibvs(interaction: str) -> BuildFunction:

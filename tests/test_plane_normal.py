@@ -1,0 +1,153 @@
+"""The planar method resolves the two-fold ambiguity of the homography decomposition online (issue 10).
+
+The cause of the planar method's tracking failures on tilted targets (``configs/sweeps/broad_targets.toml``,
+exact calibration): the decomposition of the initial-desired homography (Eq. 7) leaves two candidates in
+front of both cameras, the prior (the goal optical axis) picks the wrong one on tilted targets, and the
+planned images of that wrong plane are reachable by no camera. :class:`PlaneNormalCheck` tests the
+candidates on the tracking's own images and replans with the consistent one.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vsplan.control import TrajectoryTrackingIBVS
+from vsplan.control.plane_normal import (
+    KAPPA_MIN,
+    PlaneNormalCheck,
+    normal_candidates,
+    normal_residual,
+)
+from vsplan.errors import InvalidInputError
+from vsplan.geometry import rotvec_to_matrix
+from vsplan.homography import homography_from_motion
+from vsplan.methods import ControllerInputs, make_controller
+from vsplan.methods import plan as plan_method
+from vsplan.servo.loop import ServoSettings, run_servo
+from vsplan.sweep.backends import knowledge, make_backend
+from vsplan.sweep.config import load_sweep_config
+from vsplan.sweep.scenarios import draw_scenario
+
+CONFIG = Path(__file__).resolve().parents[1] / "configs" / "sweeps" / "broad_targets.toml"
+K = np.array([[800.0, 0.0, 320.0], [0.0, 800.0, 240.0], [0.0, 0.0, 1.0]])
+
+
+def _unit(v):
+    v = np.asarray(v, dtype=float)
+    return v / np.linalg.norm(v)
+
+
+# ------------------------------------------------------------------------------------- normal residual
+def test_normal_residual_vanishes_for_the_true_normal_only():
+    """kappa(H, n) = 0 for the plane of H = R^T - R^T t n^T (Eq. 7), > 0 for another normal; scale-free."""
+    gRc = rotvec_to_matrix([0.3, -0.5, 0.9])
+    n = _unit([0.4, -0.3, 1.0])
+    H = homography_from_motion(gRc, np.array([0.4, -0.2, 0.3]), n)
+    assert normal_residual(H, n) < 1e-12  # measured 2e-16
+    assert normal_residual(-3.7 * H, n) < 1e-12  # the scale and the sign of H do not matter
+    assert normal_residual(H, _unit([0.0, 0.0, 1.0])) > 0.05  # measured 0.23
+    assert normal_residual(np.eye(3), n) < 1e-12  # a pure rotation fits every normal
+
+
+def test_normal_candidates_contain_the_true_normal():
+    """The visible decompositions of a tilted plane's homography: two, one of them the true normal."""
+    n = _unit([0.6, 0.2, 1.0])  # a plane tilted 32 deg, 0.5 m from the goal camera
+    a = _unit(np.cross(n, [1.0, 0.0, 0.0]))
+    b = np.cross(n, a)
+    gP = 0.5 * n / n[2] + 0.05 * np.array([a + b, a - b, -a - b, -a + b])  # 4 corners on the plane
+    p_goal = (gP / gP[:, 2:]) @ K.T
+    gRi, gti = rotvec_to_matrix([0.2, 0.4, -0.3]), np.array([0.1, -0.15, -0.05])
+    iP = (gP - gti) @ gRi  # iP = gRi^T (gP - gti)
+    p_init = (iP / iP[:, 2:]) @ K.T
+    cands = normal_candidates(p_init[:, :2], p_goal[:, :2], K)
+    assert cands.shape == (2, 3)
+    assert np.max(np.abs(cands @ n)) == pytest.approx(1.0, abs=1e-9)  # measured 1 - 2e-15
+
+
+def test_check_refuses_bad_input(broad_runs):
+    cfg, runs = broad_runs
+    plan = runs[0][3]
+    with pytest.raises(InvalidInputError, match="kappa_min"):
+        PlaneNormalCheck(plan, lambda p: None, lambda s, n: None, K, ratio=0.5)  # type: ignore[arg-type,return-value]
+
+
+# ------------------------------------------------------------------------------ the broad tilted scenes
+def _truth_index(plan, sc) -> tuple[bool, float]:
+    """Whether the plan took the true normal, and the tilt (deg)."""
+    n_true = sc.gMo[:3, 2]
+    return abs(float(plan.n_star @ n_true)) > 1.0 - 1e-6, sc.tilt_deg
+
+
+def _run(backend, ctl, s_goal, cfg):
+    return run_servo(backend.plant(), ctl, ServoSettings.from_config(cfg.servo, s_goal, np.eye(4)))
+
+
+@pytest.fixture(scope="module")
+def broad_runs():
+    """Trials 0-29 of broad_targets (exact calibration): the plan, and which normal it took."""
+    cfg = load_sweep_config(CONFIG, {"methods": ["planned_planar"], "trials": 30})
+    out = []
+    for trial in range(30):
+        sc = draw_scenario(cfg, trial)
+        backend = make_backend(cfg, sc)
+        s_init, s_goal = backend.views()
+        plan = plan_method("planned_planar", knowledge(sc), s_init, s_goal, cfg.plan)
+        assert plan.converged, plan.message
+        right, tilt = _truth_index(plan, sc)
+        out.append((trial, sc, backend, plan, s_goal, right, tilt))
+    return cfg, out
+
+
+def test_wrong_normal_plans_fail_without_the_check_and_converge_with_it(broad_runs):
+    """On the scenes where the prior picked the wrong normal, the plain tracker loses the target (the cause);
+    the registry's planned_planar switches within the first frames and converges tracking to < 1 px."""
+    cfg, runs = broad_runs
+    wrong = [r for r in runs if not r[5]]
+    # Measured: 6 of the first 30 scenes (trials 2, 19, 20, 21, 26, 28; tilts 22-77 deg).
+    assert len(wrong) >= 5
+    for trial, sc, backend, plan, s_goal, _, tilt in wrong:
+        plain = TrajectoryTrackingIBVS.from_plan(
+            plan, sc.K_hat, cfg.servo.dt, d_star_hat=sc.d_star_hat, lam=cfg.servo.tracking_gain,
+            lam_final=cfg.servo.final_gain, feedforward=cfg.servo.feedforward, integral_gain=cfg.servo.integral,
+            **cfg.servo.reference_timing(640),
+        )  # fmt: skip
+        before = _run(backend, plain, s_goal, cfg)
+        # Measured: max tracking error 94-288 px, 5 of 6 feature_lost (trial 28 converges after 116 px).
+        assert before.metrics.max_tracking_error_px > 50.0, (trial, tilt)
+        ctl, _ = make_controller("planned_planar", ControllerInputs(knowledge(sc), s_goal, plan, cfg.servo))
+        assert isinstance(ctl, PlaneNormalCheck)
+        after = _run(backend, ctl, s_goal, cfg)
+        assert after.outcome.value == "converged", (trial, after.message)
+        assert ctl.switches == 1
+        assert len(after.events) == 1 and after.events[0]["frame"] <= 10  # measured frames 3-6
+        assert after.metrics.max_tracking_error_px < 1.0, trial  # measured 0.1-0.3 px
+
+
+def test_right_normal_plans_are_confirmed_and_left_alone(broad_runs):
+    """Where the prior picked the right normal, the check confirms it early and never replans: the run is
+    the plain tracker's, twist for twist."""
+    cfg, runs = broad_runs
+    right = [r for r in runs if r[5]][:4]
+    for trial, sc, backend, plan, s_goal, _, _ in right:
+        ctl, _ = make_controller("planned_planar", ControllerInputs(knowledge(sc), s_goal, plan, cfg.servo))
+        res = _run(backend, ctl, s_goal, cfg)
+        assert res.outcome.value == "converged", (trial, res.message)
+        assert ctl.decision == "confirmed" and not res.events
+        plain = _run(backend, ctl.first, s_goal, cfg)
+        np.testing.assert_array_equal(res.record["twist"], plain.record["twist"])
+
+
+def test_check_waits_for_a_discriminating_view(broad_runs):
+    """At the initial image both candidates fit (kappa ~ 0): no decision from the views the planner had."""
+    _, runs = broad_runs
+    trial, sc, backend, plan, s_goal, *_ = runs[2]
+    s_init = plan.features[0]
+    assert len(normal_candidates(s_init, s_goal, sc.K_hat)) == 2
+    check = PlaneNormalCheck(plan, lambda p: TrajectoryTrackingIBVS.from_plan(p, sc.K_hat, 0.04, d_star_hat=sc.d_star_hat),
+                             lambda s, n: plan, sc.K_hat)  # fmt: skip
+    assert len(check.candidates) == 1
+    kp, ko = check.kappas(s_init)
+    assert max(kp, *ko) < 0.1 * KAPPA_MIN  # measured 1e-12

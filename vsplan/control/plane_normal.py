@@ -1,0 +1,309 @@
+r"""The two-fold ambiguity of the planar decomposition, resolved online by the tracking's own motion.
+
+The planar planner (sec. 3) decomposes the homography between the initial and the desired image, Eq. (7).
+Two of its decompositions put every point in front of both cameras (the others are culled), and two
+views cannot tell them apart: both reproduce both images exactly. The planner takes the one whose normal
+``n*`` is closest to a prior (the goal optical axis, :func:`vsplan.homography.choose_decomposition`), which
+is right for the paper's fronto-parallel target and wrong for a tilted one in about a quarter of the broad
+scenes (26/100 of ``configs/sweeps/broad_targets.toml``'s first trials). With the wrong ``(R, t/d*, n*)`` the
+intermediate images ``H_k m*`` of Eq. (11) are images of a plane that is not the target: no camera pose
+reproduces them, and tracking them by Eq. (14)-(16) moved a mark out of the image in 25 of those 26 runs
+(the tracking error reached 28-561 px within ~15 frames).
+
+A third view decides. The normal of the target plane is fixed in the goal frame, and Eq. (7) says that the
+homography of *every* view restricted to the plane's directions is a rotation:
+
+.. math:: \mathbf{H}_\pi \mathbf{a} = {}^c\mathbf{R}_g \mathbf{a} \quad \forall\, \mathbf{a} \perp \mathbf{n}^*
+          \qquad (7)
+
+so with ``a, b`` an orthonormal basis of ``n*^T x = 0`` the 3x2 matrix ``B = H [a b]`` has equal singular
+values (up to the scale of ``H``). The *normal residual* of a hypothesis ``n``,
+
+.. math:: \kappa(\mathbf{H}, \mathbf{n}) = \sigma_1(\mathbf{H}[\mathbf{a}\ \mathbf{b}])
+          / \sigma_2(\mathbf{H}[\mathbf{a}\ \mathbf{b}]) - 1 \ \ge 0,
+
+vanishes for the true normal in every view, and for the other candidate only in the initial view (where
+both fit). :class:`PlaneNormalCheck` computes ``kappa`` of every candidate on the current image's homography
+(Eq. 5-6 with ``K_hat``) at each frame while the question is open, sums them over the frames of the plan
+(``S_plan``, ``S_other``: the sum averages the pixel noise of the 4-point homography, which is the same for
+both normals, while a wrong normal's ``kappa`` grows with the motion), and
+
+* **switches** when, after at least ``min_frames`` frames, ``S_plan > kappa_min`` and
+  ``S_plan > ratio * S_other``: it replans from the current image with the other normal as the decomposition
+  prior (the new decomposition then takes the candidate consistent with it) and continues on the new plan from
+  that frame (checked again the same way, at most ``max_switches`` times);
+* **confirms** the plan when ``S_other > kappa_min`` and ``S_other > ratio * S_plan``: checking stops;
+* leaves the question **undecided** (keeps the plan) once ``horizon`` of the reference's duration has passed:
+  with a wrong ``K_hat`` ``H`` is ``A~^-1 A H A^-1 A~`` (Eq. 12), which fits no normal exactly, and on
+  strongly tilted targets both normals' ``kappa`` then grow alike.
+
+Measured on the first 200 scenes of ``configs/sweeps/broad_targets.toml`` (exact calibration) the prior took
+the wrong normal in 47: the check switched on all 47 within 6 frames (tracking error <= 0.8 px at the switch)
+and on none of the 153 others; with +20 % on the intrinsics and d* (``broad_targets_20pct``) it switched on 43
+of 47 and on none of the 153 others. In rendered 320x240 runs (blob noise, ``kappa`` ~0.1 per frame for both
+normals) the ratio of the sums stayed within 0.3-1.6 on right plans and reached 2.5 after 15-20 frames on the
+wrong ones. ``kappa`` is scale-free and costs one 4-point homography and a 2x2 eigenvalue problem per
+candidate per frame while the question is open.
+
+This module imports neither PyBullet nor MCAP.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from vsplan._types import Array
+from vsplan.camera import pixel_to_normalized
+from vsplan.control.base import Controller
+from vsplan.errors import InvalidInputError
+from vsplan.homography import candidate_depths, decompose_homography, estimate_homography, euclidean_homography
+from vsplan.planning.result import PlanResult
+
+#: Sum of ``kappa`` over the frames so far below which the views do not discriminate (a camera still near the
+#: initial view): measured per frame on the broad scenes 1e-4 - 1e-2 in the first frames (projection mode).
+KAPPA_MIN = 0.005
+#: How many times larger the rejected normal's summed ``kappa`` must be than the retained one's. Measured on
+#: rendered 320x240 runs (pixel noise from blob detection, ``kappa`` ~0.1 per frame for both candidates):
+#: right plans 0.3-1.6, wrong plans 3-9 after 20-30 frames.
+KAPPA_RATIO = 2.5
+#: Frames of the current plan before a switch may be decided (a single noisy frame never switches).
+MIN_FRAMES = 3
+#: Fraction of the reference's duration after which an open question is closed ("undecided"): the first
+#: part of the path is where a wrong normal shows (the wrong plans lost a mark after a median of 15 frames).
+HORIZON = 0.5
+#: Plans a run may switch to.
+MAX_SWITCHES = 2
+
+
+def plane_basis(n: ArrayLike) -> Array:
+    """An orthonormal basis ``[a b]`` (3, 2) of the plane ``n^T x = 0`` (``n`` (3,), any norm > 0)."""
+    n = np.asarray(n, dtype=float)
+    n = n / np.linalg.norm(n)
+    a = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    a /= np.linalg.norm(a)
+    return np.column_stack((a, np.cross(n, a)))
+
+
+def normal_residual(H: ArrayLike, n: ArrayLike) -> float:
+    r"""``kappa(H, n) = sigma_1 / sigma_2 - 1`` of ``H [a b]`` (module docstring); 0 iff ``n`` fits Eq. (7).
+
+    Parameters
+    ----------
+    H : array_like, shape (3, 3)
+        A Euclidean homography (Eq. 6), any scale and sign.
+    n : array_like, shape (3,)
+        A plane normal hypothesis in the goal frame.
+
+    Returns
+    -------
+    float
+        ``>= 0``, unitless.
+    """
+    B = np.asarray(H, dtype=float) @ plane_basis(n)
+    G = B.T @ B  # 2x2 Gram matrix: its eigenvalues are sigma^2
+    tr, det = G[0, 0] + G[1, 1], G[0, 0] * G[1, 1] - G[0, 1] * G[1, 0]
+    disc = math.sqrt(max(tr * tr / 4.0 - det, 0.0))
+    lo, hi = tr / 2.0 - disc, tr / 2.0 + disc
+    if lo <= 0.0:
+        return math.inf
+    return math.sqrt(hi / lo) - 1.0
+
+
+def normal_candidates(s_init: ArrayLike, s_goal: ArrayLike, K_hat: ArrayLike) -> Array:
+    """Plane normals (M, 3) of the decompositions of the initial-desired homography with every point in front.
+
+    The visibility rule of :func:`vsplan.homography.choose_decomposition` (positive depths in both cameras);
+    in general two candidates remain. Empty (0, 3) when the homography is a rotation (no observable normal).
+    """
+    K_hat = np.asarray(K_hat, dtype=float)
+    s_goal = np.asarray(s_goal, dtype=float)
+    m_star = pixel_to_normalized(s_goal, K_hat)
+    H = euclidean_homography(estimate_homography(s_goal, s_init), K_hat, m_star)
+    out = []
+    for c in decompose_homography(H):
+        zg, zc = candidate_depths(c, m_star)
+        if np.all(zg > 0) and np.all(zc > 0):
+            out.append(c.n_star)
+    return np.array(out, dtype=float).reshape(-1, 3)
+
+
+def other_normals(plan: PlanResult) -> Array:
+    """The candidate normals (M, 3) of a planar plan's first and last images other than its own ``n*``.
+
+    :func:`normal_candidates` of ``plan.features[0]`` and ``plan.features[-1]`` with the planner's ``K``,
+    without the one closest to ``plan.n_star``; empty for a known-target plan or without an alternative.
+    """
+    if plan.n_star is None:
+        return np.zeros((0, 3))
+    cands = normal_candidates(plan.features[0], plan.features[-1], plan.K)
+    if len(cands) == 0:
+        return cands
+    return np.delete(cands, int(np.argmax(cands @ np.asarray(plan.n_star, dtype=float))), axis=0)
+
+
+class PlaneNormalCheck:
+    """Tracking of a planar plan, replanned if the motion shows its plane normal is the wrong one.
+
+    See the module docstring for the test. The twist is always the wrapped controller's, unchanged; a switch
+    is an ``info["event"]`` (``cause``, the summed ``kappa`` of both normals, the new plan's status, steps and
+    duration), collected in ``ServoResult.events``. The new plan is checked the same way (its own candidates,
+    sums restarted), at most :data:`MAX_SWITCHES` times in a run.
+
+    Parameters
+    ----------
+    plan : PlanResult
+        The initial planar plan (``n_star`` set).
+    build : callable
+        ``PlanResult -> Controller`` with the same gains and time law, with ``dt``, ``duration_s``.
+    replan : callable
+        ``(s (N, 2) px, n_prior (3,)) -> PlanResult``: a planar plan from the current image with that prior.
+    K_hat : array_like, shape (3, 3)
+        Estimated intrinsics (px).
+    kappa_min, ratio : float
+        :data:`KAPPA_MIN`, :data:`KAPPA_RATIO`.
+    min_frames : int
+        :data:`MIN_FRAMES`.
+    horizon : float
+        :data:`HORIZON`.
+    max_switches : int
+        :data:`MAX_SWITCHES`.
+    first : Controller, optional
+        The controller of ``plan`` (default ``build(plan)``).
+    """
+
+    #: Partial occlusion is handled by the wrapped tracker (no check while a mark is missing).
+    accepts_partial = True
+
+    def __init__(
+        self,
+        plan: PlanResult,
+        build: Callable[[PlanResult], Controller],
+        replan: Callable[[Array, Array], PlanResult],
+        K_hat: ArrayLike,
+        kappa_min: float = KAPPA_MIN,
+        ratio: float = KAPPA_RATIO,
+        min_frames: int = MIN_FRAMES,
+        horizon: float = HORIZON,
+        max_switches: int = MAX_SWITCHES,
+        first: Controller | None = None,
+    ) -> None:
+        if plan.n_star is None:
+            raise InvalidInputError("PlaneNormalCheck needs a planar plan (n_star set)")
+        if not (kappa_min > 0 and ratio > 1 and min_frames >= 1 and 0 < horizon <= 1 and max_switches >= 0):
+            raise InvalidInputError(f"need kappa_min > 0, ratio > 1, min_frames >= 1, 0 < horizon <= 1, "
+                                    f"max_switches >= 0; got {kappa_min}, {ratio}, {min_frames}, {horizon}, "
+                                    f"{max_switches}")  # fmt: skip
+        self.plan0 = plan
+        self.build = build
+        self.replan = replan
+        self.K_hat = np.asarray(K_hat, dtype=float)
+        self._K_inv = np.linalg.inv(self.K_hat)
+        self.kappa_min, self.ratio = float(kappa_min), float(ratio)
+        self.min_frames, self.horizon, self.max_switches = int(min_frames), float(horizon), int(max_switches)
+        self.first = build(plan) if first is None else first
+        self.dt = float(self.first.dt)  # type: ignore[attr-defined]
+        self._candidates0 = other_normals(plan)
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to the initial plan, the question open."""
+        self.ctl = self.first
+        self.ctl.reset()
+        self._start(self.plan0, self._candidates0, 0)
+        self.switches = 0
+
+    def _start(self, plan: PlanResult, candidates: Array, k0: int) -> None:
+        self.plan = plan
+        self.k0 = k0
+        self.plan_normal = np.asarray(plan.n_star, dtype=float)
+        self.candidates = candidates
+        self.s_goal = np.asarray(plan.features[-1], dtype=float)
+        self.sum_plan = 0.0
+        self.sum_other = np.zeros(len(candidates))
+        #: ``None`` while open, then "confirmed", "undecided", "replan_failed" (or no candidate: "unambiguous").
+        self.decision: str | None = None if len(candidates) else "unambiguous"
+
+    @property
+    def duration_s(self) -> float:
+        """When the current reference ends (s from the start of the run)."""
+        return self.k0 * self.dt + float(self.ctl.duration_s)  # type: ignore[attr-defined]
+
+    def reference_ended(self, k: int) -> bool:
+        """Whether the current reference has ended at frame ``k``."""
+        return self.ctl.reference_ended(k - self.k0)
+
+    def kappas(self, s: Array) -> tuple[float, Array]:
+        """``kappa`` of the plan's normal and of every other candidate on the image ``s`` (N, 2) px."""
+        G = estimate_homography(self.s_goal, s)
+        H = self._K_inv @ G @ self.K_hat  # Eq. (6); kappa is scale- and sign-free
+        return normal_residual(H, self.plan_normal), np.array([normal_residual(H, n) for n in self.candidates])
+
+    def twist(self, s: Array, k: int) -> tuple[Array, dict[str, Any]]:
+        """The current plan's twist at frame ``k``, after replanning if the check rejects its normal."""
+        kk = k - self.k0
+        if self.decision is not None or kk == 0 or not np.all(np.isfinite(s)):
+            return self.ctl.twist(s, kk)
+        if kk * self.dt > self.horizon * float(self.ctl.duration_s):  # type: ignore[attr-defined]
+            self.decision = "undecided"
+            return self.ctl.twist(s, kk)
+        try:
+            kp, ko = self.kappas(s)
+        except (InvalidInputError, ValueError, np.linalg.LinAlgError):
+            return self.ctl.twist(s, kk)
+        self.sum_plan += kp
+        self.sum_other += ko
+        j = int(np.argmin(self.sum_other))
+        sp, so = self.sum_plan, float(self.sum_other[j])
+        if kk >= self.min_frames and sp > self.kappa_min and sp > self.ratio * so and self.switches < self.max_switches:
+            return self._switch(s, k, sp, so, j)
+        if so > self.kappa_min and so > self.ratio * sp:
+            self.decision = "confirmed"
+        return self.ctl.twist(s, kk)
+
+    def _switch(self, s: Array, k: int, sp: float, so: float, j: int) -> tuple[Array, dict[str, Any]]:
+        c0 = time.perf_counter()
+        n_new = self.candidates[j]
+        event: dict[str, Any] = {
+            "t": k * self.dt, "frame": k,
+            "cause": f"plane normal rejected: summed kappa {sp:.4f} of the plan's normal > {self.ratio:g} x {so:.4f}",
+            "kappa_plan": sp, "kappa_other": so, "n_star": n_new.tolist(),
+        }  # fmt: skip
+        try:
+            plan = self.replan(np.array(s, dtype=float), n_new)
+        except (InvalidInputError, ValueError) as exc:
+            self.decision = "replan_failed"
+            event.update(plan_status="error", plan_steps=0, message=str(exc))
+            T, info = self.ctl.twist(s, k - self.k0)
+            return T, {**info, "event": event}
+        event.update(plan_status=str(plan.status), plan_steps=int(plan.steps), plan_time_s=time.perf_counter() - c0)
+        if not plan.converged:
+            self.decision = "replan_failed"
+            event["message"] = plan.message
+            T, info = self.ctl.twist(s, k - self.k0)
+            return T, {**info, "event": event}
+        self.switches += 1
+        self.ctl = self.build(plan)
+        self.ctl.reset()
+        self._start(plan, other_normals(plan), k)
+        event["duration_s"] = float(self.ctl.duration_s)  # type: ignore[attr-defined]
+        T, info = self.ctl.twist(s, 0)
+        return T, {**info, "event": event}
+
+
+__all__ = [
+    "HORIZON",
+    "KAPPA_MIN",
+    "KAPPA_RATIO",
+    "MAX_SWITCHES",
+    "MIN_FRAMES",
+    "PlaneNormalCheck",
+    "normal_candidates",
+    "normal_residual",
+    "other_normals",
+]
