@@ -50,7 +50,6 @@ This module imports neither PyBullet nor MCAP.
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable
 from typing import Any
@@ -62,7 +61,13 @@ from vsplan._types import Array
 from vsplan.camera import pixel_to_normalized
 from vsplan.control.base import Controller
 from vsplan.errors import InvalidInputError
-from vsplan.homography import candidate_depths, decompose_homography, estimate_homography, euclidean_homography
+from vsplan.homography import (
+    candidate_depths,
+    decompose_homography,
+    estimate_homography,
+    euclidean_homography,
+    homography_4_points,
+)
 from vsplan.planning.result import PlanResult
 
 #: Sum of ``kappa`` over the frames so far below which the views do not discriminate (a camera still near the
@@ -103,16 +108,22 @@ def normal_residual(H: ArrayLike, n: ArrayLike) -> float:
     Returns
     -------
     float
-        ``>= 0``, unitless.
+        ``>= 0``, unitless (``inf`` if ``H`` is singular on the plane).
     """
-    B = np.asarray(H, dtype=float) @ plane_basis(n)
-    G = B.T @ B  # 2x2 Gram matrix: its eigenvalues are sigma^2
-    tr, det = G[0, 0] + G[1, 1], G[0, 0] * G[1, 1] - G[0, 1] * G[1, 0]
-    disc = math.sqrt(max(tr * tr / 4.0 - det, 0.0))
-    lo, hi = tr / 2.0 - disc, tr / 2.0 + disc
-    if lo <= 0.0:
-        return math.inf
-    return math.sqrt(hi / lo) - 1.0
+    return float(_kappas(np.asarray(H, dtype=float), plane_basis(n)[None])[0])
+
+
+def _kappas(H: Array, bases: Array) -> Array:
+    """``kappa`` of ``H`` (3, 3) for every basis of ``bases`` (M, 3, 2), shape (M,)."""
+    B = np.einsum("ij,mjk->mik", H, bases)
+    g00 = (B[:, :, 0] ** 2).sum(axis=1)
+    g11 = (B[:, :, 1] ** 2).sum(axis=1)
+    g01 = (B[:, :, 0] * B[:, :, 1]).sum(axis=1)
+    half_tr = 0.5 * (g00 + g11)
+    disc = np.sqrt(np.maximum(half_tr**2 - (g00 * g11 - g01**2), 0.0))
+    lo, hi = half_tr - disc, half_tr + disc  # the eigenvalues of the 2x2 Gram matrix: sigma^2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(lo > 0.0, np.sqrt(hi / np.where(lo > 0.0, lo, 1.0)) - 1.0, np.inf)
 
 
 def normal_candidates(s_init: ArrayLike, s_goal: ArrayLike, K_hat: ArrayLike) -> Array:
@@ -224,6 +235,8 @@ class PlaneNormalCheck:
         self.plan_normal = np.asarray(plan.n_star, dtype=float)
         self.candidates = candidates
         self.s_goal = np.asarray(plan.features[-1], dtype=float)
+        self._m_star = (self._K_inv[:2, :2] @ self.s_goal.T).T + self._K_inv[:2, 2]
+        self._bases = np.stack([plane_basis(n) for n in (self.plan_normal, *candidates)])
         self.sum_plan = 0.0
         self.sum_other = np.zeros(len(candidates))
         #: ``None`` while open, then "confirmed", "undecided", "replan_failed" (or no candidate: "unambiguous").
@@ -239,10 +252,18 @@ class PlaneNormalCheck:
         return self.ctl.reference_ended(k - self.k0)
 
     def kappas(self, s: Array) -> tuple[float, Array]:
-        """``kappa`` of the plan's normal and of every other candidate on the image ``s`` (N, 2) px."""
-        G = estimate_homography(self.s_goal, s)
-        H = self._K_inv @ G @ self.K_hat  # Eq. (6); kappa is scale- and sign-free
-        return normal_residual(H, self.plan_normal), np.array([normal_residual(H, n) for n in self.candidates])
+        """``kappa`` of the plan's normal and of every other candidate on the image ``s`` (N, 2) px.
+
+        ``H`` from the normalized points (Eq. 5-6 with ``K_hat``): exactly through four points
+        (:func:`vsplan.homography.homography_4_points`), least squares for more.
+        """
+        m = (self._K_inv[:2, :2] @ np.asarray(s, dtype=float).T).T + self._K_inv[:2, 2]
+        if len(m) == 4:
+            H = homography_4_points(self._m_star, m)
+        else:
+            H = estimate_homography(self._m_star, m)
+        k = _kappas(H, self._bases)
+        return float(k[0]), k[1:]
 
     def twist(self, s: Array, k: int) -> tuple[Array, dict[str, Any]]:
         """The current plan's twist at frame ``k``, after replanning if the check rejects its normal."""
@@ -254,7 +275,7 @@ class PlaneNormalCheck:
             return self.ctl.twist(s, kk)
         try:
             kp, ko = self.kappas(s)
-        except (InvalidInputError, ValueError, np.linalg.LinAlgError):
+        except (InvalidInputError, ValueError, np.linalg.LinAlgError):  # degenerate view: no evidence
             return self.ctl.twist(s, kk)
         self.sum_plan += kp
         self.sum_other += ko
