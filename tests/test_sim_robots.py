@@ -142,3 +142,27 @@ def test_bad_robot_inputs(robots):
         gantry.set_joint_positions([0.0, 1.0])
     with SimWorld() as world, pytest.raises(NotRigidError):
         load_gantry6(world, base_pose=np.ones((4, 4)))
+
+
+@pytest.mark.parametrize("name", ["xarm6", "panda"])
+def test_a_dynamic_run_after_a_reset_repeats_exactly(name):
+    """A reset restores the whole state, so a run does not depend on the runs before it on the same robot.
+
+    Measured before the fingers were reset too: the Panda's fingers crept 1.7e-4 m per run, the arm's joints
+    differed by 1.2e-7 rad at the first frame of the next run and a sweep trial (broad_targets_rendered_panda,
+    trial 10, planned_planar) ended feature_lost after planned_known but converged on its own.
+    """
+    from vsplan.sim.robots import load_robot
+
+    with SimWorld(gravity=(0.0, 0.0, -9.81)) as world:
+        rob = load_robot(world, name, actuation="dynamic")
+        q0 = np.asarray(rob.chain.lower + rob.chain.upper) / 2
+        qdot = np.linspace(-0.4, 0.4, rob.n_dof)
+
+        def run() -> np.ndarray:
+            rob.set_joint_positions(q0)
+            return np.array([rob.step_joint_velocities(qdot * (1.0 if k < 25 else -0.5), 0.04)[0] for k in range(40)])
+
+        first = run()
+        assert np.abs(first[-1] - q0).max() > 0.1  # the arm moved (measured 0.279 rad on both)
+        assert np.array_equal(run(), first) and np.array_equal(run(), first)

@@ -142,7 +142,7 @@ class Robot:
         The URDF chain base -> flange (numpy), with ``base_pose``.
     joints : tuple of JointInfo
         Actuated (revolute/prismatic) joints on that chain, base outwards. Other movable joints of the URDF
-        (the Panda's fingers) are held where they are.
+        (the Panda's fingers) are held at their positions at load.
     flange_index : int
         PyBullet link index of the flange.
     lower, upper, max_velocity, max_effort : ndarray, shape (n,)
@@ -195,6 +195,8 @@ class Robot:
         for j in range(c.getNumJoints(self.body)):
             if j not in on_chain and c.getJointInfo(self.body, j)[2] != pybullet.JOINT_FIXED:
                 self._other_movable.append(j)
+        #: Where the other movable joints (the Panda's fingers) are held: their positions at load.
+        self._other_rest = [float(c.getJointState(self.body, j)[0]) for j in self._other_movable]
         self.lower = self.chain.lower.copy()
         self.upper = self.chain.upper.copy()
         self.max_velocity = self.chain.max_velocity.copy()
@@ -230,21 +232,26 @@ class Robot:
     def set_joint_positions(self, q: ArrayLike, qdot: ArrayLike | None = None) -> None:
         """Reset the joints to ``q`` (rad or m), velocities to ``qdot`` (zero by default).
 
-        In ``"dynamic"`` actuation the velocity motors are re-armed to hold ``qdot`` (the robot does not
-        fall under gravity before the next command).
+        The other movable joints (the Panda's fingers) are reset to their positions at load, at rest, so that
+        a reset restores the whole state: a run after a reset does not depend on the runs before it (the
+        fingers crept 1.7e-4 m per run under dynamic actuation, and a sweep's outcome depended on the order of
+        its methods: tests/test_sim_robots.py). In ``"dynamic"`` actuation the velocity motors are re-armed
+        to hold ``qdot`` (the robot does not fall under gravity before the next command).
         """
         q = self._check_q(q)
         v = np.zeros(self.n_dof) if qdot is None else self._check_q(qdot, "qdot")
         c = self.world.client
         for jt, qi, vi in zip(self.joints, q, v, strict=True):
             c.resetJointState(self.body, jt.index, float(qi), float(vi))
+        for j, qj in zip(self._other_movable, self._other_rest, strict=True):
+            c.resetJointState(self.body, j, qj, 0.0)
         self._q_ref = q.copy()
         if self.actuation == "dynamic":
             self._command(v)
 
     def _command(self, qdot: Array) -> None:
         """Joint drives at velocity ``qdot`` along the reference ``_q_ref``, the URDF's effort limits; other
-        movable joints held.
+        movable joints held at their positions at load.
 
         Each joint's motor is PyBullet's constraint motor ``kp (q_ref - q) + kv (qdot - qdot_measured)``
         (:data:`DRIVE_POSITION_GAIN`, :data:`DRIVE_VELOCITY_GAIN`) with the force bounded by the URDF's
@@ -260,10 +267,9 @@ class Robot:
             positionGains=[DRIVE_POSITION_GAIN] * self.n_dof, velocityGains=[DRIVE_VELOCITY_GAIN] * self.n_dof,
         )
         if self._other_movable:
-            states = c.getJointStates(self.body, self._other_movable)
             c.setJointMotorControlArray(
                 self.body, self._other_movable, pybullet.POSITION_CONTROL,
-                targetPositions=[s[0] for s in states], forces=[100.0] * len(self._other_movable),
+                targetPositions=self._other_rest, forces=[100.0] * len(self._other_movable),
             )
 
     def joint_state(self) -> tuple[Array, Array]:
@@ -542,7 +548,7 @@ def load_panda(
 ) -> Robot:
     """The Franka Panda of ``pybullet_data`` (``franka_panda/panda.urdf``), 7 joints, flange ``panda_link8``.
 
-    The fingers are not part of the chain; they are held where they are.
+    The fingers are not part of the chain; they are held at their positions at load (open, 0 m).
     """
     return load_arm(world, "panda", base_pose, visible, actuation)
 
