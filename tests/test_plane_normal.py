@@ -151,3 +151,26 @@ def test_check_waits_for_a_discriminating_view(broad_runs):
     assert len(check.candidates) == 1
     kp, ko = check.kappas(s_init)
     assert max(kp, *ko) < 0.1 * KAPPA_MIN  # measured 1e-12
+
+
+def test_pixel_noise_does_not_switch_right_plans():
+    """With 0.1 px of Gaussian pixel noise the summed test still never rejects a right normal, and still
+    rejects most wrong ones (measured on trials 0-29: 4 of 5 switched, 0 of 25 right plans switched)."""
+    cfg = load_sweep_config(CONFIG, {"methods": ["planned_planar"], "trials": 30, "faults.pixel_noise_px": 0.1})
+    wrong_switched, wrong, right_switched = 0, 0, 0
+    for trial in range(30):
+        sc = draw_scenario(cfg, trial)
+        backend = make_backend(cfg, sc)
+        s_init, s_goal = backend.views()
+        plan = plan_method("planned_planar", knowledge(sc), s_init, s_goal, cfg.plan)
+        ctl, _ = make_controller("planned_planar", ControllerInputs(knowledge(sc), s_goal, plan, cfg.servo))
+        n_true = sc.gMo[:3, 2]
+        right = abs(float(plan.n_star @ n_true)) >= np.max(np.abs(ctl.candidates @ n_true))
+        _run(backend, ctl, s_goal, cfg)
+        if right:
+            right_switched += ctl.switches > 0
+        else:
+            wrong += 1
+            wrong_switched += ctl.switches > 0
+    assert right_switched == 0
+    assert wrong >= 4 and wrong_switched >= wrong - 1
