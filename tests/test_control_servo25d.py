@@ -101,3 +101,16 @@ def test_converges_with_calibration_and_depth_errors():
     ctl = Servo25D(CASE.s_goal, INTR.scaled(1.1).K, d_star_hat=1.2 * D_STAR)
     r = run_servo(plant, ctl, ServoSettings(CASE.s_goal, np.eye(4), max_time_s=20.0))
     assert r.converged, r.message
+
+
+def test_twist_is_minus_lambda_L_inverse_e():
+    """The law written out in Servo25D.twist is T = -lambda L^-1 e with L of interaction_matrix_25d (a 6x6
+    solve): on 100 views between the initial and the desired one, equal to 1e-14 relative (measured 4e-16)."""
+    ctl = Servo25D(CASE.s_goal, K, d_star_hat=D_STAR, lam=0.7)
+    rng = np.random.default_rng(5)
+    for k in range(100):
+        s = CASE.s_goal + (CASE.s_init - CASE.s_goal) * rng.uniform(0, 1) + rng.normal(0, 1, CASE.s_goal.shape)
+        T, info = ctl.twist(s, k)
+        L = interaction_matrix_25d(info["x"], info["y"], info["Z_hat"], info["error"][3:])
+        T_solve = -0.7 * np.linalg.solve(L, info["error"])
+        np.testing.assert_allclose(T, T_solve, rtol=0, atol=1e-14 * np.abs(T_solve).max())

@@ -100,3 +100,19 @@ def test_inv_pose_and_check_rigid():
     reflect = np.diag([1.0, 1.0, -1.0, 1.0])
     with pytest.raises(NotRigidError, match="det"):
         check_rigid(reflect, "eMc")
+
+
+def test_fast_rotvec_is_scipys():
+    """fast_matrix_to_rotvec (the controllers' per-frame conversion) is Rotation.from_matrix().as_rotvec() on
+    rotation matrices: bit for bit on 3000 random ones (measured), including angles near 0 and near pi."""
+    from vsplan.geometry import fast_matrix_to_rotvec
+
+    rng = np.random.default_rng(11)
+    for i in range(3000):
+        tu = random_rotvec(rng, np.pi)
+        if i % 3 == 1:
+            tu *= 1e-7 / np.linalg.norm(tu)
+        elif i % 3 == 2:
+            tu *= (np.pi - 1e-6) / np.linalg.norm(tu)
+        R = rotvec_to_matrix(tu)
+        np.testing.assert_array_equal(fast_matrix_to_rotvec(R), matrix_to_rotvec(R))

@@ -129,3 +129,42 @@ def test_pure_rotation_homography_falls_back_to_the_prior_normal():
     np.testing.assert_allclose(motion.gRc, gRc, atol=1e-9)
     np.testing.assert_allclose(motion.gtc_over_d, 0.0, atol=1e-9)
     assert np.all(np.isfinite(motion.n_star))
+
+
+def test_four_point_homography_and_array_choice_equal_the_general_path():
+    """The 2.5D controller's per-frame path (homography_4_points, normalize_euclidean, choose_motion) gives the
+    Euclidean homography and the decomposition of planar_motion_from_images (least squares + Gauss-Newton,
+    decompose_homography, choose_decomposition) on 200 random four-mark scenes. Measured: |H| and the chosen
+    (R, t/d*, n*) differ by <= 1.5e-10 (the same candidate every time); bounds 1e-9, ~6x that."""
+    from vsplan.homography import choose_motion, homography_4_points, normalize_euclidean
+
+    rng = np.random.default_rng(7)
+    done = 0
+    while done < 200:
+        p_star, p, gMc, n_star, d = random_planar_scene(rng)
+        if len(p_star) != 4:
+            continue
+        done += 1
+        motion, _, H = planar_motion_from_images(p_star, p, K)
+        m_star, m = pixel_to_normalized(p_star, K), pixel_to_normalized(p, K)
+        mh = np.column_stack((m_star, np.ones(4)))
+        H4 = normalize_euclidean(homography_4_points(m_star, m), mh)
+        np.testing.assert_allclose(H4, H, atol=1e-9)
+        fast = choose_motion(H4, mh, np.array([0.0, 0.0, 1.0]))
+        np.testing.assert_allclose(fast.cRg, motion.cRg, atol=1e-9)
+        np.testing.assert_allclose(fast.ctg_over_d, motion.ctg_over_d, atol=1e-9)
+        np.testing.assert_allclose(fast.n_star, motion.n_star, atol=1e-9)
+        # the transfer error of the four-point homography is zero up to rounding (measured <= 1.0e-13)
+        q = mh @ homography_4_points(m_star, m).T
+        assert np.abs(q[:, :2] / q[:, 2:] - m).max() < 1e-11
+
+
+def test_four_point_homography_rejects_collinear_points():
+    from vsplan.homography import homography_4_points
+
+    square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    collinear = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [0.0, 1.0]])
+    with pytest.raises(DegenerateGeometryError, match="collinear"):
+        homography_4_points(square, collinear)
+    with pytest.raises(DegenerateGeometryError, match="collinear"):
+        homography_4_points(collinear, square)

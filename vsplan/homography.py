@@ -156,17 +156,35 @@ def decompose_homography(H: ArrayLike) -> list[PlanarMotion]:
     return out
 
 
+def _projective_basis(p: list[list[float]]) -> tuple[tuple[float, float, float], ...] | None:
+    """``A`` (3x3, nested tuples) with ``A e_i ~ p_i`` (i = 1, 2, 3) and ``A (1, 1, 1)^T ~ p_4`` for four points
+    ``(x, y, 1)``: the columns ``lambda_i p_i`` with ``lambda = adj([p_1 p_2 p_3]) p_4``. ``None`` if three of the
+    points are collinear (``det [p_1 p_2 p_3] = 0`` or some ``lambda_i = 0``)."""
+    (x1, y1), (x2, y2), (x3, y3), (x4, y4) = p
+    c11, c12, c13 = y2 - y3, x3 - x2, x2 * y3 - x3 * y2
+    c21, c22, c23 = y3 - y1, x1 - x3, x3 * y1 - x1 * y3
+    c31, c32, c33 = y1 - y2, x2 - x1, x1 * y2 - x2 * y1
+    l1 = c11 * x4 + c12 * y4 + c13
+    l2 = c21 * x4 + c22 * y4 + c23
+    l3 = c31 * x4 + c32 * y4 + c33
+    if (c13 + c23 + c33) * l1 * l2 * l3 == 0.0:
+        return None
+    return (l1 * x1, l2 * x2, l3 * x3), (l1 * y1, l2 * y2, l3 * y3), (l1, l2, l3)
+
+
 def homography_4_points(m_star: Array, m: Array) -> Array:
-    r"""The homography ``H`` with ``mu_j m_j = H m*_j`` (Eq. 5) through exactly four correspondences, ``H[2, 2] = 1``.
+    r"""The homography ``H`` with ``mu_j m_j = H m*_j`` (Eq. 5) through exactly four correspondences, up to scale.
 
-    .. math:: \mu_j \mathbf{m}_j = \mathbf{H} \mathbf{m}_j^* \qquad (5)
+    .. math:: \mu_j \mathbf{m}_j = \mathbf{H} \mathbf{m}_j^*, \qquad
+              \mathbf{H} \propto \mathbf{B}\, \mathrm{adj}(\mathbf{A}) \qquad (5)
 
-    Four points in general position fix the eight unknowns of ``H`` (``h_33 = 1``): the direct linear
-    transformation (Hartley & Zisserman 2003, eq. (4.1), inhomogeneous form), one ``8 x 8`` solve
-    (``numpy.linalg.solve``, LU). Its solution is exact (the transfer error is zero up to rounding), which is what
-    :func:`estimate_homography`'s least squares and Gauss-Newton polish converge to for four points; it costs
-    ~1/30 of it and is what the 2.5D controller uses on every frame. Given normalized coordinates (points of
-    size ~1), the system is well conditioned.
+    Four points in general position are a projective basis: ``A`` maps the canonical basis ``e_1, e_2, e_3,
+    (1, 1, 1)`` to the desired points, ``B`` to the current ones (columns ``lambda_i p_i``,
+    ``lambda = adj([p_1 p_2 p_3]) p_4``), so ``H = B A^-1`` (Hartley & Zisserman 2003, sec. 2.3 and
+    exercise 4.9(i)). Written out on floats (~1/50 of :func:`estimate_homography`'s least squares and
+    Gauss-Newton polish, which converge to this same exact solution for four points: the transfer error is
+    zero up to rounding, ~1e-13 in normalized coordinates); the 2.5D controller uses it on every frame.
+    :func:`normalize_euclidean` then fixes the scale and the sign.
 
     Parameters
     ----------
@@ -176,28 +194,34 @@ def homography_4_points(m_star: Array, m: Array) -> Array:
     Returns
     -------
     ndarray, shape (3, 3)
+        ``H`` up to a (non-zero) scale.
 
     Raises
     ------
+    InvalidInputError
+        Not four correspondences.
     DegenerateGeometryError
-        Three of the points are collinear (the system is singular).
+        Three of the points (of either image) are collinear, or a coordinate is not finite.
     """
-    rows: list[tuple[float, ...]] = []
-    rhs: list[float] = []
-    for (xs, ys), (x, y) in zip(np.asarray(m_star, dtype=float).tolist(), np.asarray(m, dtype=float).tolist(),
-                                strict=True):  # fmt: skip
-        rows.append((xs, ys, 1.0, 0.0, 0.0, 0.0, -x * xs, -x * ys))
-        rows.append((0.0, 0.0, 0.0, xs, ys, 1.0, -y * xs, -y * ys))
-        rhs += (x, y)
-    if len(rows) != 8:
-        raise InvalidInputError(f"homography_4_points needs exactly 4 correspondences, got {len(rows) // 2}")
-    try:
-        h = np.linalg.solve(np.array(rows), np.array(rhs))
-    except np.linalg.LinAlgError:
-        raise DegenerateGeometryError("the four points do not determine a homography (three are collinear)") from None
-    if not np.all(np.isfinite(h)):
-        raise DegenerateGeometryError("the four points do not determine a homography (non-finite solution)")
-    return np.append(h, 1.0).reshape(3, 3)
+    ps, pc = np.asarray(m_star, dtype=float).tolist(), np.asarray(m, dtype=float).tolist()
+    if len(ps) != 4 or len(pc) != 4:
+        raise InvalidInputError(f"homography_4_points needs exactly 4 correspondences, got {len(ps)} and {len(pc)}")
+    A, B = _projective_basis(ps), _projective_basis(pc)
+    if A is None or B is None:
+        raise DegenerateGeometryError("the four points do not determine a homography (three are collinear)")
+    (a, b, c), (d, e, f), (g, h, i) = A
+    (b00, b01, b02), (b10, b11, b12), (b20, b21, b22) = B
+    a00, a01, a02 = e * i - f * h, c * h - b * i, b * f - c * e  # adj(A)
+    a10, a11, a12 = f * g - d * i, a * i - c * g, c * d - a * f
+    a20, a21, a22 = d * h - e * g, b * g - a * h, a * e - b * d
+    H = np.array((
+        (b00 * a00 + b01 * a10 + b02 * a20, b00 * a01 + b01 * a11 + b02 * a21, b00 * a02 + b01 * a12 + b02 * a22),
+        (b10 * a00 + b11 * a10 + b12 * a20, b10 * a01 + b11 * a11 + b12 * a21, b10 * a02 + b11 * a12 + b12 * a22),
+        (b20 * a00 + b21 * a10 + b22 * a20, b20 * a01 + b21 * a11 + b22 * a21, b20 * a02 + b21 * a12 + b22 * a22),
+    ))  # fmt: skip
+    if not np.all(np.isfinite(H)):
+        raise DegenerateGeometryError("the four points do not determine a homography (non-finite coordinates)")
+    return H
 
 
 def normalize_euclidean(H: Array, m_star_h: Array) -> Array:

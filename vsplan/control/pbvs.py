@@ -16,7 +16,7 @@ from numpy.typing import ArrayLike
 
 from vsplan.camera import InvalidInputError, validate_K
 from vsplan.control.base import REGULATOR_GAIN, Array, check_features, check_positive
-from vsplan.geometry import check_rigid, make_pose, matrix_to_rotvec
+from vsplan.geometry import check_rigid, fast_matrix_to_rotvec, make_pose
 from vsplan.planning.known import estimate_pose as estimate_pose_refined
 
 
@@ -157,7 +157,7 @@ class PBVS:
         # c*Mc = c*Mo (cMo)^-1
         R = self.cdMo[:3, :3] @ Ro.T
         t = self.cdMo[:3, 3] - R @ to
-        tu = matrix_to_rotvec(R)
+        tu = fast_matrix_to_rotvec(R)  # scipy's conversion without its per-call overhead
         T = np.concatenate((-self.lam * (R.T @ t), -self.lam * tu))
         info = {
             "phase": "regulate",

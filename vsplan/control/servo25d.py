@@ -73,7 +73,8 @@ class Servo25D:
 
     Law: ``T = -lambda L-hat^-1 e`` with ``L-hat`` of :func:`interaction_matrix_25d` at
     ``Z-hat = (Z / Z*) Z*-hat``, ``Z*-hat = d*-hat / (n*-hat^T m*)``, which gives ``w = -lambda theta u``
-    and ``v = -L_v^-1 (lambda e_v + L_vw w)``.
+    and ``v = -L_v^-1 (lambda e_v + L_vw w)`` (``L-hat`` is block upper triangular and ``L_w theta u =
+    theta u``: :meth:`twist` evaluates these two lines, the inverse written out).
 
     The estimate ``n*-hat`` is only updated while ``|ctg / d*| > t_min`` (the decomposition's normal is
     undefined as the translation vanishes near the goal); until the first update it is ``n_prior``.
@@ -217,7 +218,15 @@ class Servo25D:
         mx, my, mz = self.m_ref_star.tolist()
         Z_star_hat = self.d_star_hat / (n0 * mx + n1 * my + n2 * mz)
         Z_hat = info["ratio"] * Z_star_hat
-        L = interaction_matrix_25d(info["x"], info["y"], Z_hat, e[3:])
-        T = -self.lam * np.linalg.solve(L, e)
+        # T = -lambda L^-1 e with L of interaction_matrix_25d, block upper triangular [[L_v, L_vw], [0, L_w]]:
+        # (L^-1 e)_w = L_w^-1 theta u = theta u exactly, (L^-1 e)_v = L_v^-1 (e_v - L_vw theta u) with
+        # L_v^-1 = Z [[-1, 0, -x], [0, -1, -y], [0, 0, -1]] (the 6x6 solve, written out)
+        x, y = info["x"], info["y"]
+        e0, e1, e2, t0, t1, t2 = e.tolist()
+        r0 = e0 - (x * y * t0 - (1.0 + x * x) * t1 + y * t2)
+        r1 = e1 - ((1.0 + y * y) * t0 - x * y * t1 - x * t2)
+        r2 = e2 - (-y * t0 + x * t1)
+        lz = self.lam * Z_hat
+        T = np.array((lz * (r0 + x * r2), lz * (r1 + y * r2), lz * r2, -self.lam * t0, -self.lam * t1, -self.lam * t2))
         info.update({"phase": "regulate", "error": e, "lambda": self.lam, "Z_hat": Z_hat, "n_hat": self.n_hat})
         return T, info
