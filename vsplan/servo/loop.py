@@ -297,7 +297,7 @@ def run_servo(
     events: list[dict[str, Any]] = []
     all_marks = np.ones(n, dtype=bool)
     no_marks = np.zeros(n, dtype=bool)
-    goal = s_goal.tolist()
+    goal = s_goal.ravel().tolist()
     tol_px, tol_t, tol_r = settings.tol_px, settings.tol_translation_m, settings.tol_rotation_rad
     max_dist = settings.max_distance_m
 
@@ -325,7 +325,7 @@ def run_servo(
                 wMo = np.array(wMo_k, dtype=float)
                 wMg = wMo @ oMc_goal
                 Rg_T, tg, to = wMg[:3, :3].T.copy(), wMg[:3, 3].tolist(), wMo[:3, 3].tolist()
-        sl = s.tolist()
+        sl = s.ravel().tolist()  # flat (u0, v0, u1, v1, ...)
         lost = obs.lost is not None
         partial = False
         if lost and partial_ok:
@@ -404,7 +404,7 @@ def run_servo(
             if ref is not None:
                 s_star = ref
                 if stream:
-                    tracking_err = math.sqrt(_max_sq_dist(sl, np.asarray(ref, dtype=float).tolist()))
+                    tracking_err = math.sqrt(_max_sq_dist(sl, np.asarray(ref, dtype=float).ravel().tolist()))
             if info.get("lost"):
                 outcome, message = Outcome.FEATURE_LOST, f"{obs.lost}; {info['lost']}" if lost else str(info["lost"])
             elif T.shape != (6,) or not math.isfinite(sum(T.tolist())):
@@ -444,11 +444,13 @@ _RECORD_KEYS = (
 )  # fmt: skip
 
 
-def _max_sq_dist(p: list[list[float]], q: list[list[float]]) -> float:
-    """``max_j |p_j - q_j|^2`` on nested lists (px^2): what ``np.einsum("ij,ij->i", d, d).max()`` gives for
-    ``d = p - q``, bit for bit, NaN included (a NaN term makes the result NaN), without numpy's per-call cost."""
+def _max_sq_dist(p: list[float], q: list[float]) -> float:
+    """``max_j |p_j - q_j|^2`` on flat lists ``(u_0, v_0, u_1, v_1, ...)`` (px^2): what
+    ``np.einsum("ij,ij->i", d, d).max()`` gives for ``d = p - q``, bit for bit, NaN included (a NaN term makes the
+    result NaN), without numpy's per-call cost."""
     m = 0.0
-    for (u, v), (a, b) in zip(p, q, strict=True):
+    ip, iq = iter(p), iter(q)
+    for u, v, a, b in zip(ip, ip, iq, iq, strict=True):
         du = u - a
         dv = v - b
         d2 = du * du + dv * dv
