@@ -40,6 +40,7 @@ against finite differences. This module imports neither PyBullet nor MCAP.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import numpy as np
@@ -233,6 +234,18 @@ class ArmPlanningModel:
         gMi = camera_pose_of(upsilon_init, self.s)
         self.wMg = chain.fk(self.q_init) @ self.eMc @ inv_pose(gMi)
 
+    def with_potential(self, potential: JointLimitPotential, gain: float, null_gain: float = 1.0,
+                       null_step: float = 0.005) -> ArmPlanningModel:
+        """This model with another potential and gains (the same robot, hand-eye and ``wMg``, not recomputed)."""
+        if not (np.isfinite(gain) and gain >= 0):
+            raise InvalidInputError(f"joint-limit gain must be >= 0, got {gain}")
+        other = copy.copy(self)
+        other.potential = potential
+        other.gain = float(gain)
+        other.null_gain = float(null_gain)
+        other.null_step = float(null_step)
+        return other
+
     @property
     def redundant(self) -> bool:
         """Whether the arm has more than 6 joints."""
@@ -360,7 +373,7 @@ class JointLimitSettings:
                 q = free.track(lam * u0, q, iterations=2)
         pot = JointLimitPotential(self.chain.lower, self.chain.upper, self.zone_fraction,
                                   goal_margins=free.potential.margins(q))  # fmt: skip
-        return ArmPlanningModel(self.chain, self.eMc, self.q_init, upsilon_init, translation_scale, pot, self.gain)
+        return free.with_potential(pot, self.gain)
 
 
 def joint_step_safe(model: ArmPlanningModel, q: Array, q_new: Array, fraction: float) -> bool:
