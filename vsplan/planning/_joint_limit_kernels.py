@@ -5,7 +5,9 @@ Jacobian), :meth:`~vsplan.planning.joint_limits.ArmPlanningModel.track` (damped 
 the null-space descent of ``V_q`` for a redundant arm), ``JointLimitPotential.gradient`` and
 ``ArmPlanningModel.force`` (``F_q = -b_q M^T eVc^T (eJ^+)^T grad V_q``), for the compiled path generator.
 ``tests/test_planning_joint_limits.py`` checks them against the numpy reference. Small matrix products and the
-6x6 solves are written out (numba's BLAS/LAPACK calls cost more than the arithmetic at this size).
+6x6 solves are written out (numba's BLAS/LAPACK calls cost more than the arithmetic at this size). The path
+generator computes the chain's kinematics once per path step, at the current joints, and hands them to the
+force (:func:`force_at`) and to every tried joint update of the step (:func:`track_from`).
 
 The chain is passed as arrays (:meth:`vsplan.planning.joint_limits.ArmPlanningModel.kernel_data`): ``origins``
 (n, 4, 4), ``axes`` (n, 3), ``revolute`` (n,) bool, ``tip`` (4, 4), ``base`` (4, 4). Rotations (``exp``,
@@ -256,26 +258,38 @@ def flange_pose_of(ups: np.ndarray, scale: float, wMg: np.ndarray, cMe: np.ndarr
 
 
 @_jit
-def track(
+def track_from(
     origins: np.ndarray, axes: np.ndarray, revolute: np.ndarray, tip: np.ndarray, base: np.ndarray,
     lower: np.ndarray, upper: np.ndarray, beta: np.ndarray,
     ups: np.ndarray, scale: float, wMg: np.ndarray, cMe: np.ndarray,
-    q_prev: np.ndarray, iterations: int, damping: float, max_step: float,
+    q_prev: np.ndarray, T0: np.ndarray, Jm0: np.ndarray, iterations: int, damping: float, max_step: float,
     null_gain: float, null_step: float, q_out: np.ndarray,
 ) -> None:
-    """:meth:`ArmPlanningModel.track` into ``q_out`` (n,)."""
+    """:meth:`ArmPlanningModel.track` into ``q_out`` (n,), given the tip pose ``T0`` (4, 4) and the mixed
+    Jacobian ``Jm0`` (6, n) at ``q_prev`` (:func:`chain_fk_jacobian`; read, not written).
+
+    Damped Newton on the flange pose residual ``e``: ``dq = J^T (J J^T + mu^2 I)^-1 e`` from ``q_prev``, on the
+    first iteration of a redundant arm plus the null-space descent ``-(I - J^+ J) k grad V_q`` (at most
+    ``null_step``), each step at most ``max_step`` per joint.
+    """
     n = q_prev.shape[0]
     W = np.empty((4, 4))
     flange_pose_of(ups, scale, wMg, cMe, W)
-    T = np.empty((4, 4))
-    Jm = np.empty((6, n))
+    T1 = np.empty((4, 4))
+    Jm1 = np.empty((6, n))
     e = np.empty(6)
     w = np.empty(3)
     g = np.empty(n)
     Rd = np.empty((3, 3))
     q = q_prev.copy()
     for it in range(iterations):
-        chain_fk_jacobian(origins, axes, revolute, tip, base, q, T, Jm)
+        if it == 0:
+            T = T0
+            Jm = Jm0
+        else:
+            chain_fk_jacobian(origins, axes, revolute, tip, base, q, T1, Jm1)
+            T = T1
+            Jm = Jm1
         for r in range(3):
             e[r] = W[r, 3] - T[r, 3]
         for r in range(3):
@@ -317,6 +331,23 @@ def track(
 
 
 @_jit
+def track(
+    origins: np.ndarray, axes: np.ndarray, revolute: np.ndarray, tip: np.ndarray, base: np.ndarray,
+    lower: np.ndarray, upper: np.ndarray, beta: np.ndarray,
+    ups: np.ndarray, scale: float, wMg: np.ndarray, cMe: np.ndarray,
+    q_prev: np.ndarray, iterations: int, damping: float, max_step: float,
+    null_gain: float, null_step: float, q_out: np.ndarray,
+) -> None:
+    """:meth:`ArmPlanningModel.track` into ``q_out`` (n,) (:func:`track_from` with the kinematics at ``q_prev``)."""
+    n = q_prev.shape[0]
+    T0 = np.empty((4, 4))
+    Jm0 = np.empty((6, n))
+    chain_fk_jacobian(origins, axes, revolute, tip, base, q_prev, T0, Jm0)
+    track_from(origins, axes, revolute, tip, base, lower, upper, beta, ups, scale, wMg, cMe, q_prev, T0, Jm0,
+               iterations, damping, max_step, null_gain, null_step, q_out)
+
+
+@_jit
 def track_straight_path(
     origins: np.ndarray, axes: np.ndarray, revolute: np.ndarray, tip: np.ndarray, base: np.ndarray,
     lower: np.ndarray, upper: np.ndarray, beta: np.ndarray,
@@ -335,21 +366,18 @@ def track_straight_path(
 
 
 @_jit
-def force(
-    origins: np.ndarray, axes: np.ndarray, revolute: np.ndarray, tip: np.ndarray, base: np.ndarray,
-    lower: np.ndarray, upper: np.ndarray, beta: np.ndarray,
+def force_at(
+    lower: np.ndarray, upper: np.ndarray, beta: np.ndarray, T: np.ndarray, Jm: np.ndarray,
     ups: np.ndarray, scale: float, eVc: np.ndarray, q: np.ndarray, gain: float, out: np.ndarray,
 ) -> bool:
-    """``F_q = -b_q M_Upsilon^T eVc^T (eJ^+)^T grad V_q`` into ``out`` (6,); returns whether it is nonzero."""
+    """:func:`force` given the tip pose ``T`` (4, 4) and the mixed Jacobian ``Jm`` (6, n) at ``q``
+    (:func:`chain_fk_jacobian`)."""
     n = q.shape[0]
     g = np.empty(n)
     for c in range(6):
         out[c] = 0.0
     if not potential_gradient(q, lower, upper, beta, g):
         return False
-    T = np.empty((4, 4))
-    Jm = np.empty((6, n))
-    chain_fk_jacobian(origins, axes, revolute, tip, base, q, T, Jm)
     eJ = np.empty((6, n))
     for r in range(3):
         for c in range(n):
@@ -373,6 +401,26 @@ def force(
         if out[c] != 0.0:
             nonzero = True
     return nonzero
+
+
+@_jit
+def force(
+    origins: np.ndarray, axes: np.ndarray, revolute: np.ndarray, tip: np.ndarray, base: np.ndarray,
+    lower: np.ndarray, upper: np.ndarray, beta: np.ndarray,
+    ups: np.ndarray, scale: float, eVc: np.ndarray, q: np.ndarray, gain: float, out: np.ndarray,
+) -> bool:
+    """``F_q = -b_q M_Upsilon^T eVc^T (eJ^+)^T grad V_q`` into ``out`` (6,); returns whether it is nonzero
+    (the kinematics at ``q`` computed only where ``grad V_q != 0``)."""
+    n = q.shape[0]
+    g = np.empty(n)
+    if not potential_gradient(q, lower, upper, beta, g):
+        for c in range(6):
+            out[c] = 0.0
+        return False
+    T = np.empty((4, 4))
+    Jm = np.empty((6, n))
+    chain_fk_jacobian(origins, axes, revolute, tip, base, q, T, Jm)
+    return force_at(lower, upper, beta, T, Jm, ups, scale, eVc, q, gain, out)
 
 
 # Key the on-disk cache on this file and the rotation kernels it compiles in (:mod:`vsplan.planning._kernel_cache`).

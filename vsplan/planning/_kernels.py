@@ -440,6 +440,8 @@ def generate_path(
     F = np.empty(6)
     direc = np.empty(6)
     m_cur = np.empty(npts)
+    Tq = np.empty((4, 4))  # the tip pose and mixed Jacobian at the current joints Q[cur], computed once a step
+    Jq = np.empty((6, Q.shape[1]))
     features(kind, pts, nvec, fx, fy, u0, v0, U[0], P[0], D[0], RR[0])
     EPS[0] = 0.0
     DIST[0] = _norm6(U[0])
@@ -462,7 +464,8 @@ def generate_path(
         )
         fq_any = False
         if jl:
-            fq_any = jk.force(jO, jA, jrev, jtip, jbase, jlo, jhi, jbeta, ups, js, jeVc, Q[cur], jgain, FQ[cur])
+            jk.chain_fk_jacobian(jO, jA, jrev, jtip, jbase, Q[cur], Tq, Jq)
+            fq_any = jk.force_at(jlo, jhi, jbeta, Tq, Jq, ups, js, jeVc, Q[cur], jgain, FQ[cur])
         for j in range(npts):
             m_cur[j] = _margin(P[cur, j, 0], P[cur, j, 1], u0, v0, u_m, u_M, v_m, v_M)
         d = DIST[cur]
@@ -486,8 +489,8 @@ def generate_path(
             features(kind, pts, nvec, fx, fy, u0, v0, U[nxt], P[nxt], D[nxt], RR[nxt])
             ok = (not repulsion) or _safe(P[cur], m_cur, P[nxt], D[nxt], u0, v0, u_m, u_M, v_m, v_M, frac)
             if jl and ok:
-                jk.track(jO, jA, jrev, jtip, jbase, jlo, jhi, jbeta, U[nxt], js, jwMg, jcMe, Q[cur], 1,
-                         TRACK_DAMPING, TRACK_MAX_STEP, jng, jns, Q[nxt])
+                jk.track_from(jO, jA, jrev, jtip, jbase, jlo, jhi, jbeta, U[nxt], js, jwMg, jcMe, Q[cur], Tq, Jq,
+                              1, TRACK_DAMPING, TRACK_MAX_STEP, jng, jns, Q[nxt])
                 ok = jk.joints_safe(Q[cur], Q[nxt], jlo, jhi, frac)
             if ok:
                 EPS[nxt] = d
@@ -513,8 +516,8 @@ def generate_path(
             image_ok = (not repulsion) or _safe(P[cur], m_cur, P[nxt], D[nxt], u0, v0, u_m, u_M, v_m, v_M, frac)
             joints_ok = True
             if jl and image_ok:  # (a step the image rule rejects is halved whatever the joints do)
-                jk.track(jO, jA, jrev, jtip, jbase, jlo, jhi, jbeta, U[nxt], js, jwMg, jcMe, Q[cur], 1,
-                         TRACK_DAMPING, TRACK_MAX_STEP, jng, jns, Q[nxt])
+                jk.track_from(jO, jA, jrev, jtip, jbase, jlo, jhi, jbeta, U[nxt], js, jwMg, jcMe, Q[cur], Tq, Jq,
+                              1, TRACK_DAMPING, TRACK_MAX_STEP, jng, jns, Q[nxt])
                 joints_ok = jk.joints_safe(Q[cur], Q[nxt], jlo, jhi, frac)
             if image_ok and joints_ok:
                 break
