@@ -81,7 +81,7 @@ class Servo25D:
 
     With four points (a square target) the homography is the exact four-point one in normalized coordinates
     (:func:`vsplan.homography.homography_4_points`; least squares would fit them exactly too) and the
-    decomposition is chosen on arrays (:func:`vsplan.homography.choose_motion`, the same rule); with more
+    decomposition is chosen on floats (:func:`vsplan.homography.choose_motion`, the same rule); with more
     points, :func:`~vsplan.homography.estimate_homography`'s least squares in pixels.
 
     Parameters
