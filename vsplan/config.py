@@ -395,6 +395,12 @@ class ServoConfig(_Model):
     #: Online replanning (tracking): plan again from the current image when the tracking error exceeds this
     #: (px), or the reference is infeasible; unset: never replan.
     replan_px: Positive | None = None
+    #: Depths in the tracking law's L-hat (planar plans; known-target plans keep their PnP depths): "observer"
+    #: (default) the target plane's depths
+    #: estimated online from the image motion (vsplan.control.depth_observer; a wrong K_hat biases the
+    #: planar plan's normal and with it the depth ratios until L-hat^+ L loses positivity), "plan" the
+    #: plan's depths Z*_k / rho_k d*-hat (the paper's L(s*_k, Z*_k)).
+    tracking_depth: Literal["observer", "plan"] = "observer"
     #: Depths in L(s, Z) of IBVS with the current / mean interaction matrix: "estimated" (the desired depths
     #: Z*-hat, point IBVS without a depth measurement) or "true_depth" (the simulator's, a perfect depth sensor).
     ibvs_depth: Literal["estimated", "true_depth"] = "estimated"

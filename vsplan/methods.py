@@ -203,7 +203,10 @@ def _tracking(x: ControllerInputs) -> Controller:
 
     A planar plan whose homography decomposition left another candidate normal (the two-fold ambiguity of
     Eq. 7) is wrapped in :class:`~vsplan.control.plane_normal.PlaneNormalCheck`: the tracking's first frames
-    tell which normal the target has, and a rejected plan is replanned once with the other normal.
+    tell which normal the target has, and a rejected plan is replanned once with the other normal. A planar
+    plan's tracker observes its depths online (``servo.tracking_depth``, :mod:`vsplan.control.depth_observer`:
+    the plan's depth ratios come from the normal a wrong ``K_hat`` biases); a known-target plan keeps its
+    PnP depths (the observer read an external push as a depth change: ``tests/test_occlusion_replanning.py``).
     """
     if x.plan is None:
         raise InvalidInputError("a planned method needs a plan (PlanResult); got None")
@@ -213,7 +216,9 @@ def _tracking(x: ControllerInputs) -> Controller:
     def build(plan: PlanResult) -> TrajectoryTrackingIBVS:
         return TrajectoryTrackingIBVS.from_plan(
             plan, kn.K_hat, sv.dt, d_star_hat=kn.d_star_hat, lam=sv.tracking_gain, lam_final=sv.final_gain,
-            feedforward=sv.feedforward, integral_gain=sv.integral, **sv.reference_timing(kn.image_size[0]),
+            feedforward=sv.feedforward, integral_gain=sv.integral,
+            depth_observer=sv.tracking_depth == "observer" and plan.n_star is not None,
+            **sv.reference_timing(kn.image_size[0]),
         )  # fmt: skip
 
     def replan_from(s_now: Array, n_prior: ArrayLike | None = None) -> PlanResult:

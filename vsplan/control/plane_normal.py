@@ -43,7 +43,9 @@ and on none of the 153 others; with +20 % on the intrinsics and d* (``broad_targ
 of 47 and on none of the 153 others. In rendered 320x240 runs (blob noise, ``kappa`` ~0.1 per frame for both
 normals) the ratio of the sums stayed within 0.3-1.6 on right plans and reached 2.5 after 15-20 frames on the
 wrong ones. With Gaussian pixel noise in projection mode (first 30 scenes, 640x480): at 0.1 px the check switched
-on 4 of the 5 wrong plans and on none of the 25 right ones; at 0.3 px on 2 of 5, and once wrongly (trial 26,
+on 4 of the 5 wrong plans and on none of the 25 right ones (with the plan's depths in ``L-hat``; with the
+depth observer of :mod:`vsplan.control.depth_observer`, the default, on 2 of the 5: the tracker follows a
+wrong plane's images more closely, so the views discriminate less); at 0.3 px on 2 of 5, and once wrongly (trial 26,
 frame 3): the 4-point homography of a small distant target is then too noisy (``kappa`` 0.3-18 per frame for
 both normals). ``kappa`` is scale-free and costs one 4-point homography and a 2x2 eigenvalue problem per
 candidate per frame while the question is open.

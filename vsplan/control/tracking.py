@@ -16,6 +16,7 @@ from numpy.typing import ArrayLike
 
 from vsplan.camera import InvalidInputError, interaction_matrix
 from vsplan.control.base import Array, NormalizedCamera, check_depths, check_positive, pinv_full_rank
+from vsplan.control.depth_observer import PlaneDepthObserver
 from vsplan.control.timing import PathLimits, TimedPath, smooth_path, time_path
 from vsplan.planning.result import PlanResult
 
@@ -121,6 +122,25 @@ class TrajectoryTrackingIBVS:
         Planned camera poses (``PlanResult.gMk``), for the camera speed limits.
     integral_gain : float
         ``lambda_I`` (1/s^2), >= 0; 0 is the paper's proportional law.
+    depth_observer : bool
+        False (the paper's): ``L-hat = L(s*_k, Z*_k)`` with the plan's depths. True: the feedback term of
+        Eq. (14) uses ``L-hat_k = L(s*_k, Z-hat_k)``, ``1 / Z-hat_kj = x-bar*_kj^T w-hat_k``, the depths of the
+        target plane estimated online from the image motion by
+        :class:`~vsplan.control.depth_observer.PlaneDepthObserver`:
+
+        .. math:: \mathbf{T} = -\lambda\, \widehat{\mathbf{L}}_k^+(\widehat{\mathbf{Z}}_k)
+                  (\mathbf{s} - \mathbf{s}^*_k) - \lambda_I \boldsymbol{\xi}
+                  + \mathbf{L}^+(\mathbf{s}^*_k, \mathbf{Z}^*_k)\, \frac{\partial \mathbf{s}^*}{\partial t}
+
+        The error obeys ``de/dt = -lambda L-hat_k^+ L e + ...``: its stability is that of the loop matrix
+        ``L-hat_k^+ L``, which the plan's depth *ratios* (from the normal of Eq. 7, biased by a wrong
+        ``K_hat``, Eq. 12) can make lose positivity; the motion shows the depths the loop sees (measured in
+        that module's docstring). The feed-forward keeps the plan's ``L(s*_k, Z*_k)``: it is the plan's camera
+        velocity (the observed depths in it raised the Fig. 7 case's maximum tracking error on the gantry
+        from 5.61 to 7.32 px: what a depth absorbs of the ``K_hat`` error in the flow is not the plan's motion;
+        in the feedback only: 5.73 px; exact calibration, Fig. 6: 0.28 px).
+        The first frame uses the plan's depths (no motion yet); so does a frame where the estimate puts a
+        point behind the camera.
 
     Attributes
     ----------
@@ -150,6 +170,7 @@ class TrajectoryTrackingIBVS:
         limits: PathLimits | None = None,
         gMk: ArrayLike | None = None,
         integral_gain: float = 0.0,
+        depth_observer: bool = False,
     ) -> None:
         s_star = np.asarray(s_star, dtype=float)
         if s_star.ndim != 3 or s_star.shape[2] != 2 or s_star.shape[0] < 1:
@@ -220,6 +241,10 @@ class TrajectoryTrackingIBVS:
         elif self.feedforward == "forward":
             ds[:-1] = diff
         self.ff = np.einsum("kij,kj->ki", self.L_pinv, ds)
+        self.observer = (PlaneDepthObserver(self.x_ref[0], self.Z_ref[0], self.dt, float(self.K_hat[0, 0]))
+                         if depth_observer else None)  # fmt: skip
+        self._x_prev: Array | None = None
+        self._T_prev: Array | None = None
         self._flat_ref = self.x_ref.reshape(n_frames, 2 * n)
         self._all_marks = np.ones(n, dtype=bool)
         self._all_marks.flags.writeable = False  # shared by the frames' info["marks_used"]
@@ -284,6 +309,9 @@ class TrajectoryTrackingIBVS:
         """Clear the integral of the error (the reference itself is indexed by the frame number)."""
         self._xi = np.zeros(6)
         self._final = False
+        self._x_prev = self._T_prev = None
+        if self.observer is not None:
+            self.observer.reset()
 
     #: :func:`vsplan.servo.loop.run_servo` may pass NaN rows for marks not measured (partial occlusion).
     accepts_partial = True
@@ -316,6 +344,9 @@ class TrajectoryTrackingIBVS:
         tracking = k <= self.K_end
         kk = k if tracking else self.K_end
         flat_ref, P, ff, s_ref, ref_index = self._rows[kk]
+        Lk = self.L[kk]
+        if self.observer is not None:
+            P, ff, Lk = self._observed_rows(s, k, kk, P, ff, Lk)
         e = self._norm.flat(s) - flat_ref
         if math.isfinite(e.dot(e)):  # every mark measured (one dot product: NaN and inf propagate)
             used, full = self._all_marks, True
@@ -326,7 +357,7 @@ class TrajectoryTrackingIBVS:
             task = P.dot(e)  # Eq. (14) (ndarray.dot: the same product as @, at a third of the call cost)
         else:  # partial occlusion: Eq. (14) on the measured marks, while their L-hat keeps rank 6
             rows = np.repeat(used, 2)
-            Lv = self.L[kk][rows]
+            Lv = Lk[rows]
             sv = np.linalg.svd(Lv, compute_uv=False) if Lv.shape[0] >= 6 else np.zeros(1)
             if sv.size < 6 or sv[-1] < RANK_TOL * sv[0]:
                 missing = ", ".join(str(j) for j in np.flatnonzero(~used))
@@ -362,4 +393,23 @@ class TrajectoryTrackingIBVS:
             "integral": integral,
             "marks_used": used,
         }
+        if self.observer is not None:
+            self._T_prev = T if math.isfinite(T.dot(T)) else None
         return T, info
+
+    def _observed_rows(self, s: Array, k: int, kk: int, P: Array, ff: Array, Lk: Array) -> tuple[Array, Array, Array]:
+        """``L-hat^+`` and ``L-hat`` of the feedback at frame ``kk`` with the observer's depths (see
+        ``depth_observer``; the feed-forward ``ff`` is the plan's, returned unchanged); the plan's when the
+        observer has no motion yet or puts a point behind the camera."""
+        assert self.observer is not None
+        x = self._norm(np.asarray(s, dtype=float))
+        if self._x_prev is not None and self._T_prev is not None:
+            self.observer.update(self._x_prev, x, self._T_prev)
+        self._x_prev, self._T_prev = x, None
+        if k == 0:
+            return P, ff, Lk
+        Z = self.observer.depths(self.x_ref[kk])
+        if Z is None:
+            return P, ff, Lk
+        Lk = interaction_matrix(self.x_ref[kk], Z)
+        return pinv_full_rank(Lk), ff, Lk
