@@ -39,7 +39,7 @@ def tracking_phase_error(r, ctl):
 
 def test_tracks_a_smooth_reference_and_converges():
     s, Z = reference()
-    ctl = TrajectoryTrackingIBVS(s, Z, K, DT, lam=1.0, lam_final=0.5)
+    ctl = TrajectoryTrackingIBVS(s, Z, K, DT, lam=1.0, lam_final=0.5, integral_gain=0.0)
     r = track(ctl)
     assert r.outcome is Outcome.CONVERGED, r.message
     assert r.frame >= ctl.K_end == 100
@@ -57,7 +57,7 @@ def test_feedforward_reduces_the_tracking_error():
     s, Z = reference()
     errs = {}
     for ff in ("none", "backward", "forward"):
-        ctl = TrajectoryTrackingIBVS(s, Z, K, DT, lam=1.0, feedforward=ff)
+        ctl = TrajectoryTrackingIBVS(s, Z, K, DT, lam=1.0, lam_final=0.5, feedforward=ff, integral_gain=0.0)
         r = track(ctl)
         assert r.converged, (ff, r.message)
         errs[ff] = tracking_phase_error(r, ctl)
@@ -70,7 +70,7 @@ def test_feedforward_reduces_the_tracking_error():
 def test_twist_is_the_discretized_eq_16():
     s, Z = reference(steps=21, profile="linear")
     lam, lam_f = 0.9, 0.3
-    ctl = TrajectoryTrackingIBVS(s, Z, K, DT, lam=lam, lam_final=lam_f)
+    ctl = TrajectoryTrackingIBVS(s, Z, K, DT, lam=lam, lam_final=lam_f, integral_gain=0.0)
     rng = np.random.default_rng(5)
     meas = CASE.s_init + rng.normal(0, 3.0, (4, 2))
     x = pixel_to_normalized(meas, K).reshape(-1)
@@ -92,7 +92,7 @@ def test_twist_is_the_discretized_eq_16():
 def test_time_law_respects_the_pixel_speed_and_acceleration_limits():
     s, Z = reference(steps=40, profile="linear")
     v, a = 60.0, 120.0
-    ctl = TrajectoryTrackingIBVS(s, Z, K, DT, limits=PathLimits(v, a))
+    ctl = TrajectoryTrackingIBVS(s, Z, K, DT, limits=PathLimits(v, a), lam=1.0, lam_final=0.5, integral_gain=0.0)
     speed = np.linalg.norm(np.diff(ctl.s_ref, axis=0), axis=2).max(axis=1) / DT
     # every point's frame-averaged speed is bounded by v; the path parameter (the fastest point's arc length)
     # accelerates by at most a (1 % slack: the profile is integrated on a 0.25 px grid)
@@ -154,7 +154,7 @@ def test_smoothing_removes_the_barrier_zigzag_of_the_paper_plan():
 
 def test_plan_dt_slows_the_reference_down():
     s, Z = reference(steps=11, profile="linear")
-    ctl = TrajectoryTrackingIBVS(s, Z, K, DT, plan_dt=2 * DT)
+    ctl = TrajectoryTrackingIBVS(s, Z, K, DT, plan_dt=2 * DT, lam=1.0, lam_final=0.5, integral_gain=0.0)
     assert ctl.K_end == 20
     np.testing.assert_allclose(ctl.s_ref[::2], s)
     np.testing.assert_allclose(ctl.s_ref[1::2], 0.5 * (s[:-1] + s[1:]))
@@ -225,7 +225,7 @@ def test_integral_action_removes_the_lag_of_a_wrong_feed_forward():
 
 def test_integral_is_reset_and_dropped_after_the_reference():
     s, Z = reference(steps=21, profile="linear")
-    ctl = TrajectoryTrackingIBVS(s, Z, K, DT, lam=2.0, integral_gain=1.0, limits=PathLimits(100.0, 200.0))
+    ctl = TrajectoryTrackingIBVS(s, Z, K, DT, lam=2.0, lam_final=0.5, integral_gain=1.0, limits=PathLimits(100.0, 200.0))
     meas = ctl.s_ref[0] + 2.0
     T0, i0 = ctl.twist(meas, 0)
     T1, i1 = ctl.twist(meas, 0)  # same input: the integral has grown by dt * e

@@ -94,7 +94,7 @@ def test_three_collinear_marks_do_not_give_a_rank_6_interaction_matrix():
     s = s.copy()
     s[:, 1] = 0.5 * (s[:, 0] + s[:, 2])  # marks 0, 1, 2 on an image line ...
     Z = np.full_like(Z, 0.4)  # ... at one depth: collinear in space, L of the three is singular
-    ctl = TrajectoryTrackingIBVS(s, Z, K, DT, lam=2.0)
+    ctl = TrajectoryTrackingIBVS(s, Z, K, DT, lam=2.0, lam_final=0.5, integral_gain=0.0)
     meas = s[0].copy()
     meas[3] = np.nan
     T, info = ctl.twist(meas, 0)

@@ -25,7 +25,7 @@ from vsplan.config import (
     ServoConfig,
     config_from_dict,
 )
-from vsplan.control import PBVS, ClassicalIBVS, Servo25D
+from vsplan.control import PBVS, ClassicalIBVS, Servo25D, TrajectoryTrackingIBVS
 from vsplan.planning import PlannerOptions
 from vsplan.planning.core import default_alpha
 from vsplan.scenarios import paper_case
@@ -149,3 +149,17 @@ def test_the_experiment_injects_the_sweeps_calibration_errors(tmp_path):
     dt, dr = pose_error(np.asarray(rec["eMc_true"]).reshape(4, 4), cal.eMc_used)
     assert dt * 1e3 == pytest.approx(3.0, abs=1e-9) and math.degrees(dr) == pytest.approx(1.5, abs=1e-9)
     assert rec["injected_hand_eye_translation_mm"] == 3.0 and rec["intrinsics_model"] == "independent"
+
+
+def test_the_tracking_laws_defaults_are_the_configs():
+    """TrajectoryTrackingIBVS built without gains uses ``servo.tracking_gain``, ``servo.final_gain`` and
+    ``servo.integral``'s defaults (12/s, 1.5/s, 72/s^2: vsplan.control.base); it used to default to 1/s, 0.5/s
+    and no integral, so the library and the config tracked differently."""
+    cfg = ServoConfig()
+    assert (cfg.tracking_gain, cfg.final_gain, cfg.integral) == (12.0, 1.5, 72.0)
+    case = paper_case()
+    ref = np.repeat(case.s_goal[None], 5, axis=0)
+    ctl = TrajectoryTrackingIBVS(ref, np.full((5, 4), case.d_star), case.intrinsics.K, cfg.dt)
+    assert (ctl.lam, ctl.lam_final, ctl.integral_gain) == (cfg.tracking_gain, cfg.final_gain, cfg.integral)
+    assert TrajectoryTrackingIBVS(ref, np.full((5, 4), case.d_star), case.intrinsics.K, cfg.dt,
+                                  lam=4.0).integral_gain == 8.0  # fmt: skip

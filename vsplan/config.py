@@ -25,7 +25,7 @@ from typing import Annotated, Any, Literal, TypeVar
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from vsplan.camera import Intrinsics
-from vsplan.control.base import REGULATOR_GAIN
+from vsplan.control.base import FINAL_GAIN, REGULATOR_GAIN, TRACKING_GAIN, default_integral_gain
 from vsplan.errors import ConfigError
 from vsplan.planning.core import PlannerOptions, default_alpha
 from vsplan.planning.occlusion import box_vertices, occluder_pose
@@ -357,11 +357,11 @@ class ServoConfig(_Model):
     #: Gain lambda of the regulators (IBVS, PBVS, 2.5D), 1/s.
     gain: Positive = REGULATOR_GAIN
     #: Gain lambda of the trajectory tracking (Eq. 15), 1/s.
-    tracking_gain: Positive = 12.0
+    tracking_gain: Positive = TRACKING_GAIN
     #: Integral gain lambda_I of the tracking law (1/s^2); default tracking_gain^2 / 2; 0: the paper's law.
     integral_gain: NonNegative | None = None
     #: Gain on the constant final reference after the planned path ends (the paper's "small gain"), 1/s.
-    final_gain: Positive = 1.5
+    final_gain: Positive = FINAL_GAIN
     #: Feed-forward of the tracking law: "backward" is the paper's (s*_k - s*_{k-1})/dt, which lags one
     #: period; "forward" (s*_{k+1} - s*_k)/dt is the motion over the period the twist is applied.
     feedforward: Literal["forward", "backward", "none"] = "forward"
@@ -460,7 +460,9 @@ class ServoConfig(_Model):
     @property
     def integral(self) -> float:
         """The tracking law's integral gain ``lambda_I`` (1/s^2): ``integral_gain`` or ``tracking_gain^2 / 2``."""
-        return float(self.integral_gain) if self.integral_gain is not None else 0.5 * self.tracking_gain**2
+        if self.integral_gain is not None:
+            return float(self.integral_gain)
+        return default_integral_gain(self.tracking_gain)
 
 
 class ExperimentServoConfig(ServoConfig):

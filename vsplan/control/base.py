@@ -22,6 +22,21 @@ from vsplan.camera import InvalidInputError, validate_K
 #: :class:`~vsplan.control.Servo25D`): the one value, which :class:`vsplan.config.ServoConfig` ``gain`` reads (0.5/s:
 #: on the paper's case 1/s saturates the wrist and moves a mark 30.3 px in PBVS's first frame; see there).
 REGULATOR_GAIN = 0.5
+#: Default gain lambda (1/s) of the trajectory tracking law (Eq. 15, :class:`~vsplan.control.TrajectoryTrackingIBVS`)
+#: and of its final phase: the one value each, which :class:`vsplan.config.ServoConfig` ``tracking_gain`` and
+#: ``final_gain`` read (the reasons are in that class's docstring).
+TRACKING_GAIN = 12.0
+FINAL_GAIN = 1.5
+
+
+def default_integral_gain(lam: float) -> float:
+    r"""The tracking law's integral gain when none is given: ``lambda_I = lambda^2 / 2`` (1/s^2).
+
+    .. math:: \lambda_I = \lambda^2 / 2
+
+    (damping ratio :math:`1/\sqrt{2}` of the nominal loop :math:`\ddot\xi + \lambda \dot\xi + \lambda_I \xi = 0`).
+    """
+    return 0.5 * float(lam) ** 2
 
 
 @runtime_checkable

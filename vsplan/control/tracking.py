@@ -15,7 +15,16 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from vsplan.camera import InvalidInputError, interaction_matrix
-from vsplan.control.base import Array, NormalizedCamera, check_depths, check_positive, pinv_full_rank
+from vsplan.control.base import (
+    FINAL_GAIN,
+    TRACKING_GAIN,
+    Array,
+    NormalizedCamera,
+    check_depths,
+    check_positive,
+    default_integral_gain,
+    pinv_full_rank,
+)
 from vsplan.control.depth_observer import PlaneDepthObserver
 from vsplan.control.timing import PathLimits, TimedPath, smooth_path, time_path
 from vsplan.planning.result import PlanResult
@@ -120,8 +129,9 @@ class TrajectoryTrackingIBVS:
         Time law of the smoothed plan. Exclusive with ``plan_dt`` and ``max_speed_px_s``.
     gMk : array_like, shape (steps, 4, 4), optional
         Planned camera poses (``PlanResult.gMk``), for the camera speed limits.
-    integral_gain : float
-        ``lambda_I`` (1/s^2), >= 0; 0 is the paper's proportional law.
+    integral_gain : float or None
+        ``lambda_I`` (1/s^2), >= 0; 0 is the paper's proportional law; None (default):
+        :func:`~vsplan.control.base.default_integral_gain` of ``lam``, as the config's ``servo.integral_gain``.
     depth_observer : bool
         False (the paper's): ``L-hat = L(s*_k, Z*_k)`` with the plan's depths. True: the feedback term of
         Eq. (14) uses ``L-hat_k = L(s*_k, Z-hat_k)``, ``1 / Z-hat_kj = x-bar*_kj^T w-hat_k``, the depths of the
@@ -162,14 +172,14 @@ class TrajectoryTrackingIBVS:
         Z_star: ArrayLike,
         K_hat: ArrayLike,
         dt: float,
-        lam: float = 1.0,
-        lam_final: float = 0.5,
+        lam: float = TRACKING_GAIN,
+        lam_final: float = FINAL_GAIN,
         feedforward: bool | str = True,
         plan_dt: float | None = None,
         max_speed_px_s: float | None = None,
         limits: PathLimits | None = None,
         gMk: ArrayLike | None = None,
-        integral_gain: float = 0.0,
+        integral_gain: float | None = None,
         depth_observer: bool = False,
     ) -> None:
         s_star = np.asarray(s_star, dtype=float)
@@ -183,7 +193,7 @@ class TrajectoryTrackingIBVS:
         self.dt = check_positive(dt, "dt")
         self.lam = check_positive(lam, "lam")
         self.lam_final = check_positive(lam_final, "lam_final")
-        self.integral_gain = float(integral_gain)
+        self.integral_gain = default_integral_gain(self.lam) if integral_gain is None else float(integral_gain)
         if not (math.isfinite(self.integral_gain) and self.integral_gain >= 0):
             raise InvalidInputError(f"integral_gain must be finite and >= 0, got {integral_gain}")
         if feedforward is True:
