@@ -145,7 +145,7 @@ def plan_known_target(
         ``joint_margin``) and, with ``joints.gain > 0``, the joint-limit force is added to Eq. (1); a plan that
         cannot keep the joints inside their limits ends ``JOINT_LIMIT``.
     **options
-        Fields of :class:`~vsplan.planning.core.PlannerOptions` (``alpha`` px, ``repulsion``, ``step``, ...).
+        Fields of :class:`~vsplan.planning.core.PlannerOptions` (``alpha`` px, ``repulsion``, ``step_px``, ...).
 
     Returns
     -------
