@@ -33,11 +33,17 @@ class Observation:
         ``"marks 0 and 1 merged"``, ``"mark 3 not detected (occluded)"``.
     image : ndarray or None
         The rendered RGB image, shape (H, W, 3), uint8, when the plant renders (for logging).
+    frame : int or None
+        The control frame at which the features were measured, when the plant stamps its observations (the
+        fault injector does: a dropped frame re-delivers an older measurement, a latency delivers one ``L``
+        frames old); None: measured at the frame it is delivered. A controller with ``accepts_stamps``
+        is given it (:func:`vsplan.servo.loop.run_servo`).
     """
 
     features: Array
     lost: str | None = None
     image: NDArray[np.uint8] | None = None
+    frame: int | None = None
 
 
 @dataclass

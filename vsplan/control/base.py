@@ -57,6 +57,10 @@ class Controller(Protocol):
     reference_ended(k)
         Whether the reference is constant from frame ``k`` on (always True for a regulator). The loop
         evaluates convergence only on frames where it is True.
+
+    A controller with the class attribute ``accepts_stamps = True`` also takes ``twist(s, k, measured_at=m)``,
+    the frame ``m <= k`` at which ``s`` was measured (:attr:`vsplan.plant.Observation.frame`); see
+    :func:`controller_twist`.
     """
 
     def reset(self) -> None: ...
@@ -64,6 +68,19 @@ class Controller(Protocol):
     def twist(self, s: Array, k: int) -> tuple[Array, dict[str, Any]]: ...
 
     def reference_ended(self, k: int) -> bool: ...
+
+
+def controller_twist(ctl: Any, s: Array, k: int, measured_at: int | None) -> tuple[Array, dict[str, Any]]:
+    """``ctl.twist(s, k)``, with ``measured_at`` when it is known and the controller accepts stamps.
+
+    The one place that decides whether a measurement's time stamp reaches a control law (the loop and the
+    wrappers that delegate to a tracker call it). A regulator's reference is constant, so a stamp would change
+    nothing there; the tracking law moves a stale measurement forward in time
+    (:meth:`vsplan.control.tracking.TrajectoryTrackingIBVS.twist`).
+    """
+    if measured_at is None or not getattr(ctl, "accepts_stamps", False):
+        return ctl.twist(s, k)
+    return ctl.twist(s, k, measured_at=measured_at)
 
 
 def pinv_full_rank(L: ArrayLike) -> Array:

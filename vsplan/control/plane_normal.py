@@ -64,7 +64,7 @@ from numpy.typing import ArrayLike
 
 from vsplan._types import Array
 from vsplan.camera import pixel_to_normalized
-from vsplan.control.base import Controller
+from vsplan.control.base import Controller, controller_twist
 from vsplan.errors import InvalidInputError
 from vsplan.homography import (
     candidate_depths,
@@ -233,6 +233,7 @@ class PlaneNormalCheck:
         self.ctl.reset()
         self._start(self.plan0, self._candidates0, 0)
         self.switches = 0
+        self._last_stamp: int | None = None
 
     def _start(self, plan: PlanResult, candidates: Array, k0: int) -> None:
         self.plan = plan
@@ -270,18 +271,27 @@ class PlaneNormalCheck:
         k = _kappas(H, self._bases)
         return float(k[0]), k[1:]
 
-    def twist(self, s: Array, k: int) -> tuple[Array, dict[str, Any]]:
-        """The current plan's twist at frame ``k``, after replanning if the check rejects its normal."""
+    #: A time-stamped measurement is passed on to the tracker; a stale one (its frame already seen) adds no
+    #: evidence.
+    accepts_stamps = True
+
+    def twist(self, s: Array, k: int, measured_at: int | None = None) -> tuple[Array, dict[str, Any]]:
+        """The current plan's twist at frame ``k``, after replanning if the check rejects its normal.
+
+        ``measured_at``: the frame ``s`` was measured at (:func:`vsplan.control.base.controller_twist`)."""
         kk = k - self.k0
-        if self.decision is not None or kk == 0 or not np.all(np.isfinite(s)):
-            return self.ctl.twist(s, kk)
+        m = None if measured_at is None else measured_at - self.k0
+        stale = measured_at is not None and measured_at == self._last_stamp
+        self._last_stamp = measured_at
+        if self.decision is not None or kk == 0 or stale or not np.all(np.isfinite(s)):
+            return controller_twist(self.ctl, s, kk, m)
         if kk * self.dt > self.horizon * float(self.ctl.duration_s):  # type: ignore[attr-defined]
             self.decision = "undecided"
-            return self.ctl.twist(s, kk)
+            return controller_twist(self.ctl, s, kk, m)
         try:
             kp, ko = self.kappas(s)
         except (InvalidInputError, ValueError, np.linalg.LinAlgError):  # degenerate view: no evidence
-            return self.ctl.twist(s, kk)
+            return controller_twist(self.ctl, s, kk, m)
         self.sum_plan += kp
         self.sum_other += ko
         j = int(np.argmin(self.sum_other))
@@ -290,7 +300,7 @@ class PlaneNormalCheck:
             return self._switch(s, k, sp, so, j)
         if so > self.kappa_min and so > self.ratio * sp:
             self.decision = "confirmed"
-        return self.ctl.twist(s, kk)
+        return controller_twist(self.ctl, s, kk, m)
 
     def _switch(self, s: Array, k: int, sp: float, so: float, j: int) -> tuple[Array, dict[str, Any]]:
         c0 = time.perf_counter()

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from vsplan._types import Array
+from vsplan.control.base import controller_twist
 from vsplan.control.tracking import TrajectoryTrackingIBVS
 from vsplan.errors import InvalidInputError
 from vsplan.planning.result import PlanResult
@@ -108,10 +109,17 @@ class ReplanningTracker:
             return f"tracking error {err:.1f} px > replan_px = {self.replan_px:g} px"
         return None
 
-    def twist(self, s: Array, k: int) -> tuple[Array, dict[str, Any]]:
-        """The current plan's twist at frame ``k``, after replanning if it has failed (module docstring)."""
-        T, info = self.ctl.twist(s, k - self.k0)
-        cause = self._cause(s, np.asarray(T, dtype=float), info)
+    #: A time-stamped measurement is passed on to the tracker (relative to the current plan's start).
+    accepts_stamps = True
+
+    def twist(self, s: Array, k: int, measured_at: int | None = None) -> tuple[Array, dict[str, Any]]:
+        """The current plan's twist at frame ``k``, after replanning if it has failed (module docstring).
+
+        ``measured_at``: the frame ``s`` was measured at (see :func:`vsplan.control.base.controller_twist`);
+        the tracking error that triggers a replan is then that of the measurement moved forward to ``k``."""
+        m = None if measured_at is None else measured_at - self.k0
+        T, info = controller_twist(self.ctl, s, k - self.k0, m)
+        cause = self._cause(np.asarray(info.get("s_predicted", s)), np.asarray(T, dtype=float), info)
         if cause is None or (k - self.last) * self.dt < self.min_interval_s - 1e-9 or self.replans >= self.max_replans:
             return T, info
         self.last = k

@@ -9,6 +9,7 @@ This module imports neither PyBullet nor MCAP.
 from __future__ import annotations
 
 import math
+from collections import deque
 from typing import Any
 
 import numpy as np
@@ -31,6 +32,10 @@ from vsplan.planning.result import PlanResult
 
 #: Smallest singular value of the measured marks' ``L-hat``, relative to its largest, accepted as rank 6.
 RANK_TOL = 1e-6
+
+#: Frames of applied twists kept for the prediction of a time-stamped measurement (``twist(..., measured_at=)``):
+#: 2 s at 25 Hz. A measurement older than that is moved forward by the twists still kept.
+STAMP_HISTORY_FRAMES = 50
 
 
 class TrajectoryTrackingIBVS:
@@ -262,6 +267,9 @@ class TrajectoryTrackingIBVS:
         self._rows = list(zip(self._flat_ref, self.L_pinv, self.ff, self.s_ref, self.ref_index.tolist(), strict=True))
         self._xi = np.zeros(6)
         self._final = False
+        # time-stamped measurements: (frame, twist, dt L-hat_k T) of the frames applied, newest last
+        self._applied: deque[tuple[int, Array, Array]] = deque(maxlen=STAMP_HISTORY_FRAMES)
+        self._stamp: int | None = None  # frame of the measurement last given (stamped mode)
 
     @classmethod
     def from_plan(
@@ -320,18 +328,38 @@ class TrajectoryTrackingIBVS:
         self._xi = np.zeros(6)
         self._final = False
         self._x_prev = self._T_prev = None
+        self._applied.clear()
+        self._stamp = None
         if self.observer is not None:
             self.observer.reset()
 
     #: :func:`vsplan.servo.loop.run_servo` may pass NaN rows for marks not measured (partial occlusion).
     accepts_partial = True
+    #: :func:`vsplan.servo.loop.run_servo` passes ``measured_at`` when the plant stamps its observations.
+    accepts_stamps = True
 
     def reference_ended(self, k: int) -> bool:
         """True from the frame where the reference reaches its last sample (``k >= K_end``)."""
         return k >= self.K_end
 
-    def twist(self, s: Array, k: int) -> tuple[Array, dict[str, Any]]:
-        """Camera screw at frame ``k`` (discretized Eq. 15-16).
+    def twist(self, s: Array, k: int, measured_at: int | None = None) -> tuple[Array, dict[str, Any]]:
+        r"""Camera screw at frame ``k`` (discretized Eq. 15-16).
+
+        **Time-stamped measurements** (``measured_at``). A measurement taken at frame ``m < k`` (a dropped
+        frame re-delivers the last one; a latency delivers an older one) is not compared with the reference
+        of frame ``k``, which has moved on since: it is first moved forward by the image motion that the
+        twists applied at frames ``m .. k-1`` cause in the model of the law,
+
+        .. math:: \hat{\mathbf{x}}_k = \mathbf{x}_m + \Delta t \sum_{j=m}^{k-1} \widehat{\mathbf{L}}_j \mathbf{T}_j
+
+        (normalized coordinates, ``L-hat_j`` the interaction matrix the law used at frame ``j``, Eq. 4), and
+        Eq. (14) is evaluated on ``x-hat_k - x*_k``. A stale measurement compared with the moving reference
+        reads the reference's motion as a tracking error: the feedback then adds the feed-forward once more per
+        stale frame, and the first fresh frame corrects the accumulated overshoot at once (30 % dropped frames
+        on the Figure 5 case: a mark jumped more than the tracker's 30 px gate at frame 110). The depth
+        observer is corrected only by a pair of measurements of consecutive frames, with the twist applied
+        between them, and only predicted otherwise. Without ``measured_at`` (the default, a plant that does
+        not stamp) every measurement is taken to be of frame ``k``.
 
         Parameters
         ----------
@@ -339,6 +367,8 @@ class TrajectoryTrackingIBVS:
             Measured points (px); NaN rows for marks not measured.
         k : int
             Control frame (time ``k * dt``).
+        measured_at : int, optional
+            Frame at which ``s`` was measured (``<= k``); None: at ``k``.
 
         Returns
         -------
@@ -349,15 +379,31 @@ class TrajectoryTrackingIBVS:
             ``error`` (2N,) the
             normalized error ``x - x*_k``, ``lambda``, ``ref_index`` (fractional plan index),
             ``feedforward`` (6,) the feed-forward screw actually added, ``integral`` (6,) the integral term
-            ``-lambda_I xi`` added.
+            ``-lambda_I xi`` added; with ``measured_at < k`` also ``s_predicted`` (N, 2) px, the measurement
+            moved forward to frame ``k``.
         """
         tracking = k <= self.K_end
         kk = k if tracking else self.K_end
         flat_ref, P, ff, s_ref, ref_index = self._rows[kk]
         Lk = self.L[kk]
+        stamped = measured_at is not None
+        if stamped:
+            if measured_at > k:  # type: ignore[operator]
+                raise InvalidInputError(f"measured_at = {measured_at} is after the control frame k = {k}")
+            fresh = measured_at != self._stamp
         if self.observer is not None:
-            P, ff, Lk = self._observed_rows(s, k, kk, P, ff, Lk)
-        e = self._norm.flat(s) - flat_ref
+            if stamped:
+                P, ff, Lk = self._observed_rows_stamped(s, k, kk, P, ff, Lk, int(measured_at), fresh)  # type: ignore[arg-type]
+            else:
+                P, ff, Lk = self._observed_rows(s, k, kk, P, ff, Lk)
+        x = self._norm.flat(s)
+        moved = None
+        if stamped:
+            self._stamp = measured_at
+            if measured_at < k:  # type: ignore[operator]
+                moved = self._motion_since(int(measured_at))  # type: ignore[arg-type]
+                x = x + moved
+        e = x - flat_ref
         if math.isfinite(e.dot(e)):  # every mark measured (one dot product: NaN and inf propagate)
             used, full = self._all_marks, True
         else:
@@ -403,9 +449,49 @@ class TrajectoryTrackingIBVS:
             "integral": integral,
             "marks_used": used,
         }
+        if moved is not None:
+            info["s_predicted"] = s + moved.reshape(-1, 2) @ self.K_hat[:2, :2].T
         if self.observer is not None:
             self._T_prev = T if math.isfinite(T.dot(T)) else None
+        if stamped and math.isfinite(T.dot(T)):
+            self._applied.append((k, T, self.dt * Lk.dot(T)))
         return T, info
+
+    def _motion_since(self, m: int) -> Array:
+        """``dt sum_{j=m}^{k-1} L-hat_j T_j`` (2N,), normalized: the image motion the law's model predicts for
+        the twists applied since frame ``m`` (those kept, :data:`STAMP_HISTORY_FRAMES`)."""
+        moved = np.zeros(2 * self.n_points)
+        for j, _T, dx in self._applied:
+            if j >= m:
+                moved += dx
+        return moved
+
+    def _observed_rows_stamped(
+        self, s: Array, k: int, kk: int, P: Array, ff: Array, Lk: Array, m: int, fresh: bool
+    ) -> tuple[Array, Array, Array]:
+        """:meth:`_observed_rows` for a measurement of frame ``m``: the observer is corrected by the pair of
+        measurements of frames ``m - 1`` and ``m`` with the twist applied at ``m - 1``; a stale measurement
+        (the frame already given) does not correct it, and over a gap it is only predicted with the twists
+        applied (a measurement of ``m`` paired with one of ``m - 2`` or older is not a one-period flow)."""
+        assert self.observer is not None
+        if fresh:
+            x = self._norm(np.asarray(s, dtype=float))
+            last = self._stamp
+            applied = {j: T for j, T, _dx in self._applied if last is not None and last <= j < m}
+            if self._x_prev is not None and last is not None and m == last + 1 and last in applied:
+                self.observer.update(self._x_prev, x, applied[last])
+            else:
+                blank = np.full_like(x, np.nan)
+                for j in sorted(applied):
+                    self.observer.update(blank, blank, applied[j])  # prediction only (no mark measured)
+            self._x_prev = x
+        if k == 0:
+            return P, ff, Lk
+        Z = self.observer.depths(self.x_ref[kk])
+        if Z is None:
+            return P, ff, Lk
+        Lk = interaction_matrix(self.x_ref[kk], Z)
+        return pinv_full_rank(Lk), ff, Lk
 
     def _observed_rows(self, s: Array, k: int, kk: int, P: Array, ff: Array, Lk: Array) -> tuple[Array, Array, Array]:
         """``L-hat^+`` and ``L-hat`` of the feedback at frame ``kk`` with the observer's depths (see

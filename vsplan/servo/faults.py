@@ -10,12 +10,13 @@ a camera that is not at the goal.
 
 * **Dropped frames** (``drop_fraction = p``): at every frame ``k >= 1``, with probability ``p``, the
   frame's measurement is not delivered and :meth:`FaultyPlant.observe` returns the previously delivered
-  observation again (same features, same ``lost``, same image): the controller reuses stale features
-  for one more period. One uniform number is drawn from ``rng`` per frame (frame 0 included, where
+  observation again (same features, same ``lost``, same image, same time stamp): the controller is given
+  stale features for one more period, stamped with the frame they were measured at
+  (:attr:`vsplan.plant.Observation.frame`). One uniform number is drawn from ``rng`` per frame (frame 0 included, where
   nothing can be dropped), so the drop pattern depends only on the seed and the frame index.
 * **Latency** (``latency_frames = L``): the observation delivered at frame ``k`` is the one measured at
-  frame ``k - L`` (at frames ``k < L``: the one measured at frame 0). The twist computed from it is
-  applied at once, i.e. the controller acts on an image ``L`` periods old.
+  frame ``k - L`` (at frames ``k < L``: the one measured at frame 0), stamped with that frame. The twist
+  computed from it is applied at once, i.e. the controller acts on an image ``L`` periods old.
 * **Occlusion** (``occlude_marks = (j, ...)``, ``occlude_start_frame = k0``, ``occlude_frames = K``): the
   marks are hidden during frames ``k0 .. k0 + K - 1``. With an :class:`Occluder` (the PyBullet one,
   :class:`vsplan.sim.target.MarkOccluder`, puts a dark disk over the mark in the rendered scene) the
@@ -34,6 +35,10 @@ a camera that is not at the goal.
   callback (the PyBullet plate, :meth:`vsplan.sim.target.PlanarTarget.set_pose`, or
   :meth:`vsplan.servo.projection.ProjectionPlant.move_target`). The goal pose moves with it.
 
+Every delivered observation carries the frame it was measured at (``Observation.frame``): the tracking law
+moves a stale or late measurement forward by the motion its model predicts for the twists applied since
+(:meth:`vsplan.control.tracking.TrajectoryTrackingIBVS.twist`); the regulators ignore the stamp.
+
 Order within a frame: target move and occlusion (before measuring) -> measure -> latency -> drop; the push is
 added when the frame's twist is applied. Pixel noise is the
 wrapped plant's own (``NoiseSettings.feature_std_px`` of :class:`~vsplan.sim.plant.BulletPlant`).
@@ -46,7 +51,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Protocol
 
 import numpy as np
@@ -362,7 +367,7 @@ class FaultyPlant:
         hidden = self._set_occlusion(k)
         obs = self.plant.observe()
         if not hidden:
-            return obs
+            return replace(obs, frame=k)
         self.log.occluded.append(k)
         st = self.settings
         feats = np.array(obs.features, dtype=float, copy=True)
@@ -375,7 +380,7 @@ class FaultyPlant:
                     lost = blank if lost is None else f"{lost}; {blank}"
         if lost is not None:
             lost = f"{lost} ({st.describe_occlusion()})"
-        return Observation(features=feats, lost=lost, image=obs.image)
+        return Observation(features=feats, lost=lost, image=obs.image, frame=k)
 
     def observe(self) -> Observation:
         """The observation delivered to the controller this frame (see the module docstring)."""

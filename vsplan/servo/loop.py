@@ -23,7 +23,7 @@ import numpy as np
 from vsplan._types import Array
 from vsplan.camera import image_margin
 from vsplan.config import REGULATOR_TIME_S, ServoConfig
-from vsplan.control.base import Controller
+from vsplan.control.base import Controller, controller_twist
 from vsplan.errors import InvalidInputError
 from vsplan.geometry import check_rigid
 from vsplan.plant import Plant
@@ -394,7 +394,8 @@ def run_servo(
                 f"{math.degrees(er):.3f} deg)"
             )
         else:
-            T, info = controller.twist(s, k)
+            stamp = obs.frame  # the frame the features were measured at, when the plant stamps them
+            T, info = controller.twist(s, k) if stamp is None else controller_twist(controller, s, k, stamp)
             T = np.asarray(T, dtype=float)
             used = info.get("marks_used", all_marks)
             if "event" in info:
