@@ -395,11 +395,12 @@ class ServoConfig(_Model):
     #: Online replanning (tracking): plan again from the current image when the tracking error exceeds this
     #: (px), or the reference is infeasible; unset: never replan.
     replan_px: Positive | None = None
-    #: Depths in the tracking law's L-hat (planar plans; known-target plans keep their PnP depths): "observer"
-    #: (default) the target plane's depths
-    #: estimated online from the image motion (vsplan.control.depth_observer; a wrong K_hat biases the
-    #: planar plan's normal and with it the depth ratios until L-hat^+ L loses positivity), "plan" the
-    #: plan's depths Z*_k / rho_k d*-hat (the paper's L(s*_k, Z*_k)).
+    #: Depths in the feedback of the tracking law's L-hat: "observer" (default) estimated online. Planar
+    #: plans: the target plane's depths observed from the image motion (vsplan.control.depth_observer; a wrong
+    #: K_hat biases the planar plan's normal and with it the depth ratios until L-hat^+ L loses positivity);
+    #: known-target plans on a planar model: the marks' depths measured in each image from the model-to-image
+    #: homography (vsplan.control.model_depths; ratios independent of K_hat); "plan" the plan's depths
+    #: Z*_k / rho_k d*-hat (the paper's L(s*_k, Z*_k)).
     tracking_depth: Literal["observer", "plan"] = "observer"
     #: Depths in L(s, Z) of IBVS with the current / mean interaction matrix: "estimated" (the desired depths
     #: Z*-hat, point IBVS without a depth measurement) or "true_depth" (the simulator's, a perfect depth sensor).

@@ -49,6 +49,7 @@ from vsplan._types import Array
 from vsplan.config import PlannerConfig, ServoConfig
 from vsplan.control import PBVS, ClassicalIBVS, Servo25D, TrajectoryTrackingIBVS
 from vsplan.control.base import Controller
+from vsplan.control.model_depths import is_planar
 from vsplan.control.plane_normal import PlaneNormalCheck
 from vsplan.control.replanning import ReplanningTracker
 from vsplan.errors import InvalidInputError, PointBehindCameraError
@@ -204,9 +205,12 @@ def _tracking(x: ControllerInputs) -> Controller:
     A planar plan whose homography decomposition left another candidate normal (the two-fold ambiguity of
     Eq. 7) is wrapped in :class:`~vsplan.control.plane_normal.PlaneNormalCheck`: the tracking's first frames
     tell which normal the target has, and a rejected plan is replanned once with the other normal. A planar
-    plan's tracker observes its depths online (``servo.tracking_depth``, :mod:`vsplan.control.depth_observer`:
-    the plan's depth ratios come from the normal a wrong ``K_hat`` biases); a known-target plan keeps its
-    PnP depths (the observer read an external push as a depth change: ``tests/test_occlusion_replanning.py``).
+    plan's tracker observes its depths online (``servo.tracking_depth = "observer"``,
+    :mod:`vsplan.control.depth_observer`: the plan's depth ratios come from the normal a wrong ``K_hat``
+    biases); a known-target plan on a planar model measures its marks' depths in every image from the
+    model-to-image homography instead (:mod:`vsplan.control.model_depths`: ratios independent of ``K_hat``, no
+    memory, so a push is not read as a depth change as the observer did, ``tests/test_occlusion_replanning.py``);
+    a non-planar model keeps the plan's depths (no measurement of that kind is built for it).
     """
     if x.plan is None:
         raise InvalidInputError("a planned method needs a plan (PlanResult); got None")
@@ -214,10 +218,12 @@ def _tracking(x: ControllerInputs) -> Controller:
     plan0, s_goal = x.plan, np.array(x.plan.features[-1], dtype=float)
 
     def build(plan: PlanResult) -> TrajectoryTrackingIBVS:
+        online = sv.tracking_depth == "observer"
+        measured = online and plan.method == "known_target" and is_planar(kn.model_points)
         return TrajectoryTrackingIBVS.from_plan(
             plan, kn.K_hat, sv.dt, d_star_hat=kn.d_star_hat, lam=sv.tracking_gain, lam_final=sv.final_gain,
             feedforward=sv.feedforward, integral_gain=sv.integral,
-            depth_observer=sv.tracking_depth == "observer" and plan.n_star is not None,
+            depth_observer=online and plan.n_star is not None, model_points=kn.model_points if measured else None,
             **sv.reference_timing(kn.image_size[0]),
         )  # fmt: skip
 

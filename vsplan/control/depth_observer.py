@@ -44,9 +44,10 @@ says otherwise, and it estimates the depths *the loop sees* in ``K_hat`` coordin
 Without translation (``v = 0``) the update carries no information and the estimate is only propagated.
 
 The tracking law uses these depths in its feedback term only (:class:`~vsplan.control.TrajectoryTrackingIBVS`,
-``depth_observer``; ``servo.tracking_depth = "observer"``, the default, for planar plans: a known-target
-plan's PnP depths do not depend on the biased normal, and the observer reads motion the twist did not command,
-e.g. an external push, as a depth change). Measured with the defaults (projection mode, the first 200 scenes
+``depth_observer``; ``servo.tracking_depth = "observer"``, the default, for planar plans). A known-target
+plan measures its marks' depths in each image instead (:mod:`vsplan.control.model_depths`): the observer
+reads motion the twist did not command, e.g. an external push, as a depth change. Measured with the
+defaults (projection mode, the first 200 scenes
 of the configs' seed): ``broad_targets_20pct`` planned_planar 165 -> 200 converged (the 31 depth-model
 failures and the 4 wrong-normal ones); ``broad_targets`` 200 / 200, unchanged; ``broad_targets_rendered``
 18 / 24, the same trials as without it. The filter costs a few 3x3 and (2N)x(2N) products per frame.

@@ -27,6 +27,7 @@ from vsplan.control.base import (
     pinv_full_rank,
 )
 from vsplan.control.depth_observer import PlaneDepthObserver
+from vsplan.control.model_depths import ModelPlaneDepths
 from vsplan.control.timing import PathLimits, TimedPath, smooth_path, time_path
 from vsplan.planning.result import PlanResult
 
@@ -156,6 +157,16 @@ class TrajectoryTrackingIBVS:
         in the feedback only: 5.73 px; exact calibration, Fig. 6: 0.28 px).
         The first frame uses the plan's depths (no motion yet); so does a frame where the estimate puts a
         point behind the camera.
+    model_points : array_like, shape (N, 3), optional
+        A known planar target's model (m), for a known-target plan: the feedback term of Eq. (14) uses
+        ``L-hat_k = L(s*_k, Z-hat)`` with ``Z-hat`` the depths of the marks *measured in the current image*
+        from the model-to-image homography (:class:`~vsplan.control.model_depths.ModelPlaneDepths`: their
+        ratios do not depend on the intrinsics, only their common scale does), the feed-forward keeping the
+        plan's ``L(s*_k, Z*_k)`` as with ``depth_observer``. The plan's depths come from a pose estimated with
+        ``K_hat``: their ratios are wrong with a wrong ``K_hat``, and on a small target, where only the
+        perspective separates ``v_x`` from ``omega_y``, that is enough to give ``L-hat^+ L`` an eigenvalue
+        with a negative real part (measured in that module's docstring). A frame where a mark is not
+        measured uses the plan's depths. Exclusive with ``depth_observer``.
 
     Attributes
     ----------
@@ -186,6 +197,7 @@ class TrajectoryTrackingIBVS:
         gMk: ArrayLike | None = None,
         integral_gain: float | None = None,
         depth_observer: bool = False,
+        model_points: ArrayLike | None = None,
     ) -> None:
         s_star = np.asarray(s_star, dtype=float)
         if s_star.ndim != 3 or s_star.shape[2] != 2 or s_star.shape[0] < 1:
@@ -256,8 +268,13 @@ class TrajectoryTrackingIBVS:
         elif self.feedforward == "forward":
             ds[:-1] = diff
         self.ff = np.einsum("kij,kj->ki", self.L_pinv, ds)
+        if depth_observer and model_points is not None:
+            raise InvalidInputError("give depth_observer or model_points, not both")
         self.observer = (PlaneDepthObserver(self.x_ref[0], self.Z_ref[0], self.dt, float(self.K_hat[0, 0]))
                          if depth_observer else None)  # fmt: skip
+        self.model_depths = None if model_points is None else ModelPlaneDepths(model_points, self.K_hat)
+        if self.model_depths is not None and len(self.model_depths.ab) != n:
+            raise InvalidInputError(f"model_points has {len(self.model_depths.ab)} marks, the plan {n}")
         self._x_prev: Array | None = None
         self._T_prev: Array | None = None
         self._flat_ref = self.x_ref.reshape(n_frames, 2 * n)
@@ -396,6 +413,11 @@ class TrajectoryTrackingIBVS:
                 P, ff, Lk = self._observed_rows_stamped(s, k, kk, P, ff, Lk, int(measured_at), fresh)  # type: ignore[arg-type]
             else:
                 P, ff, Lk = self._observed_rows(s, k, kk, P, ff, Lk)
+        elif self.model_depths is not None:  # the depths of the image s (a stale one's: its frame's)
+            Z = self.model_depths.depths(s)
+            if Z is not None:
+                Lk = interaction_matrix(self.x_ref[kk], Z)
+                P = pinv_full_rank(Lk)
         x = self._norm.flat(s)
         moved = None
         if stamped:

@@ -1,0 +1,136 @@
+r"""Depths of a known planar target's marks measured in the current image, for the tracking law's ``L-hat``.
+
+**Why.** The tracking law (Eq. 14-16) is stable while the loop matrix ``L-hat^+ L`` has eigenvalues with
+positive real parts. A known-target plan (sec. 2) gives ``L-hat = L(s*_k, Z*_k)`` the depths of the model at
+the planned poses, and those poses come from a pose estimate with the estimated intrinsics ``K_hat``: with a
+wrong ``K_hat`` the estimated tilt of the target is wrong, so the depth *ratios* ``Z*_ki / Z*_kj`` are wrong
+(by 1-3 % on ``configs/sweeps/broad_targets_20pct.toml``, +20 % on ``fx, fy, u0, v0`` and ``d*``). On small
+targets (52-76 mm at 0.25-0.5 m) the columns of ``L`` for ``v_x`` and ``omega_y`` (and ``v_y``, ``omega_x``)
+are nearly parallel (condition number 400-600) and are told apart only by the perspective, i.e. by the depth
+ratios: there 1-3 % are enough to give ``L-hat^+ L`` an eigenvalue with a negative real part (trial 10:
+min real part 0.96 at frame 66, -0.25 at frame 74, -1.69 at frame 80; the tracking error grows from 1.6 px
+at frame 66 to 521 px at frame 82 and every mark leaves the image). A uniform scale of the depths does not do this
+(``L(x, Z / c) = L(x, Z) diag(c I_3, I_3)``, whose inverse has positive eigenvalues): with the true depths
+in ``L-hat`` the same trial keeps min real part 0.83 all along.
+
+**What is measured.** The marks lie in a plane ``pi`` of the model; with ``(a_j, b_j)`` their coordinates in
+an orthonormal basis of that plane and ``cMpi = [r_1 r_2 r_3 | t]`` the plane frame in the camera, the
+image ``p_j`` (pixels) of mark ``j`` is
+
+.. math::
+
+   \mu_j\, \bar{\mathbf{p}}_j = \mathbf{G}\, (a_j, b_j, 1)^T, \qquad
+   \mathbf{G} = \lambda\, \mathbf{K} [\mathbf{r}_1\ \mathbf{r}_2\ \mathbf{t}] \qquad (5)
+
+(the model-to-image homography, Eq. 5 with the model plane in place of the desired image). The third row of
+any intrinsic matrix ``K`` is ``(0, 0, 1)``, so the third row of ``G`` is ``lambda (r_1z, r_2z, t_z)`` and
+
+.. math::
+
+   Z_j = \mathbf{r}_{1z} a_j + \mathbf{r}_{2z} b_j + t_z = \mu_j / \lambda,
+   \qquad \mu_j = \mathbf{G}_{3,:} (a_j, b_j, 1)^T :
+
+the depth ratios ``mu_i / mu_j`` follow from the image and the model alone, **whatever the intrinsics**. The
+scale ``lambda`` is the only part that needs ``K``: with ``K_hat``,
+``lambda-hat = sqrt(||c_1|| ||c_2||)`` of the columns ``c_1, c_2`` of ``K_hat^-1 G`` (exact with ``K_hat = K``;
+~20 % off with 20 % error on the focal lengths, a uniform scale of the depths, harmless as above, the same
+size as the plan's). ``G`` is :func:`vsplan.homography.homography_4_points` for four marks (exact, a few
+microseconds), the least squares of :func:`vsplan.homography.estimate_homography` for more. On
+broad_targets_20pct trial 10 the measured depths are ``1.1749 Z_j`` for all four marks at frame 0 (the
+ratios exact to 1e-4), and along that same failing run min Re eig(``L-hat^+ L``) with them stays >= 0.55
+(``tests/test_model_depths.py``); the first 200 trials of that sweep: planned_known 197 -> 200 converged.
+
+Unlike an observer of the image motion (:mod:`vsplan.control.depth_observer`), the measurement has no memory
+and uses no commanded velocity: a push or any motion the twist did not command cannot bias it (the observer
+read a push as a depth change, ``tests/test_occlusion_replanning.py``), and it needs no motion to be right.
+
+This module imports neither PyBullet nor MCAP.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from vsplan._types import Array
+from vsplan.errors import DegenerateGeometryError, InvalidInputError
+from vsplan.homography import estimate_homography, homography_4_points
+
+#: Largest out-of-plane spread of the model, relative to its in-plane extent, accepted as planar (the
+#: smallest singular value of the centred model points over the largest).
+PLANAR_TOL = 1e-6
+
+
+def plane_coordinates(model_points: ArrayLike) -> Array:
+    """Coordinates ``(a_j, b_j)`` of coplanar model points in an orthonormal basis of their plane, shape (N, 2).
+
+    Parameters
+    ----------
+    model_points : array_like, shape (N, 3)
+        The marks in the object frame (m), ``N >= 4``, coplanar, no three collinear.
+
+    Raises
+    ------
+    InvalidInputError
+        Fewer than 4 points, not finite, or not coplanar (relative spread above :data:`PLANAR_TOL`).
+    """
+    oP = np.asarray(model_points, dtype=float)
+    if oP.ndim != 2 or oP.shape[1] != 3 or oP.shape[0] < 4 or not np.all(np.isfinite(oP)):
+        raise InvalidInputError(f"model_points must be finite, shape (N >= 4, 3), got {oP.shape}")
+    _, sv, Vt = np.linalg.svd(oP - oP.mean(axis=0))
+    if not (sv[1] > 0 and sv[2] <= PLANAR_TOL * sv[0]):
+        raise InvalidInputError(f"model_points are not coplanar (singular values {sv.tolist()})")
+    return (oP - oP.mean(axis=0)) @ Vt[:2].T
+
+
+def is_planar(model_points: ArrayLike) -> bool:
+    """True if :func:`plane_coordinates` accepts ``model_points`` (N >= 4 coplanar, finite points)."""
+    try:
+        plane_coordinates(model_points)
+    except InvalidInputError:
+        return False
+    return True
+
+
+class ModelPlaneDepths:
+    r"""Depths of the marks of a known planar model in the current image (module docstring, Eq. 5).
+
+    Parameters
+    ----------
+    model_points : array_like, shape (N, 3)
+        The marks in the object frame (m), coplanar, ``N >= 4``.
+    K_hat : array_like, shape (3, 3)
+        Estimated intrinsics (px): they fix the depths' common scale only.
+    """
+
+    def __init__(self, model_points: ArrayLike, K_hat: ArrayLike) -> None:
+        self.ab = plane_coordinates(model_points)
+        self.ab_h = np.column_stack((self.ab, np.ones(len(self.ab))))
+        K_hat = np.asarray(K_hat, dtype=float)
+        if K_hat.shape != (3, 3) or not np.all(np.isfinite(K_hat)):
+            raise InvalidInputError(f"K_hat must be a finite (3, 3) matrix, got shape {K_hat.shape}")
+        self.K_hat_inv = np.linalg.inv(K_hat)
+
+    def depths(self, s: ArrayLike) -> Array | None:
+        r"""``Z_j = mu_j / lambda-hat`` (m), shape (N,), of the marks seen at the pixels ``s`` (N, 2).
+
+        None when a mark is not measured (a NaN row: four correspondences are needed), the marks do not
+        determine a homography, or a depth is not > 0 (the caller keeps the plan's depths then).
+        """
+        s = np.asarray(s, dtype=float)
+        if s.shape != self.ab.shape or not np.all(np.isfinite(s)):
+            return None
+        try:  # four marks: the exact closed form (the least squares of N > 4 converges to it)
+            G = homography_4_points(self.ab, s) if len(s) == 4 else estimate_homography(self.ab, s)
+        except DegenerateGeometryError:
+            return None
+        M = self.K_hat_inv @ G
+        lam = float(np.sqrt(np.linalg.norm(M[:, 0]) * np.linalg.norm(M[:, 1])))
+        mu = self.ab_h @ G[2]
+        Z = mu / lam if mu.sum() > 0 else -mu / lam  # G is known up to sign: the marks are in front
+        if not (np.isfinite(lam) and lam > 0 and np.all(Z > 0)):
+            return None
+        return Z
+
+
+__all__ = ["PLANAR_TOL", "ModelPlaneDepths", "is_planar", "plane_coordinates"]
