@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from vsplan import methods
+from vsplan.camera import interaction_matrix
 from vsplan.config import PlannerConfig, ServoConfig
 from vsplan.errors import InvalidInputError
 from vsplan.scenarios import paper_case
@@ -121,6 +122,9 @@ def test_a_stale_measurement_is_moved_by_the_models_image_motion(plan):
     _, info = ctl.twist(plan.features[1], 3, measured_at=1)
     K = CASE.intrinsics.K
     x1 = (plan.features[1] - K[:2, 2]) / [K[0, 0], K[1, 1]]
-    dx = ctl.dt * (ctl.L[1] @ T1 + ctl.L[2] @ T2)
+    # L-hat_j as the law used it: a known-target plan's depths measured in the image given (frames 1 and 2:
+    # frame 1's), vsplan.control.model_depths
+    L1, L2 = (interaction_matrix(ctl.x_ref[j], ctl.model_depths.depths(plan.features[1])) for j in (1, 2))
+    dx = ctl.dt * (L1 @ T1 + L2 @ T2)
     expected = (x1.ravel() + dx).reshape(-1, 2) * [K[0, 0], K[1, 1]] + K[:2, 2]
     np.testing.assert_allclose(info["s_predicted"], expected, rtol=0, atol=1e-9)
