@@ -237,3 +237,60 @@ def test_integral_is_reset_and_dropped_after_the_reference():
     assert info["phase"] == "final" and not np.any(info["integral"])
     _, info = ctl.twist(meas, ctl.K_end + 2)
     np.testing.assert_allclose(info["integral"], -(0.5 / 2.0) ** 2 * DT * (ctl.L_pinv[-1] @ info["error"]), rtol=1e-12)
+
+
+def _fit_pose(res, wMc, n_out, iterations=10):
+    """Gauss-Newton on the camera pose (twists of integrate_twist, central differences): the pose zeroing
+    (n_out = 6) or least-squares minimizing (n_out = 2N) the residual ``res(pose)``."""
+    from vsplan.geometry import integrate_twist
+
+    c = wMc.copy()
+    for _ in range(iterations):
+        J = np.column_stack([(res(integrate_twist(c, h, 1.0)) - res(integrate_twist(c, -h, 1.0))) / 2e-7
+                             for h in 1e-7 * np.eye(6)])  # fmt: skip
+        step = np.linalg.solve(J, -res(c)) if n_out == 6 else np.linalg.lstsq(J, -res(c), rcond=None)[0]
+        c = integrate_twist(c, step, 1.0)
+    return c
+
+
+def test_fig7_maximum_tracking_error_is_the_h1_floor_plus_lag_at_the_time_laws_switch():
+    """The Fig. 7 case in projection mode (+20 % on K and d*, the library's defaults): where the maximum tracking
+    error comes from. At its frame (measured 120 of K_end = 158, while tracking) the least-squares best true
+    image of the reference is 4.71 px from it (the H1 floor: no camera sees the planned image), the integral's
+    equilibrium (the true image with ``L-hat^+ (s - s*) = 0``) 4.67 px: the range of the wrong ``L-hat`` costs
+    nothing (< 0.1 px). The 0.9-1.0 px above it is lag: the measured image is 1.02 px from that equilibrium,
+    against 0.17 px ten frames earlier, because at frames 112-115 the time law's active limit switches from
+    the camera's acceleration to the pixel speed and the feed-forward (hence its 20 % error) starts to shrink,
+    a change the integral follows only with its time constant."""
+    from vsplan.camera import project_points
+    from vsplan.config import ServoConfig
+    from vsplan.geometry import transform_points
+
+    case = paper_case()
+    K_hat, d_hat = case.intrinsics.scaled(1.2).K, 1.2 * case.d_star
+    plan = plan_planar_target(case.s_init, case.s_goal, K_hat, case.intrinsics.image_size, d_hat)
+    sv = ServoConfig()
+    ctl = TrajectoryTrackingIBVS.from_plan(plan, K_hat, DT, d_star_hat=d_hat, lam=sv.tracking_gain,
+                                           lam_final=sv.final_gain, feedforward=sv.feedforward,
+                                           integral_gain=sv.integral, **sv.reference_timing(640))  # fmt: skip
+    r = run_servo(ProjectionPlant.from_case(case, dt=DT), ctl, ServoSettings(case.s_goal, np.eye(4), max_time_s=60.0))
+    assert r.converged, r.message
+    trk = r.record["tracking_error_px"]
+    k = int(np.nanargmax(trk))
+
+    def image(wMc):
+        return project_points(transform_points(inv_pose(wMc) @ case.gMo, case.model_points), case.intrinsics.K)[0]
+
+    def worst(a, b):
+        return float(np.sqrt(((a - b) ** 2).sum(axis=1)).max())
+
+    ref, P = ctl.s_ref[k], ctl.L_pinv[k]
+    fit = _fit_pose(lambda c: (image(c) - ref).ravel(), r.record["wMc"][k], 8)
+    eq = _fit_pose(lambda c: P @ ((image(c) - ref) / K_hat[0, 0]).ravel(), fit, 6)
+    floor, at_eq, lag = worst(image(fit), ref), worst(image(eq), ref), worst(r.record["s"][k], image(eq))
+    assert k < ctl.K_end and k > 0.6 * ctl.K_end  # measured 120 of 158: late in the path, while tracking
+    assert 4.5 < floor < 4.9 and abs(at_eq - floor) < 0.1  # measured 4.71 and 4.67 px
+    assert 0.7 < lag < 1.3 and abs(trk[k] - 5.6) < 0.1  # measured 1.02 px; 5.60 px
+    eq10 = _fit_pose(lambda c: ctl.L_pinv[k - 10] @ ((image(c) - ctl.s_ref[k - 10]) / K_hat[0, 0]).ravel(),
+                     r.record["wMc"][k - 10], 6)  # fmt: skip
+    assert worst(r.record["s"][k - 10], image(eq10)) < 0.3  # measured 0.17 px ten frames before

@@ -341,7 +341,10 @@ class ServoConfig(_Model):
       (planar plan, +20 % on ``K`` and ``d*``): projection mode 10.9 px proportional only, 5.10 px with the
       integral, against an H1 floor of 4.79 px (the best-fit true-camera residual of the planned images); on
       the gantry at 640x480 12.07 -> 5.29 px (floor 4.53 px; gain 16 with twice the integral gain gives
-      5.22 px: what is left is not lag). Exact calibration: 0.25 px on the gantry.
+      5.22 px). What is left above the floor is lag, not the range of the wrong ``L-hat``: at the frame of the
+      maximum the integral's equilibrium is 4.67 px from the reference, the least-squares true image 4.71 px,
+      the measured image 1.0 px from that equilibrium (projection mode,
+      ``tests/test_control_tracking.py``). Exact calibration: 0.25 px on the gantry.
     * **Final gain** -- 1.5/s on the constant final reference (sec. 5, "a small gain"): the error left at
       the end of the path (0.2-0.4 px exact, 5.4 px with 20 % errors) is under 0.5 px in 1.8 s (5.6 s at 0.5).
     * **Regulator gain** -- 0.5/s for IBVS, PBVS, 2.5D: on the paper's case 1/s saturates the wrist

@@ -90,6 +90,14 @@ class TrajectoryTrackingIBVS:
     ``(lam_final / lam)^2`` (same damping ratio), which removes a constant actuation bias (a dynamically
     actuated arm stalled 0.63 px from the goal with the proportional term alone).
 
+    What the integral leaves on the Fig. 7 case (projection mode, the defaults: 5.60 px at frame 120 of 158;
+    ``tests/test_control_tracking.py``): the H1 floor there is 4.71 px (least-squares best true image of the
+    reference), the integral's equilibrium (the true image with ``L-hat^+ (s - s*) = 0``) 4.67 px, so the
+    range of the wrong ``L-hat`` costs nothing; the rest, 1.0 px, is lag behind that equilibrium (0.17 px
+    ten frames earlier): at frames 112-115 the time law's active limit switches from the camera's
+    acceleration to the pixel speed and the feed-forward, with its 20 % error, starts to shrink. On the gantry
+    the maximum is at frame 122 (5.73 px, floor 4.60 px at that frame).
+
     **Time parameterisation** (the paper leaves it open). Exactly one of:
 
     * ``limits`` (a :class:`~vsplan.control.timing.PathLimits`; ``max_speed_px_s`` alone is a shorthand for
