@@ -6,7 +6,8 @@ per-point influence distances of the goal rule (``influence_distances``), the to
 (projection of the model for sec. 2, Eq. (11) for sec. 3), and its central-difference gradient is compared with
 ``F_a + F_r`` (relative error < 1e-6) at >= 50 random poses. The influence distance is set so that the barrier
 is active at every sampled pose (else F_r = 0 trivially), and poses are kept >= 10 px inside the image so the
-O(h^2) truncation error of the log barrier is small.
+O(h^2) truncation error of the log barrier is small. With a clearance (the disk marks' image radius, the
+limits of Eq. 3 moved inwards) the same holds: the clearance is a constant of the plan.
 """
 
 import numpy as np
@@ -70,12 +71,13 @@ def total_potential(model, ups, lim, a, b, alpha_je=None, barrier="smooth"):
     )
 
 
+@pytest.mark.parametrize("clearance", [0.0, 20.0])
 @pytest.mark.parametrize("barrier", ["smooth", "paper"])
 @pytest.mark.parametrize("name", ["known", "planar"])
 @pytest.mark.parametrize("alpha", [60.0, 200.0])
-def test_total_force_is_minus_gradient(name, alpha, barrier):
+def test_total_force_is_minus_gradient(name, alpha, barrier, clearance):
     model, tscale = models()[name]
-    lim = ImageLimits.from_intrinsics(K, SIZE, alpha)
+    lim = ImageLimits.from_intrinsics(K, SIZE, alpha, clearance)
     alpha_je = goal_alphas(model, lim)
     rng = np.random.default_rng(7 if name == "known" else 8)
     a, b = 0.7, 1.3
@@ -95,7 +97,8 @@ def test_total_force_is_minus_gradient(name, alpha, barrier):
             ) / (2 * h)
         rel = np.linalg.norm(F + grad) / np.linalg.norm(F)
         worst = max(worst, rel)
-    print(f"{name} {barrier} alpha={alpha}: worst relative error over {len(poses)} poses = {worst:.2e}")
+    print(f"{name} {barrier} alpha={alpha} clearance={clearance}: worst relative error over {len(poses)} poses = "
+          f"{worst:.2e}")
     assert worst < 1e-6
 
 

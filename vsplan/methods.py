@@ -81,6 +81,10 @@ class Knowledge:
     joints : JointLimitSettings or None
         The robot as the planner may know it (T-RA 2002: joints at the initial image, kinematics, hand-eye
         estimate, joint-limit gain); ``None``: the paper's planner, which knows nothing of the robot.
+    mark_radius_m : float
+        Radius (m) of the disk marks the features are the centres of; the planners keep their image radius
+        off the border (``PlannerOptions.mark_radius_m``, :func:`vsplan.planning.core.border_clearance`).
+        0: point features (exact projections, the projection mode).
     """
 
     K_hat: Array
@@ -90,6 +94,7 @@ class Knowledge:
     occluders: tuple = ()
     occluders_goal: tuple = ()
     joints: JointLimitSettings | None = None
+    mark_radius_m: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -181,13 +186,13 @@ def goal_depths(s_goal: Array, K_hat: Array, d_star_hat: float, n_star: ArrayLik
 
 # ----------------------------------------------------------------------------------- the built-ins
 def _plan_known(kn: Knowledge, s_init: Array, s_goal: Array, planner: PlannerConfig) -> PlanResult:
-    opts = planner.options(kn.image_size[0])
+    opts = {**planner.options(kn.image_size[0]), "mark_radius_m": kn.mark_radius_m}
     return plan_known_target(kn.model_points, s_init, s_goal, kn.K_hat, kn.image_size, joints=kn.joints,
                              **_occlusion(planner, kn, kn.occluders), **opts)  # fmt: skip
 
 
 def _plan_planar(kn: Knowledge, s_init: Array, s_goal: Array, planner: PlannerConfig) -> PlanResult:
-    opts = planner.options(kn.image_size[0])
+    opts = {**planner.options(kn.image_size[0]), "mark_radius_m": kn.mark_radius_m}
     return plan_planar_target(s_init, s_goal, kn.K_hat, kn.image_size, kn.d_star_hat, joints=kn.joints,
                               **_occlusion(planner, kn, kn.occluders_goal), **opts)  # fmt: skip
 

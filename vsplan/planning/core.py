@@ -29,6 +29,7 @@ from typing import Protocol
 import numpy as np
 
 from vsplan._types import Array
+from vsplan.errors import PointOutsideImageError
 from vsplan.planning.joint_limits import ArmPlanningModel, joint_step_safe
 from vsplan.planning.occlusion import OcclusionPotential, check_goal_visible
 from vsplan.planning.potentials import (
@@ -37,6 +38,7 @@ from vsplan.planning.potentials import (
     ImageLimits,
     attractive_force,
     influence_distances,
+    mark_clearance_px,
     repulsive_gradient_s,
 )
 from vsplan.planning.result import PlanResult, PlanStatus
@@ -100,6 +102,10 @@ class PlannerOptions:
     stall_fraction : float
         ... the best distance to the goal ``||Upsilon||`` must improve by at least ``stall_fraction`` times the
         length travelled in Upsilon over the window, or the plan ends with ``LOCAL_MINIMUM``.
+    mark_radius_m : float
+        Radius (m) of the disk marks; the barrier's limits keep their image radius off the border
+        (:func:`border_clearance`). 0 (the default): point features, the limits are the image edges. Not a
+        config key: it is what the system knows of its marks (:class:`vsplan.methods.Knowledge`).
     """
 
     alpha: float | None = None
@@ -115,6 +121,7 @@ class PlannerOptions:
     budget_factor: float = 4.0
     stall_window: int = 200
     stall_fraction: float = 0.05
+    mark_radius_m: float = 0.0
 
     def __post_init__(self) -> None:
         if self.barrier not in BARRIERS:
@@ -131,6 +138,7 @@ class PlannerOptions:
             "budget_factor": self.budget_factor >= 1,
             "stall_window": self.stall_window >= 2,
             "stall_fraction": 0 <= self.stall_fraction < 1,
+            "mark_radius_m": self.mark_radius_m >= 0,
         }
         for name, ok in checks.items():
             value = getattr(self, name)
@@ -156,6 +164,45 @@ class ImageModel(Protocol):
     def kernel_data(self) -> tuple[int, Array, Array, float]:
         """``(kind, pts, nvec, d_star)`` for the compiled kernel (:mod:`vsplan.planning._kernels`)."""
         ...
+
+    def depths_m(self, depth: Array) -> Array:
+        """Metric depths ``Z`` (m), (N,), from the depth-like output of :meth:`features`."""
+        ...
+
+
+def border_clearance(model: ImageModel, upsilon_init: Array, K: Array, image_size: tuple[int, int],
+                     opts: PlannerOptions) -> float:
+    """The barrier's clearance (px) for this plan: the marks' image radius (Eq. 3's limits moved inwards).
+
+    :func:`~vsplan.planning.potentials.mark_clearance_px` of ``opts.mark_radius_m`` at the marks' depths in
+    the initial (``upsilon_init``) and the desired (``Upsilon = 0``) pose as the model estimates them
+    (known target: ``Z`` from the poses; planar: ``rho d*-hat``, Eq. 8). Those are the extremes along the
+    plan: on the 24 scenes of ``configs/sweeps/broad_targets_rendered.toml`` the largest ``f R / Z`` along
+    the planned path exceeded the larger of the two ends by at most 0.1 px (0.7 px on the two scenes whose
+    initial view is edge-on); the paths approach the target as they approach the goal.
+
+    Raises
+    ------
+    PointOutsideImageError
+        A mark of the initial or the desired image lies within the clearance of the border (its disk is
+        not inside the image, so no plan can keep it there).
+    """
+    if opts.mark_radius_m == 0 or not opts.repulsion:
+        return 0.0
+    ends = [("s_init", upsilon_init), ("s_goal", np.zeros(6))]
+    views = [(name, *model.features(np.asarray(u, dtype=float))[:2]) for name, u in ends]
+    c = mark_clearance_px(K, opts.mark_radius_m, np.concatenate([model.depths_m(d) for _, _, d in views]))
+    w, h = image_size
+    for name, p, _ in views:
+        m = np.minimum(np.minimum(p[:, 0], w - p[:, 0]), np.minimum(p[:, 1], h - p[:, 1]))
+        if np.any(m <= c):
+            j = int(np.argmin(m))
+            raise PointOutsideImageError(
+                f"{name}: mark {j} at ({p[j, 0]:.1f}, {p[j, 1]:.1f}) px is {m[j]:.1f} px from the border, within "
+                f"its disk's image radius {c:.1f} px (mark radius {1e3 * opts.mark_radius_m:g} mm): its disk is "
+                f"not inside the {w}x{h} image"
+            )
+    return c
 
 
 def vec_norm(x: Array) -> float:
@@ -253,7 +300,8 @@ def generate_path(
     """
     K = np.asarray(K, dtype=float)
     opts = opts.for_image(image_size[0])
-    lim = ImageLimits.from_intrinsics(K, image_size, opts.alpha)
+    clearance = border_clearance(model, np.asarray(upsilon_init, dtype=float), K, image_size, opts)
+    lim = ImageLimits.from_intrinsics(K, image_size, opts.alpha, clearance)
     u0, v0 = K[0, 2], K[1, 2]
     p_goal = model.features(np.zeros(6))[0]
     alpha_je = influence_distances(p_goal[:, 0] - u0, p_goal[:, 1] - v0, lim, opts.goal_fraction)
@@ -434,7 +482,7 @@ def generate_path(
         "gRc": np.array(rec_R),
         "force_attractive": np.array(rec_fa[: len(rec_u)]),
         "force_repulsive": np.array(rec_fr[: len(rec_u)]),
-        "margin_px": lim.margin(feats[:, :, 0] - u0, feats[:, :, 1] - v0).min(axis=1),
+        "margin_px": lim.margin(feats[:, :, 0] - u0, feats[:, :, 1] - v0).min(axis=1) + lim.clearance,
         "step_length": np.array(rec_eps),
     }
 

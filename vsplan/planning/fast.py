@@ -24,7 +24,14 @@ from typing import Literal
 import numpy as np
 
 from vsplan._types import Array
-from vsplan.planning.core import FAR_DIAGONALS, ImageModel, PlannerOptions, generate_path, iteration_budget
+from vsplan.planning.core import (
+    FAR_DIAGONALS,
+    ImageModel,
+    PlannerOptions,
+    border_clearance,
+    generate_path,
+    iteration_budget,
+)
 from vsplan.planning.joint_limits import ArmPlanningModel
 from vsplan.planning.occlusion import OcclusionPotential
 from vsplan.planning.potentials import ImageLimits, influence_distances
@@ -145,11 +152,11 @@ def generate_path_fast(
     """
     K = np.asarray(K, dtype=float)
     opts = opts.for_image(image_size[0])
-    lim = ImageLimits.from_intrinsics(K, image_size, opts.alpha)
+    ups0 = np.asarray(upsilon_init, dtype=float).reshape(6)
+    lim = ImageLimits.from_intrinsics(K, image_size, opts.alpha, border_clearance(model, ups0, K, image_size, opts))
     kind, pts, nvec, d_star = _model_data(model, K)
     kn = kernels()
     fx, fy, u0, v0 = float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
-    ups0 = np.asarray(upsilon_init, dtype=float).reshape(6)
     p_goal = model.features(np.zeros(6))[0]
     alpha_je = np.ascontiguousarray(
         influence_distances(p_goal[:, 0] - u0, p_goal[:, 1] - v0, lim, opts.goal_fraction), dtype=float
@@ -183,7 +190,7 @@ def generate_path_fast(
         "gRc": RR,
         "force_attractive": FA,
         "force_repulsive": FR,
-        "margin_px": lim.margin(P[:, :, 0] - u0, P[:, :, 1] - v0).min(axis=1),
+        "margin_px": lim.margin(P[:, :, 0] - u0, P[:, :, 1] - v0).min(axis=1) + lim.clearance,
         "step_length": EPS,
     }
 

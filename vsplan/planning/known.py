@@ -83,6 +83,10 @@ class KnownTargetModel:
         """``(KNOWN, gP, 0, 1)`` for the compiled kernel (:mod:`vsplan.planning._kernels`)."""
         return KNOWN, np.ascontiguousarray(self.gP, dtype=float), np.zeros(3), 1.0
 
+    def depths_m(self, depth: Array) -> Array:
+        """The depths ``Z`` (m), (N,): :meth:`features` gives them in metres already."""
+        return np.asarray(depth, dtype=float)
+
 
 def known_target_jacobian(p: Array, Z: Array, K: Array, thetau: Array, gRc: Array) -> Array:
     r"""Image Jacobian of the known-target parameterization (sec. 2), shape (2N, 6), px per (m, rad).

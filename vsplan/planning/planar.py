@@ -62,6 +62,11 @@ class PlanarTargetModel:
             float(self.d_star),
         )
 
+    def depths_m(self, depth: Array) -> Array:
+        """Depths ``Z = rho d*`` (m), (N,), from :meth:`features`' ``rho`` (Eq. 8) and the model's ``d*`` (the
+        estimate ``d*-hat`` the plan is given)."""
+        return np.asarray(depth, dtype=float) * self.d_star
+
 
 def planar_target_jacobian(p: Array, rho_: Array, K: Array, thetau: Array, gRc: Array, d_star: float) -> Array:
     r"""Image Jacobian of the planar parameterization ``[t/d*, u theta]``, Eq. (9)-(10), (2N, 6) px per unit.

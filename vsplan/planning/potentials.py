@@ -20,6 +20,20 @@ Two rules make the barrier of Eq. (3) usable on any scene (issue 10; docs/DESIGN
   (C2): :func:`smooth_barrier_term`. ``barrier="paper"`` is Eq. (3) as printed (with ``C`` defined by the
   per-point distances above).
 
+A third rule makes the barrier hold for marks that are disks, not points (issue 10, ``broad_targets_rendered``):
+
+* **The barrier's bounds keep a clearance of each mark's image extent.** A disk mark of radius ``R`` (m)
+  at depth ``Z`` is a blob of radius ``c ~ f R / Z`` (px) around its centre; it touches the border (and
+  the tracker loses it) when its *centre* comes within ``c`` of an edge. The limits of Eq. (3) are
+  therefore the image edges moved inwards by ``c`` (:meth:`ImageLimits.from_intrinsics`,
+  ``clearance``): ``u_m = -u0 + c``, ``u_M = width - u0 - c`` (and the same for ``v``), so every ``d_je``
+  above is the distance of the disk's *rim* to the edge, and the goal rule reads
+  ``alpha_je = min(alpha, goal_fraction (d*_je - c))`` (the desired disk, not only its centre, must be
+  inside the image). Where ``c`` comes from is decided once, :func:`mark_clearance_px` (called by the path
+  generators, :func:`vsplan.planning.core.border_clearance`): the largest ``f R / Z_j`` over the marks'
+  depths at the initial and the desired pose as the plan estimates them. Point features (``R = 0``, the
+  projection mode) have ``c = 0``: the barrier is then exactly the one above.
+
 This module imports neither PyBullet nor MCAP.
 """
 
@@ -66,6 +80,10 @@ class ImageLimits:
     alpha : float
         Distance of influence of the image edges (px), Eq. (3) (before the per-point limit of
         :func:`influence_distances`).
+    clearance : float
+        How far inside the image edges the limits are (px): the marks' image radius (module docstring);
+        ``u_m = -u0 + clearance`` etc. 0 for point features. :meth:`margin` is measured to these limits; a
+        centre's distance to the image border is ``margin + clearance``.
     """
 
     u_m: float
@@ -73,10 +91,24 @@ class ImageLimits:
     v_m: float
     v_M: float
     alpha: float
+    clearance: float = 0.0
 
     @classmethod
-    def from_intrinsics(cls, K: ArrayLike, image_size: tuple[int, int], alpha: float) -> ImageLimits:
-        """Limits of a ``width x height`` image whose principal point is ``(K[0,2], K[1,2])``."""
+    def from_intrinsics(
+        cls, K: ArrayLike, image_size: tuple[int, int], alpha: float, clearance: float = 0.0
+    ) -> ImageLimits:
+        """Limits of a ``width x height`` image whose principal point is ``(K[0,2], K[1,2])``, moved inwards by
+        ``clearance`` (px) on every side.
+
+        .. math:: u_m = -u_0 + c, \\quad u_M = w - u_0 - c, \\quad v_m = -v_0 + c, \\quad v_M = h - v_0 - c
+                  \\qquad \\text{(the limits of Eq. 3)}
+
+        Raises
+        ------
+        ValueError
+            The principal point is outside the image, ``alpha <= 0``, or the clearance is negative or leaves
+            the principal point outside the limits (Eq. (3)'s form needs ``u_m < 0 < u_M``).
+        """
         K = np.asarray(K, dtype=float)
         w, h = image_size
         u0, v0 = float(K[0, 2]), float(K[1, 2])
@@ -84,7 +116,10 @@ class ImageLimits:
             raise ValueError(f"principal point ({u0}, {v0}) must lie inside the {w}x{h} image")
         if not alpha > 0:
             raise ValueError(f"alpha must be > 0 px, got {alpha}")
-        return cls(-u0, w - u0, -v0, h - v0, float(alpha))
+        c = float(clearance)
+        if not (0.0 <= c < min(u0, w - u0, v0, h - v0)):
+            raise ValueError(f"clearance must be >= 0 px and leave the principal point inside the limits, got {c}")
+        return cls(-u0 + c, w - u0 - c, -v0 + c, h - v0 - c, float(alpha), c)
 
     def edge_distances(self, uc: ArrayLike, vc: ArrayLike) -> Array:
         """Distances (px) of centred points to the left, right, top and bottom edges, (N,) -> (N, 4)."""
@@ -97,11 +132,46 @@ class ImageLimits:
         return np.minimum(np.minimum(uc - self.u_m, self.u_M - uc), np.minimum(vc - self.v_m, self.v_M - vc))
 
 
+def mark_clearance_px(K: ArrayLike, radius_m: float, depths_m: ArrayLike) -> float:
+    """Clearance of the barrier (px): the largest image radius of a disk mark at the given depths.
+
+    .. math:: c = \\max_j \\frac{f R}{Z_j}, \\qquad f = \\max(f_x, f_y)
+
+    (the radius of the image of a fronto-parallel disk; a tilted disk is foreshortened across its tilt
+    axis and not larger along it, to first order). The one place the barrier's clearance is decided
+    (module docstring); ``radius_m = 0`` (point features) gives 0.
+
+    Parameters
+    ----------
+    K : array_like, shape (3, 3)
+        Intrinsics the plan works with (px).
+    radius_m : float
+        Disk radius of the marks (m), >= 0.
+    depths_m : array_like, shape (M,)
+        Depths of the marks (m) at the poses considered, all > 0.
+
+    Raises
+    ------
+    ValueError
+        ``radius_m < 0`` or a depth is not positive.
+    """
+    if not radius_m >= 0:
+        raise ValueError(f"mark radius must be >= 0 m, got {radius_m}")
+    if radius_m == 0:
+        return 0.0
+    Z = np.asarray(depths_m, dtype=float)
+    if Z.size == 0 or not np.all(Z > 0):
+        raise ValueError("the marks' depths must be > 0 m to size their image")
+    K = np.asarray(K, dtype=float)
+    return float(max(K[0, 0], K[1, 1]) * radius_m / Z.min())
+
+
 def influence_distances(uc_goal: ArrayLike, vc_goal: ArrayLike, lim: ImageLimits, goal_fraction: float) -> Array:
     """Per point and edge influence distances ``alpha_je = min(alpha, goal_fraction * d*_je)`` (px), (N, 4).
 
     ``d*_je`` is the distance of the desired point ``j`` (centred pixels ``uc_goal, vc_goal``, shape (N,)) to
-    edge ``e`` (order of :meth:`ImageLimits.edge_distances`). With ``0 < goal_fraction < 1`` every desired point
+    edge ``e`` (order of :meth:`ImageLimits.edge_distances`) of ``lim``, i.e. to the image edge minus the
+    clearance (the desired disk's rim, module docstring). With ``0 < goal_fraction < 1`` every desired point
     lies outside the influence band of every edge, so the barrier vanishes at the goal (module docstring).
 
     Raises

@@ -56,9 +56,17 @@ class Backend(Protocol):
     def close(self) -> None: ...
 
 
-def knowledge(sc: Scenario) -> Knowledge:
-    """What the trial's planners and controllers are told: ``K_hat``, ``d*-hat``, the target model."""
-    return Knowledge(sc.K_hat, sc.d_star_hat, sc.model_points, sc.intrinsics.image_size)
+def mark_radius_m(cfg: SweepConfig | None) -> float:
+    """Radius (m) of the marks the planners are told about: the rendered disks (``target.disk_radius_mm``) in
+    rendered mode, 0 (point features: exact projections) in projection mode or without a config."""
+    return 1e-3 * cfg.target.disk_radius_mm if cfg is not None and cfg.mode == "rendered" else 0.0
+
+
+def knowledge(sc: Scenario, cfg: SweepConfig | None = None) -> Knowledge:
+    """What the trial's planners and controllers are told: ``K_hat``, ``d*-hat``, the target model, and the
+    marks' radius (:func:`mark_radius_m`)."""
+    return Knowledge(sc.K_hat, sc.d_star_hat, sc.model_points, sc.intrinsics.image_size,
+                     mark_radius_m=mark_radius_m(cfg))  # fmt: skip
 
 
 class HandEyeErrorPlant:
@@ -144,7 +152,7 @@ class ProjectionBackend:
         """
         sv = self.cfg.servo
         plant = self.plant()
-        kn = with_occluders(knowledge(self.sc), self.sc, trial_occluders(self.cfg, self.sc))
+        kn = with_occluders(knowledge(self.sc, self.cfg), self.sc, trial_occluders(self.cfg, self.sc))
         inputs = ControllerInputs(kn, s_goal, plan, sv, current_depth=plant.true_depths)  # type: ignore[attr-defined]
         ctl, gain = make_controller(method, inputs)
         settings = ServoSettings.from_config(sv, s_goal, np.eye(4))
@@ -247,4 +255,5 @@ def make_backend(cfg: SweepConfig, sc: Scenario) -> Backend:
     return RenderedBackend(cfg, sc)
 
 
-__all__ = ["Backend", "HandEyeErrorPlant", "ProjectionBackend", "RenderedBackend", "knowledge", "make_backend"]
+__all__ = ["Backend", "HandEyeErrorPlant", "ProjectionBackend", "RenderedBackend", "knowledge", "make_backend",
+           "mark_radius_m"]

@@ -16,6 +16,7 @@ that). This module imports neither PyBullet nor MCAP.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -90,8 +91,7 @@ def with_occluders(kn: Knowledge, sc: Scenario, occluders: tuple[Array, ...]) ->
     if not occluders:
         return kn
     oMg = inv_pose(sc.gMo)
-    return Knowledge(kn.K_hat, kn.d_star_hat, kn.model_points, kn.image_size,
-                     tuple(transform_points(oMg, X) for X in occluders), tuple(occluders))  # fmt: skip
+    return replace(kn, occluders=tuple(transform_points(oMg, X) for X in occluders), occluders_goal=tuple(occluders))
 
 
 class OccludingPlant:

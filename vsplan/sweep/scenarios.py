@@ -15,7 +15,12 @@ their scenarios and a rendered disk never starts on the border. The number of dr
 (``Scenario.draws``) so the report can give the rejection rate.
 
 A draw is also rejected when a camera is behind the target plane: the marks are one-sided disks facing the
-target's ``z_o < 0`` half-space (:mod:`vsplan.sim.target`), so both camera centres must lie there.
+target's ``z_o < 0`` half-space (:mod:`vsplan.sim.target`), so both camera centres must lie there; and when
+a disk is seen edge-on (``edge_on``): its image's minor axis (:func:`min_disk_axis_px`) is below
+``acceptance.min_disk_axis_px`` in one of the views. The target's tilt is drawn relative to the *goal*
+camera; the initial camera, rotated by the displacement, can see the same plate edge-on (trials 2 and 20 of
+``broad_targets_rendered``: lines of sight 87-88 deg from the plate's normal, minor axes 0.3-0.6 px, no
+blob detected).
 
 Scenario files (``[scenarios] file = "PATH"``, CSV or Parquet, :func:`read_scenario_file`) replace the
 draw: row ``i`` is trial ``i``'s target pose ``gMo`` (``target_rotvec_*`` rad, ``target_t_*`` m, in the
@@ -47,6 +52,7 @@ from vsplan.errors import ScenarioDrawError, ScenarioFileError  # noqa: F401  (r
 from vsplan.estimates import estimated_intrinsics, hand_eye_error, intrinsics_factors, random_unit_vector
 from vsplan.geometry import inv_pose, make_pose, matrix_to_rotvec, rotvec_to_matrix, transform_points
 from vsplan.sweep.config import SweepConfig
+from vsplan.vision.disk_projection import disk_image_semi_axes
 
 #: Stream numbers of a trial's seed sequence (``spawn_key = (trial, stream)``).
 STREAM_GEOMETRY = 0
@@ -56,8 +62,9 @@ STREAM_VIEWS = 3
 STREAM_FAULTS = 4
 
 #: Why a geometry draw was rejected (keys of ``Scenario.rejections``): mark spacing, a mark not inside the
-#: desired / initial image, a camera behind the target plane (the marks face one side only).
-REJECTION_REASONS = ("marks", "desired_view", "initial_view", "behind_plane")
+#: desired / initial image, a camera behind the target plane (the marks face one side only), a disk seen so
+#: nearly edge-on that its image is thinner than ``acceptance.min_disk_axis_px`` in one of the views.
+REJECTION_REASONS = ("marks", "desired_view", "initial_view", "behind_plane", "edge_on")
 
 #: Required columns of a scenario file (SI units): ``gMo`` as a rotation vector (rad) and a translation (m),
 #: and the square's side (m).
@@ -310,9 +317,18 @@ def camera_plane_side(gMo: Array, gMc: Array) -> float:
     return float(-(inv_pose(gMo) @ gMc)[2, 3])
 
 
+def min_disk_axis_px(cfg: SweepConfig, oP: Array, cMo: Array) -> float:
+    """The narrowest disk image of a view (px): twice the smallest minor semi-axis of the marks' disks
+    (radius ``target.disk_radius_mm``) seen from the camera at ``cMo`` with the true intrinsics
+    (:func:`~vsplan.vision.disk_projection.disk_image_semi_axes`)."""
+    K = true_intrinsics(cfg).K
+    return 2.0 * float(disk_image_semi_axes(cMo, oP, 1e-3 * cfg.target.disk_radius_mm, K)[:, 1].min())
+
+
 def _acceptance(cfg: SweepConfig, oP: Array, gMo: Array, gMi: Array) -> tuple[str | None, Array, Array]:
     """``(reason, s_init, s_goal)``: ``reason`` is None if the geometry is accepted, else one of
-    :data:`REJECTION_REASONS` (``desired_view``, ``initial_view``, ``behind_plane``, checked in that order)."""
+    :data:`REJECTION_REASONS` (``desired_view``, ``initial_view``, ``behind_plane``, ``edge_on``, checked in
+    that order)."""
     intr = true_intrinsics(cfg)
     K = intr.K
     size = intr.image_size
@@ -326,6 +342,8 @@ def _acceptance(cfg: SweepConfig, oP: Array, gMo: Array, gMi: Array) -> tuple[st
         return "initial_view", s_init, s_goal
     if min(camera_plane_side(gMo, np.eye(4)), camera_plane_side(gMo, gMi)) <= 0.0:
         return "behind_plane", s_init, s_goal
+    if min(min_disk_axis_px(cfg, oP, gMo), min_disk_axis_px(cfg, oP, inv_pose(gMi) @ gMo)) < acc.min_disk_axis_px:
+        return "edge_on", s_init, s_goal
     return None, s_init, s_goal
 
 

@@ -99,7 +99,7 @@ def run_method(
     if get_method(method).planned:
         t0 = time.perf_counter()
         try:
-            kn = with_occluders(knowledge(sc), sc, trial_occluders(cfg, sc))
+            kn = with_occluders(knowledge(sc, cfg), sc, trial_occluders(cfg, sc))
             plan = plan_method(method, kn, s_init, s_goal, cfg.plan)
         except (InvalidInputError, ValueError) as exc:  # bad views, degenerate geometry, point behind the camera
             row["plan_time_s"] = time.perf_counter() - t0

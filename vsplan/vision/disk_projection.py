@@ -81,6 +81,48 @@ def projected_disk_centroid_numeric(
     return polygon_centroid(p)
 
 
+def disk_image_semi_axes(cMo: ArrayLike, oP: ArrayLike, radius: float, K: ArrayLike) -> Array:
+    """Semi-axes (px) of the image ellipses of small disks in the plane ``z_o = 0``, shape (N, 2), major first.
+
+    To first order in the radius ``R`` the projection maps the disk around its centre ``P_j`` (camera frame)
+    through its Jacobian, so the ellipse's semi-axes are ``R`` times the singular values of
+
+    .. math:: \\mathbf{A}_j = \\frac{1}{Z_j} \\begin{bmatrix} f_x & 0 & -f_x X_j / Z_j \\\\
+              0 & f_y & -f_y Y_j / Z_j \\end{bmatrix} [\\mathbf{r}_1 \\ \\mathbf{r}_2]
+
+    (``r_1, r_2`` the first two columns of ``cRo``: the disk's plane directions). The minor semi-axis is
+    ``~ f R cos(theta) / Z`` with ``theta`` the angle between the line of sight and the plane normal: a disk
+    seen edge-on is a line (minor axis 0).
+
+    Parameters
+    ----------
+    cMo : array_like, shape (4, 4)
+        Object pose in the camera optical frame (m).
+    oP : array_like, shape (N, 3)
+        Disk centres in the object frame (m), ``z = 0``.
+    radius : float
+        Disk radius (m).
+    K : array_like, shape (3, 3)
+
+    Raises
+    ------
+    PointBehindCameraError
+        A disk centre is not in front of the camera.
+    """
+    cMo = np.asarray(cMo, dtype=float)
+    K = np.asarray(K, dtype=float)
+    cP = transform_points(cMo, np.atleast_2d(np.asarray(oP, dtype=float)))
+    Z = cP[:, 2]
+    if np.any(Z <= 0):
+        raise PointBehindCameraError("a disk centre is not in front of the camera")
+    E = cMo[:3, :2]
+    out = np.empty((len(cP), 2))
+    for j, (X, Y, Zj) in enumerate(cP):
+        J = np.array([[K[0, 0], 0.0, -K[0, 0] * X / Zj], [0.0, K[1, 1], -K[1, 1] * Y / Zj]]) / Zj
+        out[j] = radius * np.linalg.svd(J @ E, compute_uv=False)
+    return out
+
+
 def perspective_bias(cMo: ArrayLike, oP: ArrayLike, radius: float, K: ArrayLike) -> Array:
     """Image centroid minus the projection of the centre for each disk, shape (N, 2) (px)."""
     oP = np.atleast_2d(np.asarray(oP, dtype=float))
