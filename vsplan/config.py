@@ -241,10 +241,11 @@ class CalibrateConfig(CalibrationErrorConfig):
 class PlannerConfig(_Model):
     """The path generator (Eq. 1-3, sec. 2 / sec. 3); defaults from :class:`vsplan.planning.PlannerOptions`."""
 
-    #: Influence distance of the barrier (Eq. 3, px). It acts on the mark centres, so it should exceed the marks'
-    #: image radius (~20 px for the paper's disks at 640x480) plus the tracking error; each point's distance to
-    #: each edge is limited by ``goal_fraction`` of its desired distance, so the goal is never inside the
-    #: barrier. Default: 50 px per 640 px of width.
+    #: Influence distance of the barrier (Eq. 3, px), from its limits: the image edges, moved inwards by the disks'
+    #: image radius where the planner knows it (the rendered sweeps); else (the paper cases, point features) it acts
+    #: on the centres and should exceed the marks' image radius (~20 px at 640x480) plus the tracking error. Each
+    #: point's distance to each edge is limited by ``goal_fraction`` of its desired distance, so the goal is never
+    #: inside the barrier. Default: 50 px per 640 px of width.
     alpha_px: Positive | None = None
     #: ``"smooth"``: the C2 variant of Eq. (3); ``"paper"``: Eq. (3) as printed (the path chatters at the edge of C).
     barrier: Literal["smooth", "paper"] = _PLANNER.barrier

@@ -52,8 +52,10 @@ FAR_DIAGONALS = 4.0
 def default_alpha(width: int) -> float:
     """Barrier influence distance (px) when none is given: 50 px per 640 px of image width (Eq. 3).
 
-    It acts on the mark centres, so it should exceed the marks' image radius (~20 px for the paper's disks at
-    640x480) plus the tracking error; close to the goal it is limited by the desired margins
+    It is measured from the barrier's limits: the image edges, moved inwards by the marks' image radius when
+    the plan is told their size (``mark_radius_m``, :func:`border_clearance`); for point features it acts on
+    the centres and should exceed the marks' image radius (~20 px for the paper's disks at 640x480) plus the
+    tracking error. Close to the goal it is limited by the desired margins
     (:func:`~vsplan.planning.potentials.influence_distances`), so the goal is never inside the barrier.
     """
     return 50.0 * width / 640.0
