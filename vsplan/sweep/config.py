@@ -361,17 +361,18 @@ class FaultsSpec(FaultsConfig):
 class AcceptanceSpec(_Model):
     """Which drawn scenarios are kept: every mark in front of both cameras, its disk (radius
     ``target.disk_radius_mm``) at least ``margin_px`` inside both images, both cameras on the marks'
-    side of the target plane (the marks are one-sided), and no disk seen edge-on (``min_disk_axis_px``).
+    side of the target plane (the marks are one-sided), and (rendered) no disk seen edge-on (``min_disk_axis_px``).
     A scenario-file row that fails is ``invalid_scenario`` (:mod:`vsplan.sweep.scenarios`)."""
 
     #: Default: 20 px at 640 pixels wide, scaled with ``camera.width``.
     margin_px: NonNegative | None = None
     #: Every mark at least this far in front of both cameras (m).
     min_depth_m: Positive = 0.05
-    #: Every disk's image at least this many pixels across in its narrowest direction (its minor axis, from
-    #: ``target.disk_radius_mm``; :func:`vsplan.vision.disk_projection.disk_image_semi_axes`) in both views:
-    #: a disk seen nearly edge-on is a line thinner than a pixel that no detector measures (rejection reason
-    #: ``edge_on``). 2 px: a blob at least one pixel thick on either side of its centre line.
+    #: Rendered mode: every disk's image at least this many pixels across in its narrowest direction (its minor
+    #: axis, from ``target.disk_radius_mm``; :func:`vsplan.vision.disk_projection.disk_image_semi_axes`) in both
+    #: views: a disk seen nearly edge-on is a line thinner than a pixel that no detector measures (rejection
+    #: reason ``edge_on``; projection mode measures exact points and keeps those scenes). 2 px: a blob at least
+    #: one pixel thick on either side of its centre line.
     min_disk_axis_px: NonNegative = 2.0
     #: Draws per trial before the sweep gives up (the distributions almost never keep the target in view).
     max_draws: Annotated[int, Field(ge=1)] = 100_000

@@ -15,9 +15,11 @@ their scenarios and a rendered disk never starts on the border. The number of dr
 (``Scenario.draws``) so the report can give the rejection rate.
 
 A draw is also rejected when a camera is behind the target plane: the marks are one-sided disks facing the
-target's ``z_o < 0`` half-space (:mod:`vsplan.sim.target`), so both camera centres must lie there; and when
-a disk is seen edge-on (``edge_on``): its image's minor axis (:func:`min_disk_axis_px`) is below
-``acceptance.min_disk_axis_px`` in one of the views. The target's tilt is drawn relative to the *goal*
+target's ``z_o < 0`` half-space (:mod:`vsplan.sim.target`), so both camera centres must lie there; and, in
+rendered mode, when a disk is seen edge-on (``edge_on``): its image's minor axis (:func:`min_disk_axis_px`)
+is below ``acceptance.min_disk_axis_px`` in one of the views. (Projection mode measures exact points at any
+angle and keeps those scenes: a rendered sweep shares a seed's scenes with the projection sweep except the
+ones it cannot measure.) The target's tilt is drawn relative to the *goal*
 camera; the initial camera, rotated by the displacement, can see the same plate edge-on (trials 2 and 20 of
 ``broad_targets_rendered``: lines of sight 87-88 deg from the plate's normal, minor axes 0.3-0.6 px, no
 blob detected).
@@ -342,7 +344,8 @@ def _acceptance(cfg: SweepConfig, oP: Array, gMo: Array, gMi: Array) -> tuple[st
         return "initial_view", s_init, s_goal
     if min(camera_plane_side(gMo, np.eye(4)), camera_plane_side(gMo, gMi)) <= 0.0:
         return "behind_plane", s_init, s_goal
-    if min(min_disk_axis_px(cfg, oP, gMo), min_disk_axis_px(cfg, oP, inv_pose(gMi) @ gMo)) < acc.min_disk_axis_px:
+    if cfg.mode == "rendered" and min(min_disk_axis_px(cfg, oP, gMo),
+                                      min_disk_axis_px(cfg, oP, inv_pose(gMi) @ gMo)) < acc.min_disk_axis_px:
         return "edge_on", s_init, s_goal
     return None, s_init, s_goal
 
