@@ -42,6 +42,24 @@ def test_interaction_matrix_matches_finite_differences_of_projections(seed):
     np.testing.assert_allclose(interaction_matrix(x, Z) @ T, dx_fd.reshape(-1), rtol=1e-6, atol=1e-9)
 
 
+def test_interaction_matrix_of_a_few_points_equals_the_vectorized_form_bit_for_bit():
+    """Up to 16 points L is built on floats (a control frame), beyond with array operations: the rows of 4-point
+    blocks equal those of the 40-point matrix exactly (np.array_equal), NaN and inf included; a zero depth
+    takes the array form (inf, as before); one depth for all points broadcasts as before."""
+    rng = np.random.default_rng(3)
+    x = rng.uniform(-0.6, 0.6, (40, 2))
+    Z = rng.uniform(0.2, 3.0, 40)
+    x[5, 0], Z[9], x[13, 1] = np.nan, np.inf, np.inf
+    L = interaction_matrix(x, Z)
+    assert L.shape == (80, 6)
+    for j in range(0, 40, 4):
+        assert np.array_equal(interaction_matrix(x[j : j + 4], Z[j : j + 4]), L[2 * j : 2 * j + 8], equal_nan=True)
+    with np.errstate(divide="ignore"):
+        L0 = interaction_matrix(x[:4], np.array([0.0, 1.0, 1.0, 1.0]))
+    assert L0[0, 0] == -np.inf and L0.shape == (8, 6)
+    np.testing.assert_array_equal(interaction_matrix(x[:4], [0.7]), interaction_matrix(x[:4], np.full(4, 0.7)))
+
+
 def test_pixel_normalized_round_trip():
     K = Intrinsics(800, 790, 330, 250, 640, 480).K
     p = np.array([[0.0, 0.0], [640, 480], [123.4, 56.7]])

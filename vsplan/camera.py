@@ -135,6 +135,10 @@ def project_points(cP: ArrayLike, K: ArrayLike) -> tuple[Array, Array]:
     return normalized_to_pixel(x, K), Z
 
 
+#: Up to this many points :func:`interaction_matrix` is built on Python floats (a control frame's marks).
+_FEW_POINTS = 16
+
+
 def interaction_matrix(x: ArrayLike, Z: ArrayLike) -> Array:
     r"""Point interaction matrix in normalized coordinates, Eq. (4), stacked for ``n`` points.
 
@@ -162,6 +166,15 @@ def interaction_matrix(x: ArrayLike, Z: ArrayLike) -> Array:
     x = np.atleast_2d(np.asarray(x, dtype=float))
     Z = np.asarray(Z, dtype=float).reshape(-1)
     n = x.shape[0]
+    if 0 < n <= _FEW_POINTS and x.shape[1] == 2 and Z.shape[0] == n and all(zl := Z.tolist()):
+        # a few points (a control frame's L): the same products and sums on floats, without numpy's per-call
+        # cost of the eleven array operations below (the vectorized form serves whole trajectories)
+        rows = []
+        for (xj, yj), zj in zip(x.tolist(), zl, strict=True):
+            iz = 1.0 / zj
+            rows.append((-iz, 0.0, xj * iz, xj * yj, -(1.0 + xj * xj), yj))
+            rows.append((0.0, -iz, yj * iz, 1.0 + yj * yj, -xj * yj, -xj))
+        return np.array(rows)
     xs, ys = x[:, 0], x[:, 1]
     iz = 1.0 / Z
     L = np.zeros((n, 2, 6))

@@ -245,13 +245,14 @@ class PlaneDepthObserver:
     def depths(self, x: Array) -> Array | None:
         """``Z_j = 1 / (x-bar_j^T w)`` (m) at the normalized points ``x`` (N, 2); None if one is not > 0."""
         inv = _homogeneous(x) @ self.w
-        if not np.all(inv > 0):
+        if not all(z > 0 for z in inv.tolist()):
             return None
         return 1.0 / inv
 
 
 def _homogeneous(x: Array) -> Array:
-    return np.column_stack((x, np.ones(len(x))))
+    """``(x, y, 1)`` rows, shape (N, 2) -> (N, 3) (built from floats: ``column_stack``'s cost is per call)."""
+    return np.array([(a, b, 1.0) for a, b in x.tolist()]).reshape(-1, 3)
 
 
 __all__ = ["INITIAL_SIGMA", "PIXEL_SIGMA", "PROCESS_SIGMA", "PlaneDepthObserver"]

@@ -28,6 +28,9 @@ from vsplan.errors import InvalidInputError
 from vsplan.geometry import check_rigid
 from vsplan.plant import Plant
 
+#: float64, for the features' fast copy.
+_F64 = np.dtype(np.float64)
+
 #: The closed loop's defaults: :class:`vsplan.config.ServoConfig`'s (the one place they are set).
 _DEFAULTS = ServoConfig()
 
@@ -316,7 +319,9 @@ def run_servo(
         obs = plant.observe()
         wMc = np.array(plant.camera_pose(), dtype=float)  # copies: the record must not alias plant buffers
         c0 = perf()
-        s = np.array(obs.features, dtype=float)
+        f = obs.features
+        # a copy (the record must not alias plant buffers); ndarray.copy costs a third of np.array
+        s = f.copy() if type(f) is np.ndarray and f.dtype is _F64 else np.array(f, dtype=float)
         if s.shape != (n, 2):
             raise InvalidInputError(f"plant returned features of shape {s.shape}, expected {(n, 2)}")
         if moving:
@@ -342,7 +347,7 @@ def run_servo(
             occluded = 0
         if not partial:
             err = math.sqrt(_max_sq_dist(sl, goal))
-        t = wMc[:3, 3].tolist()
+        t = [wMc.item(3), wMc.item(7), wMc.item(11)]  # wMc[:3, 3], at half the cost of slicing
         et = math.dist(t, tg)
         dist = math.dist(t, to)
         # Record-only values (margin, tracking error, rotation error) are computed once for all frames in
@@ -371,10 +376,9 @@ def run_servo(
             elif partial_ok:
                 message += (f" (marks incomplete for {occluded * dt:.2f} s > servo.max_occlusion_s = "
                             f"{settings.max_occlusion_s:g} s)")  # fmt: skip
-        elif not math.isfinite(err):
-            outcome, message = Outcome.DIVERGED, f"non-finite features at frame {k}"
-        elif err > max_err:
-            outcome, message = Outcome.DIVERGED, f"feature error {err:.1f} px > {max_err:.1f} px"
+        elif not err <= max_err:  # also NaN
+            outcome, message = Outcome.DIVERGED, (f"non-finite features at frame {k}" if not math.isfinite(err) else
+                                                  f"feature error {err:.1f} px > {max_err:.1f} px")  # fmt: skip
         elif dist > max_dist:
             outcome, message = Outcome.DIVERGED, f"camera-target distance {dist:.3f} m > {max_dist:.3f} m"
         elif (
@@ -449,11 +453,12 @@ def _max_sq_dist(p: list[float], q: list[float]) -> float:
     """``max_j |p_j - q_j|^2`` on flat lists ``(u_0, v_0, u_1, v_1, ...)`` (px^2): what
     ``np.einsum("ij,ij->i", d, d).max()`` gives for ``d = p - q``, bit for bit, NaN included (a NaN term makes the
     result NaN), without numpy's per-call cost."""
+    if len(p) != len(q):
+        raise ValueError(f"_max_sq_dist: {len(p)} and {len(q)} coordinates")
     m = 0.0
-    ip, iq = iter(p), iter(q)
-    for u, v, a, b in zip(ip, ip, iq, iq, strict=True):
-        du = u - a
-        dv = v - b
+    for i in range(0, len(p), 2):
+        du = p[i] - q[i]
+        dv = p[i + 1] - q[i + 1]
         d2 = du * du + dv * dv
         if d2 > m or d2 != d2:
             m = d2
