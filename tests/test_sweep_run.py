@@ -125,3 +125,29 @@ def test_sweep_main_writes_the_report_and_refuses_bad_configs(scheduler, tmp_pat
     config.write_text('trials = 3\nmethods = ["planned_planar"]\n[servo]\nmax_tme_s = 25.0\n')
     with pytest.raises(ConfigError, match=r"servo\.max_tme_s: unknown key"):
         sweep_main(config, tmp_path / "out2", scheduler, None, False, True)
+
+
+def _worker_settings():
+    import os
+
+    import dask
+
+    return dask.config.get("distributed.worker.profile.enabled"), os.environ.get("OPENBLAS_NUM_THREADS")
+
+
+def test_embedded_cluster_workers_run_without_the_statistical_profiler():
+    """The embedded LocalCluster's workers have Dask's profiler off (WORKER_CONFIG: it took 4-9 % of a worker's
+    CPU) and one BLAS thread (WORKER_ENV); this process's own configuration is left as it was."""
+    import dask
+
+    from vsplan.sweep.run import _client
+
+    before = dask.config.get("distributed.worker.profile.enabled")
+    client, cluster, n = _client(None, 1)
+    try:
+        assert n == 1
+        assert list(client.run(_worker_settings).values()) == [(False, "1")]
+    finally:
+        client.close()
+        cluster.close()
+    assert dask.config.get("distributed.worker.profile.enabled") == before

@@ -16,7 +16,8 @@ Output directory::
     DIR/logs/             per-trial MCAP logs (logs=True)
 
 Cluster: by default an embedded ``LocalCluster(n_workers=<cores>, threads_per_worker=1, processes=True)``
-whose workers run with ``OMP/OPENBLAS/MKL_NUM_THREADS=1``; ``scheduler="tcp://HOST:PORT"`` uses an existing
+whose workers run with ``OMP/OPENBLAS/MKL_NUM_THREADS=1`` and without Dask's statistical profiler
+(:data:`WORKER_CONFIG`); ``scheduler="tcp://HOST:PORT"`` uses an existing
 cluster instead (its workers must import the same vsplan, and with ``logs=True`` see ``DIR``).
 """
 
@@ -46,6 +47,10 @@ LOGS_DIR = "logs"
 
 #: Environment of the embedded cluster's workers: one BLAS/OpenMP thread per single-threaded worker.
 WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1"}
+#: Dask configuration of the embedded cluster's workers: no statistical profiler (a thread sampling the task's
+#: stack every 10 ms for the dashboard; it took 4-9 % of a worker's CPU and slowed its task thread by taking
+#: the GIL: paper_random_targets, 1 worker, 30-40 trials, process CPU per trial 106 -> 93 ms at load 6).
+WORKER_CONFIG = {"distributed.worker.profile.enabled": False}
 
 
 @dataclass
@@ -227,10 +232,13 @@ def _client(scheduler: str | None, workers: int) -> tuple[Any, Any, int]:
         client = Client(scheduler, timeout="30s")
         n = len(client.scheduler_info(n_workers=-1).get("workers", {})) or 1
         return client, None, n
-    cluster = LocalCluster(
-        n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-        dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR, env=dict(WORKER_ENV),
-    )  # fmt: skip
+    import dask
+
+    with dask.config.set(WORKER_CONFIG):  # read by the nannies as they start the workers
+        cluster = LocalCluster(
+            n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+            dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR, env=dict(WORKER_ENV),
+        )  # fmt: skip
     return Client(cluster), cluster, workers
 
 
