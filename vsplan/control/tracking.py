@@ -289,7 +289,8 @@ class TrajectoryTrackingIBVS:
         self._all_marks = np.ones(n, dtype=bool)
         self._all_marks.flags.writeable = False  # shared by the frames' info["marks_used"]
         # per-frame rows as lists of views (indexing a list is cheaper than slicing the stacked arrays per call)
-        self._rows = list(zip(self._flat_ref, self.L_pinv, self.ff, self.s_ref, self.ref_index.tolist(), strict=True))
+        self._rows = list(zip(self._flat_ref, self.L_pinv, self.ff, self.s_ref, self.ref_index.tolist(), self.L,
+                              strict=True))  # fmt: skip
         self._xi = np.zeros(6)
         self._final = False
         # time-stamped measurements: (frame, twist, dt L-hat_k T) of the frames applied, newest last
@@ -409,8 +410,7 @@ class TrajectoryTrackingIBVS:
         """
         tracking = k <= self.K_end
         kk = k if tracking else self.K_end
-        flat_ref, P, ff, s_ref, ref_index = self._rows[kk]
-        Lk = self.L[kk]
+        flat_ref, P, ff, s_ref, ref_index, Lk = self._rows[kk]
         stamped = measured_at is not None
         if stamped:
             if measured_at > k:  # type: ignore[operator]
