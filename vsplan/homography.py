@@ -268,7 +268,7 @@ def choose_motion(H: Array, m_star_h: Array, n_prior: Array) -> PlanarMotion | N
     """
     n, Rs, ts, ns = cv2.decomposeHomographyMat(np.asarray(H, dtype=np.float64), _I3)
     pts = m_star_h.tolist()
-    p0, p1, p2 = (float(v) for v in n_prior)
+    p0, p1, p2 = np.asarray(n_prior, dtype=float).reshape(3).tolist()
     best, best_dot = -1, -math.inf
     normals = []
     for i in range(n):

@@ -317,11 +317,11 @@ def run_servo(
     stream = on_frame is not None
     while True:
         obs = plant.observe()
-        wMc = np.array(plant.camera_pose(), dtype=float)  # copies: the record must not alias plant buffers
+        wMc = plant.camera_pose()  # copies (here and below): the record must not alias plant buffers
+        wMc = wMc.copy() if type(wMc) is np.ndarray and wMc.dtype is _F64 else np.array(wMc, dtype=float)
         c0 = perf()
         f = obs.features
-        # a copy (the record must not alias plant buffers); ndarray.copy costs a third of np.array
-        s = f.copy() if type(f) is np.ndarray and f.dtype is _F64 else np.array(f, dtype=float)
+        s = f.copy() if type(f) is np.ndarray and f.dtype is _F64 else np.array(f, dtype=float)  # copy: 1/3 of array()
         if s.shape != (n, 2):
             raise InvalidInputError(f"plant returned features of shape {s.shape}, expected {(n, 2)}")
         if moving:

@@ -152,18 +152,23 @@ class ProjectionPlant:
         """
         cP = self._camera_points()
         w, h = self.image_size
-        pts = cP.tolist()
-        if all(z > 0 for _, _, z in pts):
-            # the projection on floats (the same divide, multiply, add per coordinate as the array expression
-            # below, so the same pixels) and image_margin's test, every mark at least blob_radius_px inside
-            (fx, fy), (u0, v0) = self._fl, self._ppl
-            uv = [(x / z * fx + u0, y / z * fy + v0) for x, y, z in pts]
-            r = self.blob_radius_px
-            if all(u >= r and w - u >= r and v >= r and h - v >= r for u, v in uv):
-                p = np.array(uv)
-                if self.noise_px > 0:
-                    p = p + self.rng.normal(0.0, self.noise_px, size=p.shape)
-                return Observation(features=p)
+        # the projection on floats (the same divide, multiply, add per coordinate as the array expression
+        # below, so the same pixels) and image_margin's test, every mark in front and blob_radius_px inside
+        (fx, fy), (u0, v0) = self._fl, self._ppl
+        r = self.blob_radius_px
+        uv = []
+        for x, y, z in cP.tolist():
+            if not z > 0:
+                break
+            u, v = x / z * fx + u0, y / z * fy + v0
+            if not (u >= r and w - u >= r and v >= r and h - v >= r):
+                break
+            uv.append((u, v))
+        else:
+            p = np.array(uv)
+            if self.noise_px > 0:
+                p = p + self.rng.normal(0.0, self.noise_px, size=p.shape)
+            return Observation(features=p)
         Z = cP[:, 2]
         front = Z > 0
         with np.errstate(divide="ignore", invalid="ignore"):
