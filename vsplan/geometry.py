@@ -279,8 +279,36 @@ def integrate_twist(M: ArrayLike, T: ArrayLike, dt: float) -> Array:
     numpy's per-call cost of the dozen tiny array operations was ~4x the arithmetic. The result equals the
     matrix form up to the rounding of the sums (a few 1e-16 relative; BLAS orders and fuses them differently).
     """
-    (m00, m01, m02, m03), (m10, m11, m12, m13), (m20, m21, m22, m23), last = np.asarray(M, dtype=float).tolist()
-    vx, vy, vz, wx, wy, wz = [x * dt for x in np.asarray(T, dtype=float).reshape(6).tolist()]
+    return np.array(integrate_twist_rows(np.asarray(M, dtype=float).tolist(),
+                                         np.asarray(T, dtype=float).reshape(6).tolist(), dt))  # fmt: skip
+
+
+#: The rows of a 4x4 pose as Python floats.
+Rows4 = tuple[tuple[float, float, float, float], ...]
+
+
+def integrate_twist_rows(M: list[list[float]] | Rows4, T: list[float], dt: float) -> Rows4:
+    """:func:`integrate_twist` on Python floats (the same arithmetic; that function converts and calls this one).
+
+    For a plant that keeps its pose as floats between periods, without converting it from and to an array
+    every frame.
+
+    Parameters
+    ----------
+    M : sequence of 4 sequences of 4 floats
+        The rows of ``wMc`` (m).
+    T : sequence of 6 floats
+        The screw ``(v, w)`` (m/s, rad/s), in the moving frame.
+    dt : float
+        Duration (s).
+
+    Returns
+    -------
+    tuple of 4 tuples of 4 floats
+        The rows of ``wMc exp(dt [T])``.
+    """
+    (m00, m01, m02, m03), (m10, m11, m12, m13), (m20, m21, m22, m23), last = M
+    vx, vy, vz, wx, wy, wz = [x * dt for x in T]
     th2 = wx * wx + wy * wy + wz * wz
     if th2 < 1e-16:
         a, b, c = 1.0 - th2 / 6.0, 0.5 - th2 / 24.0, 1.0 / 6.0 - th2 / 120.0
@@ -299,15 +327,15 @@ def integrate_twist(M: ArrayLike, T: ArrayLike, dt: float) -> Array:
     ux = (1.0 + c * xx) * vx + (-b * wz + c * xy) * vy + (b * wy + c * xz) * vz
     uy = (b * wz + c * xy) * vx + (1.0 + c * yy) * vy + (-b * wx + c * yz) * vz
     uz = (-b * wy + c * xz) * vx + (b * wx + c * yz) * vy + (1.0 + c * zz) * vz
-    return np.array((
+    return (
         (m00 * r00 + m01 * r10 + m02 * r20, m00 * r01 + m01 * r11 + m02 * r21, m00 * r02 + m01 * r12 + m02 * r22,
          m00 * ux + m01 * uy + m02 * uz + m03),
         (m10 * r00 + m11 * r10 + m12 * r20, m10 * r01 + m11 * r11 + m12 * r21, m10 * r02 + m11 * r12 + m12 * r22,
          m10 * ux + m11 * uy + m12 * uz + m13),
         (m20 * r00 + m21 * r10 + m22 * r20, m20 * r01 + m21 * r11 + m22 * r21, m20 * r02 + m21 * r12 + m22 * r22,
          m20 * ux + m21 * uy + m22 * uz + m23),
-        last,
-    ))  # fmt: skip
+        tuple(last),
+    )  # fmt: skip
 
 
 def pose_error(aMb: ArrayLike, aMc: ArrayLike) -> tuple[float, float]:

@@ -19,7 +19,7 @@ from numpy.typing import ArrayLike
 from vsplan.camera import Intrinsics, InvalidInputError, image_margin, validate_image_size, validate_K
 from vsplan.geometry import (
     check_rigid,
-    integrate_twist,
+    integrate_twist_rows,
     inv_pose,
     make_pose,
     matrix_to_rotvec,
@@ -104,6 +104,7 @@ class ProjectionPlant:
         self._wMo = check_rigid(wMo, "wMo").copy()
         self._wP = transform_points(self._wMo, oP)
         self._wMc = check_rigid(wMc0, "wMc0").copy()
+        self._rows = self._wMc.tolist()  # the pose's rows as floats, for the motion
         self.dt = float(dt)
         if not np.isfinite(self.dt) or self.dt <= 0:
             raise InvalidInputError(f"dt must be > 0, got {dt}")
@@ -197,9 +198,11 @@ class ProjectionPlant:
             If ``T`` is not a finite (6,) vector (the loop checks before calling).
         """
         T = np.asarray(T, dtype=float)
-        if T.shape != (6,) or not all(map(math.isfinite, T.tolist())):
+        Tl = T.tolist()
+        if T.shape != (6,) or not all(map(math.isfinite, Tl)):
             raise InvalidInputError(f"twist must be a finite (6,) vector, got {T!r}")
-        self._wMc = integrate_twist(self._wMc, T, self.dt)
+        self._rows = integrate_twist_rows(self._rows, Tl, self.dt)  # vsplan.geometry.integrate_twist on floats
+        self._wMc = np.array(self._rows)
         if self.position_limits is None:
             return ActuationResult(_NO_JOINTS, _NO_JOINTS)
         limit = None
@@ -213,6 +216,7 @@ class ProjectionPlant:
             if limit is not None:
                 break
         self._wMc[:3, 3] = np.clip(t, lo, hi)
+        self._rows = self._wMc.tolist()
         return ActuationResult(joint_limit=limit)
 
     def camera_pose(self) -> Array:
@@ -237,6 +241,7 @@ class ProjectionPlant:
     def set_camera_pose(self, wMc: ArrayLike) -> None:
         """Teleport the camera (for sweeps that reuse one plant)."""
         self._wMc = check_rigid(wMc, "wMc").copy()
+        self._rows = self._wMc.tolist()
 
 
 def project_model(wMc: ArrayLike, wMo: ArrayLike, model_points: ArrayLike, K: ArrayLike) -> tuple[Array, Array]:
