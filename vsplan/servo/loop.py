@@ -333,7 +333,10 @@ def run_servo(
         sl = s.ravel().tolist()  # flat (u0, v0, u1, v1, ...)
         lost = obs.lost is not None
         partial = False
-        if lost and partial_ok:
+        if not lost:
+            occluded = 0
+            err = math.sqrt(_max_sq_dist(sl, goal))
+        elif partial_ok:
             seen = np.isfinite(s).all(axis=1)
             n_seen = int(seen.sum())
             occluded += 1
@@ -345,7 +348,7 @@ def run_servo(
                 err = math.sqrt(float(np.einsum("ij,ij->i", d, d).max()))
         else:
             occluded = 0
-        if not partial:
+        if lost and not partial:
             err = math.sqrt(_max_sq_dist(sl, goal))
         t = [wMc.item(3), wMc.item(7), wMc.item(11)]  # wMc[:3, 3], at half the cost of slicing
         et = math.dist(t, tg)
@@ -400,7 +403,8 @@ def run_servo(
         else:
             stamp = obs.frame  # the frame the features were measured at, when the plant stamps them
             T, info = controller.twist(s, k) if stamp is None else controller_twist(controller, s, k, stamp)
-            T = np.asarray(T, dtype=float)
+            if type(T) is not np.ndarray or T.dtype is not _F64:
+                T = np.asarray(T, dtype=float)
             used = info.get("marks_used", all_marks)
             if "event" in info:
                 events.append(dict(info["event"]))
