@@ -293,6 +293,12 @@ class TrajectoryTrackingIBVS:
                               strict=True))  # fmt: skip
         self._xi = np.zeros(6)
         self._final = False
+        # the gains as 0-d arrays for twist(): an array times a 0-d array is the same product as times a float, at
+        # two thirds of numpy's call cost (no scalar conversion)
+        self._lam0, self._dt0, self._gi0 = np.array(self.lam), np.array(self.dt), np.array(-self.integral_gain)
+        # final phase: -lam_final, and -lambda_I (lam_final / lam)^2 (the same damping ratio)
+        self._lf0 = np.array(-self.lam_final)
+        self._gf0 = np.array(-(self.integral_gain * (self.lam_final / self.lam) ** 2))
         # time-stamped measurements: (frame, twist, dt L-hat_k T) of the frames applied, newest last
         self._applied: deque[tuple[int, Array, Array]] = deque(maxlen=STAMP_HISTORY_FRAMES)
         self._stamp: int | None = None  # frame of the measurement last given (stamped mode)
@@ -452,22 +458,21 @@ class TrajectoryTrackingIBVS:
                                 f"a rank-6 interaction matrix"}  # fmt: skip
                 return np.full(6, np.nan), info
             task = pinv_full_rank(Lv) @ e[rows]
-        integral = -self.integral_gain * self._xi
+        integral = self._gi0 * self._xi  # -lambda_I xi
         if tracking:
             lam = self.lam
-            T = ff - lam * task
+            T = ff - self._lam0 * task
             T += integral
-            self._xi = self._xi + self.dt * task
+            self._xi = self._xi + self._dt0 * task
         else:
             lam = self.lam_final
             ff = np.zeros(6)
             if k == self.K_end + 1 or not self._final:
                 self._xi = np.zeros(6)  # the feed-forward error it absorbed has ended with the reference
                 self._final = True
-            gain_i = self.integral_gain * (self.lam_final / self.lam) ** 2  # same damping ratio
-            integral = -gain_i * self._xi
-            T = -lam * task + integral
-            self._xi = self._xi + self.dt * task
+            integral = self._gf0 * self._xi
+            T = self._lf0 * task + integral
+            self._xi = self._xi + self._dt0 * task
 
         info = {
             "phase": "track" if tracking else "final",
