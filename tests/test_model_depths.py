@@ -68,6 +68,23 @@ def test_more_than_four_coplanar_marks_use_the_least_squares_homography():
     np.testing.assert_allclose(Z / cP[:, 2], Z[0] / cP[0, 2], rtol=1e-8)  # measured 5.6e-16
 
 
+def test_depths_equal_the_numpy_formula_bit_for_bit():
+    """depths() computes lambda-hat = sqrt(|c_1| |c_2|) and the checks on floats: the same values as the array
+    expressions (np.linalg.norm, np.sqrt, np.all) exactly (np.array_equal; measured: 0 of 500 random views differ)."""
+    from vsplan.homography import homography_4_points
+
+    rng = np.random.default_rng(11)
+    for _ in range(500):
+        oP, _, s = _view(rng.uniform(0.04, 0.2), rng.normal(scale=0.4, size=3), (*rng.normal(scale=0.03, size=2), 0.4))
+        md = ModelPlaneDepths(oP, K_HAT)
+        G = homography_4_points(md.ab, s)
+        M = md.K_hat_inv @ G
+        lam = float(np.sqrt(np.linalg.norm(M[:, 0]) * np.linalg.norm(M[:, 1])))
+        mu = md.ab_h @ G[2]
+        Z_ref = mu / lam if mu.sum() > 0 else -mu / lam
+        assert np.all(Z_ref > 0) and np.array_equal(md.depths(s), Z_ref)
+
+
 def test_unmeasured_marks_and_bad_models():
     oP, _, s = _view()
     md = ModelPlaneDepths(oP, K)

@@ -49,6 +49,8 @@ This module imports neither PyBullet nor MCAP.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike
 
@@ -118,17 +120,20 @@ class ModelPlaneDepths:
         determine a homography, or a depth is not > 0 (the caller keeps the plan's depths then).
         """
         s = np.asarray(s, dtype=float)
-        if s.shape != self.ab.shape or not np.all(np.isfinite(s)):
+        if s.shape != self.ab.shape or not all(map(math.isfinite, s.ravel().tolist())):
             return None
         try:  # four marks: the exact closed form (the least squares of N > 4 converges to it)
             G = homography_4_points(self.ab, s) if len(s) == 4 else estimate_homography(self.ab, s)
         except DegenerateGeometryError:
             return None
         M = self.K_hat_inv @ G
-        lam = float(np.sqrt(np.linalg.norm(M[:, 0]) * np.linalg.norm(M[:, 1])))
+        # sqrt(|c_1| |c_2|): np.linalg.norm of a column is sqrt(x . x) of its contiguous copy (numpy's code,
+        # without its per-call cost)
+        c1, c2 = M[:, 0].copy(), M[:, 1].copy()
+        lam = math.sqrt(math.sqrt(c1.dot(c1)) * math.sqrt(c2.dot(c2)))
         mu = self.ab_h @ G[2]
         Z = mu / lam if mu.sum() > 0 else -mu / lam  # G is known up to sign: the marks are in front
-        if not (np.isfinite(lam) and lam > 0 and np.all(Z > 0)):
+        if not (math.isfinite(lam) and lam > 0 and all(z > 0 for z in Z.tolist())):
             return None
         return Z
 
