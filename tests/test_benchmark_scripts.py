@@ -30,4 +30,5 @@ def test_json_output_is_one_object_of_named_figures(tmp_path):
                           "--json"], capture_output=True, text=True, timeout=300, check=True)  # fmt: skip
     figures = json.loads(out.stdout)  # stdout holds only the JSON object; the table went to stderr
     assert figures["control_step_median_us"] > 0 and figures["twist_us"] > 0
+    assert figures["control_step_paper_law_median_us"] > 0 and figures["twist_paper_law_us"] > 0
     assert "control step" in out.stderr

@@ -4,7 +4,10 @@ cost of the rendered PyBullet loop.
 What is timed first: ``controller.twist`` plus the loop's per-frame bookkeeping (errors, margins, pose
 errors, convergence/divergence checks, recording), i.e. :attr:`ServoResult.compute_time_s`, which excludes
 the plant (``observe`` / ``apply_camera_twist``). Target: <= 10 us per step (median; issue 9). Also printed:
-``twist`` alone, the plant's cost, and the pseudo-inverse options.
+``twist`` alone, the plant's cost, and the pseudo-inverse options. Twice: with the default settings
+(``servo.tracking_depth = "observer"``: the known planar target's depths measured in every image,
+:mod:`vsplan.control.model_depths`; ``control_step_median_us``) and with the paper's law (``"plan"``: ``L-hat``
+at the plan's depths, Eq. 14; ``control_step_paper_law_median_us``).
 
 Then, on the PyBullet paper scene (gantry): milliseconds per render + detection + tracking
 (``BulletPlant.observe``) at 640x480 and 320x240, at the desired and the initial pose; and the real-time
@@ -13,7 +16,8 @@ target, 25 Hz) on the paper case at 640x480: simulated seconds / wall seconds. T
 
 Run: ``.venv/bin/python experiments/benchmarks/servo_speed.py [--repeats 5] [--skip-rendered] [--json]``
 (``--json``: the table on stderr, one JSON object on stdout: ``control_step_median_us``,
-``control_step_p90_us``, ``twist_us``, ``plant_us_per_frame``, ``rendered_rtf_640x480``, ...).
+``control_step_p90_us``, ``twist_us``, ``plant_us_per_frame``, the same with ``_paper_law``,
+``rendered_rtf_640x480``, ...).
 """
 
 from __future__ import annotations
@@ -27,7 +31,7 @@ from _report import report
 from vsplan import methods
 from vsplan.camera import interaction_matrix
 from vsplan.config import PlannerConfig, ServoConfig
-from vsplan.control import TrajectoryTrackingIBVS, pinv_full_rank
+from vsplan.control import pinv_full_rank
 from vsplan.scenarios import paper_case
 from vsplan.servo.loop import ServoSettings, run_servo
 from vsplan.servo.projection import ProjectionPlant
@@ -44,6 +48,44 @@ def per_call_us(fn, n: int) -> float:
             fn()
         batches.append((time.perf_counter() - t0) / n * 1e6)
     return float(np.median(batches))
+
+
+def control_step(controller, case, settings: ServoSettings, repeats: int, suffix: str, figures: dict) -> None:
+    """The closed loop on the paper case ``repeats`` times with fresh ``controller()`` s: the control step's
+    median over the pooled frames (``control_step{suffix}_median_us``), the plant's cost, and ``twist`` alone."""
+    times, frames, outcome = [], 0, None
+    plant_us = []
+    for _ in range(repeats):
+        ctl = controller()
+        plant = ProjectionPlant.from_case(case, dt=DT)
+        t0 = time.perf_counter()
+        r = run_servo(plant, ctl, settings)
+        wall = time.perf_counter() - t0
+        times.append(r.compute_time_s)
+        frames, outcome = r.frame + 1, r.outcome
+        plant_us.append((wall - r.compute_time_s.sum()) / frames * 1e6)
+    t = np.concatenate(times) * 1e6
+    print(f"  closed loop: {outcome.value} after {frames} frames, {repeats} runs pooled")
+    print(
+        f"  control step (twist + loop bookkeeping): median {np.median(t):.1f} us, "
+        f"p90 {np.percentile(t, 90):.1f} us, max {t.max():.1f} us   [target <= 10 us]"
+    )
+    print(f"  plant (ProjectionPlant observe + apply + call overhead): ~{np.median(plant_us):.1f} us per frame")
+    figures.update({f"control_step{suffix}_median_us": float(np.median(t)),
+                    f"control_step{suffix}_p90_us": float(np.percentile(t, 90)),
+                    f"plant{suffix}_us_per_frame": float(np.median(plant_us)), f"control{suffix}_frames": int(frames)})
+
+    # twist alone, cycling through the tracking and final phases with the recorded measurements
+    s_rec = r.record["s"]
+    ctl = controller()
+    idx = iter(range(10**9))
+
+    def one_twist() -> None:
+        k = next(idx) % frames
+        ctl.twist(s_rec[k], k)
+
+    figures[f"twist{suffix}_us"] = per_call_us(one_twist, 5000)
+    print(f"  controller.twist alone: {figures[f'twist{suffix}_us']:.1f} us")
 
 
 def main() -> None:
@@ -70,45 +112,16 @@ def run(args: argparse.Namespace, figures: dict) -> None:
         raise SystemExit(f"planner did not converge on the paper case: {plan.message}")
     servo = ServoConfig()
     settings = ServoSettings.from_config(servo, case.s_goal, np.eye(4))
-
-    def controller() -> TrajectoryTrackingIBVS:
-        inputs = methods.ControllerInputs(knowledge, case.s_goal, plan, servo)
-        return methods.make_controller("planned_known", inputs)[0]  # type: ignore[return-value]
-
     print(f"paper case: N = {case.model_points.shape[0]} points, plan of {plan.steps} steps, dt = {DT} s")
 
-    times, frames, outcome = [], 0, None
-    plant_us = []
-    for _ in range(args.repeats):
-        ctl = controller()
-        plant = ProjectionPlant.from_case(case, dt=DT)
-        t0 = time.perf_counter()
-        r = run_servo(plant, ctl, settings)
-        wall = time.perf_counter() - t0
-        times.append(r.compute_time_s)
-        frames, outcome = r.frame + 1, r.outcome
-        plant_us.append((wall - r.compute_time_s.sum()) / frames * 1e6)
-    t = np.concatenate(times) * 1e6
-    print(f"closed loop: {outcome.value} after {frames} frames, {args.repeats} runs pooled")
-    print(
-        f"control step (twist + loop bookkeeping): median {np.median(t):.1f} us, "
-        f"p90 {np.percentile(t, 90):.1f} us, max {t.max():.1f} us   [target <= 10 us]"
-    )
-    print(f"plant (ProjectionPlant observe + apply + call overhead): ~{np.median(plant_us):.1f} us per frame")
-    figures.update(control_step_median_us=float(np.median(t)), control_step_p90_us=float(np.percentile(t, 90)),
-                   plant_us_per_frame=float(np.median(plant_us)), control_frames=int(frames))  # fmt: skip
-
-    # twist alone, cycling through the tracking and final phases with the recorded measurements
-    s_rec = r.record["s"]
-    ctl = controller()
-    idx = iter(range(10**9))
-
-    def one_twist() -> None:
-        k = next(idx) % frames
-        ctl.twist(s_rec[k], k)
-
-    figures["twist_us"] = per_call_us(one_twist, 5000)
-    print(f"controller.twist alone: {figures['twist_us']:.1f} us")
+    # the default law (servo.tracking_depth = "observer": a known planar target's depths measured in every
+    # image, vsplan.control.model_depths), then the paper's (L-hat = L(s*_k, Z*_k), Eq. 14, the plan's depths)
+    for depth, suffix in (("observer", ""), ("plan", "_paper_law")):
+        sv = servo.model_copy(update={"tracking_depth": depth})
+        inputs = methods.ControllerInputs(knowledge, case.s_goal, plan, sv)
+        print(f"servo.tracking_depth = {depth!r}:")
+        control_step(lambda inputs=inputs: methods.make_controller("planned_known", inputs)[0], case, settings,
+                     args.repeats, suffix, figures)  # fmt: skip
 
     # the pseudo-inverse choice (L-hat^+ is precomputed per frame in the tracking controller, but the
     # classical IBVS with L at the current features needs it on every frame)
@@ -119,7 +132,7 @@ def run(args: argparse.Namespace, figures: dict) -> None:
         f"(max difference {np.abs(np.linalg.pinv(L) - pinv_full_rank(L)).max():.1e})"
     )
     t0 = time.perf_counter()
-    controller()
+    methods.make_controller("planned_known", methods.ControllerInputs(knowledge, case.s_goal, plan, servo))
     print(f"construction (resampling + {plan.steps} precomputed L-hat^+): {(time.perf_counter() - t0) * 1e3:.2f} ms")
     if not args.skip_rendered:
         rendered(figures)
