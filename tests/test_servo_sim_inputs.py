@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
+from vsplan import methods
 from vsplan.camera import InvalidInputError, PointBehindCameraError
 from vsplan.config import PlannerConfig, ServoConfig
 from vsplan.errors import TargetNotVisibleError
@@ -149,3 +150,17 @@ def test_marks_not_detected_in_a_captured_image(scene):
     plant = scene.make_plant(detector=BlobDetectorConfig(min_area=100000))  # no blob is that large
     with pytest.raises(TargetNotVisibleError, match="desired image: not every mark is measured"):
         measure_views(plant, scene)
+
+
+def test_the_pipelines_plans_keep_the_rendered_disks_off_the_border(scene, views):
+    """``plan_from_views`` (and the plan stage) tell the planner the rendered disks' radius, as the sweep's
+    rendered backend does (``Knowledge.mark_radius_m``, :func:`vsplan.planning.core.border_clearance`): the plan
+    differs from the point-feature plan of the same views."""
+    K = scene.intrinsics.K
+    plan = plan_from_views(scene, views, "planned_known", K, 0.4)
+    assert plan.options["mark_radius_m"] == scene.target.disk_radius == 0.012
+    kn = methods.Knowledge(K, 0.4, scene.oP, scene.intrinsics.image_size)  # mark_radius_m = 0: points
+    points = methods.plan("planned_known", kn, views.s_init, views.s_goal, PlannerConfig())
+    assert points.options["mark_radius_m"] == 0.0
+    assert plan.converged and points.converged
+    assert plan.steps != points.steps or not np.array_equal(plan.features, points.features)

@@ -134,9 +134,10 @@ def test_converged_cases_reach_the_goal_in_view(paper_run, name):
         # exact calibration: measured 0.25 / 0.25 px; the issue's target is <= 1 px
         ("fig5_known_target", 1.0),
         ("fig6_planar", 1.0),
-        # +20 % on K and d*: measured 5.29 px with the integral tracking law (12.07 px with the paper's
-        # proportional law); the H1 floor of this plan is 4.53 px. 5.5 px bounds it near the measured value.
-        ("fig7_planar_20pct_error", 5.75),  # measured 5.61 px on the smooth-barrier plan (5.29 before)
+        # +20 % on K and d*: measured 5.86 px with the integral tracking law on the plan whose barrier keeps
+        # the disks' image radius off the border (5.73 px on the point-feature plan; 12.07 px with the paper's
+        # proportional law); the H1 floor is ~4.6 px. 6.0 px bounds it near the measured value.
+        ("fig7_planar_20pct_error", 6.0),
     ],
 )
 def test_planned_cases_track_the_plan(paper_run, name, max_tracking_px):
@@ -163,7 +164,8 @@ def test_measured_views_are_the_documented_images():
 def test_occluder_cases_have_the_stated_outcome(paper_run, name):
     """README: with the occlusion potential the plan goes around the plate and the run converges, the true
     mark centres >= 59.4 px (measured) from its silhouette (a disk is <= 24 px in radius); without it, mark 2's
-    centre goes behind the plate at frame 109 and the tracker loses it at frame 110 (measured)."""
+    centre goes behind the plate at frame 102 and the tracker loses it at frame 103 (measured; 109 / 110 on the plan
+    whose barrier ignored the disks' radius)."""
     m = paper_run(name)
     assert m["plan_status"] == "converged"
     assert m["outcome"] == OCCLUDER[name], m["outcome_message"]
@@ -173,4 +175,4 @@ def test_occluder_cases_have_the_stated_outcome(paper_run, name):
         assert m["final_feature_error_px"] <= 0.5
     else:
         assert "mark 2 not detected" in m["outcome_message"]
-        assert abs(m["first_occluded_frame"] - 109) <= 1 and abs(m["outcome_frame"] - 110) <= 1
+        assert abs(m["first_occluded_frame"] - 102) <= 1 and abs(m["outcome_frame"] - 103) <= 1

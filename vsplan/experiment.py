@@ -91,7 +91,8 @@ def plan_from_views(
     planner : PlannerConfig, optional
         Planner settings (defaults: :class:`~vsplan.config.PlannerConfig`'s).
     """
-    kn = Knowledge(np.asarray(K_hat, dtype=float), float(d_star_hat), scene.oP, scene.intrinsics.image_size)
+    kn = Knowledge(np.asarray(K_hat, dtype=float), float(d_star_hat), scene.oP, scene.intrinsics.image_size,
+                   mark_radius_m=scene.target.disk_radius)  # the rendered disks stay off the border
     return plan_method(method, kn, views.s_init, views.s_goal, planner if planner is not None else PlannerConfig())
 
 

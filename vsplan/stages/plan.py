@@ -87,7 +87,8 @@ def run_plan(
         oX = [occluder_vertices(spec) for spec in occluder_specs(cfg)]
         gMo = inv_pose(wMc_goal) @ wMo  # the occluders' pose in the goal camera frame (planar planner)
         knowledge = Knowledge(calib.K_used, calib.d_star_hat, oP, (w, h), tuple(oX),
-                              tuple(X @ gMo[:3, :3].T + gMo[:3, 3] for X in oX), joints=joints)  # fmt: skip
+                              tuple(X @ gMo[:3, :3].T + gMo[:3, 3] for X in oX), joints=joints,
+                              mark_radius_m=cfg.scene.disk_radius_m)  # fmt: skip
         plan = plan_method(experiment_method(pc.method, "tracking"), knowledge, s_init, s_goal, pc)
     planning_time = time.perf_counter() - t0
     dt = plan_dt_of(cfg)
