@@ -422,16 +422,22 @@ class TrajectoryTrackingIBVS:
             if measured_at > k:  # type: ignore[operator]
                 raise InvalidInputError(f"measured_at = {measured_at} is after the control frame k = {k}")
             fresh = measured_at != self._stamp
+        # The feedback's L-hat_k = L(s*_k, Z-hat): the observer's depths (none before any motion, k = 0) or the
+        # ones measured in the image s (a stale one's: its frame's); the plan's where there are none (or a
+        # point would be behind the camera). The feed-forward ff stays the plan's.
+        Z = None
         if self.observer is not None:
             if stamped:
-                P, ff, Lk = self._observed_rows_stamped(s, k, kk, P, ff, Lk, int(measured_at), fresh)  # type: ignore[arg-type]
+                self._observe_stamped(s, int(measured_at), fresh)  # type: ignore[arg-type]
             else:
-                P, ff, Lk = self._observed_rows(s, k, kk, P, ff, Lk)
-        elif self.model_depths is not None:  # the depths of the image s (a stale one's: its frame's)
+                self._observe(s)
+            if k > 0:
+                Z = self.observer.depths(self.x_ref[kk])
+        elif self.model_depths is not None:
             Z = self.model_depths.depths(s)
-            if Z is not None:
-                Lk = interaction_matrix(self.x_ref[kk], Z)
-                P = pinv_full_rank(Lk)
+        if Z is not None:
+            Lk = interaction_matrix(self.x_ref[kk], Z)
+            P = pinv_full_rank(Lk)
         x = self._norm.flat(s)
         moved = None
         if stamped:
@@ -501,46 +507,30 @@ class TrajectoryTrackingIBVS:
                 moved += dx
         return moved
 
-    def _observed_rows_stamped(
-        self, s: Array, k: int, kk: int, P: Array, ff: Array, Lk: Array, m: int, fresh: bool
-    ) -> tuple[Array, Array, Array]:
-        """:meth:`_observed_rows` for a measurement of frame ``m``: the observer is corrected by the pair of
+    def _observe_stamped(self, s: Array, m: int, fresh: bool) -> None:
+        """:meth:`_observe` for a measurement of frame ``m``: the observer is corrected by the pair of
         measurements of frames ``m - 1`` and ``m`` with the twist applied at ``m - 1``; a stale measurement
         (the frame already given) does not correct it, and over a gap it is only predicted with the twists
         applied (a measurement of ``m`` paired with one of ``m - 2`` or older is not a one-period flow)."""
         assert self.observer is not None
-        if fresh:
-            x = self._norm(np.asarray(s, dtype=float))
-            last = self._stamp
-            applied = {j: T for j, T, _dx in self._applied if last is not None and last <= j < m}
-            if self._x_prev is not None and last is not None and m == last + 1 and last in applied:
-                self.observer.update(self._x_prev, x, applied[last])
-            else:
-                blank = np.full_like(x, np.nan)
-                for j in sorted(applied):
-                    self.observer.update(blank, blank, applied[j])  # prediction only (no mark measured)
-            self._x_prev = x
-        if k == 0:
-            return P, ff, Lk
-        Z = self.observer.depths(self.x_ref[kk])
-        if Z is None:
-            return P, ff, Lk
-        Lk = interaction_matrix(self.x_ref[kk], Z)
-        return pinv_full_rank(Lk), ff, Lk
+        if not fresh:
+            return
+        x = self._norm(np.asarray(s, dtype=float))
+        last = self._stamp
+        applied = {j: T for j, T, _dx in self._applied if last is not None and last <= j < m}
+        if self._x_prev is not None and last is not None and m == last + 1 and last in applied:
+            self.observer.update(self._x_prev, x, applied[last])
+        else:
+            blank = np.full_like(x, np.nan)
+            for j in sorted(applied):
+                self.observer.update(blank, blank, applied[j])  # prediction only (no mark measured)
+        self._x_prev = x
 
-    def _observed_rows(self, s: Array, k: int, kk: int, P: Array, ff: Array, Lk: Array) -> tuple[Array, Array, Array]:
-        """``L-hat^+`` and ``L-hat`` of the feedback at frame ``kk`` with the observer's depths (see
-        ``depth_observer``; the feed-forward ``ff`` is the plan's, returned unchanged); the plan's when the
-        observer has no motion yet or puts a point behind the camera."""
+    def _observe(self, s: Array) -> None:
+        """Correct the depth observer with the image motion from the previous measurement to ``s`` under the
+        twist applied in between (see ``depth_observer``)."""
         assert self.observer is not None
         x = self._norm(np.asarray(s, dtype=float))
         if self._x_prev is not None and self._T_prev is not None:
             self.observer.update(self._x_prev, x, self._T_prev)
         self._x_prev, self._T_prev = x, None
-        if k == 0:
-            return P, ff, Lk
-        Z = self.observer.depths(self.x_ref[kk])
-        if Z is None:
-            return P, ff, Lk
-        Lk = interaction_matrix(self.x_ref[kk], Z)
-        return pinv_full_rank(Lk), ff, Lk
