@@ -113,17 +113,17 @@ def test_observer_converges_to_the_true_plane_from_a_wrong_one():
     assert rel_after < 0.02, rel_after  # measured 6.1e-3
 
 
-def test_update_with_every_mark_measured_equals_the_matrix_form_bit_for_bit():
-    """update()'s path for a frame with every mark measured (floats, BLAS products kept) gives exactly what the
-    matrix form (_update_general: transition, transition_jacobian, measurement_matrix) gives: the same w and P,
-    bit for bit (np.array_equal; measured: 0 of 3000 random frames and 0 of 1221 sweep frames differ), on random
-    planes, twists, covariances, 3 to 6 marks; and a frame with a missing mark takes the matrix form."""
+def test_update_with_a_missing_mark_is_the_matrix_form():
+    """update() with a mark not measured (NaN) is _update_general (transition, transition_jacobian,
+    measurement_matrix) bit for bit, leaving that mark out; with every mark measured it is the compiled
+    counterpart (tests/test_control_kernels.py::test_observer_update_equals_the_matrix_form)."""
     rng = np.random.default_rng(7)
     obs, _ = _observer()
-    for _ in range(3000):
+    for _ in range(200):
         n = int(rng.integers(3, 7))
         x_prev = rng.normal(scale=0.3, size=(n, 2))
         x = x_prev + rng.normal(scale=0.01, size=(n, 2))
+        x[int(rng.integers(n))] = np.nan
         T = rng.normal(scale=0.3, size=6)
         w, A = rng.normal(size=3), rng.normal(size=(3, 3))
         P = A @ A.T * rng.uniform(0.01, 1.0)
@@ -132,14 +132,7 @@ def test_update_with_every_mark_measured_equals_the_matrix_form_bit_for_bit():
         fast = obs.w.copy(), obs.P.copy()
         obs.w, obs.P = w.copy(), P.copy()
         obs._update_general(x_prev, x, T)
-        assert np.array_equal(fast[0], obs.w) and np.array_equal(fast[1], obs.P)
-    x[0] = np.nan  # one mark not measured: the general path leaves it out
-    obs.w, obs.P = w.copy(), P.copy()
-    obs.update(x_prev, x, T)
-    fast = obs.w.copy(), obs.P.copy()
-    obs.w, obs.P = w.copy(), P.copy()
-    obs._update_general(x_prev, x, T)
-    assert np.all(np.isfinite(fast[0])) and np.array_equal(fast[0], obs.w) and np.array_equal(fast[1], obs.P)
+        assert np.all(np.isfinite(fast[0])) and np.array_equal(fast[0], obs.w) and np.array_equal(fast[1], obs.P)
 
 
 def test_observer_refuses_bad_input():

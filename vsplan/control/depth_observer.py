@@ -81,21 +81,6 @@ PROCESS_SIGMA = 1.5
 PIXEL_SIGMA = 0.5
 
 
-#: The identity of the 3x3 covariance (read-only), and of the (2N)x(2N) innovation covariances by size.
-_EYE3 = np.eye(3)
-_EYE3.flags.writeable = False
-_EYES: dict[int, Array] = {}
-
-
-def _eye(n: int) -> Array:
-    """``np.eye(n)``, made once per size (read-only)."""
-    eye = _EYES.get(n)
-    if eye is None:
-        eye = _EYES[n] = np.eye(n)
-        eye.flags.writeable = False
-    return eye
-
-
 def _skew(a: Array) -> Array:
     return np.array(((0.0, -a[2], a[1]), (a[2], 0.0, -a[0]), (-a[1], a[0], 0.0)))
 
@@ -142,6 +127,9 @@ class PlaneDepthObserver:
         self.r = 2.0 * (float(pixel_sigma) / float(fx) / self.dt) ** 2  # the difference of two noisy images
         self.w0 = np.linalg.lstsq(_homogeneous(x0), 1.0 / Z0, rcond=None)[0]
         self.P0 = (float(initial_sigma) * float(np.linalg.norm(self.w0))) ** 2 * np.eye(3)
+        from vsplan.control._kernels import observer_update  # numba: imported with the first observer
+
+        self._compiled_update = observer_update
         self.reset()
 
     def reset(self) -> None:
@@ -172,14 +160,19 @@ class PlaneDepthObserver:
         """Predict with the twist ``T`` (6,) applied between the images ``x_prev`` and ``x`` (N, 2, normalized),
         then correct with their displacement. Rows with NaN (marks not measured) are left out.
 
-        With every mark measured (the common frame) this is :meth:`_update_measured`, the same arithmetic with a
-        third of the numpy calls; otherwise :meth:`_update_general`.
+        With every mark measured (the common frame) this is :func:`vsplan.control._kernels.observer_update`, the
+        compiled counterpart of :meth:`_update_general` (equal to rounding); otherwise, or if the innovation
+        covariance is singular, :meth:`_update_general` itself.
         """
-        xl, pl = x.ravel().tolist(), x_prev.ravel().tolist()
-        if len(xl) >= 4 and all(map(math.isfinite, xl)) and all(map(math.isfinite, pl)):
-            self._update_measured(xl, pl, np.asarray(T, dtype=float))
-        else:
-            self._update_general(x_prev, x, T)
+        xf = np.ascontiguousarray(x, dtype=float).reshape(-1)
+        pf = np.ascontiguousarray(x_prev, dtype=float).reshape(-1)
+        Tf = np.ascontiguousarray(T, dtype=float)
+        if xf.shape[0] >= 4 and xf.shape == pf.shape and Tf.shape == (6,):
+            if self.w.flags.writeable and self.P.flags.writeable and self._compiled_update(
+                self.w, self.P, pf, xf, Tf, self.dt, self.q, self.r
+            ):
+                return
+        self._update_general(x_prev, x, T)
 
     def _update_general(self, x_prev: Array, x: Array, T: Array) -> None:
         """:meth:`update` in matrix form (:meth:`transition`, :meth:`transition_jacobian`,
@@ -198,49 +191,6 @@ class PlaneDepthObserver:
             w = w + G @ (y - D @ w)
             P = (np.eye(3) - G @ D) @ P
         self.w, self.P = w, 0.5 * (P + P.T)
-
-    def _update_measured(self, xl: list[float], pl: list[float], T: Array) -> None:
-        """:meth:`_update_general` with every mark measured (``xl``, ``pl``: ``x``, ``x_prev`` flattened to
-        floats), equal to it bit for bit (``tests/test_depth_observer.py``; only the sign of an exact zero may
-        differ): the elementwise parts (the cross product, the transition Jacobian, ``L(x_m, 1)`` of Eq. 4,
-        the outer products of ``D``) on Python floats, each product and sum as numpy evaluates it; every
-        product numpy hands to BLAS (which fuses multiply-adds, as Python floats cannot) is the same numpy
-        call on the same operands."""
-        dt = self.dt
-        w0 = self.w
-        v, om = T[:3], T[3:]
-        c = float(w0 @ v)
-        (a0, a1, a2), (o0, o1, o2), (v0, v1, v2) = w0.tolist(), om.tolist(), v.tolist()
-        # transition(): w + dt (-(omega x w) + w c), numpy's cross being (o1 a2 - o2 a1, ...) elementwise
-        w = np.array((a0 + dt * (-(o1 * a2 - o2 * a1) + a0 * c), a1 + dt * (-(o2 * a0 - o0 * a2) + a1 * c),
-                      a2 + dt * (-(o0 * a1 - o1 * a0) + a2 * c)))  # fmt: skip
-        # transition_jacobian(): I + dt (-[omega]_x + c I + w v^T) (the zeros of I and c I add nothing off the diagonal)
-        F = np.array((
-            (1.0 + dt * (c + a0 * v0), dt * (o2 + a0 * v1), dt * (-o1 + a0 * v2)),
-            (dt * (-o2 + a1 * v0), 1.0 + dt * (c + a1 * v1), dt * (o0 + a1 * v2)),
-            (dt * (o1 + a2 * v0), dt * (-o0 + a2 * v1), 1.0 + dt * (c + a2 * v2)),
-        ))  # fmt: skip
-        dw = w - w0
-        P = F @ self.P @ F.T + (self.q * math.sqrt(dw.dot(dw))) ** 2 * _EYE3  # norm(dw) is sqrt(dw . dw)
-        # L(x_m, 1) (Eq. 4 at the mid-points, Z = 1) and the measured displacement rate
-        L_rows, flow, mid = [], [], []
-        for i in range(0, len(xl), 2):
-            xm, ym = 0.5 * (xl[i] + pl[i]), 0.5 * (xl[i + 1] + pl[i + 1])
-            L_rows.append(((-1.0, 0.0, xm, xm * ym, -(1.0 + xm * xm), ym),
-                           (0.0, -1.0, ym, 1.0 + ym * ym, -xm * ym, -xm)))  # fmt: skip
-            flow.append(((xl[i] - pl[i]) / dt, (xl[i + 1] - pl[i + 1]) / dt))
-            mid.append((xm, ym))
-        L = np.array(L_rows)
-        y = (np.array(flow) - L[:, :, 3:] @ om).reshape(-1)
-        # measurement_matrix(): D_j = (L_v(x_j) v) x-bar_j^T, x-bar_j = (x_j, y_j, 1)
-        D = np.array([(lv * xm, lv * ym, lv) for (xm, ym), pair in zip(mid, (L[:, :, :3] @ v).tolist(), strict=True)
-                      for lv in pair])  # fmt: skip
-        DP = D @ P
-        S = DP @ D.T + self.r * _eye(len(y))
-        G = np.linalg.solve(S, DP).T  # Kalman gain P D^T S^-1 (S symmetric)
-        self.w = w + G @ (y - D @ w)
-        P = (_EYE3 - G @ D) @ P
-        self.P = 0.5 * (P + P.T)
 
     def depths(self, x: Array) -> Array | None:
         """``Z_j = 1 / (x-bar_j^T w)`` (m) at the normalized points ``x`` (N, 2); None if one is not > 0."""

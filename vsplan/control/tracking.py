@@ -285,6 +285,8 @@ class TrajectoryTrackingIBVS:
             raise InvalidInputError(f"model_points has {len(self.model_depths.ab)} marks, the plan {n}")
         self._x_prev: Array | None = None
         self._T_prev: Array | None = None
+        self.L_pinv = np.ascontiguousarray(self.L_pinv)
+        self.ff = np.ascontiguousarray(self.ff)
         self._flat_ref = self.x_ref.reshape(n_frames, 2 * n)
         self._all_marks = np.ones(n, dtype=bool)
         self._all_marks.flags.writeable = False  # shared by the frames' info["marks_used"]
@@ -302,6 +304,35 @@ class TrajectoryTrackingIBVS:
         # time-stamped measurements: (frame, twist, dt L-hat_k T) of the frames applied, newest last
         self._applied: deque[tuple[int, Array, Array]] = deque(maxlen=STAMP_HISTORY_FRAMES)
         self._stamp: int | None = None  # frame of the measurement last given (stamped mode)
+        self._setup_kernel()
+
+    def _setup_kernel(self) -> None:
+        """The compiled frame (:func:`vsplan.control._kernels.tracking_step`) and its constant arguments: used by
+        :meth:`twist` for an unstamped frame with every mark measured (four marks for the measured model depths)."""
+        from vsplan.control import _kernels  # numba: imported with the first tracking law
+
+        self._kernels = _kernels
+        n = self.n_points
+        self._pp_k = np.ascontiguousarray(self._norm._pp)
+        self._inv_f_k = np.ascontiguousarray(self._norm._inv_f)
+        self._ab_k, self._Kinv_k = np.zeros((4, 2)), np.eye(3)  # placeholders when not measured in the image
+        self._w_k = np.zeros(3)
+        self._depth_mode = _kernels.PLAN_DEPTHS
+        self._step = _kernels.tracking_step
+        if self.observer is not None:
+            self._depth_mode = _kernels.PLANE_DEPTHS
+        elif self.model_depths is not None:
+            if n == 4:
+                self._depth_mode = _kernels.MODEL_DEPTHS
+                self._ab_k = np.ascontiguousarray(self.model_depths.ab)
+                self._Kinv_k = np.ascontiguousarray(self.model_depths.K_hat_inv)
+            else:  # the least-squares homography of N > 4 marks has no compiled counterpart
+                self._step = None
+        self._out_len = 18 + 2 * n
+        self._L_k = np.empty((2 * n, 6))  # the kernel's measured-depth L-hat_k (scratch, read at once)
+        self._gain_final = self.integral_gain * (self.lam_final / self.lam) ** 2
+        self._zero6 = np.zeros(6)
+        self._zero6.flags.writeable = False
 
     @classmethod
     def from_plan(
@@ -431,6 +462,11 @@ class TrajectoryTrackingIBVS:
                 self._observe_stamped(s, int(measured_at), fresh)  # type: ignore[arg-type]
             else:
                 self._observe(s)
+        if self._step is not None and (not stamped or measured_at == k):  # nothing to predict: the compiled frame
+            compiled = self._compiled_twist(s, k, kk, tracking, stamped)
+            if compiled is not None:
+                return compiled
+        if self.observer is not None:
             if k > 0:
                 Z = self.observer.depths(self.x_ref[kk])
         elif self.model_depths is not None:
@@ -496,6 +532,53 @@ class TrajectoryTrackingIBVS:
             self._T_prev = T if math.isfinite(T.dot(T)) else None
         if stamped and math.isfinite(T.dot(T)):
             self._applied.append((k, T, self.dt * Lk.dot(T)))
+        return T, info
+
+    def _compiled_twist(
+        self, s: Array, k: int, kk: int, tracking: bool, stamped: bool
+    ) -> tuple[Array, dict[str, Any]] | None:
+        """:meth:`twist` of a frame measured at ``k`` by :func:`vsplan.control._kernels.tracking_step` (the same law
+        and depths, to rounding); None when a mark is not measured or the measured depths' normal matrix is
+        singular (the caller then takes the reference path, which treats those cases). The depth observer has
+        been updated by the caller."""
+        flat_ref, P, ff, s_ref, ref_index, Lk = self._rows[kk]
+        mode = self._depth_mode
+        w = self._w_k
+        if self.observer is not None:
+            if k > 0:
+                w = self.observer.w
+            else:  # no motion yet: the plan's depths
+                mode = self._kernels.PLAN_DEPTHS
+        xi = self._xi
+        reset = not tracking and (k == self.K_end + 1 or not self._final)
+        if reset:
+            xi = np.zeros(6)  # the feed-forward error the integral absorbed has ended with the reference
+        lam, gain = (self.lam, self.integral_gain) if tracking else (self.lam_final, self._gain_final)
+        out = np.empty(self._out_len)
+        used = self._step(s, self._pp_k, self._inv_f_k, flat_ref, P, ff, xi, lam, gain, self.dt, tracking, mode,
+                          self.x_ref[kk], self._ab_k, self._Kinv_k, w, self._L_k, out)  # fmt: skip
+        if used < 0:
+            return None
+        if reset:
+            self._final = True
+        T = out[:6]
+        self._xi = out[12:18]
+        info = {
+            "phase": "track" if tracking else "final",
+            "s_star": s_ref,
+            "error": out[18:],
+            "lambda": lam,
+            "ref_index": ref_index,
+            "feedforward": ff if tracking else self._zero6,
+            "integral": out[6:12],
+            "marks_used": self._all_marks,
+        }
+        if self.observer is not None:
+            self._T_prev = T if math.isfinite(T.dot(T)) else None
+        if stamped:
+            self._stamp = k
+            if math.isfinite(T.dot(T)):
+                self._applied.append((k, T, self.dt * (Lk if used == self._kernels.PLAN_DEPTHS else self._L_k).dot(T)))
         return T, info
 
     def _motion_since(self, m: int) -> Array:

@@ -1,0 +1,176 @@
+"""The compiled per-frame kernels of the tracking law (vsplan.control._kernels) equal their readable references:
+bit for bit where the reference is elementwise arithmetic on floats (the 4-point homography, Eq. 4's L); to
+rounding where it calls BLAS / LAPACK. A product alone (the twist at the plan's depths) agrees to 1e-13
+relative (measured 3.5e-16); where a solve enters (the normal equations of a measured-depth L-hat, the
+observer's innovation covariance) the two roundings differ by up to cond * eps (cond(L)^2 for the normal
+equations: ~1e5 for four marks of a 0.1 m square at 0.5 m), so 1e-10 relative is asserted there (measured:
+twist 8.3e-12 with the model depths, 3.9e-13 with the observer; observer step median 2.8e-14, worst 5.0e-12
+of 2000 random steps)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vsplan.camera import interaction_matrix
+from vsplan.control import TrajectoryTrackingIBVS, pinv_full_rank
+from vsplan.control import _kernels as kern
+from vsplan.control.depth_observer import PlaneDepthObserver
+from vsplan.control.model_depths import ModelPlaneDepths
+from vsplan.errors import DegenerateGeometryError
+from vsplan.homography import homography_4_points
+
+RTOL = 1e-13
+#: Where a solve enters (module docstring).
+RTOL_SOLVE = 1e-10
+
+K = np.array([[800.0, 0.0, 320.0], [0.0, 780.0, 240.0], [0.0, 0.0, 1.0]])
+K_HAT = np.array([[880.0, 0.0, 352.0], [0.0, 858.0, 264.0], [0.0, 0.0, 1.0]])
+
+
+def close(a, b, rtol=RTOL) -> bool:
+    """``|a - b| <= rtol max|b|`` (relative to the array's scale: entries near zero carry the others' rounding)."""
+    a, b = np.asarray(a), np.asarray(b)
+    if a.shape != b.shape or not np.array_equal(np.isnan(a), np.isnan(b)):
+        return False
+    a, b = a[~np.isnan(b)], b[~np.isnan(b)]
+    return bool(np.all(np.abs(a - b) <= rtol * max(np.abs(b).max(initial=0.0), 1e-300)))
+
+
+def _square(rng, side=0.1):
+    """Four coplanar model points (m), a random square in a random plane, and a camera pose looking at them."""
+    ab = side * np.array([[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]]) + rng.normal(scale=0.01, size=(4, 2))
+    return np.column_stack((ab, np.zeros(4)))
+
+
+def _project(P, R, t, K_):
+    X = P @ R.T + t
+    return (X[:, :2] / X[:, 2:]) @ K_[:2, :2].T + K_[:2, 2], X[:, 2]
+
+
+def _rot(rng, scale=0.3):
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_rotvec(rng.normal(scale=scale, size=3)).as_matrix()
+
+
+def test_homography_and_interaction_matrix_equal_the_reference_bit_for_bit():
+    rng = np.random.default_rng(1)
+    H = np.empty((3, 3))
+    for _ in range(2000):
+        ps, pc = rng.normal(size=(4, 2)), rng.normal(size=(4, 2))
+        assert kern.homography_4_points(ps, pc, H)
+        assert np.array_equal(H, homography_4_points(ps, pc))
+        x, Z = rng.normal(scale=0.3, size=(4, 2)), rng.uniform(0.2, 2.0, size=4)
+        L = np.empty((8, 6))
+        kern.interaction_matrix(x, Z, L)
+        assert np.array_equal(L, interaction_matrix(x, Z))
+    ps[2] = 0.5 * (ps[0] + ps[1])  # three collinear points: the reference raises, the kernel says False
+    with pytest.raises(DegenerateGeometryError):
+        homography_4_points(ps, pc)
+    assert not kern.homography_4_points(ps, pc, H)
+
+
+def test_pinv_normal_equals_pinv_full_rank():
+    """The two solutions of the normal equations differ by rounding amplified by ``cond(L^T L) = cond(L)^2``
+    (measured: at most 0.7 cond(L)^2 eps relative over these 1500 matrices, i.e. 2e-11 for four points, 1.5e-10
+    for three; the reference's own accuracy, pinv_full_rank's docstring), and the kernel is as close to the SVD
+    pseudo-inverse as the reference is."""
+    rng = np.random.default_rng(2)
+    eps = np.finfo(float).eps
+    for n in (3, 4, 6):
+        for _ in range(500):
+            L = interaction_matrix(rng.normal(scale=0.3, size=(n, 2)), rng.uniform(0.2, 2.0, size=n))
+            P = np.empty((6, 2 * n))
+            assert kern.pinv_normal(L, P)
+            ref, svd = pinv_full_rank(L), np.linalg.pinv(L)
+            c2 = np.linalg.cond(L) ** 2
+            assert close(P, ref, rtol=c2 * eps)
+            assert np.abs(P - svd).max() <= 2.0 * np.abs(ref - svd).max() + c2 * eps * np.abs(svd).max()
+    assert not kern.pinv_normal(np.zeros((8, 6)), np.empty((6, 8)))  # singular normal matrix
+
+
+def test_model_depths_equal_the_reference():
+    rng = np.random.default_rng(3)
+    Z = np.empty(4)
+    for _ in range(1000):
+        P = _square(rng)
+        s, _ = _project(P, _rot(rng), np.array([0.0, 0.0, 0.4]) + rng.normal(scale=0.05, size=3), K)
+        ref = ModelPlaneDepths(P, K_HAT)
+        assert kern.model_depths(np.ascontiguousarray(ref.ab), s, ref.K_hat_inv, Z)
+        assert close(Z, ref.depths(s), 1e-14)
+    s[2] = 0.5 * (s[0] + s[1])
+    assert ref.depths(s) is None and not kern.model_depths(np.ascontiguousarray(ref.ab), s, ref.K_hat_inv, Z)
+
+
+def test_observer_update_equals_the_matrix_form():
+    rng = np.random.default_rng(4)
+    x0 = rng.normal(scale=0.2, size=(4, 2))
+    obs = PlaneDepthObserver(x0, np.full(4, 0.5), 0.04, 800.0)
+    for _ in range(2000):
+        n = int(rng.integers(2, 7))
+        x_prev = rng.normal(scale=0.3, size=(n, 2))
+        x = x_prev + rng.normal(scale=0.01, size=(n, 2))
+        T = rng.normal(scale=0.3, size=6)
+        w, A = rng.normal(size=3), rng.normal(size=(3, 3))
+        P = A @ A.T * rng.uniform(0.01, 1.0)
+        wk, Pk = w.copy(), P.copy()
+        assert kern.observer_update(wk, Pk, x_prev.ravel(), x.ravel(), T, obs.dt, obs.q, obs.r)
+        obs.w, obs.P = w.copy(), P.copy()
+        obs._update_general(x_prev, x, T)
+        assert close(wk, obs.w, RTOL_SOLVE) and close(Pk, obs.P, RTOL_SOLVE)
+        obs.w, obs.P = w.copy(), P.copy()  # update() takes the kernel
+        obs.update(x_prev, x, T)
+        assert np.array_equal(wk, obs.w) and np.array_equal(Pk, obs.P)
+    x[0] = np.nan  # a mark not measured: nothing changed, update() takes the matrix form
+    wk, Pk = w.copy(), P.copy()
+    assert not kern.observer_update(wk, Pk, x_prev.ravel(), x.ravel(), T, obs.dt, obs.q, obs.r)
+    assert np.array_equal(wk, w) and np.array_equal(Pk, P)
+
+
+def _plan(rng, steps=40):
+    """A random known-target plan: the model, the planned images (px) and depths along a smooth camera path."""
+    P = _square(rng)
+    R0, R1 = _rot(rng), np.eye(3)
+    t0, t1 = np.array([0.05, -0.03, 0.5]), np.array([0.0, 0.0, 0.4])
+    s, Z = [], []
+    for u in np.linspace(0.0, 1.0, steps):
+        from scipy.spatial.transform import Rotation, Slerp
+
+        R = Slerp([0, 1], Rotation.from_matrix([R0, R1]))(u).as_matrix()
+        sk, Zk = _project(P, R, (1 - u) * t0 + u * t1, K)
+        s.append(sk)
+        Z.append(Zk)
+    return P, np.array(s), np.array(Z)
+
+
+@pytest.mark.parametrize("depth", ["plan", "model", "observer"])
+def test_compiled_twist_equals_the_reference_path(depth):
+    """twist() through tracking_step (the default) and through the numpy reference (``_step = None``) on the same
+    random measurements (2 px noise), along the tracking phase and into the final phase: the same phase, twist,
+    error, integral and feed-forward (module docstring's tolerances, relative to each vector's size); a frame
+    with a mark not measured takes the reference path in both."""
+    rng = np.random.default_rng({"plan": 5, "model": 6, "observer": 7}[depth])
+    P, s_star, Z_star = _plan(rng)
+    kwargs = {"model": {"model_points": P}, "observer": {"depth_observer": True}}.get(depth, {})
+    fast = TrajectoryTrackingIBVS(s_star, Z_star, K_HAT, 0.04, lam=3.0, lam_final=0.5, **kwargs)
+    ref = TrajectoryTrackingIBVS(s_star, Z_star, K_HAT, 0.04, lam=3.0, lam_final=0.5, **kwargs)
+    ref._step = None
+    assert fast._step is not None
+    rtol = RTOL if depth == "plan" else RTOL_SOLVE
+    for ctl in (fast, ref):
+        ctl.reset()
+    for k in range(fast.K_end + 15):
+        s = s_star[min(k, len(s_star) - 1)] + rng.normal(scale=2.0, size=(4, 2))
+        if k == 20:
+            s[1] = np.nan
+        Tf, info_f = fast.twist(s.copy(), k)
+        Tr, info_r = ref.twist(s.copy(), k)
+        assert info_f["phase"] == info_r["phase"]
+        assert np.array_equal(info_f["marks_used"], info_r["marks_used"])
+        if k == 20:
+            assert not info_f["marks_used"][1]
+        assert close(Tf, Tr, rtol), (k, Tf, Tr)
+        for key in ("error", "integral", "feedforward"):
+            assert close(info_f[key], info_r[key], rtol) or (not np.any(info_r[key]) and not np.any(info_f[key])), key
+        assert close(fast._xi, ref._xi, rtol) or not np.any(ref._xi)

@@ -1,0 +1,413 @@
+r"""Compiled (numba) per-frame kernels of the trajectory-tracking law, Eq. (4), (5) and (14)-(16).
+
+Each function is a scalar, loop-level transcription of a readable reference that stays in the code, called
+for the common frame (every mark measured, no time stamp) where numpy's per-call cost on (2N, 6) arrays
+dominates:
+
+* :func:`tracking_step`: one frame of :meth:`vsplan.control.tracking.TrajectoryTrackingIBVS.twist`
+  (Eq. 14-16 with the integral term): normalization with ``K_hat``, ``e = x - x*_k``, the feedback's
+  ``L-hat_k`` (Eq. 4, :func:`interaction_matrix`, reference :func:`vsplan.camera.interaction_matrix`) at the
+  depths measured in the image (:func:`model_depths`, reference
+  :meth:`vsplan.control.model_depths.ModelPlaneDepths.depths`) or given by the plane of the depth observer,
+  its pseudo-inverse by the normal equations (:func:`pinv_normal`, reference
+  :func:`vsplan.control.base.pinv_full_rank`), then ``T``;
+* :func:`homography_4_points`: Eq. (5) through four correspondences (reference
+  :func:`vsplan.homography.homography_4_points`, the same operations in the same order);
+* :func:`observer_update`: one prediction and correction of the plane observer (reference
+  :meth:`vsplan.control.depth_observer.PlaneDepthObserver._update_general`).
+
+The elementwise arithmetic is the reference's, operation for operation; the matrix products and the 6x6
+and (2N)x(2N) solves are loops where the reference calls BLAS and LAPACK (``dgemv``, ``dgesv``), so the
+results agree to rounding, not bit for bit (``tests/test_control_kernels.py``: ~1e-15 relative on random
+inputs, 1e-12 asserted). The cache is keyed on this file's source (:mod:`vsplan.planning._kernel_cache`).
+
+This module imports numba (the tracking law imports it when it is built) and neither PyBullet nor MCAP.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+
+import numpy as np
+
+from vsplan.planning import _kernel_cache
+
+_jit = _kernel_cache.kernel_jit
+
+#: :func:`tracking_step`'s depth sources (``depth_mode``) and return codes.
+PLAN_DEPTHS = 0
+MODEL_DEPTHS = 1
+PLANE_DEPTHS = 2
+#: Returned by :func:`tracking_step`: some mark not measured (nothing computed: the caller takes the reference path).
+NOT_MEASURED = -1
+#: Returned by :func:`tracking_step`: the normal matrix of the measured-depth ``L-hat`` is singular.
+SINGULAR = -2
+
+
+@_jit
+def _projective_basis(x1: float, y1: float, x2: float, y2: float, x3: float, y3: float, x4: float, y4: float,
+                      A: np.ndarray) -> bool:  # fmt: skip
+    """``A`` (3, 3) with ``A e_i ~ p_i`` and ``A (1, 1, 1) ~ p_4``, in place; False if three points are collinear
+    (:func:`vsplan.homography._projective_basis`, the same operations)."""
+    c11, c12, c13 = y2 - y3, x3 - x2, x2 * y3 - x3 * y2
+    c21, c22, c23 = y3 - y1, x1 - x3, x3 * y1 - x1 * y3
+    c31, c32, c33 = y1 - y2, x2 - x1, x1 * y2 - x2 * y1
+    l1 = c11 * x4 + c12 * y4 + c13
+    l2 = c21 * x4 + c22 * y4 + c23
+    l3 = c31 * x4 + c32 * y4 + c33
+    if (c13 + c23 + c33) * l1 * l2 * l3 == 0.0:
+        return False
+    A[0, 0], A[0, 1], A[0, 2] = l1 * x1, l2 * x2, l3 * x3
+    A[1, 0], A[1, 1], A[1, 2] = l1 * y1, l2 * y2, l3 * y3
+    A[2, 0], A[2, 1], A[2, 2] = l1, l2, l3
+    return True
+
+
+@_jit
+def homography_4_points(ps: np.ndarray, pc: np.ndarray, H: np.ndarray) -> bool:
+    r"""``H`` (3, 3) with ``mu_j pc_j = H ps_j`` through four correspondences (Eq. 5), in place.
+
+    .. math:: \mu_j \mathbf{m}_j = \mathbf{H} \mathbf{m}_j^*, \qquad
+              \mathbf{H} \propto \mathbf{B}\, \mathrm{adj}(\mathbf{A}) \qquad (5)
+
+    :func:`vsplan.homography.homography_4_points` operation for operation (bit for bit). ``ps``, ``pc``:
+    shape (4, 2). False where the reference raises ``DegenerateGeometryError`` (three collinear points, or a
+    non-finite entry).
+    """
+    A = np.empty((3, 3))
+    B = np.empty((3, 3))
+    if not _projective_basis(ps[0, 0], ps[0, 1], ps[1, 0], ps[1, 1], ps[2, 0], ps[2, 1], ps[3, 0], ps[3, 1], A):
+        return False
+    if not _projective_basis(pc[0, 0], pc[0, 1], pc[1, 0], pc[1, 1], pc[2, 0], pc[2, 1], pc[3, 0], pc[3, 1], B):
+        return False
+    a, b, c = A[0, 0], A[0, 1], A[0, 2]
+    d, e, f = A[1, 0], A[1, 1], A[1, 2]
+    g, h, i = A[2, 0], A[2, 1], A[2, 2]
+    adj = np.empty((3, 3))
+    adj[0, 0], adj[0, 1], adj[0, 2] = e * i - f * h, c * h - b * i, b * f - c * e
+    adj[1, 0], adj[1, 1], adj[1, 2] = f * g - d * i, a * i - c * g, c * d - a * f
+    adj[2, 0], adj[2, 1], adj[2, 2] = d * h - e * g, b * g - a * h, a * e - b * d
+    finite = True
+    for r in range(3):
+        for col in range(3):
+            v = B[r, 0] * adj[0, col] + B[r, 1] * adj[1, col] + B[r, 2] * adj[2, col]
+            H[r, col] = v
+            finite = finite and math.isfinite(v)
+    return finite
+
+
+@_jit
+def model_depths(ab: np.ndarray, s: np.ndarray, K_hat_inv: np.ndarray, Z: np.ndarray) -> bool:
+    r"""Depths ``Z_j = mu_j / lambda-hat`` (m) of four coplanar marks seen at the pixels ``s`` (4, 2), in place.
+
+    .. math:: \mu_j \bar{\mathbf{p}}_j = \mathbf{G} (a_j, b_j, 1)^T, \quad Z_j = \mathbf{G}_{3,:} (a_j, b_j, 1)^T
+              / \lambda, \quad \lambda = \sqrt{\|\mathbf{c}_1\| \|\mathbf{c}_2\|} \qquad (5)
+
+    with ``c_1, c_2`` the columns of ``K_hat^-1 G`` (:meth:`vsplan.control.model_depths.ModelPlaneDepths.depths`,
+    its module docstring). ``ab`` (4, 2): the marks in the model plane (m). False where the reference returns
+    None (no homography, or a depth not > 0).
+    """
+    G = np.empty((3, 3))
+    if not homography_4_points(ab, s, G):
+        return False
+    n1 = 0.0
+    n2 = 0.0
+    for r in range(3):
+        m0 = K_hat_inv[r, 0] * G[0, 0] + K_hat_inv[r, 1] * G[1, 0] + K_hat_inv[r, 2] * G[2, 0]
+        m1 = K_hat_inv[r, 0] * G[0, 1] + K_hat_inv[r, 1] * G[1, 1] + K_hat_inv[r, 2] * G[2, 1]
+        n1 += m0 * m0
+        n2 += m1 * m1
+    lam = math.sqrt(math.sqrt(n1) * math.sqrt(n2))
+    total = 0.0
+    for j in range(ab.shape[0]):
+        Z[j] = ab[j, 0] * G[2, 0] + ab[j, 1] * G[2, 1] + G[2, 2]
+        total += Z[j]
+    sign = 1.0 if total > 0 else -1.0  # G is known up to sign: the marks are in front
+    if not (math.isfinite(lam) and lam > 0):
+        return False
+    for j in range(ab.shape[0]):
+        Z[j] = sign * Z[j] / lam
+        if not Z[j] > 0:
+            return False
+    return True
+
+
+@_jit
+def interaction_matrix(x: np.ndarray, Z: np.ndarray, L: np.ndarray) -> None:
+    r"""Point interaction matrix (Eq. 4) of ``x`` (N, 2, normalized) at the depths ``Z`` (N,) into ``L`` (2N, 6).
+
+    .. math:: \mathbf{L}(\mathbf{p}, Z) = \begin{pmatrix} -\frac{1}{Z} & 0 & \frac{x}{Z} & xy & -(1+x^2) & y \\
+              0 & -\frac{1}{Z} & \frac{y}{Z} & 1+y^2 & -xy & -x \end{pmatrix} \qquad (4)
+
+    :func:`vsplan.camera.interaction_matrix`'s few-points branch, operation for operation (bit for bit).
+    """
+    for j in range(x.shape[0]):
+        xj, yj = x[j, 0], x[j, 1]
+        iz = 1.0 / Z[j]
+        r0, r1 = 2 * j, 2 * j + 1
+        L[r0, 0], L[r0, 1], L[r0, 2], L[r0, 3], L[r0, 4], L[r0, 5] = -iz, 0.0, xj * iz, xj * yj, -(1.0 + xj * xj), yj
+        L[r1, 0], L[r1, 1], L[r1, 2], L[r1, 3], L[r1, 4], L[r1, 5] = 0.0, -iz, yj * iz, 1.0 + yj * yj, -xj * yj, -xj
+
+
+@_jit
+def _lu_solve(A: np.ndarray, B: np.ndarray) -> bool:
+    """Solve ``A X = B`` in place (``B`` (n, m) becomes ``X``; ``A`` is overwritten by its LU factors): Gaussian
+    elimination with partial pivoting (LAPACK ``dgesv``'s algorithm, unblocked). False on an exactly zero pivot
+    (where ``numpy.linalg.solve`` raises ``LinAlgError``)."""
+    n = A.shape[0]
+    m = B.shape[1]
+    for j in range(n):
+        p = j
+        amax = abs(A[j, j])
+        for i in range(j + 1, n):
+            if abs(A[i, j]) > amax:
+                amax = abs(A[i, j])
+                p = i
+        if amax == 0.0 or not math.isfinite(amax):
+            return False
+        if p != j:
+            for c in range(n):
+                A[j, c], A[p, c] = A[p, c], A[j, c]
+            for c in range(m):
+                B[j, c], B[p, c] = B[p, c], B[j, c]
+        piv = A[j, j]
+        for i in range(j + 1, n):
+            f = A[i, j] / piv
+            A[i, j] = f
+            for c in range(j + 1, n):
+                A[i, c] -= f * A[j, c]
+            for c in range(m):
+                B[i, c] -= f * B[j, c]
+    for j in range(n - 1, -1, -1):
+        piv = A[j, j]
+        for c in range(m):
+            B[j, c] /= piv
+        for i in range(j):
+            f = A[i, j]
+            for c in range(m):
+                B[i, c] -= f * B[j, c]
+    return True
+
+
+@_jit
+def pinv_normal(L: np.ndarray, P: np.ndarray) -> bool:
+    r"""``L^+ = (L^T L)^{-1} L^T`` of a full-column-rank ``L`` (m, n) into ``P`` (n, m) (the normal equations).
+
+    .. math:: \mathbf{L}^+ = (\mathbf{L}^T \mathbf{L})^{-1} \mathbf{L}^T
+
+    :func:`vsplan.control.base.pinv_full_rank`'s formula, solved by :func:`_lu_solve`. False if the normal matrix
+    is exactly singular (where the reference falls back to an SVD).
+    """
+    m, n = L.shape
+    A = np.empty((n, n))
+    for r in range(n):
+        for c in range(n):
+            acc = 0.0
+            for i in range(m):
+                acc += L[i, r] * L[i, c]
+            A[r, c] = acc
+    for r in range(n):
+        for i in range(m):
+            P[r, i] = L[i, r]
+    return _lu_solve(A, P)
+
+
+@_jit
+def tracking_step(
+    s: np.ndarray,
+    pp: np.ndarray,
+    inv_f: np.ndarray,
+    flat_ref: np.ndarray,
+    P_plan: np.ndarray,
+    ff: np.ndarray,
+    xi: np.ndarray,
+    lam: float,
+    gain_i: float,
+    dt: float,
+    tracking: bool,
+    depth_mode: int,
+    x_ref: np.ndarray,
+    ab: np.ndarray,
+    K_hat_inv: np.ndarray,
+    w: np.ndarray,
+    L: np.ndarray,
+    out: np.ndarray,
+) -> int:
+    r"""One frame of the tracking law (Eq. 14-16 with the integral term) with every mark measured.
+
+    .. math:: \mathbf{T} = \widehat{\mathbf{L}}^+ \frac{\partial \mathbf{s}^*}{\partial t}
+              - \lambda\, \widehat{\mathbf{L}}_k^+ (\mathbf{x} - \mathbf{x}^*_k) - \lambda_I \boldsymbol{\xi},
+              \qquad \boldsymbol{\xi} \leftarrow \boldsymbol{\xi} + \Delta t\, \widehat{\mathbf{L}}_k^+
+              (\mathbf{x} - \mathbf{x}^*_k) \qquad (14)-(16)
+
+    :meth:`vsplan.control.tracking.TrajectoryTrackingIBVS.twist` for an unstamped frame (its documented
+    compiled counterpart). ``s`` (N, 2) px; ``x = (s - pp) * inv_f`` (``NormalizedCamera.flat``); ``flat_ref``
+    (2N,) ``x*_k``; ``P_plan`` (6, 2N) the plan's ``L-hat^+``; ``ff`` (6,) the feed-forward (ignored when not
+    ``tracking``: the final phase has none); ``xi`` (6,) the integral; ``lam`` ``lambda`` (1/s) and ``gain_i``
+    ``lambda_I`` (1/s^2) of the phase; ``depth_mode``: :data:`PLAN_DEPTHS` (``P_plan``), :data:`MODEL_DEPTHS`
+    (measured in ``s`` from the model plane ``ab`` (4, 2) with ``K_hat_inv``, :func:`model_depths`) or
+    :data:`PLANE_DEPTHS` (``1 / Z_j = (x*_kj, y*_kj, 1) w`` of the observer's plane ``w`` (3,)); a measured
+    depth that fails (or a point behind the camera) falls back to ``P_plan``, as the reference does.
+
+    ``L`` (2N, 6) receives the measured-depth ``L-hat_k`` (when one is used). ``out`` (18 + 2N,) receives ``T``
+    (6), ``-lambda_I xi`` (6), the next ``xi`` (6) and ``e`` (2N).
+    Returns the depth source used (:data:`PLAN_DEPTHS` or the measured one), :data:`NOT_MEASURED` (a
+    coordinate of ``e`` is not finite; nothing is written but ``e``) or :data:`SINGULAR`.
+    """
+    n2 = flat_ref.shape[0]
+    e = out[18:]
+    ee = 0.0
+    for i in range(n2):
+        j = i % 2
+        v = (s[i // 2, j] - pp[j]) * inv_f[j] - flat_ref[i]
+        e[i] = v
+        ee += v * v
+    if not math.isfinite(ee):
+        return NOT_MEASURED
+    used = PLAN_DEPTHS
+    P = P_plan
+    if depth_mode != PLAN_DEPTHS:
+        npts = x_ref.shape[0]
+        Z = np.empty(npts)
+        ok = False
+        if depth_mode == MODEL_DEPTHS:
+            ok = model_depths(ab, s, K_hat_inv, Z)
+        else:
+            ok = True
+            for j in range(npts):
+                inv = x_ref[j, 0] * w[0] + x_ref[j, 1] * w[1] + w[2]
+                if not inv > 0:
+                    ok = False
+                Z[j] = 1.0 / inv
+        if ok:
+            interaction_matrix(x_ref, Z, L)
+            P = np.empty((6, n2))
+            if not pinv_normal(L, P):
+                return SINGULAR
+            used = depth_mode
+    for r in range(6):
+        task = 0.0
+        for i in range(n2):
+            task += P[r, i] * e[i]
+        integral = -gain_i * xi[r]
+        if tracking:
+            out[r] = (ff[r] - lam * task) + integral
+        else:
+            out[r] = -lam * task + integral
+        out[6 + r] = integral
+        out[12 + r] = xi[r] + dt * task
+    return used
+
+
+@_jit
+def observer_update(w: np.ndarray, P: np.ndarray, x_prev: np.ndarray, x: np.ndarray, T: np.ndarray, dt: float,
+                    q: float, r: float) -> bool:  # fmt: skip
+    r"""One step of the plane observer's extended Kalman filter, every mark measured, ``w`` (3,) and ``P`` (3, 3)
+    updated in place (:mod:`vsplan.control.depth_observer`).
+
+    .. math:: \mathbf{w}_{k+1|k} = \mathbf{w} + \Delta t (-\boldsymbol{\omega} \times \mathbf{w}
+              + \mathbf{w}\, \mathbf{w}^T \mathbf{v}), \qquad
+              \dot{\mathbf{x}}_j - \mathbf{L}_\omega(\mathbf{x}_j) \boldsymbol{\omega}
+              = (\mathbf{L}_v(\mathbf{x}_j) \mathbf{v})\, \bar{\mathbf{x}}_j^T \mathbf{w} \qquad (4)
+
+    :meth:`~vsplan.control.depth_observer.PlaneDepthObserver._update_general` (prediction with the transition
+    Jacobian and the process noise ``q |w_{k+1|k} - w|``, correction with the displacement at the mid-points
+    and the measurement noise ``r``), for ``x_prev``, ``x`` (2N,) normalized and ``T`` (6,). False (nothing
+    changed) if a coordinate is not finite or the innovation covariance is singular.
+    """
+    n2 = x.shape[0]
+    for i in range(n2):
+        if not (math.isfinite(x[i]) and math.isfinite(x_prev[i])):
+            return False
+    a0, a1, a2 = w[0], w[1], w[2]
+    v0, v1, v2, o0, o1, o2 = T[0], T[1], T[2], T[3], T[4], T[5]
+    c = a0 * v0 + a1 * v1 + a2 * v2
+    wp = np.empty(3)
+    wp[0] = a0 + dt * (-(o1 * a2 - o2 * a1) + a0 * c)
+    wp[1] = a1 + dt * (-(o2 * a0 - o0 * a2) + a1 * c)
+    wp[2] = a2 + dt * (-(o0 * a1 - o1 * a0) + a2 * c)
+    F = np.empty((3, 3))
+    F[0, 0], F[0, 1], F[0, 2] = 1.0 + dt * (c + a0 * v0), dt * (o2 + a0 * v1), dt * (-o1 + a0 * v2)
+    F[1, 0], F[1, 1], F[1, 2] = dt * (-o2 + a1 * v0), 1.0 + dt * (c + a1 * v1), dt * (o0 + a1 * v2)
+    F[2, 0], F[2, 1], F[2, 2] = dt * (o1 + a2 * v0), dt * (-o0 + a2 * v1), 1.0 + dt * (c + a2 * v2)
+    d0, d1, d2 = wp[0] - a0, wp[1] - a1, wp[2] - a2
+    noise = q * math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    noise *= noise
+    FP = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            FP[i, j] = F[i, 0] * P[0, j] + F[i, 1] * P[1, j] + F[i, 2] * P[2, j]
+    Pp = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            Pp[i, j] = FP[i, 0] * F[j, 0] + FP[i, 1] * F[j, 1] + FP[i, 2] * F[j, 2] + (noise if i == j else 0.0)
+    # the measurement at the mid-points: y_j = flow_j - L_w(x_m) omega, D_j = (L_v(x_m) v) (x_m, y_m, 1)
+    y = np.empty(n2)
+    D = np.empty((n2, 3))
+    for j in range(n2 // 2):
+        xm = 0.5 * (x[2 * j] + x_prev[2 * j])
+        ym = 0.5 * (x[2 * j + 1] + x_prev[2 * j + 1])
+        y[2 * j] = (x[2 * j] - x_prev[2 * j]) / dt - (xm * ym * o0 + -(1.0 + xm * xm) * o1 + ym * o2)
+        y[2 * j + 1] = (x[2 * j + 1] - x_prev[2 * j + 1]) / dt - ((1.0 + ym * ym) * o0 + -xm * ym * o1 + -xm * o2)
+        lx = -1.0 * v0 + 0.0 * v1 + xm * v2
+        ly = 0.0 * v0 + -1.0 * v1 + ym * v2
+        D[2 * j, 0], D[2 * j, 1], D[2 * j, 2] = lx * xm, lx * ym, lx
+        D[2 * j + 1, 0], D[2 * j + 1, 1], D[2 * j + 1, 2] = ly * xm, ly * ym, ly
+    DP = np.empty((n2, 3))
+    for i in range(n2):
+        for j in range(3):
+            DP[i, j] = D[i, 0] * Pp[0, j] + D[i, 1] * Pp[1, j] + D[i, 2] * Pp[2, j]
+    S = np.empty((n2, n2))
+    for i in range(n2):
+        for j in range(n2):
+            S[i, j] = DP[i, 0] * D[j, 0] + DP[i, 1] * D[j, 1] + DP[i, 2] * D[j, 2] + (r if i == j else 0.0)
+    Gt = DP.copy()  # solve(S, D P) = (P D^T S^-1)^T, S symmetric: the Kalman gain transposed
+    if not _lu_solve(S, Gt):
+        return False
+    for i in range(n2):
+        y[i] -= D[i, 0] * wp[0] + D[i, 1] * wp[1] + D[i, 2] * wp[2]
+    for k in range(3):
+        acc = 0.0
+        for i in range(n2):
+            acc += Gt[i, k] * y[i]
+        w[k] = wp[k] + acc
+    IGD = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            acc = 0.0
+            for k in range(n2):
+                acc += Gt[k, i] * D[k, j]
+            IGD[i, j] = (1.0 if i == j else 0.0) - acc
+    Pn = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            Pn[i, j] = IGD[i, 0] * Pp[0, j] + IGD[i, 1] * Pp[1, j] + IGD[i, 2] * Pp[2, j]
+    for i in range(3):
+        for j in range(3):
+            P[i, j] = 0.5 * (Pn[i, j] + Pn[j, i])
+    return True
+
+
+def warmup() -> float:
+    """Compile (or load from the on-disk cache) every kernel of this module for the argument types the tracking
+    law passes; returns the seconds it took (a sweep worker calls it before its first trial)."""
+    import time
+
+    t0 = time.perf_counter()
+    x = np.array([[-0.1, -0.1], [0.1, -0.1], [0.1, 0.1], [-0.1, 0.1]])
+    s = 800.0 * x + 320.0
+    L = np.empty((8, 6))
+    P = np.empty((6, 8))
+    interaction_matrix(x, np.ones(4), L)
+    pinv_normal(L, P)
+    w = np.array([0.0, 0.0, 1.0])
+    for mode in (PLAN_DEPTHS, MODEL_DEPTHS, PLANE_DEPTHS):
+        tracking_step(s, np.full(2, 320.0), np.full(2, 1.0 / 800.0), x.reshape(-1), P, np.zeros(6), np.zeros(6),
+                      1.0, 0.5, 0.04, True, mode, x, x, np.eye(3), w, L, np.empty(26))  # fmt: skip
+    observer_update(w, np.eye(3), x.reshape(-1), x.reshape(-1), np.zeros(6), 0.04, 1.5, 1e-6)
+    return time.perf_counter() - t0
+
+
+# The compiled code reads only this module and the decorator's options (:mod:`vsplan.planning._kernel_cache`).
+_kernel_cache.key_cache_on_sources(sys.modules[__name__], [])
