@@ -16,6 +16,7 @@ import pytest
 
 from vsplan.control import TrajectoryTrackingIBVS
 from vsplan.control.plane_normal import (
+    FLOW_RATIO,
     KAPPA_MIN,
     PlaneNormalCheck,
     normal_candidates,
@@ -155,14 +156,18 @@ def test_check_waits_for_a_discriminating_view(broad_runs):
 
 @pytest.mark.parametrize("tracking_depth", ["plan", "observer"])
 def test_pixel_noise_does_not_switch_right_plans(tracking_depth):
-    """With 0.1 px of Gaussian pixel noise the summed test still never rejects a right normal, and still
-    rejects most wrong ones with the plan's depths in ``L-hat`` (measured on trials 0-29: 4 of 5 switched,
-    0 of 25 right plans switched). With the depth observer (the default) the tracker follows a wrong plane's
-    images more closely and the views discriminate less: 2 of 5 switched (trial 26 then converges unswitched
-    at 7.6 px, trial 21 times out at 16.5 px), 0 of 25 right plans switched."""
+    """With 0.1 px of Gaussian pixel noise the check never rejects a right normal and rejects every wrong one
+    within 10 frames, and every one of those runs converges.
+
+    Measured on trials 0-29 (5 wrong, 25 right): the image-motion test switched trials 2, 21, 26, 28 at
+    frames 3-7 and the shape test trial 20 at frame 3, max tracking error 0.5-2.9 px; no right plan switched.
+    With the shape test alone (the previous release): 4 of 5 switched with the plan's depths in ``L-hat``
+    (trial 2 lost, 24-110 px of tracking error on the others), 2 of 5 with the depth observer (trial 2 lost,
+    trial 21 timed out at 16.5 px).
+    """
     cfg = load_sweep_config(CONFIG, {"methods": ["planned_planar"], "trials": 30, "faults.pixel_noise_px": 0.1,
                                      "servo.tracking_depth": tracking_depth})  # fmt: skip
-    wrong_switched, wrong, right_switched = 0, 0, 0
+    wrong, right_switched = [], 0
     for trial in range(30):
         sc = draw_scenario(cfg, trial)
         backend = make_backend(cfg, sc)
@@ -171,11 +176,69 @@ def test_pixel_noise_does_not_switch_right_plans(tracking_depth):
         ctl, _ = make_controller("planned_planar", ControllerInputs(knowledge(sc), s_goal, plan, cfg.servo))
         n_true = sc.gMo[:3, 2]
         right = abs(float(plan.n_star @ n_true)) >= np.max(np.abs(ctl.candidates @ n_true))
-        _run(backend, ctl, s_goal, cfg)
+        res = _run(backend, ctl, s_goal, cfg)
         if right:
             right_switched += ctl.switches > 0
         else:
-            wrong += 1
-            wrong_switched += ctl.switches > 0
+            wrong.append((trial, ctl.switches, res.outcome.value, [e["frame"] for e in res.events],
+                          res.metrics.max_tracking_error_px))  # fmt: skip
     assert right_switched == 0
-    assert wrong >= 4 and wrong_switched >= (wrong - 1 if tracking_depth == "plan" else 2)
+    assert len(wrong) >= 4
+    for trial, switches, outcome, frames, track in wrong:
+        assert switches == 1 and frames[0] <= 10, (trial, frames)
+        assert outcome == "converged", (trial, outcome)
+        assert track < 5.0, (trial, track)  # measured <= 2.9 px
+
+
+# ----------------------------------------------------------------- rendered images: the image motion decides
+RENDERED = CONFIG.parent / "broad_targets_rendered.toml"
+
+
+def _rendered_run(config: Path, trial: int):
+    from vsplan.sweep.trial import run_method
+
+    cfg = load_sweep_config(config, {"methods": ["planned_planar"]})
+    sc = draw_scenario(cfg, trial)
+    backend = make_backend(cfg, sc)
+    try:
+        s_init, s_goal = backend.views()
+        row, res = run_method("planned_planar", cfg, sc, backend, s_init, s_goal)
+    finally:
+        backend.close()
+    return row, res
+
+
+@pytest.mark.parametrize(
+    ("config", "frame_max"), [(RENDERED, 10), (CONFIG.parent / "broad_targets_rendered_xarm6.toml", 12)]
+)
+def test_image_motion_rejects_a_wrong_plane_the_image_shape_cannot(config, frame_max):
+    """broad_targets_rendered trial 7 (121 mm target tilted 53 deg, 320x240 blobs, ~0.1 px of rasterization
+    error): the prior took the wrong normal, and with its depth ratios in ``L-hat`` the loop matrix has an
+    eigenvalue of real part -0.3 to -0.9 from the first frame. The image-shape sums stay alike (0.61 vs 0.66 at
+    frame 8: 4-point homographies of blob centroids), so the shape test switched only at frame 57 on the gantry
+    (tracking error 5.6 px meanwhile) and never on the xArm6 and the Panda, which lost every mark at frames 11-12
+    (past the arms' 15 px tracker gate). The image-motion residual rejects the plane at frame 8 (gantry) / 10
+    (xArm6): measured ratios 4.6 and 6.4 against :data:`FLOW_RATIO` = 3, then convergence at 0.67 / 1.11 px max
+    tracking error."""
+    row, res = _rendered_run(config, 7)
+    assert row["outcome"] == "converged", row["message"]
+    assert len(res.events) >= 1
+    first = res.events[0]
+    assert first["cause"].startswith("plane normal rejected: image-motion residual"), first["cause"]
+    assert first["frame"] <= frame_max  # measured 8 / 10
+    assert first["flow_plan"] > FLOW_RATIO * first["flow_other"]
+    assert res.metrics.max_tracking_error_px < 2.0  # measured 0.67 / 1.11 px
+
+
+def test_frames_no_plane_explains_are_no_evidence():
+    """broad_targets_rendered trial 20: the wrong plan's loop is unstable and its twists saturate the gantry from
+    frame 6, so neither plane explains the image motion (residuals 0.008-1.4 against a floor of 0.004): those
+    frames count for neither plane. Counted, they favoured the wrong plane 5.5 : 1 by frame 9 and stopped the
+    check (the run then lost a mark at frame 55); not counted, the shape test rejects the plane at frame 12 as
+    before and the run converges."""
+    row, res = _rendered_run(RENDERED, 20)
+    assert row["outcome"] == "converged", row["message"]
+    assert len(res.events) == 1
+    assert res.events[0]["cause"].startswith("plane normal rejected: summed kappa")
+    assert res.events[0]["frame"] <= 15  # measured 12
+    assert res.events[0]["flow_plan"] < FLOW_RATIO * res.events[0]["flow_other"]

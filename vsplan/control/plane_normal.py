@@ -50,6 +50,22 @@ frame 3): the 4-point homography of a small distant target is then too noisy (``
 both normals). ``kappa`` is scale-free and costs one 4-point homography and a 2x2 eigenvalue problem per
 candidate per frame while the question is open.
 
+**The image motion decides too.** ``kappa`` measures a second-order effect (the shape of the image), so blob
+noise hides it for a long time. The depths do not: the two candidates give the marks different depths in the
+initial camera (their ratios differ by 10-30 % on tilted targets), and the image *motion* under the applied
+twist depends on the depths to first order (Eq. 4). The check therefore also carries each candidate's plane
+along the applied twists and sums the squared residual between the measured displacement rate of the marks and
+the one each plane predicts (:meth:`PlaneNormalCheck._flow_evidence`); it switches when the plan's sum exceeds
+:data:`FLOW_RATIO` times the other's by at least :data:`FLOW_MIN_PX` per mark. The shape test keeps the first
+word: it is tested first, and its confirmation closes the question (with a wrong ``K_hat`` the flow of Eq. (4)
+fits neither plane exactly; on ``broad_targets_20pct`` trial 75 the flow alone rejected the right plan 3
+frames after the shape test had switched to it, 4.0 : 1); the flow test only rejects. On the first 200 scenes
+of ``broad_targets`` and ``broad_targets_20pct`` (projection mode) every result is unchanged; with 0.1 px of
+pixel noise it rejects all 5 wrong plans of the first 30 scenes within 7 frames (the shape test alone 2-4 of
+5); on rendered 320x240 scenes ``broad_targets_rendered`` trial 7 switches at frame 8 instead of 57 and
+converges on the xArm6 and the Panda (lost at frames 11-12 before). Costs a few (N, M + 1) products per frame
+while the question is open.
+
 This module imports neither PyBullet nor MCAP.
 """
 
@@ -89,6 +105,15 @@ MIN_FRAMES = 3
 HORIZON = 0.5
 #: Plans a run may switch to.
 MAX_SWITCHES = 2
+#: How many times larger the rejected plane's summed image-motion residual must be than the retained one's
+#: (:meth:`PlaneNormalCheck._flow_evidence`). Measured: 0.0 on the right plans and 10^3 on the wrong one of the
+#: first 12 scenes of ``configs/sweeps/broad_targets.toml`` after 3 frames (projection mode); on
+#: ``broad_targets_rendered`` trial 7 (320x240, 0.1 px blob noise) the wrong plan's ratio is 1.0-1.4 over
+#: frames 1-5, 2.5 at frame 7, 4.6 at frame 8 and 9.9 at frame 9.
+FLOW_RATIO = 3.0
+#: ... and the smallest difference of the two sums that counts, per mark, as an image displacement (px) over one
+#: period: below it the motion so far (a nearly pure rotation, a camera at rest) does not tell the planes apart.
+FLOW_MIN_PX = 0.5
 
 
 def plane_basis(n: ArrayLike) -> Array:
@@ -137,16 +162,31 @@ def normal_candidates(s_init: ArrayLike, s_goal: ArrayLike, K_hat: ArrayLike) ->
     The visibility rule of :func:`vsplan.homography.choose_decomposition` (positive depths in both cameras);
     in general two candidates remain. Empty (0, 3) when the homography is a rotation (no observable normal).
     """
+    return candidate_planes(s_init, s_goal, K_hat)[0]
+
+
+def candidate_planes(s_init: ArrayLike, s_goal: ArrayLike, K_hat: ArrayLike) -> tuple[Array, Array]:
+    """:func:`normal_candidates` with each candidate's depths over ``d*`` at the initial image.
+
+    Returns
+    -------
+    normals : ndarray, shape (M, 3)
+        As :func:`normal_candidates`.
+    depths : ndarray, shape (M, N)
+        ``Z_j / d*`` of the marks in the initial camera under each candidate
+        (:func:`vsplan.homography.candidate_depths`, Eq. 8).
+    """
     K_hat = np.asarray(K_hat, dtype=float)
     s_goal = np.asarray(s_goal, dtype=float)
     m_star = pixel_to_normalized(s_goal, K_hat)
     H = euclidean_homography(estimate_homography(s_goal, s_init), K_hat, m_star)
-    out = []
+    normals, depths = [], []
     for c in decompose_homography(H):
         zg, zc = candidate_depths(c, m_star)
         if np.all(zg > 0) and np.all(zc > 0):
-            out.append(c.n_star)
-    return np.array(out, dtype=float).reshape(-1, 3)
+            normals.append(c.n_star)
+            depths.append(zc)
+    return np.array(normals, dtype=float).reshape(-1, 3), np.array(depths, dtype=float).reshape(len(normals), -1)
 
 
 def other_normals(plan: PlanResult) -> Array:
@@ -208,9 +248,13 @@ class PlaneNormalCheck:
         horizon: float = HORIZON,
         max_switches: int = MAX_SWITCHES,
         first: Controller | None = None,
+        flow_ratio: float = FLOW_RATIO,
+        flow_min_px: float = FLOW_MIN_PX,
     ) -> None:
         if plan.n_star is None:
             raise InvalidInputError("PlaneNormalCheck needs a planar plan (n_star set)")
+        if not (flow_ratio > 1 and flow_min_px > 0):
+            raise InvalidInputError(f"need flow_ratio > 1 and flow_min_px > 0; got {flow_ratio}, {flow_min_px}")
         if not (kappa_min > 0 and ratio > 1 and min_frames >= 1 and 0 < horizon <= 1 and max_switches >= 0):
             raise InvalidInputError(f"need kappa_min > 0, ratio > 1, min_frames >= 1, 0 < horizon <= 1, "
                                     f"max_switches >= 0; got {kappa_min}, {ratio}, {min_frames}, {horizon}, "
@@ -224,6 +268,10 @@ class PlaneNormalCheck:
         self.min_frames, self.horizon, self.max_switches = int(min_frames), float(horizon), int(max_switches)
         self.first = build(plan) if first is None else first
         self.dt = float(self.first.dt)  # type: ignore[attr-defined]
+        self.flow_ratio = float(flow_ratio)
+        n_marks = len(plan.features[0])
+        #: :data:`FLOW_MIN_PX` as a summed squared rate in normalized units (1/s^2), for every mark.
+        self._flow_floor = n_marks * (float(flow_min_px) / (float(self.K_hat[0, 0]) * self.dt)) ** 2
         self._candidates0 = other_normals(plan)
         self.reset()
 
@@ -245,8 +293,74 @@ class PlaneNormalCheck:
         self._bases = np.stack([plane_basis(n) for n in (self.plan_normal, *candidates)])
         self.sum_plan = 0.0
         self.sum_other = np.zeros(len(candidates))
+        self._planes = self._initial_planes(plan, candidates)
+        self.flow_plan = 0.0
+        self.flow_other = np.zeros(len(candidates))
+        self._x_prev: Array | None = None
+        self._T_prev: Array | None = None
         #: ``None`` while open, then "confirmed", "undecided", "replan_failed" (or no candidate: "unambiguous").
         self.decision: str | None = None if len(candidates) else "unambiguous"
+
+    def _initial_planes(self, plan: PlanResult, candidates: Array) -> Array:
+        """``w = n / d`` (M + 1, 3) of the plan's plane and of each candidate's in the camera of the plan's first
+        image (``1 / Z_j = x-bar_j^T w``, ``x`` normalized with ``K_hat``), the scale from the plan's ``d*``."""
+        if len(candidates) == 0:
+            return np.zeros((0, 3))
+        normals, depths = candidate_planes(plan.features[0], plan.features[-1], self.K_hat)
+        own = int(np.argmax(normals @ self.plan_normal))
+        order = [own] + [int(np.argmax(normals @ n)) for n in candidates]
+        d_star = float(plan.d_star) if plan.d_star is not None else 1.0
+        x0 = self._normalized(np.asarray(plan.features[0], dtype=float))
+        xb = np.column_stack((x0, np.ones(len(x0))))
+        return np.stack([np.linalg.lstsq(xb, 1.0 / (d_star * depths[i]), rcond=None)[0] for i in order])
+
+    def _normalized(self, s: Array) -> Array:
+        return (self._K_inv[:2, :2] @ s.T).T + self._K_inv[:2, 2]
+
+    def _flow_evidence(self, s: Array) -> None:
+        r"""Add this frame's image-motion residual of every plane hypothesis, then remember ``s`` (N, 2) px.
+
+        Each hypothesis' plane ``w_h`` (:meth:`_initial_planes`) is moved with the twist ``T = (v, omega)``
+        returned at the previous frame (the plane is fixed in the world; :mod:`vsplan.control.depth_observer`),
+        and the measured displacement rate of the marks is compared with the one Eq. (4) predicts at the
+        mid-points ``x_m`` with that plane's depths:
+
+        .. math::
+
+           \dot{\mathbf{w}}_h = -\boldsymbol{\omega} \times \mathbf{w}_h + \mathbf{w}_h (\mathbf{w}_h^T \mathbf{v}),
+           \qquad
+           r_h = \sum_j \Big\| \frac{\mathbf{x}_{k,j} - \mathbf{x}_{k-1,j}}{\Delta t}
+                 - \mathbf{L}(\mathbf{x}_{m,j}, 1 / \bar{\mathbf{x}}_{m,j}^T \mathbf{w}_h)\, \mathbf{T} \Big\|^2 .
+
+        ``flow_plan`` and ``flow_other`` accumulate ``r_h`` (normalized units, 1/s^2) over the frames where the
+        best hypothesis explains the motion to :data:`FLOW_MIN_PX` per mark: where none does, the twist was not
+        the one applied (a saturated or lagging drive, a push), and the frame is no evidence (on
+        ``broad_targets_rendered`` trial 20 the unstable first plan's saturated frames 6-9 favoured the wrong
+        plane 5.5 : 1).
+        """
+        x = self._normalized(s)
+        if self._x_prev is not None and self._T_prev is not None and len(self._planes):
+            T = self._T_prev
+            v, om = T[:3], T[3:]
+            W = self._planes
+            W = W + self.dt * (-np.cross(om, W) + W * (W @ v)[:, None])  # one Euler step, as the depth observer
+            self._planes = W
+            xm = 0.5 * (x + self._x_prev)
+            flow = (x - self._x_prev) / self.dt
+            inv_Z = np.column_stack((xm, np.ones(len(xm)))) @ W.T  # (N, M + 1)
+            X, Y = xm[:, 0], xm[:, 1]
+            # Eq. (4) row by row: xdot = (-v_x + x v_z) / Z + x y w_x - (1 + x^2) w_y + y w_z, ydot likewise
+            rot_x = X * Y * om[0] - (1 + X * X) * om[1] + Y * om[2]
+            rot_y = (1 + Y * Y) * om[0] - X * Y * om[1] - X * om[2]
+            tr_x = (-v[0] + X * v[2])[:, None] * inv_Z
+            tr_y = (-v[1] + Y * v[2])[:, None] * inv_Z
+            rx = flow[:, :1] - rot_x[:, None] - tr_x
+            ry = flow[:, 1:] - rot_y[:, None] - tr_y
+            r = (rx * rx + ry * ry).sum(axis=0)  # (M + 1,)
+            if r.min() <= self._flow_floor:  # else no plane explains this motion: not the twist applied
+                self.flow_plan += float(r[0])
+                self.flow_other += r[1:]
+        self._x_prev = x
 
     @property
     def duration_s(self) -> float:
@@ -283,33 +397,56 @@ class PlaneNormalCheck:
         m = None if measured_at is None else measured_at - self.k0
         stale = measured_at is not None and measured_at == self._last_stamp
         self._last_stamp = measured_at
-        if self.decision is not None or kk == 0 or stale or not np.all(np.isfinite(s)):
+        if self.decision is not None or stale or not np.all(np.isfinite(s)):
+            self._x_prev = None
             return controller_twist(self.ctl, s, kk, m)
+        if kk == 0:
+            self._flow_evidence(np.asarray(s, dtype=float))
+            return self._remember(controller_twist(self.ctl, s, kk, m))
         if kk * self.dt > self.horizon * float(self.ctl.duration_s):  # type: ignore[attr-defined]
             self.decision = "undecided"
             return controller_twist(self.ctl, s, kk, m)
         try:
             kp, ko = self.kappas(s)
         except (InvalidInputError, ValueError, np.linalg.LinAlgError):  # degenerate view: no evidence
+            self._x_prev = None
             return controller_twist(self.ctl, s, kk, m)
         self.sum_plan += kp
         self.sum_other += ko
+        self._flow_evidence(np.asarray(s, dtype=float))
         j = int(np.argmin(self.sum_other))
         sp, so = self.sum_plan, float(self.sum_other[j])
-        if kk >= self.min_frames and sp > self.kappa_min and sp > self.ratio * so and self.switches < self.max_switches:
-            return self._switch(s, k, sp, so, j)
-        if so > self.kappa_min and so > self.ratio * sp:
+        may_switch = kk >= self.min_frames and self.switches < self.max_switches
+        if may_switch and sp > self.kappa_min and sp > self.ratio * so:
+            cause = f"summed kappa {sp:.4f} of the plan's normal > {self.ratio:g} x {so:.4f}"
+            return self._switch(s, k, j, cause, self._evidence(j))
+        if so > self.kappa_min and so > self.ratio * sp:  # the shape of the image confirms the plan's plane
             self.decision = "confirmed"
-        return controller_twist(self.ctl, s, kk, m)
+            return self._remember(controller_twist(self.ctl, s, kk, m))
+        # the image motion, unless the image's shape already confirmed the plan (with a wrong K_hat the flow of
+        # Eq. (4) fits neither plane exactly, and the shape test is the more reliable one where it discriminates)
+        jf = int(np.argmin(self.flow_other))
+        fp, fo = self.flow_plan, float(self.flow_other[jf])
+        if may_switch and fp - fo > self._flow_floor and fp > self.flow_ratio * fo:
+            cause = f"image-motion residual {fp:.3g} of the plan's plane > {self.flow_ratio:g} x {fo:.3g}"
+            return self._switch(s, k, jf, cause, self._evidence(jf))
+        return self._remember(controller_twist(self.ctl, s, kk, m))
 
-    def _switch(self, s: Array, k: int, sp: float, so: float, j: int) -> tuple[Array, dict[str, Any]]:
+    def _evidence(self, j: int) -> dict[str, float]:
+        """The summed evidence for the plan's plane and for candidate ``j``'s (the switch event's fields)."""
+        return {"kappa_plan": self.sum_plan, "kappa_other": float(self.sum_other[j]),
+                "flow_plan": self.flow_plan, "flow_other": float(self.flow_other[j])}  # fmt: skip
+
+    def _remember(self, out: tuple[Array, dict[str, Any]]) -> tuple[Array, dict[str, Any]]:
+        T = out[0]
+        self._T_prev = np.array(T, dtype=float) if np.all(np.isfinite(T)) else None
+        return out
+
+    def _switch(self, s: Array, k: int, j: int, cause: str, evidence: dict[str, float]) -> tuple[Array, dict[str, Any]]:
         c0 = time.perf_counter()
         n_new = self.candidates[j]
-        event: dict[str, Any] = {
-            "t": k * self.dt, "frame": k,
-            "cause": f"plane normal rejected: summed kappa {sp:.4f} of the plan's normal > {self.ratio:g} x {so:.4f}",
-            "kappa_plan": sp, "kappa_other": so, "n_star": n_new.tolist(),
-        }  # fmt: skip
+        event: dict[str, Any] = {"t": k * self.dt, "frame": k, "cause": f"plane normal rejected: {cause}",
+                                 **evidence, "n_star": n_new.tolist()}  # fmt: skip
         try:
             plan = self.replan(np.array(s, dtype=float), n_new)
         except (InvalidInputError, ValueError) as exc:
@@ -328,7 +465,8 @@ class PlaneNormalCheck:
         self.ctl.reset()
         self._start(plan, other_normals(plan), k)
         event["duration_s"] = float(self.ctl.duration_s)  # type: ignore[attr-defined]
-        T, info = self.ctl.twist(s, 0)
+        self._flow_evidence(np.asarray(s, dtype=float))  # the new plan starts at this image
+        T, info = self._remember(self.ctl.twist(s, 0))
         return T, {**info, "event": event}
 
 
