@@ -72,17 +72,18 @@ def test_an_edited_dependency_is_compiled_afresh_and_an_unchanged_one_is_loaded(
 
 
 def _kernel_modules() -> list[str]:
-    """Modules of vsplan/planning and vsplan/control that compile functions with ``kernel_jit``."""
+    """Modules of vsplan/planning, vsplan/control and vsplan/servo that compile functions with ``kernel_jit``."""
     return sorted(
-        f"vsplan.{p.parent.name}.{p.stem}" for d in (PLANNING, PLANNING.parent / "control") for p in d.glob("*.py")
+        f"vsplan.{p.parent.name}.{p.stem}" for d in (PLANNING, PLANNING.parent / "control", PLANNING.parent / "servo")
+        for p in d.glob("*.py")
         if p.stem != "_kernel_cache" and "kernel_jit" in p.read_text()
     )  # fmt: skip
 
 
-def test_the_planner_and_control_kernels_are_the_kernel_modules():
+def test_the_planner_control_and_plant_kernels_are_the_kernel_modules():
     assert _kernel_modules() == [
         "vsplan.control._kernels", "vsplan.planning._joint_limit_kernels", "vsplan.planning._kernels",
-        "vsplan.planning._so3_kernels",
+        "vsplan.planning._so3_kernels", "vsplan.servo._kernels",
     ]  # fmt: skip
 
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from vsplan.camera import InvalidInputError, project_points
+from vsplan.camera import InvalidInputError, image_margin, project_points
 from vsplan.geometry import integrate_twist, inv_pose, make_pose, pose_error, transform_points
 from vsplan.scenarios import paper_case
 from vsplan.servo.plant import Plant
@@ -121,3 +121,31 @@ def test_straight_line_reference_ends_and_is_the_attractive_path():
         CASE.model_points, CASE.gMo, CASE.intrinsics.K, CASE.gMi, np.eye(4), 11, profile="smooth"
     )
     assert np.linalg.norm(Ms[1, :3, 3] - Ms[0, :3, 3]) < 0.1 * np.linalg.norm(M[1, :3, 3] - M[0, :3, 3])
+
+
+def test_compiled_motion_and_projection_equal_the_float_and_array_references():
+    """vsplan.servo._kernels: integrate_twist is vsplan.geometry.integrate_twist_rows bit for bit (random poses and
+    screws, small and large rotations); project_marks gives the numpy expression's pixels (the plant's lost-mark
+    path) bit for bit, and says False exactly where a mark is behind the camera or closer than r to the border."""
+    from vsplan.geometry import integrate_twist_rows, rotvec_to_matrix
+    from vsplan.servo import _kernels as kern
+
+    rng = np.random.default_rng(11)
+    K = CASE.intrinsics.K
+    for i in range(2000):
+        M = make_pose(rotvec_to_matrix(rng.normal(size=3)), rng.normal(size=3))
+        T = rng.normal(scale=(1e-9 if i % 10 == 0 else 0.5), size=6)
+        ref = np.array(integrate_twist_rows(M.tolist(), T.tolist(), 0.04))
+        kern.integrate_twist(M, T, 0.04)
+        assert np.array_equal(M, ref)
+        wP = rng.normal(scale=0.1, size=(4, 3)) + M[:3, 3] + 0.6 * M[:3, 2]  # in front of the camera, mostly
+        p = np.empty((4, 2))
+        cP = (wP - M[:3, 3]) @ M[:3, :3]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            q = cP[:, :2] / cP[:, 2:] * np.array([K[0, 0], K[1, 1]]) + K[:2, 2]
+        inside = bool(np.all(cP[:, 2] > 0) and np.all(image_margin(q, (640, 480)) >= 5.0))
+        assert kern.project_marks(np.ascontiguousarray(cP), K[0, 0], K[1, 1], K[0, 2], K[1, 2], 5.0, 640.0, 480.0,
+                                  p) == inside  # fmt: skip
+        if inside:
+            assert np.array_equal(p, q)
+    assert not kern.integrate_twist(M, np.array([0.0, np.nan, 0, 0, 0, 0]), 0.04)

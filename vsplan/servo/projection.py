@@ -10,7 +10,6 @@ This module imports neither PyBullet nor MCAP.
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
@@ -19,7 +18,6 @@ from numpy.typing import ArrayLike
 from vsplan.camera import Intrinsics, InvalidInputError, image_margin, validate_image_size, validate_K
 from vsplan.geometry import (
     check_rigid,
-    integrate_twist_rows,
     inv_pose,
     make_pose,
     matrix_to_rotvec,
@@ -38,7 +36,8 @@ class ProjectionPlant:
     """Free-flying camera observing a static point target by exact pinhole projection.
 
     * Motion: ``wMc <- wMc exp(dt [T])`` (:func:`vsplan.geometry.integrate_twist`, exact for a constant
-      screw over the period).
+      screw over the period; per frame its compiled counterpart :func:`vsplan.servo._kernels.integrate_twist`,
+      bit for bit).
     * Measurement: ``s = project(cMo oP; K)`` plus i.i.d. Gaussian noise of standard deviation
       ``noise_px`` on every coordinate, drawn from ``rng``.
     * Loss: a mark is lost when its depth is ``<= 0`` or the distance of its exact projection to the
@@ -102,9 +101,11 @@ class ProjectionPlant:
             raise InvalidInputError(f"model_points must be a finite (N, 3) array, got shape {oP.shape}")
         self.model_points = oP
         self._wMo = check_rigid(wMo, "wMo").copy()
-        self._wP = transform_points(self._wMo, oP)
-        self._wMc = check_rigid(wMc0, "wMc0").copy()
-        self._rows = self._wMc.tolist()  # the pose's rows as floats, for the motion
+        self._wP = np.ascontiguousarray(transform_points(self._wMo, oP))
+        self._wMc = np.ascontiguousarray(check_rigid(wMc0, "wMc0"), dtype=float).copy()  # moved in place
+        from vsplan.servo import _kernels  # numba: imported with the first plant
+
+        self._project, self._integrate = _kernels.project_marks, _kernels.integrate_twist
         self.dt = float(dt)
         if not np.isfinite(self.dt) or self.dt <= 0:
             raise InvalidInputError(f"dt must be > 0, got {dt}")
@@ -148,25 +149,18 @@ class ProjectionPlant:
     def observe(self) -> Observation:
         """Exact projections (+ noise) at the current pose; marks lost as described in the class docstring.
 
-        The common case (every mark in front and inside) is tested on scalars first; the messages of lost
-        marks are built only when one is lost.
+        The common case (every mark in front and inside) is projected and tested by the compiled
+        :func:`vsplan.servo._kernels.project_marks` (the same arithmetic); the messages of lost marks are built
+        only when one is lost.
         """
-        cP = self._camera_points()
         w, h = self.image_size
-        # the projection on floats (the same divide, multiply, add per coordinate as the array expression
-        # below, so the same pixels) and image_margin's test, every mark in front and blob_radius_px inside
+        # the common frame compiled (vsplan.servo._kernels.project_marks: the same divide, multiply, add per
+        # coordinate as the array expression below, and image_margin's test, every mark in front and
+        # blob_radius_px inside)
         (fx, fy), (u0, v0) = self._fl, self._ppl
-        r = self.blob_radius_px
-        uv = []
-        for x, y, z in cP.tolist():
-            if not z > 0:
-                break
-            u, v = x / z * fx + u0, y / z * fy + v0
-            if not (u >= r and w - u >= r and v >= r and h - v >= r):
-                break
-            uv.append((u, v))
-        else:
-            p = np.array(uv)
+        cP = self._camera_points()
+        p = np.empty((cP.shape[0], 2))
+        if self._project(cP, fx, fy, u0, v0, self.blob_radius_px, float(w), float(h), p):
             if self.noise_px > 0:
                 p = p + self.rng.normal(0.0, self.noise_px, size=p.shape)
             return Observation(features=p)
@@ -197,12 +191,10 @@ class ProjectionPlant:
         InvalidInputError
             If ``T`` is not a finite (6,) vector (the loop checks before calling).
         """
-        T = np.asarray(T, dtype=float)
-        Tl = T.tolist()
-        if T.shape != (6,) or not all(map(math.isfinite, Tl)):
+        T = np.ascontiguousarray(T, dtype=float)
+        # vsplan.servo._kernels.integrate_twist: vsplan.geometry.integrate_twist_rows compiled, in place
+        if T.shape != (6,) or not self._integrate(self._wMc, T, self.dt):
             raise InvalidInputError(f"twist must be a finite (6,) vector, got {T!r}")
-        self._rows = integrate_twist_rows(self._rows, Tl, self.dt)  # vsplan.geometry.integrate_twist on floats
-        self._wMc = np.array(self._rows)
         if self.position_limits is None:
             return ActuationResult(_NO_JOINTS, _NO_JOINTS)
         limit = None
@@ -216,7 +208,6 @@ class ProjectionPlant:
             if limit is not None:
                 break
         self._wMc[:3, 3] = np.clip(t, lo, hi)
-        self._rows = self._wMc.tolist()
         return ActuationResult(joint_limit=limit)
 
     def camera_pose(self) -> Array:
@@ -230,7 +221,7 @@ class ProjectionPlant:
     def move_target(self, oMo: ArrayLike) -> None:
         """Move the target by ``oMo'`` (4, 4), expressed in its own frame: ``wMo <- wMo oMo'``."""
         self._wMo = self._wMo @ check_rigid(oMo, "oMo")
-        self._wP = transform_points(self._wMo, self.model_points)
+        self._wP = np.ascontiguousarray(transform_points(self._wMo, self.model_points))
 
     # --- extras ---------------------------------------------------------------------------------------
 
@@ -240,8 +231,7 @@ class ProjectionPlant:
 
     def set_camera_pose(self, wMc: ArrayLike) -> None:
         """Teleport the camera (for sweeps that reuse one plant)."""
-        self._wMc = check_rigid(wMc, "wMc").copy()
-        self._rows = self._wMc.tolist()
+        self._wMc = np.ascontiguousarray(check_rigid(wMc, "wMc"), dtype=float).copy()
 
 
 def project_model(wMc: ArrayLike, wMo: ArrayLike, model_points: ArrayLike, K: ArrayLike) -> tuple[Array, Array]:

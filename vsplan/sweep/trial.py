@@ -190,15 +190,18 @@ def run_trial(cfg: SweepConfig, trial: int, log_dir: str | Path | None = None) -
 
 
 def warm_up() -> float:
-    """A worker's one-time start-up before its first trial: the imports of a trial and the planner's and the
-    tracking law's compiled kernels loaded (:func:`vsplan.planning.fast.warmup`,
-    :func:`vsplan.control._kernels.warmup`). Seconds it took (about 1-2 s in a fresh process)."""
+    """A worker's one-time start-up before its first trial: the imports of a trial and the compiled kernels of
+    the planner, the tracking law and the projection plant loaded (:func:`vsplan.planning.fast.warmup`,
+    :func:`vsplan.control._kernels.warmup`, :func:`vsplan.servo._kernels.warmup`). Seconds it took (about 1-2 s
+    in a fresh process)."""
     t0 = time.perf_counter()
     from vsplan.control import _kernels
     from vsplan.planning import fast
+    from vsplan.servo import _kernels as _plant_kernels
 
     fast.warmup()
     _kernels.warmup()
+    _plant_kernels.warmup()
     return time.perf_counter() - t0
 
 
