@@ -253,26 +253,106 @@ def _fit_pose(res, wMc, n_out, iterations=10):
     return c
 
 
-def test_fig7_maximum_tracking_error_is_the_h1_floor_plus_lag_at_the_time_laws_switch():
-    """The Fig. 7 case in projection mode (+20 % on K and d*, the library's defaults): where the maximum tracking
-    error comes from. At its frame (measured 120 of K_end = 158, while tracking) the least-squares best true
-    image of the reference is 4.71 px from it (the H1 floor: no camera sees the planned image), the integral's
-    equilibrium (the true image with ``L-hat^+ (s - s*) = 0``) 4.67 px: the range of the wrong ``L-hat`` costs
-    nothing (< 0.1 px). The 0.9-1.0 px above it is lag: the measured image is 1.02 px from that equilibrium,
-    against 0.17 px ten frames earlier, because at frames 112-115 the time law's active limit switches from
-    the camera's acceleration to the pixel speed and the feed-forward (hence its 20 % error) starts to shrink,
-    a change the integral follows only with its time constant."""
+class _ScaledActuation:
+    """A plant whose camera moves at ``gain`` times the commanded screw: the feed-forward's error is then exactly
+    linear in the feed-forward, ``M = (gain - 1) I``."""
+
+    def __init__(self, plant, gain):
+        self.inner, self.gain = plant, gain
+        self.K, self.image_size, self.dt = plant.K, plant.image_size, plant.dt
+
+    def observe(self):
+        return self.inner.observe()
+
+    def apply_camera_twist(self, T):
+        return self.inner.apply_camera_twist(self.gain * np.asarray(T))
+
+    def camera_pose(self):
+        return self.inner.camera_pose()
+
+    def target_pose(self):
+        return self.inner.target_pose()
+
+
+def test_integral_carry_is_the_feed_forward_ratio():
+    from vsplan.control.tracking import integral_carry
+
+    f = np.array([[0.0] * 6, [1.0, 0, 0, 0, 0, 2.0], [2.0, 0, 0, 0, 0, 4.0], [0, 3.0, 0, 0, 0, 0], [1.0] * 6])
+    rho = integral_carry(f)
+    # no feed-forward: 1; parallel: the magnitude ratio; orthogonal: 0; else the projection f_k . f_k+1 / |f_k|^2;
+    # last frame: 1
+    np.testing.assert_allclose(rho, [1.0, 2.0, 0.0, 1.0 / 3.0, 1.0])
+
+
+def test_carried_integral_follows_a_changing_feed_forward_error():
+    """``integral_follows_feedforward`` (vsplan.control.tracking.integral_carry): with the camera moving at 0.8 of
+    the command the feed-forward's error is ``-0.2 f``. While the time law decelerates at its 320 px/s^2 limit
+    the plain integral lags the ramp of that error by ``0.2 a / (0.8 lambda_I)`` = 1.11 px (fastest point;
+    measured 1.30 px, the error growing by 0.89 px: the PI loop's overshoot); the carried integral scales with the
+    feed-forward and its error does not grow (0.00 px; 0.32 px there, left from the path's turn). Before it has
+    learned the error (from rest) both lag alike; exact actuation is unaffected."""
+    s, Z = reference(steps=101, profile="linear")
+    lim = PathLimits(160.0, 320.0)
+    res = {}
+    for carry in (False, True):
+        for gain in (1.0, 0.8):
+            ctl = TrajectoryTrackingIBVS(s, Z, K, DT, lam=12.0, lam_final=1.5, feedforward="forward", limits=lim,
+                                         integral_gain=72.0, integral_follows_feedforward=carry)  # fmt: skip
+            plant = _ScaledActuation(ProjectionPlant.from_case(CASE, dt=DT), gain)
+            r = run_servo(plant, ctl, ServoSettings(CASE.s_goal, np.eye(4), max_time_s=30.0))
+            assert r.converged, r.message
+            # the frames where the reference decelerates (the last, K_end, has no twist when the run converges there): to rest (speed falling, last quarter of the path)
+            t = np.arange(ctl.K_end + 1) * DT
+            v = np.interp(ctl.timed.sigma_at(t), ctl.timed.grid_sigma, ctl.timed.grid_speed)
+            decel = np.flatnonzero((np.diff(v, prepend=v[0]) < -1e-9) & (t > 0.75 * t[-1]))
+            trk = r.record["tracking_error_px"]
+            last = [i["integral"] for i in r.info[: ctl.K_end + 1] if "integral" in i][-1]
+            rise = float(np.nanmax(trk[decel]) - trk[decel[0]])  # growth of the error while decelerating
+            res[carry, gain] = (float(np.nanmax(trk[decel])), float(np.nanmax(trk[: ctl.K_end + 1])),
+                                float(np.linalg.norm(last)), rise)  # fmt: skip
+    print(f"\ndecelerating, 0.8 actuation: plain {res[False, 0.8][0]:.2f} px, carried {res[True, 0.8][0]:.2f} px; "
+          f"exact: {res[False, 1.0][1]:.3f} / {res[True, 1.0][1]:.3f} px")
+    predicted = 0.2 * 320.0 / (0.8 * 72.0)  # ramp of the feed-forward error over the integral gain (px)
+    assert 0.9 * predicted < res[False, 0.8][0] < 1.4 * predicted  # measured 1.29 px against 1.11 px
+    # while decelerating the plain integral's error grows (measured by 0.89 px), the carried one's does not (0.00)
+    assert res[False, 0.8][3] > 0.6 and res[True, 0.8][3] < 0.05
+    assert res[True, 0.8][0] < 0.3 * res[False, 0.8][0]  # measured 0.33 px (the error the path's turn leaves)
+    assert res[True, 0.8][1] < res[False, 0.8][1]  # overall maximum: measured 0.90 < 1.30 px (the start)
+    # the integral at the last tracking frame: it went to rest with the feed-forward (measured 9e-5 vs 0.029)
+    assert res[True, 0.8][2] < 0.01 * res[False, 0.8][2]
+    assert res[True, 1.0][1] < 0.1 and res[False, 1.0][1] < 0.1  # exact actuation: measured 0.05 / 0.08 px
+
+
+def _fig7_decomposition(carry):
+    """The Fig. 7 case as configured (projection mode): planar plan with the disks' 12 mm radius, the library's
+    servo defaults (the depth observer in the feedback). At the frame of the maximum tracking error: the error,
+    the frame, K_end, the H1 floor (least-squares best true image of the reference), the distance of the
+    integral's equilibrium (the true image with ``L-hat_k^+ (s - s*) = 0``, ``L-hat_k`` the observer's) from
+    the reference, and the lag (measured image to that equilibrium)."""
     from vsplan.camera import project_points
-    from vsplan.config import ServoConfig
+    from vsplan.config import PlannerConfig, ServoConfig
+    from vsplan.control.base import pinv_full_rank
     from vsplan.geometry import transform_points
 
     case = paper_case()
     K_hat, d_hat = case.intrinsics.scaled(1.2).K, 1.2 * case.d_star
-    plan = plan_planar_target(case.s_init, case.s_goal, K_hat, case.intrinsics.image_size, d_hat)
-    sv = ServoConfig()
+    plan = plan_planar_target(case.s_init, case.s_goal, K_hat, case.intrinsics.image_size, d_hat,
+                              mark_radius_m=0.012, **PlannerConfig().options(640))  # fmt: skip
+    sv = ServoConfig(integral_follows_feedforward=carry)
     ctl = TrajectoryTrackingIBVS.from_plan(plan, K_hat, DT, d_star_hat=d_hat, lam=sv.tracking_gain,
                                            lam_final=sv.final_gain, feedforward=sv.feedforward,
-                                           integral_gain=sv.integral, **sv.reference_timing(640))  # fmt: skip
+                                           integral_gain=sv.integral, depth_observer=True,
+                                           integral_follows_feedforward=carry, **sv.reference_timing(640))  # fmt: skip
+    pinv, twist = {}, ctl.twist
+
+    def recording(s, k, measured_at=None):  # the observer's L-hat_k^+ of each frame, after its update
+        out = twist(s, k, measured_at)
+        kk = min(k, ctl.K_end)
+        Z = ctl.observer.depths(ctl.x_ref[kk]) if k > 0 else ctl.Z_ref[kk]
+        pinv[k] = pinv_full_rank(interaction_matrix(ctl.x_ref[kk], Z))
+        return out
+
+    ctl.twist = recording
     r = run_servo(ProjectionPlant.from_case(case, dt=DT), ctl, ServoSettings(case.s_goal, np.eye(4), max_time_s=60.0))
     assert r.converged, r.message
     trk = r.record["tracking_error_px"]
@@ -284,13 +364,25 @@ def test_fig7_maximum_tracking_error_is_the_h1_floor_plus_lag_at_the_time_laws_s
     def worst(a, b):
         return float(np.sqrt(((a - b) ** 2).sum(axis=1)).max())
 
-    ref, P = ctl.s_ref[k], ctl.L_pinv[k]
+    ref = ctl.s_ref[k]
     fit = _fit_pose(lambda c: (image(c) - ref).ravel(), r.record["wMc"][k], 8)
-    eq = _fit_pose(lambda c: P @ ((image(c) - ref) / K_hat[0, 0]).ravel(), fit, 6)
-    floor, at_eq, lag = worst(image(fit), ref), worst(image(eq), ref), worst(r.record["s"][k], image(eq))
-    assert k < ctl.K_end and k > 0.6 * ctl.K_end  # measured 120 of 158: late in the path, while tracking
-    assert 4.5 < floor < 4.9 and abs(at_eq - floor) < 0.1  # measured 4.71 and 4.67 px
-    assert 0.7 < lag < 1.3 and abs(trk[k] - 5.6) < 0.1  # measured 1.02 px; 5.60 px
-    eq10 = _fit_pose(lambda c: ctl.L_pinv[k - 10] @ ((image(c) - ctl.s_ref[k - 10]) / K_hat[0, 0]).ravel(),
-                     r.record["wMc"][k - 10], 6)  # fmt: skip
-    assert worst(r.record["s"][k - 10], image(eq10)) < 0.3  # measured 0.17 px ten frames before
+    eq = _fit_pose(lambda c: pinv[k] @ ((image(c) - ref) / K_hat[0, 0]).ravel(), fit, 6)
+    return float(trk[k]), k, ctl.K_end, worst(image(fit), ref), worst(image(eq), ref), worst(r.record["s"][k], image(eq))
+
+
+def test_fig7_maximum_tracking_error_is_the_h1_floor_plus_the_lag_the_carried_integral_leaves():
+    """The Fig. 7 case (+20 % on K and d*, the library's defaults, projection mode): where the maximum tracking
+    error comes from, with the plain integral (the default) and with the one carried along with the
+    feed-forward (``integral_follows_feedforward``). Plain: 5.91 px at frame 121 of 151, the H1 floor there 4.34 px (no camera sees the planned image),
+    the integral's equilibrium 4.57 px from the reference (the wrong ``L-hat``'s range: 0.2 px), the measured
+    image 1.79 px from that equilibrium: lag, while the feed-forward (and its 20 % error) shrinks after the path's
+    turn at frames 100-110. Carried: 4.73 px at frame 120, floor 4.41 px, equilibrium 4.60 px, lag 0.76 px (the
+    three are distances of the worst mark, not additive)."""
+    plain, carried = _fig7_decomposition(False), _fig7_decomposition(True)
+    print("\n(max px, frame, K_end, floor, equilibrium, lag): plain", np.round(plain, 2), "carried", np.round(carried, 2))
+    for _err, k, k_end, floor, at_eq, _lag in (plain, carried):
+        assert 0.6 * k_end < k < k_end  # late in the path, while tracking (measured 121 / 120 of 151)
+        assert 4.2 < floor < 4.6  # measured 4.34 / 4.41 px: the part no controller removes
+        assert 0.0 < at_eq - floor < 0.4  # measured 0.23 / 0.19 px
+    assert abs(plain[0] - 5.91) < 0.1 and 1.5 < plain[5] < 2.1  # measured 5.91 px, lag 1.79 px
+    assert abs(carried[0] - 4.73) < 0.1 and carried[5] < 0.5 * plain[5]  # measured 4.73 px, lag 0.76 px

@@ -149,7 +149,9 @@ def test_observer_refuses_bad_input():
 #: servo.tracking_depth = "plan"): 8 diverges in the final phase, 15 is unstable from the first frame, 10
 #: diverges during tracking, 31 times out (min real part of eig(L-hat^+ L) at the goal 0.26). Measured with
 #: "plan": feature_lost after 355, 50, 171 px, timeout at 4.8 px; with the observer all converge (max
-#: tracking error 6.1, 14.0, 7.1, 6.1 px).
+#: tracking error 6.1, 14.0, 7.1, 6.1 px). 31 is a timeout of the plain integral's (the default's) final phase
+#: only: with the integral carried along with the feed-forward it converges with either depths
+#: (test_trial_31_times_out_only_with_the_plain_integral_and_the_plan_depths).
 FAILING = (8, 10, 15, 31)
 
 
@@ -179,6 +181,26 @@ def test_calibration_error_scenes_fail_with_plan_depths_and_converge_with_the_ob
         results[depth] = (row["outcome"], res)
     assert results["plan"][0] in ("feature_lost", "timeout"), results["plan"][0]
     assert results["observer"][0] == "converged", results["observer"][0]
+
+
+def test_trial_31_times_out_only_with_the_plain_integral_and_the_plan_depths():
+    """Trial 31 with the plan's depths (min Re eig(L-hat^+ L) at the goal 0.26): the plain integral ends the
+    reference 4.25 px from the goal and the final phase (gain 1.5/s on that slow loop) times out at 4.41 px; the
+    integral carried along with the feed-forward ends it within the 0.5 px tolerance (measured 0.39 px) and the run
+    converges as the reference ends. With the observer both converge (measured frames 168 / 140)."""
+    cfg = load_sweep_config(CONFIG_20, {"methods": ["planned_planar"]})
+    sc = draw_scenario(cfg, 31)
+    out = {}
+    for depth in ("plan", "observer"):
+        for carry in (False, True):
+            c = cfg.model_copy(update={"servo": cfg.servo.model_copy(
+                update={"tracking_depth": depth, "integral_follows_feedforward": carry})})  # fmt: skip
+            backend = make_backend(c, sc)
+            s_init, s_goal = backend.views()
+            row, _ = run_method("planned_planar", c, sc, backend, s_init, s_goal)
+            out[depth, carry] = row["outcome"]
+    assert out["plan", False] == "timeout"
+    assert out["plan", True] == out["observer", False] == out["observer", True] == "converged"
 
 
 def test_observer_restores_a_positive_loop_matrix_at_the_goal():

@@ -228,6 +228,7 @@ def _tracking(x: ControllerInputs) -> Controller:
         return TrajectoryTrackingIBVS.from_plan(
             plan, kn.K_hat, sv.dt, d_star_hat=kn.d_star_hat, lam=sv.tracking_gain, lam_final=sv.final_gain,
             feedforward=sv.feedforward, integral_gain=sv.integral,
+            integral_follows_feedforward=sv.integral_follows_feedforward,
             depth_observer=online and plan.n_star is not None, model_points=kn.model_points if measured else None,
             **sv.reference_timing(kn.image_size[0]),
         )  # fmt: skip

@@ -39,6 +39,55 @@ RANK_TOL = 1e-6
 STAMP_HISTORY_FRAMES = 50
 
 
+def integral_carry(ff: ArrayLike) -> Array:
+    r"""Factors ``rho_k`` that carry the tracking law's integral from frame ``k`` to ``k + 1`` with the feed-forward.
+
+    The integral term ``-lambda_I xi`` of :class:`TrajectoryTrackingIBVS` settles where it cancels the
+    feed-forward's error. With a wrong model (``K_hat``, ``d*-hat``) that error is linear in the feed-forward,
+    ``epsilon_k = M f_k`` (``f_k = L-hat^+ ds*/dt`` at frame ``k``, ``M`` unknown, 6x6, slowly varying along
+    the path). The integral holds one vector, ``xi_k ~ M f_k / lambda_I``; the smallest matrix consistent with
+    it, ``M-hat_k = lambda_I xi_k f_k^T / |f_k|^2``, predicts the integral of the next frame,
+
+    .. math::
+
+       \boldsymbol{\xi}_{k+1} = \rho_k \left(\boldsymbol{\xi}_k + \Delta t\, \mathbf{e}_k\right), \qquad
+       \rho_k = \frac{\mathbf{f}_k^\top \mathbf{f}_{k+1}}{\lVert \mathbf{f}_k \rVert^2},
+
+    so where the feed-forward grows or shrinks (the time law accelerating, the path turning) the integral
+    follows it at once instead of integrating the change: a plain integral (``rho = 1``) lags the change
+    ``M df/dt`` by ``~ M (df/dt) / lambda_I`` (it rejects a step of the feed-forward's error, not a ramp),
+    while the carried one only has to learn the change of ``M`` itself. When the reference comes to rest
+    (``f -> 0``) the integral goes to 0 with it, so nothing is left to reset at the end of the path.
+    ``rho_k = 1`` where ``f_k = 0`` (no feed-forward: no model to carry, e.g. the first frame of the backward
+    difference) and on the last frame.
+
+    The price: what the integral holds that is *not* the feed-forward's error (pixel noise, a wrong plane's
+    error, the transient it learned while the feed-forward was still small, just after rest, where ``rho`` is
+    2-3 and the product of the ``rho`` over the acceleration is ``|f_max| / |f_1|``) is scaled with the
+    feed-forward too. Measured: exact calibration, the CI case ``configs/ci/planned_known`` 0.19 -> 0.33 px
+    maximum tracking error, Fig. 5 / Fig. 6 on the gantry 0.24 / 0.23 -> 0.24 / 0.28 px; with 0.1 px noise two
+    wrong-normal scenes of ``tests/test_plane_normal.py`` lost. Hence off by default
+    (``TrajectoryTrackingIBVS(integral_follows_feedforward=...)``, ``servo.integral_follows_feedforward``).
+
+    Parameters
+    ----------
+    ff : array_like, shape (K, 6)
+        Feed-forward screw of every frame (m/s, rad/s).
+
+    Returns
+    -------
+    ndarray, shape (K,)
+        ``rho_k`` (dimensionless).
+    """
+    f = np.asarray(ff, dtype=float)
+    rho = np.ones(f.shape[0])
+    if f.shape[0] > 1:
+        n2 = np.einsum("ij,ij->i", f[:-1], f[:-1])
+        dots = np.einsum("ij,ij->i", f[:-1], f[1:])
+        rho[:-1] = np.where(n2 > 0, dots / np.where(n2 > 0, n2, 1.0), 1.0)
+    return rho
+
+
 class TrajectoryTrackingIBVS:
     r"""Track planned image trajectories ``s*(t)`` with the task function of Eq. (14)-(16), plus integral action.
 
@@ -75,7 +124,8 @@ class TrajectoryTrackingIBVS:
        \mathbf{T} = -\lambda\, \mathbf{e} - \lambda_I \int_0^t \mathbf{e}\, d\tau
            + \widehat{\mathbf{L}}^+ \frac{\partial \mathbf{s}^*}{\partial t}
 
-    (discretized: ``xi_{k+1} = xi_k + dt e_k``, ``T_k = -lambda e_k - lambda_I xi_k + L-hat^+ ds*_k/dt``). The
+    (discretized: ``xi_{k+1} = xi_k + dt e_k``, ``T_k = -lambda e_k - lambda_I xi_k + L-hat^+ ds*_k/dt``; below,
+    the carried form, an option). The
     error now obeys ``e-ddot = -(I + Delta)(lambda e-dot + lambda_I e) + d/dt(Delta L-hat^+ ds*/dt)``: a
     feed-forward error that is constant or slowly varying is absorbed by the integral, and the error left
     is driven by its *rate of change* (the reference's acceleration, which the time law bounds) instead of
@@ -90,13 +140,33 @@ class TrajectoryTrackingIBVS:
     ``(lam_final / lam)^2`` (same damping ratio), which removes a constant actuation bias (a dynamically
     actuated arm stalled 0.63 px from the goal with the proportional term alone).
 
-    What the integral leaves on the Fig. 7 case (projection mode, the defaults: 5.60 px at frame 120 of 158;
-    ``tests/test_control_tracking.py``): the H1 floor there is 4.71 px (least-squares best true image of the
-    reference), the integral's equilibrium (the true image with ``L-hat^+ (s - s*) = 0``) 4.67 px, so the
-    range of the wrong ``L-hat`` costs nothing; the rest, 1.0 px, is lag behind that equilibrium (0.17 px
-    ten frames earlier): at frames 112-115 the time law's active limit switches from the camera's
-    acceleration to the pixel speed and the feed-forward, with its 20 % error, starts to shrink. On the gantry
-    the maximum is at frame 122 (5.73 px, floor 4.60 px at that frame).
+    **The integral carried along with the feed-forward** (``integral_follows_feedforward``, off by default). A
+    plain integral rejects a constant feed-forward error, not a changing one: the error ``Delta L-hat^+
+    ds*/dt`` grows and shrinks with the feed-forward (the time law accelerating, the path turning), and the
+    integral follows a ramp of it only with the lag ``~ (d/dt Delta L-hat^+ ds*/dt) / lambda_I``. Since that
+    error is linear in the feed-forward ``f_k``, the integral is carried from frame to frame by the
+    least-norm model of it, ``xi_{k+1} = rho_k (xi_k + dt e_k)``,
+    ``rho_k = f_k . f_{k+1} / |f_k|^2`` (:func:`integral_carry`, where the mechanism is derived): it then
+    has to learn only the change of ``Delta`` along the path, and it goes to zero with the feed-forward when the
+    reference comes to rest. Measured with the camera moving at 0.8 of the command (the feed-forward's error
+    exactly ``-0.2 f``): while the time law decelerates at 320 px/s^2 the plain integral's error grows by
+    0.89 px (predicted ``0.2 a / (0.8 lambda_I)`` = 1.11 px), the carried one's by 0.00 px
+    (``tests/test_control_tracking.py``).
+
+    Why it is not the default: it scales *everything* the integral holds with the feed-forward, also what is
+    not the feed-forward's error: with a wrong plane normal (before :class:`~vsplan.control.plane_normal.
+    PlaneNormalCheck` rejects it) and 0.1 px of pixel noise, trials 2 and 26 of
+    ``tests/test_plane_normal.py::test_pixel_noise_does_not_switch_right_plans`` were lost (260 / 336 px of
+    tracking error; trial 2 never switched) where the plain integral converges; see :func:`integral_carry`.
+
+    What the integral leaves on the Fig. 7 case (projection mode, the library's defaults with the depth
+    observer, the plan keeping the disks' 12 mm radius off the border; ``tests/test_control_tracking.py``):
+    plain (the default), 5.91 px at frame 121 of 151, where the H1 floor is 4.34 px (least-squares best true
+    image of the reference), the integral's equilibrium (the true image with ``L-hat_k^+ (s - s*) = 0``)
+    4.57 px from the reference and the measured image 1.79 px from that equilibrium (lag, the feed-forward and
+    its 20 % error shrinking after the path's turn at frames 100-110; the three are the worst mark's distances,
+    not additive). Carried: 4.73 px at frame 120, floor 4.41 px, equilibrium 4.60 px, lag 0.76 px. On the
+    gantry: 5.86 px plain, 4.68 px carried.
 
     **Time parameterisation** (the paper leaves it open). Exactly one of:
 
@@ -175,6 +245,10 @@ class TrajectoryTrackingIBVS:
         perspective separates ``v_x`` from ``omega_y``, that is enough to give ``L-hat^+ L`` an eigenvalue
         with a negative real part (measured in that module's docstring). A frame where a mark is not
         measured uses the plan's depths. Exclusive with ``depth_observer``.
+    integral_follows_feedforward : bool
+        True: the integral is carried from frame to frame with the feed-forward,
+        ``xi_{k+1} = rho_k (xi_k + dt e_k)`` (:func:`integral_carry`); False (default): the plain integral
+        (``rho = 1``).
 
     Attributes
     ----------
@@ -206,6 +280,7 @@ class TrajectoryTrackingIBVS:
         integral_gain: float | None = None,
         depth_observer: bool = False,
         model_points: ArrayLike | None = None,
+        integral_follows_feedforward: bool = False,
     ) -> None:
         s_star = np.asarray(s_star, dtype=float)
         if s_star.ndim != 3 or s_star.shape[2] != 2 or s_star.shape[0] < 1:
@@ -276,6 +351,8 @@ class TrajectoryTrackingIBVS:
         elif self.feedforward == "forward":
             ds[:-1] = diff
         self.ff = np.einsum("kij,kj->ki", self.L_pinv, ds)
+        self.integral_follows_feedforward = bool(integral_follows_feedforward)
+        self.integral_carry = integral_carry(self.ff) if self.integral_follows_feedforward else np.ones(n_frames)
         if depth_observer and model_points is not None:
             raise InvalidInputError("give depth_observer or model_points, not both")
         self.observer = (PlaneDepthObserver(self.x_ref[0], self.Z_ref[0], self.dt, float(self.K_hat[0, 0]))
@@ -292,7 +369,7 @@ class TrajectoryTrackingIBVS:
         self._all_marks.flags.writeable = False  # shared by the frames' info["marks_used"]
         # per-frame rows as lists of views (indexing a list is cheaper than slicing the stacked arrays per call)
         self._rows = list(zip(self._flat_ref, self.L_pinv, self.ff, self.s_ref, self.ref_index.tolist(), self.L,
-                              strict=True))  # fmt: skip
+                              self.integral_carry.tolist(), strict=True))  # fmt: skip
         self._xi = np.zeros(6)
         self._final = False
         # the gains as 0-d arrays for twist(): an array times a 0-d array is the same product as times a float, at
@@ -360,7 +437,8 @@ class TrajectoryTrackingIBVS:
             A plan that did not reach the goal (local minimum, iteration cap, ...) is refused unless True.
         **kwargs
             Passed to the constructor (``lam``, ``lam_final``, ``feedforward``, ``plan_dt``,
-            ``max_speed_px_s``, ``limits``, ``integral_gain``); ``gMk`` defaults to ``plan.gMk`` in time-law mode.
+            ``max_speed_px_s``, ``limits``, ``integral_gain``, ``integral_follows_feedforward``, ...); ``gMk``
+            defaults to ``plan.gMk`` in time-law mode.
 
         Raises
         ------
@@ -447,7 +525,7 @@ class TrajectoryTrackingIBVS:
         """
         tracking = k <= self.K_end
         kk = k if tracking else self.K_end
-        flat_ref, P, ff, s_ref, ref_index, Lk = self._rows[kk]
+        flat_ref, P, ff, s_ref, ref_index, Lk, carry = self._rows[kk]
         stamped = measured_at is not None
         if stamped:
             if measured_at > k:  # type: ignore[operator]
@@ -505,7 +583,7 @@ class TrajectoryTrackingIBVS:
             lam = self.lam
             T = ff - self._lam0 * task
             T += integral
-            self._xi = self._xi + self._dt0 * task
+            self._xi = (self._xi + self._dt0 * task) * carry  # carried along with the feed-forward (integral_carry)
         else:
             lam = self.lam_final
             ff = np.zeros(6)
@@ -541,7 +619,7 @@ class TrajectoryTrackingIBVS:
         and depths, to rounding); None when a mark is not measured or the measured depths' normal matrix is
         singular (the caller then takes the reference path, which treats those cases). The depth observer has
         been updated by the caller."""
-        flat_ref, P, ff, s_ref, ref_index, Lk = self._rows[kk]
+        flat_ref, P, ff, s_ref, ref_index, Lk, carry = self._rows[kk]
         mode = self._depth_mode
         w = self._w_k
         if self.observer is not None:
@@ -562,7 +640,7 @@ class TrajectoryTrackingIBVS:
         if reset:
             self._final = True
         T = out[:6]
-        self._xi = out[12:18]
+        self._xi = out[12:18] * carry if tracking else out[12:18]  # carried with the feed-forward (integral_carry)
         info = {
             "phase": "track" if tracking else "final",
             "s_star": s_ref,
