@@ -10,8 +10,10 @@ frame (looking down -z, y up) lives in :func:`optical_to_opengl` and nowhere els
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 import pybullet
 from numpy.typing import ArrayLike, NDArray
@@ -20,6 +22,14 @@ from pybullet_utils.bullet_client import BulletClient
 from vsplan._types import Array
 from vsplan.camera import Intrinsics, InvalidInputError
 from vsplan.geometry import check_rigid, inv_pose
+
+#: Default anti-aliasing factor of the rendered pipeline (:class:`vsplan.sim.plant.BulletPlant`, the sweeps'
+#: ``[rendered] supersample``): each pixel of a mark is the mean of 2 x 2 samples (centroid error
+#: ~0.03 px instead of ~0.10 px for one sample per pixel, ``tests/test_sim_supersampling.py``).
+DEFAULT_SUPERSAMPLE = 2
+
+#: A half-open pixel box ``(x0, y0, x1, y1)`` (px).
+PixelBox = tuple[int, int, int, int]
 
 #: Rotation taking OpenGL camera coordinates to optical ones, ``cR_gl``: x kept, y and z flipped.
 _C_R_GL = np.diag([1.0, -1.0, -1.0])
@@ -108,6 +118,16 @@ def supersampled_intrinsics(intrinsics: Intrinsics, factor: int) -> Intrinsics:
                       intrinsics.width * s, intrinsics.height * s)
 
 
+def crop_intrinsics(intrinsics: Intrinsics, x0: int, y0: int, x1: int, y1: int) -> Intrinsics:
+    """Intrinsics of the crop ``[x0, x1) x [y0, y1)`` (px) of an image: same focal lengths, shifted principal point.
+
+    Pixel ``(u, v)`` of the full image is pixel ``(u - x0, v - y0)`` of the crop, so
+    ``u0_crop = u0 - x0``, ``v0_crop = v0 - y0`` and the size is ``(x1 - x0, y1 - y0)``; rendered through
+    :func:`opengl_projection_matrix`, this is an off-axis (asymmetric) frustum.
+    """
+    return Intrinsics(intrinsics.fx, intrinsics.fy, intrinsics.u0 - x0, intrinsics.v0 - y0, x1 - x0, y1 - y0)
+
+
 def _column_major(M: Array) -> list[float]:
     """Flatten a row-major 4x4 matrix in the column-major order PyBullet (OpenGL) expects."""
     return [float(x) for x in np.asarray(M, dtype=float).T.reshape(16)]
@@ -146,7 +166,8 @@ class Renderer:
     lighting : Lighting, optional
     supersample : int
         Render at ``supersample`` times the resolution and average ``supersample x supersample``
-        blocks (anti-aliased edges, ``supersample^2`` times the render cost). 1 = off.
+        blocks (anti-aliased edges): the whole frame (``supersample^2`` times the render cost) or only
+        the boxes passed to :meth:`render`. 1 = off.
     background : tuple of int or None
         RGB (0-255) given to pixels no geometry covers (depth buffer at the far value), instead of
         TinyRenderer's white. A uniform dark background stands for an infinite table at a fraction of
@@ -182,27 +203,58 @@ class Renderer:
             self.background = None
         self._render_intrinsics = supersampled_intrinsics(intrinsics, self.supersample)
         self._proj = _column_major(opengl_projection_matrix(self._render_intrinsics, self.near, self.far))
+        self._proj_base = _column_major(opengl_projection_matrix(intrinsics, self.near, self.far))
 
-    def render(self, wMc: ArrayLike) -> NDArray[np.uint8]:
+    def render(self, wMc: ArrayLike, regions: Sequence[PixelBox] | None = None) -> NDArray[np.uint8]:
         """Render the RGB image seen from the optical camera pose ``wMc``.
+
+        With ``supersample = s > 1`` each output pixel is the mean of the ``s x s`` samples of its area
+        (a box filter, the integral of the light over the pixel to ``O(1/s)``):
+
+        .. math:: I(u, v) = \\frac{1}{s^2} \\sum_{a, b = 0}^{s - 1} I_s(s u + a, s v + b)
+
+        over the whole frame (``regions=None``), or only inside ``regions`` (the rest sampled once per
+        pixel): each box is rendered alone at ``s`` times the density through the off-axis projection of
+        the crop (:func:`crop_intrinsics`), so its pixels equal those of the full supersampled frame at a
+        cost proportional to the box's area.
 
         Parameters
         ----------
         wMc : array_like, shape (4, 4)
             Pose of the camera optical frame in the world (m).
+        regions : sequence of (x0, y0, x1, y1), optional
+            Half-open pixel boxes inside the image (px) to supersample
+            (:func:`vsplan.sim.mark_regions.disk_pixel_boxes`); ignored when ``supersample = 1``.
 
         Returns
         -------
         ndarray, shape (H, W, 3), uint8
             Row 0 is the top of the image (``v = 0``).
         """
-        W, H = self._render_intrinsics.image_size
+        view = _column_major(opengl_view_matrix(wMc))
+        s = self.supersample
+        if s == 1 or regions is None:
+            return self._render_view(view, self._render_intrinsics, self._proj, s)
+        rgb = self._render_view(view, self.intrinsics, self._proj_base, 1)
+        W, H = self.intrinsics.image_size
+        for x0, y0, x1, y1 in regions:
+            if not (0 <= x0 < x1 <= W and 0 <= y0 < y1 <= H):
+                raise InvalidInputError(f"region {(x0, y0, x1, y1)} is not inside the {W}x{H} image")
+            hi = supersampled_intrinsics(crop_intrinsics(self.intrinsics, x0, y0, x1, y1), s)
+            proj = _column_major(opengl_projection_matrix(hi, self.near, self.far))
+            rgb[y0:y1, x0:x1] = self._render_view(view, hi, proj, s)
+        return rgb
+
+    def _render_view(self, view: list[float], intrinsics: Intrinsics, proj: list[float],
+                     s: int) -> NDArray[np.uint8]:
+        """One TinyRenderer call at ``intrinsics``' size, background filled, ``s x s`` blocks averaged."""
+        W, H = intrinsics.image_size
         light = self.lighting
         out = self.client.getCameraImage(
             W,
             H,
-            viewMatrix=_column_major(opengl_view_matrix(wMc)),
-            projectionMatrix=self._proj,
+            viewMatrix=view,
+            projectionMatrix=proj,
             lightDirection=list(light.direction),
             lightColor=[1.0, 1.0, 1.0],
             lightAmbientCoeff=light.ambient,
@@ -212,14 +264,12 @@ class Renderer:
             renderer=pybullet.ER_TINY_RENDERER,
             flags=pybullet.ER_NO_SEGMENTATION_MASK,
         )
-        rgb = np.asarray(out[2], dtype=np.uint8).reshape(H, W, 4)[:, :, :3]
+        rgb = np.array(np.asarray(out[2], dtype=np.uint8).reshape(H, W, 4)[:, :, :3])
         if self.background is not None:
             empty = np.asarray(out[3], dtype=np.float32).reshape(H, W) >= 1.0
-            if np.any(empty):
-                rgb = rgb.copy()
-                rgb[empty] = self.background
-        if self.supersample > 1:
-            s = self.supersample
-            blocks = rgb.reshape(H // s, s, W // s, s, 3).astype(np.uint32).sum(axis=(1, 3))
-            rgb = ((blocks + (s * s) // 2) // (s * s)).astype(np.uint8)
+            np.copyto(rgb, self.background, where=empty[:, :, None])
+        if s > 1:
+            # OpenCV's area average: for an integer factor, the block mean rounded half up (equal to
+            # (sum + s^2 / 2) // s^2 for s <= 3; within one grey level at s = 4, measured)
+            rgb = cv2.resize(rgb, (W // s, H // s), interpolation=cv2.INTER_AREA)
         return np.ascontiguousarray(rgb)
