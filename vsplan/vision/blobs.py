@@ -32,12 +32,22 @@ class Blob:
     touches_border : bool
         Whether the region reaches the first/last row or column: the mark may be cut by the image
         border and its centroid biased.
+    coverage : float
+        Sub-pixel area (px): the grey-level mass of the blob over its contrast (:func:`coverage_area`),
+        NaN when not measured (unweighted detection). Unlike ``area`` it does not jump by a row of pixels
+        when an edge crosses the threshold.
     """
 
     centroid: Array
     area: int
     bbox: tuple[int, int, int, int]
     touches_border: bool
+    coverage: float = float("nan")
+
+    @property
+    def size(self) -> float:
+        """The blob's area for comparisons between frames (px): ``coverage`` when measured, else ``area``."""
+        return self.coverage if np.isfinite(self.coverage) else float(self.area)
 
 
 @dataclass(frozen=True)
@@ -87,9 +97,38 @@ def to_gray(image: ArrayLike) -> NDArray[np.uint8]:
     raise InvalidInputError(f"image must be (H, W) or (H, W, 3), got shape {img.shape}")
 
 
+def coverage_area(weights: Array, contrast: float) -> float:
+    """Sub-pixel area (px) of a bright region from its background-subtracted grey levels.
+
+    A pixel a fraction ``c`` covered by a region of contrast ``g`` (grey levels above the background) reads
+    ``c g`` in a box-filtered image, so the region's area is
+
+    .. math:: A = \\frac{1}{g} \\sum_i w_i, \\qquad w_i = I_i - I_{background}
+
+    with ``g`` estimated by the brightest pixel (a fully covered one, for a region at least a pixel thick).
+
+    Parameters
+    ----------
+    weights : ndarray, shape (M,)
+        ``w_i >= 0`` over the region and its edge pixels (grey levels).
+    contrast : float
+        ``g`` (grey levels), > 0.
+
+    Returns
+    -------
+    float
+        ``A`` (px).
+    """
+    return float(np.sum(weights)) / float(contrast)
+
+
 def _weighted_centroid(gray: NDArray[np.uint8], labels: NDArray[np.int32], k: int,
-                       bbox: tuple[int, int, int, int]) -> Array:
-    """Centroid weighted by (grey - local background) over blob ``k`` dilated by one pixel."""
+                       bbox: tuple[int, int, int, int]) -> tuple[Array, float]:
+    """Centroid weighted by (grey - local background) over blob ``k`` dilated by one pixel, and its coverage.
+
+    Returns the centroid ``(u, v)`` (px), shape (2,), and the :func:`coverage_area` (px; NaN if the blob is
+    not brighter than its surroundings).
+    """
     H, W = gray.shape
     x, y, w, h = bbox
     x0, y0 = max(x - 3, 0), max(y - 3, 0)
@@ -104,9 +143,10 @@ def _weighted_centroid(gray: NDArray[np.uint8], labels: NDArray[np.int32], k: in
     total = wgt.sum()
     if total <= 0:
         ys, xs = np.nonzero(mask)
-        return np.array([xs.mean() + x0, ys.mean() + y0])
+        return np.array([xs.mean() + x0, ys.mean() + y0]), float("nan")
     vs, us = np.mgrid[y0:y1, x0:x1]
-    return np.array([(wgt * us).sum() / total, (wgt * vs).sum() / total])
+    centroid = np.array([(wgt * us).sum() / total, (wgt * vs).sum() / total])
+    return centroid, coverage_area(wgt, float(wgt.max()))
 
 
 def detect_blobs(image: ArrayLike, config: BlobDetectorConfig | None = None) -> list[Blob]:
@@ -138,11 +178,12 @@ def detect_blobs(image: ArrayLike, config: BlobDetectorConfig | None = None) -> 
             continue
         bbox = (x, y, w, h)
         touches = x == 0 or y == 0 or x + w == W or y + h == H
+        coverage = float("nan")
         if cfg.weighted:
-            c = _weighted_centroid(gray, labels, k, bbox)
+            c, coverage = _weighted_centroid(gray, labels, k, bbox)
         else:
             c = np.asarray(centroids[k], dtype=float)
-        blobs.append(Blob(centroid=c, area=area, bbox=bbox, touches_border=touches))
+        blobs.append(Blob(centroid=c, area=area, bbox=bbox, touches_border=touches, coverage=coverage))
     blobs.sort(key=lambda b: -b.area)
     return blobs
 

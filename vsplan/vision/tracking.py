@@ -9,7 +9,12 @@
   * a blob touching the image border (the mark is leaving the image; a truncated blob biases the
     centroid, so it is not used);
   * a mark with no blob within the gate while fewer blobs than marks are seen (occluded or left);
-  * two marks claiming the same blob, or a blob whose area jumps (marks merged);
+  * two marks claiming the same blob, or a blob whose area jumps (marks merged): a mark's blob that fuses
+    with another bright region (another mark the tracks do not both claim, clutter, a reflection) gains
+    that region's area and its centroid is pulled towards it. The area compared is the blob's sub-pixel
+    coverage (:attr:`~vsplan.vision.blobs.Blob.size`), not its count of thresholded pixels: a thin disk's
+    count jumps by a row of pixels when an edge crosses the threshold (measured 12 -> 20 px between two
+    frames for a 2.2 px thick disk whose coverage stayed 21.3-23.1 px), a fusion adds a whole blob;
   * the nearest blob farther than the gate while enough blobs are seen (a jump).
 
   A mark that is not measured keeps a predicted position: while at least three marks are measured, the
@@ -140,7 +145,8 @@ class MarkTracker:
     init_gate : float
         Largest accepted distance (px) between a reference point and its blob at initialisation.
     area_jump : float
-        A blob whose area exceeds ``area_jump`` times the mark's previous area is declared a merge.
+        A blob whose size (:attr:`~vsplan.vision.blobs.Blob.size`: its sub-pixel coverage when measured)
+        exceeds ``area_jump`` times the mark's previous size is declared a merge.
     constant_velocity : bool
         Predict with the last image velocity (else: the previous position).
     """
@@ -189,6 +195,7 @@ class MarkTracker:
         index, dist = match_to_reference(blobs, ref, self.init_gate)
         feats = np.full((self.n_marks, 2), np.nan)
         areas = np.full(self.n_marks, np.nan)
+        sizes = np.full(self.n_marks, np.nan)
         status = ["ok"] * self.n_marks
         reasons: list[str] = []
         for i, j in enumerate(index):
@@ -205,11 +212,12 @@ class MarkTracker:
                 continue
             feats[i] = b.centroid
             areas[i] = b.area
+            sizes[i] = b.size
         lost = self._compose(reasons)
         if lost is None:
             self._pos = feats.copy()
             self._vel = np.zeros_like(feats)
-            self._area = areas.copy()
+            self._area = sizes
         return TrackResult(feats, lost, status, areas, self.frame)
 
     def update(self, blobs: list[Blob]) -> TrackResult:
@@ -221,6 +229,7 @@ class MarkTracker:
         pred = self._pos + (self._vel if self.constant_velocity else 0.0)
         feats = np.full((N, 2), np.nan)
         areas = np.full(N, np.nan)
+        sizes = np.full(N, np.nan)
         status = ["ok"] * N
         reasons: list[str] = []
         usable = [b for b in blobs if not b.touches_border]
@@ -261,19 +270,20 @@ class MarkTracker:
                 status[i] = "border"
                 reasons.append(f"mark {i} touches the image border (left the image)")
                 continue
-            if b.area > self.area_jump * self._area[i]:
+            if b.size > self.area_jump * self._area[i]:
                 status[i] = "merged"
                 reasons.append(
-                    f"mark {i} merged with another blob (area jumped {self._area[i]:.0f} -> {b.area} px)"
+                    f"mark {i} merged with another blob (area jumped {self._area[i]:.0f} -> {b.size:.0f} px)"
                 )
                 continue
             feats[i] = b.centroid
             areas[i] = b.area
+            sizes[i] = b.size
         ok = ~np.isnan(feats[:, 0])
         prev = self._pos.copy()
         self._vel[ok] = feats[ok] - self._pos[ok]
         self._pos[ok] = feats[ok]
-        self._area[ok] = areas[ok]
+        self._area[ok] = sizes[ok]
         miss = ~ok
         if miss.any():
             moved = propagate_affine(prev[ok], feats[ok], prev[miss]) if ok.sum() >= 3 else None
