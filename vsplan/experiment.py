@@ -46,6 +46,7 @@ from vsplan.planning import PlanResult
 from vsplan.plant import Plant
 from vsplan.servo.loop import ServoResult, ServoSettings, run_servo
 from vsplan.sim.plant import NoiseSettings
+from vsplan.sim.rendering import DEFAULT_SUPERSAMPLE
 from vsplan.sim.scene import PaperScene
 from vsplan.sim.views import CapturedViews, check_views, make_plant, measure_views
 
@@ -113,7 +114,7 @@ def run_experiment(
     wrap_plant: Callable[[Plant], Plant] | None = None,
     keep_images: bool = False,
     frame_images: bool = False,
-    supersample: int = 1,
+    supersample: int = DEFAULT_SUPERSAMPLE,
 ) -> ServoResult:
     """Build and run one closed-loop experiment on the PyBullet plant.
 

@@ -20,7 +20,8 @@ from vsplan._types import Array
 from vsplan.camera import Intrinsics, InvalidInputError, project_points
 from vsplan.geometry import check_rigid, inv_pose, transform_points, twist_transform
 from vsplan.plant import ActuationResult, Observation
-from vsplan.sim.rendering import Lighting, Renderer
+from vsplan.sim.mark_regions import disk_pixel_boxes
+from vsplan.sim.rendering import DEFAULT_SUPERSAMPLE, Lighting, PixelBox, Renderer
 from vsplan.sim.robots import Robot
 from vsplan.sim.target import PlanarTarget
 from vsplan.sim.world import SimWorld
@@ -84,6 +85,11 @@ class BulletPlant:
         Attach the rendered image to each :class:`Observation`.
     lighting, near, far, supersample
         Forwarded to :class:`~vsplan.sim.rendering.Renderer`.
+    supersample_marks_only : bool
+        Supersample only the pixel boxes around the target's disks
+        (:func:`~vsplan.sim.mark_regions.disk_pixel_boxes` at the true pose; the rest of the frame one
+        sample per pixel): the marks' pixels, hence the measured centroids, are those of the full
+        supersampled frame at a fraction of the cost. ``False``: the whole frame.
     reference : array_like, shape (N, 2), optional
         Where to look for the marks when tracking (re)starts (px). ``None``: the pinhole projection of
         the disk centres at the true camera pose (the simulator's ground truth stands in for an
@@ -118,8 +124,9 @@ class BulletPlant:
         lighting: Lighting | None = None,
         near: float = 0.02,
         far: float = 50.0,
-        supersample: int = 1,
+        supersample: int = DEFAULT_SUPERSAMPLE,
         eMc_control: ArrayLike | None = None,
+        supersample_marks_only: bool = True,
     ) -> None:
         self.eMc = check_rigid(eMc, "eMc").copy()
         self.eMc_control = (
@@ -147,6 +154,7 @@ class BulletPlant:
         self.renderer = Renderer(
             world.client, intrinsics, near=near, far=far, lighting=lighting, supersample=supersample
         )
+        self.supersample_marks_only = bool(supersample_marks_only)
         self.tracker = MarkTracker(target.n_marks, gate=gate)
         self._eVc = twist_transform(self.eMc_control)
         self._reference = None if reference is None else self._check_reference(reference)
@@ -185,7 +193,17 @@ class BulletPlant:
 
     def render(self, wMc: ArrayLike | None = None) -> NDArray[np.uint8]:
         """Rendered RGB image (H, W, 3) uint8 at ``wMc`` (default: the current camera pose), no noise."""
-        return self.renderer.render(self.camera_pose() if wMc is None else wMc)
+        wMc = self.camera_pose() if wMc is None else check_rigid(wMc, "wMc")
+        return self.renderer.render(wMc, self._supersample_regions(wMc))
+
+    def _supersample_regions(self, wMc: Array) -> list[PixelBox] | None:
+        """The boxes around the target's disks to supersample at ``wMc``, or None for the whole frame."""
+        if self.renderer.supersample == 1 or not self.supersample_marks_only:
+            return None
+        if not self.target.body_ids:  # target removed (e.g. the calibration's chessboard views)
+            return []
+        cMo = inv_pose(wMc) @ self.target.wMo
+        return disk_pixel_boxes(cMo, self.target.oP, self.target.disk_radius, self.K, self.image_size)
 
     def observe(self) -> Observation:
         """Render at the current camera pose, detect the blobs and track the marks.

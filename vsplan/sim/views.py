@@ -20,6 +20,7 @@ from vsplan.config import ServoConfig
 from vsplan.errors import PointBehindCameraError, PointOutsideImageError, TargetNotVisibleError
 from vsplan.geometry import inv_pose, transform_points
 from vsplan.sim.plant import BulletPlant, NoiseSettings
+from vsplan.sim.rendering import DEFAULT_SUPERSAMPLE
 from vsplan.sim.scene import PaperScene
 
 
@@ -91,7 +92,7 @@ def make_plant(
     rng: np.random.Generator | None = None,
     *,
     keep_images: bool = False,
-    supersample: int = 1,
+    supersample: int = DEFAULT_SUPERSAMPLE,
 ) -> BulletPlant:
     """The :class:`BulletPlant` of an experiment: true ``K`` and ``eMc`` render, ``eMc_hat`` controls.
 
@@ -152,7 +153,7 @@ def capture_views(
     rng: np.random.Generator | None = None,
     servo: ServoConfig | None = None,
     keep_images: bool = True,
-    supersample: int = 1,
+    supersample: int = DEFAULT_SUPERSAMPLE,
 ) -> CapturedViews:
     """Measure the desired image (robot at ``q_goal``) and the initial image (robot at ``q_init``).
 

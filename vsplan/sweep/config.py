@@ -399,8 +399,11 @@ class RenderedSpec(_Model):
     #: The eye-in-hand robot of the rendered mode; the arms run with dynamic actuation and the hand-eye
     #: transform of configs/robots (vsplan.sweep.rendered).
     robot: Literal["gantry", "xarm6", "panda"] = "gantry"
-    #: Render at this many times the resolution and average (anti-aliasing; cost x supersample^2).
-    supersample: Annotated[int, Field(ge=1, le=4)] = 1
+    #: Anti-aliasing: each pixel of a mark is the mean of supersample x supersample samples (a box filter,
+    #: as a real pixel integrates light over its area); only the boxes around the disks are rendered at the
+    #: higher density (vsplan.sim.mark_regions), cost ~1.3x at 2. 1 = one sample per pixel (TinyRenderer's
+    #: point sampling: ~0.10 px of centroid error). Default: vsplan.sim.rendering.DEFAULT_SUPERSAMPLE.
+    supersample: Annotated[int, Field(ge=1, le=4)] = 2
 
 
 class OccludersSpec(_Model):
