@@ -215,8 +215,8 @@ class Renderer:
 
         over the whole frame (``regions=None``), or only inside ``regions`` (the rest sampled once per
         pixel): each box is rendered alone at ``s`` times the density through the off-axis projection of
-        the crop (:func:`crop_intrinsics`), so its pixels equal those of the full supersampled frame at a
-        cost proportional to the box's area.
+        the crop (:func:`crop_intrinsics`), so its pixels equal those of the full supersampled frame, at a
+        cost that grows with the boxes' area instead of the frame's.
 
         Parameters
         ----------

@@ -401,8 +401,9 @@ class RenderedSpec(_Model):
     robot: Literal["gantry", "xarm6", "panda"] = "gantry"
     #: Anti-aliasing: each pixel of a mark is the mean of supersample x supersample samples (a box filter,
     #: as a real pixel integrates light over its area); only the boxes around the disks are rendered at the
-    #: higher density (vsplan.sim.mark_regions), cost ~1.3x at 2. 1 = one sample per pixel (TinyRenderer's
-    #: point sampling: ~0.10 px of centroid error). Default: vsplan.sim.rendering.DEFAULT_SUPERSAMPLE.
+    #: higher density (vsplan.sim.mark_regions): ~1.7x the render time at 2 (the whole frame: ~4x).
+    #: 1 = one sample per pixel (TinyRenderer's point sampling: ~0.10 px of centroid error).
+    #: Default: vsplan.sim.rendering.DEFAULT_SUPERSAMPLE.
     supersample: Annotated[int, Field(ge=1, le=4)] = 2
 
 
