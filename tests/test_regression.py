@@ -250,13 +250,14 @@ def test_a_changed_control_gain_fails_naming_topic_and_column(runs, tmp_path):
 
 def test_the_final_phase_runs_in_the_golden(runs):
     """planned_known_10pct tracks the plan, then servos on the final reference with ``final_gain``: measured
-    32 frames "track" and 17 "final" (the integral tracking law leaves ~0.5 px at the end of the path, the
-    case's tolerance is 0.1 px; 31 / 15 on the plan whose barrier ignored the disks' image radius, 16 final
-    frames with the plan's depths in L-hat instead of the measured ones, 18 on the plan of Eq. (3) as printed)."""
+    32 frames "track" and 16 "final" (the integral tracking law leaves ~0.5 px at the end of the path, the
+    case's tolerance is 0.1 px; 17 final frames with point-sampled disks (supersample = 1), 31 / 15 on the plan
+    whose barrier ignored the disks' image radius, 16 final frames with the plan's depths in L-hat instead of
+    the measured ones, 18 on the plan of Eq. (3) as printed)."""
     phases = read_golden(golden_path("planned_known_10pct", "/servo/state"))["phase"]
-    assert (phases == "final").sum() >= 2  # the golden keeps every 5th row: 17 final frames -> 3 rows
+    assert (phases == "final").sum() >= 2  # the golden keeps every 5th row: 16 final frames -> 3 rows
     state = topic_frame(read_mcap(runs("planned_known_10pct") / "servo.mcap"), "/servo/state")
-    assert (state["phase"] == "track").sum() == 32 and (state["phase"] == "final").sum() == 17
+    assert (state["phase"] == "track").sum() == 32 and (state["phase"] == "final").sum() == 16
 
 
 def test_a_changed_final_gain_fails_the_regression(runs, tmp_path):
