@@ -57,7 +57,10 @@ def test_edge_on_views_are_rejected():
 
 @pytest.mark.parametrize("trial", [2])
 def test_an_edge_on_disk_is_not_detected(trial):
-    """The rule's reason, rendered: the release's trial-2 initial view shows no blob near any mark."""
+    """The rule's reason, rendered: the release's trial-2 initial view (disks 0.61 px thick) loses the marks.
+
+    Point-sampled (supersample = 1) it showed 0 blobs; box-filtered 2 x 2 (the default) the thin disks keep
+    their light and 1 blob of 4 is found (measured): marks 1-3 not detected either way."""
     pytest.importorskip("pybullet")
     from vsplan.sim.views import make_plant
     from vsplan.sweep.backends import RenderedBackend
@@ -71,6 +74,8 @@ def test_an_edge_on_disk_is_not_detected(trial):
         scene.robot.set_joint_positions(scene.q_init)
         plant.reset_tracking()
         obs = plant.observe()
-        assert obs.lost is not None and "0 blobs for 4 marks" in obs.lost
+        assert obs.lost is not None and "mark 1 not detected near its reference" in obs.lost
+        assert "mark 2 not detected" in obs.lost and "mark 3 not detected" in obs.lost
+        assert "(1 blobs for 4 marks)" in obs.lost
     finally:
         backend.close()
