@@ -197,7 +197,9 @@ RENDERED = CONFIG.parent / "broad_targets_rendered.toml"
 def _rendered_run(config: Path, trial: int):
     from vsplan.sweep.trial import run_method
 
-    cfg = load_sweep_config(config, {"methods": ["planned_planar"]})
+    # point-sampled images (~0.1 px of rasterization error on the centroids): the noisier sensor these scenes
+    # were measured with (with the default box-filtered marks, 0.03 px, the prior takes the right normal on trial 7)
+    cfg = load_sweep_config(config, {"methods": ["planned_planar"], "rendered.supersample": 1})
     sc = draw_scenario(cfg, trial)
     backend = make_backend(cfg, sc)
     try:
