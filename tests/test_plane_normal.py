@@ -244,3 +244,22 @@ def test_frames_no_plane_explains_are_no_evidence():
     assert res.events[0]["cause"].startswith("plane normal rejected: summed kappa")
     assert res.events[0]["frame"] <= 15  # measured 12
     assert res.events[0]["flow_plan"] < FLOW_RATIO * res.events[0]["flow_other"]
+
+
+def test_a_pure_rotation_has_no_candidate_plane():
+    """A rotation about the optical axis (``configs/sweeps/optical_axis_180.toml``): the homography is a rotation,
+    no normal is observable, and the check has nothing to decide (0 candidates; trials 163, 291 and 470 of that
+    sweep raised a ValueError building the empty depth array)."""
+    from vsplan.control.plane_normal import candidate_planes
+
+    s_goal = np.array([[220.0, 140.0], [420.0, 140.0], [420.0, 340.0], [220.0, 340.0]])
+    c, s_ = np.cos(np.pi), np.sin(np.pi)
+    s_init = (s_goal - [320.0, 240.0]) @ np.array([[c, -s_], [s_, c]]).T + [320.0, 240.0]
+    normals, depths = candidate_planes(s_init, s_goal, K)
+    assert normals.shape[1] == 3 and depths.shape == (len(normals), 4)
+    cfg = load_sweep_config(CONFIG.parent / "optical_axis_180.toml", {"methods": ["planned_planar"]})
+    from vsplan.sweep.trial import run_trial
+
+    for trial in (163, 291):
+        row = run_trial(cfg, trial)[0]
+        assert row["outcome"] == "converged", (trial, row["message"])

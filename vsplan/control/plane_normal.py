@@ -186,7 +186,8 @@ def candidate_planes(s_init: ArrayLike, s_goal: ArrayLike, K_hat: ArrayLike) -> 
         if np.all(zg > 0) and np.all(zc > 0):
             normals.append(c.n_star)
             depths.append(zc)
-    return np.array(normals, dtype=float).reshape(-1, 3), np.array(depths, dtype=float).reshape(len(normals), -1)
+    n_marks = len(np.asarray(s_init))
+    return np.array(normals, dtype=float).reshape(-1, 3), np.array(depths, dtype=float).reshape(len(normals), n_marks)
 
 
 def other_normals(plan: PlanResult) -> Array:
