@@ -138,9 +138,8 @@ class PlaneDepthObserver:
         self.P = self.P0.copy()
 
     def transition(self, w: Array, T: Array) -> Array:
-        r"""One Euler step of ``dw/dt = -omega x w + w (w^T v)`` over ``dt`` with the twist ``T = (v, omega)``."""
-        v, om = T[:3], T[3:]
-        return w + self.dt * (-np.cross(om, w) + w * float(w @ v))
+        r"""One Euler step of ``dw/dt = -omega x w + w (w^T v)`` over ``dt`` (:func:`plane_transition`)."""
+        return plane_transition(w, T, self.dt)
 
     def transition_jacobian(self, w: Array, T: Array) -> Array:
         r"""``d transition / d w = I + dt (-[omega]_x + (w^T v) I + w v^T)``, shape (3, 3)."""
@@ -200,9 +199,28 @@ class PlaneDepthObserver:
         return 1.0 / inv
 
 
+def plane_transition(w: Array, T: Array, dt: float) -> Array:
+    r"""One Euler step of the plane ``w = n / d`` seen from a camera moving at ``T = (v, omega)`` (module docstring).
+
+    .. math:: \mathbf{w} \leftarrow \mathbf{w} + \Delta t \left(-\boldsymbol{\omega} \times \mathbf{w}
+              + \mathbf{w}\, (\mathbf{w}^T \mathbf{v})\right)
+
+    Parameters
+    ----------
+    w : ndarray, shape (3,) or (M, 3)
+        One plane, or M planes (1/m), in the camera frame.
+    T : ndarray, shape (6,)
+        ``(v, omega)`` (m/s, rad/s).
+    dt : float
+        Step (s).
+    """
+    v, om = T[:3], T[3:]
+    return w + dt * (-np.cross(om, w) + w * (w @ v)[..., None])
+
+
 def _homogeneous(x: Array) -> Array:
     """``(x, y, 1)`` rows, shape (N, 2) -> (N, 3) (built from floats: ``column_stack``'s cost is per call)."""
     return np.array([(a, b, 1.0) for a, b in x.tolist()]).reshape(-1, 3)
 
 
-__all__ = ["INITIAL_SIGMA", "PIXEL_SIGMA", "PROCESS_SIGMA", "PlaneDepthObserver"]
+__all__ = ["INITIAL_SIGMA", "PIXEL_SIGMA", "PROCESS_SIGMA", "PlaneDepthObserver", "plane_transition"]

@@ -79,8 +79,9 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from vsplan._types import Array
-from vsplan.camera import pixel_to_normalized
+from vsplan.camera import interaction_matrix, pixel_to_normalized
 from vsplan.control.base import Controller, controller_twist
+from vsplan.control.depth_observer import plane_transition
 from vsplan.errors import InvalidInputError
 from vsplan.homography import (
     candidate_depths,
@@ -190,18 +191,39 @@ def candidate_planes(s_init: ArrayLike, s_goal: ArrayLike, K_hat: ArrayLike) -> 
     return np.array(normals, dtype=float).reshape(-1, 3), np.array(depths, dtype=float).reshape(len(normals), n_marks)
 
 
+def plane_hypotheses(plan: PlanResult) -> tuple[Array, Array]:
+    """The planar plan's alternative normals and every hypothesis' depths at its first image.
+
+    One decomposition (:func:`candidate_planes`) of the plan's first and last images with the planner's ``K``.
+
+    Returns
+    -------
+    others : ndarray, shape (M, 3)
+        The candidate normals other than the one closest to ``plan.n_star`` (empty for a known-target plan or
+        without an alternative).
+    depths : ndarray, shape (M + 1, N)
+        ``Z_j / d*`` of the marks at ``plan.features[0]``: the plan's own candidate first, then ``others``'
+        (empty without an alternative).
+    """
+    n_marks = len(plan.features[0])
+    if plan.n_star is None:
+        return np.zeros((0, 3)), np.zeros((0, n_marks))
+    normals, depths = candidate_planes(plan.features[0], plan.features[-1], plan.K)
+    if len(normals) == 0:
+        return normals, depths
+    own = int(np.argmax(normals @ np.asarray(plan.n_star, dtype=float)))
+    order = [own] + [i for i in range(len(normals)) if i != own]
+    return np.delete(normals, own, axis=0), depths[order]
+
+
 def other_normals(plan: PlanResult) -> Array:
     """The candidate normals (M, 3) of a planar plan's first and last images other than its own ``n*``.
 
     :func:`normal_candidates` of ``plan.features[0]`` and ``plan.features[-1]`` with the planner's ``K``,
-    without the one closest to ``plan.n_star``; empty for a known-target plan or without an alternative.
+    without the one closest to ``plan.n_star``; empty for a known-target plan or without an alternative
+    (:func:`plane_hypotheses`).
     """
-    if plan.n_star is None:
-        return np.zeros((0, 3))
-    cands = normal_candidates(plan.features[0], plan.features[-1], plan.K)
-    if len(cands) == 0:
-        return cands
-    return np.delete(cands, int(np.argmax(cands @ np.asarray(plan.n_star, dtype=float))), axis=0)
+    return plane_hypotheses(plan)[0]
 
 
 class PlaneNormalCheck:
@@ -273,18 +295,18 @@ class PlaneNormalCheck:
         n_marks = len(plan.features[0])
         #: :data:`FLOW_MIN_PX` as a summed squared rate in normalized units (1/s^2), for every mark.
         self._flow_floor = n_marks * (float(flow_min_px) / (float(self.K_hat[0, 0]) * self.dt)) ** 2
-        self._candidates0 = other_normals(plan)
         self.reset()
 
     def reset(self) -> None:
         """Back to the initial plan, the question open."""
         self.ctl = self.first
         self.ctl.reset()
-        self._start(self.plan0, self._candidates0, 0)
+        self._start(self.plan0, 0)
         self.switches = 0
         self._last_stamp: int | None = None
 
-    def _start(self, plan: PlanResult, candidates: Array, k0: int) -> None:
+    def _start(self, plan: PlanResult, k0: int) -> None:
+        candidates, depths = plane_hypotheses(plan)
         self.plan = plan
         self.k0 = k0
         self.plan_normal = np.asarray(plan.n_star, dtype=float)
@@ -294,7 +316,7 @@ class PlaneNormalCheck:
         self._bases = np.stack([plane_basis(n) for n in (self.plan_normal, *candidates)])
         self.sum_plan = 0.0
         self.sum_other = np.zeros(len(candidates))
-        self._planes = self._initial_planes(plan, candidates)
+        self._planes = self._initial_planes(plan, depths)
         self.flow_plan = 0.0
         self.flow_other = np.zeros(len(candidates))
         self._x_prev: Array | None = None
@@ -302,18 +324,16 @@ class PlaneNormalCheck:
         #: ``None`` while open, then "confirmed", "undecided", "replan_failed" (or no candidate: "unambiguous").
         self.decision: str | None = None if len(candidates) else "unambiguous"
 
-    def _initial_planes(self, plan: PlanResult, candidates: Array) -> Array:
-        """``w = n / d`` (M + 1, 3) of the plan's plane and of each candidate's in the camera of the plan's first
-        image (``1 / Z_j = x-bar_j^T w``, ``x`` normalized with ``K_hat``), the scale from the plan's ``d*``."""
-        if len(candidates) == 0:
+    def _initial_planes(self, plan: PlanResult, depths: Array) -> Array:
+        """``w = n / d`` (M + 1, 3) of each hypothesis' plane (``depths`` (M + 1, N), over ``d*``:
+        :func:`plane_hypotheses`) in the camera of the plan's first image (``1 / Z_j = x-bar_j^T w``, ``x``
+        normalized with ``K_hat``), the scale from the plan's ``d*``; (0, 3) without an alternative."""
+        if len(depths) < 2:
             return np.zeros((0, 3))
-        normals, depths = candidate_planes(plan.features[0], plan.features[-1], self.K_hat)
-        own = int(np.argmax(normals @ self.plan_normal))
-        order = [own] + [int(np.argmax(normals @ n)) for n in candidates]
         d_star = float(plan.d_star) if plan.d_star is not None else 1.0
         x0 = self._normalized(np.asarray(plan.features[0], dtype=float))
         xb = np.column_stack((x0, np.ones(len(x0))))
-        return np.stack([np.linalg.lstsq(xb, 1.0 / (d_star * depths[i]), rcond=None)[0] for i in order])
+        return np.linalg.lstsq(xb, (1.0 / (d_star * depths)).T, rcond=None)[0].T
 
     def _normalized(self, s: Array) -> Array:
         return (self._K_inv[:2, :2] @ s.T).T + self._K_inv[:2, 2]
@@ -343,20 +363,14 @@ class PlaneNormalCheck:
         if self._x_prev is not None and self._T_prev is not None and len(self._planes):
             T = self._T_prev
             v, om = T[:3], T[3:]
-            W = self._planes
-            W = W + self.dt * (-np.cross(om, W) + W * (W @ v)[:, None])  # one Euler step, as the depth observer
-            self._planes = W
+            W = self._planes = plane_transition(self._planes, T, self.dt)
             xm = 0.5 * (x + self._x_prev)
             flow = (x - self._x_prev) / self.dt
             inv_Z = np.column_stack((xm, np.ones(len(xm)))) @ W.T  # (N, M + 1)
-            X, Y = xm[:, 0], xm[:, 1]
-            # Eq. (4) row by row: xdot = (-v_x + x v_z) / Z + x y w_x - (1 + x^2) w_y + y w_z, ydot likewise
-            rot_x = X * Y * om[0] - (1 + X * X) * om[1] + Y * om[2]
-            rot_y = (1 + Y * Y) * om[0] - X * Y * om[1] - X * om[2]
-            tr_x = (-v[0] + X * v[2])[:, None] * inv_Z
-            tr_y = (-v[1] + Y * v[2])[:, None] * inv_Z
-            rx = flow[:, :1] - rot_x[:, None] - tr_x
-            ry = flow[:, 1:] - rot_y[:, None] - tr_y
+            L = interaction_matrix(xm, np.ones(len(xm))).reshape(-1, 2, 6)  # Eq. (4) at Z = 1
+            # the measured rate minus each plane's prediction L_w omega + (L_v v) / Z_h, (N, 2, M + 1)
+            res = (flow - L[:, :, 3:] @ om)[:, :, None] - (L[:, :, :3] @ v)[:, :, None] * inv_Z[:, None, :]
+            rx, ry = res[:, 0], res[:, 1]
             r = (rx * rx + ry * ry).sum(axis=0)  # (M + 1,)
             if r.min() <= self._flow_floor:  # else no plane explains this motion: not the twist applied
                 self.flow_plan += float(r[0])
@@ -464,7 +478,7 @@ class PlaneNormalCheck:
         self.switches += 1
         self.ctl = self.build(plan)
         self.ctl.reset()
-        self._start(plan, other_normals(plan), k)
+        self._start(plan, k)
         event["duration_s"] = float(self.ctl.duration_s)  # type: ignore[attr-defined]
         self._flow_evidence(np.asarray(s, dtype=float))  # the new plan starts at this image
         T, info = self._remember(self.ctl.twist(s, 0))
