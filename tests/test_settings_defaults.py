@@ -163,3 +163,19 @@ def test_the_tracking_laws_defaults_are_the_configs():
     assert (ctl.lam, ctl.lam_final, ctl.integral_gain) == (cfg.tracking_gain, cfg.final_gain, cfg.integral)
     assert TrajectoryTrackingIBVS(ref, np.full((5, 4), case.d_star), case.intrinsics.K, cfg.dt,
                                   lam=4.0).integral_gain == 8.0  # fmt: skip
+
+
+def test_the_rendered_supersampling_default_is_one_value():
+    """The box-filtered marks (``supersample = 2``) are the default of the plant, the pipeline's experiment and
+    view capture (``vsplan.sim.rendering.DEFAULT_SUPERSAMPLE``) and of a sweep's ``[rendered] supersample``: the
+    sweep config keeps its own literal (loading it must not import PyBullet), so this test holds them equal."""
+    from vsplan.experiment import run_experiment
+    from vsplan.sim.plant import BulletPlant
+    from vsplan.sim.rendering import DEFAULT_SUPERSAMPLE
+    from vsplan.sim.views import capture_views
+    from vsplan.sweep.config import RenderedSpec
+
+    assert DEFAULT_SUPERSAMPLE == 2
+    assert RenderedSpec().supersample == DEFAULT_SUPERSAMPLE
+    for fn in (BulletPlant.__init__, run_experiment, capture_views):
+        assert inspect.signature(fn).parameters["supersample"].default == DEFAULT_SUPERSAMPLE, fn
