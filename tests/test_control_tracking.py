@@ -284,6 +284,27 @@ def test_integral_carry_is_the_feed_forward_ratio():
     np.testing.assert_allclose(rho, [1.0, 2.0, 0.0, 1.0 / 3.0, 1.0])
 
 
+def test_carry_only_shrinks_the_integral_near_rest():
+    """The gate of ``integral_carry``: where ``|f_k|`` is below ``beta`` (0.25) of the peak the factor is clipped
+    to [0, 1] (a ratio of small feed-forwards must not amplify what the integral holds), elsewhere it is the
+    projection ratio; ``min_fraction = 0`` is the ungated carry, and a fraction outside [0, 1] is refused."""
+    from vsplan.control.tracking import CARRY_MIN_FRACTION, integral_carry
+
+    assert CARRY_MIN_FRACTION == 0.25
+    mag = np.array([0.01, 0.03, 0.1, 0.2, 0.5, 1.0, 1.0, 0.6, 0.1, -0.05])  # from rest, a reversal at the end
+    f = mag[:, None] * np.array([1.0, 0, 0, 0, 0, 0.5])
+    ratio = np.append(mag[1:] / mag[:-1], 1.0)
+    np.testing.assert_allclose(integral_carry(f, min_fraction=0.0), ratio)
+    gated = np.where(np.abs(mag) < 0.25, np.clip(ratio, 0.0, 1.0), ratio)
+    gated[-1] = 1.0
+    np.testing.assert_allclose(integral_carry(f), gated)
+    assert integral_carry(f)[:4].tolist() == [1.0, 1.0, 1.0, 1.0]  # ratios 3, 3.3, 2, 2.5 near rest: not applied
+    assert integral_carry(f)[8] == 0.0  # the reversal near rest: the integral is dropped, not flipped
+    assert integral_carry(f)[4] == 2.0 and integral_carry(f)[7] == pytest.approx(1.0 / 6.0)  # above the gate
+    with pytest.raises(InvalidInputError, match="min_fraction"):
+        integral_carry(f, min_fraction=1.5)
+
+
 def test_carried_integral_follows_a_changing_feed_forward_error():
     """``integral_follows_feedforward`` (vsplan.control.tracking.integral_carry): with the camera moving at 0.8 of
     the command the feed-forward's error is ``-0.2 f``. While the time law decelerates at its 320 px/s^2 limit
@@ -372,8 +393,8 @@ def _fig7_decomposition(carry):
 
 def test_fig7_maximum_tracking_error_is_the_h1_floor_plus_the_lag_the_carried_integral_leaves():
     """The Fig. 7 case (+20 % on K and d*, the library's defaults, projection mode): where the maximum tracking
-    error comes from, with the plain integral (the default) and with the one carried along with the
-    feed-forward (``integral_follows_feedforward``). Plain: 5.91 px at frame 121 of 151, the H1 floor there 4.34 px (no camera sees the planned image),
+    error comes from, with the plain integral and with the one carried along with the feed-forward
+    (``integral_follows_feedforward``, the default: the issue's <= 5 px). Plain: 5.91 px at frame 121 of 151, the H1 floor there 4.34 px (no camera sees the planned image),
     the integral's equilibrium 4.57 px from the reference (the wrong ``L-hat``'s range: 0.2 px), the measured
     image 1.79 px from that equilibrium: lag, while the feed-forward (and its 20 % error) shrinks after the path's
     turn at frames 100-110. Carried: 4.73 px at frame 120, floor 4.41 px, equilibrium 4.60 px, lag 0.76 px (the
@@ -386,3 +407,4 @@ def test_fig7_maximum_tracking_error_is_the_h1_floor_plus_the_lag_the_carried_in
         assert 0.0 < at_eq - floor < 0.4  # measured 0.23 / 0.19 px
     assert abs(plain[0] - 5.91) < 0.1 and 1.5 < plain[5] < 2.1  # measured 5.91 px, lag 1.79 px
     assert abs(carried[0] - 4.73) < 0.1 and carried[5] < 0.5 * plain[5]  # measured 4.73 px, lag 0.76 px
+    assert carried[0] <= 5.0  # the issue's target for the Fig. 7 case

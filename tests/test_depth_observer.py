@@ -149,9 +149,9 @@ def test_observer_refuses_bad_input():
 #: servo.tracking_depth = "plan"): 8 diverges in the final phase, 15 is unstable from the first frame, 10
 #: diverges during tracking, 31 times out (min real part of eig(L-hat^+ L) at the goal 0.26). Measured with
 #: "plan": feature_lost after 355, 50, 171 px, timeout at 4.8 px; with the observer all converge (max
-#: tracking error 6.1, 14.0, 7.1, 6.1 px). 31 is a timeout of the plain integral's (the default's) final phase
-#: only: with the integral carried along with the feed-forward it converges with either depths
-#: (test_trial_31_times_out_only_with_the_plain_integral_and_the_plan_depths).
+#: tracking error 6.1, 14.0, 7.1, 6.1 px). 31 is a timeout of the plain integral's final phase only: with the
+#: integral carried along with the feed-forward (the default) it converges with either depths
+#: (test_trial_31_times_out_only_with_the_plain_integral_and_the_plan_depths), so it is left out below.
 FAILING = (8, 10, 15, 31)
 
 
@@ -168,7 +168,7 @@ def _loop_min_real_at_goal(sc, plan, Z_hat, s_goal):
     return float(np.linalg.eigvals(pinv_full_rank(interaction_matrix(xh, Z_hat)) @ L).real.min())
 
 
-@pytest.mark.parametrize("trial", FAILING)
+@pytest.mark.parametrize("trial", FAILING[:3])
 def test_calibration_error_scenes_fail_with_plan_depths_and_converge_with_the_observer(trial):
     cfg = load_sweep_config(CONFIG_20, {"methods": ["planned_planar"]})
     sc = draw_scenario(cfg, trial)

@@ -159,8 +159,10 @@ def test_pixel_noise_does_not_switch_right_plans(tracking_depth):
     """With 0.1 px of Gaussian pixel noise the check never rejects a right normal and rejects every wrong one
     within 10 frames, and every one of those runs converges.
 
-    Measured on trials 0-29 (5 wrong, 25 right): the image-motion test switched trials 2, 21, 26, 28 at
-    frames 3-7 and the shape test trial 20 at frame 3, max tracking error 0.5-2.9 px; no right plan switched.
+    Measured on trials 0-29 (5 wrong, 25 right), the integral carried along with the feed-forward (the
+    default): the image-motion test switched trials 2, 21, 26, 28 at frames 3-7 and the shape test trial 20 at
+    frame 3, max tracking error 0.5-1.3 px (plain integral: 0.5-2.9 px); no right plan switched. The carry's
+    gate is what keeps trial 2: ungated (``CARRY_MIN_FRACTION = 0``) it is lost (test below).
     With the shape test alone (the previous release): 4 of 5 switched with the plan's depths in ``L-hat``
     (trial 2 lost, 24-110 px of tracking error on the others), 2 of 5 with the depth observer (trial 2 lost,
     trial 21 timed out at 16.5 px).
@@ -188,6 +190,32 @@ def test_pixel_noise_does_not_switch_right_plans(tracking_depth):
         assert switches == 1 and frames[0] <= 10, (trial, frames)
         assert outcome == "converged", (trial, outcome)
         assert track < 5.0, (trial, track)  # measured <= 2.9 px
+
+
+def test_the_carry_gate_keeps_the_noisy_wrong_normal_scene(monkeypatch):
+    """Trial 2 (wrong normal) with 0.1 px of pixel noise: with the integral carried along with the feed-forward but
+    ungated (``CARRY_MIN_FRACTION = 0``: the factor of two small feed-forwards near rest, 2-3 per frame, grows the
+    wrong plane's error the integral learned) the marks leave the image before the check switches (measured
+    260 px of tracking error, no switch); with the gate (0.25) the check switches and the run converges
+    (measured 1.3 px)."""
+    import vsplan.control.tracking as tracking
+
+    cfg = load_sweep_config(CONFIG, {"methods": ["planned_planar"], "trials": 30, "faults.pixel_noise_px": 0.1,
+                                     "servo.tracking_depth": "plan"})  # fmt: skip
+    assert cfg.servo.integral_follows_feedforward
+    out = {}
+    for beta in (0.0, tracking.CARRY_MIN_FRACTION):
+        monkeypatch.setattr(tracking, "CARRY_MIN_FRACTION", beta)
+        sc = draw_scenario(cfg, 2)
+        backend = make_backend(cfg, sc)
+        s_init, s_goal = backend.views()
+        plan = plan_method("planned_planar", knowledge(sc), s_init, s_goal, cfg.plan)
+        ctl, _ = make_controller("planned_planar", ControllerInputs(knowledge(sc), s_goal, plan, cfg.servo))
+        assert abs(float(plan.n_star @ sc.gMo[:3, 2])) < np.max(np.abs(ctl.candidates @ sc.gMo[:3, 2]))  # wrong
+        res = _run(backend, ctl, s_goal, cfg)
+        out[beta] = (res.outcome.value, ctl.switches, res.metrics.max_tracking_error_px)
+    assert out[0.0][0] == "feature_lost" and out[0.0][1] == 0, out
+    assert out[0.25][0] == "converged" and out[0.25][1] == 1 and out[0.25][2] < 5.0, out
 
 
 # ----------------------------------------------------------------- rendered images: the image motion decides
@@ -236,13 +264,14 @@ def test_frames_no_plane_explains_are_no_evidence():
     """broad_targets_rendered trial 20: the wrong plan's loop is unstable and its twists saturate the gantry from
     frame 6, so neither plane explains the image motion (residuals 0.008-1.4 against a floor of 0.004): those
     frames count for neither plane. Counted, they favoured the wrong plane 5.5 : 1 by frame 9 and stopped the
-    check (the run then lost a mark at frame 55); not counted, the shape test rejects the plane at frame 12 as
-    before and the run converges."""
+    check (the run then lost a mark at frame 55); not counted, the shape test rejects the plane (at frame 21 with
+    the integral carried along with the feed-forward, the default; 12 with the plain integral) and the run
+    converges."""
     row, res = _rendered_run(RENDERED, 20)
     assert row["outcome"] == "converged", row["message"]
     assert len(res.events) == 1
     assert res.events[0]["cause"].startswith("plane normal rejected: summed kappa")
-    assert res.events[0]["frame"] <= 15  # measured 12
+    assert res.events[0]["frame"] <= 25  # measured 21 (plain integral: 12)
     assert res.events[0]["flow_plan"] < FLOW_RATIO * res.events[0]["flow_other"]
 
 

@@ -131,13 +131,14 @@ def test_converged_cases_reach_the_goal_in_view(paper_run, name):
 @pytest.mark.parametrize(
     ("name", "max_tracking_px"),
     [
-        # exact calibration: measured 0.25 / 0.25 px; the issue's target is <= 1 px
+        # exact calibration: measured 0.26 / 0.20 px; the issue's target is <= 1 px
         ("fig5_known_target", 1.0),
         ("fig6_planar", 1.0),
-        # +20 % on K and d*: measured 5.86 px with the integral tracking law on the plan whose barrier keeps
-        # the disks' image radius off the border (5.73 px on the point-feature plan; 12.07 px with the paper's
-        # proportional law); the H1 floor is ~4.6 px. 6.0 px bounds it near the measured value.
-        ("fig7_planar_20pct_error", 6.0),
+        # +20 % on K and d*: measured 4.73 px with the integral carried along with the feed-forward (the
+        # default; 5.86 px with the plain integral, 12.07 px with the paper's proportional law) on the plan whose
+        # barrier keeps the disks' image radius off the border; the H1 floor is ~4.4-4.6 px. 5.0 px is the
+        # issue's target, 0.27 px above the measured value.
+        ("fig7_planar_20pct_error", 5.0),
     ],
 )
 def test_planned_cases_track_the_plan(paper_run, name, max_tracking_px):

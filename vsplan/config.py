@@ -344,10 +344,9 @@ class ServoConfig(_Model):
       the gantry at 640x480 12.07 -> 5.29 px (floor 4.53 px; gain 16 with twice the integral gain gives
       5.22 px). What is left above the floor is lag behind the integral's equilibrium, where the feed-forward
       (and its error) changes: 1.79 px at the maximum (projection mode, the plan keeping the disks' radius off
-      the border, ``tests/test_control_tracking.py``: 5.91 px, H1 floor 4.34 px there; gantry 5.86 px). The
-      option ``integral_follows_feedforward`` (off) carries the integral along with the feed-forward: lag
-      0.76 px, 4.73 px (gantry 4.68 px), at the cost described there. Exact calibration: 0.24 / 0.23 px on the
-      gantry.
+      the border, ``tests/test_control_tracking.py``: 5.91 px, H1 floor 4.34 px there; gantry 5.86 px) with the
+      plain integral. Carried along with the feed-forward (``integral_follows_feedforward``, the default): lag
+      0.76 px, 4.73 px (gantry 4.73 px). Exact calibration: 0.26 / 0.20 px on the gantry (Fig. 5 / Fig. 6).
     * **Final gain** -- 1.5/s on the constant final reference (sec. 5, "a small gain"): the error left at
       the end of the path (0.2-0.4 px exact, 5.4 px with 20 % errors) is under 0.5 px in 1.8 s (5.6 s at 0.5).
     * **Regulator gain** -- 0.5/s for IBVS, PBVS, 2.5D: on the paper's case 1/s saturates the wrist
@@ -367,11 +366,10 @@ class ServoConfig(_Model):
     #: Integral gain lambda_I of the tracking law (1/s^2); default tracking_gain^2 / 2; 0: the paper's law.
     integral_gain: NonNegative | None = None
     #: The integral carried along with the feed-forward, xi_{k+1} = rho_k (xi_k + dt e_k) with
-    #: rho_k = f_k . f_{k+1} / |f_k|^2 (vsplan.control.tracking.integral_carry: the feed-forward's error is linear in
-    #: it): Fig. 7 4.68 px instead of 5.86 px, but it also scales what is not that error (a wrong plane's, noise
-    #: learned near rest) and loses 2 of the 5 noisy wrong-normal scenes of tests/test_plane_normal.py, so it is
-    #: off by default (false: the plain integral, rho = 1).
-    integral_follows_feedforward: bool = False
+    #: rho_k = f_k . f_{k+1} / |f_k|^2 where |f_k| >= 0.25 of its peak, else only shrinking (0 <= rho <= 1)
+    #: (vsplan.control.tracking.integral_carry: the feed-forward's error is linear in it): Fig. 7 4.73 px instead
+    #: of 5.86 px on the gantry; false: the plain integral (rho = 1).
+    integral_follows_feedforward: bool = True
     #: Gain on the constant final reference after the planned path ends (the paper's "small gain"), 1/s.
     final_gain: Positive = FINAL_GAIN
     #: Feed-forward of the tracking law: "backward" is the paper's (s*_k - s*_{k-1})/dt, which lags one

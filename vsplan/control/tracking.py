@@ -38,8 +38,12 @@ RANK_TOL = 1e-6
 #: 2 s at 25 Hz. A measurement older than that is moved forward by the twists still kept.
 STAMP_HISTORY_FRAMES = 50
 
+#: ``beta`` of :func:`integral_carry`: below this fraction of its peak feed-forward the carried integral may only
+#: shrink (measured: 0.1-0.5 keep both the Fig. 7 case and the noisy wrong-normal scenes; see there).
+CARRY_MIN_FRACTION = 0.25
 
-def integral_carry(ff: ArrayLike) -> Array:
+
+def integral_carry(ff: ArrayLike, min_fraction: float | None = None) -> Array:
     r"""Factors ``rho_k`` that carry the tracking law's integral from frame ``k`` to ``k + 1`` with the feed-forward.
 
     The integral term ``-lambda_I xi`` of :class:`TrajectoryTrackingIBVS` settles where it cancels the
@@ -51,7 +55,9 @@ def integral_carry(ff: ArrayLike) -> Array:
     .. math::
 
        \boldsymbol{\xi}_{k+1} = \rho_k \left(\boldsymbol{\xi}_k + \Delta t\, \mathbf{e}_k\right), \qquad
-       \rho_k = \frac{\mathbf{f}_k^\top \mathbf{f}_{k+1}}{\lVert \mathbf{f}_k \rVert^2},
+       \rho_k = \frac{\mathbf{f}_k^\top \mathbf{f}_{k+1}}{\lVert \mathbf{f}_k \rVert^2}
+       \quad \text{where } \lVert \mathbf{f}_k \rVert \ge \beta \max_l \lVert \mathbf{f}_l \rVert,
+       \qquad \rho_k = \min(1, \max(0, \rho_k)) \text{ elsewhere},
 
     so where the feed-forward grows or shrinks (the time law accelerating, the path turning) the integral
     follows it at once instead of integrating the change: a plain integral (``rho = 1``) lags the change
@@ -61,30 +67,41 @@ def integral_carry(ff: ArrayLike) -> Array:
     ``rho_k = 1`` where ``f_k = 0`` (no feed-forward: no model to carry, e.g. the first frame of the backward
     difference) and on the last frame.
 
-    The price: what the integral holds that is *not* the feed-forward's error (pixel noise, a wrong plane's
-    error, the transient it learned while the feed-forward was still small, just after rest, where ``rho`` is
-    2-3 and the product of the ``rho`` over the acceleration is ``|f_max| / |f_1|``) is scaled with the
-    feed-forward too. Measured: exact calibration, the CI case ``configs/ci/planned_known`` 0.19 -> 0.33 px
-    maximum tracking error, Fig. 5 / Fig. 6 on the gantry 0.24 / 0.23 -> 0.24 / 0.28 px; with 0.1 px noise two
-    wrong-normal scenes of ``tests/test_plane_normal.py`` lost. Hence off by default
-    (``TrajectoryTrackingIBVS(integral_follows_feedforward=...)``, ``servo.integral_follows_feedforward``).
+    **The gate** ``beta`` (:data:`CARRY_MIN_FRACTION`). ``M-hat_k`` is a ratio: what the integral holds that is
+    *not* the feed-forward's error (pixel noise, a wrong plane's error, the transient learned just after rest)
+    is divided by ``|f_k|`` too. Near rest, where ``|f_k|`` is small, ``rho`` is the ratio of two small
+    feed-forwards (2-3 per frame while the time law accelerates from rest) and the product of the ``rho`` over
+    the acceleration is ``|f_peak| / |f_1|``: the ungated carry amplified a wrong plane's error in 0.1 px noise
+    until the marks left the image (trials 2 and 26 of
+    ``tests/test_plane_normal.py::test_pixel_noise_does_not_switch_right_plans``). Below ``beta`` of the
+    feed-forward's peak the carry may only shrink the integral (``0 <= rho <= 1``), never grow it. Measured
+    (``tests/test_control_tracking.py``, ``tests/test_plane_normal.py``): the Fig. 7 case keeps 4.73 px for
+    ``beta`` 0.1-0.5 and the noisy wrong-normal scenes all converge for ``beta`` 0.1-0.5 (trial 2 is lost at
+    0.02, as without the gate); ``beta = 0.25`` is inside both ranges.
 
     Parameters
     ----------
     ff : array_like, shape (K, 6)
         Feed-forward screw of every frame (m/s, rad/s).
+    min_fraction : float, optional
+        ``beta`` in [0, 1]; default :data:`CARRY_MIN_FRACTION`. 0: the ungated carry.
 
     Returns
     -------
     ndarray, shape (K,)
         ``rho_k`` (dimensionless).
     """
+    beta = CARRY_MIN_FRACTION if min_fraction is None else float(min_fraction)
+    if not 0.0 <= beta <= 1.0:
+        raise InvalidInputError(f"min_fraction must be in [0, 1], got {min_fraction}")
     f = np.asarray(ff, dtype=float)
     rho = np.ones(f.shape[0])
     if f.shape[0] > 1:
         n2 = np.einsum("ij,ij->i", f[:-1], f[:-1])
         dots = np.einsum("ij,ij->i", f[:-1], f[1:])
         rho[:-1] = np.where(n2 > 0, dots / np.where(n2 > 0, n2, 1.0), 1.0)
+        small = n2 < (beta * beta) * float(np.einsum("ij,ij->i", f, f).max())
+        rho[:-1] = np.where(small, np.clip(rho[:-1], 0.0, 1.0), rho[:-1])
     return rho
 
 
@@ -140,7 +157,7 @@ class TrajectoryTrackingIBVS:
     ``(lam_final / lam)^2`` (same damping ratio), which removes a constant actuation bias (a dynamically
     actuated arm stalled 0.63 px from the goal with the proportional term alone).
 
-    **The integral carried along with the feed-forward** (``integral_follows_feedforward``, off by default). A
+    **The integral carried along with the feed-forward** (``integral_follows_feedforward``, the default). A
     plain integral rejects a constant feed-forward error, not a changing one: the error ``Delta L-hat^+
     ds*/dt`` grows and shrinks with the feed-forward (the time law accelerating, the path turning), and the
     integral follows a ramp of it only with the lag ``~ (d/dt Delta L-hat^+ ds*/dt) / lambda_I``. Since that
@@ -153,11 +170,24 @@ class TrajectoryTrackingIBVS:
     0.89 px (predicted ``0.2 a / (0.8 lambda_I)`` = 1.11 px), the carried one's by 0.00 px
     (``tests/test_control_tracking.py``).
 
-    Why it is not the default: it scales *everything* the integral holds with the feed-forward, also what is
-    not the feed-forward's error: with a wrong plane normal (before :class:`~vsplan.control.plane_normal.
-    PlaneNormalCheck` rejects it) and 0.1 px of pixel noise, trials 2 and 26 of
-    ``tests/test_plane_normal.py::test_pixel_noise_does_not_switch_right_plans`` were lost (260 / 336 px of
-    tracking error; trial 2 never switched) where the plain integral converges; see :func:`integral_carry`.
+    The carry scales *everything* the integral holds with the feed-forward, also what is not the
+    feed-forward's error; near rest, where the feed-forward is small, ``rho`` is a ratio of small numbers and
+    the ungated carry amplified a wrong plane's error in 0.1 px of pixel noise (before
+    :class:`~vsplan.control.plane_normal.PlaneNormalCheck` rejects it: trials 2 and 26 of
+    ``tests/test_plane_normal.py::test_pixel_noise_does_not_switch_right_plans`` were lost, 260 / 336 px of
+    tracking error, where the plain integral converges). Below :data:`CARRY_MIN_FRACTION` of its peak the
+    feed-forward may therefore only shrink the integral, never grow it (:func:`integral_carry`'s gate); with
+    the gate those scenes converge. Measured on the first 200 scenes of ``broad_targets`` and
+    ``broad_targets_20pct`` (projection mode, planned_known and planned_planar; plain -> carried): every run
+    converges with both; on the 20 % scenes the median maximum tracking error drops 3.26 -> 1.95 px (known)
+    and 5.57 -> 2.80 px (planar), its 95th percentile 4.89 -> 4.45 px (known) but rises 9.61 -> 10.82 px
+    (planar: 13 scenes worse by more than 1 px, where the feedback oscillates with both; the worst, trial 178,
+    17.1 -> 46.0 px, is the depth observer's estimate running away for four frames). With 0.1 px of noise
+    (converged, plain -> carried: exact calibration known 163 -> 163, planar 160 -> 159; 20 %: 164 -> 164,
+    150 -> 148) the runs that changed end 0.1-0.4 px from the goal image and 4-5 mm from the goal pose: the
+    noisy desired image defines a goal pose several mm off for these targets, and which of the two laws meets
+    the 2 mm tolerance on some frame is a lottery (about 18 % of both time out that way).
+    Off (``integral_follows_feedforward = False``): the plain integral, ``rho = 1``.
 
     What the integral leaves on the Fig. 7 case (projection mode, the library's defaults with the depth
     observer, the plan keeping the disks' 12 mm radius off the border; ``tests/test_control_tracking.py``):
@@ -246,9 +276,9 @@ class TrajectoryTrackingIBVS:
         with a negative real part (measured in that module's docstring). A frame where a mark is not
         measured uses the plan's depths. Exclusive with ``depth_observer``.
     integral_follows_feedforward : bool
-        True: the integral is carried from frame to frame with the feed-forward,
-        ``xi_{k+1} = rho_k (xi_k + dt e_k)`` (:func:`integral_carry`); False (default): the plain integral
-        (``rho = 1``).
+        True (default): the integral is carried from frame to frame with the feed-forward,
+        ``xi_{k+1} = rho_k (xi_k + dt e_k)`` (:func:`integral_carry`, gated near rest); False: the plain
+        integral (``rho = 1``).
 
     Attributes
     ----------
@@ -280,7 +310,7 @@ class TrajectoryTrackingIBVS:
         integral_gain: float | None = None,
         depth_observer: bool = False,
         model_points: ArrayLike | None = None,
-        integral_follows_feedforward: bool = False,
+        integral_follows_feedforward: bool = True,
     ) -> None:
         s_star = np.asarray(s_star, dtype=float)
         if s_star.ndim != 3 or s_star.shape[2] != 2 or s_star.shape[0] < 1:
