@@ -174,3 +174,55 @@ def test_compiled_twist_equals_the_reference_path(depth):
         for key in ("error", "integral", "feedforward"):
             assert close(info_f[key], info_r[key], rtol) or (not np.any(info_r[key]) and not np.any(info_f[key])), key
         assert close(fast._xi, ref._xi, rtol) or not np.any(ref._xi)
+
+
+@pytest.mark.parametrize("depth", ["plan", "model", "observer"])
+def test_packed_frame_equals_tracking_step_bit_for_bit(depth):
+    """tracking_frame (the packed arguments the tracking law passes) gives tracking_step's outputs exactly, the
+    integral's next value times the carry; observed_tracking_frame gives NormalizedCamera's x, then
+    observer_update followed by tracking_frame, exactly (it is that sequence in one call), and leaves everything
+    unchanged where a coordinate is not finite."""
+    rng = np.random.default_rng({"plan": 11, "model": 12, "observer": 13}[depth])
+    P, s_star, Z_star = _plan(rng)
+    kwargs = {"model": {"model_points": P}, "observer": {"depth_observer": True}}.get(depth, {})
+    ctl = TrajectoryTrackingIBVS(s_star, Z_star, K_HAT, 0.04, lam=3.0, lam_final=0.5, **kwargs)
+    mode = ctl._depth_mode
+    obs = ctl.observer
+    cst = ctl._cst
+    for k in range(1, ctl.K_end):
+        s = s_star[k] + rng.normal(scale=2.0, size=(4, 2))
+        blk = ctl._packed_rows[k][0]
+        flat_ref, Pk, ff, _s_ref, _u, _L, _carry = ctl._rows[k]
+        xi, carry = rng.normal(size=6), float(rng.uniform(0.5, 1.5))
+        w = obs.w.copy() if obs is not None else np.zeros(3)
+        out_ref, L_ref = np.empty(26), np.empty((8, 6))
+        ab = np.ascontiguousarray(ctl.model_depths.ab) if ctl.model_depths is not None else np.zeros((4, 2))
+        K_inv = ctl.model_depths.K_hat_inv if ctl.model_depths is not None else np.eye(3)
+        if obs is not None:  # the observer's update first, then the frame at its plane
+            x_prev = ctl._norm(s_star[k - 1] + rng.normal(scale=2.0, size=(4, 2)))
+            T_prev = rng.normal(scale=0.05, size=6)
+            P_obs = obs.P.copy()
+            x = np.empty((4, 2))
+            out = np.empty(26)
+            L = np.empty((8, 6))
+            wf, Pf = w.copy(), P_obs.copy()
+            used = kern.observed_tracking_frame(s, blk, cst, xi, wf, Pf, x_prev, T_prev, x, L, out, 3.0, 4.5, carry,
+                                                True, mode, True)  # fmt: skip
+            assert np.array_equal(x, ctl._norm(s))
+            assert kern.observer_update(w, P_obs, x_prev.ravel(), x.ravel(), T_prev, obs.dt, obs.q, obs.r)
+            assert np.array_equal(wf, w) and np.array_equal(Pf, P_obs)
+        else:
+            out, L = np.empty(26), np.empty((8, 6))
+            used = kern.tracking_frame(s, blk, cst, xi, w, L, out, 3.0, 4.5, carry, True, mode)
+        used_ref = kern.tracking_step(s, ctl._norm._pp, ctl._norm._inv_f, flat_ref, Pk, ff, xi, 3.0, 4.5, 0.04, True,
+                                      mode, ctl.x_ref[k], ab, K_inv, w, L_ref, out_ref)  # fmt: skip
+        assert used == used_ref >= 0
+        out_ref[12:18] = out_ref[12:18] * carry
+        assert np.array_equal(out, out_ref)
+    if obs is not None:
+        s[2] = np.nan
+        wf, Pf, xi = obs.w.copy(), obs.P.copy(), np.zeros(6)
+        code = kern.observed_tracking_frame(s, blk, cst, xi, wf, Pf, x_prev, T_prev, np.empty((4, 2)), L, out, 3.0,
+                                            4.5, 1.0, True, mode, True)  # fmt: skip
+        assert code == kern.NOT_OBSERVED
+        assert np.array_equal(wf, obs.w) and np.array_equal(Pf, obs.P)

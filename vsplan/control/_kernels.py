@@ -11,6 +11,9 @@ dominates:
   :meth:`vsplan.control.model_depths.ModelPlaneDepths.depths`) or given by the plane of the depth observer,
   its pseudo-inverse by the normal equations (:func:`pinv_normal`, reference
   :func:`vsplan.control.base.pinv_full_rank`), then ``T``;
+* :func:`tracking_frame`: :func:`tracking_step` on packed arguments (:func:`pack_frame_rows`,
+  :func:`pack_constants`) with the integral's carry, and :func:`observed_tracking_frame`: the depth observer's
+  correction (:func:`observer_update`) and that frame in one call (what the tracking law calls per frame);
 * :func:`homography_4_points`: Eq. (5) through four correspondences (reference
   :func:`vsplan.homography.homography_4_points`, the same operations in the same order);
 * :func:`observer_update`: one prediction and correction of the plane observer (reference
@@ -301,6 +304,87 @@ def tracking_step(
 
 
 @_jit
+def _frame_rows(blk: np.ndarray, n2: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The views ``x*_k`` (2N,), ``L-hat_k^+`` (6, 2N), the feed-forward (6,) and ``x*_k`` (N, 2) of one frame's
+    packed row ``blk`` (``8 N2 + 6``,) (:func:`pack_frame_rows`)."""
+    return (blk[:n2], blk[n2 : 7 * n2].reshape((6, n2)), blk[7 * n2 : 7 * n2 + 6],
+            blk[7 * n2 + 6 : 8 * n2 + 6].reshape((n2 // 2, 2)))  # fmt: skip
+
+
+def pack_frame_rows(flat_ref: np.ndarray, P: np.ndarray, ff: np.ndarray, x_ref: np.ndarray) -> np.ndarray:
+    """Every frame's ``x*_k`` (F, 2N), ``L-hat_k^+`` (F, 6, 2N), feed-forward (F, 6) and ``x*_k`` (F, N, 2) in one
+    C-contiguous (F, 8 N2 + 6) array (the same floats), one row per frame for :func:`tracking_frame`."""
+    f = flat_ref.shape[0]
+    return np.ascontiguousarray(np.concatenate(
+        (flat_ref.reshape(f, -1), P.reshape(f, -1), ff.reshape(f, -1), x_ref.reshape(f, -1)), axis=1))  # fmt: skip
+
+
+def pack_constants(pp: np.ndarray, inv_f: np.ndarray, ab: np.ndarray, K_hat_inv: np.ndarray, dt: float, q: float,
+                   r: float) -> np.ndarray:  # fmt: skip
+    """The constants of :func:`tracking_frame` in one (24,) array: ``pp`` (2), ``inv_f`` (2), ``ab`` (4, 2),
+    ``K_hat_inv`` (3, 3), ``dt``, the observer's ``q`` and ``r`` (0 without an observer)."""
+    return np.concatenate((np.ravel(pp), np.ravel(inv_f), np.ravel(ab), np.ravel(K_hat_inv), [dt, q, r])).astype(float)
+
+
+@_jit
+def tracking_frame(s: np.ndarray, blk: np.ndarray, cst: np.ndarray, xi: np.ndarray, w: np.ndarray, L: np.ndarray,
+                   out: np.ndarray, lam: float, gain_i: float, carry: float, tracking: bool,
+                   depth_mode: int) -> int:  # fmt: skip
+    r""":func:`tracking_step` on packed arguments (fewer of them: the per-call cost of a compiled function grows with
+    its arguments), then the integral carried with the feed-forward: ``out[12:18] *= carry`` while ``tracking``
+    (:func:`vsplan.control.tracking.integral_carry`; the product numpy gives).
+
+    ``blk``: the frame's row of :func:`pack_frame_rows`; ``cst``: :func:`pack_constants`. The other arguments and
+    the return value are :func:`tracking_step`'s.
+    """
+    n2 = 2 * s.shape[0]
+    flat_ref, P, ff, x_ref = _frame_rows(blk, n2)
+    used = tracking_step(s, cst[0:2], cst[2:4], flat_ref, P, ff, xi, lam, gain_i, cst[21], tracking, depth_mode,
+                         x_ref, cst[4:12].reshape((4, 2)), cst[12:21].reshape((3, 3)), w, L, out)  # fmt: skip
+    if used >= 0 and tracking:
+        for i in range(12, 18):
+            out[i] = out[i] * carry
+    return used
+
+
+#: Returned by :func:`observed_tracking_frame`: a coordinate of ``x`` is not finite (nothing changed).
+NOT_OBSERVED = -3
+#: Returned by :func:`observed_tracking_frame`: the compiled observer update failed (nothing changed; the caller
+#: updates the observer with the matrix form and calls again with ``observe`` False).
+OBSERVER_FALLBACK = -4
+
+
+@_jit
+def observed_tracking_frame(s: np.ndarray, blk: np.ndarray, cst: np.ndarray, xi: np.ndarray, w: np.ndarray,
+                            P_obs: np.ndarray, x_prev: np.ndarray, T_prev: np.ndarray, x: np.ndarray, L: np.ndarray,
+                            out: np.ndarray, lam: float, gain_i: float, carry: float, tracking: bool, depth_mode: int,
+                            observe: bool) -> int:  # fmt: skip
+    r""":func:`tracking_frame` with the depth observer's correction first, in one call (the tracking law's
+    ``_observe`` then its compiled frame).
+
+    ``x`` (N, 2) receives the normalized measurement ``(s - pp) * inv_f`` (``NormalizedCamera.__call__``'s
+    arithmetic); then, if ``observe``, :func:`observer_update` of ``w`` (3,) and ``P_obs`` (3, 3) in place with
+    the previous measurement ``x_prev`` (N, 2) and the twist ``T_prev`` (6,) applied since; then
+    :func:`tracking_frame` with the updated ``w``. Returns :data:`NOT_OBSERVED` or :data:`OBSERVER_FALLBACK`
+    (nothing changed: the caller takes the reference path, or updates the observer itself and calls again without
+    ``observe``); otherwise :func:`tracking_frame`'s code, the observer updated (if ``observe``) whatever it is.
+    """
+    n = s.shape[0]
+    finite = True
+    for j in range(n):
+        for c in range(2):
+            v = (s[j, c] - cst[c]) * cst[2 + c]
+            x[j, c] = v
+            finite = finite and math.isfinite(v)
+    if not finite:
+        return NOT_OBSERVED
+    if observe and not observer_update(w, P_obs, x_prev.reshape(2 * n), x.reshape(2 * n), T_prev, cst[21], cst[22],
+                                       cst[23]):  # fmt: skip
+        return OBSERVER_FALLBACK
+    return tracking_frame(s, blk, cst, xi, w, L, out, lam, gain_i, carry, tracking, depth_mode)
+
+
+@_jit
 def observer_update(w: np.ndarray, P: np.ndarray, x_prev: np.ndarray, x: np.ndarray, T: np.ndarray, dt: float,
                     q: float, r: float) -> bool:  # fmt: skip
     r"""One step of the plane observer's extended Kalman filter, every mark measured, ``w`` (3,) and ``P`` (3, 3)
@@ -406,6 +490,12 @@ def warmup() -> float:
         tracking_step(s, np.full(2, 320.0), np.full(2, 1.0 / 800.0), x.reshape(-1), P, np.zeros(6), np.zeros(6),
                       1.0, 0.5, 0.04, True, mode, x, x, np.eye(3), w, L, np.empty(26))  # fmt: skip
     observer_update(w, np.eye(3), x.reshape(-1), x.reshape(-1), np.zeros(6), 0.04, 1.5, 1e-6)
+    blk = pack_frame_rows(x.reshape(1, -1), P.reshape(1, 6, -1), np.zeros((1, 6)), x.reshape(1, 4, 2))[0]
+    cst = pack_constants(np.full(2, 320.0), np.full(2, 1.0 / 800.0), x, np.eye(3), 0.04, 1.5, 1e-6)
+    for mode in (PLAN_DEPTHS, MODEL_DEPTHS):
+        tracking_frame(s, blk, cst, np.zeros(6), w, L, np.empty(26), 1.0, 0.5, 1.0, True, mode)
+    observed_tracking_frame(s, blk, cst, np.zeros(6), w.copy(), np.eye(3), x.copy(), np.zeros(6), np.empty((4, 2)), L,
+                            np.empty(26), 1.0, 0.5, 1.0, True, PLANE_DEPTHS, True)  # fmt: skip
     return time.perf_counter() - t0
 
 

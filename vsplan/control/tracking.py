@@ -414,32 +414,42 @@ class TrajectoryTrackingIBVS:
         self._setup_kernel()
 
     def _setup_kernel(self) -> None:
-        """The compiled frame (:func:`vsplan.control._kernels.tracking_step`) and its constant arguments: used by
-        :meth:`twist` for an unstamped frame with every mark measured (four marks for the measured model depths)."""
+        """The compiled frame (:func:`vsplan.control._kernels.tracking_frame`, with the depth observer
+        :func:`~vsplan.control._kernels.observed_tracking_frame`) and its constant arguments: used by :meth:`twist`
+        for a frame measured when it is given, every mark measured (four marks for the measured model depths).
+        ``_step = None`` turns it off (every frame then takes the numpy reference path)."""
         from vsplan.control import _kernels  # numba: imported with the first tracking law
 
         self._kernels = _kernels
         n = self.n_points
-        self._pp_k = np.ascontiguousarray(self._norm._pp)
-        self._inv_f_k = np.ascontiguousarray(self._norm._inv_f)
-        self._ab_k, self._Kinv_k = np.zeros((4, 2)), np.eye(3)  # placeholders when not measured in the image
+        ab, K_inv = np.zeros((4, 2)), np.eye(3)  # placeholders when not measured in the image
+        q = r = 0.0
         self._w_k = np.zeros(3)
         self._depth_mode = _kernels.PLAN_DEPTHS
-        self._step = _kernels.tracking_step
+        self._step = _kernels.tracking_frame
+        self._observed_step = _kernels.observed_tracking_frame
         if self.observer is not None:
             self._depth_mode = _kernels.PLANE_DEPTHS
+            q, r = self.observer.q, self.observer.r
         elif self.model_depths is not None:
             if n == 4:
                 self._depth_mode = _kernels.MODEL_DEPTHS
-                self._ab_k = np.ascontiguousarray(self.model_depths.ab)
-                self._Kinv_k = np.ascontiguousarray(self.model_depths.K_hat_inv)
+                ab, K_inv = self.model_depths.ab, self.model_depths.K_hat_inv
             else:  # the least-squares homography of N > 4 marks has no compiled counterpart
                 self._step = None
+        self._cst = _kernels.pack_constants(self._norm._pp, self._norm._inv_f, ab, K_inv, self.dt, q, r)
+        # one packed row per frame (x*_k, L-hat_k^+, feed-forward, x*_k as points: the same floats), then what the
+        # frame's info needs, and the carry factor
+        packed = _kernels.pack_frame_rows(self._flat_ref, self.L_pinv, self.ff, self.x_ref)
+        self._packed_rows = list(zip(packed, self.ff, self.s_ref, self.ref_index.tolist(), self.integral_carry.tolist(),
+                                     strict=True))  # fmt: skip
         self._out_len = 18 + 2 * n
         self._L_k = np.empty((2 * n, 6))  # the kernel's measured-depth L-hat_k (scratch, read at once)
         self._gain_final = self.integral_gain * (self.lam_final / self.lam) ** 2
         self._zero6 = np.zeros(6)
         self._zero6.flags.writeable = False
+        self._xi_zero = np.zeros(6)  # the integral after its reset, as the kernel's input (never written)
+        self._zero_T = np.zeros(6)  # the kernel's T_prev when the observer is not corrected (not read)
 
     @classmethod
     def from_plan(
@@ -555,8 +565,14 @@ class TrajectoryTrackingIBVS:
         """
         tracking = k <= self.K_end
         kk = k if tracking else self.K_end
-        flat_ref, P, ff, s_ref, ref_index, Lk, carry = self._rows[kk]
         stamped = measured_at is not None
+        observed = self.observer is None  # whether the observer has seen s (none to update)
+        if not stamped and self._step is not None:  # the common frame, compiled (the observer's update with it)
+            compiled = self._compiled_twist(s, k, kk, tracking, False)
+            if type(compiled) is tuple:
+                return compiled
+            observed = observed or compiled
+        flat_ref, P, ff, s_ref, ref_index, Lk, carry = self._rows[kk]
         if stamped:
             if measured_at > k:  # type: ignore[operator]
                 raise InvalidInputError(f"measured_at = {measured_at} is after the control frame k = {k}")
@@ -565,14 +581,14 @@ class TrajectoryTrackingIBVS:
         # ones measured in the image s (a stale one's: its frame's); the plan's where there are none (or a
         # point would be behind the camera). The feed-forward ff stays the plan's.
         Z = None
-        if self.observer is not None:
+        if not observed:
             if stamped:
                 self._observe_stamped(s, int(measured_at), fresh)  # type: ignore[arg-type]
             else:
                 self._observe(s)
-        if self._step is not None and (not stamped or measured_at == k):  # nothing to predict: the compiled frame
-            compiled = self._compiled_twist(s, k, kk, tracking, stamped)
-            if compiled is not None:
+        if self._step is not None and stamped and measured_at == k:  # nothing to predict: the compiled frame
+            compiled = self._compiled_twist(s, k, kk, tracking, True)
+            if type(compiled) is tuple:
                 return compiled
         if self.observer is not None:
             if k > 0:
@@ -644,33 +660,42 @@ class TrajectoryTrackingIBVS:
 
     def _compiled_twist(
         self, s: Array, k: int, kk: int, tracking: bool, stamped: bool
-    ) -> tuple[Array, dict[str, Any]] | None:
-        """:meth:`twist` of a frame measured at ``k`` by :func:`vsplan.control._kernels.tracking_step` (the same law
-        and depths, to rounding); None when a mark is not measured or the measured depths' normal matrix is
-        singular (the caller then takes the reference path, which treats those cases). The depth observer has
-        been updated by the caller."""
-        flat_ref, P, ff, s_ref, ref_index, Lk, carry = self._rows[kk]
+    ) -> tuple[Array, dict[str, Any]] | bool:
+        """:meth:`twist` of a frame measured at ``k`` by :func:`vsplan.control._kernels.tracking_frame` (the same law
+        and depths, to rounding). Unstamped, with the depth observer, :func:`~vsplan.control._kernels.
+        observed_tracking_frame` first corrects the observer as :meth:`_observe` does (the same arithmetic);
+        stamped, :meth:`_observe_stamped` has done it. Returns ``(T, info)``, or, where the kernel leaves the frame
+        to the reference path (a mark not measured, the measured depths' normal matrix singular), whether the
+        observer has seen ``s`` (True also without an observer)."""
+        blk, ff, s_ref, ref_index, carry = self._packed_rows[kk]
         mode = self._depth_mode
-        w = self._w_k
-        if self.observer is not None:
-            if k > 0:
-                w = self.observer.w
-            else:  # no motion yet: the plan's depths
-                mode = self._kernels.PLAN_DEPTHS
-        xi = self._xi
         reset = not tracking and (k == self.K_end + 1 or not self._final)
-        if reset:
-            xi = np.zeros(6)  # the feed-forward error the integral absorbed has ended with the reference
+        # the feed-forward error the integral absorbed has ended with the reference: the integral restarts at 0
+        xi = self._xi_zero if reset else self._xi
         lam, gain = (self.lam, self.integral_gain) if tracking else (self.lam_final, self._gain_final)
         out = np.empty(self._out_len)
-        used = self._step(s, self._pp_k, self._inv_f_k, flat_ref, P, ff, xi, lam, gain, self.dt, tracking, mode,
-                          self.x_ref[kk], self._ab_k, self._Kinv_k, w, self._L_k, out)  # fmt: skip
-        if used < 0:
-            return None
+        obs = self.observer
+        if obs is None:
+            used = self._step(s, blk, self._cst, xi, self._w_k, self._L_k, out, lam, gain, carry, tracking, mode)
+            if used < 0:
+                return True
+        else:
+            if k == 0:  # no motion yet: the plan's depths
+                mode = self._kernels.PLAN_DEPTHS
+            if stamped:  # the observer has seen s (_observe_stamped); nothing to correct here
+                used = self._step(s, blk, self._cst, xi, obs.w, self._L_k, out, lam, gain, carry, tracking, mode)
+                if used < 0:
+                    return True
+            else:
+                used = self._observed_frame(s, blk, xi, out, lam, gain, carry, tracking, mode)
+                if used == self._kernels.NOT_OBSERVED:
+                    return False
+                if used < 0:
+                    return True
         if reset:
             self._final = True
         T = out[:6]
-        self._xi = out[12:18] * carry if tracking else out[12:18]  # carried with the feed-forward (integral_carry)
+        self._xi = out[12:18]  # carried with the feed-forward in the kernel (integral_carry)
         info = {
             "phase": "track" if tracking else "final",
             "s_star": s_ref,
@@ -681,13 +706,37 @@ class TrajectoryTrackingIBVS:
             "integral": out[6:12],
             "marks_used": self._all_marks,
         }
-        if self.observer is not None:
+        if obs is not None:
             self._T_prev = T if math.isfinite(T.dot(T)) else None
         if stamped:
             self._stamp = k
             if math.isfinite(T.dot(T)):
+                Lk = self._rows[kk][5]
                 self._applied.append((k, T, self.dt * (Lk if used == self._kernels.PLAN_DEPTHS else self._L_k).dot(T)))
         return T, info
+
+    def _observed_frame(self, s: Array, blk: Array, xi: Array, out: Array, lam: float, gain: float, carry: float,
+                        tracking: bool, mode: int) -> int:  # fmt: skip
+        """:func:`vsplan.control._kernels.observed_tracking_frame` of an unstamped frame: :meth:`_observe` and the
+        compiled frame in one call (``x_prev`` and ``T_prev`` then as :meth:`_observe` leaves them); the kernel's
+        code (:data:`~vsplan.control._kernels.NOT_OBSERVED`: nothing done)."""
+        obs = self.observer
+        assert obs is not None
+        x = np.empty((self.n_points, 2))
+        x_prev, T_prev = self._x_prev, self._T_prev
+        observe = x_prev is not None and T_prev is not None
+        if observe and not (obs.w.flags.writeable and obs.P.flags.writeable):  # PlaneDepthObserver.update's test
+            self._observe(s)  # then the observer has seen s, whatever the frame's code
+            return self._step(s, blk, self._cst, xi, obs.w, self._L_k, out, lam, gain, carry, tracking, mode)
+        used = self._observed_step(s, blk, self._cst, xi, obs.w, obs.P, x_prev if observe else x,
+                                   T_prev if observe else self._zero_T, x, self._L_k, out, lam, gain, carry, tracking,
+                                   mode, observe)  # fmt: skip
+        if used == self._kernels.OBSERVER_FALLBACK:  # the update's matrix form (PlaneDepthObserver.update), then again
+            self._observe(s)
+            used = self._step(s, blk, self._cst, xi, obs.w, self._L_k, out, lam, gain, carry, tracking, mode)
+        elif used != self._kernels.NOT_OBSERVED:
+            self._x_prev, self._T_prev = x, None
+        return used
 
     def _motion_since(self, m: int) -> Array:
         """``dt sum_{j=m}^{k-1} L-hat_j T_j`` (2N,), normalized: the image motion the law's model predicts for
