@@ -168,3 +168,20 @@ def test_deterministic_with_noise_and_seed():
         for key in ia:
             np.testing.assert_array_equal(ia[key], ib[key])
     assert not np.array_equal(a.record["s"][1:5], c.record["s"][1:5])  # the seed matters
+
+
+def test_compiled_feature_error_equals_the_list_form_bit_for_bit():
+    """The loop's feature error, compiled (vsplan.servo._kernels.max_sq_dist), is _max_sq_dist's on the flat lists
+    exactly, NaN and inf included."""
+    from vsplan.servo._kernels import max_sq_dist
+    from vsplan.servo.loop import _max_sq_dist
+
+    rng = np.random.default_rng(3)
+    for trial in range(3000):
+        n = int(rng.integers(1, 9))
+        p = rng.normal(scale=float(rng.choice([1e-3, 1.0, 300.0, 1e160])), size=(n, 2))
+        q = rng.normal(scale=300.0, size=(n, 2))
+        if trial % 7 == 0:
+            p[int(rng.integers(n)), int(rng.integers(2))] = rng.choice([np.nan, np.inf, -np.inf])
+        a, b = max_sq_dist(p, q), _max_sq_dist(p.ravel().tolist(), q.ravel().tolist())
+        assert a == b or (np.isnan(a) and np.isnan(b)), (p, q, a, b)

@@ -4,11 +4,12 @@ r"""Compiled (numba) per-frame kernels of the rendering-free plant (:class:`vspl
   mark is in front of the camera and ``r`` px inside the image (the common frame of
   :meth:`~vsplan.servo.projection.ProjectionPlant.observe`; a frame with a lost mark takes the numpy path,
   which names the lost marks);
+* :func:`max_sq_dist`: the closed loop's feature error (:func:`vsplan.servo.loop.run_servo`, every frame);
 * :func:`integrate_twist`: ``wMc <- wMc exp(dt [T])``, the compiled counterpart of
   :func:`vsplan.geometry.integrate_twist_rows` (the same operations in the same order: bit for bit,
   ``tests/test_servo_projection.py``).
 
-Both are bit for bit the float arithmetic of the references (``tests/test_servo_projection.py``); the
+All are bit for bit the float arithmetic of the references (``tests/test_servo_projection.py``); the
 product ``cP = wRc^T (wP - wtc)``, which numpy hands to BLAS, stays numpy's. The cache is keyed on this file's
 source (:mod:`vsplan.planning._kernel_cache`).
 
@@ -87,6 +88,25 @@ def integrate_twist(M: np.ndarray, T: np.ndarray, dt: float) -> bool:
     return True
 
 
+@_jit
+def max_sq_dist(p: np.ndarray, q: np.ndarray) -> float:
+    r"""``max_j |p_j - q_j|^2`` (px^2) of two (N, 2) point sets: the closed loop's feature error squared.
+
+    .. math:: \max_j \left((u_j - u^*_j)^2 + (v_j - v^*_j)^2\right)
+
+    :func:`vsplan.servo.loop._max_sq_dist`'s operations in its order (bit for bit), NaN included: a NaN term makes
+    the result NaN.
+    """
+    m = 0.0
+    for j in range(p.shape[0]):
+        du = p[j, 0] - q[j, 0]
+        dv = p[j, 1] - q[j, 1]
+        d2 = du * du + dv * dv
+        if d2 > m or d2 != d2:
+            m = d2
+    return m
+
+
 def warmup() -> float:
     """Compile (or load from the on-disk cache) the kernels for the plant's argument types; seconds it took."""
     import time
@@ -94,6 +114,7 @@ def warmup() -> float:
     t0 = time.perf_counter()
     project_marks(np.array([[0.0, 0.0, 1.0]]), 800.0, 800.0, 320.0, 240.0, 0.0, 640.0, 480.0, np.empty((1, 2)))
     integrate_twist(np.eye(4), np.zeros(6), 0.04)
+    max_sq_dist(np.zeros((1, 2)), np.zeros((1, 2)))
     return time.perf_counter() - t0
 
 

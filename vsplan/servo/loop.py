@@ -274,8 +274,12 @@ def run_servo(
         ``outcome`` is ``converged`` only if the convergence rule held on an observed frame (see
         :class:`ServoSettings`), evaluated only where ``controller.reference_ended(k)``.
     """
+    from vsplan.servo._kernels import max_sq_dist  # numba (as the projection plant): imported with the first run
+
     s_goal = settings.s_goal
     n = s_goal.shape[0]
+    shape = (n, 2)
+    goal_c = np.ascontiguousarray(s_goal)  # the compiled error's argument (float64, C order)
     dt = float(plant.dt)
     w, h = plant.image_size
     max_err = settings.max_error_px if settings.max_error_px is not None else math.hypot(w, h)
@@ -300,7 +304,6 @@ def run_servo(
     events: list[dict[str, Any]] = []
     all_marks = np.ones(n, dtype=bool)
     no_marks = np.zeros(n, dtype=bool)
-    goal = s_goal.ravel().tolist()
     tol_px, tol_t, tol_r = settings.tol_px, settings.tol_translation_m, settings.tol_rotation_rad
     max_dist = settings.max_distance_m
 
@@ -321,8 +324,9 @@ def run_servo(
         wMc = wMc.copy() if type(wMc) is np.ndarray and wMc.dtype is _F64 else np.array(wMc, dtype=float)
         c0 = perf()
         f = obs.features
-        s = f.copy() if type(f) is np.ndarray and f.dtype is _F64 else np.array(f, dtype=float)  # copy: 1/3 of array()
-        if s.shape != (n, 2):
+        # a C-ordered float64 copy (the record must not alias the plant's buffer): 1/3 of array()'s cost
+        s = f.copy() if type(f) is np.ndarray and f.dtype is _F64 else np.array(f, dtype=float)
+        if s.shape != shape:
             raise InvalidInputError(f"plant returned features of shape {s.shape}, expected {(n, 2)}")
         if moving:
             wMo_k = plant.target_pose()
@@ -330,12 +334,11 @@ def run_servo(
                 wMo = np.array(wMo_k, dtype=float)
                 wMg = wMo @ oMc_goal
                 Rg_T, tg, to = wMg[:3, :3].T.copy(), wMg[:3, 3].tolist(), wMo[:3, 3].tolist()
-        sl = s.ravel().tolist()  # flat (u0, v0, u1, v1, ...)
         lost = obs.lost is not None
         partial = False
         if not lost:
             occluded = 0
-            err = math.sqrt(_max_sq_dist(sl, goal))
+            err = math.sqrt(max_sq_dist(s, goal_c))  # _max_sq_dist compiled (bit for bit)
         elif partial_ok:
             seen = np.isfinite(s).all(axis=1)
             n_seen = int(seen.sum())
@@ -349,7 +352,7 @@ def run_servo(
         else:
             occluded = 0
         if lost and not partial:
-            err = math.sqrt(_max_sq_dist(sl, goal))
+            err = math.sqrt(max_sq_dist(s, goal_c))
         t = [wMc.item(3), wMc.item(7), wMc.item(11)]  # wMc[:3, 3], at half the cost of slicing
         et = math.dist(t, tg)
         dist = math.dist(t, to)
@@ -413,7 +416,8 @@ def run_servo(
             if ref is not None:
                 s_star = ref
                 if stream:
-                    tracking_err = math.sqrt(_max_sq_dist(sl, np.asarray(ref, dtype=float).ravel().tolist()))
+                    tracking_err = math.sqrt(_max_sq_dist(s.ravel().tolist(),
+                                                          np.asarray(ref, dtype=float).ravel().tolist()))
             if info.get("lost"):
                 outcome, message = Outcome.FEATURE_LOST, f"{obs.lost}; {info['lost']}" if lost else str(info["lost"])
             elif T.shape != (6,) or not math.isfinite(sum(T.tolist())):
