@@ -185,3 +185,25 @@ def test_compiled_feature_error_equals_the_list_form_bit_for_bit():
             p[int(rng.integers(n)), int(rng.integers(2))] = rng.choice([np.nan, np.inf, -np.inf])
         a, b = max_sq_dist(p, q), _max_sq_dist(p.ravel().tolist(), q.ravel().tolist())
         assert a == b or (np.isnan(a) and np.isnan(b)), (p, q, a, b)
+
+
+def test_compiled_rotation_angles_equal_angle_of_bit_for_bit():
+    """The record's rotation errors, compiled (vsplan.servo._kernels.rotation_angles), are _angle_of's exactly,
+    near 0, near pi and for non-orthonormal and non-finite matrices."""
+    from scipy.spatial.transform import Rotation
+
+    from vsplan.servo._kernels import rotation_angles
+    from vsplan.servo.loop import _angle_of
+
+    rng = np.random.default_rng(8)
+    R = Rotation.random(3000, random_state=rng).as_matrix()
+    R[:500] = Rotation.from_rotvec(rng.normal(scale=1e-7, size=(500, 3))).as_matrix()
+    u = rng.normal(size=(500, 3))
+    R[500:1000] = Rotation.from_rotvec(u / np.linalg.norm(u, axis=1, keepdims=True) * (np.pi - 1e-9)).as_matrix()
+    R[1000:1500] += rng.normal(scale=1e-3, size=(500, 3, 3))
+    R[1500, 0, 0] = np.nan
+    R[1501, 1, 2] = np.inf
+    out = np.empty(len(R))
+    rotation_angles(R, out)
+    ref = np.array([_angle_of(D) for D in R.tolist()])
+    assert np.array_equal(out, ref, equal_nan=True)

@@ -4,7 +4,8 @@ r"""Compiled (numba) per-frame kernels of the rendering-free plant (:class:`vspl
   mark is in front of the camera and ``r`` px inside the image (the common frame of
   :meth:`~vsplan.servo.projection.ProjectionPlant.observe`; a frame with a lost mark takes the numpy path,
   which names the lost marks);
-* :func:`max_sq_dist`: the closed loop's feature error (:func:`vsplan.servo.loop.run_servo`, every frame);
+* :func:`max_sq_dist`, :func:`rotation_angles`: the closed loop's feature error (every frame) and the rotation
+  errors of its record (:func:`vsplan.servo.loop.run_servo`);
 * :func:`integrate_twist`: ``wMc <- wMc exp(dt [T])``, the compiled counterpart of
   :func:`vsplan.geometry.integrate_twist_rows` (the same operations in the same order: bit for bit,
   ``tests/test_servo_projection.py``).
@@ -107,6 +108,22 @@ def max_sq_dist(p: np.ndarray, q: np.ndarray) -> float:
     return m
 
 
+@_jit
+def rotation_angles(D: np.ndarray, out: np.ndarray) -> None:
+    r"""Rotation angles (rad) of the rotation matrices ``D`` (F, 3, 3) into ``out`` (F,), accurate near 0 and pi.
+
+    .. math:: \theta = \operatorname{atan2}\left(\tfrac12 \lVert (d_{21} - d_{12}, d_{02} - d_{20},
+              d_{10} - d_{01}) \rVert,\ \tfrac12 (\operatorname{tr} \mathbf{D} - 1)\right)
+
+    :func:`vsplan.servo.loop._angle_of`'s operations in its order, with the C library's ``atan2`` that
+    ``math.atan2`` calls (bit for bit): the closed loop's rotation error of every frame, in its ``_finish``.
+    """
+    for i in range(D.shape[0]):
+        c = 0.5 * (D[i, 0, 0] + D[i, 1, 1] + D[i, 2, 2] - 1.0)
+        sx, sy, sz = D[i, 2, 1] - D[i, 1, 2], D[i, 0, 2] - D[i, 2, 0], D[i, 1, 0] - D[i, 0, 1]
+        out[i] = math.atan2(0.5 * math.sqrt(sx * sx + sy * sy + sz * sz), c)
+
+
 def warmup() -> float:
     """Compile (or load from the on-disk cache) the kernels for the plant's argument types; seconds it took."""
     import time
@@ -115,6 +132,7 @@ def warmup() -> float:
     project_marks(np.array([[0.0, 0.0, 1.0]]), 800.0, 800.0, 320.0, 240.0, 0.0, 640.0, 480.0, np.empty((1, 2)))
     integrate_twist(np.eye(4), np.zeros(6), 0.04)
     max_sq_dist(np.zeros((1, 2)), np.zeros((1, 2)))
+    rotation_angles(np.eye(3).reshape(1, 3, 3), np.empty(1))
     return time.perf_counter() - t0
 
 

@@ -482,19 +482,24 @@ def _record_only_columns(
     a min is exact), the tracking error ``sqrt(max_j |s_j - s*_j|^2)`` with the same products and sums as
     ``np.einsum`` (NaN where there is no reference), the rotation angle from the batched ``Rg^T wRc``
     (numpy's batched matmul gives the per-matrix product exactly) with the scalar formula of
-    :func:`_rotation_angle`. So the margin and the tracking error equal the ones ``on_frame`` was given,
-    and a rotation error computed in the loop (for a decision, or for ``on_frame``) is kept as it is.
+    :func:`_rotation_angle` (compiled: :func:`vsplan.servo._kernels.rotation_angles`). So the margin and the
+    tracking error equal the ones ``on_frame`` was given, and a rotation error computed in the loop (for a
+    decision, or for ``on_frame``) is kept as it is.
     """
     S = record["s"]
     margin = image_margin(S.reshape(-1, 2), image_size).reshape(S.shape[:2]).min(axis=1)
     D = S - record["s_star"]
     tracking = np.sqrt((D[..., 0] * D[..., 0] + D[..., 1] * D[..., 1]).max(axis=1))
+    from vsplan.servo._kernels import rotation_angles  # numba: _angle_of compiled (bit for bit)
+
     rot = late["rotation_error_rad"]
     todo = [i for i, v in enumerate(rot) if v is None]
+    rotation = np.array(rot, dtype=float)  # None -> NaN, filled below
     if todo:
-        for i, Dm in zip(todo, np.matmul(Rg_T, record["wMc"][todo, :3, :3]).tolist(), strict=True):
-            rot[i] = _angle_of(Dm)
-    return {"margin_px": margin, "tracking_error_px": tracking, "rotation_error_rad": np.array(rot, dtype=float)}
+        angles = np.empty(len(todo))
+        rotation_angles(np.ascontiguousarray(np.matmul(Rg_T, record["wMc"][todo, :3, :3])), angles)
+        rotation[todo] = angles
+    return {"margin_px": margin, "tracking_error_px": tracking, "rotation_error_rad": rotation}
 
 
 def _finish(
