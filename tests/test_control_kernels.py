@@ -226,3 +226,47 @@ def test_packed_frame_equals_tracking_step_bit_for_bit(depth):
                                             4.5, 1.0, True, mode, True)  # fmt: skip
         assert code == kern.NOT_OBSERVED
         assert np.array_equal(wf, obs.w) and np.array_equal(Pf, obs.P)
+
+
+def test_servo25d_four_point_frame_equals_the_reference_bit_for_bit():
+    """Servo25D's compiled four-point frame (homography_normalized, scale_and_sign, choose_candidate around numpy's
+    singular value and OpenCV's decomposition) gives the reference's H and chosen motion exactly
+    (vsplan.homography.homography_4_points, normalize_euclidean, choose_motion), on random views of a plane, and
+    falls back to the reference's errors on degenerate ones."""
+    import cv2
+
+    from vsplan.camera import PointBehindCameraError
+    from vsplan.control import Servo25D
+    from vsplan.homography import choose_motion, normalize_euclidean
+
+    rng = np.random.default_rng(21)
+    s_goal = np.array([[260.0, 180.0], [380.0, 185.0], [375.0, 300.0], [255.0, 295.0]])
+    ctl = Servo25D(s_goal, K_HAT, 0.5)
+    counts = {1: 0, 2: 0, 4: 0}
+    for trial in range(3000):
+        R = _rot(rng, scale=0.4)
+        t = np.array([0.0, 0.0, 0.5]) + rng.normal(scale=0.1, size=3)
+        P = _square(rng, side=float(rng.uniform(0.05, 0.2)))
+        s, _ = _project(P, R, t, K)
+        if trial % 300 == 0:
+            s[2] = 0.5 * (s[0] + s[1])  # collinear: the reference raises
+        n_prior = rng.normal(size=3)
+        n_prior /= np.linalg.norm(n_prior)
+        ctl._n_chosen = n_prior
+        try:
+            G = homography_4_points(ctl.m_star, ctl._norm(s))
+            H_ref = normalize_euclidean(G, ctl._m_star_h)
+            ref = choose_motion(H_ref, ctl._m_star_h, n_prior)
+        except (DegenerateGeometryError, PointBehindCameraError) as exc:
+            with pytest.raises(type(exc), match=str(exc).split("(")[0]):
+                ctl._four_point_motion(s)
+            continue
+        H, motion = ctl._four_point_motion(s)
+        assert np.array_equal(H, H_ref)
+        counts[cv2.decomposeHomographyMat(H, np.eye(3))[0]] += 1
+        if ref is None:
+            assert motion is None
+        else:
+            for key in ("cRg", "ctg_over_d", "n_star"):
+                assert np.array_equal(getattr(motion, key), getattr(ref, key)), key
+    assert counts[4] > 1000, counts

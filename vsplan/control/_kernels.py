@@ -14,6 +14,9 @@ dominates:
 * :func:`tracking_frame`: :func:`tracking_step` on packed arguments (:func:`pack_frame_rows`,
   :func:`pack_constants`) with the integral's carry, and :func:`observed_tracking_frame`: the depth observer's
   correction (:func:`observer_update`) and that frame in one call (what the tracking law calls per frame);
+* :func:`homography_normalized`, :func:`scale_and_sign`, :func:`choose_candidate`: the 2.5D controller's per-frame
+  homography, its scale and sign and the choice of its decomposition (:class:`vsplan.control.servo25d.Servo25D`;
+  references in :mod:`vsplan.homography`, bit for bit);
 * :func:`homography_4_points`: Eq. (5) through four correspondences (reference
   :func:`vsplan.homography.homography_4_points`, the same operations in the same order);
 * :func:`observer_update`: one prediction and correction of the plane observer (reference
@@ -473,6 +476,100 @@ def observer_update(w: np.ndarray, P: np.ndarray, x_prev: np.ndarray, x: np.ndar
     return True
 
 
+@_jit
+def homography_normalized(s: np.ndarray, pp: np.ndarray, inv_f: np.ndarray, m_star: np.ndarray, G: np.ndarray) -> bool:
+    r"""``G`` (3, 3) with ``mu_j m_j = G m*_j`` (Eq. 5) through four correspondences, ``m = (s - pp) * inv_f`` the
+    current points ``s`` (4, 2) px normalized (``NormalizedCamera.__call__``'s arithmetic), in place.
+
+    .. math:: \mathbf{m}_j = \mathbf{K}^{-1} \mathbf{p}_j, \qquad \mu_j \mathbf{m}_j = \mathbf{G}\, \mathbf{m}^*_j
+              \qquad (5)
+
+    The 2.5D controller's per-frame homography (:class:`vsplan.control.servo25d.Servo25D`), bit for bit
+    :func:`vsplan.homography.homography_4_points` of the normalized points; False where it raises.
+    """
+    m = np.empty((4, 2))
+    for j in range(4):
+        for c in range(2):
+            m[j, c] = (s[j, c] - pp[c]) * inv_f[c]
+    return homography_4_points(m_star, m, G)
+
+
+@_jit
+def scale_and_sign(G: np.ndarray, sigma: float, m_star_h: np.ndarray, H: np.ndarray) -> bool:
+    r"""``H = G / sigma`` (3, 3), negated if the median of the depth ratios ``(H m*_j)_3`` is negative, in place.
+
+    .. math:: \mathbf{H} = \pm \mathbf{G} / \sigma_2(\mathbf{G}) \qquad (7)
+
+    :func:`vsplan.homography.normalize_euclidean` after its singular value (``sigma``, numpy's), the same
+    operations (bit for bit); ``m_star_h`` (N, 3) the homogeneous desired points. False (``H`` unspecified) if a
+    depth ratio is NaN, where the reference's ``sorted`` has no defined order.
+    """
+    for r in range(3):
+        for c in range(3):
+            H[r, c] = G[r, c] / sigma
+    n = m_star_h.shape[0]
+    z = np.empty(n)
+    for j in range(n):
+        z[j] = H[2, 0] * m_star_h[j, 0] + H[2, 1] * m_star_h[j, 1] + H[2, 2] * m_star_h[j, 2]
+        if z[j] != z[j]:
+            return False
+    z.sort()
+    k = n // 2
+    if (z[k] if n % 2 else z[k - 1] + z[k]) < 0:  # the sign of the median of the depth ratios
+        for r in range(3):
+            for c in range(3):
+                H[r, c] = -H[r, c]
+    return True
+
+
+@_jit
+def choose_candidate(Rs: tuple, ts: tuple, ns: tuple, m_star_h: np.ndarray, n_prior: np.ndarray,
+                     normal: np.ndarray) -> int:  # fmt: skip
+    r"""The choice among ``cv2.decomposeHomographyMat``'s candidates ``(R_i, t_i, n_i)`` (tuples of (3, 3), (3, 1),
+    (3, 1) arrays): of those that put every point in front of both cameras, the normal closest to ``n_prior``.
+
+    .. math:: \max_i\ \mathbf{n}_i^T \mathbf{n}_{prior} \quad \text{s.t.} \quad \mathbf{n}_i^T \mathbf{m}^*_j > 0,
+              \ \left(\mathbf{R}_i \mathbf{m}^*_j / \mathbf{n}_i^T \mathbf{m}^*_j + \mathbf{t}_i\right)_3 > 0
+
+    :func:`vsplan.homography.choose_motion`'s loops on floats, in its order (bit for bit): returns the index
+    chosen (its unit normal in ``normal`` (3,)); -1 where no candidate has a defined normal (the reference returns
+    None), -2 where none puts every point in front (the reference raises).
+    """
+    n = len(Rs)
+    normals = np.empty((n, 3))
+    defined = np.zeros(n, dtype=np.bool_)
+    for i in range(n):
+        a, b, c = ns[i][0, 0], ns[i][1, 0], ns[i][2, 0]
+        norm = math.sqrt(a * a + b * b + c * c)
+        if math.isfinite(norm) and norm >= 1e-9:
+            defined[i] = True
+            normals[i, 0], normals[i, 1], normals[i, 2] = a / norm, b / norm, c / norm
+    if not defined.any():
+        return -1
+    p0, p1, p2 = n_prior[0], n_prior[1], n_prior[2]
+    best, best_dot = -2, -math.inf
+    for i in range(n):
+        if not defined[i]:
+            continue
+        a, b, c = normals[i, 0], normals[i, 1], normals[i, 2]
+        r20, r21, r22 = Rs[i][2, 0], Rs[i][2, 1], Rs[i][2, 2]
+        t2 = ts[i][2, 0]
+        front = True
+        for j in range(m_star_h.shape[0]):
+            x, y, w = m_star_h[j, 0], m_star_h[j, 1], m_star_h[j, 2]
+            nd = a * x + b * y + c * w
+            if not (nd > 0 and (r20 * x + r21 * y + r22 * w) / nd + t2 > 0):
+                front = False
+                break
+        if front:
+            d = a * p0 + b * p1 + c * p2
+            if d > best_dot:
+                best, best_dot = i, d
+    if best >= 0:
+        normal[0], normal[1], normal[2] = normals[best, 0], normals[best, 1], normals[best, 2]
+    return best
+
+
 def warmup() -> float:
     """Compile (or load from the on-disk cache) every kernel of this module for the argument types the tracking
     law passes; returns the seconds it took (a sweep worker calls it before its first trial)."""
@@ -496,6 +593,13 @@ def warmup() -> float:
         tracking_frame(s, blk, cst, np.zeros(6), w, L, np.empty(26), 1.0, 0.5, 1.0, True, mode)
     observed_tracking_frame(s, blk, cst, np.zeros(6), w.copy(), np.eye(3), x.copy(), np.zeros(6), np.empty((4, 2)), L,
                             np.empty(26), 1.0, 0.5, 1.0, True, PLANE_DEPTHS, True)  # fmt: skip
+    G, H = np.empty((3, 3)), np.empty((3, 3))
+    homography_normalized(s, np.full(2, 320.0), np.full(2, 1.0 / 800.0), x, G)
+    m_h = np.column_stack((x, np.ones(4)))
+    scale_and_sign(np.eye(3), 1.0, m_h, H)
+    for n in (1, 2, 4):  # cv2.decomposeHomographyMat's candidate counts
+        R, t = np.eye(3), np.ones((3, 1))
+        choose_candidate((R,) * n, (t,) * n, (t,) * n, m_h, w, np.empty(3))
     return time.perf_counter() - t0
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import cv2
 import numpy as np
 from numpy.typing import ArrayLike
 
@@ -20,6 +21,7 @@ from vsplan.control.base import REGULATOR_GAIN, Array, NormalizedCamera, check_f
 from vsplan.geometry import Lw, fast_matrix_to_rotvec
 from vsplan.homography import (
     DegenerateGeometryError,
+    PlanarMotion,
     choose_motion,
     estimate_homography,
     euclidean_homography,
@@ -27,6 +29,9 @@ from vsplan.homography import (
     motion_with_known_normal,
     normalize_euclidean,
 )
+
+#: The intrinsics of :func:`cv2.decomposeHomographyMat` for a homography in normalized coordinates.
+_I3 = np.eye(3)
 
 
 def interaction_matrix_25d(x: float, y: float, Z: float, thetau: ArrayLike) -> Array:
@@ -135,8 +140,12 @@ class Servo25D:
                 raise InvalidInputError(f"reference index {j} out of range for {self.s_goal.shape[0]} points")
             self.ref_index = j
             self.m_ref_star = np.append(self.m_star[j], 1.0)
-        self._m_star_h = np.column_stack((self.m_star, np.ones(len(self.m_star))))
+        self._m_star_h = np.ascontiguousarray(np.column_stack((self.m_star, np.ones(len(self.m_star)))))
         self._four = self.s_goal.shape[0] == 4
+        from vsplan.control import _kernels  # numba: the four-point frame compiled (imported with the controller)
+
+        self._kernels = _kernels
+        self._m_star_c = np.ascontiguousarray(self.m_star)
         self.reset()
 
     def reset(self) -> None:
@@ -156,11 +165,14 @@ class Servo25D:
         DegenerateGeometryError, PointBehindCameraError
             No homography / no admissible decomposition.
         """
-        if self._four:
-            H = normalize_euclidean(homography_4_points(self.m_star, self._norm(s)), self._m_star_h)
+        if self._four and type(s) is np.ndarray and s.dtype == np.float64 and s.shape == (4, 2):
+            H, motion = self._four_point_motion(s)
         else:
-            H = euclidean_homography(estimate_homography(self.s_goal, s), self.K_hat, self.m_star)
-        motion = choose_motion(H, self._m_star_h, self._n_chosen)
+            if self._four:
+                H = normalize_euclidean(homography_4_points(self.m_star, self._norm(s)), self._m_star_h)
+            else:
+                H = euclidean_homography(estimate_homography(self.s_goal, s), self.K_hat, self.m_star)
+            motion = choose_motion(H, self._m_star_h, self._n_chosen)
         if motion is not None:
             self._n_chosen = motion.n_star
             degenerate = False
@@ -191,6 +203,26 @@ class Servo25D:
             "n_star": motion.n_star,
         }
         return e, info
+
+    def _four_point_motion(self, s: Array) -> tuple[Array, PlanarMotion | None]:
+        """``H`` and :func:`~vsplan.homography.choose_motion` of it for four marks ``s`` (4, 2) px: the reference's
+        floats compiled (:func:`vsplan.control._kernels.homography_normalized`, :func:`~vsplan.control._kernels.
+        scale_and_sign`, :func:`~vsplan.control._kernels.choose_candidate`, bit for bit) around numpy's singular
+        value and OpenCV's decomposition; where the compiled part declines (a degenerate view), the reference
+        functions themselves (which raise)."""
+        kern = self._kernels
+        G = np.empty((3, 3))
+        if not kern.homography_normalized(s, self._norm._pp, self._norm._inv_f, self._m_star_c, G):
+            G = homography_4_points(self.m_star, self._norm(s))  # raises DegenerateGeometryError
+        H = np.empty((3, 3))
+        if not kern.scale_and_sign(G, float(np.linalg.svd(G, compute_uv=False)[1]), self._m_star_h, H):
+            H = normalize_euclidean(G, self._m_star_h)
+        n, Rs, ts, ns = cv2.decomposeHomographyMat(H, _I3)
+        normal = np.empty(3)
+        best = kern.choose_candidate(Rs, ts, ns, self._m_star_h, self._n_chosen, normal) if n > 0 else -1
+        if best >= 0:
+            return H, PlanarMotion(Rs[best], ts[best].reshape(3), normal)
+        return H, choose_motion(H, self._m_star_h, self._n_chosen)  # None, or raises PointBehindCameraError
 
     def twist(self, s: Array, k: int) -> tuple[Array, dict[str, Any]]:
         """Camera screw ``T = -lambda L-hat^-1 e``.
