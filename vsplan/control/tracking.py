@@ -8,6 +8,7 @@ This module imports neither PyBullet nor MCAP.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import deque
 from typing import Any
@@ -397,9 +398,6 @@ class TrajectoryTrackingIBVS:
         self._flat_ref = self.x_ref.reshape(n_frames, 2 * n)
         self._all_marks = np.ones(n, dtype=bool)
         self._all_marks.flags.writeable = False  # shared by the frames' info["marks_used"]
-        # per-frame rows as lists of views (indexing a list is cheaper than slicing the stacked arrays per call)
-        self._rows = list(zip(self._flat_ref, self.L_pinv, self.ff, self.s_ref, self.ref_index.tolist(), self.L,
-                              self.integral_carry.tolist(), strict=True))  # fmt: skip
         self._xi = np.zeros(6)
         self._final = False
         # the gains as 0-d arrays for twist(): an array times a 0-d array is the same product as times a float, at
@@ -450,6 +448,13 @@ class TrajectoryTrackingIBVS:
         self._zero6.flags.writeable = False
         self._xi_zero = np.zeros(6)  # the integral after its reset, as the kernel's input (never written)
         self._zero_T = np.zeros(6)  # the kernel's T_prev when the observer is not corrected (not read)
+
+    @functools.cached_property
+    def _rows(self) -> list[tuple[Array, Array, Array, Array, float, Array, float]]:
+        """Per-frame rows of the reference path (:meth:`twist` where the compiled frame does not apply), as lists of
+        views (indexing a list is cheaper than slicing the stacked arrays per call); built on first use."""
+        return list(zip(self._flat_ref, self.L_pinv, self.ff, self.s_ref, self.ref_index.tolist(), self.L,
+                        self.integral_carry.tolist(), strict=True))  # fmt: skip
 
     @classmethod
     def from_plan(
