@@ -295,6 +295,7 @@ class PlaneNormalCheck:
         n_marks = len(plan.features[0])
         #: :data:`FLOW_MIN_PX` as a summed squared rate in normalized units (1/s^2), for every mark.
         self._flow_floor = n_marks * (float(flow_min_px) / (float(self.K_hat[0, 0]) * self.dt)) ** 2
+        self._hypotheses0: tuple[Array, Array] | None = None  # plane_hypotheses(plan), once for every reset
         self.reset()
 
     def reset(self) -> None:
@@ -306,7 +307,12 @@ class PlaneNormalCheck:
         self._last_stamp: int | None = None
 
     def _start(self, plan: PlanResult, k0: int) -> None:
-        candidates, depths = plane_hypotheses(plan)
+        if plan is self.plan0:  # a function of the plan alone: computed once (the constructor and the run reset)
+            if self._hypotheses0 is None:
+                self._hypotheses0 = plane_hypotheses(plan)
+            candidates, depths = self._hypotheses0
+        else:
+            candidates, depths = plane_hypotheses(plan)
         self.plan = plan
         self.k0 = k0
         self.plan_normal = np.asarray(plan.n_star, dtype=float)
