@@ -147,7 +147,10 @@ def check_rigid(M: ArrayLike, name: str = "transform", tol: float = 1e-6) -> Arr
         raise NotRigidError(f"{name}: expected a 4x4 matrix, got shape {M.shape}")
     if not np.all(np.isfinite(M)):
         raise NotRigidError(f"{name}: contains NaN or inf")
-    if not np.allclose(M[3], [0.0, 0.0, 0.0, 1.0], atol=tol):
+    # np.allclose(M[3], [0, 0, 0, 1], atol=tol) (|a - b| <= atol + rtol |b|, rtol = 1e-5) on floats, its
+    # arithmetic term by term (the finite entries checked above): a tenth of its cost
+    r0, r1, r2, r3 = M[3].tolist()
+    if not (abs(r0) <= tol and abs(r1) <= tol and abs(r2) <= tol and abs(r3 - 1.0) <= tol + 1e-05 * 1.0):
         raise NotRigidError(f"{name}: last row must be [0 0 0 1], got {M[3].tolist()}")
     R = M[:3, :3]
     ortho = np.abs(R.T @ R - np.eye(3)).max()
