@@ -45,10 +45,8 @@ def test_experiment_and_sweep_share_the_section_models():
     assert issubclass(exp["plan"].annotation, sw["plan"].annotation) and sw["plan"].annotation is PlannerConfig
     # the experiment's sections add only the one method an experiment runs
     assert set(exp["servo"].annotation.model_fields) - set(ServoConfig.model_fields) == {"method"}
-    # ... and, for the plan, the robot's joint-limit potential (the sweeps' planner knows no robot)
-    assert set(exp["plan"].annotation.model_fields) - set(PlannerConfig.model_fields) == {
-        "method", "joint_limit_gain", "joint_limit_zone",
-    }
+    # ... the same for the plan (the joint-limit potential is a planner key of both: an arm sweep plans with it)
+    assert set(exp["plan"].annotation.model_fields) - set(PlannerConfig.model_fields) == {"method"}
     assert SHARED_PLANNER_KEYS <= set(PlannerConfig.model_fields)  # (+ the occlusion potential's keys)
     # calibration errors and faults: the same keys (the sweep's may be distributions), same defaults
     sweep_cal = sw["calibrate"].annotation.model_fields

@@ -53,3 +53,52 @@ def test_rendered_sweep_runs_through_run_sweep(tmp_path):
         assert ibvs["outcome"] == "feature_lost" and "image border" in ibvs["message"]
     summary = write_report(tmp_path / "out").read_text()
     assert "mode: rendered" in summary and "| planned_known | 2 | 2 | 100.0% |" in summary
+
+
+def test_joint_limit_gain_needs_an_arm():
+    """``plan.joint_limit_gain`` is a planner key of the sweeps too, but only an arm has joints for it: a projection
+    sweep or the gantry is refused, naming the field."""
+    from vsplan.errors import ConfigError
+
+    for extra in ({"mode": "projection"}, {"rendered": {"robot": "gantry"}}):
+        with pytest.raises(ConfigError, match="plan.joint_limit_gain"):
+            sweep_config_from_dict({**TINY, **extra, "plan": {"joint_limit_gain": 1.0}})
+    cfg = sweep_config_from_dict({**TINY, "rendered": {"robot": "xarm6"}, "plan": {"joint_limit_gain": 1.0}})
+    assert cfg.plan.joint_limit_gain == 1.0 and cfg.plan.joint_limit_zone == 0.1
+
+
+def test_an_arm_sweep_plans_with_the_joint_limits():
+    """broad_targets_rendered_panda trial 2 with ``plan.joint_limit_gain = 1``: the trial's planner is given the
+    Panda's chain, its joints at the initial image and the hand-eye estimate (as an experiment's plan stage), and the
+    plan keeps every joint away from its limits (measured minimum planned margin 0.24 rad, joint 2); without the
+    gain the planner knows no robot and returns no joint path."""
+    from dataclasses import replace
+    from pathlib import Path
+
+    from vsplan.methods import plan as plan_method
+    from vsplan.sweep.backends import knowledge
+    from vsplan.sweep.config import load_sweep_config
+
+    config = Path(__file__).resolve().parents[1] / "configs" / "sweeps" / "broad_targets_rendered_panda.toml"
+    out = {}
+    for gain in (0.0, 1.0):
+        cfg = load_sweep_config(config, {"methods": ["planned_known"], "plan.joint_limit_gain": gain})
+        sc = draw_scenario(cfg, 2)
+        backend = make_backend(cfg, sc)
+        try:
+            s_init, s_goal = backend.views()
+            joints = backend.joint_limits()
+            kn = knowledge(sc, cfg) if joints is None else replace(knowledge(sc, cfg), joints=joints)
+            plan = plan_method("planned_known", kn, s_init, s_goal, cfg.plan)
+            chain = backend.scene.robot.chain
+            np.testing.assert_array_equal(joints.q_init if joints is not None else backend.scene.q_init,
+                                          backend.scene.q_init)  # fmt: skip
+            out[gain] = (plan, chain)
+        finally:
+            backend.close()
+    assert out[0.0][0].converged and out[0.0][0].joint_positions is None
+    plan, chain = out[1.0]
+    assert plan.converged and plan.joint_positions is not None
+    q = plan.joint_positions
+    margin = np.minimum(q - chain.lower, chain.upper - q).min()
+    assert 0.2 < margin < 0.3  # measured 0.241 rad

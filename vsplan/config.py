@@ -282,6 +282,14 @@ class PlannerConfig(_Model):
             "occlusion_gain": float(self.occlusion_gain),
         }  # fmt: skip
 
+    #: Joint-limit potential in the plan (T-RA 2002; vsplan.planning.joint_limits): its gain b_q (0 = off, the
+    #: paper's planner, which knows nothing of the robot). Needs an arm: an experiment's scene.robot, or a
+    #: rendered sweep's rendered.robot = "xarm6" / "panda"; the planner then knows the joints at the initial
+    #: image, the kinematics and the hand-eye estimate ...
+    joint_limit_gain: NonNegative = 0.0
+    #: ... and its active zone at each end of a joint's range, as a fraction of the range.
+    joint_limit_zone: Annotated[float, Field(gt=0, lt=0.5, allow_inf_nan=False)] = 0.1
+
     def alpha(self, width: int) -> float:
         """``alpha_px``, or its default for an image ``width`` px wide (:func:`vsplan.planning.core.default_alpha`)."""
         return float(self.alpha_px) if self.alpha_px is not None else default_alpha(width)
@@ -300,11 +308,6 @@ class PlanConfig(PlannerConfig):
 
     #: "known_target" (sec. 2), "planar_target" (sec. 3) or "none" (a classical baseline, no plan).
     method: Literal["known_target", "planar_target", "none"] = "known_target"
-    #: Joint-limit potential in the plan (T-RA 2002; vsplan.planning.joint_limits): its gain b_q (0 = off, the
-    #: paper's planner) ... (experiment only: the sweeps' planner knows no robot)
-    joint_limit_gain: NonNegative = 0.0
-    #: ... and its active zone at each end of a joint's range, as a fraction of the range.
-    joint_limit_zone: Annotated[float, Field(gt=0, lt=0.5, allow_inf_nan=False)] = 0.1
 
 
 #: Closed-loop methods of an experiment's ``servo.method`` ("tracking" follows the plan of ``plan.method``).

@@ -32,6 +32,7 @@ from vsplan.errors import InvalidInputError, UnreachablePoseError, UnreachableSc
 from vsplan.geometry import make_pose, twist_transform
 from vsplan.methods import ControllerInputs, Knowledge, make_controller
 from vsplan.planning import PlanResult
+from vsplan.planning.joint_limits import JointLimitSettings
 from vsplan.plant import ActuationResult, Observation, Plant
 from vsplan.robot_models import ARM_HAND_EYE, ARMS
 from vsplan.servo.faults import FaultSettings, FaultyPlant
@@ -51,6 +52,10 @@ class Backend(Protocol):
 
     def servo(self, method: str, plan: PlanResult | None, s_init: Array, s_goal: Array) -> tuple[ServoResult, float]:
         """Run ``method`` from the initial pose (a fresh plant, the trial's noise stream); result and gain used."""
+        ...
+
+    def joint_limits(self) -> JointLimitSettings | None:
+        """The robot as the planner may know it (``plan.joint_limit_gain > 0``), or None."""
         ...
 
     def close(self) -> None: ...
@@ -162,6 +167,10 @@ class ProjectionBackend:
             plant = FaultyPlant(plant, faults, rng=rng)
         return run_servo(plant, ctl, settings), gain
 
+    def joint_limits(self) -> None:
+        """None: a free-flying camera has no joints (the config refuses ``plan.joint_limit_gain`` here)."""
+        return None
+
     def close(self) -> None:
         """Nothing to release."""
 
@@ -242,6 +251,17 @@ class RenderedBackend:
             for w in wrapped:  # the next method starts with every mark visible
                 w.release()
         return result, get_method(method).gain_value(self.cfg.servo)
+
+    def joint_limits(self) -> JointLimitSettings | None:
+        """With ``plan.joint_limit_gain > 0`` (an arm, :class:`~vsplan.sweep.config.SweepConfig` checks it): the
+        robot's chain, its joints at the initial image and the hand-eye *estimate* ``eMc-hat``, as an
+        experiment's plan stage gives them (T-RA 2002; :class:`~vsplan.planning.joint_limits.JointLimitSettings`);
+        otherwise None (the paper's planner)."""
+        pc = self.cfg.plan
+        if pc.joint_limit_gain <= 0:
+            return None
+        return JointLimitSettings(self.scene.robot.chain, self.eMc_hat, self.scene.q_init,
+                                  gain=pc.joint_limit_gain, zone_fraction=pc.joint_limit_zone)  # fmt: skip
 
     def close(self) -> None:
         """Disconnect the PyBullet client."""

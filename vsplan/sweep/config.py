@@ -467,6 +467,13 @@ class SweepConfig(_Model):
     occluders: OccludersSpec = OccludersSpec()
 
     @model_validator(mode="after")
+    def _joint_limits_need_an_arm(self):
+        if self.plan.joint_limit_gain > 0 and (self.mode != "rendered" or self.rendered.robot == "gantry"):
+            raise ValueError("plan.joint_limit_gain: the joint-limit potential needs an arm's joints: mode = "
+                             '"rendered" with rendered.robot = "xarm6" or "panda"')  # fmt: skip
+        return self
+
+    @model_validator(mode="after")
     def _occluders_in_projection(self):
         if self.mode != "projection" and self.occluders.count.bounds()[1] > 0:
             raise ValueError("occluders.count: random occluders are available in projection mode only")

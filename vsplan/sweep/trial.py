@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -100,6 +101,9 @@ def run_method(
         t0 = time.perf_counter()
         try:
             kn = with_occluders(knowledge(sc, cfg), sc, trial_occluders(cfg, sc))
+            joints = backend.joint_limits()
+            if joints is not None:
+                kn = replace(kn, joints=joints)
             plan = plan_method(method, kn, s_init, s_goal, cfg.plan)
         except (InvalidInputError, ValueError) as exc:  # bad views, degenerate geometry, point behind the camera
             row["plan_time_s"] = time.perf_counter() - t0
