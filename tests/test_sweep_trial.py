@@ -122,3 +122,30 @@ def test_sweep_faults_are_the_experiments_and_are_injected():
                                                                   "occlude_frames": 3}}), 0)[0]  # fmt: skip
     assert hidden["outcome"] == "feature_lost" and "occluded at frames 5..7" in hidden["message"]
     assert hidden["iterations"] == 5
+
+
+def test_goal_view_pose_error_names_the_timeouts_the_noisy_desired_image_causes():
+    """broad_targets with 0.1 px of pixel noise: trial 5's measured desired image is seen exactly from a camera
+    2.43 mm / 0.302 deg from the goal (beyond the 2 mm / 0.2 deg tolerance), and the run times out with its image
+    within 0.3 px of that desired image; trial 0's is 0.55 mm / 0.066 deg away and converges. Without noise the
+    error is round-off. The report counts such timeouts per method."""
+    from pathlib import Path
+
+    import pandas as pd
+
+    from vsplan.sweep.config import load_sweep_config
+    from vsplan.sweep.report import goal_view_timeouts
+
+    config = Path(__file__).resolve().parents[1] / "configs" / "sweeps" / "broad_targets.toml"
+    noisy = load_sweep_config(config, {"methods": ["planned_planar"], "faults.pixel_noise_px": 0.1})
+    r5, r0 = run_trial(noisy, 5)[0], run_trial(noisy, 0)[0]
+    assert r5["goal_view_beyond_tolerance"] and r5["outcome"] == "timeout"
+    assert r5["goal_view_pose_error_mm"] == pytest.approx(2.43, abs=0.01)  # measured 2.433 mm
+    assert r5["goal_view_pose_error_deg"] == pytest.approx(0.302, abs=0.001)  # measured 0.3021 deg
+    assert not r0["goal_view_beyond_tolerance"] and r0["outcome"] == "converged"
+    assert r0["goal_view_pose_error_mm"] < 1.0 and r0["goal_view_pose_error_deg"] < 0.1  # measured 0.55 / 0.066
+    exact = run_trial(load_sweep_config(config, {"methods": ["planned_planar"]}), 5)[0]
+    assert exact["goal_view_pose_error_mm"] < 1e-6 and not exact["goal_view_beyond_tolerance"]
+    table = goal_view_timeouts(pd.DataFrame([r5, r0]))
+    assert table.loc["planned_planar"].tolist() == [1, 1]
+    assert goal_view_timeouts(pd.DataFrame([r0])) is None

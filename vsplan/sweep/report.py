@@ -243,6 +243,22 @@ def planning_failure_counts(df: pd.DataFrame) -> pd.DataFrame | None:
     return pd.DataFrame(counts, index=list(FAILURE_CLASSES))
 
 
+def goal_view_timeouts(df: pd.DataFrame) -> pd.DataFrame | None:
+    """Per method with a timeout: the timeouts, and those where the measured desired image alone puts the camera
+    beyond the pose tolerance (column ``goal_view_beyond_tolerance``). None when no timeout has that column
+    (a sweep run before it existed) or no such timeout occurred."""
+    d = valid_rows(df)
+    if "goal_view_beyond_tolerance" not in d.columns:
+        return None
+    d = d[d["outcome"] == "timeout"]
+    beyond = d["goal_view_beyond_tolerance"].fillna(False).astype(bool)
+    if len(d) == 0 or not beyond.any():
+        return None
+    rows = {m: {"timeouts": int((d["method"] == m).sum()), "beyond": int(((d["method"] == m) & beyond).sum())}
+            for m in _methods_in(d)}  # fmt: skip
+    return pd.DataFrame.from_dict(rows, orient="index")
+
+
 def _is_planned(method: str, get_method) -> bool:
     try:
         return bool(get_method(method).planned)
@@ -375,6 +391,13 @@ def write_report(out: str | Path) -> Path:
     if classes is not None:
         md += ["", "Planning failures by class (:func:`vsplan.planning.failure_class`; every class listed):", ""]
         md.append(_md_table(["class", *classes.columns], [[c, *map(int, r)] for c, r in classes.iterrows()]))
+    gv = goal_view_timeouts(df)
+    if gv is not None:
+        md += ["", "Timeouts whose *measured desired image* alone defines a goal pose beyond the pose tolerance "
+               "(`goal_view_beyond_tolerance`: the camera that sees that image exactly, "
+               ":func:`vsplan.sweep.trial.goal_view_pose_error`): the image converges, the pose cannot.", ""]
+        md.append(_md_table(["method", "timeouts", "of which the desired image is beyond the tolerance"],
+                            [[m, int(r.timeouts), int(r.beyond)] for m, r in gv.iterrows()]))  # fmt: skip
     if len(fc):
         md += ["", "Every failure outcome, with the first message of each (its cause):", ""]
         md.append(_md_table(["method", "outcome", "trials", "first message"],

@@ -26,6 +26,7 @@ import numpy as np
 
 from vsplan._types import Array
 from vsplan.errors import InvalidInputError, UnreachableScenarioError, ViewError
+from vsplan.geometry import inv_pose, pose_error
 from vsplan.methods import get_method
 from vsplan.methods import plan as plan_method
 from vsplan.planning import failure_class
@@ -53,6 +54,8 @@ METRIC_COLUMNS = (
     "wall_time_s",
 )
 PLAN_COLUMNS = ("plan_status", "plan_steps", "plan_time_s", "plan_min_margin_px", "planning_failure")
+#: The measured desired image's own pose (:func:`goal_view_pose_error`), one value per trial in every row.
+GOAL_VIEW_COLUMNS = ("goal_view_pose_error_mm", "goal_view_pose_error_deg", "goal_view_beyond_tolerance")
 
 #: Columns that differ between two runs of the same trial (timings).
 NONDETERMINISTIC_COLUMNS = ("wall_time_s", "plan_time_s")
@@ -82,7 +85,32 @@ def _empty_row(cfg: SweepConfig, sc: Scenario, method: str) -> dict[str, Any]:
     row["iterations"] = -1
     row["gain"] = math.nan
     row["n_occluders"] = len(trial_occluders(cfg, sc)) if not sc.invalid else 0
+    row.update({"goal_view_pose_error_mm": math.nan, "goal_view_pose_error_deg": math.nan,
+                "goal_view_beyond_tolerance": False})  # fmt: skip
     return row
+
+
+def goal_view_pose_error(sc: Scenario, s_goal: Array) -> tuple[float, float]:
+    r"""How far the camera that the *measured* desired image defines is from the goal pose: (mm, deg).
+
+    The servo converges to the measured desired image ``s_goal``; with pixel noise (or a blob centroid's bias)
+    that image is seen exactly from a camera ``g\hat{M}_c = {}^gM_o\,({}^c\hat{M}_o)^{-1}`` that is not the
+    goal camera, ``cMo-hat`` the pose of the true model estimated from ``s_goal`` with the true intrinsics
+    (:func:`vsplan.planning.known.estimate_pose`: IPPE and Levenberg-Marquardt). Its distance ``|g t c-hat|``
+    and angle ``|theta(g R c-hat)|`` are what the desired image alone uses of the convergence tolerance: a run
+    whose image converges exactly still ends that far from the goal pose. Measured: 0.1 px of noise on
+    ``broad_targets``' small, nearly fronto-parallel targets puts it at 1.4-6.9 mm / 0.30-0.87 deg (trials
+    5, 8, 10, 14, 23, 25), beyond the 2 mm / 0.2 deg tolerance, and those runs time out with the image within
+    0.1-0.3 px of the goal. NaN where the pose cannot be estimated.
+    """
+    from vsplan.planning.known import estimate_pose
+
+    try:
+        cMo = estimate_pose(sc.model_points, s_goal, sc.intrinsics.K, "desired view")
+    except InvalidInputError:
+        return math.nan, math.nan
+    t, angle = pose_error(np.eye(4), sc.gMo @ inv_pose(cMo))
+    return 1e3 * t, math.degrees(angle)
 
 
 def _set_outcome(row: dict[str, Any], outcome: str, message: str) -> None:
@@ -180,8 +208,13 @@ def run_trial(cfg: SweepConfig, trial: int, log_dir: str | Path | None = None) -
                 _set_outcome(row, "detection_failed", str(exc))
                 rows.append(row)
             return rows
+        err_mm, err_deg = goal_view_pose_error(sc, s_goal)
+        goal_view = {"goal_view_pose_error_mm": err_mm, "goal_view_pose_error_deg": err_deg,
+                     "goal_view_beyond_tolerance": bool(err_mm > cfg.servo.convergence_translation_mm
+                                                        or err_deg > cfg.servo.convergence_rotation_deg)}  # fmt: skip
         for method in cfg.methods:
             row, result = run_method(method, cfg, sc, backend, s_init, s_goal)
+            row.update(goal_view)
             rows.append(row)
             results.append((method, result, row))
     finally:
