@@ -408,3 +408,33 @@ def test_fig7_maximum_tracking_error_is_the_h1_floor_plus_the_lag_the_carried_in
     assert abs(plain[0] - 5.91) < 0.1 and 1.5 < plain[5] < 2.1  # measured 5.91 px, lag 1.79 px
     assert abs(carried[0] - 4.73) < 0.1 and carried[5] < 0.5 * plain[5]  # measured 4.73 px, lag 0.76 px
     assert carried[0] <= 5.0  # the issue's target for the Fig. 7 case
+
+
+def test_the_carry_follows_the_time_law_only():
+    """``integral_follows_feedforward`` unset: carried with a time law (the smoothed path), plain with ``plan_dt``
+    (the raw plan's feed-forward keeps the barrier's zig-zag). ``configs/sweeps/calibration_error.toml`` trial 44
+    (the paper's discretization, 40 % on K and d*): its feed-forward alternates frame to frame (0.07 / 0.03 m/s),
+    the forced carry follows it (``rho`` 0.14-2.19) and the run loses mark 3 at the border (margin -0.3 px, frame
+    224); the default (plain there) converges."""
+    from pathlib import Path
+
+    from vsplan.sweep.config import load_sweep_config
+    from vsplan.sweep.trial import run_trial
+
+    s, Z = reference(steps=101, profile="linear")
+    assert TrajectoryTrackingIBVS(s, Z, K, DT, limits=PathLimits(160.0, 320.0)).integral_follows_feedforward
+    assert not TrajectoryTrackingIBVS(s, Z, K, DT).integral_follows_feedforward  # plan_dt = dt
+    assert not TrajectoryTrackingIBVS(s, Z, K, DT, plan_dt=0.02).integral_follows_feedforward
+    assert TrajectoryTrackingIBVS(s, Z, K, DT, integral_follows_feedforward=True).integral_follows_feedforward
+    forced = TrajectoryTrackingIBVS(s, Z, K, DT, limits=PathLimits(160.0), integral_follows_feedforward=False)
+    assert not forced.integral_follows_feedforward and np.all(forced.integral_carry == 1.0)
+
+    config = Path(__file__).resolve().parents[1] / "configs" / "sweeps" / "calibration_error.toml"
+    out = {}
+    for carry in (None, True):
+        cfg = load_sweep_config(config, {"methods": ["planned_planar"], "servo.integral_follows_feedforward": carry})
+        out[carry] = run_trial(cfg, 44)[0]
+    assert out[None]["outcome"] == "converged", out[None]["message"]
+    assert out[True]["outcome"] == "feature_lost", out[True]["message"]
+    assert out[True]["message"].startswith("mark 3 left the image (margin -0.3 px")  # by a fraction of a pixel
+    assert 0.0 < out[True]["min_margin_px"] < 1.0  # the last frame before: measured 0.66 px

@@ -202,7 +202,7 @@ def test_the_carry_gate_keeps_the_noisy_wrong_normal_scene(monkeypatch):
 
     cfg = load_sweep_config(CONFIG, {"methods": ["planned_planar"], "trials": 30, "faults.pixel_noise_px": 0.1,
                                      "servo.tracking_depth": "plan"})  # fmt: skip
-    assert cfg.servo.integral_follows_feedforward
+    assert cfg.servo.integral_follows_feedforward is None and cfg.servo.plan_dt_s is None  # time law: carried
     out = {}
     for beta in (0.0, tracking.CARRY_MIN_FRACTION):
         monkeypatch.setattr(tracking, "CARRY_MIN_FRACTION", beta)
@@ -211,6 +211,7 @@ def test_the_carry_gate_keeps_the_noisy_wrong_normal_scene(monkeypatch):
         s_init, s_goal = backend.views()
         plan = plan_method("planned_planar", knowledge(sc), s_init, s_goal, cfg.plan)
         ctl, _ = make_controller("planned_planar", ControllerInputs(knowledge(sc), s_goal, plan, cfg.servo))
+        assert ctl.ctl.integral_follows_feedforward
         assert abs(float(plan.n_star @ sc.gMo[:3, 2])) < np.max(np.abs(ctl.candidates @ sc.gMo[:3, 2]))  # wrong
         res = _run(backend, ctl, s_goal, cfg)
         out[beta] = (res.outcome.value, ctl.switches, res.metrics.max_tracking_error_px)

@@ -371,8 +371,9 @@ class ServoConfig(_Model):
     #: The integral carried along with the feed-forward, xi_{k+1} = rho_k (xi_k + dt e_k) with
     #: rho_k = f_k . f_{k+1} / |f_k|^2 where |f_k| >= 0.25 of its peak, else only shrinking (0 <= rho <= 1)
     #: (vsplan.control.tracking.integral_carry: the feed-forward's error is linear in it): Fig. 7 4.73 px instead
-    #: of 5.86 px on the gantry; false: the plain integral (rho = 1).
-    integral_follows_feedforward: bool = True
+    #: of 5.86 px on the gantry; false: the plain integral (rho = 1). Default (unset): true with the time law,
+    #: false with plan_dt_s (the raw plan's feed-forward keeps the barrier's zig-zag, which the carry would follow).
+    integral_follows_feedforward: bool | None = None
     #: Gain on the constant final reference after the planned path ends (the paper's "small gain"), 1/s.
     final_gain: Positive = FINAL_GAIN
     #: Feed-forward of the tracking law: "backward" is the paper's (s*_k - s*_{k-1})/dt, which lags one

@@ -276,10 +276,15 @@ class TrajectoryTrackingIBVS:
         perspective separates ``v_x`` from ``omega_y``, that is enough to give ``L-hat^+ L`` an eigenvalue
         with a negative real part (measured in that module's docstring). A frame where a mark is not
         measured uses the plan's depths. Exclusive with ``depth_observer``.
-    integral_follows_feedforward : bool
-        True (default): the integral is carried from frame to frame with the feed-forward,
+    integral_follows_feedforward : bool or None
+        True: the integral is carried from frame to frame with the feed-forward,
         ``xi_{k+1} = rho_k (xi_k + dt e_k)`` (:func:`integral_carry`, gated near rest); False: the plain
-        integral (``rho = 1``).
+        integral (``rho = 1``). None (default): True with a time law (``limits`` / ``max_speed_px_s``), False
+        with ``plan_dt`` (the raw plan, one sample per ``plan_dt``): there the feed-forward keeps the plan's
+        barrier zig-zag, ``rho`` follows it frame by frame (0.14-2.19 on a ``calibration_error`` scene whose
+        feed-forward alternates between 0.07 and 0.03 m/s every frame) and the carried integral injects that
+        chatter into the twist (``configs/sweeps/calibration_error.toml``, 40 % error: 13 planar runs lost by
+        less than 1.5 px at the border, 11 of which converge with the plain integral).
 
     Attributes
     ----------
@@ -311,7 +316,7 @@ class TrajectoryTrackingIBVS:
         integral_gain: float | None = None,
         depth_observer: bool = False,
         model_points: ArrayLike | None = None,
-        integral_follows_feedforward: bool = True,
+        integral_follows_feedforward: bool | None = None,
     ) -> None:
         s_star = np.asarray(s_star, dtype=float)
         if s_star.ndim != 3 or s_star.shape[2] != 2 or s_star.shape[0] < 1:
@@ -382,7 +387,9 @@ class TrajectoryTrackingIBVS:
         elif self.feedforward == "forward":
             ds[:-1] = diff
         self.ff = np.einsum("kij,kj->ki", self.L_pinv, ds)
-        self.integral_follows_feedforward = bool(integral_follows_feedforward)
+        # the carry needs a smooth feed-forward: the time law's smoothed path, not the raw plan of plan_dt
+        self.integral_follows_feedforward = (self.timed is not None if integral_follows_feedforward is None
+                                             else bool(integral_follows_feedforward))  # fmt: skip
         self.integral_carry = integral_carry(self.ff) if self.integral_follows_feedforward else np.ones(n_frames)
         if depth_observer and model_points is not None:
             raise InvalidInputError("give depth_observer or model_points, not both")
