@@ -1,5 +1,7 @@
 """Trajectory-tracking IBVS (sec. 4, Eq. 14-16): the law, the feed-forward, the time parameterisation."""
 
+import re
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -414,7 +416,7 @@ def test_the_carry_follows_the_time_law_only():
     """``integral_follows_feedforward`` unset: carried with a time law (the smoothed path), plain with ``plan_dt``
     (the raw plan's feed-forward keeps the barrier's zig-zag). ``configs/sweeps/calibration_error.toml`` trial 44
     (the paper's discretization, 40 % on K and d*): its feed-forward alternates frame to frame (0.07 / 0.03 m/s),
-    the forced carry follows it (``rho`` 0.14-2.19) and the run loses mark 3 at the border (margin -0.3 px, frame
+    the forced carry follows it (``rho`` 0.14-2.19) and the run loses mark 3 at the border (margin -0.4 px, frame
     224); the default (plain there) converges."""
     from pathlib import Path
 
@@ -436,5 +438,33 @@ def test_the_carry_follows_the_time_law_only():
         out[carry] = run_trial(cfg, 44)[0]
     assert out[None]["outcome"] == "converged", out[None]["message"]
     assert out[True]["outcome"] == "feature_lost", out[True]["message"]
-    assert out[True]["message"].startswith("mark 3 left the image (margin -0.3 px")  # by a fraction of a pixel
+    assert re.match(r"mark 3 left the image \(margin -0\.\d px", out[True]["message"])  # by a fraction of a pixel
     assert 0.0 < out[True]["min_margin_px"] < 1.0  # the last frame before: measured 0.66 px
+
+
+def test_the_carry_does_not_grow_an_integral_larger_than_a_feed_forward_error():
+    """``rho_k > 1`` grows the integral only while ``lambda_I |xi| <= CARRY_MAX_INTEGRAL_RATIO |f_k|`` (0.5): with
+    the measurement on the reference (no error), a small integral is carried by ``rho_k``, one as large as the
+    feed-forward is kept as it is; the same on the compiled frame and on the reference path (a stale, time-stamped
+    measurement)."""
+    from vsplan.control.tracking import CARRY_MAX_INTEGRAL_RATIO
+
+    assert CARRY_MAX_INTEGRAL_RATIO == 0.5
+    s, Z = reference(steps=101, profile="linear")
+    for stamped in (False, True):
+        for ratio, grows in ((0.1, True), (1.0, False)):
+            ctl = TrajectoryTrackingIBVS(s, Z, K, DT, limits=PathLimits(160.0, 320.0), feedforward="forward")
+            assert ctl.integral_follows_feedforward
+            nf = np.linalg.norm(ctl.ff, axis=1)
+            k = int(np.flatnonzero((ctl.integral_carry > 1.01) & (nf > 0.3 * nf.max()))[0])
+            ctl.reset()
+            f = ctl.ff[k]
+            xi = ratio * np.linalg.norm(f) / ctl.integral_gain * f / np.linalg.norm(f)
+            ctl._xi = xi.copy()
+            ctl._x_prev = None
+            if stamped:
+                ctl.twist(ctl.s_ref[k], k, measured_at=k - 1)
+            else:
+                ctl.twist(ctl.s_ref[k], k)
+            expected = xi * ctl.integral_carry[k] if grows else xi
+            np.testing.assert_allclose(ctl._xi, expected, rtol=0, atol=1e-6 * np.linalg.norm(xi))

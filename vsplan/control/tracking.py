@@ -42,6 +42,11 @@ STAMP_HISTORY_FRAMES = 50
 #: ``beta`` of :func:`integral_carry`: below this fraction of its peak feed-forward the carried integral may only
 #: shrink (measured: 0.1-0.5 keep both the Fig. 7 case and the noisy wrong-normal scenes; see there).
 CARRY_MIN_FRACTION = 0.25
+#: The carry grows the integral (``rho > 1``) only while the integral term is at most this fraction of the
+#: feed-forward, ``lambda_I |xi| <= kappa |f|``: a feed-forward error is a fraction of the feed-forward (0.11 median,
+#: 0.24 max on the Fig. 7 case, 20 % errors); a larger integral holds something else (a push, a moving target, a
+#: wrong plane) and is not amplified (:func:`integral_carry`).
+CARRY_MAX_INTEGRAL_RATIO = 0.5
 
 
 def integral_carry(ff: ArrayLike, min_fraction: float | None = None) -> Array:
@@ -79,6 +84,16 @@ def integral_carry(ff: ArrayLike, min_fraction: float | None = None) -> Array:
     (``tests/test_control_tracking.py``, ``tests/test_plane_normal.py``): the Fig. 7 case keeps 4.73 px for
     ``beta`` 0.1-0.5 and the noisy wrong-normal scenes all converge for ``beta`` 0.1-0.5 (trial 2 is lost at
     0.02, as without the gate); ``beta = 0.25`` is inside both ranges.
+
+    **The integral's own size** (:data:`CARRY_MAX_INTEGRAL_RATIO`, applied frame by frame by the controller, as it
+    depends on the state). A feed-forward error is a fraction of the feed-forward: on the Fig. 7 case (20 % on
+    ``K`` and ``d*``) the integral term ``lambda_I |xi|`` is 0.11 (median) to 0.24 (max) of ``|f|`` where ``rho >
+    1``. After a push or a target move the integral holds the disturbance's correction instead, and a replanned
+    reference's feed-forward, growing from rest, grew it with itself: the fault table's target move with
+    replanning tracked with 35.8 px instead of 12.7 px (frames 62-70), the push with 47.1 instead of 38.1 px.
+    So ``rho > 1`` is applied only while ``lambda_I |xi| <= 0.5 |f|`` (``rho = 1`` otherwise): 12.6 px and
+    38.1 px; the Fig. 7 case is unchanged (4.73 px), and of the first 200 ``broad_targets_20pct`` scenes 4 known
+    and 15 planar runs move (none by more than 1 px worse, 5 better; every run converges).
 
     Parameters
     ----------
@@ -641,6 +656,7 @@ class TrajectoryTrackingIBVS:
             lam = self.lam
             T = ff - self._lam0 * task
             T += integral
+            carry = self._carry_allowed(carry, self._xi, ff)
             self._xi = (self._xi + self._dt0 * task) * carry  # carried along with the feed-forward (integral_carry)
         else:
             lam = self.lam_final
@@ -685,6 +701,8 @@ class TrajectoryTrackingIBVS:
         # the feed-forward error the integral absorbed has ended with the reference: the integral restarts at 0
         xi = self._xi_zero if reset else self._xi
         lam, gain = (self.lam, self.integral_gain) if tracking else (self.lam_final, self._gain_final)
+        if carry > 1.0 and tracking:
+            carry = self._carry_allowed(carry, xi, ff)
         out = np.empty(self._out_len)
         obs = self.observer
         if obs is None:
@@ -749,6 +767,15 @@ class TrajectoryTrackingIBVS:
         elif used != self._kernels.NOT_OBSERVED:
             self._x_prev, self._T_prev = x, None
         return used
+
+    def _carry_allowed(self, carry: float, xi: Array, ff: Array) -> float:
+        """``rho_k`` of :func:`integral_carry`, or 1 where it would grow an integral term larger than
+        :data:`CARRY_MAX_INTEGRAL_RATIO` of the feed-forward (not a feed-forward error: see there)."""
+        if carry > 1.0 and self.integral_gain * math.sqrt(float(xi.dot(xi))) > CARRY_MAX_INTEGRAL_RATIO * math.sqrt(
+            float(ff.dot(ff))
+        ):
+            return 1.0
+        return carry
 
     def _motion_since(self, m: int) -> Array:
         """``dt sum_{j=m}^{k-1} L-hat_j T_j`` (2N,), normalized: the image motion the law's model predicts for
