@@ -196,9 +196,10 @@ class TrajectoryTrackingIBVS:
     the gate those scenes converge. Measured on the first 200 scenes of ``broad_targets`` and
     ``broad_targets_20pct`` (projection mode, planned_known and planned_planar; plain -> carried): every run
     converges with both; on the 20 % scenes the median maximum tracking error drops 3.26 -> 1.95 px (known)
-    and 5.57 -> 2.80 px (planar), its 95th percentile 4.89 -> 4.45 px (known) but rises 9.61 -> 10.82 px
+    and 5.57 -> 2.82 px (planar), its 95th percentile 4.89 -> 4.45 px (known) but rises 9.61 -> 10.82 px
     (planar: 13 scenes worse by more than 1 px, where the feedback oscillates with both; the worst, trial 178,
-    10.4 -> 46.0 px, is the depth observer's estimate running away for four frames). With 0.1 px of noise
+    10.4 -> 42.4 px, is the depth observer's estimate running away for four frames; with every rule of
+    :func:`integral_carry`). With 0.1 px of noise
     (converged, plain -> carried: exact calibration known 163 -> 163, planar 160 -> 159; 20 %: 164 -> 164,
     150 -> 148) the runs that changed end 0.1-0.4 px from the goal image and 4-5 mm from the goal pose: the
     noisy desired image defines a goal pose several mm off for these targets, and which of the two laws meets
