@@ -369,7 +369,8 @@ class ServoConfig(_Model):
     #: Integral gain lambda_I of the tracking law (1/s^2); default tracking_gain^2 / 2; 0: the paper's law.
     integral_gain: NonNegative | None = None
     #: The integral carried along with the feed-forward, xi_{k+1} = rho_k (xi_k + dt e_k) with
-    #: rho_k = f_k . f_{k+1} / |f_k|^2 where |f_k| >= 0.25 of its peak, else only shrinking (0 <= rho <= 1)
+    #: rho_k = f_k . f_{k+1} / |f_k|^2 where |f_k| >= 0.25 of its peak, else only shrinking (0 <= rho <= 1), and
+    #: rho_k > 1 only while the integral term is at most half the feed-forward
     #: (vsplan.control.tracking.integral_carry: the feed-forward's error is linear in it): Fig. 7 4.73 px instead
     #: of 5.86 px on the gantry; false: the plain integral (rho = 1). Default (unset): true with the time law,
     #: false with plan_dt_s (the raw plan's feed-forward keeps the barrier's zig-zag, which the carry would follow).
