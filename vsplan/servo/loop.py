@@ -416,8 +416,7 @@ def run_servo(
             if ref is not None:
                 s_star = ref
                 if stream:
-                    tracking_err = math.sqrt(_max_sq_dist(s.ravel().tolist(),
-                                                          np.asarray(ref, dtype=float).ravel().tolist()))
+                    tracking_err = math.sqrt(max_sq_dist(s, np.ascontiguousarray(ref, dtype=float).reshape(shape)))
             if info.get("lost"):
                 outcome, message = Outcome.FEATURE_LOST, f"{obs.lost}; {info['lost']}" if lost else str(info["lost"])
             elif T.shape != (6,) or not math.isfinite(sum(T.tolist())):
