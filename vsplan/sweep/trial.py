@@ -85,9 +85,14 @@ def _empty_row(cfg: SweepConfig, sc: Scenario, method: str) -> dict[str, Any]:
     row["iterations"] = -1
     row["gain"] = math.nan
     row["n_occluders"] = len(trial_occluders(cfg, sc)) if not sc.invalid else 0
-    row.update({"goal_view_pose_error_mm": math.nan, "goal_view_pose_error_deg": math.nan,
-                "goal_view_beyond_tolerance": False})  # fmt: skip
+    row.update(_goal_view_columns(cfg, math.nan, math.nan))
     return row
+
+
+def _goal_view_columns(cfg: SweepConfig, err_mm: float, err_deg: float) -> dict[str, Any]:
+    """The :data:`GOAL_VIEW_COLUMNS` of a trial (NaN errors: not measured, not beyond the tolerance)."""
+    beyond = err_mm > cfg.servo.convergence_translation_mm or err_deg > cfg.servo.convergence_rotation_deg
+    return dict(zip(GOAL_VIEW_COLUMNS, (err_mm, err_deg, bool(beyond)), strict=True))
 
 
 def goal_view_pose_error(sc: Scenario, s_goal: Array) -> tuple[float, float]:
@@ -208,10 +213,7 @@ def run_trial(cfg: SweepConfig, trial: int, log_dir: str | Path | None = None) -
                 _set_outcome(row, "detection_failed", str(exc))
                 rows.append(row)
             return rows
-        err_mm, err_deg = goal_view_pose_error(sc, s_goal)
-        goal_view = {"goal_view_pose_error_mm": err_mm, "goal_view_pose_error_deg": err_deg,
-                     "goal_view_beyond_tolerance": bool(err_mm > cfg.servo.convergence_translation_mm
-                                                        or err_deg > cfg.servo.convergence_rotation_deg)}  # fmt: skip
+        goal_view = _goal_view_columns(cfg, *goal_view_pose_error(sc, s_goal))
         for method in cfg.methods:
             row, result = run_method(method, cfg, sc, backend, s_init, s_goal)
             row.update(goal_view)
