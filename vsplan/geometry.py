@@ -293,8 +293,8 @@ Rows4 = tuple[tuple[float, float, float, float], ...]
 def integrate_twist_rows(M: list[list[float]] | Rows4, T: list[float], dt: float) -> Rows4:
     """:func:`integrate_twist` on Python floats (the same arithmetic; that function converts and calls this one).
 
-    For a plant that keeps its pose as floats between periods, without converting it from and to an array
-    every frame.
+    The readable reference of the projection plant's compiled step, :func:`vsplan.servo._kernels.integrate_twist`,
+    which follows it operation for operation (held equal bit for bit by ``tests/test_servo_projection.py``).
 
     Parameters
     ----------

@@ -158,7 +158,7 @@ class TrajectoryTrackingIBVS:
            + \widehat{\mathbf{L}}^+ \frac{\partial \mathbf{s}^*}{\partial t}
 
     (discretized: ``xi_{k+1} = xi_k + dt e_k``, ``T_k = -lambda e_k - lambda_I xi_k + L-hat^+ ds*_k/dt``; below,
-    the carried form, an option). The
+    the carried form, the default with a time law). The
     error now obeys ``e-ddot = -(I + Delta)(lambda e-dot + lambda_I e) + d/dt(Delta L-hat^+ ds*/dt)``: a
     feed-forward error that is constant or slowly varying is absorbed by the integral, and the error left
     is driven by its *rate of change* (the reference's acceleration, which the time law bounds) instead of
@@ -208,12 +208,12 @@ class TrajectoryTrackingIBVS:
 
     What the integral leaves on the Fig. 7 case (projection mode, the library's defaults with the depth
     observer, the plan keeping the disks' 12 mm radius off the border; ``tests/test_control_tracking.py``):
-    plain (the default), 5.91 px at frame 121 of 151, where the H1 floor is 4.34 px (least-squares best true
+    plain, 5.91 px at frame 121 of 151, where the H1 floor is 4.34 px (least-squares best true
     image of the reference), the integral's equilibrium (the true image with ``L-hat_k^+ (s - s*) = 0``)
     4.57 px from the reference and the measured image 1.79 px from that equilibrium (lag, the feed-forward and
     its 20 % error shrinking after the path's turn at frames 100-110; the three are the worst mark's distances,
     not additive). Carried: 4.73 px at frame 120, floor 4.41 px, equilibrium 4.60 px, lag 0.76 px. On the
-    gantry: 5.86 px plain, 4.68 px carried.
+    gantry: 5.86 px plain, 4.73 px carried (``make reproduce-figures``).
 
     **Time parameterisation** (the paper leaves it open). Exactly one of:
 
