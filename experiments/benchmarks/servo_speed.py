@@ -14,7 +14,11 @@ Then, on the PyBullet paper scene (gantry): milliseconds per render + detection 
 factor of the whole rendered loop (:func:`vsplan.experiment.run_experiment`, planned method, known
 target, 25 Hz) on the paper case at 640x480: simulated seconds / wall seconds. Target: >= 1.0.
 
-Run: ``.venv/bin/python experiments/benchmarks/servo_speed.py [--repeats 5] [--skip-rendered] [--json]``
+With ``--peer visp``: ViSP 3.5's IBVS iteration (``visp_peer/ibvs_peer.cpp``, built when ``pkg-config`` finds ViSP;
+skipped with the reason otherwise) and vsplan's loop, interleaved over ``--rounds`` rounds:
+``frame_vs_visp_ratio`` (target <= 1.0) and ``control_step_vs_visp_ratio`` (target <= 0.5), see :func:`peer_visp`.
+
+Run: ``.venv/bin/python experiments/benchmarks/servo_speed.py [--repeats 5] [--skip-rendered] [--peer visp] [--json]``
 (``--json``: the table on stderr, one JSON object on stdout: ``control_step_median_us``,
 ``control_step_p90_us``, ``twist_us``, ``plant_us_per_frame``, the same with ``_paper_law``,
 ``rendered_rtf_640x480``, ...).
@@ -27,6 +31,7 @@ import time
 
 import numpy as np
 from _report import report
+from _visp_peer import MODES, build_peer, run_peer
 
 from vsplan import methods
 from vsplan.camera import interaction_matrix
@@ -50,11 +55,21 @@ def per_call_us(fn, n: int) -> float:
     return float(np.median(batches))
 
 
-def control_step(controller, case, settings: ServoSettings, repeats: int, suffix: str, figures: dict) -> None:
-    """The closed loop on the paper case ``repeats`` times with fresh ``controller()`` s: the control step's
-    median over the pooled frames (``control_step{suffix}_median_us``), the plant's cost, and ``twist`` alone."""
-    times, frames, outcome = [], 0, None
-    plant_us = []
+def closed_loop(controller, case, settings: ServoSettings, repeats: int):
+    """The closed loop on the paper case ``repeats`` times with fresh ``controller()`` s.
+
+    Returns
+    -------
+    control_us : ndarray
+        Every frame's control step (twist + loop bookkeeping, :attr:`ServoResult.compute_time_s`), pooled (us).
+    frame_us : list of float
+        Per run: the whole projection-mode frame (plant + control + record), wall time over frames (us).
+    plant_us : list of float
+        Per run: the frame less the control steps (plant observe + apply + call overhead, us).
+    result : ServoResult
+        The last run.
+    """
+    times, frame_us, plant_us, r = [], [], [], None
     for _ in range(repeats):
         ctl = controller()
         plant = ProjectionPlant.from_case(case, dt=DT)
@@ -62,17 +77,27 @@ def control_step(controller, case, settings: ServoSettings, repeats: int, suffix
         r = run_servo(plant, ctl, settings)
         wall = time.perf_counter() - t0
         times.append(r.compute_time_s)
-        frames, outcome = r.frame + 1, r.outcome
-        plant_us.append((wall - r.compute_time_s.sum()) / frames * 1e6)
-    t = np.concatenate(times) * 1e6
+        frame_us.append(wall / (r.frame + 1) * 1e6)
+        plant_us.append((wall - r.compute_time_s.sum()) / (r.frame + 1) * 1e6)
+    return np.concatenate(times) * 1e6, frame_us, plant_us, r
+
+
+def control_step(controller, case, settings: ServoSettings, repeats: int, suffix: str, figures: dict) -> None:
+    """The closed loop on the paper case ``repeats`` times with fresh ``controller()`` s: the control step's
+    median over the pooled frames (``control_step{suffix}_median_us``), the plant's cost, the whole frame, and
+    ``twist`` alone."""
+    t, frame_us, plant_us, r = closed_loop(controller, case, settings, repeats)
+    frames, outcome = r.frame + 1, r.outcome
     print(f"  closed loop: {outcome.value} after {frames} frames, {repeats} runs pooled")
     print(
         f"  control step (twist + loop bookkeeping): median {np.median(t):.1f} us, "
         f"p90 {np.percentile(t, 90):.1f} us, max {t.max():.1f} us   [target <= 10 us]"
     )
+    print(f"  whole frame (plant + control + record): {np.median(frame_us):.1f} us")
     print(f"  plant (ProjectionPlant observe + apply + call overhead): ~{np.median(plant_us):.1f} us per frame")
     figures.update({f"control_step{suffix}_median_us": float(np.median(t)),
                     f"control_step{suffix}_p90_us": float(np.percentile(t, 90)),
+                    f"frame{suffix}_us": float(np.median(frame_us)),
                     f"plant{suffix}_us_per_frame": float(np.median(plant_us)), f"control{suffix}_frames": int(frames)})
 
     # twist alone, cycling through the tracking and final phases with the recorded measurements
@@ -93,6 +118,8 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5, help="closed-loop runs to pool (default 5)")
     parser.add_argument("--skip-rendered", action="store_true", help="skip the PyBullet measurements")
     parser.add_argument("--json", action="store_true", help="print one JSON object of the figures (table on stderr)")
+    parser.add_argument("--peer", choices=["visp"], help="also time ViSP 3.5's IBVS iteration, interleaved (ratios)")
+    parser.add_argument("--rounds", type=int, default=8, help="interleaved rounds with --peer (default 8)")
     args = parser.parse_args()
     with report(args.json) as figures:
         run(args, figures)
@@ -134,8 +161,58 @@ def run(args: argparse.Namespace, figures: dict) -> None:
     t0 = time.perf_counter()
     methods.make_controller("planned_known", methods.ControllerInputs(knowledge, case.s_goal, plan, servo))
     print(f"construction (resampling + {plan.steps} precomputed L-hat^+): {(time.perf_counter() - t0) * 1e3:.2f} ms")
+    if args.peer == "visp":
+        inputs = methods.ControllerInputs(knowledge, case.s_goal, plan, servo)
+        peer_visp(lambda: methods.make_controller("planned_known", inputs)[0], case, settings, args.rounds, figures)
     if not args.skip_rendered:
         rendered(figures)
+
+
+def peer_visp(controller, case, settings: ServoSettings, rounds: int, figures: dict) -> None:
+    """vsplan's loop against ViSP 3.5's IBVS iteration, interleaved round by round in this run.
+
+    Each round times ViSP's whole iteration (projection of the four points, features, interaction matrix,
+    ``vpServo::computeControlLaw``, ``vpSimulatorCamera``) for the current, desired and mean interaction
+    matrix (``visp_peer/ibvs_peer.cpp``), then vsplan's closed loop on the same paper case (the planned law,
+    default settings). The ratios are taken within each round (vsplan's median over ViSP's with the current
+    interaction matrix, the tutorials' default) and their median over the rounds is reported, so that the
+    machine's drift between rounds cancels.
+    """
+    binary, reason = build_peer()
+    print(f"\npeer: ViSP ({reason})")
+    figures["visp_available"] = binary is not None
+    if binary is None:
+        print("  skipped: no ratios")
+        return
+    gain = 0.5
+    per_round: dict[str, list[float]] = {}
+    for _ in range(rounds):
+        for mode in MODES:
+            out = run_peer(binary, mode, case.gMo, case.gMi, case.model_points, iterations=150, batches=20,
+                           gain=gain, dt=DT)  # fmt: skip
+            per_round.setdefault(f"visp_{mode}_iteration_us", []).append(out["iteration_us"])
+            per_round.setdefault(f"visp_{mode}_control_law_us", []).append(out["control_law_us"])
+        t, frame_us, _, _ = closed_loop(controller, case, settings, 2)
+        per_round.setdefault("vsplan_control_step_us", []).append(float(np.median(t)))
+        per_round.setdefault("vsplan_frame_us", []).append(float(np.median(frame_us)))
+    visp = np.asarray(per_round["visp_current_iteration_us"])
+    frame_ratio = np.asarray(per_round["vsplan_frame_us"]) / visp
+    control_ratio = np.asarray(per_round["vsplan_control_step_us"]) / visp
+    print(f"  {rounds} interleaved rounds (medians over the rounds):")
+    for name, values in per_round.items():
+        print(f"    {name:32s} {np.median(values):8.2f} us   (rounds: {min(values):.2f}-{max(values):.2f})")
+        figures[f"{name}_median"] = float(np.median(values))
+    figures["frame_vs_visp_ratio"] = float(np.median(frame_ratio))
+    figures["control_step_vs_visp_ratio"] = float(np.median(control_ratio))
+    for mode in ("desired", "mean"):
+        other = np.asarray(per_round[f"visp_{mode}_iteration_us"])
+        figures[f"frame_vs_visp_{mode}_ratio"] = float(np.median(np.asarray(per_round["vsplan_frame_us"]) / other))
+    print(
+        f"  vsplan's whole frame / ViSP's whole iteration (current L): {figures['frame_vs_visp_ratio']:.2f}"
+        f"   [target <= 1.0]\n"
+        f"  vsplan's control step / ViSP's whole iteration (current L): {figures['control_step_vs_visp_ratio']:.2f}"
+        f"   [target <= 0.5]"
+    )
 
 
 def rendered(figures: dict, observe_repeats: int = 20) -> None:
