@@ -192,7 +192,7 @@ def peer_visp(controller, case, settings: ServoSettings, rounds: int, figures: d
                            gain=gain, dt=DT)  # fmt: skip
             per_round.setdefault(f"visp_{mode}_iteration_us", []).append(out["iteration_us"])
             per_round.setdefault(f"visp_{mode}_control_law_us", []).append(out["control_law_us"])
-        t, frame_us, _, _ = closed_loop(controller, case, settings, 2)
+        t, frame_us, _, _ = closed_loop(controller, case, settings, 5)
         per_round.setdefault("vsplan_control_step_us", []).append(float(np.median(t)))
         per_round.setdefault("vsplan_frame_us", []).append(float(np.median(frame_us)))
     visp = np.asarray(per_round["visp_current_iteration_us"])
