@@ -123,12 +123,17 @@ def test_the_regulators_default_gain_is_the_configs():
 
 
 def test_the_camera_default_is_the_scene_builders():
+    """``build_paper_scene`` without ``fx``/``u0`` builds the camera ``[camera]`` defaults to, at two sizes."""
     sig = inspect.signature(build_paper_scene)
+    assert all(sig.parameters[k].default is None for k in ("fx", "fy", "u0", "v0"))
     for width, height in ((640, 480), (320, 240)):
-        cam = CameraConfig(width=width, height=height)
-        assert sig.parameters["fx"].default is None  # build_paper_scene resolves the same 800 px per 640 px
-        assert cam.intrinsics().fx == cam.intrinsics().fy == 800.0 * width / 640
-        assert cam.principal_point == (width / 2, height / 2)
+        cam = CameraConfig(width=width, height=height).intrinsics()
+        with build_paper_scene(width, height, robot="gantry") as scene:
+            built = scene.intrinsics
+        assert (built.fx, built.fy, built.u0, built.v0, built.width, built.height) == (
+            cam.fx, cam.fy, cam.u0, cam.v0, cam.width, cam.height)  # fmt: skip
+        # the paper case's field of view: 800 px per 640 px of width, principal point at the centre
+        assert (cam.fx, cam.fy, cam.u0, cam.v0) == (800.0 * width / 640, 800.0 * width / 640, width / 2, height / 2)
 
 
 def test_the_experiment_injects_the_sweeps_calibration_errors(tmp_path):

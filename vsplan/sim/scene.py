@@ -19,6 +19,7 @@ from numpy.typing import ArrayLike
 
 from vsplan._types import Array
 from vsplan.camera import Intrinsics, InvalidInputError
+from vsplan.config import default_focal_px
 from vsplan.geometry import check_rigid, inv_pose, make_pose, rotvec_to_matrix
 from vsplan.scenarios import initial_pose_from_displacement
 from vsplan.sim.plant import BulletPlant
@@ -187,8 +188,8 @@ def build_paper_scene(
     width, height : int
         Image size (px).
     fx, fy, u0, v0 : float, optional
-        Intrinsics (px); default ``fx = fy = 800 * width / 640`` (the paper case's field of view at
-        any size) and the principal point ``(width / 2, height / 2)``.
+        Intrinsics (px); default ``fx = fy =`` :func:`vsplan.config.default_focal_px` ``(width)``
+        (the camera config's default) and the principal point ``(width / 2, height / 2)``.
     target_side : float
         Side of the square of disk centres (m).
     disk_radius : float
@@ -233,10 +234,10 @@ def build_paper_scene(
     UnreachablePoseError
         If the robot cannot reach one of the two camera poses (the message says which).
     """
-    scale = width / 640.0
+    focal = default_focal_px(width)
     intr = Intrinsics(
-        fx=800.0 * scale if fx is None else float(fx),
-        fy=800.0 * scale if fy is None else float(fy),
+        fx=focal if fx is None else float(fx),
+        fy=focal if fy is None else float(fy),
         u0=width / 2.0 if u0 is None else float(u0),
         v0=height / 2.0 if v0 is None else float(v0),
         width=int(width),
