@@ -150,25 +150,44 @@ def test_a_push_triggers_a_replan_from_the_current_image_and_the_run_converges()
     r = run_servo(plant, ctl, _settings(settle_s=10.0))
     assert r.outcome is Outcome.CONVERGED, r.message
     assert plant.log.pushed == list(range(25, 30))
-    assert len(r.events) >= 1
+    # one replan (frame 26, 37.9 px > 20 px): the error grows again while the push lasts (64 px at frame 29), but
+    # the next replan is allowed only MIN_REPLAN_INTERVAL_S later (frame 51), where the error is 0.47 px
+    assert len(r.events) == 1, r.events
     ev = r.events[0]
     assert 25 <= ev["frame"] <= 30 and ev["cause"].startswith("tracking error")
     assert ev["plan_status"] == "converged" and ev["plan_steps"] > 1
-    # after the replan the reference starts at the current image: the tracking error restarts near 0
-    assert r.record["tracking_error_px"][ev["frame"]] < 20.0
+    # after the replan the reference starts at the current image: the tracking error restarts at 0 (0.0 px
+    # measured: the new reference's first point is the measured image; 1e-6 px leaves only rounding)
+    te = r.record["tracking_error_px"]
+    assert te[ev["frame"]] < 1e-6 and te[ev["frame"] - 1] < 1.0  # (0.026 px the frame before: the push's first)
+
+
+#: The plate turned 75 deg about its normal and slid 40 mm in one control period (frame 25): far beyond what the
+#: tracking law pulls back without a plan (test below)
+FAST_MOVE = FaultSettings(target_move_s=1.0, target_move_duration_s=DT,
+                          target_move=make_pose(pose_from_thetau([0, 0, 0], np.deg2rad([0.0, 0.0, 75.0]))[:3, :3],
+                                                [0.04, 0.0, 0.0]))  # fmt: skip
 
 
 def test_a_moved_target_moves_the_goal_and_a_replan_reaches_it():
-    move = make_pose(pose_from_thetau([0, 0, 0], np.deg2rad([0.0, 0.0, 10.0]))[:3, :3], [0.04, 0.0, 0.0])
-    faults = FaultSettings(target_move_s=1.0, target_move=move, target_move_duration_s=0.12)  # 3 frames: fast
-    plant = FaultyPlant(ProjectionPlant.from_case(CASE, dt=DT), faults)
+    """The fast move needs a replan: the plain tracking law loses a mark, the replanned one reaches the moved goal."""
+    plant = FaultyPlant(ProjectionPlant.from_case(CASE, dt=DT), FAST_MOVE)
     r = run_servo(plant, _replanning(), _settings(settle_s=10.0))
     assert r.outcome is Outcome.CONVERGED, r.message
-    assert plant.log.target_moved == 25 and r.events
-    # converged means at the *moved* goal: the camera is where the goal frame went with the target
+    assert plant.log.target_moved == 25
+    # one replan, the frame after the move (measured 26: tracking error 230-290 px > 20 px)
+    assert len(r.events) == 1 and 25 <= r.events[0]["frame"] <= 27, r.events
+    assert r.events[0]["cause"].startswith("tracking error") and r.events[0]["plan_status"] == "converged"
+    # converged means at the *moved* goal: the camera is where the goal frame went with the target (0.005 mm
+    # and 0.0004 deg measured; the tolerances are the servo's convergence test's)
     wMg = plant.target_pose() @ inv_pose(CASE.gMo)
     dt_m, dr = pose_error(wMg, r.record["wMc"][-1])
     assert dt_m < 2e-3 and dr < np.deg2rad(0.2)
+    # ... and it was needed: the same move without replanning drives mark 0 out of the image at frame 27
+    # (margin -104 px), the tracking law closing a 290 px error in one linearized step
+    plain = FaultyPlant(ProjectionPlant.from_case(CASE, dt=DT), FAST_MOVE)
+    r = run_servo(plain, _tracker(), _settings(settle_s=10.0))
+    assert r.outcome is Outcome.FEATURE_LOST and 25 <= r.frame <= 35 and "left the image" in r.message, r.message
 
 
 # ---------------------------------------------------------------------------- the pipeline, rendered, CI size
@@ -206,8 +225,18 @@ def test_stage_push_and_target_move_replan_and_converge(planned, tmp_path):
     assert outcome["outcome"] == "converged", outcome["message"]
     events = json.loads(log.metadata["vsplan.events"]["events"])
     assert events and events[0]["cause"].startswith("tracking error") and events[0]["plan_status"] == "converged"
+    # the plate slides 20 mm and turns 75 deg about its normal over 0.5 s (frames 10-22); the stale reference's
+    # tracking error reaches 11.4 px at frame 11 and 31.6 px at frame 22 (without replanning): one replan
     move = {"faults.target_move_time_s": 0.4, "faults.target_move_t_mm": [20.0, 0.0, 0.0],
-            "faults.target_move_rotvec_deg": [0.0, 0.0, 5.0], "servo.replan_px": 10.0}  # fmt: skip
+            "faults.target_move_rotvec_deg": [0.0, 0.0, 75.0], "servo.replan_px": 10.0}  # fmt: skip
     log, outcome = _servo_stage(planned, tmp_path / "move", **move)
     assert outcome["outcome"] == "converged", outcome["message"]
     assert json.loads(log.metadata["vsplan.faults"]["target_moved_frame"]) == 10
+    events = json.loads(log.metadata.get("vsplan.events", {}).get("events", "[]"))  # no record: no replan
+    assert len(events) >= 1 and 10 < events[0]["frame"] <= 22, events  # measured: 1, at frame 11
+    assert events[0]["cause"].startswith("tracking error") and events[0]["plan_status"] == "converged"
+    # the new reference starts at the measured image: the tracking error restarts at 0 (0.0 measured)
+    assert log.array("/servo/state", "tracking_error_px")[events[0]["frame"]] < 1e-6
+    # Rendered, this slide is also absorbed without replanning (converged, 0.38 px); the move that needs a replan
+    # (a one-frame jump, test_a_moved_target_moves_the_goal_and_a_replan_reaches_it) moves the marks 20-37 px
+    # in one frame, beyond the mark tracker's 15 px gate, with or without replanning.
