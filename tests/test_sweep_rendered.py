@@ -91,8 +91,11 @@ def test_an_arm_sweep_plans_with_the_joint_limits():
             kn = knowledge(sc, cfg) if joints is None else replace(knowledge(sc, cfg), joints=joints)
             plan = plan_method("planned_known", kn, s_init, s_goal, cfg.plan)
             chain = backend.scene.robot.chain
-            np.testing.assert_array_equal(joints.q_init if joints is not None else backend.scene.q_init,
-                                          backend.scene.q_init)  # fmt: skip
+            if gain > 0:  # the robot as the backend built it, at its initial joints
+                assert joints.chain is chain
+                np.testing.assert_array_equal(joints.q_init, backend.scene.q_init)
+            else:
+                assert joints is None
             out[gain] = (plan, chain)
         finally:
             backend.close()
@@ -102,3 +105,26 @@ def test_an_arm_sweep_plans_with_the_joint_limits():
     q = plan.joint_positions
     margin = np.minimum(q - chain.lower, chain.upper - q).min()
     assert 0.2 < margin < 0.3  # measured 0.241 rad
+
+
+def test_an_arm_sweeps_planner_is_given_the_hand_eye_estimate():
+    """With a hand-eye error (5 mm, 1 deg) the joint-limit settings of the arm sweep's planner carry ``eMc-hat`` =
+    ``eMc cMc-hat`` (the trial's drawn estimate), not the robot's true ``eMc``."""
+    from pathlib import Path
+
+    from vsplan.geometry import pose_error
+    from vsplan.sweep.config import load_sweep_config
+
+    config = Path(__file__).resolve().parents[1] / "configs" / "sweeps" / "broad_targets_rendered_panda.toml"
+    cfg = load_sweep_config(config, {"methods": ["planned_known"], "plan.joint_limit_gain": 1.0,
+                                     "calibrate.hand_eye_translation_mm": 5.0,
+                                     "calibrate.hand_eye_rotation_deg": 1.0})  # fmt: skip
+    sc = draw_scenario(cfg, 2)
+    backend = make_backend(cfg, sc)
+    try:
+        joints, eMc = backend.joint_limits(), backend.scene.eMc
+    finally:
+        backend.close()
+    np.testing.assert_allclose(joints.eMc, eMc @ sc.cMc_hat, rtol=0, atol=1e-12)
+    dt_m, dr = pose_error(eMc, joints.eMc)  # the drawn error, to rounding (measured 5.000 mm, 1.000 deg)
+    assert dt_m == pytest.approx(5e-3, rel=1e-9) and dr == pytest.approx(np.deg2rad(1.0), rel=1e-9)
