@@ -5,6 +5,7 @@ One ``vsplan run --config configs/small/planned_planar.toml`` (conftest's ``smal
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 from collections import Counter
@@ -16,6 +17,7 @@ from mcap.reader import make_reader
 from vsplan.logging import foxglove as fox
 
 ROOT = Path(__file__).resolve().parents[1]
+SMALL_PLANAR = ROOT / "configs" / "small" / "planned_planar.toml"  # conftest's small_planar_run
 STAGES = ("calibrate", "plan", "servo")
 
 
@@ -113,21 +115,54 @@ def test_one_topic_per_stage_and_one_timeline(run_dir: Path) -> None:
         assert b_start == a_end, f"{b} does not start where {a} ended"
 
 
+#: "null(s) <when>": a note that says when the field is null (not "never null")
+_NULL_EXPLAINED = re.compile(r"(?<!never )(?<!not )\bnulls? (where|when|for|on|unless|until|while|if)\b")
+
+
+def _stopped(m: dict) -> bool:
+    return m["commanded"] is False
+
+
+PLAN_METHOD = "planar_target"  # configs/small/planned_planar.toml (asserted below)
+
+#: Where each field's note says it is null, as a test of the message: ``(topic, field) -> predicate``. The
+#: small planar run (tracking law, planar planner) has nulls in these fields only.
+_NULL_WHERE = {
+    ("/servo/state", "s_star"): _stopped,  # "the frame where the loop stops (commanded = false)"
+    ("/servo/state", "tracking_error_px"): lambda m: any(v is None for v in m["s_star"]),  # "where s_star is null"
+    ("/servo/state", "twist"): _stopped,
+    ("/servo/state", "joint_velocities"): _stopped,
+    ("/servo/state", "lambda"): _stopped,  # the tracking law has a gain schedule: null only where the loop stops
+    ("/plan/features", "z_star_m"): lambda m: PLAN_METHOD != "known_target",  # "unless ... 'known_target'"
+}
+
+
 def test_no_null_that_the_schema_does_not_explain(run_dir: Path) -> None:
-    """Every null in a vsplan record sits in a field whose schema says when it is null."""
+    """Every null in a vsplan record sits in a field whose schema note says when it is null, and where it says."""
     import json
 
+    from vsplan.config import load_config
+
+    assert load_config(SMALL_PLANAR).plan.method == PLAN_METHOD
+    nulls: Counter[tuple[str, str]] = Counter()
     for path in _logs(run_dir):
         with open(path, "rb") as fh:
             for schema, channel, message in make_reader(fh).iter_messages():
                 if schema.encoding != "jsonschema":
                     continue
                 props = json.loads(schema.data)["properties"]
-                for field, value in json.loads(message.data).items():
-                    has_null = value is None or (isinstance(value, list) and any(v is None for v in value))
-                    if has_null:
-                        assert "null" in props[field]["description"].split("(null stands for NaN)")[-1] or \
-                            "null for" in props[field]["description"], f"{channel.topic}.{field}: unexplained null"
+                msg = json.loads(message.data)
+                for field, value in msg.items():
+                    if not (value is None or (isinstance(value, list) and any(v is None for v in value))):
+                        continue
+                    key = (channel.topic, field)
+                    note = props[field]["description"].partition("; ")[2]  # after the spec and "(null stands for NaN)"
+                    assert _NULL_EXPLAINED.search(note), f"{key}: null, but the note does not say when: {note!r}"
+                    assert key in _NULL_WHERE and _NULL_WHERE[key](msg), f"{key}: null where its note does not say"
+                    nulls[key] += 1
+    # measured: one stopping frame (s_star, tracking_error_px, twist, joint_velocities, lambda); z_star_m on every
+    # one of the plan's 59 feature messages
+    assert set(nulls) == set(_NULL_WHERE) and all(nulls[k] == 1 for k in _NULL_WHERE if k[0] == "/servo/state")
     last = read_mcap_last_state(run_dir)
     assert last["commanded"] is False and last["phase"] == "stopped" and len(last["joint_positions"]) == 6
     assert all(v is not None for v in last["joint_positions"])
