@@ -142,6 +142,10 @@ def test_goal_view_pose_error_names_the_timeouts_the_noisy_desired_image_causes(
     assert r5["goal_view_beyond_tolerance"] and r5["outcome"] == "timeout"
     assert r5["goal_view_pose_error_mm"] == pytest.approx(2.43, abs=0.01)  # measured 2.433 mm
     assert r5["goal_view_pose_error_deg"] == pytest.approx(0.302, abs=0.001)  # measured 0.3021 deg
+    # the image is there (measured 0.217 px), the pose cannot be: 2.32 mm / 0.288 deg, beyond 2 mm / 0.2 deg
+    assert r5["final_error_px"] < 0.3
+    assert r5["final_translation_error_mm"] > noisy.servo.convergence_translation_mm
+    assert r5["final_rotation_error_deg"] > noisy.servo.convergence_rotation_deg
     assert not r0["goal_view_beyond_tolerance"] and r0["outcome"] == "converged"
     assert r0["goal_view_pose_error_mm"] < 1.0 and r0["goal_view_pose_error_deg"] < 0.1  # measured 0.55 / 0.066
     exact = run_trial(load_sweep_config(config, {"methods": ["planned_planar"]}), 5)[0]
