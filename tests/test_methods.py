@@ -78,10 +78,13 @@ def test_an_entry_point_method_runs_in_vsplan_sweep(tmp_path):
     df = pd.read_parquet(out / "trials.parquet")
     ours = df[df["method"] == "example_ibvs"]
     assert len(ours) == 2 and set(ours["outcome"]) == {"converged"}, ours[["outcome", "message"]]
-    # its own controller ran (1.5x the regulators' gain, the field it declares): faster than IBVS-desired
+    # its own controller ran: IBVS-desired at 1.5x the config's gain (the row's `gain`, 0.5/s, is the config's).
+    # The regulator's error decays as exp(-lambda t), so it needs 1/1.5 of IBVS-desired's frames to reach the
+    # same tolerance: measured 185 / 279 = 0.663 on both trials; 5 % tells 1.5x from 1.4x (0.714) and 1.6x (0.625)
     assert set(ours["gain"]) == {ServoConfig().gain}
     ref = df[df["method"] == "ibvs_desired"].set_index("trial")
-    assert (ours.set_index("trial")["iterations"] < ref["iterations"]).all()
+    ratio = ours.set_index("trial")["iterations"] / ref["iterations"]
+    assert np.allclose(ratio, 1 / 1.5, rtol=0.05), ratio.tolist()
 
     # without the package the name is refused, naming the field
     proc = subprocess.run([sys.executable, "-m", "vsplan", "sweep", "--config", str(cfg), "--out", str(tmp_path / "x")],
