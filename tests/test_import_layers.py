@@ -19,6 +19,9 @@ Every import counts, also those inside functions (they run too).
 from __future__ import annotations
 
 import ast
+import io
+import pkgutil
+import tokenize
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1] / "vsplan"
@@ -112,9 +115,78 @@ def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
     return None
 
 
+def modules_by_finder() -> set[str]:
+    """vsplan's modules as the import system's finders list them (``pkgutil``, not the graph's ``rglob``)."""
+    found = {"vsplan"}
+
+    def walk(path: Path, prefix: str) -> None:
+        for info in pkgutil.iter_modules([str(path)], prefix):
+            found.add(info.name)
+            if info.ispkg:
+                walk(path / info.name.rpartition(".")[2], info.name + ".")
+
+    walk(ROOT, "vsplan.")
+    return found
+
+
+def _dotted(toks: list[tokenize.TokenInfo], i: int) -> tuple[str, int]:
+    """The dotted name starting at ``toks[i]`` and the index after it."""
+    parts = [toks[i].string]
+    i += 1
+    while i + 1 < len(toks) and toks[i].string == "." and toks[i + 1].type == tokenize.NAME:
+        parts.append(toks[i + 1].string)
+        i += 2
+    return ".".join(parts), i
+
+
+def imports_by_tokens(path: Path, modules: set[str]) -> set[str]:
+    """The vsplan modules the import statements of ``path`` name, read token by token (not with ``ast``).
+
+    ``import a.b [as c], ...`` names ``a.b``; ``from a import x, ...`` names ``a.x`` where that is a module,
+    else ``a``. Strings and comments are single tokens, so an import written in a docstring does not count.
+    """
+    toks = [t for t in tokenize.generate_tokens(io.StringIO(path.read_text()).readline)
+            if t.type in (tokenize.NAME, tokenize.OP, tokenize.NEWLINE)]  # fmt: skip
+    out: set[str] = set()
+    i = 0
+    while i < len(toks):
+        word = toks[i].string
+        if word == "from" and i + 1 < len(toks) and toks[i + 1].type == tokenize.NAME:
+            base, i = _dotted(toks, i + 1)
+            if i < len(toks) and toks[i].string == "import":  # not `raise X from Y` / `yield from g`
+                i += 1
+                while i < len(toks) and toks[i].type != tokenize.NEWLINE and toks[i].string != ";":
+                    t = toks[i]
+                    if t.type == tokenize.NAME and t.string != "as" and toks[i - 1].string != "as":
+                        out.add(f"{base}.{t.string}" if f"{base}.{t.string}" in modules else base)
+                    i += 1
+            continue
+        if word == "import":
+            i += 1
+            while i < len(toks) and toks[i].type == tokenize.NAME:
+                name, i = _dotted(toks, i)
+                out.add(name)
+                if i < len(toks) and toks[i].string == "as":
+                    i += 2
+                if i < len(toks) and toks[i].string == ",":
+                    i += 1
+            continue
+        i += 1
+    return {m for m in out if m in modules}
+
+
 def test_the_graph_is_built_from_every_module():
+    """Every module the finders see is a node, and the edges are the import statements read token by token."""
     g = import_graph()
-    assert len(g) > 60  # measured: 77 modules
+    modules = modules_by_finder()
+    assert set(g) == modules and len(modules) > 90  # measured: 100 modules
+    by_tokens = {}
+    for mod in modules:
+        path = ROOT.parent.joinpath(*mod.split("."))
+        path = path / "__init__.py" if path.is_dir() else path.with_suffix(".py")
+        by_tokens[mod] = imports_by_tokens(path, modules) - {mod}
+    assert g == by_tokens, {m: (g[m] ^ by_tokens[m]) for m in g if g[m] != by_tokens[m]}
+    assert sum(map(len, g.values())) > 300  # measured: 448 edges (function-level imports included)
     assert "vsplan.planning.core" in g["vsplan.planning.known"]
     assert "vsplan.methods" in g["vsplan.sweep.trial"]
     assert find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]  # the detector works
