@@ -143,7 +143,7 @@ def imports_by_tokens(path: Path, modules: set[str]) -> set[str]:
     """The vsplan modules the import statements of ``path`` name, read token by token (not with ``ast``).
 
     ``import a.b [as c], ...`` names ``a.b``; ``from a import x, ...`` names ``a.x`` where that is a module,
-    else ``a``. Strings and comments are single tokens, so an import written in a docstring does not count.
+    else ``a`` (also for ``*``). Strings and comments are single tokens, so an import written in a docstring does not count.
     """
     toks = [t for t in tokenize.generate_tokens(io.StringIO(path.read_text()).readline)
             if t.type in (tokenize.NAME, tokenize.OP, tokenize.NEWLINE)]  # fmt: skip
@@ -157,7 +157,9 @@ def imports_by_tokens(path: Path, modules: set[str]) -> set[str]:
                 i += 1
                 while i < len(toks) and toks[i].type != tokenize.NEWLINE and toks[i].string != ";":
                     t = toks[i]
-                    if t.type == tokenize.NAME and t.string != "as" and toks[i - 1].string != "as":
+                    if t.string == "*":
+                        out.add(base)
+                    elif t.type == tokenize.NAME and t.string != "as" and toks[i - 1].string != "as":
                         out.add(f"{base}.{t.string}" if f"{base}.{t.string}" in modules else base)
                     i += 1
             continue
