@@ -36,8 +36,10 @@ def test_a_mark_behind_an_occluder_is_not_detected(size):
     assert len(found) == 3
     d0 = np.min(np.linalg.norm(found - s[0], axis=1))
     assert d0 > 50  # the nearest blob is another mark (~150 px away at this scale)
-    for j in (1, 2, 3):  # the others are still measured (sub-pixel; measured < 0.05 px)
-        assert np.min(np.linalg.norm(found - s[j], axis=1)) < 0.5
+    # the others are still measured where they project: measured 0.027 px each (as without the occluder: the
+    # box-filtered disks' centroid error); 0.1 px is 3.7x that
+    for j in (1, 2, 3):
+        assert np.min(np.linalg.norm(found - s[j], axis=1)) < 0.1
     assert len(wX) == 1 and wX[0].shape == ((4, 3) if size[2] == 0 else (8, 3))
 
 
