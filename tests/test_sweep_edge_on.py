@@ -46,9 +46,12 @@ def test_edge_on_views_are_rejected():
     cfg = load_sweep_config(CONFIG)
     assert "edge_on" in REJECTION_REASONS
     without = load_sweep_config(CONFIG, {"acceptance": {"min_disk_axis_px": 0.0}})
-    for trial in (2, 20):
-        old = draw_scenario(without, trial)  # the release's scene: its initial view is edge-on
-        assert min_disk_axis_px(without, old.model_points, inv_pose(old.gMi) @ old.gMo) < 1.0  # 0.61 / 0.31 px
+    # the release's scenes: their initial views are edge-on, disks 0.607 / 0.307 px thick (measured; seeded draws,
+    # first-order semi-axes: 5 % is far tighter than the 2 px acceptance threshold and than 1 px)
+    for trial, thickness_px in ((2, 0.607), (20, 0.307)):
+        old = draw_scenario(without, trial)
+        assert min_disk_axis_px(without, old.model_points, inv_pose(old.gMi) @ old.gMo) == pytest.approx(
+            thickness_px, rel=0.05)  # fmt: skip
         sc = draw_scenario(cfg, trial)
         assert sc.rejections["edge_on"] >= 1
         for cMo in (sc.gMo, inv_pose(sc.gMi) @ sc.gMo):
