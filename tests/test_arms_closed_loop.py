@@ -3,8 +3,8 @@
 Same cases as the shipped configs (the paper's displacement, flange-mounted camera with a rotated hand-eye
 transform, dynamic actuation), at half the image size and half the focal length (the same field of view), with
 ``calibrate.source = "ground_truth"`` (the estimation is exercised by tests/test_pipeline_cli.py; here the arm is). Each
-run takes ~10-15 s of simulated time. Measured at this size: converged, joint margins 0.8-0.9 rad (xArm6) and
-0.5-0.7 rad (Panda) all the way.
+run takes ~10-15 s of simulated time. Measured at this size: converged, smallest joint margin 0.90 rad (xArm6) and
+0.58 rad (Panda) over the run; along the plan 0.90 and 0.27 rad (:data:`MEASURED_MARGIN_RAD`).
 """
 
 from __future__ import annotations
@@ -25,6 +25,9 @@ from vsplan.stages.servo import run_servo_stage
 CONFIGS = Path(__file__).resolve().parents[1] / "configs" / "robots"
 SMALL = {"camera.width": 320, "camera.height": 240, "camera.fx": 400.0, "camera.fy": 400.0,
          "calibrate.source": "ground_truth", "logging.image_every": 0}
+#: Smallest joint-limit margin (rad) measured over the run and along the plan, per case (analyze's metrics). The
+#: test asks for half of each: room for other paths of the same case, not for one that grazes a limit.
+MEASURED_MARGIN_RAD = {"xarm6_fig5": (0.896, 0.898), "panda_fig7": (0.581, 0.271)}
 
 
 @pytest.mark.parametrize("case", ["xarm6_fig5", "panda_fig7"])
@@ -37,8 +40,9 @@ def test_arm_converges_in_closed_loop_with_dynamics_inside_its_joint_limits(case
     m = run_analyze(tmp_path)
     assert m["outcome"] == "converged", m["outcome_message"]
     assert m["robot"] == cfg.scene.robot
-    assert m["min_joint_limit_margin_rad"] > 0.1  # measured 0.85 (xArm6), 0.5+ (Panda)
-    assert m["planned_min_joint_limit_margin_rad"] > 0.1
+    run_margin, plan_margin = MEASURED_MARGIN_RAD[case]
+    assert m["min_joint_limit_margin_rad"] > 0.5 * run_margin
+    assert m["planned_min_joint_limit_margin_rad"] > 0.5 * plan_margin
     # every logged joint configuration is inside the limits
     chain = chain_for(cfg.scene.robot)
     qs = read_mcap(tmp_path / "servo.mcap", topics=["/servo/state"]).arrays("/servo/state", "joint_positions")
