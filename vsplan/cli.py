@@ -395,22 +395,32 @@ def recover(
 @app.command()
 def export(
     run_dir: Annotated[Path, typer.Argument(help="A run directory (vsplan run --out).")],
-    to: Annotated[str, typer.Option("--to", help="Format of the tables: parquet.")] = "parquet",
-    out: Annotated[Path | None, typer.Option("--out", "-o", help="Where to write (default RUN_DIR/parquet).")] = None,
+    to: Annotated[str, typer.Option("--to", help="parquet (a table per topic) or ros2 (a ROS 2 bag).")] = "parquet",
+    out: Annotated[Path | None, typer.Option(
+        "--out", "-o", help="Where to write (default RUN_DIR/parquet or RUN_DIR/ros2).")] = None,
     force: ForceOpt = False,
 ) -> None:
-    """Export every stage log of a run to one table per topic (pandas users' entry point):
-    OUT/<stage>/<topic>.parquet, column t (s) then the message fields flattened.
+    """Export every stage log of a run: tables for pandas, or a ROS 2 bag for ROS 2 tools.
 
-    Reads RUN_DIR/*.mcap. Writes OUT/ (default RUN_DIR/parquet). Prints the tables written.
+    --to parquet: OUT/<stage>/<topic>.parquet, column t (s) then the message fields flattened.
+    --to ros2: OUT/ is a rosbag2 directory (metadata.yaml + ros2.mcap, ROS 2 Jazzy message definitions,
+    CDR) with every topic of the run under its name and message count, as standard ROS 2 messages:
+    images sensor_msgs/CompressedImage, calibrations sensor_msgs/CameraInfo, the planned path
+    geometry_msgs/PoseArray, transforms tf2_msgs/TFMessage (remap /servo/tf:=/tf to play them), joints
+    sensor_msgs/JointState, the 3D scene visualization_msgs/MarkerArray, feature overlays
+    visualization_msgs/ImageMarker, vsplan's records diagnostic_msgs/DiagnosticArray (each field as JSON),
+    plus /servo/command, the commanded twist as geometry_msgs/TwistStamped. Play it with
+    `ros2 bag play OUT`, read it with rosbags.
+
+    Reads RUN_DIR/*.mcap. Writes OUT/. Prints what it wrote. An existing OUT is kept unless --force.
     """
     with _exit_codes():
-        from vsplan.logging.export import export_run
+        from vsplan.logging.export import FORMATS, export_run
 
-        if to not in ("parquet",):
+        if to not in FORMATS:
             from vsplan.config import ConfigError
 
-            raise ConfigError(f"--to {to!r}: supported formats are parquet")
+            raise ConfigError(f"--to {to!r}: supported formats are {', '.join(FORMATS)}")
         for path in export_run(run_dir, to, out, force=force):
             _result(str(path))
 

@@ -1,4 +1,7 @@
-"""Export a run's MCAP logs to Parquet: one table per topic, for pandas / Arrow users.
+"""Export a run's MCAP logs: Parquet tables (pandas / Arrow users) or a ROS 2 bag (ROS 2 tools).
+
+``vsplan export RUN --to ros2`` writes ``RUN/ros2/``, a rosbag2 directory of standard ROS 2 messages
+(:mod:`vsplan.logging.ros2`).
 
 ``vsplan export RUN --to parquet`` writes ``RUN/parquet/<stage>/<topic>.parquet`` (topic ``/servo/state`` ->
 ``servo_state.parquet``), each the :func:`~vsplan.logging.reader.topic_frame` of that topic: column ``t``
@@ -20,7 +23,8 @@ from vsplan.logging.reader import read_mcap, topic_frame
 #: Stage logs of a run directory, in pipeline order (relative paths).
 RUN_LOGS = ("calibrate.mcap", "plan.mcap", "servo.mcap", "analyze/analyze.mcap")
 
-FORMATS = ("parquet",)
+FORMATS = ("parquet", "ros2")
+"""Formats of ``vsplan export --to``."""
 
 
 def topic_file_name(topic: str) -> str:
@@ -57,39 +61,45 @@ def _arrow_table(frame):
 
 def export_run(run_dir: str | Path, to: str = "parquet", out_dir: str | Path | None = None,
                force: bool = False) -> list[Path]:
-    """Write one Parquet table per topic of every stage log of ``run_dir``.
+    """Write one Parquet table per topic of every stage log of ``run_dir``, or one ROS 2 bag of them all.
 
     Parameters
     ----------
     run_dir : str or Path
         A run directory (``vsplan run --out``).
-    to : {"parquet"}
+    to : {"parquet", "ros2"}
     out_dir : str or Path, optional
-        Default ``run_dir/parquet``.
+        Default ``run_dir/parquet`` or ``run_dir/ros2`` (the bag directory).
     force : bool
-        Replace tables that exist.
+        Replace tables (the bag) that exist.
 
     Returns
     -------
     list of Path
-        The tables written, in stage then topic order.
+        The tables written, in stage then topic order; or the bag directory.
 
     Raises
     ------
     LogError
         No stage log in ``run_dir``, or an unreadable one.
     LogExistsError
-        A table exists and ``force`` is false (nothing is written then).
+        A table (the bag) exists and ``force`` is false (nothing is written then).
     ValueError
         An unknown format.
     """
     if to not in FORMATS:
         raise ValueError(f"--to {to!r}: supported formats are {', '.join(FORMATS)}")
     run = Path(run_dir)
+    if not run.is_dir():
+        raise LogError(run, "no such run directory")
     logs = [run / rel for rel in RUN_LOGS if (run / rel).exists()]
     if not logs:
         raise LogError(run, f"no stage log ({', '.join(RUN_LOGS)}) in this directory")
-    dest = Path(out_dir) if out_dir is not None else run / "parquet"
+    dest = Path(out_dir) if out_dir is not None else run / to
+    if to == "ros2":
+        from vsplan.logging.ros2 import export_ros2
+
+        return [export_ros2(logs, dest, force=force)]
     plan: list[tuple[Path, Any]] = []
     for path in logs:
         log = read_mcap(path)
