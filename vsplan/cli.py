@@ -62,22 +62,28 @@ SetOpt = Annotated[
 ]
 SeedOpt = Annotated[int | None, typer.Option("--seed", help="Override the config's seed.")]
 LiveOpt = Annotated[bool, typer.Option(
-    "--live", help="Also stream the logged messages to Foxglove (WebSocket server; connect to ws://localhost:PORT).",
+    "--live", help="Also stream the logged messages to Foxglove (WebSocket server; connect to ws://localhost:PORT "
+    "at any time: each channel's messages nobody received yet, or else its latest one, arrive on subscribing).",
 )]  # fmt: skip
 PortOpt = Annotated[int, typer.Option("--port", help="Port of the --live WebSocket server.")]
+LingerOpt = Annotated[float | None, typer.Option(
+    "--linger", help="Seconds the --live server stays up after the run at most (default 5), so that viewers "
+    "receive the last messages or connect late; it stops once every viewer that subscribed has left; Ctrl-C stops it.",
+)]  # fmt: skip
 
 
 @contextmanager
-def _live(enabled: bool, port: int, quiet: bool):
+def _live(enabled: bool, port: int, quiet: bool, linger: float | None = None):
     """A Foxglove WebSocket server for the block if ``enabled`` (the writers inside feed it)."""
     if not enabled:
         yield
         return
     from vsplan.logging import live_view
 
-    with live_view(port) as server:
+    with live_view(port, linger_s=linger) as server:
         _note(quiet, f"live: Foxglove WebSocket server on ws://localhost:{server.port}")
         yield
+        _note(quiet, "live: the run is done; serving it until the viewers leave (--linger, Ctrl-C)")
 
 
 def _parse_overrides(items: list[str] | None, seed: int | None) -> dict[str, Any]:
@@ -237,7 +243,8 @@ def plan(config: ConfigOpt, out: OutOpt, force: ForceOpt = False, quiet: QuietOp
 
 @app.command()
 def servo(config: ConfigOpt, out: OutOpt, force: ForceOpt = False, quiet: QuietOpt = False,
-          set_: SetOpt = None, seed: SeedOpt = None, live: LiveOpt = False, port: PortOpt = 8765) -> None:
+          set_: SetOpt = None, seed: SeedOpt = None, live: LiveOpt = False, port: PortOpt = 8765,
+          linger: LingerOpt = None) -> None:
     """Run the closed loop (trajectory-tracking IBVS, eq. 14-16, or a classical baseline) on the PyBullet
     eye-in-hand robot, rendering and measuring every frame. The outcome is recorded, not an exit code.
 
@@ -247,7 +254,7 @@ def servo(config: ConfigOpt, out: OutOpt, force: ForceOpt = False, quiet: QuietO
         from vsplan.stages.servo import run_servo_stage
 
         cfg = _load(config, set_, seed)
-        with _live(live, port, quiet), _Progress(quiet, "servo: frames") as prog:
+        with _live(live, port, quiet, linger), _Progress(quiet, "servo: frames") as prog:
             r = run_servo_stage(cfg, out, force=force, progress=prog)
         _result(f"servo: {r.outcome} ({r.message}) -> {out / 'servo.mcap'}")
 
@@ -269,13 +276,16 @@ def analyze(out: OutOpt, force: ForceOpt = False, quiet: QuietOpt = False) -> No
 
 @app.command()
 def run(config: ConfigOpt, out: OutOpt, force: ForceOpt = False, quiet: QuietOpt = False,
-        set_: SetOpt = None, seed: SeedOpt = None, live: LiveOpt = False, port: PortOpt = 8765) -> None:
+        set_: SetOpt = None, seed: SeedOpt = None, live: LiveOpt = False, port: PortOpt = 8765,
+        linger: LingerOpt = None) -> None:
     """Run calibrate, plan, servo and analyze in order.
 
     Reads the config. Writes OUT/calibrate.mcap, plan.mcap, servo.mcap and OUT/analyze/. With --live every
-    stage also streams its messages to Foxglove while it writes them.
+    stage also streams its messages to Foxglove while it writes them; a viewer connecting at any time gets
+    every channel (the messages no viewer received yet, else each channel's latest, e.g. the calibration,
+    plan and outcome), and the server lingers after the run until the viewers leave (--linger).
     """
-    with _exit_codes(config), _live(live, port, quiet):
+    with _exit_codes(config), _live(live, port, quiet, linger):
         calibrate(config, out, force, quiet, set_, seed)
         plan(config, out, force, quiet, set_, seed)
         servo(config, out, force, quiet, set_, seed)
