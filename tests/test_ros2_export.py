@@ -128,6 +128,12 @@ def test_ros2_bag_has_every_topic_and_count_and_the_logged_values(small_planar_r
     from rosbags.highlevel import AnyReader
 
     with AnyReader([bag]) as reader:
+        # one-shot topics are offered latched (transient local, depth 1), the streams volatile
+        qos = {c.topic: c.ext.offered_qos_profiles[0] for c in reader.connections}
+        one_shot = {t for t, (_, msgs) in source.items() if len(msgs) == 1}
+        assert {"/plan/path", "/servo/outcome", "/servo/camera/calibration", "/plan/scene"} <= one_shot
+        assert {t for t, q in qos.items() if q.durability.name == "TRANSIENT_LOCAL" and q.depth == 1} == one_shot
+        assert {q.durability.name for t, q in qos.items() if t not in one_shot} == {"VOLATILE"}
         counts: dict[str, int] = defaultdict(int)
         for conn, _, raw in reader.messages():
             counts[conn.topic] += 1

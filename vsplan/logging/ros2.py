@@ -24,6 +24,10 @@ What each source schema becomes (:data:`ROS2_TYPES`, the one mapping):
   (lossless: ``json.loads`` gives the logged value back), level ``WARN`` for a record whose
   ``converged`` is false, else ``OK``.
 
+A topic with a single message in the run (calibrations, the planned path, the scene, results, the outcome)
+is offered with ``transient_local`` durability (depth 1), so ``ros2 bag play`` latches it for subscribers
+that start later, as the live view does (:func:`offered_qos`); the others ``volatile``, depth 10.
+
 ``/servo/state`` is written once more as ``/servo/command`` (:data:`COMMAND_TOPIC`), the commanded camera
 velocity screw as ``geometry_msgs/msg/TwistStamped`` in the ``camera`` frame (m/s, rad/s).
 """
@@ -311,6 +315,18 @@ def convert(b: _Builder, topic: str, schema: str, message: Mapping[str, Any]) ->
     return [(topic, msgtype, ROS2_TYPES[schema][1](b, message))]
 
 
+def offered_qos(latched: bool) -> Any:
+    """The QoS profile a topic is offered with: reliable, keep-last; ``latched`` -> transient-local, depth 1,
+    else volatile, depth 10 (ROS 2's default)."""
+    from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+
+    default = QosTime(sec=0, nsec=0)  # unspecified: the middleware's default (no deadline, infinite lifespan)
+    durability = QosDurability.TRANSIENT_LOCAL if latched else QosDurability.VOLATILE
+    return Qos(history=QosHistory.KEEP_LAST, depth=1 if latched else 10, reliability=QosReliability.RELIABLE,
+               durability=durability, deadline=default, lifespan=default, liveliness=QosLiveliness.AUTOMATIC,
+               liveliness_lease_duration=default, avoid_ros_namespace_conventions=False)  # fmt: skip
+
+
 def _source_messages(logs: Iterable[Path]) -> list[tuple[int, int, Path, str, str, dict[str, Any]]]:
     """``(log time ns, order, file, topic, schema, message)`` of every stage log, in time then file order."""
     rows = []
@@ -331,6 +347,9 @@ def _write_bag(bag: Path, rows: list[tuple[int, int, Path, str, str, dict[str, A
     b = _Builder(typestore)
     connections: dict[str, Any] = {}
     counts: dict[str, int] = {}
+    per_topic: dict[str, int] = {}
+    for row in rows:
+        per_topic[row[3]] = per_topic.get(row[3], 0) + 1
     with Writer(bag, version=BAG_VERSION, storage_plugin=StoragePlugin.MCAP) as writer:
         for log_time, _, path, topic, schema, msg in rows:
             try:
@@ -340,7 +359,9 @@ def _write_bag(bag: Path, rows: list[tuple[int, int, Path, str, str, dict[str, A
             for ros_topic, msgtype, ros_msg in converted:
                 conn = connections.get(ros_topic)
                 if conn is None:
-                    conn = connections[ros_topic] = writer.add_connection(ros_topic, msgtype, typestore=typestore)
+                    qos = offered_qos(per_topic.get(ros_topic, 0) == 1)
+                    conn = connections[ros_topic] = writer.add_connection(ros_topic, msgtype, typestore=typestore,
+                                                                          offered_qos_profiles=[qos])  # fmt: skip
                 writer.write(conn, log_time, typestore.serialize_cdr(ros_msg, msgtype))
                 counts[ros_topic] = counts.get(ros_topic, 0) + 1
     return counts
