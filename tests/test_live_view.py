@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import base64
 import json
+import os
 import queue
 import re
 import socket
@@ -34,7 +35,7 @@ from google.protobuf import descriptor_pb2, descriptor_pool, json_format, messag
 from mcap.reader import make_reader
 
 from vsplan.logging.export import RUN_LOGS
-from vsplan.logging.live import LiveServer
+from vsplan.logging.live import LINGER_S, LiveServer
 
 websockets_sync = pytest.importorskip("websockets.sync.client")
 jsonschema = pytest.importorskip("jsonschema")
@@ -333,3 +334,8 @@ def test_live_port_in_use_is_a_usage_error(tmp_path: Path) -> None:
     assert res.returncode == 2, res.stderr
     assert "--port" in res.stderr and "Address already in use" in res.stderr
 
+
+def test_the_help_states_the_linger_default() -> None:
+    res = subprocess.run([sys.executable, "-m", "vsplan", "run", "--help"], cwd=ROOT, capture_output=True, text=True,
+                         timeout=120, env={**os.environ, "COLUMNS": "200"})  # fmt: skip
+    assert res.returncode == 0 and f"(default {LINGER_S:g})" in res.stdout, res.stdout

@@ -419,7 +419,8 @@ def export(
     geometry_msgs/PoseArray, transforms tf2_msgs/TFMessage (remap /servo/tf:=/tf to play them), joints
     sensor_msgs/JointState, the 3D scene visualization_msgs/MarkerArray, feature overlays
     visualization_msgs/ImageMarker, vsplan's records diagnostic_msgs/DiagnosticArray (each field as JSON),
-    plus /servo/command, the commanded twist as geometry_msgs/TwistStamped. Play it with
+    plus /servo/command, the commanded twist as geometry_msgs/TwistStamped. Topics with one message
+    (calibrations, path, scene, results, outcome) are offered latched (transient local). Play it with
     `ros2 bag play OUT`, read it with rosbags.
 
     Reads RUN_DIR/*.mcap. Writes OUT/. Prints what it wrote. An existing OUT is kept unless --force.
