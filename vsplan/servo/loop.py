@@ -274,178 +274,238 @@ def run_servo(
         ``outcome`` is ``converged`` only if the convergence rule held on an observed frame (see
         :class:`ServoSettings`), evaluated only where ``controller.reference_ended(k)``.
     """
-    from vsplan.servo._kernels import max_sq_dist  # numba (as the projection plant): imported with the first run
+    loop = _ServoLoop(plant, controller, settings, on_frame)
+    while not loop.frame():
+        loop.k += 1
+    result = _finish(loop.rows, loop.infos, loop.ctime, loop.images, loop.outcome, loop.message, loop.k,
+                     loop.iterations, loop.dt, loop.n_joints or 0, loop.Rg_T, (loop.w, loop.h))  # fmt: skip
+    result.events = loop.events
+    return result
 
-    s_goal = settings.s_goal
-    n = s_goal.shape[0]
-    shape = (n, 2)
-    goal_c = np.ascontiguousarray(s_goal)  # the compiled error's argument (float64, C order)
-    dt = float(plant.dt)
-    w, h = plant.image_size
-    max_err = settings.max_error_px if settings.max_error_px is not None else math.hypot(w, h)
-    controller.reset()
 
-    def timeout_frame() -> int:
-        budget_s = settings.max_time_s
-        duration = getattr(controller, "duration_s", None)
-        if settings.settle_s is not None and duration is not None:
-            budget_s = float(duration) + settings.settle_s  # the reference's duration + the settle allowance
-        return max(0, math.ceil(budget_s / dt - 1e-9))
+class _ServoLoop:
+    """The state of one :func:`run_servo` between frames, and its per-frame steps.
 
-    k_timeout = timeout_frame()
-    Rg_T = settings.wMc_goal[:3, :3].T.copy()
-    tg = settings.wMc_goal[:3, 3].tolist()
-    wMo = np.array(plant.target_pose(), dtype=float)
-    to = wMo[:3, 3].tolist()
-    moving = bool(getattr(plant, "moves_target", False))  # the goal pose moves with the target
-    oMc_goal = np.linalg.inv(wMo) @ settings.wMc_goal
-    partial_ok = bool(getattr(controller, "accepts_partial", False)) and settings.max_occlusion_s > 0
-    occluded = 0  # consecutive frames with some mark not measured
-    events: list[dict[str, Any]] = []
-    all_marks = np.ones(n, dtype=bool)
-    no_marks = np.zeros(n, dtype=bool)
-    tol_px, tol_t, tol_r = settings.tol_px, settings.tol_translation_m, settings.tol_rotation_rad
-    max_dist = settings.max_distance_m
+    :meth:`frame` runs one frame: :meth:`_measure` (features, the feature error, a partial occlusion),
+    :meth:`_decide` (lost, diverged, converged, timeout, in that order), :meth:`_control` (the controller's
+    twist and what it reports) and :meth:`_actuate` (the plant moves); the frame's row is appended to
+    :attr:`rows` in the order of :data:`_RECORD_KEYS`.
+    """
 
-    rows: list[tuple[Any, ...]] = []  # one tuple per frame, in the order of _RECORD_KEYS
-    infos: list[dict[str, Any]] = []
-    ctime: list[float] = []
-    images: list[Any] | None = [] if settings.keep_images else None
-    nan_s = np.full((n, 2), np.nan)
-    nan_T = np.full(6, np.nan)
-    n_joints: int | None = None
-    iterations = 0
-    k = 0
-    perf = time.perf_counter
-    stream = on_frame is not None
-    while True:
-        obs = plant.observe()
-        wMc = plant.camera_pose()  # copies (here and below): the record must not alias plant buffers
+    def __init__(
+        self,
+        plant: Plant,
+        controller: Controller,
+        settings: ServoSettings,
+        on_frame: Callable[[dict[str, Any], dict[str, Any], Any], None] | None,
+    ) -> None:
+        from vsplan.servo._kernels import max_sq_dist  # numba (as the projection plant): imported with the first run
+
+        self.max_sq_dist = max_sq_dist
+        self.plant, self.controller, self.settings, self.on_frame = plant, controller, settings, on_frame
+        s_goal = settings.s_goal
+        self.n = s_goal.shape[0]
+        self.shape = (self.n, 2)
+        self.goal_c = np.ascontiguousarray(s_goal)  # the compiled error's argument (float64, C order)
+        self.dt = float(plant.dt)
+        self.w, self.h = plant.image_size
+        self.max_err = settings.max_error_px if settings.max_error_px is not None else math.hypot(self.w, self.h)
+        controller.reset()
+        self.k_timeout = self.timeout_frame()
+        self.Rg_T = settings.wMc_goal[:3, :3].T.copy()
+        self.tg = settings.wMc_goal[:3, 3].tolist()
+        self.wMo = np.array(plant.target_pose(), dtype=float)
+        self.to = self.wMo[:3, 3].tolist()
+        self.moving = bool(getattr(plant, "moves_target", False))  # the goal pose moves with the target
+        self.oMc_goal = np.linalg.inv(self.wMo) @ settings.wMc_goal
+        self.partial_ok = bool(getattr(controller, "accepts_partial", False)) and settings.max_occlusion_s > 0
+        self.occluded = 0  # consecutive frames with some mark not measured
+        self.events: list[dict[str, Any]] = []
+        self.all_marks = np.ones(self.n, dtype=bool)
+        self.no_marks = np.zeros(self.n, dtype=bool)
+        self.rows: list[tuple[Any, ...]] = []  # one tuple per frame, in the order of _RECORD_KEYS
+        self.infos: list[dict[str, Any]] = []
+        self.ctime: list[float] = []
+        self.images: list[Any] | None = [] if settings.keep_images else None
+        self.nan_s = np.full((self.n, 2), np.nan)
+        self.nan_T = np.full(6, np.nan)
+        self.n_joints: int | None = None
+        self.iterations = 0
+        self.k = 0
+        self.stream = on_frame is not None
+        self.outcome: Outcome | None = None
+        self.message = ""
+
+    def timeout_frame(self) -> int:
+        """The frame at which the run times out: ``max_time_s``, or the reference's duration + ``settle_s``."""
+        budget_s = self.settings.max_time_s
+        duration = getattr(self.controller, "duration_s", None)
+        if self.settings.settle_s is not None and duration is not None:
+            budget_s = float(duration) + self.settings.settle_s  # the reference's duration + the settle allowance
+        return max(0, math.ceil(budget_s / self.dt - 1e-9))
+
+    def frame(self) -> bool:
+        """One frame: measure, decide, control, actuate, record. True when the run has ended."""
+        perf = time.perf_counter
+        obs = self.plant.observe()
+        wMc = self.plant.camera_pose()  # copies (here and below): the record must not alias plant buffers
         wMc = wMc.copy() if type(wMc) is np.ndarray and wMc.dtype is _F64 else np.array(wMc, dtype=float)
         c0 = perf()
-        f = obs.features
-        # a C-ordered float64 copy (the record must not alias the plant's buffer): 1/3 of array()'s cost
-        s = f.copy() if type(f) is np.ndarray and f.dtype is _F64 else np.array(f, dtype=float)
-        if s.shape != shape:
-            raise InvalidInputError(f"plant returned features of shape {s.shape}, expected {(n, 2)}")
-        if moving:
-            wMo_k = plant.target_pose()
-            if not np.array_equal(wMo_k, wMo):
-                wMo = np.array(wMo_k, dtype=float)
-                wMg = wMo @ oMc_goal
-                Rg_T, tg, to = wMg[:3, :3].T.copy(), wMg[:3, 3].tolist(), wMo[:3, 3].tolist()
-        lost = obs.lost is not None
-        partial = False
-        if not lost:
-            occluded = 0
-            err = math.sqrt(max_sq_dist(s, goal_c))  # _max_sq_dist compiled (bit for bit)
-        elif partial_ok:
-            seen = np.isfinite(s).all(axis=1)
-            n_seen = int(seen.sum())
-            occluded += 1
-            # partial only where the plant marks the unmeasured marks NaN (a lost frame with every feature finite
-            # does not say which mark is lost)
-            partial = n_seen < n and n_seen >= settings.min_marks and occluded * dt <= settings.max_occlusion_s + 1e-9
-            if partial:
-                d = s[seen] - s_goal[seen]
-                err = math.sqrt(float(np.einsum("ij,ij->i", d, d).max()))
-        else:
-            occluded = 0
-        if lost and not partial:
-            err = math.sqrt(max_sq_dist(s, goal_c))
+        s, lost, partial, err, n_seen = self._measure(obs)
         t = [wMc.item(3), wMc.item(7), wMc.item(11)]  # wMc[:3, 3], at half the cost of slicing
-        et = math.dist(t, tg)
-        dist = math.dist(t, to)
+        et = math.dist(t, self.tg)
+        dist = math.dist(t, self.to)
         # Record-only values (margin, tracking error, rotation error) are computed once for all frames in
         # _finish, vectorized with the same arithmetic, unless on_frame streams them frame by frame. The
         # rotation error is computed here when a decision needs it.
         er = margin = None
-        if stream:
-            margin = float(image_margin(s, (w, h)).min())
-            er = _rotation_angle(Rg_T, wMc[:3, :3])
-        s_star, tracking_err, T = nan_s, math.nan, nan_T
+        if self.stream:
+            margin = float(image_margin(s, (self.w, self.h)).min())
+            er = _rotation_angle(self.Rg_T, wMc[:3, :3])
+        if self.images is not None:
+            self.images.append(obs.image)
+        outcome, message, er = self._decide(obs, wMc, lost, partial, err, n_seen, et, er, dist)
+        s_star, tracking_err, T, used, info = self.nan_s, math.nan, self.nan_T, self.no_marks, {}
+        if outcome is None:
+            outcome, message, T, info, used, s_star, tracking_err = self._control(obs, s, lost)
         q = qd = None
         saturated = False
-        used = no_marks
-        info: dict[str, Any] = {}
-        outcome: Outcome | None = None
-        message = ""
-        if images is not None:
-            images.append(obs.image)
-
-        if lost and not partial:
-            outcome, message = Outcome.FEATURE_LOST, obs.lost
-            if partial_ok and n_seen == n:
-                pass
-            elif partial_ok and n_seen < settings.min_marks:
-                message += f" ({n_seen} of {n} marks measured, {settings.min_marks} needed)"
-            elif partial_ok:
-                message += (f" (marks incomplete for {occluded * dt:.2f} s > servo.max_occlusion_s = "
-                            f"{settings.max_occlusion_s:g} s)")  # fmt: skip
-        elif not err <= max_err:  # also NaN
-            outcome, message = Outcome.DIVERGED, (f"non-finite features at frame {k}" if not math.isfinite(err) else
-                                                  f"feature error {err:.1f} px > {max_err:.1f} px")  # fmt: skip
-        elif dist > max_dist:
-            outcome, message = Outcome.DIVERGED, f"camera-target distance {dist:.3f} m > {max_dist:.3f} m"
-        elif (
-            not lost
-            and err <= tol_px
-            and et <= tol_t
-            and (er if er is not None else (er := _rotation_angle(Rg_T, wMc[:3, :3]))) <= tol_r
-            and controller.reference_ended(k)
-        ):
-            outcome, message = Outcome.CONVERGED, (
-                f"error {err:.3f} px, {et * 1e3:.3f} mm, {math.degrees(er):.4f} deg at t = {k * dt:.2f} s"
-            )
-        elif k >= k_timeout:
-            er = er if er is not None else _rotation_angle(Rg_T, wMc[:3, :3])
-            outcome, message = Outcome.TIMEOUT, (
-                f"no convergence after {k * dt:.2f} s (error {err:.2f} px, {et * 1e3:.2f} mm, "
-                f"{math.degrees(er):.3f} deg)"
-            )
-        else:
-            stamp = obs.frame  # the frame the features were measured at, when the plant stamps them
-            T, info = controller.twist(s, k) if stamp is None else controller_twist(controller, s, k, stamp)
-            if type(T) is not np.ndarray or T.dtype is not _F64:
-                T = np.asarray(T, dtype=float)
-            used = info.get("marks_used", all_marks)
-            if "event" in info:
-                events.append(dict(info["event"]))
-                k_timeout = timeout_frame()  # a new reference (replan) has a new duration
-            ref = info.get("s_star")
-            if ref is not None:
-                s_star = ref
-                if stream:
-                    tracking_err = math.sqrt(max_sq_dist(s, np.ascontiguousarray(ref, dtype=float).reshape(shape)))
-            if info.get("lost"):
-                outcome, message = Outcome.FEATURE_LOST, f"{obs.lost}; {info['lost']}" if lost else str(info["lost"])
-            elif T.shape != (6,) or not math.isfinite(sum(T.tolist())):
-                why = info.get("failure", "")
-                outcome, message = Outcome.DIVERGED, f"non-finite twist at frame {k}" + (f" ({why})" if why else "")
         if outcome is None:
             c1 = perf()
-            act = plant.apply_camera_twist(T)
+            q, qd, saturated, outcome, message = self._actuate(T)
             c0 += perf() - c1  # exclude the plant from the compute time
-            iterations += 1
-            q, qd = act.joint_positions, act.joint_velocities  # made float arrays in _finish (stacked once)
-            saturated = bool(act.saturated)
-            if n_joints is None:
-                n_joints = len(q)
-            if act.joint_limit is not None:
-                outcome, message = Outcome.JOINT_LIMIT, act.joint_limit
-        row = (k * dt, k, s, s_star, err, tracking_err, T, q, qd, wMc, et, er, margin, dist, lost, saturated, used)
-        rows.append(row)
-        infos.append(info)
-        if on_frame is not None:
-            on_frame(dict(zip(_RECORD_KEYS, row, strict=True)), info, obs.image)
-        ctime.append(perf() - c0)
-        if outcome is not None:
-            break
-        k += 1
+        row = (self.k * self.dt, self.k, s, s_star, err, tracking_err, T, q, qd, wMc, et, er, margin, dist, lost,
+               saturated, used)  # fmt: skip
+        self.rows.append(row)
+        self.infos.append(info)
+        if self.on_frame is not None:
+            self.on_frame(dict(zip(_RECORD_KEYS, row, strict=True)), info, obs.image)
+        self.ctime.append(perf() - c0)
+        self.outcome, self.message = outcome, message
+        return outcome is not None
 
-    result = _finish(rows, infos, ctime, images, outcome, message, k, iterations, dt, n_joints or 0, Rg_T, (w, h))
-    result.events = events
-    return result
+    def _measure(self, obs: Any) -> tuple[Array, bool, bool, float, int]:
+        """The frame's features ``s`` (a float64 copy), whether a mark is lost, whether the frame is partial
+        (some marks unmeasured, still enough of them), the feature error (px) and the measured marks' count.
+
+        Follows a moving target's goal pose first (``plant.moves_target``)."""
+        f = obs.features
+        # a C-ordered float64 copy (the record must not alias the plant's buffer): 1/3 of array()'s cost
+        s = f.copy() if type(f) is np.ndarray and f.dtype is _F64 else np.array(f, dtype=float)
+        n = self.n
+        if s.shape != self.shape:
+            raise InvalidInputError(f"plant returned features of shape {s.shape}, expected {(n, 2)}")
+        if self.moving:
+            wMo_k = self.plant.target_pose()
+            if not np.array_equal(wMo_k, self.wMo):
+                self.wMo = np.array(wMo_k, dtype=float)
+                wMg = self.wMo @ self.oMc_goal
+                self.Rg_T, self.tg, self.to = wMg[:3, :3].T.copy(), wMg[:3, 3].tolist(), self.wMo[:3, 3].tolist()
+        lost = obs.lost is not None
+        partial = False
+        n_seen = n
+        err = math.nan
+        st = self.settings
+        if not lost:
+            self.occluded = 0
+            err = math.sqrt(self.max_sq_dist(s, self.goal_c))  # _max_sq_dist compiled (bit for bit)
+        elif self.partial_ok:
+            seen = np.isfinite(s).all(axis=1)
+            n_seen = int(seen.sum())
+            self.occluded += 1
+            # partial only where the plant marks the unmeasured marks NaN (a lost frame with every feature finite
+            # does not say which mark is lost)
+            partial = (n_seen < n and n_seen >= st.min_marks
+                       and self.occluded * self.dt <= st.max_occlusion_s + 1e-9)  # fmt: skip
+            if partial:
+                d = s[seen] - st.s_goal[seen]
+                err = math.sqrt(float(np.einsum("ij,ij->i", d, d).max()))
+        else:
+            self.occluded = 0
+        if lost and not partial:
+            err = math.sqrt(self.max_sq_dist(s, self.goal_c))
+        return s, lost, partial, err, n_seen
+
+    def _decide(
+        self, obs: Any, wMc: Array, lost: bool, partial: bool, err: float, n_seen: int, et: float,
+        er: float | None, dist: float,
+    ) -> tuple[Outcome | None, str, float | None]:
+        """The outcome decided before the controller runs (None: none), its message, and the rotation error
+        (rad) if it was computed."""
+        st, k, dt = self.settings, self.k, self.dt
+        if lost and not partial:
+            message = obs.lost
+            if self.partial_ok and n_seen == self.n:
+                pass
+            elif self.partial_ok and n_seen < st.min_marks:
+                message += f" ({n_seen} of {self.n} marks measured, {st.min_marks} needed)"
+            elif self.partial_ok:
+                message += (f" (marks incomplete for {self.occluded * dt:.2f} s > servo.max_occlusion_s = "
+                            f"{st.max_occlusion_s:g} s)")  # fmt: skip
+            return Outcome.FEATURE_LOST, message, er
+        if not err <= self.max_err:  # also NaN
+            return Outcome.DIVERGED, (f"non-finite features at frame {k}" if not math.isfinite(err) else
+                                      f"feature error {err:.1f} px > {self.max_err:.1f} px"), er  # fmt: skip
+        if dist > st.max_distance_m:
+            return Outcome.DIVERGED, f"camera-target distance {dist:.3f} m > {st.max_distance_m:.3f} m", er
+        if (
+            not lost
+            and err <= st.tol_px
+            and et <= st.tol_translation_m
+            and (er if er is not None else (er := _rotation_angle(self.Rg_T, wMc[:3, :3]))) <= st.tol_rotation_rad
+            and self.controller.reference_ended(k)
+        ):
+            return Outcome.CONVERGED, (
+                f"error {err:.3f} px, {et * 1e3:.3f} mm, {math.degrees(er):.4f} deg at t = {k * dt:.2f} s"
+            ), er
+        if k >= self.k_timeout:
+            er = er if er is not None else _rotation_angle(self.Rg_T, wMc[:3, :3])
+            return Outcome.TIMEOUT, (
+                f"no convergence after {k * dt:.2f} s (error {err:.2f} px, {et * 1e3:.2f} mm, "
+                f"{math.degrees(er):.3f} deg)"
+            ), er
+        return None, "", er
+
+    def _control(
+        self, obs: Any, s: Array, lost: bool
+    ) -> tuple[Outcome | None, str, Array, dict[str, Any], Array, Array, float]:
+        """The controller's twist on ``s``: (outcome it ends the run with or None, message, twist (6,), info,
+        marks used (N,), the reference ``s*`` (N, 2) or NaN, the streamed tracking error (px) or NaN)."""
+        controller, k = self.controller, self.k
+        stamp = obs.frame  # the frame the features were measured at, when the plant stamps them
+        T, info = controller.twist(s, k) if stamp is None else controller_twist(controller, s, k, stamp)
+        if type(T) is not np.ndarray or T.dtype is not _F64:
+            T = np.asarray(T, dtype=float)
+        used = info.get("marks_used", self.all_marks)
+        if "event" in info:
+            self.events.append(dict(info["event"]))
+            self.k_timeout = self.timeout_frame()  # a new reference (replan) has a new duration
+        s_star, tracking_err = self.nan_s, math.nan
+        ref = info.get("s_star")
+        if ref is not None:
+            s_star = ref
+            if self.stream:
+                ref_c = np.ascontiguousarray(ref, dtype=float).reshape(self.shape)
+                tracking_err = math.sqrt(self.max_sq_dist(s, ref_c))
+        outcome, message = None, ""
+        if info.get("lost"):
+            outcome, message = Outcome.FEATURE_LOST, f"{obs.lost}; {info['lost']}" if lost else str(info["lost"])
+        elif T.shape != (6,) or not math.isfinite(sum(T.tolist())):
+            why = info.get("failure", "")
+            outcome, message = Outcome.DIVERGED, f"non-finite twist at frame {k}" + (f" ({why})" if why else "")
+        return outcome, message, T, info, used, s_star, tracking_err
+
+    def _actuate(self, T: Array) -> tuple[Any, Any, bool, Outcome | None, str]:
+        """Apply ``T`` for one period: (joint positions, joint velocities, saturated, joint-limit outcome or
+        None, its message)."""
+        act = self.plant.apply_camera_twist(T)
+        self.iterations += 1
+        q, qd = act.joint_positions, act.joint_velocities  # made float arrays in _finish (stacked once)
+        if self.n_joints is None:
+            self.n_joints = len(q)
+        if act.joint_limit is not None:
+            return q, qd, bool(act.saturated), Outcome.JOINT_LIMIT, act.joint_limit
+        return q, qd, bool(act.saturated), None, ""
 
 
 #: The keys of ``ServoResult.record`` (and of the frame dict given to ``on_frame``), in row order.
