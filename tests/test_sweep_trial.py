@@ -124,11 +124,12 @@ def test_sweep_faults_are_the_experiments_and_are_injected():
     assert hidden["iterations"] == 5
 
 
-def test_goal_view_pose_error_names_the_timeouts_the_noisy_desired_image_causes():
-    """broad_targets with 0.1 px of pixel noise: trial 5's measured desired image is seen exactly from a camera
-    2.43 mm / 0.302 deg from the goal (beyond the 2 mm / 0.2 deg tolerance), and the run times out with its image
-    within 0.3 px of that desired image; trial 0's is 0.55 mm / 0.066 deg away and converges. Without noise the
-    error is round-off. The report counts such timeouts per method."""
+def test_goal_view_pose_error_and_the_rule_against_the_pose_the_desired_image_implies():
+    """broad_targets with 0.1 px of pixel noise. Taught from one frame, trial 5's desired image is seen exactly from
+    a camera 2.43 mm / 0.302 deg from the goal (beyond the 2 mm / 0.2 deg tolerance): the convergence rule checks
+    the pose against that camera, so the run converges (it timed out when judged against the true goal), and its
+    row keeps the error to the true goal (measured 2.31 mm). Taught from the default 25 frames the desired image's
+    own error is 0.28 mm / 0.029 deg. Without noise the error is round-off."""
     from pathlib import Path
 
     import pandas as pd
@@ -137,19 +138,19 @@ def test_goal_view_pose_error_names_the_timeouts_the_noisy_desired_image_causes(
     from vsplan.sweep.report import goal_view_timeouts
 
     config = Path(__file__).resolve().parents[1] / "configs" / "sweeps" / "broad_targets.toml"
-    noisy = load_sweep_config(config, {"methods": ["planned_planar"], "faults.pixel_noise_px": 0.1})
-    r5, r0 = run_trial(noisy, 5)[0], run_trial(noisy, 0)[0]
-    assert r5["goal_view_beyond_tolerance"] and r5["outcome"] == "timeout"
+    one = load_sweep_config(config, {"methods": ["planned_planar"], "faults.pixel_noise_px": 0.1, "servo.teach_frames": 1})
+    r5, r0 = run_trial(one, 5)[0], run_trial(one, 0)[0]
+    assert r5["goal_view_beyond_tolerance"] and r5["outcome"] == "converged"
     assert r5["goal_view_pose_error_mm"] == pytest.approx(2.43, abs=0.01)  # measured 2.433 mm
     assert r5["goal_view_pose_error_deg"] == pytest.approx(0.302, abs=0.001)  # measured 0.3021 deg
-    # the image is there (measured 0.217 px), the pose cannot be: 2.32 mm / 0.288 deg, beyond 2 mm / 0.2 deg
-    assert r5["final_error_px"] < 0.3
-    assert r5["final_translation_error_mm"] > noisy.servo.convergence_translation_mm
-    assert r5["final_rotation_error_deg"] > noisy.servo.convergence_rotation_deg
+    # to the true goal the pose cannot be reached (measured 2.31 mm / 0.29 deg, beyond 2 mm / 0.2 deg): the row says so
+    assert r5["final_translation_error_mm"] > one.servo.convergence_translation_mm
+    assert r5["final_rotation_error_deg"] > one.servo.convergence_rotation_deg
     assert not r0["goal_view_beyond_tolerance"] and r0["outcome"] == "converged"
     assert r0["goal_view_pose_error_mm"] < 1.0 and r0["goal_view_pose_error_deg"] < 0.1  # measured 0.55 / 0.066
+    taught = run_trial(load_sweep_config(config, {"methods": ["planned_planar"], "faults.pixel_noise_px": 0.1}), 5)[0]
+    assert taught["goal_view_pose_error_mm"] < 0.5 and taught["goal_view_pose_error_deg"] < 0.05  # 0.28 / 0.029
     exact = run_trial(load_sweep_config(config, {"methods": ["planned_planar"]}), 5)[0]
     assert exact["goal_view_pose_error_mm"] < 1e-6 and not exact["goal_view_beyond_tolerance"]
-    table = goal_view_timeouts(pd.DataFrame([r5, r0]))
-    assert table.loc["planned_planar"].tolist() == [1, 1]
+    assert goal_view_timeouts(pd.DataFrame([r5, r0])) is None  # no timeout left to explain
     assert goal_view_timeouts(pd.DataFrame([r0])) is None

@@ -432,6 +432,13 @@ class ServoConfig(_Model):
     convergence_translation_mm: Positive = 2.0
     #: ... and orientation (deg).
     convergence_rotation_deg: Positive = 0.2
+    #: Convergence under noise (servo.loop.ServoSettings): the feature error s - s* and the camera's pose error
+    #: averaged over this many frames (25 = 1 s at 25 Hz: the mean's noise is 1/5 of a frame's), the image
+    #: threshold max(convergence_px, 3 sigma sqrt(1/window + 1/teach_frames)); noise-free: one frame.
+    convergence_window_frames: Annotated[int, Field(ge=1, le=1000)] = 25
+    #: Teach by showing: the desired image is the mean of this many frames measured at the goal (25 = 1 s at
+    #: 25 Hz: its noise is 1/5 of one frame's, sigma / sqrt(25)); identical frames (no noise) are measured once.
+    teach_frames: Annotated[int, Field(ge=1, le=1000)] = 25
     #: Divergence: camera-target distance beyond this (m).
     max_distance_m: Positive = 5.0
     #: Damping of the damped-least-squares inverse of the robot Jacobian.

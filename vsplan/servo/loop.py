@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from enum import StrEnum
@@ -25,8 +26,15 @@ from vsplan.camera import image_margin
 from vsplan.config import REGULATOR_TIME_S, ServoConfig
 from vsplan.control.base import Controller, controller_twist
 from vsplan.errors import InvalidInputError
-from vsplan.geometry import check_rigid
+from vsplan.geometry import check_rigid, fast_matrix_to_rotvec
 from vsplan.plant import Plant
+
+#: Width of the noise band of the convergence test under noise, in standard deviations of the windowed feature
+#: error at rest (:meth:`ServoSettings.image_tolerance_px`): a 2-D Gaussian error leaves a radius of 3 sigma with
+#: probability exp(-4.5) = 1.1 % per mark.
+NOISE_BAND_SIGMAS = 3.0
+#: The same coverage for the pose (6 degrees of freedom): ``scipy.stats.chi2.ppf(erf(3 / sqrt(2)), 6)``.
+POSE_BAND_CHI2 = 20.062
 
 #: float64, for the features' fast copy.
 _F64 = np.dtype(np.float64)
@@ -54,7 +62,7 @@ class Outcome(StrEnum):
 
 @dataclass(frozen=True, eq=False)
 class ServoSettings:
-    """Termination rules of :func:`run_servo`: the goal and :class:`vsplan.config.ServoConfig`'s tolerances.
+    r"""Termination rules of :func:`run_servo`: the goal and :class:`vsplan.config.ServoConfig`'s tolerances.
 
     Build it with :meth:`from_config`; the defaults are :class:`~vsplan.config.ServoConfig`'s (60 s,
     0.5 px, 2 mm, 0.2 deg, 5 m), converted to SI.
@@ -92,6 +100,32 @@ class ServoSettings:
         If given and the controller has a ``duration_s`` (a tracking reference), the timeout is that duration
         plus ``settle_s``, re-read every frame, instead of ``max_time_s``: a converged plan never times out
         for lack of time (``servo.max_time_s`` unset).
+    noise_px : float
+        Standard deviation (px, per coordinate) of the measurement noise, declared or measured at the goal;
+        0: exact measurements, the one-frame rule above. With ``noise_px > 0`` the rule is judged on means
+        over the last ``window_frames`` frames, none of them lost (:meth:`image_tolerance_px`):
+
+        .. math:: \max_j \Big|\frac{1}{W}\sum_{i=k-W+1}^{k} (s_{ij} - s^*_j)\Big| \le
+                  \max\Big(\text{tol}_{px},\ 3\sigma\sqrt{1/W + 1/N}\Big)
+
+        (``sigma_e = sigma sqrt(1/W + 1/N)``: the standard deviation of the windowed error at rest, the
+        window's own noise plus that of a desired image averaged over ``N = teach_frames`` frames), and the
+        camera's pose error ``e = (t, u theta)`` w.r.t. ``wMc_view`` (in that frame), averaged over the same
+        window, within ``tol_translation_m`` and ``tol_rotation_rad``, or (with ``view_information``)
+        indistinguishable from it under the noise: ``e^T J^T J e <= 20.06 sigma_e^2`` (the 3-sigma coverage
+        of a chi-square with 6 degrees of freedom, :data:`POSE_BAND_CHI2`): where the image does not
+        determine the pose to the tolerance (a small far target), the noise-driven motion along the weakly
+        observed directions is not a failure to converge.
+    teach_frames : int
+        Frames the desired image ``s_goal`` was averaged over (teach by showing).
+    window_frames : int
+        ``W`` above.
+    wMc_view : ndarray, shape (4, 4), optional
+        The camera pose from which ``s_goal`` is seen exactly (the pose the measured desired image implies),
+        for the pose criterion when ``noise_px > 0``; default ``wMc_goal``. The record's and the metrics' pose
+        errors stay w.r.t. ``wMc_goal``.
+    view_information : ndarray, shape (6, 6), optional
+        ``J^T J`` of the image at the view pose (px^2 per m^2 / rad^2, :func:`vsplan.servo.teach.view_information`).
     """
 
     s_goal: Array
@@ -106,20 +140,40 @@ class ServoSettings:
     settle_s: float | None = None
     max_occlusion_s: float = 0.0
     min_marks: int = 3
+    noise_px: float = 0.0
+    teach_frames: int = 1
+    window_frames: int = _DEFAULTS.convergence_window_frames
+    wMc_view: Array | None = None
+    view_information: Array | None = None
 
     @classmethod
     def from_config(
-        cls, servo: ServoConfig, s_goal: Array, wMc_goal: Array, *, keep_images: bool = False
+        cls, servo: ServoConfig, s_goal: Array, wMc_goal: Array, *, keep_images: bool = False,
+        noise_px: float = 0.0, teach_frames: int = 1, wMc_view: Array | None = None,
+        view_information: Array | None = None,
     ) -> ServoSettings:
-        """The termination rules of ``servo`` (mm, deg -> m, rad) for the goal ``(s_goal, wMc_goal)``."""
+        """The termination rules of ``servo`` (mm, deg -> m, rad) for the goal ``(s_goal, wMc_goal)``; with
+        noise (``noise_px > 0``) judged over ``servo.convergence_window_frames`` against ``wMc_view``."""
         return cls(
             s_goal, wMc_goal, max_time_s=servo.max_time_s if servo.max_time_s is not None else REGULATOR_TIME_S,
             settle_s=servo.settle_s if servo.max_time_s is None else None, tol_px=servo.convergence_px,
             max_occlusion_s=servo.max_occlusion_s,
             tol_translation_m=servo.convergence_translation_mm / 1000.0,
             tol_rotation_rad=math.radians(servo.convergence_rotation_deg), max_distance_m=servo.max_distance_m,
-            keep_images=keep_images,
+            keep_images=keep_images, noise_px=noise_px, teach_frames=teach_frames,
+            window_frames=servo.convergence_window_frames, wMc_view=wMc_view, view_information=view_information,
         )  # fmt: skip
+
+    def image_tolerance_px(self) -> float:
+        """The image threshold (px): ``tol_px``, widened to three standard deviations of the windowed error at
+        rest when the noise makes that larger (see :class:`ServoSettings`; ``tol_px`` when noise-free)."""
+        if self.noise_px <= 0:
+            return self.tol_px
+        return max(self.tol_px, NOISE_BAND_SIGMAS * self.window_sigma_px())
+
+    def window_sigma_px(self) -> float:
+        """``sigma_e = noise_px sqrt(1/W + 1/N)`` (px): the windowed error's standard deviation at rest."""
+        return self.noise_px * math.sqrt(1.0 / self.window_frames + 1.0 / self.teach_frames)
 
     def __post_init__(self) -> None:
         s = np.asarray(self.s_goal, dtype=float)
@@ -139,6 +193,18 @@ class ServoSettings:
             raise InvalidInputError(f"settings.max_occlusion_s must be >= 0, got {self.max_occlusion_s}")
         if int(self.min_marks) < 1:
             raise InvalidInputError(f"settings.min_marks must be >= 1, got {self.min_marks}")
+        if not (np.isfinite(self.noise_px) and self.noise_px >= 0):
+            raise InvalidInputError(f"settings.noise_px must be finite and >= 0, got {self.noise_px}")
+        for name in ("teach_frames", "window_frames"):
+            if int(getattr(self, name)) < 1:
+                raise InvalidInputError(f"settings.{name} must be >= 1, got {getattr(self, name)}")
+        if self.wMc_view is not None:
+            object.__setattr__(self, "wMc_view", check_rigid(self.wMc_view, "settings.wMc_view").copy())
+        if self.view_information is not None:
+            info = np.asarray(self.view_information, dtype=float)
+            if info.shape != (6, 6) or not np.all(np.isfinite(info)):
+                raise InvalidInputError(f"settings.view_information must be a finite (6, 6) array, got {info.shape}")
+            object.__setattr__(self, "view_information", info)
 
 
 @dataclass(frozen=True)
@@ -335,6 +401,14 @@ class _ServoLoop:
         self.stream = on_frame is not None
         self.outcome: Outcome | None = None
         self.message = ""
+        # under noise (settings.noise_px > 0): the windowed rule, against the pose the desired image implies
+        self.noisy = settings.noise_px > 0
+        wMv = settings.wMc_view if settings.wMc_view is not None else settings.wMc_goal
+        self.oMc_view = np.linalg.inv(self.wMo) @ wMv
+        self.Rv_T, self.tv = wMv[:3, :3].T.copy(), wMv[:3, 3].copy()
+        self.tol_img = settings.image_tolerance_px()
+        W = settings.window_frames
+        self.win: tuple[deque[Array], deque[Array], deque[Array]] = (deque(maxlen=W), deque(maxlen=W), deque(maxlen=W))
 
     def timeout_frame(self) -> int:
         """The frame at which the run times out: ``max_time_s``, or the reference's duration + ``settle_s``."""
@@ -352,6 +426,8 @@ class _ServoLoop:
         wMc = wMc.copy() if type(wMc) is np.ndarray and wMc.dtype is _F64 else np.array(wMc, dtype=float)
         c0 = perf()
         s, lost, partial, err, n_seen = self._measure(obs)
+        if self.noisy:
+            self._push(s, wMc, lost or partial)
         t = [wMc.item(3), wMc.item(7), wMc.item(11)]  # wMc[:3, 3], at half the cost of slicing
         et = math.dist(t, self.tg)
         dist = math.dist(t, self.to)
@@ -401,6 +477,8 @@ class _ServoLoop:
                 self.wMo = np.array(wMo_k, dtype=float)
                 wMg = self.wMo @ self.oMc_goal
                 self.Rg_T, self.tg, self.to = wMg[:3, :3].T.copy(), wMg[:3, 3].tolist(), self.wMo[:3, 3].tolist()
+                wMv = self.wMo @ self.oMc_view
+                self.Rv_T, self.tv = wMv[:3, :3].T.copy(), wMv[:3, 3].copy()
         lost = obs.lost is not None
         partial = False
         n_seen = n
@@ -448,7 +526,10 @@ class _ServoLoop:
                                       f"feature error {err:.1f} px > {self.max_err:.1f} px"), er  # fmt: skip
         if dist > st.max_distance_m:
             return Outcome.DIVERGED, f"camera-target distance {dist:.3f} m > {st.max_distance_m:.3f} m", er
-        if (
+        if self.noisy:
+            if not lost and (message := self._window_converged()):
+                return Outcome.CONVERGED, message, er
+        elif (
             not lost
             and err <= st.tol_px
             and et <= st.tol_translation_m
@@ -465,6 +546,43 @@ class _ServoLoop:
                 f"{math.degrees(er):.3f} deg)"
             ), er
         return None, "", er
+
+    def _push(self, s: Array, wMc: Array, incomplete: bool) -> None:
+        """Add the frame's feature error ``s - s*`` (N, 2) px and the camera's translation (3,) m and rotation
+        vector (3,) rad w.r.t. the view pose to the convergence window; a frame with an unmeasured mark empties
+        it (the window holds consecutive complete frames)."""
+        we, wt, wr = self.win
+        if incomplete:
+            we.clear(), wt.clear(), wr.clear()
+            return
+        we.append(s - self.settings.s_goal)
+        wt.append(self.Rv_T @ (wMc[:3, 3] - self.tv))
+        wr.append(fast_matrix_to_rotvec(self.Rv_T @ wMc[:3, :3]))
+
+    def _window_converged(self) -> str:
+        """The convergence message if the windowed rule holds at this frame (:class:`ServoSettings`), else ""."""
+        st = self.settings
+        we, wt, wr = self.win
+        if len(we) < st.window_frames or not self.controller.reference_ended(self.k):
+            return ""
+        e = np.mean(we, axis=0)
+        err = math.sqrt(float(np.einsum("ij,ij->i", e, e).max()))
+        if err > self.tol_img:
+            return ""
+        e_pose = np.concatenate((np.mean(wt, axis=0), np.mean(wr, axis=0)))
+        et, er = float(np.linalg.norm(e_pose[:3])), float(np.linalg.norm(e_pose[3:]))
+        pose = f"{et * 1e3:.3f} mm, {math.degrees(er):.4f} deg"
+        if not (et <= st.tol_translation_m and er <= st.tol_rotation_rad):
+            info = st.view_information
+            if info is None:
+                return ""
+            d2 = float(e_pose @ info @ e_pose) / st.window_sigma_px() ** 2
+            if not d2 <= POSE_BAND_CHI2:
+                return ""
+            pose += f" (indistinguishable under the noise: e^T J^T J e / sigma_e^2 = {d2:.1f} <= {POSE_BAND_CHI2:g})"
+        return (f"mean error over {st.window_frames} frames {err:.3f} px (<= {self.tol_img:.3f} px at "
+                f"{st.noise_px:.3g} px noise), {pose} from the pose the desired image implies at "
+                f"t = {self.k * self.dt:.2f} s")  # fmt: skip
 
     def _control(
         self, obs: Any, s: Array, lost: bool

@@ -22,14 +22,14 @@ Both apply the sweep's ``[faults]`` (the experiment's keys) through :class:`vspl
 
 from __future__ import annotations
 
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from vsplan._types import Array
 from vsplan.errors import InvalidInputError, UnreachablePoseError, UnreachableScenarioError, ViewError
-from vsplan.geometry import make_pose, twist_transform
+from vsplan.geometry import inv_pose, make_pose, twist_transform
 from vsplan.methods import ControllerInputs, Knowledge, make_controller
 from vsplan.planning import PlanResult
 from vsplan.planning.joint_limits import JointLimitSettings
@@ -38,6 +38,7 @@ from vsplan.robot_models import ARM_HAND_EYE, ARMS
 from vsplan.servo.faults import FaultSettings, FaultyPlant
 from vsplan.servo.loop import ServoResult, ServoSettings, run_servo
 from vsplan.servo.projection import ProjectionPlant
+from vsplan.servo.teach import TaughtView, teach_view, view_information, view_pose
 from vsplan.sweep.config import SweepConfig
 from vsplan.sweep.occluders import OccludingPlant, trial_occluders, with_occluders
 from vsplan.sweep.scenarios import STREAM_FAULTS, STREAM_NOISE, STREAM_VIEWS, Scenario, trial_generator
@@ -122,6 +123,7 @@ class ProjectionBackend:
     def __init__(self, cfg: SweepConfig, sc: Scenario) -> None:
         self.cfg = cfg
         self.sc = sc
+        self.taught: TaughtView | None = None  # the desired image's measurement (views())
 
     def _raw_plant(self, wMc0: Array, rng: np.random.Generator | None) -> ProjectionPlant:
         sc = self.sc
@@ -131,11 +133,14 @@ class ProjectionBackend:
         )  # fmt: skip
 
     def views(self) -> tuple[Array, Array]:
-        """One noisy measurement of each image, from the trial's view stream."""
+        """The desired image taught at the goal (:func:`~vsplan.servo.teach.teach_view`: the mean of
+        ``servo.teach_frames`` noisy frames), then one noisy frame of the initial image, from the trial's view
+        stream."""
         rng = trial_generator(self.cfg.seed, self.sc.trial, STREAM_VIEWS)
-        s_goal = self._raw_plant(np.eye(4), rng).observe().features
+        goal = self._raw_plant(np.eye(4), rng)
+        self.taught = teach_view(lambda: goal.observe().features, self.cfg.servo.teach_frames)
         s_init = self._raw_plant(self.sc.gMi, rng).observe().features
-        return s_init, s_goal
+        return s_init, self.taught.s_goal
 
     def plant(self) -> Plant:
         """A :class:`~vsplan.servo.projection.ProjectionPlant` at ``gMi``.
@@ -160,12 +165,24 @@ class ProjectionBackend:
         kn = with_occluders(knowledge(self.sc, self.cfg), self.sc, trial_occluders(self.cfg, self.sc))
         inputs = ControllerInputs(kn, s_goal, plan, sv, current_depth=plant.true_depths)  # type: ignore[attr-defined]
         ctl, gain = make_controller(method, inputs)
-        settings = ServoSettings.from_config(sv, s_goal, np.eye(4))
+        settings = ServoSettings.from_config(sv, s_goal, np.eye(4), **self._noise_rule(s_goal))
         faults = FaultSettings.from_config(self.cfg.faults)
         if faults.enabled:
             rng = trial_generator(self.cfg.seed, self.sc.trial, STREAM_FAULTS)
             plant = FaultyPlant(plant, faults, rng=rng)
         return run_servo(plant, ctl, settings), gain
+
+    def _noise_rule(self, s_goal: Array) -> dict[str, Any]:
+        """The convergence rule's noise inputs (:class:`~vsplan.servo.loop.ServoSettings`): the declared noise
+        ``faults.pixel_noise_px``, the frames the desired image was averaged over, and the pose it implies
+        (:func:`~vsplan.servo.teach.view_pose`); noise-free: none (the one-frame rule on the true goal)."""
+        if self.sc.noise_px <= 0:
+            return {}
+        frames = self.taught.frames if self.taught is not None else 1
+        sc = self.sc
+        gMv = view_pose(sc.model_points, s_goal, sc.intrinsics.K, sc.gMo)
+        info = None if gMv is None else view_information(sc.model_points, sc.intrinsics.K, inv_pose(gMv) @ sc.gMo)
+        return {"noise_px": sc.noise_px, "teach_frames": frames, "wMc_view": gMv, "view_information": info}
 
     def joint_limits(self) -> None:
         """None: a free-flying camera has no joints (the config refuses ``plan.joint_limit_gain`` here)."""

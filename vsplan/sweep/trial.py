@@ -26,11 +26,12 @@ import numpy as np
 
 from vsplan._types import Array
 from vsplan.errors import InvalidInputError, UnreachableScenarioError, ViewError
-from vsplan.geometry import inv_pose, pose_error
+from vsplan.geometry import pose_error
 from vsplan.methods import get_method
 from vsplan.methods import plan as plan_method
 from vsplan.planning import failure_class
 from vsplan.servo.loop import ServoResult
+from vsplan.servo.teach import view_pose
 from vsplan.sweep.backends import Backend, knowledge, make_backend
 from vsplan.sweep.config import SweepConfig
 from vsplan.sweep.occluders import trial_occluders, with_occluders
@@ -101,20 +102,16 @@ def goal_view_pose_error(sc: Scenario, s_goal: Array) -> tuple[float, float]:
     The servo converges to the measured desired image ``s_goal``; with pixel noise (or a blob centroid's bias)
     that image is seen exactly from a camera ``g\hat{M}_c = {}^gM_o\,({}^c\hat{M}_o)^{-1}`` that is not the
     goal camera, ``cMo-hat`` the pose of the true model estimated from ``s_goal`` with the true intrinsics
-    (:func:`vsplan.planning.known.estimate_pose`: IPPE and Levenberg-Marquardt). Its distance ``|g t c-hat|``
+    (:func:`vsplan.servo.teach.view_pose`: IPPE and Levenberg-Marquardt). Its distance ``|g t c-hat|``
     and angle ``|theta(g R c-hat)|`` are what the desired image alone uses of the convergence tolerance: a run
-    whose image converges exactly still ends that far from the goal pose. Measured: 0.1 px of noise on
-    ``broad_targets``' small, nearly fronto-parallel targets puts it at 1.4-6.9 mm / 0.30-0.87 deg (trials
-    5, 8, 10, 14, 23, 25), beyond the 2 mm / 0.2 deg tolerance, and those runs time out with the image within
-    0.1-0.3 px of the goal. NaN where the pose cannot be estimated.
+    whose image converges exactly still ends that far from the goal pose, so under noise the convergence rule
+    checks the pose against this camera (:class:`vsplan.servo.loop.ServoSettings` ``wMc_view``) and the rows
+    keep the error to the true goal. NaN where the pose cannot be estimated.
     """
-    from vsplan.planning.known import estimate_pose
-
-    try:
-        cMo = estimate_pose(sc.model_points, s_goal, sc.intrinsics.K, "desired view")
-    except InvalidInputError:
+    gMc = view_pose(sc.model_points, s_goal, sc.intrinsics.K, sc.gMo)
+    if gMc is None:
         return math.nan, math.nan
-    t, angle = pose_error(np.eye(4), sc.gMo @ inv_pose(cMo))
+    t, angle = pose_error(np.eye(4), gMc)
     return 1e3 * t, math.degrees(angle)
 
 
