@@ -1,4 +1,4 @@
-"""The convergence rule under pixel noise (ServoSettings, run_servo) and teach by showing (vsplan.servo.teach).
+"""The convergence rule under pixel noise (ServoSettings, run_servo) and teach by showing (vsplan.teach).
 
 The rule under noise: the feature error s - s* and the pose error to the pose the taught image implies, averaged
 over ``window_frames`` frames; image threshold max(tol_px, 3 sigma_e), sigma_e = sigma sqrt(1/W + 1/N); the pose
@@ -18,7 +18,7 @@ from vsplan.geometry import inv_pose, make_pose, rotvec_to_matrix, transform_poi
 from vsplan.scenarios import square_target
 from vsplan.servo.loop import NOISE_BAND_SIGMAS, Outcome, ServoSettings, run_servo
 from vsplan.servo.projection import ProjectionPlant, project_model
-from vsplan.servo.teach import teach_view, view_information, view_pose
+from vsplan.teach import teach_view, view_information, view_pose
 
 INTR = Intrinsics(800.0, 800.0, 320.0, 240.0, 640, 480)
 DT = 0.04

@@ -30,7 +30,7 @@ LAYERS: list[tuple[str, ...]] = [
     ("vsplan", "vsplan._types", "vsplan.errors"),
     ("vsplan.geometry", "vsplan.camera", "vsplan.homography", "vsplan.scenarios", "vsplan.estimates"),
     ("vsplan.planning", "vsplan.control", "vsplan.kinematics"),
-    ("vsplan.config", "vsplan.plant"),
+    ("vsplan.config", "vsplan.plant", "vsplan.teach"),
     ("vsplan.vision", "vsplan.sim", "vsplan.robot_models"),
     ("vsplan.servo",),
     ("vsplan.methods", "vsplan.experiment"),

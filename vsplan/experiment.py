@@ -49,6 +49,7 @@ from vsplan.sim.plant import NoiseSettings
 from vsplan.sim.rendering import DEFAULT_SUPERSAMPLE
 from vsplan.sim.scene import PaperScene
 from vsplan.sim.views import CapturedViews, check_views, make_plant, measure_views
+from vsplan.teach import view_information, view_pose
 
 #: A plan whose last sample is farther than this (px) from the measured desired image is refused.
 PLAN_GOAL_TOLERANCE_PX = 5.0
@@ -95,6 +96,29 @@ def plan_from_views(
     kn = Knowledge(np.asarray(K_hat, dtype=float), float(d_star_hat), scene.oP, scene.intrinsics.image_size,
                    mark_radius_m=scene.target.disk_radius)  # the rendered disks stay off the border
     return plan_method(method, kn, views.s_init, views.s_goal, planner if planner is not None else PlannerConfig())
+
+
+def noise_rule(scene: PaperScene, views: CapturedViews, s_goal: Array, noise: NoiseSettings | None) -> dict[str, Any]:
+    """The convergence rule's noise inputs (:class:`~vsplan.servo.loop.ServoSettings`) of a rendered run.
+
+    The noise is the centroid noise measured at the goal while the desired image was taught
+    (``views.goal_noise_px``, over ``views.teach_frames`` frames), else the declared ``noise.feature_std_px``;
+    with noise the pose criterion is checked against the pose ``s_goal`` implies
+    (:func:`vsplan.teach.view_pose` with the true ``K``, model and target pose) and its ``J^T J``. Noise-free:
+    nothing (the one-frame rule on ``scene.wMc_goal``).
+    """
+    sigma = views.goal_noise_px if views.teach_frames > 1 else 0.0
+    if sigma <= 0 and noise is not None and noise.enabled:
+        sigma = float(noise.feature_std_px)
+    if sigma <= 0:
+        return {}
+    gMo = np.linalg.inv(scene.wMc_goal) @ scene.wMo
+    K = scene.intrinsics.K
+    gMv = view_pose(scene.oP, s_goal, K, gMo)
+    if gMv is None:
+        return {"noise_px": sigma, "teach_frames": views.teach_frames}
+    return {"noise_px": sigma, "teach_frames": views.teach_frames, "wMc_view": scene.wMc_goal @ gMv,
+            "view_information": view_information(scene.oP, K, np.linalg.inv(gMv) @ gMo)}  # fmt: skip
 
 
 # ------------------------------------------------------------------------------------------ the run
@@ -205,7 +229,7 @@ def run_experiment(
     plant = make_plant(scene, eMc_hat, sv, noise, rng, keep_images=keep_images or frame_images,
                        supersample=supersample)  # fmt: skip
     if views is None:
-        views = measure_views(plant, scene, keep_images=False)
+        views = measure_views(plant, scene, keep_images=False, teach_frames=sv.teach_frames)
     if spec.planned:
         assert plan is not None
         gap = float(np.abs(plan.features[-1] - views.s_goal).max())
@@ -223,7 +247,8 @@ def run_experiment(
 
     scene.robot.set_joint_positions(scene.q_init)
     plant.reset_tracking(reference=views.s_init)
-    settings = ServoSettings.from_config(sv, s_goal, scene.wMc_goal, keep_images=keep_images)
+    settings = ServoSettings.from_config(sv, s_goal, scene.wMc_goal, keep_images=keep_images,
+                                         **noise_rule(scene, views, s_goal, noise))  # fmt: skip
     loop_plant: Plant = plant if wrap_plant is None else wrap_plant(plant)
     return run_servo(loop_plant, controller, settings, on_frame=on_frame)
 

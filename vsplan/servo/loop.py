@@ -125,7 +125,7 @@ class ServoSettings:
         for the pose criterion when ``noise_px > 0``; default ``wMc_goal``. The record's and the metrics' pose
         errors stay w.r.t. ``wMc_goal``.
     view_information : ndarray, shape (6, 6), optional
-        ``J^T J`` of the image at the view pose (px^2 per m^2 / rad^2, :func:`vsplan.servo.teach.view_information`).
+        ``J^T J`` of the image at the view pose (px^2 per m^2 / rad^2, :func:`vsplan.teach.view_information`).
     """
 
     s_goal: Array

@@ -19,9 +19,11 @@ from vsplan.camera import image_margin, project_points
 from vsplan.config import ServoConfig
 from vsplan.errors import PointBehindCameraError, PointOutsideImageError, TargetNotVisibleError
 from vsplan.geometry import inv_pose, transform_points
+from vsplan.plant import Observation
 from vsplan.sim.plant import BulletPlant, NoiseSettings
 from vsplan.sim.rendering import DEFAULT_SUPERSAMPLE
 from vsplan.sim.scene import PaperScene
+from vsplan.teach import teach_view
 
 
 @dataclass(frozen=True)
@@ -33,13 +35,20 @@ class CapturedViews:
     s_goal, s_init : ndarray, shape (N, 2)
         Measured mark centroids (px), target model order, with the robot at ``q_goal`` / ``q_init``.
     image_goal, image_init : ndarray, shape (H, W, 3), uint8
-        The images they were measured in (with the plant's noise, if any).
+        The images they were measured in (with the plant's noise, if any; the first frame at the goal).
+    goal_noise_px : float
+        The centroid noise measured at the goal (px, per coordinate; :class:`vsplan.teach.TaughtView`), 0 when
+        the frames there were identical or only one was taken.
+    teach_frames : int
+        Frames ``s_goal`` is the mean of (teach by showing, :func:`vsplan.teach.teach_view`).
     """
 
     s_goal: Array
     s_init: Array
     image_goal: NDArray[np.uint8] | None
     image_init: NDArray[np.uint8] | None
+    goal_noise_px: float = 0.0
+    teach_frames: int = 1
 
     @property
     def n_marks(self) -> int:
@@ -118,8 +127,13 @@ def make_plant(
     )  # fmt: skip
 
 
-def measure_views(plant: BulletPlant, scene: PaperScene, keep_images: bool = True) -> CapturedViews:
+def measure_views(
+    plant: BulletPlant, scene: PaperScene, keep_images: bool = True, teach_frames: int = 1
+) -> CapturedViews:
     """Measure the desired (robot at ``q_goal``) then the initial image (robot at ``q_init``) with ``plant``.
+
+    The desired image is taught by showing (:func:`vsplan.teach.teach_view`): the mean of ``teach_frames``
+    frames rendered and measured at rest at the goal, through the servo's camera, detector and tracker.
 
     Raises
     ------
@@ -129,21 +143,30 @@ def measure_views(plant: BulletPlant, scene: PaperScene, keep_images: bool = Tru
     out = {}
     keep = plant.keep_images
     plant.keep_images = keep_images
+
+    def measured(which: str) -> Observation:
+        obs = plant.observe()
+        if obs.lost is not None:
+            raise TargetNotVisibleError(f"{which} image: not every mark is measured: {obs.lost}")
+        out.setdefault(which, obs)
+        return obs
+
     try:
-        for which, q in (("desired", scene.q_goal), ("initial", scene.q_init)):
-            scene.robot.set_joint_positions(q)
-            plant.reset_tracking()
-            obs = plant.observe()
-            if obs.lost is not None:
-                raise TargetNotVisibleError(f"{which} image: not every mark is measured: {obs.lost}")
-            out[which] = obs
+        scene.robot.set_joint_positions(scene.q_goal)
+        plant.reset_tracking()
+        taught = teach_view(lambda: measured("desired").features, teach_frames)
+        scene.robot.set_joint_positions(scene.q_init)
+        plant.reset_tracking()
+        measured("initial")
     finally:
         plant.keep_images = keep
     return CapturedViews(
-        s_goal=np.array(out["desired"].features, dtype=float),
+        s_goal=np.array(taught.s_goal, dtype=float),
         s_init=np.array(out["initial"].features, dtype=float),
         image_goal=out["desired"].image if keep_images else None,
         image_init=out["initial"].image if keep_images else None,
+        goal_noise_px=taught.noise_px,
+        teach_frames=taught.frames,
     )
 
 
@@ -154,6 +177,7 @@ def capture_views(
     servo: ServoConfig | None = None,
     keep_images: bool = True,
     supersample: int = DEFAULT_SUPERSAMPLE,
+    teach_frames: int = 1,
 ) -> CapturedViews:
     """Measure the desired image (robot at ``q_goal``) and the initial image (robot at ``q_init``).
 
@@ -174,6 +198,8 @@ def capture_views(
         Return the two images too.
     supersample : int
         Renderer anti-aliasing factor.
+    teach_frames : int
+        Frames averaged into the desired image (:func:`measure_views`; ``servo.teach_frames`` in the sweeps).
 
     Returns
     -------
@@ -188,7 +214,7 @@ def capture_views(
     """
     check_views(scene)
     plant = make_plant(scene, servo=servo, noise=noise, rng=rng, supersample=supersample)
-    return measure_views(plant, scene, keep_images)
+    return measure_views(plant, scene, keep_images, teach_frames)
 
 
 __all__ = ["CapturedViews", "capture_views", "check_views", "make_plant", "measure_views"]

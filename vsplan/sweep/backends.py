@@ -38,10 +38,10 @@ from vsplan.robot_models import ARM_HAND_EYE, ARMS
 from vsplan.servo.faults import FaultSettings, FaultyPlant
 from vsplan.servo.loop import ServoResult, ServoSettings, run_servo
 from vsplan.servo.projection import ProjectionPlant
-from vsplan.servo.teach import TaughtView, teach_view, view_information, view_pose
 from vsplan.sweep.config import SweepConfig
 from vsplan.sweep.occluders import OccludingPlant, trial_occluders, with_occluders
 from vsplan.sweep.scenarios import STREAM_FAULTS, STREAM_NOISE, STREAM_VIEWS, Scenario, trial_generator
+from vsplan.teach import TaughtView, teach_view, view_information, view_pose
 
 
 class Backend(Protocol):
@@ -133,7 +133,7 @@ class ProjectionBackend:
         )  # fmt: skip
 
     def views(self) -> tuple[Array, Array]:
-        """The desired image taught at the goal (:func:`~vsplan.servo.teach.teach_view`: the mean of
+        """The desired image taught at the goal (:func:`~vsplan.teach.teach_view`: the mean of
         ``servo.teach_frames`` noisy frames), then one noisy frame of the initial image, from the trial's view
         stream."""
         rng = trial_generator(self.cfg.seed, self.sc.trial, STREAM_VIEWS)
@@ -175,7 +175,7 @@ class ProjectionBackend:
     def _noise_rule(self, s_goal: Array) -> dict[str, Any]:
         """The convergence rule's noise inputs (:class:`~vsplan.servo.loop.ServoSettings`): the declared noise
         ``faults.pixel_noise_px``, the frames the desired image was averaged over, and the pose it implies
-        (:func:`~vsplan.servo.teach.view_pose`); noise-free: none (the one-frame rule on the true goal)."""
+        (:func:`~vsplan.teach.view_pose`); noise-free: none (the one-frame rule on the true goal)."""
         if self.sc.noise_px <= 0:
             return {}
         frames = self.taught.frames if self.taught is not None else 1
@@ -225,7 +225,8 @@ class RenderedBackend:
         return trial_generator(self.cfg.seed, self.sc.trial, stream) if self.noise.enabled else None
 
     def views(self) -> tuple[Array, Array]:
-        """The desired and initial images rendered and measured (:func:`~vsplan.sim.views.capture_views`).
+        """The desired and initial images rendered and measured (:func:`~vsplan.sim.views.capture_views`), the
+        desired one taught as the mean of ``servo.teach_frames`` frames.
 
         Raises
         ------
@@ -236,7 +237,8 @@ class RenderedBackend:
 
         try:
             self._views = capture_views(self.scene, self.noise, self._rng(STREAM_VIEWS), self.cfg.servo,
-                                        keep_images=False, supersample=self.cfg.rendered.supersample)  # fmt: skip
+                                        keep_images=False, supersample=self.cfg.rendered.supersample,
+                                        teach_frames=self.cfg.servo.teach_frames)  # fmt: skip
         except InvalidInputError as exc:
             raise ViewError(str(exc)) from None
         return self._views.s_init, self._views.s_goal

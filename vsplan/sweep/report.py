@@ -150,6 +150,62 @@ def binned_success(df: pd.DataFrame, column: str) -> pd.DataFrame | None:
     return pd.DataFrame(rows)
 
 
+#: Width (px) of the noise-level bins of :func:`noise_success` when the noise is drawn from a range.
+NOISE_BIN_PX = 0.1
+
+
+def _noise_labels(values: pd.Series, width: float = NOISE_BIN_PX) -> tuple[pd.Series, list[str]] | None:
+    """Noise-level labels: the levels if at most 8, else bins ``[i w, (i + 1) w)`` px; None if constant."""
+    v = values.astype(float)
+    levels = np.unique(v.to_numpy())
+    if len(levels) <= 1:
+        return None
+    if len(levels) <= 8:
+        return v.map(lambda x: f"{x:g}"), [f"{x:g}" for x in levels]
+    idx = np.floor(v.to_numpy() / width + 1e-9).astype(int)
+    idx = np.minimum(idx, int(np.ceil(levels[-1] / width - 1e-9)) - 1)  # the top edge belongs to the last bin
+    names = {i: f"{i * width:.2g}-{(i + 1) * width:.2g}" for i in range(int(idx.min()), int(idx.max()) + 1)}
+    return pd.Series([names[i] for i in idx], index=v.index), list(names.values())
+
+
+def noise_success(df: pd.DataFrame) -> pd.DataFrame | None:
+    """Success and outcome classes per method and pixel-noise level (``noise_px``); None if the noise is constant.
+
+    Levels when the sweep draws a few (``levels``), else :data:`NOISE_BIN_PX` bins. Columns: ``method, bin,
+    trials, converged, success_rate, ci_low, ci_high`` (Wilson 95 %) and one count per
+    :data:`~vsplan.sweep.trial.OUTCOME_CATEGORIES` except ``converged``. Invalid scenario-file rows are left out.
+    """
+    df = valid_rows(df)
+    grouped = _noise_labels(df["noise_px"]) if len(df) and "noise_px" in df.columns else None
+    if grouped is None:
+        return None
+    labels, order = grouped
+    rows = []
+    for m in _methods_in(df):
+        for b in order:
+            d = df[(df["method"] == m) & (labels == b)]
+            n, k = len(d), int((d["outcome"] == "converged").sum())
+            lo, hi = wilson_interval(k, n)
+            row = {"method": m, "bin": b, "trials": n, "converged": k, "success_rate": k / n if n else math.nan,
+                   "ci_low": lo, "ci_high": hi}  # fmt: skip
+            cats = d["category"].value_counts()
+            row.update({c: int(cats.get(c, 0)) for c in OUTCOME_CATEGORIES[1:]})
+            rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _noise_md(b: pd.DataFrame) -> list[str]:
+    """The success-vs-noise table and, per method, the failures per noise level."""
+    md = [_binned_md(b, "pixel noise sigma (px)"), "", "Failures per noise level (outcome classes):", ""]
+    fails = [c for c in OUTCOME_CATEGORIES[1:] if b[c].sum() > 0]
+    if not fails:
+        return md + ["No failures at any noise level."]
+    md.append(_md_table(["method", "noise (px)", "trials", *fails],
+                        [[r.method, r.bin, r.trials, *[getattr(r, c) for c in fails]]
+                         for r in b.itertuples() if r.trials > r.converged]))  # fmt: skip
+    return md
+
+
 def _md_table(header: list[str], rows: list[list[Any]]) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
     lines += ["| " + " | ".join(str(x) for x in r) + " |" for r in rows]
@@ -341,7 +397,9 @@ def write_report(out: str | Path) -> Path:
           _num(r.median_sim_time_s), _num(r.median_retreat_m)] for r in table.itertuples()],
     ))  # fmt: skip
     md += ["", "Success = `converged`: every feature within the pixel tolerance of the desired image *and* the "
-           "camera within the pose tolerance of the goal. Medians are over the converged runs.", ""]
+           "camera within the pose tolerance of the goal; with pixel noise both averaged over the convergence window, "
+           "the pose against the one the taught desired image implies (docs/DESIGN.md, \"Convergence under noise\"). "
+           "Medians are over the converged runs.", ""]
     md.append("![success rate](success_rate.png)")
     _plot_success(table, out / "success_rate.png", name)
 
@@ -368,10 +426,17 @@ def write_report(out: str | Path) -> Path:
     else:
         md.append("The target's tilt, size and distance are fixed in this sweep.")
 
+    nb = noise_success(df)
+    if nb is not None:
+        md += ["", "## Success rate vs pixel noise", ""]
+        md += _noise_md(nb)
+        _plot_binned([("pixel noise sigma (px)", nb)], out / "success_vs_noise.png", name)
+        md += ["", "![success vs noise](success_vs_noise.png)"]
+
     md += ["", "## Success rate vs calibration error and noise", ""]
     panels = []
     for col, label in CALIBRATION_COLUMNS.items():
-        b = binned_success(df, col)
+        b = binned_success(df, col) if col != "noise_px" or nb is None else None
         if b is None:
             continue
         panels.append((label, b))
@@ -380,8 +445,9 @@ def write_report(out: str | Path) -> Path:
         _plot_binned(panels, out / "success_vs_calibration.png", name)
         md.append("![success vs calibration](success_vs_calibration.png)")
     else:
-        fixed = ", ".join(f"{c} = {df[c].iloc[0]:g}" for c in CALIBRATION_COLUMNS)
-        md.append(f"No calibration error or noise level varies in this sweep ({fixed}).")
+        fixed = ", ".join(f"{c} = {df[c].iloc[0]:g}" for c in CALIBRATION_COLUMNS if c != "noise_px" or nb is None)
+        what = "calibration error (the noise: above)" if nb is not None else "calibration error or noise level"
+        md.append(f"No {what} varies in this sweep ({fixed}).")
 
     md += ["", "## Failure causes", ""]
     _plot_failures(table, out / "failure_causes.png")

@@ -31,11 +31,11 @@ from vsplan.methods import get_method
 from vsplan.methods import plan as plan_method
 from vsplan.planning import failure_class
 from vsplan.servo.loop import ServoResult
-from vsplan.servo.teach import view_pose
 from vsplan.sweep.backends import Backend, knowledge, make_backend
 from vsplan.sweep.config import SweepConfig
 from vsplan.sweep.occluders import trial_occluders, with_occluders
 from vsplan.sweep.scenarios import Scenario, draw_scenario
+from vsplan.teach import view_pose
 
 #: Outcome groups of the report; ``planning_failed:*`` and the rest (``error:*``, ``unreachable``,
 #: ``detection_failed``) are grouped.
@@ -102,7 +102,7 @@ def goal_view_pose_error(sc: Scenario, s_goal: Array) -> tuple[float, float]:
     The servo converges to the measured desired image ``s_goal``; with pixel noise (or a blob centroid's bias)
     that image is seen exactly from a camera ``g\hat{M}_c = {}^gM_o\,({}^c\hat{M}_o)^{-1}`` that is not the
     goal camera, ``cMo-hat`` the pose of the true model estimated from ``s_goal`` with the true intrinsics
-    (:func:`vsplan.servo.teach.view_pose`: IPPE and Levenberg-Marquardt). Its distance ``|g t c-hat|``
+    (:func:`vsplan.teach.view_pose`: IPPE and Levenberg-Marquardt). Its distance ``|g t c-hat|``
     and angle ``|theta(g R c-hat)|`` are what the desired image alone uses of the convergence tolerance: a run
     whose image converges exactly still ends that far from the goal pose, so under noise the convergence rule
     checks the pose against this camera (:class:`vsplan.servo.loop.ServoSettings` ``wMc_view``) and the rows
