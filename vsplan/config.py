@@ -359,7 +359,10 @@ class ServoConfig(_Model):
       pose error measured when the planned method reaches 0.5 px on the paper's case at 640x480
       (0.2-0.6 mm, 0.02-0.08 deg), so there the pixel criterion decides; at 320x240 a 0.5 px residual
       allows ~1.3 mm / 0.2 deg along the weakly observable ``t_x`` / ``w_y`` combination and the
-      regulators keep going until the pose criterion holds too.
+      regulators keep going until the pose criterion holds too. With pixel noise the desired image is taught
+      as the mean of ``teach_frames`` frames and both criteria are judged on means over
+      ``convergence_window_frames``, the pose against the one the taught image implies
+      (:class:`vsplan.servo.loop.ServoSettings`; docs/DESIGN.md, "Convergence under noise").
     """
 
     #: Gain lambda of the regulators (IBVS, PBVS, 2.5D), 1/s.
