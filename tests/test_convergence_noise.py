@@ -146,3 +146,23 @@ def test_bad_noise_settings_are_named():
         from vsplan.config import validate_model
 
         validate_model(ServoConfig, {"teach_frames": 0}, "test")
+
+
+def test_rendered_teach_by_showing_measures_the_centroid_noise_and_keeps_a_noise_free_image():
+    """On the PyBullet gantry (320x240): noise-free, two identical frames are measured and the desired image is the
+    one-frame capture exactly; with 0.3 px of centroid noise, 25 frames are averaged and the pooled estimate finds
+    the noise (measured 0.28 px on a broad_targets trial; 192 degrees of freedom: ~5 % spread)."""
+    from vsplan.sim.plant import NoiseSettings
+    from vsplan.sim.scene import build_paper_scene
+    from vsplan.sim.views import capture_views
+
+    with build_paper_scene(320, 240, robot="gantry", translation=[0.01, -0.01, 0.02], thetau_deg=[2.0, -2.0, 5.0]) as sc:
+        once = capture_views(sc, keep_images=False)
+        taught = capture_views(sc, keep_images=False, teach_frames=25)
+        assert taught.teach_frames == 2 and taught.goal_noise_px == 0.0
+        np.testing.assert_array_equal(taught.s_goal, once.s_goal)
+        noisy = capture_views(sc, NoiseSettings(feature_std_px=0.3), np.random.default_rng(0), keep_images=False,
+                              teach_frames=25)  # fmt: skip
+        assert noisy.teach_frames == 25 and noisy.goal_noise_px == pytest.approx(0.3, rel=0.15)
+        # the mean is within 4 standard deviations of the mean (0.3 / 5 = 0.06 px) of the noise-free image
+        assert np.abs(noisy.s_goal - once.s_goal).max() < 4 * 0.06
