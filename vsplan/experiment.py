@@ -121,6 +121,37 @@ def noise_rule(scene: PaperScene, views: CapturedViews, s_goal: Array, noise: No
             "view_information": view_information(scene.oP, K, np.linalg.inv(gMv) @ gMo)}  # fmt: skip
 
 
+def _check_plan(scene: PaperScene, method: str, planned: bool, plan: PlanResult | None) -> None:
+    """A planned method needs a converged plan for this camera and target; a regulator takes none."""
+    n = scene.target.n_marks
+    if not planned:
+        if plan is not None:
+            raise InvalidInputError(f"method {method!r} is a regulator without a plan: pass plan=None")
+        return
+    if plan is None:
+        raise InvalidInputError(f"method {method!r} needs a plan (PlanResult); got None")
+    if not plan.converged:
+        raise InvalidInputError(f"the plan did not converge (status {plan.status}): {plan.message}")
+    if tuple(plan.image_size) != scene.intrinsics.image_size:
+        raise InvalidInputError(
+            f"the plan is for a {plan.image_size} image, the scene's camera is {scene.intrinsics.image_size}"
+        )
+    if plan.features.shape[1] != n:
+        raise InvalidInputError(f"the plan has {plan.features.shape[1]} points, the target {n} marks")
+
+
+def _check_plan_goal(plan: PlanResult | None, views: CapturedViews) -> None:
+    """A plan must end at the measured desired image (within :data:`PLAN_GOAL_TOLERANCE_PX`)."""
+    if plan is None:
+        return
+    gap = float(np.abs(plan.features[-1] - views.s_goal).max())
+    if gap > PLAN_GOAL_TOLERANCE_PX:
+        raise InvalidInputError(
+            f"the plan ends {gap:.1f} px from the measured desired image (> {PLAN_GOAL_TOLERANCE_PX:g} px): "
+            f"it was made for another scene or desired pose"
+        )
+
+
 # ------------------------------------------------------------------------------------------ the run
 def run_experiment(
     scene: PaperScene,
@@ -164,8 +195,7 @@ def run_experiment(
     servo : ServoConfig, optional
         Gains, timing, tolerances (defaults documented there).
     views : CapturedViews, optional
-        The measured desired and initial images, e.g. the ones the plan was made from. Default: captured
-        now (:func:`~vsplan.sim.views.capture_views` semantics) with this experiment's plant and ``rng``.
+        The measured images (e.g. the plan's). Default: captured now with this plant and ``rng`` (``teach_frames``).
     noise : NoiseSettings, optional
         Measurement noise of the plant during the loop (and the capture, if ``views`` is None).
     rng : numpy.random.Generator, optional
@@ -180,17 +210,16 @@ def run_experiment(
     keep_images : bool
         Keep every rendered frame in ``ServoResult.images``.
     frame_images : bool
-        Attach the rendered frame to every observation, i.e. pass it to ``on_frame`` (for logging),
-        without keeping them all in the result. Implied by ``keep_images``.
+        Attach the rendered frame to every observation (to ``on_frame``, for logging), without keeping them all
+        in the result. Implied by ``keep_images``.
     supersample : int
         Renderer anti-aliasing factor (1 = off).
 
     Returns
     -------
     ServoResult
-        ``metrics`` carries the final pixel error, the final pose error (``final_translation_error_mm``,
-        ``final_rotation_error_deg`` w.r.t. ``scene.wMc_goal``), ``max_tracking_error_px`` (tracking) and
-        the camera-target distances (retreat = ``max_distance_m - initial_distance_m``).
+        ``metrics``: the final pixel and pose errors (w.r.t. ``scene.wMc_goal``), ``max_tracking_error_px``, the
+        camera-target distances; converged by the rule of :func:`noise_rule`'s inputs.
 
     Raises
     ------
@@ -200,28 +229,14 @@ def run_experiment(
         the scene is built: :class:`~vsplan.sim.target.InvalidTargetError`.)
     NotRigidError
         ``eMc_hat`` is not a rigid transform.
-    PointBehindCameraError, PointOutsideImageError
-        A mark is behind the initial / desired camera or outside its image (:func:`check_views`).
-    TargetNotVisibleError
-        A mark is not detected in the captured initial or desired image.
+    PointBehindCameraError, PointOutsideImageError, TargetNotVisibleError
+        A mark behind the initial / desired camera or outside its image (:func:`check_views`), or not detected.
     """
     sv = servo if servo is not None else ServoConfig()
     spec = get_method(method)
     K_hat, d_hat, eMc_hat = _check_estimates(scene, K_hat, d_star_hat, eMc_hat)
     n = scene.target.n_marks  # >= 4: PlanarTarget refuses fewer (InvalidTargetError at scene building)
-    if spec.planned:
-        if plan is None:
-            raise InvalidInputError(f"method {method!r} needs a plan (PlanResult); got None")
-        if not plan.converged:
-            raise InvalidInputError(f"the plan did not converge (status {plan.status}): {plan.message}")
-        if tuple(plan.image_size) != scene.intrinsics.image_size:
-            raise InvalidInputError(
-                f"the plan is for a {plan.image_size} image, the scene's camera is {scene.intrinsics.image_size}"
-            )
-        if plan.features.shape[1] != n:
-            raise InvalidInputError(f"the plan has {plan.features.shape[1]} points, the target {n} marks")
-    elif plan is not None:
-        raise InvalidInputError(f"method {method!r} is a regulator without a plan: pass plan=None")
+    _check_plan(scene, method, spec.planned, plan)
     if views is not None and (views.s_goal.shape != (n, 2) or views.s_init.shape != (n, 2)):
         raise InvalidInputError(f"views must hold ({n}, 2) points, got {views.s_goal.shape} / {views.s_init.shape}")
     check_views(scene)
@@ -230,14 +245,7 @@ def run_experiment(
                        supersample=supersample)  # fmt: skip
     if views is None:
         views = measure_views(plant, scene, keep_images=False, teach_frames=sv.teach_frames)
-    if spec.planned:
-        assert plan is not None
-        gap = float(np.abs(plan.features[-1] - views.s_goal).max())
-        if gap > PLAN_GOAL_TOLERANCE_PX:
-            raise InvalidInputError(
-                f"the plan ends {gap:.1f} px from the measured desired image (> {PLAN_GOAL_TOLERANCE_PX:g} px): "
-                f"it was made for another scene or desired pose"
-            )
+    _check_plan_goal(plan, views)
     knowledge = Knowledge(K_hat, d_hat, scene.oP, scene.intrinsics.image_size)
     inputs = ControllerInputs(knowledge, views.s_goal, plan, sv, current_depth=plant.true_depths)
     controller, _ = make_controller(method, inputs)

@@ -402,8 +402,17 @@ def write_report(out: str | Path) -> Path:
            "Medians are over the converged runs.", ""]
     md.append("![success rate](success_rate.png)")
     _plot_success(table, out / "success_rate.png", name)
+    md += _scenario_md(df, out, name)
+    md += _noise_and_calibration_md(df, out, name)
+    md += _failures_md(df, table, out)
+    path = out / "summary.md"
+    path.write_text("\n".join(md) + "\n")
+    return path
 
-    md += ["", "## Success rate vs rotation angle", ""]
+
+def _scenario_md(df: pd.DataFrame, out: Path, name: str) -> list[str]:
+    """The sections of success vs rotation angle and vs the target's tilt, size and distance (+ figures)."""
+    md = ["", "## Success rate vs rotation angle", ""]
     b = binned_success(df, "rotation_deg")
     if b is None:
         md.append(f"The rotation angle is fixed in this sweep ({df['rotation_deg'].iloc[0]:.1f} deg).")
@@ -425,7 +434,12 @@ def write_report(out: str | Path) -> Path:
         md.append("![success vs target](success_vs_target.png)")
     else:
         md.append("The target's tilt, size and distance are fixed in this sweep.")
+    return md
 
+
+def _noise_and_calibration_md(df: pd.DataFrame, out: Path, name: str) -> list[str]:
+    """The sections of success vs pixel noise (:func:`noise_success`) and vs each calibration error (+ figures)."""
+    md: list[str] = []
     nb = noise_success(df)
     if nb is not None:
         md += ["", "## Success rate vs pixel noise", ""]
@@ -448,8 +462,12 @@ def write_report(out: str | Path) -> Path:
         fixed = ", ".join(f"{c} = {df[c].iloc[0]:g}" for c in CALIBRATION_COLUMNS if c != "noise_px" or nb is None)
         what = "calibration error (the noise: above)" if nb is not None else "calibration error or noise level"
         md.append(f"No {what} varies in this sweep ({fixed}).")
+    return md
 
-    md += ["", "## Failure causes", ""]
+
+def _failures_md(df: pd.DataFrame, table: pd.DataFrame, out: Path) -> list[str]:
+    """The failure-causes section: the outcome figure, planning failures by class, goal-view timeouts, messages."""
+    md = ["", "## Failure causes", ""]
     _plot_failures(table, out / "failure_causes.png")
     md.append("![failure causes](failure_causes.png)")
     fc = failure_classes(df)
@@ -471,9 +489,7 @@ def write_report(out: str | Path) -> Path:
                              for r in fc.itertuples()]))  # fmt: skip
     else:
         md += ["", "No failures."]
-    path = out / "summary.md"
-    path.write_text("\n".join(md) + "\n")
-    return path
+    return md
 
 
 def _binned_md(b: pd.DataFrame, label: str) -> str:
