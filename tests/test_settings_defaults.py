@@ -182,3 +182,20 @@ def test_the_rendered_supersampling_default_is_one_value():
     assert RenderedSpec().supersample == DEFAULT_SUPERSAMPLE
     for fn in (BulletPlant.__init__, run_experiment, capture_views):
         assert inspect.signature(fn).parameters["supersample"].default == DEFAULT_SUPERSAMPLE, fn
+
+
+def test_the_roi_rendering_default_is_one_value():
+    """Rendering only the windows around the tracked marks is the default of the plant, the pipeline's
+    ``[sim] roi``, the experiment, the plant factory and a sweep's ``[rendered] roi``
+    (``vsplan.sim.roi_render.DEFAULT_ROI``); the configs keep their own literal (loading them must not import
+    PyBullet), so this test holds them equal."""
+    from vsplan.config import SimConfig
+    from vsplan.experiment import run_experiment
+    from vsplan.sim.plant import BulletPlant
+    from vsplan.sim.roi_render import DEFAULT_ROI
+    from vsplan.sim.views import make_plant
+    from vsplan.sweep.config import RenderedSpec
+
+    assert RenderedSpec().roi == SimConfig().roi == DEFAULT_ROI
+    for fn in (BulletPlant.__init__, run_experiment, make_plant):
+        assert inspect.signature(fn).parameters["roi"].default == DEFAULT_ROI, fn

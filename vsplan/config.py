@@ -193,6 +193,10 @@ class SimConfig(_Model):
     #: gravity on; ``kinematic``: joints integrated exactly. Default: dynamic for the arms, kinematic for the
     #: gantry (:meth:`ExperimentConfig.actuation`).
     actuation: Literal["dynamic", "kinematic"] | None = None
+    #: Render only the windows around the tracked marks while servoing without logging the frame's image
+    #: (vsplan.sim.roi_render; the detector's pixels are the full frame's). Default:
+    #: vsplan.sim.roi_render.DEFAULT_ROI.
+    roi: bool = True
 
 
 class CalibrationErrorConfig(_Model):

@@ -47,6 +47,7 @@ from vsplan.plant import Plant
 from vsplan.servo.loop import ServoResult, ServoSettings, run_servo
 from vsplan.sim.plant import NoiseSettings
 from vsplan.sim.rendering import DEFAULT_SUPERSAMPLE
+from vsplan.sim.roi_render import DEFAULT_ROI
 from vsplan.sim.scene import PaperScene
 from vsplan.sim.views import CapturedViews, check_views, make_plant, measure_views
 
@@ -115,6 +116,7 @@ def run_experiment(
     keep_images: bool = False,
     frame_images: bool = False,
     supersample: int = DEFAULT_SUPERSAMPLE,
+    roi: bool = DEFAULT_ROI,
 ) -> ServoResult:
     """Build and run one closed-loop experiment on the PyBullet plant.
 
@@ -160,6 +162,9 @@ def run_experiment(
         without keeping them all in the result. Implied by ``keep_images``.
     supersample : int
         Renderer anti-aliasing factor (1 = off).
+    roi : bool
+        Render only the windows around the tracked marks while no frame image is kept
+        (:mod:`vsplan.sim.roi_render`; the same features, bit for bit, on the paper case).
 
     Returns
     -------
@@ -203,7 +208,7 @@ def run_experiment(
     check_views(scene)
 
     plant = make_plant(scene, eMc_hat, sv, noise, rng, keep_images=keep_images or frame_images,
-                       supersample=supersample)  # fmt: skip
+                       supersample=supersample, roi=roi)  # fmt: skip
     if views is None:
         views = measure_views(plant, scene, keep_images=False)
     if spec.planned:

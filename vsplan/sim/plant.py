@@ -20,9 +20,10 @@ from vsplan._types import Array
 from vsplan.camera import Intrinsics, InvalidInputError, project_points
 from vsplan.geometry import check_rigid, inv_pose, transform_points, twist_transform
 from vsplan.plant import ActuationResult, Observation
-from vsplan.sim.mark_regions import disk_pixel_boxes
+from vsplan.sim.mark_regions import DEFAULT_MARGIN_PX, disk_pixel_boxes
 from vsplan.sim.rendering import DEFAULT_SUPERSAMPLE, Lighting, PixelBox, Renderer
 from vsplan.sim.robots import Robot
+from vsplan.sim.roi_render import DEFAULT_MAX_FRACTION, DEFAULT_ROI, mark_windows, render_windows
 from vsplan.sim.target import PlanarTarget
 from vsplan.sim.world import SimWorld
 from vsplan.vision.blobs import BlobDetectorConfig, detect_blobs
@@ -98,6 +99,12 @@ class BulletPlant:
         Hand-eye transform used to convert the camera screw into the flange screw in
         :meth:`apply_camera_twist`, ``eT = twist_transform(eMc_control) T``: the robot controller's
         *estimate* ``eMc-hat`` (e.g. from hand-eye calibration). Default: the true ``eMc``.
+    roi : bool
+        While the marks are tracked and no image is kept, render only the windows around them
+        (:mod:`vsplan.sim.roi_render`; the pixels there are the full frame's, the rest background): the
+        same features at a fraction of the render cost. The full frame at start-up and with ``keep_images``.
+    roi_max_fraction : float
+        Render the full frame when the windows would cover more than this share of it.
 
     Raises
     ------
@@ -127,6 +134,8 @@ class BulletPlant:
         supersample: int = DEFAULT_SUPERSAMPLE,
         eMc_control: ArrayLike | None = None,
         supersample_marks_only: bool = True,
+        roi: bool = DEFAULT_ROI,
+        roi_max_fraction: float = DEFAULT_MAX_FRACTION,
     ) -> None:
         self.eMc = check_rigid(eMc, "eMc").copy()
         self.eMc_control = (
@@ -155,6 +164,8 @@ class BulletPlant:
             world.client, intrinsics, near=near, far=far, lighting=lighting, supersample=supersample
         )
         self.supersample_marks_only = bool(supersample_marks_only)
+        self.roi = bool(roi)
+        self.roi_max_fraction = float(roi_max_fraction)
         self.tracker = MarkTracker(target.n_marks, gate=gate)
         self._eVc = twist_transform(self.eMc_control)
         self._reference = None if reference is None else self._check_reference(reference)
@@ -191,19 +202,46 @@ class BulletPlant:
         self.tracker.reset()
         self._reference = None if reference is None else self._check_reference(reference)
 
-    def render(self, wMc: ArrayLike | None = None) -> NDArray[np.uint8]:
-        """Rendered RGB image (H, W, 3) uint8 at ``wMc`` (default: the current camera pose), no noise."""
+    def render(self, wMc: ArrayLike | None = None, windows: list[PixelBox] | None = None) -> NDArray[np.uint8]:
+        """Rendered RGB image (H, W, 3) uint8 at ``wMc`` (default: the current camera pose), no noise.
+
+        With ``windows`` (:meth:`detection_windows`) only their pixels are rendered
+        (:func:`~vsplan.sim.roi_render.render_windows`), the rest is the background.
+        """
         wMc = self.camera_pose() if wMc is None else check_rigid(wMc, "wMc")
-        return self.renderer.render(wMc, self._supersample_regions(wMc))
+        regions = self._supersample_regions(wMc)
+        if windows is None:
+            return self.renderer.render(wMc, regions)
+        return render_windows(self.renderer, wMc, windows, regions)
+
+    def _disk_boxes(self, wMc: Array) -> list[PixelBox]:
+        """The target's disk boxes at ``wMc`` (:func:`~vsplan.sim.mark_regions.disk_pixel_boxes`), px."""
+        if not self.target.body_ids:  # target removed (e.g. the calibration's chessboard views)
+            return []
+        cMo = inv_pose(wMc) @ self.target.wMo
+        return disk_pixel_boxes(cMo, self.target.oP, self.target.disk_radius, self.K, self.image_size)
 
     def _supersample_regions(self, wMc: Array) -> list[PixelBox] | None:
         """The boxes around the target's disks to supersample at ``wMc``, or None for the whole frame."""
         if self.renderer.supersample == 1 or not self.supersample_marks_only:
             return None
-        if not self.target.body_ids:  # target removed (e.g. the calibration's chessboard views)
-            return []
-        cMo = inv_pose(wMc) @ self.target.wMo
-        return disk_pixel_boxes(cMo, self.target.oP, self.target.disk_radius, self.K, self.image_size)
+        return self._disk_boxes(wMc)
+
+    def detection_windows(self, wMc: Array) -> list[PixelBox] | None:
+        """The windows the detector needs at ``wMc`` while the marks are tracked, or None for the full frame.
+
+        None unless ``roi``, the tracks are initialised, no image is kept and the renderer has a background;
+        else :func:`~vsplan.sim.roi_render.mark_windows` of the disk boxes at ``wMc`` and the tracker's
+        predictions (its gate, the detector's ring :data:`~vsplan.sim.mark_regions.DEFAULT_MARGIN_PX`).
+        """
+        if not (self.roi and self.tracker.initialized and not self.keep_images and self.target.body_ids):
+            return None
+        if self.renderer.background is None:
+            return None
+        track = self.last_track
+        pred = None if track is None else (track.predicted if track.predicted is not None else track.features)
+        return mark_windows(self._disk_boxes(wMc), pred, self.tracker.gate, DEFAULT_MARGIN_PX, self.image_size,
+                            self.roi_max_fraction)  # fmt: skip
 
     def observe(self) -> Observation:
         """Render at the current camera pose, detect the blobs and track the marks.
@@ -214,7 +252,8 @@ class BulletPlant:
             ``features`` (N, 2) px in the target's mark order (NaN for marks not measured), ``lost``
             with the reasons and frame index, ``image`` when ``keep_images``.
         """
-        image = self.render()
+        wMc = self.camera_pose()
+        image = self.render(wMc, self.detection_windows(wMc))
         detect_img = image
         if self.noise.image_std > 0:
             assert self.rng is not None

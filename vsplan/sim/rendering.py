@@ -231,7 +231,7 @@ class Renderer:
         ndarray, shape (H, W, 3), uint8
             Row 0 is the top of the image (``v = 0``).
         """
-        view = _column_major(opengl_view_matrix(wMc))
+        view = self.view_matrix(wMc)
         s = self.supersample
         if s == 1 or regions is None:
             return self._render_view(view, self._render_intrinsics, self._proj, s)
@@ -240,10 +240,23 @@ class Renderer:
         for x0, y0, x1, y1 in regions:
             if not (0 <= x0 < x1 <= W and 0 <= y0 < y1 <= H):
                 raise InvalidInputError(f"region {(x0, y0, x1, y1)} is not inside the {W}x{H} image")
-            hi = supersampled_intrinsics(crop_intrinsics(self.intrinsics, x0, y0, x1, y1), s)
-            proj = _column_major(opengl_projection_matrix(hi, self.near, self.far))
-            rgb[y0:y1, x0:x1] = self._render_view(view, hi, proj, s)
+            rgb[y0:y1, x0:x1] = self.render_crop(view, (x0, y0, x1, y1), s)
         return rgb
+
+    def view_matrix(self, wMc: ArrayLike) -> list[float]:
+        """The OpenGL view matrix of the optical pose ``wMc`` (4, 4) in PyBullet's column-major list."""
+        return _column_major(opengl_view_matrix(wMc))
+
+    def render_crop(self, view: list[float], box: PixelBox, s: int) -> NDArray[np.uint8]:
+        """The pixels ``box = (x0, y0, x1, y1)`` of the frame, ``s x s`` samples each, shape (y1-y0, x1-x0, 3).
+
+        One TinyRenderer call through the off-axis projection of the crop (:func:`crop_intrinsics`, then
+        :func:`supersampled_intrinsics`): the samples are those of the full frame at that density.
+        """
+        x0, y0, x1, y1 = box
+        crop = supersampled_intrinsics(crop_intrinsics(self.intrinsics, x0, y0, x1, y1), s)
+        proj = _column_major(opengl_projection_matrix(crop, self.near, self.far))
+        return self._render_view(view, crop, proj, s)
 
     def _render_view(self, view: list[float], intrinsics: Intrinsics, proj: list[float],
                      s: int) -> NDArray[np.uint8]:

@@ -21,6 +21,7 @@ from vsplan.errors import PointBehindCameraError, PointOutsideImageError, Target
 from vsplan.geometry import inv_pose, transform_points
 from vsplan.sim.plant import BulletPlant, NoiseSettings
 from vsplan.sim.rendering import DEFAULT_SUPERSAMPLE
+from vsplan.sim.roi_render import DEFAULT_ROI
 from vsplan.sim.scene import PaperScene
 
 
@@ -93,6 +94,7 @@ def make_plant(
     *,
     keep_images: bool = False,
     supersample: int = DEFAULT_SUPERSAMPLE,
+    roi: bool = DEFAULT_ROI,
 ) -> BulletPlant:
     """The :class:`BulletPlant` of an experiment: true ``K`` and ``eMc`` render, ``eMc_hat`` controls.
 
@@ -110,11 +112,14 @@ def make_plant(
         Attach the rendered image to every observation.
     supersample : int
         Anti-aliasing factor of the renderer (1 = off).
+    roi : bool
+        Render only the windows around the tracked marks (:mod:`vsplan.sim.roi_render`) when no image is kept.
     """
     sv = servo if servo is not None else ServoConfig()
     return scene.make_plant(
         dt=sv.dt, substeps=sv.substeps, noise=noise, rng=rng, gate=sv.gate(scene.intrinsics.width),
         damping=sv.dls_damping, keep_images=keep_images, eMc_control=eMc_hat, supersample=supersample,
+        roi=roi,
     )  # fmt: skip
 
 

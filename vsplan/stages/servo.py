@@ -181,6 +181,7 @@ def run_servo_stage(
                     calib.d_star_hat, calib.eMc_used, cfg.servo, views=views, noise=noise,
                     rng=rng if noise is not None else None, on_frame=on_frame,
                     wrap_plant=wrap_plant if faults.enabled else None, frame_images=every > 0,
+                    roi=cfg.sim.roi,
                 )
             if wrapped:
                 flog = wrapped[0].log

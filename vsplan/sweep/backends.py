@@ -245,7 +245,8 @@ class RenderedBackend:
             result = run_experiment(
                 self.scene, method, plan, self.sc.K_hat, self.sc.d_star_hat, self.eMc_hat, self.cfg.servo,
                 views=self._views, noise=self.noise, rng=self._rng(STREAM_NOISE),
-                supersample=self.cfg.rendered.supersample, wrap_plant=wrap if faults.enabled else None,
+                supersample=self.cfg.rendered.supersample, roi=self.cfg.rendered.roi,
+                wrap_plant=wrap if faults.enabled else None,
             )  # fmt: skip
         finally:
             for w in wrapped:  # the next method starts with every mark visible

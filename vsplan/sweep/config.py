@@ -405,6 +405,10 @@ class RenderedSpec(_Model):
     #: 1 = one sample per pixel (TinyRenderer's point sampling: ~0.10 px of centroid error).
     #: Default: vsplan.sim.rendering.DEFAULT_SUPERSAMPLE.
     supersample: Annotated[int, Field(ge=1, le=4)] = 2
+    #: Render only the windows around the tracked marks while servoing, the rest filled with the background
+    #: (vsplan.sim.roi_render): the detector's pixels are the full frame's, so the rows are the same.
+    #: Default: vsplan.sim.roi_render.DEFAULT_ROI.
+    roi: bool = True
 
 
 class OccludersSpec(_Model):
