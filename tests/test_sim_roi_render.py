@@ -9,7 +9,9 @@ supersampled disk boxes inside it, the same crops as the full frame's. Measured 
   are made an even number of pixels wide; even-width crops differed from the full frame in at most 2 edge
   pixels of 60, none at the disks (their boxes are the full frame's own crops);
 - the paper case's closed loop at 320x240 gives the same measured features at every frame, bit for bit,
-  with the windows as with the full frame.
+  with the windows as with the full frame;
+- with one sample per pixel the window's crop rasterizes the disks' outlines differently (11 pixels, 0.013 px
+  of centroid on the paper case's goal view at 640x480): the plant then renders the full frame.
 """
 
 from __future__ import annotations
@@ -102,6 +104,19 @@ def test_window_pixels_are_the_full_frames_bit_for_bit(world):
         inside = _covered(windows, (H, W))
         assert np.array_equal(roi[inside], full[inside])  # measured: 0 differing pixels
         assert np.all(roi[~inside] == r.background)
+
+
+def test_the_plant_renders_windows_only_where_the_disks_are_the_full_frames_crops():
+    with build_paper_scene(320, 240, robot="gantry") as scene:
+        for supersample, marks_only, expected in ((2, True, True), (1, True, False), (2, False, False)):
+            plant = scene.make_plant(keep_images=False, supersample=supersample, supersample_marks_only=marks_only)
+            plant.move_camera_to(scene.wMc_goal, q0=scene.q_goal)
+            wMc = plant.camera_pose()
+            assert plant.detection_windows(wMc) is None  # start-up: the full frame
+            assert plant.observe().lost is None
+            assert (plant.detection_windows(wMc) is not None) == expected, (supersample, marks_only)
+            plant.keep_images = True  # an image kept (logged): the full frame
+            assert plant.detection_windows(wMc) is None
 
 
 def test_render_windows_refuses_a_window_outside_the_image(world):

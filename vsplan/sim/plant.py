@@ -230,13 +230,16 @@ class BulletPlant:
     def detection_windows(self, wMc: Array) -> list[PixelBox] | None:
         """The windows the detector needs at ``wMc`` while the marks are tracked, or None for the full frame.
 
-        None unless ``roi``, the tracks are initialised, no image is kept and the renderer has a background;
-        else :func:`~vsplan.sim.roi_render.mark_windows` of the disk boxes at ``wMc`` and the tracker's
-        predictions (its gate, the detector's ring :data:`~vsplan.sim.mark_regions.DEFAULT_MARGIN_PX`).
+        None unless ``roi``, the tracks are initialised, no image is kept, the renderer has a background and
+        supersamples the disk boxes only; else :func:`~vsplan.sim.roi_render.mark_windows` of the disk boxes
+        at ``wMc`` and the tracker's predictions (its gate, the detector's ring
+        :data:`~vsplan.sim.mark_regions.DEFAULT_MARGIN_PX`). The disks' pixels are then those of the full
+        frame's own crops; with one sample per pixel the window's crop rasterizes the disks' outlines
+        differently (11 pixels, 0.013 px of centroid on the paper case's goal view at 640x480).
         """
         if not (self.roi and self.tracker.initialized and not self.keep_images and self.target.body_ids):
             return None
-        if self.renderer.background is None:
+        if self.renderer.background is None or self._supersample_regions(wMc) is None:
             return None
         track = self.last_track
         pred = None if track is None else (track.predicted if track.predicted is not None else track.features)
