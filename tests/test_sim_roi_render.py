@@ -62,16 +62,20 @@ def test_merge_boxes_gives_disjoint_even_boxes_holding_every_input():
 def test_mark_windows_hold_the_disks_and_the_search_boxes_or_fall_back():
     disks = [(10, 10, 21, 21), (100, 100, 111, 111)]
     pred = np.array([[15.0, 15.0], [140.0, 100.0]])
-    win = mark_windows(disks, pred, 15.0, 4.0, (W, H))
+    win = mark_windows(disks, pred, 24.5, (W, H))
     assert win is not None
     cov = _covered(win, (H, W))
     assert np.all(cov[_covered(disks, (H, W))])
-    for p in pred:  # the tracker's search box: gate + half the disk box + margin around the prediction
-        assert np.all(cov[_covered([search_box(p, 15.0 + 5.5 + 4.0, (W, H))], (H, W))])
-    assert mark_windows(disks, pred, 100.0, 4.0, (W, H)) is None  # two 250 px boxes cover most of the frame
-    assert mark_windows(disks, np.array([[np.nan, np.nan]]), 15.0, 4.0, (W, H)) == merge_boxes(disks, W)
+    for p in pred:  # the detector's search box around each prediction
+        assert np.all(cov[_covered([search_box(p, 24.5, (W, H))], (H, W))])
+    padded = mark_windows(disks, None, None, (W, H), pad_px=3)
+    assert padded is not None and np.all(_covered(padded, (H, W))[_covered([(7, 7, 24, 24)], (H, W))])
+    assert mark_windows(disks, pred, 120.0, (W, H)) is None  # two 240 px boxes cover most of the frame
+    assert mark_windows(disks, np.array([[np.nan, np.nan]]), 24.5, (W, H)) == merge_boxes(disks, W)
     with pytest.raises(InvalidInputError, match="max_fraction"):
-        mark_windows(disks, pred, 15.0, 4.0, (W, H), max_fraction=0.0)
+        mark_windows(disks, pred, 24.5, (W, H), max_fraction=0.0)
+    with pytest.raises(InvalidInputError, match="half_sizes"):
+        mark_windows(disks, pred, -1.0, (W, H))
 
 
 @pytest.fixture(scope="module")
@@ -98,7 +102,7 @@ def test_window_pixels_are_the_full_frames_bit_for_bit(world):
     for wMc in _views(8):
         regions = disk_pixel_boxes(inv_pose(wMc) @ W_M_O, O_P, RADIUS, INTR.K, (W, H))
         pred = np.array([[(b[0] + b[2]) / 2, (b[1] + b[3]) / 2] for b in regions]) + rng.normal(0, 3, (len(regions), 2))
-        windows = mark_windows(regions, pred, 6.0, 4.0, (W, H), max_fraction=1.0)
+        windows = mark_windows(regions, pred, 10.0, (W, H), max_fraction=1.0)
         assert windows is not None
         full, roi = r.render(wMc, regions), render_windows(r, wMc, windows, regions)
         inside = _covered(windows, (H, W))

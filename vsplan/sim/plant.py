@@ -232,19 +232,22 @@ class BulletPlant:
 
         None unless ``roi``, the tracks are initialised, no image is kept, the renderer has a background and
         supersamples the disk boxes only; else :func:`~vsplan.sim.roi_render.mark_windows` of the disk boxes
-        at ``wMc`` and the tracker's predictions (its gate, the detector's ring
-        :data:`~vsplan.sim.mark_regions.DEFAULT_MARGIN_PX`). The disks' pixels are then those of the full
-        frame's own crops; with one sample per pixel the window's crop rasterizes the disks' outlines
-        differently (11 pixels, 0.013 px of centroid on the paper case's goal view at 640x480).
+        at ``wMc`` and boxes around the tracker's predictions of half-size ``gate + e / 2 + m`` (``e`` the
+        largest disk box's side, ``m`` the detector's ring :data:`~vsplan.sim.mark_regions.DEFAULT_MARGIN_PX`).
+        The disks' pixels are then those of the full frame's own crops; with one sample per pixel the
+        window's crop rasterizes the disks' outlines differently (11 pixels, 0.013 px of centroid on the
+        paper case's goal view at 640x480).
         """
         if not (self.roi and self.tracker.initialized and not self.keep_images and self.target.body_ids):
             return None
         if self.renderer.background is None or self._supersample_regions(wMc) is None:
             return None
+        disks = self._disk_boxes(wMc)
         track = self.last_track
         pred = None if track is None else (track.predicted if track.predicted is not None else track.features)
-        return mark_windows(self._disk_boxes(wMc), pred, self.tracker.gate, DEFAULT_MARGIN_PX, self.image_size,
-                            self.roi_max_fraction)  # fmt: skip
+        extent = max((max(b[2] - b[0], b[3] - b[1]) for b in disks), default=0)
+        half = self.tracker.gate + 0.5 * extent + DEFAULT_MARGIN_PX
+        return mark_windows(disks, pred, half, self.image_size, self.roi_max_fraction)
 
     def observe(self) -> Observation:
         """Render at the current camera pose, detect the blobs and track the marks.

@@ -108,34 +108,36 @@ def search_box(center: ArrayLike, half_size: float, image_size: tuple[int, int])
 
 def mark_windows(
     disk_boxes: Sequence[PixelBox],
-    predicted: ArrayLike | None,
-    gate_px: float,
-    margin_px: float,
+    centers: ArrayLike | None,
+    half_sizes: ArrayLike | None,
     image_size: tuple[int, int],
     max_fraction: float = DEFAULT_MAX_FRACTION,
+    pad_px: int = 0,
 ) -> list[PixelBox] | None:
     """The windows to render while the marks are tracked, or None for the full frame.
 
     Each disk's box at the true pose (its projected outline plus the detector's ring) is kept; each
-    tracked mark adds the box the tracker searches, centred on its prediction ``p_i`` with half-size
+    tracked mark ``i`` adds the box the detector searches, the pixels within ``h_i`` of its prediction
+    ``p_i`` (:func:`search_box`; the plant's ``h_i = g + e_i / 2 + m``: the gate, half the mark's extent, a
+    margin). Every box grows by ``pad_px`` (the reach of a filter applied to the image before detection),
+    then they are merged and made an even number of pixels wide (:func:`merge_boxes`):
 
-    .. math:: h_i = g + \\tfrac{1}{2} e_i + m
-
-    (``g`` the gate, ``e_i`` the largest side of the mark's disk box, ``m`` the margin, px). The boxes are
-    merged and made an even number of pixels wide (:func:`merge_boxes`).
+    .. math:: \\mathcal{W} = \\operatorname{merge}\\Big(\\bigcup_i B_i \\cup S(p_i, h_i)\\Big)
 
     Parameters
     ----------
     disk_boxes : sequence of (x0, y0, x1, y1)
         The disks' boxes at the true pose, one per mark in the image (px).
-    predicted : array_like, shape (N, 2), optional
-        Where the tracker expects each mark (px; NaN rows skipped); None: the disk boxes only.
-    gate_px, margin_px : float
-        Tracking gate and margin (px, >= 0).
+    centers : array_like, shape (N, 2), optional
+        Where the detector looks for each mark (px; NaN rows skipped); None: the disk boxes only.
+    half_sizes : array_like, shape (N,), optional
+        The search boxes' half-sizes (px, >= 0); required with ``centers``.
     image_size : tuple of int
         ``(W, H)`` (px).
     max_fraction : float
         The windows' largest share of the frame, in (0, 1].
+    pad_px : int
+        Pixels added around every box (>= 0).
 
     Returns
     -------
@@ -144,17 +146,19 @@ def mark_windows(
     """
     if not (0.0 < max_fraction <= 1.0):
         raise InvalidInputError(f"max_fraction must be in (0, 1], got {max_fraction}")
-    if not (gate_px >= 0 and margin_px >= 0):
-        raise InvalidInputError(f"gate_px and margin_px must be >= 0 px, got {gate_px}, {margin_px}")
-    boxes = [tuple(b) for b in disk_boxes]
-    if predicted is not None:
-        extent = max((max(b[2] - b[0], b[3] - b[1]) for b in boxes), default=0)
-        for p in np.atleast_2d(np.asarray(predicted, dtype=float)):
-            box = search_box(p, gate_px + 0.5 * extent + margin_px, image_size)
-            if box is not None:
-                boxes.append(box)
     W, H = int(image_size[0]), int(image_size[1])
-    merged = merge_boxes(boxes, W)  # type: ignore[arg-type]
+    boxes = [(int(b[0]), int(b[1]), int(b[2]), int(b[3])) for b in disk_boxes]
+    if centers is not None:
+        P = np.atleast_2d(np.asarray(centers, dtype=float))
+        h = np.broadcast_to(np.asarray(half_sizes, dtype=float), (len(P),))
+        if np.any(h < 0):
+            raise InvalidInputError(f"half_sizes must be >= 0 px, got {h}")
+        boxes += [b for b in (search_box(p, hi, image_size) for p, hi in zip(P, h, strict=True)) if b is not None]
+    if pad_px < 0:
+        raise InvalidInputError(f"pad_px must be >= 0, got {pad_px}")
+    d = int(pad_px)
+    boxes = [(max(b[0] - d, 0), max(b[1] - d, 0), min(b[2] + d, W), min(b[3] + d, H)) for b in boxes]
+    merged = merge_boxes(boxes, W)
     if sum((b[2] - b[0]) * (b[3] - b[1]) for b in merged) > max_fraction * W * H:
         return None
     return merged
