@@ -9,6 +9,7 @@ the rounds' ratios: the machine's speed drifts); the features of both images are
 Usage: ``python experiments/benchmarks/render_speed.py [--repeats N] [--rounds R] [--supersample S] [--json]``
 (``--json``: the table on stderr, one JSON object on stdout: ``render_ms_640x480_goal``, ...,
 ``roi_speedup_640x480_goal`` (full render + detection over windows render + detection),
+``roi_render_speedup_640x480_goal`` (the renders alone),
 ``roi_features_equal_640x480_goal`` (bool), ``roi_area_fraction_640x480_goal``).
 """
 
@@ -75,20 +76,25 @@ def _features(img: np.ndarray) -> np.ndarray:
     return c[np.lexsort((c[:, 1], c[:, 0]))]
 
 
-def _interleaved(plant, wMc: np.ndarray, rounds: int, repeats: int) -> tuple[float, float, float]:
-    """Median ms of full-frame and windowed render + detection over interleaved rounds, and the median ratio."""
-    full_ms, roi_ms, ratios = [], [], []
+def _interleaved(plant, wMc: np.ndarray, rounds: int, repeats: int) -> dict[str, float]:
+    """Medians over interleaved rounds: ms of the full-frame and windowed render (+ detection), their ratios."""
+    t: dict[str, list[float]] = {k: [] for k in ("full", "roi", "full_render", "roi_render")}
     for _ in range(rounds):
-        full_ms.append(_ms(lambda: detect_blobs(plant.render(wMc)), repeats))
-        roi_ms.append(_ms(lambda: detect_blobs(plant.render(wMc, plant.detection_windows(wMc))), repeats))
-        ratios.append(full_ms[-1] / roi_ms[-1])
-    return float(np.median(full_ms)), float(np.median(roi_ms)), float(np.median(ratios))
+        t["full"].append(_ms(lambda: detect_blobs(plant.render(wMc)), repeats))
+        t["roi"].append(_ms(lambda: detect_blobs(plant.render(wMc, plant.detection_windows(wMc))), repeats))
+        t["full_render"].append(_ms(lambda: plant.render(wMc), repeats))
+        t["roi_render"].append(_ms(lambda: plant.render(wMc, plant.detection_windows(wMc)), repeats))
+    out = {k: float(np.median(v)) for k, v in t.items()}
+    out["ratio"] = float(np.median(np.divide(t["full"], t["roi"])))
+    out["render_ratio"] = float(np.median(np.divide(t["full_render"], t["roi_render"])))
+    return out
 
 
 def run_roi(args: argparse.Namespace, figures: dict) -> None:
     """Part 2: windows vs full frame (render + detection) on the paper case at 640x480, interleaved rounds."""
     print(f"\nregion of interest, paper case 640x480, {args.rounds} interleaved rounds of {args.repeats} frames")
-    print(f"{'pose':>5} {'area':>6} {'full ms':>8} {'roi ms':>8} {'ratio':>6} {'features':>9}")
+    print(f"{'pose':>5} {'area':>6} {'full ms':>8} {'roi ms':>8} {'ratio':>6} {'render ms':>9} {'roi ms':>8} "
+          f"{'ratio':>6} {'features':>9}   (ms: render + blob detection, then render alone)")
     with build_paper_scene(640, 480, robot=args.robot) as scene:
         plant = scene.make_plant(supersample=args.supersample, keep_images=False, roi=True)
         for name, wMc, q0 in (("goal", scene.wMc_goal, scene.q_goal), ("init", scene.wMc_init, scene.q_init)):
@@ -99,11 +105,15 @@ def run_roi(args: argparse.Namespace, figures: dict) -> None:
             assert windows is not None, "the plant renders the full frame here (supersample 1, or most of it)"
             area = sum((b[2] - b[0]) * (b[3] - b[1]) for b in windows) / (640 * 480)
             equal = bool(np.array_equal(_features(plant.render(wMc)), _features(plant.render(wMc, windows))))
-            f, r, q = _interleaved(plant, wMc, args.rounds, args.repeats)
-            print(f"{name:>5} {area:6.3f} {f:8.1f} {r:8.1f} {q:6.2f} {'equal' if equal else 'DIFFER':>9}")
+            m = _interleaved(plant, wMc, args.rounds, args.repeats)
+            print(f"{name:>5} {area:6.3f} {m['full']:8.1f} {m['roi']:8.1f} {m['ratio']:6.2f} "
+                  f"{m['full_render']:9.1f} {m['roi_render']:8.1f} {m['render_ratio']:6.2f} "
+                  f"{'equal' if equal else 'DIFFER':>9}")  # fmt: skip
             tag = f"640x480_{name}"
-            figures.update({f"roi_full_ms_{tag}": f, f"roi_ms_{tag}": r, f"roi_speedup_{tag}": q,
-                            f"roi_features_equal_{tag}": equal, f"roi_area_fraction_{tag}": area})  # fmt: skip
+            figures.update({f"roi_{k}_{tag}": v for k, v in (
+                ("full_ms", m["full"]), ("ms", m["roi"]), ("speedup", m["ratio"]),
+                ("render_full_ms", m["full_render"]), ("render_ms", m["roi_render"]),
+                ("render_speedup", m["render_ratio"]), ("features_equal", equal), ("area_fraction", area))})
 
 
 if __name__ == "__main__":

@@ -204,6 +204,7 @@ class Renderer:
         self._render_intrinsics = supersampled_intrinsics(intrinsics, self.supersample)
         self._proj = _column_major(opengl_projection_matrix(self._render_intrinsics, self.near, self.far))
         self._proj_base = _column_major(opengl_projection_matrix(intrinsics, self.near, self.far))
+        self._background_frame: NDArray[np.uint8] | None = None
 
     def render(self, wMc: ArrayLike, regions: Sequence[PixelBox] | None = None) -> NDArray[np.uint8]:
         """Render the RGB image seen from the optical camera pose ``wMc``.
@@ -242,6 +243,23 @@ class Renderer:
                 raise InvalidInputError(f"region {(x0, y0, x1, y1)} is not inside the {W}x{H} image")
             rgb[y0:y1, x0:x1] = self.render_crop(view, (x0, y0, x1, y1), s)
         return rgb
+
+    def background_frame(self) -> NDArray[np.uint8]:
+        """A new (H, W, 3) uint8 frame of the background colour (a copy of a cached one: filling a frame by
+        broadcasting the RGB triple costs ~7.5 ms at 640x480, the copy ~0.02 ms).
+
+        Raises
+        ------
+        InvalidInputError
+            If the renderer has no background colour.
+        """
+        if self.background is None:
+            raise InvalidInputError("the renderer has no background colour (background=None)")
+        if self._background_frame is None:
+            W, H = self.intrinsics.image_size
+            self._background_frame = np.empty((H, W, 3), dtype=np.uint8)
+            self._background_frame[:] = self.background
+        return self._background_frame.copy()
 
     def view_matrix(self, wMc: ArrayLike) -> list[float]:
         """The OpenGL view matrix of the optical pose ``wMc`` (4, 4) in PyBullet's column-major list."""

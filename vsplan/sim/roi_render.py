@@ -204,8 +204,7 @@ def render_windows(
     if renderer.background is None:
         raise InvalidInputError("render_windows needs a renderer with a background colour")
     W, H = renderer.intrinsics.image_size
-    rgb = np.empty((H, W, 3), dtype=np.uint8)
-    rgb[:] = renderer.background
+    rgb = renderer.background_frame()
     view = renderer.view_matrix(wMc)
     s = renderer.supersample
     whole = s > 1 and regions is None  # the full frame is supersampled everywhere
