@@ -22,6 +22,7 @@ from vsplan.geometry import inv_pose, transform_points
 from vsplan.plant import Observation
 from vsplan.sim.plant import BulletPlant, NoiseSettings
 from vsplan.sim.rendering import DEFAULT_SUPERSAMPLE
+from vsplan.sim.roi_render import DEFAULT_ROI
 from vsplan.sim.scene import PaperScene
 from vsplan.teach import teach_view
 
@@ -102,6 +103,7 @@ def make_plant(
     *,
     keep_images: bool = False,
     supersample: int = DEFAULT_SUPERSAMPLE,
+    roi: bool = DEFAULT_ROI,
 ) -> BulletPlant:
     """The :class:`BulletPlant` of an experiment: true ``K`` and ``eMc`` render, ``eMc_hat`` controls.
 
@@ -119,11 +121,14 @@ def make_plant(
         Attach the rendered image to every observation.
     supersample : int
         Anti-aliasing factor of the renderer (1 = off).
+    roi : bool
+        Render only the windows around the tracked marks (:mod:`vsplan.sim.roi_render`) when no image is kept.
     """
     sv = servo if servo is not None else ServoConfig()
     return scene.make_plant(
         dt=sv.dt, substeps=sv.substeps, noise=noise, rng=rng, gate=sv.gate(scene.intrinsics.width),
         damping=sv.dls_damping, keep_images=keep_images, eMc_control=eMc_hat, supersample=supersample,
+        roi=roi,
     )  # fmt: skip
 
 
