@@ -186,6 +186,50 @@ class SceneConfig(_Model):
         return v
 
 
+#: ``cv2.aruco``'s predefined dictionaries (the ArUco and AprilTag families) and their number of markers
+#: (``tests/test_fiducials.py`` holds this table equal to cv2.aruco's).
+ARUCO_DICTIONARY_SIZES: dict[str, int] = {
+    **{f"DICT_{b}X{b}_{n}": n for b in (4, 5, 6, 7) for n in (50, 100, 250, 1000)},
+    "DICT_ARUCO_ORIGINAL": 1024, "DICT_APRILTAG_16h5": 30, "DICT_APRILTAG_25h9": 35, "DICT_APRILTAG_36h10": 2320,
+    "DICT_APRILTAG_36h11": 587, "DICT_ARUCO_MIP_36h12": 250,
+}  # fmt: skip
+
+
+class TargetConfig(_Model):
+    """What the target looks like: white disks (the paper's) or one square fiducial marker.
+
+    ``kind = "aruco"``: a white plate printed with one marker of a ``cv2.aruco`` dictionary (ArUco or AprilTag
+    family, :mod:`vsplan.vision.fiducials`), the marker's side the square's (an experiment's
+    ``scene.target_side_m``, a sweep's ``target.side_mm``); its four corners are the features (detected by id,
+    sub-pixel refined), in the order and at the positions of the disks of the square target.
+    """
+
+    #: "disks": white disks on a dark plate, found by thresholding and tracked; "aruco": one fiducial marker.
+    kind: Literal["disks", "aruco"] = "disks"
+    #: The marker's cv2.aruco dictionary (kind = "aruco"): DICT_{4,5,6,7}X{4,5,6,7}_{50,100,250,1000},
+    #: DICT_ARUCO_ORIGINAL, DICT_APRILTAG_16h5 / 25h9 / 36h10 / 36h11, DICT_ARUCO_MIP_36h12.
+    dictionary: str = "DICT_4X4_50"
+    #: The marker's id in the dictionary.
+    marker_id: Annotated[int, Field(ge=0)] = 0
+    #: White margin around the marker's black border, in modules (bit cells); the planner keeps the corners
+    #: this far inside the image, as it keeps a disk's radius.
+    quiet_zone_modules: Annotated[float, Field(gt=0, le=10, allow_inf_nan=False)] = 1.0
+
+    @field_validator("dictionary")
+    @classmethod
+    def _known_dictionary(cls, v: str) -> str:
+        if v not in ARUCO_DICTIONARY_SIZES:
+            raise ValueError(f"{v!r} is not a cv2.aruco dictionary; one of {', '.join(ARUCO_DICTIONARY_SIZES)}")
+        return v
+
+    @model_validator(mode="after")
+    def _known_marker(self) -> TargetConfig:
+        n = ARUCO_DICTIONARY_SIZES[self.dictionary]
+        if self.marker_id >= n:
+            raise ValueError(f"marker_id {self.marker_id} is not in {self.dictionary} (ids 0-{n - 1})")
+        return self
+
+
 class SimConfig(_Model):
     """How the simulator moves the robot (:class:`vsplan.sim.robots.Robot`)."""
 
@@ -563,6 +607,7 @@ class ExperimentConfig(_Model):
     seed: Annotated[int, Field(ge=0)] = 0
     camera: CameraConfig = CameraConfig()
     scene: SceneConfig = SceneConfig()
+    target: TargetConfig = TargetConfig()
     sim: SimConfig = SimConfig()
     calibrate: CalibrateConfig = CalibrateConfig()
     plan: PlanConfig = PlanConfig()
@@ -580,6 +625,11 @@ class ExperimentConfig(_Model):
     @model_validator(mode="after")
     def _consistent(self) -> ExperimentConfig:
         n_marks = 4 if self.scene.marks_m is None else len(self.scene.marks_m)
+        if self.target.kind == "aruco" and self.scene.marks_m is not None:
+            raise ValueError("scene.marks_m: a target.kind = 'aruco' target's features are its marker's four "
+                             "corners (side scene.target_side_m); remove marks_m")
+        if self.target.kind == "aruco" and self.faults.occluded_marks:
+            raise ValueError("faults.occlude_mark hides a disk; a target.kind = 'aruco' marker has none")
         if any(j >= n_marks for j in self.faults.occluded_marks):
             raise ValueError(f"faults.occlude_mark = {self.faults.occlude_mark}: the target has {n_marks} marks")
         if self.servo.method == "tracking" and self.plan.method == "none":

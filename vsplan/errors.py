@@ -15,6 +15,7 @@
         UnreachablePoseError                a camera pose outside the robot's workspace
         URDFError                           a URDF that cannot be read as a serial chain
         TargetNotVisibleError               a captured image does not show every mark
+          FiducialNotFoundError             a fiducial marker not found in an image (the cause named)
         StageInputError                     a stage's input (previous log, scene, config) is unusable
           OutputExistsError                 a stage would overwrite its output without --force
           SceneConfigError                  the config's scene cannot be built or seen
@@ -94,6 +95,10 @@ class URDFError(InvalidInputError):
 
 class TargetNotVisibleError(InvalidInputError):
     """A captured initial or desired image does not show every mark (the tracker's reason is given)."""
+
+
+class FiducialNotFoundError(TargetNotVisibleError):
+    """A fiducial marker not found in an image: no candidate square, other ids only, or its id twice."""
 
 
 class StageInputError(InvalidInputError):
@@ -193,6 +198,7 @@ __all__ = [
     "CalibrationError",
     "ConfigError",
     "DegenerateGeometryError",
+    "FiducialNotFoundError",
     "InvalidInputError",
     "InvalidTargetError",
     "LiveViewError",

@@ -93,7 +93,7 @@ def plan_from_views(
         Planner settings (defaults: :class:`~vsplan.config.PlannerConfig`'s).
     """
     kn = Knowledge(np.asarray(K_hat, dtype=float), float(d_star_hat), scene.oP, scene.intrinsics.image_size,
-                   mark_radius_m=scene.target.disk_radius)  # the rendered disks stay off the border
+                   mark_radius_m=scene.target.clearance_m)  # the rendered disks (marker's quiet zone) stay inside
     return plan_method(method, kn, views.s_init, views.s_goal, planner if planner is not None else PlannerConfig())
 
 

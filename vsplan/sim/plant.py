@@ -18,14 +18,16 @@ from numpy.typing import ArrayLike, NDArray
 
 from vsplan._types import Array
 from vsplan.camera import Intrinsics, InvalidInputError, project_points
+from vsplan.errors import FiducialNotFoundError
 from vsplan.geometry import check_rigid, inv_pose, transform_points, twist_transform
 from vsplan.plant import ActuationResult, Observation
-from vsplan.sim.mark_regions import disk_pixel_boxes
+from vsplan.sim.fiducial_target import FiducialTarget
 from vsplan.sim.rendering import DEFAULT_SUPERSAMPLE, Lighting, PixelBox, Renderer
 from vsplan.sim.robots import Robot
 from vsplan.sim.target import PlanarTarget
 from vsplan.sim.world import SimWorld
 from vsplan.vision.blobs import BlobDetectorConfig, detect_blobs
+from vsplan.vision.fiducials import MarkerDetector
 from vsplan.vision.tracking import MarkTracker, TrackResult
 
 
@@ -57,13 +59,16 @@ class NoiseSettings:
 
 
 class BulletPlant:
-    """Eye-in-hand camera on a PyBullet robot, looking at a :class:`PlanarTarget`.
+    """Eye-in-hand camera on a PyBullet robot, looking at a :class:`PlanarTarget` or a :class:`FiducialTarget`.
+
+    Disks are found by thresholding and tracked from frame to frame (:class:`~vsplan.vision.tracking.MarkTracker`);
+    a fiducial marker's corners are found in each frame by its id (:class:`~vsplan.vision.fiducials.MarkerDetector`).
 
     Parameters
     ----------
     world : SimWorld
     robot : Robot
-    target : PlanarTarget
+    target : PlanarTarget or FiducialTarget
     intrinsics : Intrinsics
         True intrinsics of the simulated camera (px).
     eMc : array_like, shape (4, 4)
@@ -84,10 +89,11 @@ class BulletPlant:
     keep_images : bool
         Attach the rendered image to each :class:`Observation`.
     lighting, near, far, supersample
-        Forwarded to :class:`~vsplan.sim.rendering.Renderer`.
+        Forwarded to :class:`~vsplan.sim.rendering.Renderer` (``supersample`` at least the target's
+        ``min_supersample``: 4 for a :class:`FiducialTarget`).
     supersample_marks_only : bool
-        Supersample only the pixel boxes around the target's disks
-        (:func:`~vsplan.sim.mark_regions.disk_pixel_boxes` at the true pose; the rest of the frame one
+        Supersample only the pixel boxes around the target's disks or its marker plate (the target's
+        ``pixel_boxes`` at the true pose; the rest of the frame one
         sample per pixel): the marks' pixels, hence the measured centroids, are those of the full
         supersampled frame at a fraction of the cost. ``False``: the whole frame.
     reference : array_like, shape (N, 2), optional
@@ -109,7 +115,7 @@ class BulletPlant:
         self,
         world: SimWorld,
         robot: Robot,
-        target: PlanarTarget,
+        target: PlanarTarget | FiducialTarget,
         intrinsics: Intrinsics,
         eMc: ArrayLike,
         dt: float = 1.0 / 25.0,
@@ -151,13 +157,16 @@ class BulletPlant:
         self.detector = detector if detector is not None else BlobDetectorConfig()
         self.damping = float(damping)
         self.keep_images = keep_images
-        self.renderer = Renderer(
-            world.client, intrinsics, near=near, far=far, lighting=lighting, supersample=supersample
+        self.renderer = Renderer(  # a marker's straight edges need finer sampling than disks (min_supersample)
+            world.client, intrinsics, near=near, far=far, lighting=lighting,
+            supersample=max(int(supersample), target.min_supersample),
         )
         self.supersample_marks_only = bool(supersample_marks_only)
         self.tracker = MarkTracker(target.n_marks, gate=gate)
+        self.marker_detector = MarkerDetector(target.spec) if isinstance(target, FiducialTarget) else None
         self._eVc = twist_transform(self.eMc_control)
         self._reference = None if reference is None else self._check_reference(reference)
+        self._frame = -1  # frames since the last reset (the fiducial's lost messages; the tracker counts its own)
         self.last_track: TrackResult | None = None
 
     # ---------------------------------------------------------- ground truth
@@ -189,6 +198,7 @@ class BulletPlant:
     def reset_tracking(self, reference: ArrayLike | None = None) -> None:
         """Restart the correspondence at the next :meth:`observe` (against ``reference`` if given)."""
         self.tracker.reset()
+        self._frame = -1
         self._reference = None if reference is None else self._check_reference(reference)
 
     def render(self, wMc: ArrayLike | None = None) -> NDArray[np.uint8]:
@@ -202,11 +212,10 @@ class BulletPlant:
             return None
         if not self.target.body_ids:  # target removed (e.g. the calibration's chessboard views)
             return []
-        cMo = inv_pose(wMc) @ self.target.wMo
-        return disk_pixel_boxes(cMo, self.target.oP, self.target.disk_radius, self.K, self.image_size)
+        return self.target.pixel_boxes(inv_pose(wMc) @ self.target.wMo, self.K, self.image_size)
 
     def observe(self) -> Observation:
-        """Render at the current camera pose, detect the blobs and track the marks.
+        """Render at the current camera pose and measure the features (disks tracked, or the marker's corners).
 
         Returns
         -------
@@ -220,7 +229,15 @@ class BulletPlant:
             assert self.rng is not None
             noisy = image.astype(float) + self.rng.normal(0.0, self.noise.image_std, image.shape)
             detect_img = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
-        blobs = detect_blobs(detect_img, self.detector)
+        feats, lost = self._track_disks(detect_img) if self.marker_detector is None else self._find_marker(detect_img)
+        if self.noise.feature_std_px > 0:
+            assert self.rng is not None
+            feats = feats + self.rng.normal(0.0, self.noise.feature_std_px, feats.shape)
+        return Observation(features=feats, lost=lost, image=detect_img if self.keep_images else None)
+
+    def _track_disks(self, image: NDArray[np.uint8]) -> tuple[Array, str | None]:
+        """The disks' centroids (N, 2) px in model order (NaN where lost) and the tracker's reason, if any."""
+        blobs = detect_blobs(image, self.detector)
         if self.tracker.initialized:
             res = self.tracker.update(blobs)
         else:
@@ -232,11 +249,16 @@ class BulletPlant:
                     ref = np.where(Z[:, None] > 0, ref, -1e6)
             res = self.tracker.initialize(blobs, ref)
         self.last_track = res
-        feats = res.features.copy()
-        if self.noise.feature_std_px > 0:
-            assert self.rng is not None
-            feats = feats + self.rng.normal(0.0, self.noise.feature_std_px, feats.shape)
-        return Observation(features=feats, lost=res.lost, image=detect_img if self.keep_images else None)
+        return res.features.copy(), res.lost
+
+    def _find_marker(self, image: NDArray[np.uint8]) -> tuple[Array, str | None]:
+        """The marker's corners (4, 2) px (NaN if not found) and the detector's reason, if any."""
+        assert self.marker_detector is not None
+        self._frame += 1
+        try:
+            return self.marker_detector.detect(image), None
+        except FiducialNotFoundError as exc:
+            return np.full((4, 2), np.nan), f"{exc} [frame {self._frame}]"
 
     # ------------------------------------------------------------- actuation
     def apply_camera_twist(self, T: ArrayLike) -> ActuationResult:

@@ -20,12 +20,15 @@ from numpy.typing import ArrayLike
 from vsplan._types import Array
 from vsplan.camera import Intrinsics, InvalidInputError
 from vsplan.config import default_focal_px
+from vsplan.errors import InvalidTargetError
 from vsplan.geometry import check_rigid, inv_pose, make_pose, rotvec_to_matrix
 from vsplan.scenarios import initial_pose_from_displacement
+from vsplan.sim.fiducial_target import FiducialTarget
 from vsplan.sim.plant import BulletPlant
 from vsplan.sim.robots import ARMS, ROBOT_NAMES, Robot, UnreachablePoseError, load_robot
 from vsplan.sim.target import PlanarTarget, square_marks
 from vsplan.sim.world import EARTH_GRAVITY, SimWorld
+from vsplan.vision.fiducials import MarkerSpec, marker_corners
 
 #: Goal camera orientation in the world: optical z down, x along world x, y along -world y.
 W_R_GOAL = np.diag([1.0, -1.0, -1.0])
@@ -49,7 +52,7 @@ class PaperScene:
     ----------
     world : SimWorld
     robot : Robot
-    target : PlanarTarget
+    target : PlanarTarget or FiducialTarget
     intrinsics : Intrinsics
         True camera intrinsics.
     eMc : ndarray, shape (4, 4)
@@ -64,7 +67,7 @@ class PaperScene:
 
     world: SimWorld
     robot: Robot
-    target: PlanarTarget
+    target: PlanarTarget | FiducialTarget
     intrinsics: Intrinsics
     eMc: Array
     wMc_goal: Array
@@ -180,6 +183,7 @@ def build_paper_scene(
     time_step: float = 1.0 / 240.0,
     actuation: str = "kinematic",
     joint_margin: float | None = None,
+    marker: MarkerSpec | None = None,
 ) -> PaperScene:
     """Build the paper's scene: world, table, target, robot at the goal pose, and both camera poses.
 
@@ -223,6 +227,8 @@ def build_paper_scene(
     joint_margin : float, optional
         Margin to every joint limit of ``q_goal`` and ``q_init`` (rad or m); default
         :data:`ARM_JOINT_MARGIN` for an arm, 0 for the gantry.
+    marker : MarkerSpec, optional
+        A fiducial target instead of disks: one marker of side ``target_side`` (``marks`` must be None).
 
     Returns
     -------
@@ -234,6 +240,8 @@ def build_paper_scene(
     UnreachablePoseError
         If the robot cannot reach one of the two camera poses (the message says which).
     """
+    if marker is not None and marks is not None:
+        raise InvalidInputError("a marker target's features are its corners: give target_side, not marks")
     focal = default_focal_px(width)
     intr = Intrinsics(
         fx=focal if fx is None else float(fx),
@@ -251,7 +259,7 @@ def build_paper_scene(
     oP = square_marks(target_side) if marks is None else marks
     return build_scene(intr, oP, disk_radius, wMo, wMc_goal, wMc_init, robot=robot, eMc=eMc, robot_base=robot_base,
                        robot_visible=robot_visible, table=table, time_step=time_step, actuation=actuation,
-                       joint_margin=joint_margin)  # fmt: skip
+                       joint_margin=joint_margin, marker=marker)  # fmt: skip
 
 
 def build_scene(
@@ -270,6 +278,7 @@ def build_scene(
     time_step: float = 1.0 / 240.0,
     actuation: str = "kinematic",
     joint_margin: float | None = None,
+    marker: MarkerSpec | None = None,
 ) -> PaperScene:
     """Build a scene in PyBullet: world, target at ``wMo``, robot reaching both camera poses.
 
@@ -294,6 +303,10 @@ def build_scene(
         the floor); an arm at the target's position + ``ARMS[robot].base_offset``.
     robot_visible, table, time_step, actuation, joint_margin
         See :func:`build_paper_scene`.
+    marker : MarkerSpec, optional
+        A :class:`~vsplan.sim.fiducial_target.FiducialTarget` instead of disks: ``marks`` must then be the
+        marker's corners (:func:`~vsplan.vision.fiducials.marker_corners` of a side ``s``); ``disk_radius``
+        is unused.
 
     Returns
     -------
@@ -304,6 +317,9 @@ def build_scene(
     ------
     UnreachablePoseError
         If the robot cannot reach one of the two camera poses (the message says which).
+    InvalidTargetError
+        Marks that make no target (:func:`~vsplan.sim.target.validate_marks`), or, with ``marker``, that are
+        not a marker's corners.
     """
     if robot not in ROBOT_NAMES:
         raise InvalidInputError(f"unknown robot {robot!r}; expected one of {ROBOT_NAMES}")
@@ -324,7 +340,8 @@ def build_scene(
     margin = (ARM_JOINT_MARGIN if robot in ARMS else 0.0) if joint_margin is None else float(joint_margin)
     world = SimWorld(time_step=time_step, gravity=EARTH_GRAVITY if actuation == "dynamic" else (0.0, 0.0, 0.0))
     try:
-        target = PlanarTarget(world, marks, disk_radius, wMo)
+        target = PlanarTarget(world, marks, disk_radius, wMo) if marker is None else _marker_target(world, marks,
+                                                                                                   marker, wMo)
         table_id = None
         if table:
             table_top = float(wMo[2, 3]) - target.plate_gap - target.plate_thickness - 0.001
@@ -346,3 +363,14 @@ def build_scene(
         world.close()
         raise
     return PaperScene(world, rob, target, intr, eMc_, wMc_goal, wMc_init, q_goal, q_init, table_id)
+
+
+def _marker_target(world: SimWorld, marks: ArrayLike, marker: MarkerSpec, wMo: Array) -> FiducialTarget:
+    """The :class:`FiducialTarget` whose corners are ``marks`` (4, 2 or 3), checked to be a marker's corners."""
+    P = np.asarray(marks, dtype=float)
+    P = np.column_stack([P, np.zeros(len(P))]) if P.ndim == 2 and P.shape[1] == 2 else P
+    side = float(np.linalg.norm(P[1] - P[0])) if P.shape == (4, 3) else 0.0
+    if side <= 0 or not np.allclose(P, marker_corners(side), rtol=0.0, atol=1e-9 * max(side, 1.0)):
+        raise InvalidTargetError(f"a marker target's features are its four corners (-s/2, -s/2), (s/2, -s/2), "
+                                 f"(s/2, s/2), (-s/2, s/2); got marks of shape {P.shape}")  # fmt: skip
+    return FiducialTarget(world, side, wMo, marker)

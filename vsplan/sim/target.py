@@ -25,6 +25,7 @@ from vsplan._types import Array
 from vsplan.errors import InvalidTargetError  # noqa: F401  (re-exported under the old name)
 from vsplan.geometry import check_rigid, transform_points
 from vsplan.scenarios import square_target
+from vsplan.sim.mark_regions import disk_pixel_boxes
 from vsplan.sim.pbutil import pose_to_pos_quat
 from vsplan.sim.world import SimWorld
 
@@ -193,6 +194,21 @@ class PlanarTarget:
     def n_marks(self) -> int:
         """Number of disks N."""
         return len(self.oP)
+
+    @property
+    def min_supersample(self) -> int:
+        """The smallest anti-aliasing factor its features are measured with: 1 (the plant's setting decides)."""
+        return 1
+
+    @property
+    def clearance_m(self) -> float:
+        """Room each feature needs around its centre (m): the disk's radius."""
+        return self.disk_radius
+
+    def pixel_boxes(self, cMo: ArrayLike, K: ArrayLike, image_size: tuple[int, int]) -> list[tuple[int, int, int, int]]:
+        """The disks' pixel boxes at ``cMo`` (:func:`vsplan.sim.mark_regions.disk_pixel_boxes`), supersampled by
+        :class:`~vsplan.sim.rendering.Renderer`."""
+        return disk_pixel_boxes(cMo, self.oP, self.disk_radius, K, image_size)
 
     @property
     def normal_o(self) -> Array:

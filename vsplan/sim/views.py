@@ -51,8 +51,8 @@ def check_views(scene: PaperScene) -> None:
     """Refuse a scene whose initial or desired camera does not see every mark (before rendering).
 
     With the true intrinsics and poses: every mark centre must be in front of the camera and inside the
-    image with at least its disk radius (approximated by ``f r / Z``, px) of margin
-    (:func:`vsplan.camera.image_margin`).
+    image with at least the target's clearance (``clearance_m``: a disk's radius, a marker's quiet zone;
+    approximated by ``f r / Z``, px) of margin (:func:`vsplan.camera.image_margin`).
 
     Raises
     ------
@@ -74,12 +74,12 @@ def check_views(scene: PaperScene) -> None:
                 f"the target must be in front of both the initial and the desired camera"
             )
         p, _ = project_points(cP, K)
-        r = f * scene.target.disk_radius / Z
+        r = f * scene.target.clearance_m / Z
         margin = image_margin(p, (w, h)) - r
         if np.any(margin <= 0):
             j = int(np.argmin(margin))
             raise PointOutsideImageError(
-                f"{which} image: target mark {j} at ({p[j, 0]:.1f}, {p[j, 1]:.1f}) px (disk radius {r[j]:.1f} px) "
+                f"{which} image: target mark {j} at ({p[j, 0]:.1f}, {p[j, 1]:.1f}) px (clearance {r[j]:.1f} px) "
                 f"is not inside the {w}x{h} image"
             )
 

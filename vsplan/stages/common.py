@@ -31,6 +31,8 @@ def _scene_fields(cfg: ExperimentConfig, exc: BaseException) -> str:
     """The config fields an error of the scene points at."""
     from vsplan.errors import InvalidTargetError
 
+    if isinstance(exc, InvalidTargetError) and cfg.target.kind == "aruco":
+        return "scene.target_side_m / target"
     if isinstance(exc, InvalidTargetError):
         return "scene.marks_m" if cfg.scene.marks_m is not None else "scene.target_side_m / scene.disk_radius_m"
     text = str(exc)
@@ -133,6 +135,7 @@ def scene_from_config(cfg: ExperimentConfig):
     vsplan.sim.scene.PaperScene
     """
     from vsplan.sim.scene import build_paper_scene
+    from vsplan.vision.fiducials import MarkerSpec
 
     sc, cam = cfg.scene, cfg.camera
     u0, v0 = cam.principal_point
@@ -157,6 +160,7 @@ def scene_from_config(cfg: ExperimentConfig):
             eMc=hand_eye_from_config(cfg),
             actuation=cfg.actuation,
             robot_base=None if sc.robot_base_m is None else make_pose(np.eye(3), sc.robot_base_m),
+            marker=MarkerSpec.from_config(cfg.target),
         )
     if sc.occluders:
         from vsplan.sim.occluder import SceneOccluders

@@ -72,6 +72,7 @@ def run_plan(
         wMc_init = scene.wMc_init
         chain, q_init = scene.robot.chain, scene.q_init
         target_entity = scene3d.target_entity(start, scene.target)  # plain data: usable once the scene is closed
+        clearance_m = scene.target.clearance_m  # a disk's radius, a marker's quiet zone
     finally:
         scene.close()
     s_init, s_goal = views.s_init, views.s_goal
@@ -88,7 +89,7 @@ def run_plan(
         gMo = inv_pose(wMc_goal) @ wMo  # the occluders' pose in the goal camera frame (planar planner)
         knowledge = Knowledge(calib.K_used, calib.d_star_hat, oP, (w, h), tuple(oX),
                               tuple(X @ gMo[:3, :3].T + gMo[:3, 3] for X in oX), joints=joints,
-                              mark_radius_m=cfg.scene.disk_radius_m)  # fmt: skip
+                              mark_radius_m=clearance_m)  # fmt: skip
         plan = plan_method(experiment_method(pc.method, "tracking"), knowledge, s_init, s_goal, pc)
     planning_time = time.perf_counter() - t0
     dt = plan_dt_of(cfg)

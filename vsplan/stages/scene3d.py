@@ -66,8 +66,11 @@ def target_entity(t: float, target: Any) -> fm.SceneEntity:
     """The target plate (dark cube behind the marks) and its marks (white disks) in the ``target`` frame.
 
     ``target`` is the simulator's :class:`~vsplan.sim.target.PlanarTarget` (marks ``oP``, disk radius, plate
-    size, gap and thickness, the side the marks face).
+    size, gap and thickness, the side the marks face), or a :class:`~vsplan.sim.fiducial_target.FiducialTarget`
+    (:func:`marker_entity`).
     """
+    if not hasattr(target, "disk_radius"):
+        return marker_entity(t, target)
     oP = np.asarray(target.oP, dtype=float)
     w, h = (float(v) for v in target.plate_size)
     sign = -1.0 if target.visible_side == "-z" else 1.0
@@ -80,6 +83,25 @@ def target_entity(t: float, target: Any) -> fm.SceneEntity:
                                 color=color((0.1, 0.1, 0.1, 1.0)))],
         cylinders=[fm.CylinderPrimitive(pose=pose(_translation(p)), size=fm.Vector3(x=2 * r, y=2 * r, z=0.001),
                                         bottom_scale=1.0, top_scale=1.0, color=color("white")) for p in oP],
+    )  # fmt: skip
+
+
+def marker_entity(t: float, target: Any) -> fm.SceneEntity:
+    """A fiducial target in the ``target`` frame: the white plate and the marker's black square (bits not drawn).
+
+    ``target``: a :class:`~vsplan.sim.fiducial_target.FiducialTarget` (corners ``oP``, ``plate_size``).
+    """
+    oP = np.asarray(target.oP, dtype=float)
+    side = float(np.linalg.norm(oP[1] - oP[0]))
+    w, h = (float(v) for v in target.plate_size)
+    sign = -1.0 if target.visible_side == "-z" else 1.0
+    thin = 0.001
+    return fm.SceneEntity(
+        timestamp=timestamp(t), frame_id="target", id="target", frame_locked=True,
+        cubes=[fm.CubePrimitive(pose=pose(_translation([0.0, 0.0, -sign * thin])), size=fm.Vector3(x=w, y=h, z=thin),
+                                color=color("white")),
+               fm.CubePrimitive(pose=pose(_translation([0.0, 0.0, 0.0])), size=fm.Vector3(x=side, y=side, z=thin),
+                                color=color((0.0, 0.0, 0.0, 1.0)))],
     )  # fmt: skip
 
 

@@ -48,6 +48,7 @@ from vsplan.config import (
     PlannerConfig,
     Positive,
     ServoConfig,
+    TargetConfig,
     _Model,
     read_toml,
     validate_model,
@@ -252,8 +253,12 @@ class DisplacementSpec(_Model):
         return tuple(1e3 * x for x in PAPER_TRANSLATION_M) if self.translation_mm is None else None
 
 
-class TargetSpec(_Model):
+class TargetSpec(TargetConfig):
     """The planar target: a square of marks (+ extra random coplanar marks) in front of the goal camera.
+
+    What it looks like is the experiment's ``[target]`` (:class:`~vsplan.config.TargetConfig`: ``kind``,
+    the marker's ``dictionary``, ``marker_id``, ``quiet_zone_modules``); a ``kind = "aruco"`` marker's side is
+    ``side_mm`` and its corners are the square's marks (``extra_marks = 0``).
 
     The target frame's origin is the square's centre; its pose in the goal camera is
     ``gMo = [R_tilt R_z(yaw) | (offset, distance)]``: ``R_tilt`` turns the plate by ``tilt_deg`` about a
@@ -277,6 +282,12 @@ class TargetSpec(_Model):
     disk_radius_mm: Positive = 12.0
     #: Smallest centre distance between two marks (mm); default three disk radii.
     min_separation_mm: Positive | None = None
+
+    @model_validator(mode="after")
+    def _marker_has_four_corners(self) -> TargetSpec:
+        if self.kind == "aruco" and self.extra_marks.bounds()[1] > 0:
+            raise ValueError("extra_marks: a kind = 'aruco' marker's features are its four corners")
+        return self
 
     @field_validator("side_mm")
     @classmethod
@@ -471,6 +482,12 @@ class SweepConfig(_Model):
         if self.plan.joint_limit_gain > 0 and (self.mode != "rendered" or self.rendered.robot == "gantry"):
             raise ValueError("plan.joint_limit_gain: the joint-limit potential needs an arm's joints: mode = "
                              '"rendered" with rendered.robot = "xarm6" or "panda"')  # fmt: skip
+        return self
+
+    @model_validator(mode="after")
+    def _marker_has_no_disk_to_hide(self):
+        if self.mode == "rendered" and self.target.kind == "aruco" and self.faults.occluded_marks:
+            raise ValueError("faults.occlude_mark hides a disk; a target.kind = 'aruco' marker has none")
         return self
 
     @model_validator(mode="after")
