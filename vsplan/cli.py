@@ -223,14 +223,44 @@ def calibrate(config: ConfigOpt, out: OutOpt, force: ForceOpt = False, quiet: Qu
                 f"hand-eye error {_num(r['hand_eye_error_mm'])} mm -> {out / 'calibrate.mcap'}")
 
 
+ImagesOpt = Annotated[tuple[Path, Path] | None, typer.Option(
+    "--images", help="Plan from two image files INIT GOAL (PNG, JPEG) instead of the simulator's views.",
+)]  # fmt: skip
+
+
 @app.command()
-def plan(config: ConfigOpt, out: OutOpt, force: ForceOpt = False, quiet: QuietOpt = False,
-         set_: SetOpt = None, seed: SeedOpt = None) -> None:
+def plan(
+    out: OutOpt,
+    config: Annotated[Path | None, typer.Option("--config", "-c", help="Experiment config (TOML), see configs/; "
+                                                "with --images optional (its plan and target sections).")] = None,
+    force: ForceOpt = False, quiet: QuietOpt = False, set_: SetOpt = None, seed: SeedOpt = None,
+    images: ImagesOpt = None,
+    intrinsics: Annotated[Path | None, typer.Option(
+        "--intrinsics", help="With --images: OpenCV calibration file (cv2.FileStorage YAML/XML with camera_matrix, "
+        "distortion_coefficients) or ROS camera_info YAML.")] = None,
+    model: Annotated[Path | None, typer.Option(
+        "--model", help="With --images: the target's points (CSV or text rows x, y[, z] in m, in the desired "
+        "image's order): the known-target planner (sec. 2); without, the planar one (sec. 3).")] = None,
+    target: Annotated[str | None, typer.Option(
+        "--target", help="With --images: target.kind, 'disks' or 'aruco' (default: the config's, else disks).")] = None,
+    d_star: Annotated[float | None, typer.Option(
+        "--d-star", help="With --images: distance (m) of the target plane to the desired camera; scales a planar "
+        "plan's camera path (default 1: in units of d*).")] = None,
+) -> None:
     """Capture the initial and desired images in the simulator, extract the features and plan the image
     trajectories (known target, sec. 2; planar target, sec. 3; or none for the classical baselines).
 
-    Reads the config and OUT/calibrate.mcap. Writes OUT/plan.mcap.
+    Reads the config and OUT/calibrate.mcap. Writes OUT/plan.mcap. With --images INIT GOAL --intrinsics FILE:
+    plans from the two image files instead (a marker's corners or white disks) and writes OUT/plan.mcap,
+    OUT/plan_features.csv / .parquet (the planned image trajectories) and OUT/plan_camera.csv / .parquet (the
+    planned camera path in the desired camera's frame).
     """
+    if images is not None:
+        _plan_images(out, config, images, intrinsics, model, target, d_star, force, set_, seed)
+        return
+    if config is None:
+        typer.echo("error: give --config (or --images INIT GOAL --intrinsics FILE)", err=True)
+        raise typer.Exit(2)
     with _exit_codes(config):
         from vsplan.stages.plan import run_plan
 
@@ -239,6 +269,28 @@ def plan(config: ConfigOpt, out: OutOpt, force: ForceOpt = False, quiet: QuietOp
             p = run_plan(cfg, out, force=force, progress=prog)
         status = "no plan (baseline)" if p.plan is None else f"{p.plan.status}, {p.plan.steps} steps"
         _result(f"plan: {p.method}: {status} -> {out / 'plan.mcap'}")
+
+
+def _plan_images(out: Path, config: Path | None, images: tuple[Path, Path], intrinsics: Path | None,
+                 model: Path | None, target: str | None, d_star: float | None, force: bool,
+                 set_: list[str] | None, seed: int | None) -> None:
+    """``vsplan plan --images``: :func:`vsplan.stages.plan_images.plan_from_images`."""
+    with _exit_codes(config):
+        from vsplan.config import ConfigError, TargetConfig, validate_model
+        from vsplan.stages.plan_images import plan_from_images
+
+        if intrinsics is None:
+            raise ConfigError("--images needs --intrinsics FILE (the camera's calibration)")
+        cfg = _load(config, set_, seed) if config is not None else None
+        tc = cfg.target if cfg is not None else TargetConfig()
+        if target is not None:
+            tc = validate_model(TargetConfig, {**tc.model_dump(), "kind": target}, "--target")
+        p = plan_from_images(images[0], images[1], intrinsics, out, target=tc, model=model, d_star_m=d_star,
+                             planner=cfg.plan if cfg is not None else None, force=force)  # fmt: skip
+        assert p.plan is not None
+        tables = " + plan_features.csv, plan_camera.csv (and .parquet)" if p.plan.converged else ""
+        _result(f"plan: {p.method} from {images[0].name}, {images[1].name}: {p.plan.status}, {p.plan.steps} steps "
+                f"-> {out / 'plan.mcap'}{tables}")
 
 
 @app.command()
@@ -287,7 +339,7 @@ def run(config: ConfigOpt, out: OutOpt, force: ForceOpt = False, quiet: QuietOpt
     """
     with _exit_codes(config), _live(live, port, quiet, linger):
         calibrate(config, out, force, quiet, set_, seed)
-        plan(config, out, force, quiet, set_, seed)
+        plan(out, config, force=force, quiet=quiet, set_=set_, seed=seed)
         servo(config, out, force, quiet, set_, seed)
         analyze(out, force, quiet)
 
