@@ -123,3 +123,51 @@ def test_target_config():
         config_from_dict({"target": {"kind": "aruco"}, "faults": {"occlude_mark": 1, "occlude_frames": 3}})
     spec = MarkerSpec.from_config(TargetConfig(kind="aruco", dictionary="DICT_APRILTAG_16h5", marker_id=29))
     assert spec is not None and spec.modules == 6 and MarkerSpec.from_config(TargetConfig()) is None
+
+
+def test_sweep_marker_targets():
+    """A rendered sweep's marker: refused extra marks and occlusion faults; accepted scenes keep every corner
+    the margin plus the quiet zone's image inside both images, and every module >= min_disk_axis_px across."""
+    from vsplan.camera import image_margin
+    from vsplan.sweep.config import load_sweep_config, sweep_config_from_dict
+    from vsplan.sweep.scenarios import clearance_m, draw_scenario, min_disk_axis_px
+
+    base = {"mode": "rendered", "target": {"kind": "aruco"}}
+    with pytest.raises(ConfigError, match="extra_marks"):
+        sweep_config_from_dict({**base, "target": {"kind": "aruco", "extra_marks": 2}})
+    with pytest.raises(ConfigError, match="occlude_mark"):
+        sweep_config_from_dict({**base, "faults": {"occlude_mark": 0, "occlude_frames": 2}})
+    cfg = load_sweep_config("configs/sweeps/broad_targets_rendered_aruco.toml")
+    K = Intrinsics(400.0, 400.0, 160.0, 120.0, 320, 240).K
+    for trial in range(20):
+        sc = draw_scenario(cfg, trial)
+        oP = sc.model_points
+        np.testing.assert_allclose(oP, marker_corners(np.linalg.norm(oP[1] - oP[0])), atol=1e-12)
+        q = clearance_m(cfg, oP)
+        assert q == pytest.approx(np.linalg.norm(oP[1] - oP[0]) / 6.0)  # one module of a 4x4 marker
+        for cMo in (sc.gMo, inv_pose(sc.gMi) @ sc.gMo):
+            p, Z = project_points(transform_points(cMo, oP), K)
+            assert np.all(image_margin(p, (320, 240)) >= cfg.margin_px + 400.0 * q / Z - 1e-9)
+            assert min_disk_axis_px(cfg, oP, cMo) >= cfg.acceptance.min_disk_axis_px
+
+
+def test_plant_measures_the_marker_in_model_order():
+    """BulletPlant on a marker: the corners in model order within 0.02 px of the projected model at the goal
+    (measured 0.002 px); with the marker out of view, every corner NaN and the cause with the frame index."""
+    from vsplan.config import load_config
+    from vsplan.sim.views import make_plant
+    from vsplan.stages.common import scene_from_config
+
+    scene = scene_from_config(load_config("configs/paper/fig6_planar_aruco.toml"))
+    try:
+        plant = make_plant(scene)
+        assert plant.renderer.supersample == 4
+        obs = plant.observe()
+        assert obs.lost is None
+        assert np.abs(obs.features - plant.projected_marks()[0]).max() < 0.02
+        scene.target.set_pose(make_pose(np.eye(3), [5.0, 5.0, 0.0]))  # far outside the goal camera's view
+        obs = plant.observe()
+        assert np.all(np.isnan(obs.features))
+        assert obs.lost is not None and "marker 0 of DICT_4X4_50 not detected" in obs.lost and "[frame 1]" in obs.lost
+    finally:
+        scene.close()

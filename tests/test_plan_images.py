@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 import pandas as pd
 import pytest
+from _photos import marker_to_image_homography, photo_like
 
 from vsplan.camera import project_points
 from vsplan.config import load_config
@@ -22,8 +23,6 @@ from vsplan.geometry import inv_pose, matrix_to_rotvec, transform_points
 from vsplan.logging import read_mcap
 from vsplan.sim.scene import paper_camera_poses
 from vsplan.vision.fiducials import MarkerSpec, marker_corners
-
-from _photos import marker_to_image_homography, photo_like
 
 ROOT = Path(__file__).resolve().parents[1]
 

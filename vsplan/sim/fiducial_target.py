@@ -114,6 +114,9 @@ class FiducialTarget:
         """Number of features: the marker's 4 corners."""
         return 4
 
+    #: What :attr:`clearance_m` is, in messages.
+    clearance_name = "quiet zone"
+
     @property
     def min_supersample(self) -> int:
         """The smallest anti-aliasing factor its features are measured with: :data:`MIN_SUPERSAMPLE`."""

@@ -195,6 +195,9 @@ class PlanarTarget:
         """Number of disks N."""
         return len(self.oP)
 
+    #: What :attr:`clearance_m` is, in messages.
+    clearance_name = "disk radius"
+
     @property
     def min_supersample(self) -> int:
         """The smallest anti-aliasing factor its features are measured with: 1 (the plant's setting decides)."""

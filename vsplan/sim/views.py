@@ -79,7 +79,8 @@ def check_views(scene: PaperScene) -> None:
         if np.any(margin <= 0):
             j = int(np.argmin(margin))
             raise PointOutsideImageError(
-                f"{which} image: target mark {j} at ({p[j, 0]:.1f}, {p[j, 1]:.1f}) px (clearance {r[j]:.1f} px) "
+                f"{which} image: target mark {j} at ({p[j, 0]:.1f}, {p[j, 1]:.1f}) px ({scene.target.clearance_name} "
+                f"{r[j]:.1f} px) "
                 f"is not inside the {w}x{h} image"
             )
 

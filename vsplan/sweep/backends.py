@@ -40,7 +40,7 @@ from vsplan.servo.loop import ServoResult, ServoSettings, run_servo
 from vsplan.servo.projection import ProjectionPlant
 from vsplan.sweep.config import SweepConfig
 from vsplan.sweep.occluders import OccludingPlant, trial_occluders, with_occluders
-from vsplan.sweep.scenarios import STREAM_FAULTS, STREAM_NOISE, STREAM_VIEWS, Scenario, trial_generator
+from vsplan.sweep.scenarios import STREAM_FAULTS, STREAM_NOISE, STREAM_VIEWS, Scenario, clearance_m, trial_generator
 
 
 class Backend(Protocol):
@@ -61,17 +61,20 @@ class Backend(Protocol):
     def close(self) -> None: ...
 
 
-def mark_radius_m(cfg: SweepConfig | None) -> float:
-    """Radius (m) of the marks the planners are told about: the rendered disks (``target.disk_radius_mm``) in
-    rendered mode, 0 (point features: exact projections) in projection mode or without a config."""
-    return 1e-3 * cfg.target.disk_radius_mm if cfg is not None and cfg.mode == "rendered" else 0.0
+def mark_radius_m(cfg: SweepConfig | None, oP: Array | None = None) -> float:
+    """Radius (m) of the marks the planners are told about: in rendered mode the disks' radius
+    (``target.disk_radius_mm``) or a marker's quiet zone (:func:`vsplan.sweep.scenarios.clearance_m` of the
+    model ``oP``); 0 (point features: exact projections) in projection mode or without a config."""
+    if cfg is None or cfg.mode != "rendered":
+        return 0.0
+    return 1e-3 * cfg.target.disk_radius_mm if oP is None else clearance_m(cfg, oP)
 
 
 def knowledge(sc: Scenario, cfg: SweepConfig | None = None) -> Knowledge:
     """What the trial's planners and controllers are told: ``K_hat``, ``d*-hat``, the target model, and the
     marks' radius (:func:`mark_radius_m`)."""
     return Knowledge(sc.K_hat, sc.d_star_hat, sc.model_points, sc.intrinsics.image_size,
-                     mark_radius_m=mark_radius_m(cfg))  # fmt: skip
+                     mark_radius_m=mark_radius_m(cfg, sc.model_points))  # fmt: skip
 
 
 class HandEyeErrorPlant:
@@ -187,6 +190,7 @@ class RenderedBackend:
     def __init__(self, cfg: SweepConfig, sc: Scenario) -> None:
         from vsplan.sim.plant import NoiseSettings
         from vsplan.sim.scene import W_R_GOAL, build_scene
+        from vsplan.vision.fiducials import MarkerSpec
 
         self.cfg = cfg
         self.sc = sc
@@ -196,7 +200,7 @@ class RenderedBackend:
             self.scene = build_scene(
                 sc.intrinsics, sc.model_points, 1e-3 * cfg.target.disk_radius_mm, wMc_goal @ sc.gMo, wMc_goal,
                 wMc_goal @ sc.gMi, robot=cfg.rendered.robot, eMc=ARM_HAND_EYE if arm else None,
-                actuation="dynamic" if arm else "kinematic",
+                actuation="dynamic" if arm else "kinematic", marker=MarkerSpec.from_config(cfg.target),
             )  # fmt: skip
         except UnreachablePoseError as exc:
             raise UnreachableScenarioError(str(exc)) from None

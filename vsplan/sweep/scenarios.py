@@ -55,6 +55,7 @@ from vsplan.estimates import estimated_intrinsics, hand_eye_error, intrinsics_fa
 from vsplan.geometry import inv_pose, make_pose, matrix_to_rotvec, rotvec_to_matrix, transform_points
 from vsplan.sweep.config import SweepConfig
 from vsplan.vision.disk_projection import disk_image_semi_axes
+from vsplan.vision.fiducials import MarkerSpec
 
 #: Stream numbers of a trial's seed sequence (``spawn_key = (trial, stream)``).
 STREAM_GEOMETRY = 0
@@ -319,12 +320,31 @@ def camera_plane_side(gMo: Array, gMc: Array) -> float:
     return float(-(inv_pose(gMo) @ gMc)[2, 3])
 
 
+def clearance_m(cfg: SweepConfig, oP: Array) -> float:
+    """Room each feature needs around it (m): the disks' radius (``target.disk_radius_mm``), or for
+    ``target.kind = "aruco"`` the marker's quiet zone (its side ``|oP_1 - oP_0|``,
+    :meth:`vsplan.vision.fiducials.MarkerSpec.quiet_zone_m`)."""
+    marker = MarkerSpec.from_config(cfg.target)
+    if marker is None:
+        return 1e-3 * cfg.target.disk_radius_mm
+    return marker.quiet_zone_m(float(np.linalg.norm(oP[1] - oP[0])))
+
+
+def _feature_disk_m(cfg: SweepConfig, oP: Array) -> float:
+    """Radius (m) of the disk whose image must stay measurable: a mark's, or half a marker module (the disk
+    inscribed in a module at each corner)."""
+    marker = MarkerSpec.from_config(cfg.target)
+    if marker is None:
+        return 1e-3 * cfg.target.disk_radius_mm
+    return 0.5 * marker.module_m(float(np.linalg.norm(oP[1] - oP[0])))
+
+
 def min_disk_axis_px(cfg: SweepConfig, oP: Array, cMo: Array) -> float:
     """The narrowest disk image of a view (px): twice the smallest minor semi-axis of the marks' disks
-    (radius ``target.disk_radius_mm``) seen from the camera at ``cMo`` with the true intrinsics
-    (:func:`~vsplan.vision.disk_projection.disk_image_semi_axes`)."""
+    (radius ``target.disk_radius_mm``; a marker: the disk inscribed in a module at each corner) seen from the
+    camera at ``cMo`` with the true intrinsics (:func:`~vsplan.vision.disk_projection.disk_image_semi_axes`)."""
     K = true_intrinsics(cfg).K
-    return 2.0 * float(disk_image_semi_axes(cMo, oP, 1e-3 * cfg.target.disk_radius_mm, K)[:, 1].min())
+    return 2.0 * float(disk_image_semi_axes(cMo, oP, _feature_disk_m(cfg, oP), K)[:, 1].min())
 
 
 def _acceptance(cfg: SweepConfig, oP: Array, gMo: Array, gMi: Array) -> tuple[str | None, Array, Array]:
@@ -335,7 +355,7 @@ def _acceptance(cfg: SweepConfig, oP: Array, gMo: Array, gMi: Array) -> tuple[st
     K = intr.K
     size = intr.image_size
     acc = cfg.acceptance
-    radius_px_m = max(K[0, 0], K[1, 1]) * 1e-3 * cfg.target.disk_radius_mm
+    radius_px_m = max(K[0, 0], K[1, 1]) * clearance_m(cfg, oP)
     s_goal, Z_goal = _project(gMo, oP, K)
     s_init, Z_init = _project(inv_pose(gMi) @ gMo, oP, K)
     if not _visible(s_goal, Z_goal, size, cfg.margin_px, radius_px_m, acc.min_depth_m):
