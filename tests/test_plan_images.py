@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -16,8 +17,10 @@ import numpy as np
 import pandas as pd
 import pytest
 from _photos import marker_to_image_homography, photo_like
+from typer.testing import CliRunner
 
 from vsplan.camera import project_points
+from vsplan.cli import app
 from vsplan.config import load_config
 from vsplan.geometry import inv_pose, matrix_to_rotvec, transform_points
 from vsplan.logging import read_mcap
@@ -27,7 +30,21 @@ from vsplan.vision.fiducials import MarkerSpec, marker_corners
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def vsplan(*args: str) -> subprocess.CompletedProcess:
+@dataclass
+class Result:
+    returncode: int
+    stdout: str
+    stderr: str
+
+
+def vsplan(*args: str) -> Result:
+    """``vsplan ARGS`` in this process (typer's CliRunner: exit code, stdout and stderr apart)."""
+    r = CliRunner().invoke(app, list(args))
+    return Result(r.exit_code, r.stdout, r.stderr)
+
+
+def vsplan_process(*args: str) -> subprocess.CompletedProcess:
+    """``python -m vsplan ARGS`` in a subprocess (what a user's shell sees)."""
     return subprocess.run([sys.executable, "-m", "vsplan", *args], capture_output=True, text=True, cwd=ROOT,
                           timeout=300, check=False)  # fmt: skip
 
@@ -165,8 +182,9 @@ def test_wrong_intrinsics_file(tmp_path, marker_photos, content, cause):
     if content is not None:
         bad.write_text(content)
     out = tmp_path / "run"
-    res = vsplan("plan", "--images", str(init), str(goal), "--intrinsics", str(bad), "--target", "aruco",
-                 "--out", str(out))  # fmt: skip
+    run = vsplan_process if content is None else vsplan  # once through the shell's process
+    res = run("plan", "--images", str(init), str(goal), "--intrinsics", str(bad), "--target", "aruco",
+              "--out", str(out))  # fmt: skip
     assert res.returncode == 2, res.stderr
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and str(bad) in lines[0] and cause in lines[0], res.stderr
