@@ -65,7 +65,8 @@ def test_every_failed_status_has_a_class(status, name):
     case = CASE
     if status == PlanStatus.DEGENERATE:  # the straight line in Upsilon takes a point behind the camera
         case = make_case(CASE.intrinsics, CASE.model_points, CASE.gMo, make_pose(rotvec_to_matrix([0, np.deg2rad(170), 0]), [0, 0, 0.8]))
-    r = plan_known_target(case.model_points, case.s_init, case.s_goal, K, SIZE, **opts)
+    # the field's own outcomes (strategy "auto" would run the global planner after a local minimum)
+    r = plan_known_target(case.model_points, case.s_init, case.s_goal, K, SIZE, strategy="field", **opts)
     assert r.status == status, r.message
     assert r.failure_class == failure_class(r) == name
     assert name in FAILURE_CLASSES

@@ -28,11 +28,13 @@ from vsplan.camera import Intrinsics
 from vsplan.control.base import FINAL_GAIN, REGULATOR_GAIN, TRACKING_GAIN, default_integral_gain
 from vsplan.errors import ConfigError
 from vsplan.planning.core import PlannerOptions, default_alpha
+from vsplan.planning.global_search import SearchOptions
 from vsplan.planning.occlusion import box_vertices, occluder_pose
 from vsplan.scenarios import PAPER_THETAU_DEG
 
 #: The planner's defaults (:class:`vsplan.planning.PlannerOptions`); the config models read theirs from it.
 _PLANNER = PlannerOptions()
+_SEARCH = SearchOptions()
 
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
@@ -267,6 +269,17 @@ class PlannerConfig(_Model):
     max_iterations: Annotated[int, Field(ge=1)] | None = _PLANNER.max_iterations
     #: Local-minimum detector window (steps).
     stall_window: Annotated[int, Field(ge=2)] = _PLANNER.stall_window
+    #: Which planner makes the plan (vsplan.planning.strategy): "field" (the paper's potential field alone),
+    #: "global" (a sampling-based search in the camera's pose space checked densely against the field's
+    #: constraints, vsplan.planning.global_search, its path refined by the field) or "auto" (the field; the
+    #: search when the field stalls: local_minimum, occluded, joint_limit). The search finding no path within
+    #: global_max_nodes ends the plan no_path_found.
+    strategy: Literal["field", "global", "auto"] = "auto"
+    #: Budget of the global planner: tree nodes grown before no_path_found.
+    global_max_nodes: Annotated[int, Field(ge=1)] = _SEARCH.max_nodes
+    #: Dense edge check of the global planner: largest image motion (px) of a mark or an occluder vertex between
+    #: two checked poses.
+    global_check_px: Positive = _SEARCH.check_px
     #: Add the occlusion potential of the scene's occluders (vsplan.planning.occlusion) to Eq. (1).
     occlusion_avoidance: bool = True
     #: Clearance of the occlusion potential (px): its barrier is singular when a mark centre is this close to
@@ -293,6 +306,12 @@ class PlannerConfig(_Model):
     joint_limit_gain: NonNegative = 0.0
     #: ... and its active zone at each end of a joint's range, as a fraction of the range.
     joint_limit_zone: Annotated[float, Field(gt=0, lt=0.5, allow_inf_nan=False)] = 0.1
+
+    def search_options(self) -> dict[str, Any]:
+        """Keywords of the planners' strategy: ``strategy`` and ``search``
+        (:class:`vsplan.planning.global_search.SearchOptions`)."""
+        return {"strategy": self.strategy,
+                "search": SearchOptions(max_nodes=self.global_max_nodes, check_px=self.global_check_px)}  # fmt: skip
 
     def alpha(self, width: int) -> float:
         """``alpha_px``, or its default for an image ``width`` px wide (:func:`vsplan.planning.core.default_alpha`)."""

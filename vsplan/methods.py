@@ -85,6 +85,9 @@ class Knowledge:
         Radius (m) of the disk marks the features are the centres of; the planners keep their image radius
         off the border (``PlannerOptions.mark_radius_m``, :func:`vsplan.planning.core.border_clearance`).
         0: point features (exact projections, the projection mode).
+    plan_seed : numpy.random.SeedSequence or None
+        Seed of the global planner's generator (``plan.strategy``, :mod:`vsplan.planning.strategy`); None: the
+        planner seeds it from the scene's initial pose.
     """
 
     K_hat: Array
@@ -95,6 +98,7 @@ class Knowledge:
     occluders_goal: tuple = ()
     joints: JointLimitSettings | None = None
     mark_radius_m: float = 0.0
+    plan_seed: np.random.SeedSequence | None = None
 
 
 @dataclass(frozen=True)
@@ -188,13 +192,21 @@ def goal_depths(s_goal: Array, K_hat: Array, d_star_hat: float, n_star: ArrayLik
 def _plan_known(kn: Knowledge, s_init: Array, s_goal: Array, planner: PlannerConfig) -> PlanResult:
     opts = {**planner.options(kn.image_size[0]), "mark_radius_m": kn.mark_radius_m}
     return plan_known_target(kn.model_points, s_init, s_goal, kn.K_hat, kn.image_size, joints=kn.joints,
-                             **_occlusion(planner, kn, kn.occluders), **opts)  # fmt: skip
+                             **_occlusion(planner, kn, kn.occluders), **_strategy(planner, kn), **opts)  # fmt: skip
 
 
 def _plan_planar(kn: Knowledge, s_init: Array, s_goal: Array, planner: PlannerConfig) -> PlanResult:
     opts = {**planner.options(kn.image_size[0]), "mark_radius_m": kn.mark_radius_m}
     return plan_planar_target(s_init, s_goal, kn.K_hat, kn.image_size, kn.d_star_hat, joints=kn.joints,
-                              **_occlusion(planner, kn, kn.occluders_goal), **opts)  # fmt: skip
+                              **_occlusion(planner, kn, kn.occluders_goal), **_strategy(planner, kn),
+                              **opts)  # fmt: skip
+
+
+def _strategy(planner: PlannerConfig, kn: Knowledge) -> dict:
+    """The planners' strategy keywords (``plan.strategy``, the global planner's budget) and its generator, from
+    ``kn.plan_seed`` (None: the planners seed it from the scene)."""
+    rng = None if kn.plan_seed is None else np.random.default_rng(kn.plan_seed)
+    return {**planner.search_options(), "rng": rng}
 
 
 def _occlusion(planner: PlannerConfig, kn: Knowledge, occluders: tuple) -> dict:

@@ -23,12 +23,14 @@ from vsplan.geometry import (
 )
 from vsplan.homography import DegenerateGeometryError
 from vsplan.planning.core import PlannerOptions, build_result, stack_poses
-from vsplan.planning.fast import Implementation, check_implementation, run_path_generator
+from vsplan.planning.fast import Implementation, check_implementation
+from vsplan.planning.global_search import SearchOptions
 from vsplan.planning.inputs import as_points, validate_views
 from vsplan.planning.joint_limits import JointLimitSettings
 from vsplan.planning.kinds import KNOWN
 from vsplan.planning.occlusion import occlusion_potential
 from vsplan.planning.result import PlanResult
+from vsplan.planning.strategy import Strategy, check_strategy, plan_path
 
 
 def estimate_pose(model_points: Array, s: Array, K: Array, name: str = "view") -> Array:
@@ -116,6 +118,9 @@ def plan_known_target(
     occlusion_gain: float = 1.0,
     occlusion_clearance_px: float | None = None,
     joints: JointLimitSettings | None = None,
+    strategy: Strategy = "auto",
+    search: SearchOptions | None = None,
+    rng: np.random.Generator | None = None,
     **options,
 ) -> PlanResult:
     """Plan image trajectories for a known target (sec. 2).
@@ -148,6 +153,16 @@ def plan_known_target(
         The robot (T-RA 2002): its joints are tracked along the plan (``PlanResult.joint_positions``,
         ``joint_margin``) and, with ``joints.gain > 0``, the joint-limit force is added to Eq. (1); a plan that
         cannot keep the joints inside their limits ends ``JOINT_LIMIT``.
+    strategy : {"field", "global", "auto"}
+        Which planner makes the plan (:mod:`vsplan.planning.strategy`): the potential field, the global search
+        in the pose space refined by the field, or (default) the field then the search when the field stalls
+        (``local_minimum``, ``occluded``, ``joint_limit``); no path within the search's budget ends
+        ``NO_PATH_FOUND``.
+    search : SearchOptions, optional
+        The global planner's settings (:class:`vsplan.planning.global_search.SearchOptions`).
+    rng : numpy.random.Generator, optional
+        The global planner's random source (default: seeded from the scene,
+        :func:`vsplan.planning.strategy.default_rng`).
     **options
         Fields of :class:`~vsplan.planning.core.PlannerOptions` (``alpha`` px, ``repulsion``, ``step_px``, ...).
 
@@ -164,6 +179,7 @@ def plan_known_target(
     """
     opts = PlannerOptions(**options)
     check_implementation(implementation)
+    check_strategy(strategy)
     si, sg, K, size = validate_views(s_init, s_goal, K, image_size)
     opts = opts.for_image(size[0])
     oP = as_points(model_points, "model_points", 3)
@@ -190,7 +206,8 @@ def plan_known_target(
         gMo = poses["gMo"]
         gX = [np.asarray(X, dtype=float) @ gMo[:3, :3].T + gMo[:3, 3] for X in occluders]
         occlusion = occlusion_potential(gX, K, size[0], occlusion_margin_px, occlusion_gain, occlusion_clearance_px)
-    path = run_path_generator(model, ups0, K, size, opts, implementation, occlusion=occlusion, joints=arm)
+    path = plan_path(model, ups0, K, size, opts, implementation, occlusion=occlusion, joints=arm, strategy=strategy,
+                     search=search, rng=rng)  # fmt: skip
     gMk = stack_poses(path["gRc"], path["upsilon"][:, :3])
     return build_result(
         "known_target", path, si, sg, K, size, opts, gMk=gMk, depths=path["depth"], d_star=None

@@ -10,12 +10,14 @@ from vsplan.camera import InvalidInputError, interaction_matrix_pixels, pixel_to
 from vsplan.geometry import M_upsilon, matrix_to_rotvec, rotvec_to_matrix, seq_matmul
 from vsplan.homography import homography_from_motion, planar_motion_from_images, rho, transfer_points
 from vsplan.planning.core import PlannerOptions, build_result, stack_poses
-from vsplan.planning.fast import Implementation, check_implementation, run_path_generator
+from vsplan.planning.fast import Implementation, check_implementation
+from vsplan.planning.global_search import SearchOptions
 from vsplan.planning.inputs import validate_views
 from vsplan.planning.joint_limits import JointLimitSettings
 from vsplan.planning.kinds import PLANAR
 from vsplan.planning.occlusion import occlusion_potential
 from vsplan.planning.result import PlanResult
+from vsplan.planning.strategy import Strategy, check_strategy, plan_path
 
 
 class PlanarTargetModel:
@@ -97,6 +99,9 @@ def plan_planar_target(
     occlusion_gain: float = 1.0,
     occlusion_clearance_px: float | None = None,
     joints: JointLimitSettings | None = None,
+    strategy: Strategy = "auto",
+    search: SearchOptions | None = None,
+    rng: np.random.Generator | None = None,
     **options,
 ) -> PlanResult:
     """Plan image trajectories for an unknown planar target (sec. 3).
@@ -130,6 +135,16 @@ def plan_planar_target(
         The robot (T-RA 2002): its joints are tracked along the plan (``PlanResult.joint_positions``,
         ``joint_margin``) and, with ``joints.gain > 0``, the joint-limit force is added to Eq. (1); a plan that
         cannot keep the joints inside their limits ends ``JOINT_LIMIT``.
+    strategy : {"field", "global", "auto"}
+        Which planner makes the plan (:mod:`vsplan.planning.strategy`): the potential field, the global search
+        in the pose space refined by the field, or (default) the field then the search when the field stalls
+        (``local_minimum``, ``occluded``, ``joint_limit``); no path within the search's budget ends
+        ``NO_PATH_FOUND``.
+    search : SearchOptions, optional
+        The global planner's settings (:class:`vsplan.planning.global_search.SearchOptions`).
+    rng : numpy.random.Generator, optional
+        The global planner's random source (default: seeded from the scene,
+        :func:`vsplan.planning.strategy.default_rng`).
     **options
         Fields of :class:`~vsplan.planning.core.PlannerOptions`.
 
@@ -140,6 +155,7 @@ def plan_planar_target(
     """
     opts = PlannerOptions(**options)
     check_implementation(implementation)
+    check_strategy(strategy)
     si, sg, K, size = validate_views(s_init, s_goal, K, image_size)
     opts = opts.for_image(size[0])
     if not (np.isfinite(d_star) and d_star > 0):
@@ -152,7 +168,8 @@ def plan_planar_target(
     if occluders:
         gX = [np.asarray(X, dtype=float) / d_star for X in occluders]
         occlusion = occlusion_potential(gX, K, size[0], occlusion_margin_px, occlusion_gain, occlusion_clearance_px)
-    path = run_path_generator(model, ups0, K, size, opts, implementation, occlusion=occlusion, joints=arm)
+    path = plan_path(model, ups0, K, size, opts, implementation, occlusion=occlusion, joints=arm, strategy=strategy,
+                     search=search, rng=rng)  # fmt: skip
     gMk = stack_poses(path["gRc"], d_star * path["upsilon"][:, :3])
     return build_result(
         "planar_target", path, si, sg, K, size, opts, gMk=gMk, rho=path["depth"], d_star=float(d_star),

@@ -28,6 +28,9 @@ class PlanStatus(StrEnum):
     #: No step keeps both every point inside the image and every joint inside its limits (T-RA 2002 sequel,
     #: :mod:`vsplan.planning.joint_limits`).
     JOINT_LIMIT = "joint_limit"
+    #: The field failed (or was not asked) and the global planner (:mod:`vsplan.planning.global_search`) found
+    #: no path within its budget.
+    NO_PATH_FOUND = "no_path_found"
 
 
 #: Failure classes (:func:`failure_class`), one name per way a plan can fail.
@@ -37,6 +40,8 @@ FAILURE_CLASSES: tuple[str, ...] = (
     "step_collapse",  # STEP_COLLAPSE: no border-safe step
     "degenerate_path",  # DEGENERATE: a planned point went behind the camera (no barrier)
     "occluded",  # OCCLUDED: no step / no progress keeps the marks off an occluder
+    "joint_limit",  # JOINT_LIMIT: no step keeps the joints inside their limits
+    "no_path_found",  # NO_PATH_FOUND: the global planner found no path within its budget
     "occluded_view",  # OccludedGoalError: a desired or initial mark inside an occluder's silhouette
     "behind_plane",  # CameraBehindPlaneError: initial camera behind the target plane (det H <= 0)
     "point_behind_camera",  # PointBehindCameraError: a mark behind a camera, or no visible decomposition
@@ -52,6 +57,8 @@ _STATUS_CLASS = {
     "step_collapse": "step_collapse",
     "degenerate_geometry": "degenerate_path",
     "occluded": "occluded",
+    "joint_limit": "joint_limit",
+    "no_path_found": "no_path_found",
 }
 
 

@@ -62,6 +62,10 @@ class Backend(Protocol):
     def close(self) -> None: ...
 
 
+#: The global planner's random stream of a trial (after vsplan.sweep.scenarios' streams 0-4 and the occluders' 5).
+STREAM_PLAN = 6
+
+
 def mark_radius_m(cfg: SweepConfig | None) -> float:
     """Radius (m) of the marks the planners are told about: the rendered disks (``target.disk_radius_mm``) in
     rendered mode, 0 (point features: exact projections) in projection mode or without a config."""
@@ -69,10 +73,12 @@ def mark_radius_m(cfg: SweepConfig | None) -> float:
 
 
 def knowledge(sc: Scenario, cfg: SweepConfig | None = None) -> Knowledge:
-    """What the trial's planners and controllers are told: ``K_hat``, ``d*-hat``, the target model, and the
-    marks' radius (:func:`mark_radius_m`)."""
+    """What the trial's planners and controllers are told: ``K_hat``, ``d*-hat``, the target model, the
+    marks' radius (:func:`mark_radius_m`), and the global planner's seed (the trial's stream
+    :data:`STREAM_PLAN`, ``SeedSequence(seed, spawn_key=(trial, STREAM_PLAN))``)."""
+    seed = None if cfg is None else np.random.SeedSequence(int(cfg.seed), spawn_key=(int(sc.trial), STREAM_PLAN))
     return Knowledge(sc.K_hat, sc.d_star_hat, sc.model_points, sc.intrinsics.image_size,
-                     mark_radius_m=mark_radius_m(cfg))  # fmt: skip
+                     mark_radius_m=mark_radius_m(cfg), plan_seed=seed)  # fmt: skip
 
 
 class HandEyeErrorPlant:

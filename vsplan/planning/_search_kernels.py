@@ -1,0 +1,144 @@
+"""Compiled (numba) kernel of the global planner's state check (:mod:`vsplan.planning.global_search`).
+
+:func:`state_margins` is a loop-level transcription of the readable reference
+:meth:`vsplan.planning.global_search.Constraints.margins` (numpy, :class:`~vsplan.planning.occlusion.
+OcclusionPotential`): the planned image of the marks (:func:`vsplan.planning._kernels.features`, sec. 2 or
+Eq. 11), their smallest margin to the barrier's limits, the occluders' projected vertices and the smallest
+signed distance (px) of an active mark to a silhouette, minus the clearance. The silhouette is the convex hull
+of the projected vertices (monotone chain here, ``cv2.convexHull`` in the reference); the distance is the
+nearest edge's, negative inside. ``tests/test_global_search.py`` holds the two equal. This module imports
+numba, and neither PyBullet nor MCAP.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+
+import numpy as np
+
+from vsplan.planning import _kernel_cache, _kernels, occlusion
+from vsplan.planning._kernels import features
+
+_jit = _kernel_cache.kernel_jit
+Z_NEAR = occlusion.Z_NEAR
+
+
+@_jit
+def _hull(q: np.ndarray, n: int, idx: np.ndarray) -> int:
+    """Convex hull (counter-clockwise in (u, v), Andrew's monotone chain) of ``q[:n]``; its size, indices in
+    ``idx``."""
+    order = np.arange(n)
+    for i in range(1, n):  # insertion sort by (u, v): n <= 8 vertices
+        c = order[i]
+        k = i - 1
+        while k >= 0 and (q[order[k], 0] > q[c, 0] or (q[order[k], 0] == q[c, 0] and q[order[k], 1] > q[c, 1])):
+            order[k + 1] = order[k]
+            k -= 1
+        order[k + 1] = c
+    h = np.empty(2 * n, dtype=np.int64)
+    k = 0
+    for s in range(2):
+        start = k
+        for ii in range(n):
+            i = order[ii] if s == 0 else order[n - 1 - ii]
+            while k >= start + 2:
+                a = h[k - 2]
+                b = h[k - 1]
+                cross = (q[b, 0] - q[a, 0]) * (q[i, 1] - q[a, 1]) - (q[b, 1] - q[a, 1]) * (q[i, 0] - q[a, 0])
+                if cross > 0:
+                    break
+                k -= 1
+            h[k] = i
+            k += 1
+        k -= 1
+    m = max(k, 1)
+    for i in range(m):
+        idx[i] = h[i]
+    return m
+
+
+@_jit
+def _signed_distance(su: float, sv: float, q: np.ndarray, idx: np.ndarray, m: int) -> float:
+    """Signed distance (px) of ``(su, sv)`` to the convex polygon ``q[idx[:m]]`` (CCW): negative inside."""
+    best = math.inf
+    inside = m >= 3
+    for e in range(m):
+        a = idx[e]
+        b = idx[(e + 1) % m]
+        ex = q[b, 0] - q[a, 0]
+        ey = q[b, 1] - q[a, 1]
+        rx = su - q[a, 0]
+        ry = sv - q[a, 1]
+        ee = ex * ex + ey * ey
+        t = 0.0
+        if ee > 0:
+            t = min(1.0, max(0.0, (rx * ex + ry * ey) / ee))
+        dx = rx - t * ex
+        dy = ry - t * ey
+        best = min(best, math.sqrt(dx * dx + dy * dy))
+        if ex * ry - ey * rx < 0:
+            inside = False
+    return -best if inside else best
+
+
+@_jit
+def state_margins(kind: int, pts: np.ndarray, nvec: np.ndarray, fx: float, fy: float, u0: float, v0: float,
+                  u_m: float, u_M: float, v_m: float, v_M: float, ups: np.ndarray, X: np.ndarray, starts: np.ndarray,
+                  clearance: float, p: np.ndarray, depth: np.ndarray, R: np.ndarray,
+                  verts: np.ndarray) -> tuple[float, float]:  # fmt: skip
+    """``(image margin, occlusion gap)`` (px) at ``ups``, and ``p`` (N, 2), ``depth`` (N,), ``gRc`` ``R``,
+    the occluders' projected vertices ``verts`` (V, 2) in place.
+
+    ``X`` (V, 3) stacks the occluders' vertices (goal frame, the planner's translation units), occluder ``o``
+    being rows ``starts[o]:starts[o + 1]``. A mark behind the camera gives ``-inf`` for both; an active
+    occluder across the camera plane ``-inf`` gap; no active pair ``+inf``.
+    """
+    features(kind, pts, nvec, fx, fy, u0, v0, ups, p, depth, R)
+    n = p.shape[0]
+    m_img = math.inf
+    for j in range(n):
+        if not depth[j] > 0:
+            return -math.inf, -math.inf
+        uc = p[j, 0] - u0
+        vc = p[j, 1] - v0
+        m_img = min(m_img, min(min(uc - u_m, u_M - uc), min(vc - v_m, v_M - vc)))
+    gap = math.inf
+    idx = np.empty(X.shape[0], dtype=np.int64)
+    for o in range(starts.shape[0] - 1):
+        a = starts[o]
+        nv = starts[o + 1] - a
+        zmin = math.inf
+        front = 0
+        q = np.empty((nv, 2))
+        for v in range(nv):
+            d0 = X[a + v, 0] - ups[0]
+            d1 = X[a + v, 1] - ups[1]
+            d2 = X[a + v, 2] - ups[2]
+            cx = d0 * R[0, 0] + d1 * R[1, 0] + d2 * R[2, 0]
+            cy = d0 * R[0, 1] + d1 * R[1, 1] + d2 * R[2, 1]
+            cz = d0 * R[0, 2] + d1 * R[1, 2] + d2 * R[2, 2]
+            q[v, 0] = fx * cx / cz + u0
+            q[v, 1] = fy * cy / cz + v0
+            verts[a + v, 0] = q[v, 0]
+            verts[a + v, 1] = q[v, 1]
+            zmin = min(zmin, cz)
+            if cz > Z_NEAR:
+                front += 1
+        if front == 0:
+            continue
+        m = -1
+        for j in range(n):
+            if not zmin < depth[j]:
+                continue
+            if front < nv:
+                return m_img, -math.inf
+            if m < 0:
+                m = _hull(q, nv, idx)
+            gap = min(gap, _signed_distance(p[j, 0], p[j, 1], q, idx, m) - clearance)
+    return m_img, gap
+
+
+# The compiled code inlines the path generator's features (and what they inline) and reads Z_NEAR: key its
+# on-disk cache on those sources (:mod:`vsplan.planning._kernel_cache`).
+_kernel_cache.key_cache_on_sources(sys.modules[__name__], [_kernels, occlusion])
