@@ -72,6 +72,13 @@ def test_occluders_only_in_projection_mode():
 
 
 def test_trial_rows_count_the_occluders_and_the_planner_avoids_them():
-    rows = run_trial(small(), 0)
+    """Trial 1: the plate lies on mark 2's line of sight from the straight camera path. Without the occlusion
+    potential the planned run loses that mark behind the plate (measured: 2.3 px behind its silhouette); with
+    it the same scene converges."""
+    rows = run_trial(small(), 1)
     assert [r["n_occluders"] for r in rows] == [1]
     assert rows[0]["outcome"] == "converged", rows[0]["message"]
+    assert rows[0]["plan_status"] == "converged"
+    off = run_trial(small(avoidance=False), 1)
+    assert off[0]["outcome"] == "feature_lost", off[0]["message"]
+    assert off[0]["message"].startswith("mark 2 hidden by occluder 0"), off[0]["message"]
