@@ -88,7 +88,7 @@ def state_margins(kind: int, pts: np.ndarray, nvec: np.ndarray, fx: float, fy: f
                   clearance: float, p: np.ndarray, depth: np.ndarray, R: np.ndarray,
                   verts: np.ndarray) -> tuple[float, float]:  # fmt: skip
     """``(image margin, occlusion gap)`` (px) at ``ups``, and ``p`` (N, 2), ``depth`` (N,), ``gRc`` ``R``,
-    the occluders' projected vertices ``verts`` (V, 2) in place.
+    the occluders' projected vertices ``verts`` (V, 2) in place (NaN for an occluder not entirely in front).
 
     ``X`` (V, 3) stacks the occluders' vertices (goal frame, the planner's translation units), occluder ``o``
     being rows ``starts[o]:starts[o + 1]``. A mark behind the camera gives ``-inf`` for both; an active
@@ -125,6 +125,10 @@ def state_margins(kind: int, pts: np.ndarray, nvec: np.ndarray, fx: float, fy: f
             zmin = min(zmin, cz)
             if cz > Z_NEAR:
                 front += 1
+        if front < nv:  # the silhouette of an occluder not entirely in front is unbounded: no vertex motion
+            for v in range(nv):
+                verts[a + v, 0] = math.nan
+                verts[a + v, 1] = math.nan
         if front == 0:
             continue
         m = -1
@@ -137,6 +141,74 @@ def state_margins(kind: int, pts: np.ndarray, nvec: np.ndarray, fx: float, fy: f
                 m = _hull(q, nv, idx)
             gap = min(gap, _signed_distance(p[j, 0], p[j, 1], q, idx, m) - clearance)
     return m_img, gap
+
+
+@_jit
+def _motion(p0: np.ndarray, p1: np.ndarray, v0: np.ndarray, v1: np.ndarray, res: float, res_v: float) -> float:
+    """:func:`vsplan.planning.global_search._motion`: the largest mark motion over ``res``, or vertex motion
+    (finite vertices only) over ``res_v``."""
+    d = 0.0
+    for j in range(p0.shape[0]):
+        d = max(d, math.sqrt((p1[j, 0] - p0[j, 0]) ** 2 + (p1[j, 1] - p0[j, 1]) ** 2) / res)
+    for v in range(v0.shape[0]):
+        e = (v1[v, 0] - v0[v, 0]) ** 2 + (v1[v, 1] - v0[v, 1]) ** 2
+        if math.isfinite(e):
+            d = max(d, math.sqrt(e) / res_v)
+    return d if math.isfinite(d) else math.inf
+
+
+@_jit
+def walk_edge(kind: int, pts: np.ndarray, nvec: np.ndarray, fx: float, fy: float, u0: float, v0: float,
+              u_m: float, u_M: float, v_m: float, v_M: float, ua: np.ndarray, ub: np.ndarray, X: np.ndarray,
+              starts: np.ndarray, clearance: float, res: float, res_v: float, image_req: float, occ_req: float,
+              z_near: float, min_dl: float, out: np.ndarray) -> int:  # fmt: skip
+    """:meth:`vsplan.planning.global_search.Constraints.edge` without joints: the checked poses of the edge
+    ``ua -> ub`` (``ua`` excluded) in ``out`` (rows), their number, or -1 if the edge is invalid (a pose
+    violates a margin, the step falls below ``min_dl``, or ``out`` is full)."""
+    n = pts.shape[0]
+    pa, da, Ra, va = np.empty((n, 2)), np.empty(n), np.empty((3, 3)), np.empty((X.shape[0], 2))
+    pb, db, Rb, vb = np.empty((n, 2)), np.empty(n), np.empty((3, 3)), np.empty((X.shape[0], 2))
+    u = np.empty(6)
+    state_margins(kind, pts, nvec, fx, fy, u0, v0, u_m, u_M, v_m, v_M, ua, X, starts, clearance, pa, da, Ra, va)
+    mi, mo = state_margins(kind, pts, nvec, fx, fy, u0, v0, u_m, u_M, v_m, v_M, ub, X, starts, clearance, pb, db,
+                           Rb, vb)  # fmt: skip
+    if not _valid(pb, db, mi, mo, image_req, occ_req, z_near):
+        return -1
+    m_end = _motion(pa, pb, va, vb, res, res_v)
+    dl = min(1.0, 0.9 / max(m_end, 1e-12))
+    lam = 0.0
+    k = 0
+    while lam < 1.0:
+        dl = min(dl, 1.0 - lam)
+        for i in range(6):
+            u[i] = (1.0 - lam - dl) * ua[i] + (lam + dl) * ub[i]
+        mi, mo = state_margins(kind, pts, nvec, fx, fy, u0, v0, u_m, u_M, v_m, v_M, u, X, starts, clearance, pb,
+                               db, Rb, vb)  # fmt: skip
+        m = _motion(pa, pb, va, vb, res, res_v)
+        if m > 1.0:
+            dl *= 0.5
+            if dl < min_dl:
+                return -1
+            continue
+        if not _valid(pb, db, mi, mo, image_req, occ_req, z_near) or k >= out.shape[0]:
+            return -1
+        out[k, :] = u
+        k += 1
+        pa[:, :] = pb
+        va[:, :] = vb
+        lam += dl
+        dl *= min(2.0, 0.9 / max(m, 1e-12))
+    return k
+
+
+@_jit
+def _valid(p: np.ndarray, depth: np.ndarray, m_img: float, m_occ: float, image_req: float, occ_req: float,
+           z_near: float) -> bool:
+    """:meth:`vsplan.planning.global_search.Constraints.valid` without joints."""
+    for j in range(p.shape[0]):
+        if not (math.isfinite(p[j, 0]) and math.isfinite(p[j, 1]) and depth[j] > z_near):
+            return False
+    return m_img >= image_req and m_occ >= occ_req
 
 
 # The compiled code inlines the path generator's features (and what they inline) and reads Z_NEAR: key its

@@ -14,9 +14,11 @@ checked against what the field knows (:class:`Constraints`):
 * for an arm, every joint inside its limits on the joint path tracked along the edge
   (:meth:`~vsplan.planning.joint_limits.ArmPlanningModel.track`).
 
-An edge (a straight segment in ``Upsilon``) is checked **densely**: at poses so close that no mark and no
-occluder vertex moves more than ``check_px`` px in the image between two of them; since every checked pose
-keeps each margin above ``check_px``, no mark can cross a border or a silhouette in between (to first order).
+An edge (a straight segment in ``Upsilon``) is checked **densely**: at poses so close that no mark moves more
+than ``check_px`` px in the image between two of them, and no vertex of an occluder in front of the camera
+more than ``max(check_px, occlusion_margin / 2)``; since every checked pose keeps the image margin above
+``check_px`` and the occlusion gap above the sum of the two motions, no mark can cross a border or a silhouette
+in between (to first order).
 The tree's path is shortened (random shortcuts), resampled so the fastest mark moves at most ``step_px`` px per
 sample (the field's step policy), and refined by the field: from the earliest waypoint where Eq. (1) reaches
 the goal, the field plans the rest (its barrier smooths the path and keeps the margins); before it the
@@ -99,8 +101,8 @@ class SearchOptions:
 @dataclass
 class State:
     """A checked pose: ``upsilon`` (6,), marks ``p`` (N, 2) px, ``depth`` (N,), ``gRc`` (3, 3), occluder
-    vertices ``verts`` (M, 2) px (all occluders stacked), joints ``q`` (n,) or None, and the smallest image
-    margin ``m_img`` and occlusion gap ``m_occ`` (px, :meth:`Constraints.margins`)."""
+    vertices ``verts`` (M, 2) px (all occluders stacked; NaN for one not entirely in front), joints ``q`` (n,)
+    or None, and the smallest image margin ``m_img`` and occlusion gap ``m_occ`` (px, :meth:`Constraints.margins`)."""
 
     upsilon: Array
     p: Array
@@ -166,7 +168,8 @@ class Constraints:
         p, depth, gRc = self.model.features(upsilon)
         verts = np.zeros((0, 2))
         if self.occlusion is not None:
-            verts = np.concatenate([v for v, _ in self.occlusion.project(upsilon)])
+            proj = self.occlusion.project(upsilon)
+            verts = np.concatenate([np.where(np.all(Z > Z_NEAR), v, np.nan) for v, Z in proj])
         s = State(upsilon, p, depth, gRc, verts, q)
         s.m_img, s.m_occ = self.margins(s)
         return s
@@ -183,6 +186,20 @@ class Constraints:
             m_occ = self.occlusion.min_distance(s.upsilon, s.p, s.depth) - self.occlusion.clearance_px
         return m_img, m_occ
 
+    def _walk_compiled(self, a: State, b_upsilon: Array, res: float, res_v: float,
+                       keep_all: bool) -> list[State] | None:  # fmt: skip
+        """:meth:`edge` by the compiled walk (no joints)."""
+        sk, head, X, starts, clearance = self._kernel
+        out = np.empty((MAX_EDGE_CHECKS * 16, 6))
+        k = sk.walk_edge(*head, a.upsilon, b_upsilon, X, starts, clearance, res, res_v, self.image_req,
+                         self.occ_req, Z_NEAR, 1.0 / MAX_EDGE_CHECKS**2, out)  # fmt: skip
+        if k <= 0:
+            return None
+        rows = out[:k] if keep_all else out[k - 1 : k]
+        states = [self.evaluate(u.copy(), None) for u in rows]
+        states[-1] = self.evaluate(b_upsilon, None)  # the edge ends exactly on b
+        return states
+
     def valid(self, s: State) -> bool:
         """Whether the pose keeps every margin (marks in front, inside, off the occluders, joints inside)."""
         if not np.all(np.isfinite(s.p)) or np.any(s.depth <= Z_NEAR):
@@ -193,27 +210,34 @@ class Constraints:
             return False
         return True
 
-    def edge(self, a: State, b_upsilon: Array, resolution_px: float | None = None) -> list[State] | None:
+    def edge(self, a: State, b_upsilon: Array, resolution_px: float | None = None,
+             keep_all: bool = False) -> list[State] | None:
         """The checked poses of the straight edge ``a -> b_upsilon`` (excluding ``a``), or None if it is invalid.
 
-        The edge is walked from ``a`` in steps of the path parameter adapted so that no mark or occluder vertex
-        moves more than ``resolution_px`` (default ``check_px``) between two consecutive poses (a step that
+        The edge is walked from ``a`` in steps of the path parameter adapted so that no mark moves more than
+        ``resolution_px`` (default ``check_px``) between two consecutive poses, and no vertex of an occluder in
+        front of the camera more than the larger of that and half the required occlusion gap (a step that
         moves one farther is halved; the next step is predicted from the last one's motion, aiming at 0.9 of
         the resolution); every pose must be :meth:`valid`. The joints are tracked pose after pose from
-        ``a.q``; the last one must reach its pose (residual below 1e-6 m / rad).
+        ``a.q``; the last one must reach its pose (residual below 1e-6 m / rad). Without joints the walk is
+        compiled (:func:`vsplan.planning._search_kernels.walk_edge`) and only the last pose is returned unless
+        ``keep_all``.
         """
         res = self.search.check_px if resolution_px is None else float(resolution_px)
+        res_v = max(res, 0.5 * self.occ_req)
         b_upsilon = np.asarray(b_upsilon, dtype=float)
+        if self._kernel is not None and self.joints is None:
+            return self._walk_compiled(a, b_upsilon, res, res_v, keep_all)
         end = self.evaluate(b_upsilon, a.q)
         if not self.valid(end):
             return None
         out, prev, lam = [], a, 0.0
-        dl = min(1.0, 0.9 * res / max(_motion(a, end), 1e-12))
+        dl = min(1.0, 0.9 / max(_motion(a, end, res, res_v), 1e-12))
         while lam < 1.0:
             dl = min(dl, 1.0 - lam)
             s = self.evaluate((1.0 - lam - dl) * a.upsilon + (lam + dl) * b_upsilon, prev.q)
-            m = _motion(prev, s)
-            if m > res:
+            m = _motion(prev, s, res, res_v)
+            if m > 1.0:
                 dl *= 0.5
                 if dl < 1.0 / MAX_EDGE_CHECKS**2:
                     return None
@@ -222,7 +246,7 @@ class Constraints:
                 return None
             out.append(s)
             prev, lam = s, lam + dl
-            dl *= min(2.0, 0.9 * res / max(m, 1e-12))
+            dl *= min(2.0, 0.9 / max(m, 1e-12))
         if self.joints is not None and self.joints.residual(out[-1].upsilon, out[-1].q) > 1e-6:
             return None
         return out
@@ -244,11 +268,15 @@ def _kernel_args(model: ImageModel, K: Array, lim: ImageLimits, occlusion: Occlu
     return _search_kernels, head, np.ascontiguousarray(np.concatenate(Xs)), starts, float(occlusion.clearance_px)
 
 
-def _motion(a: State, b: State) -> float:
-    """Largest image motion (px) of a mark or an occluder vertex from ``a`` to ``b``."""
-    d = float(np.max(np.hypot(*(b.p - a.p).T)))
+def _motion(a: State, b: State, res: float, res_v: float) -> float:
+    """Largest image motion from ``a`` to ``b`` of a mark (in units of ``res`` px) or of a vertex of an occluder
+    entirely in front of the camera at both poses (in units of ``res_v`` px)."""
+    d = math.sqrt(float(np.max(np.sum((b.p - a.p) ** 2, axis=1)))) / res
     if len(a.verts):
-        d = max(d, float(np.max(np.hypot(*(b.verts - a.verts).T))))
+        dv = np.sum((b.verts - a.verts) ** 2, axis=1)
+        dv = dv[np.isfinite(dv)]
+        if len(dv):
+            d = max(d, math.sqrt(float(dv.max())) / res_v)
     return d if np.isfinite(d) else math.inf
 
 
@@ -342,7 +370,7 @@ def resample(cons: Constraints, path: list[State], step_px: float) -> tuple[list
     re-checked edge fails."""
     out, where = [path[0]], [0]
     for w in path[1:]:
-        piece = cons.edge(out[-1], w.upsilon, resolution_px=step_px)
+        piece = cons.edge(out[-1], w.upsilon, resolution_px=step_px, keep_all=True)
         if piece is None:
             return None
         out.extend(piece)
