@@ -5,7 +5,9 @@ this prints, for the known-target planner (sec. 2) and the planar one (sec. 3):
 
 * the plan without occluders, compiled (``implementation="fast"``) and reference;
 * the plan with the plate (reference path generator + ``F_o``): ms per plan, steps, us per step;
-* one evaluation of ``F_o`` (projection, convex hull, distances, Jacobians) in us.
+* one evaluation of ``F_o`` (projection, convex hull, distances, Jacobians) in us;
+* the global planner (``global_plan_ms``, strategy ``"global"``: search + field refinement) and the field and
+  ``"auto"`` on trial 9 of ``configs/sweeps/occluders.toml`` (the field stalls against the plate there).
 
 It prints and never asserts on timings::
 
@@ -83,6 +85,31 @@ def main() -> None:
         us = (time.perf_counter() - t0) / n * 1e6
         print(f"one F_o evaluation (1 plate, 4 marks): {us:.0f} us")
         figures["force_us"] = us
+        _global_figures(figures, args.repeats)
+
+
+def _global_figures(figures: dict, repeats: int) -> None:
+    """The global planner (plan.strategy, vsplan.planning.global_search): trial 9 of configs/sweeps/
+    occluders.toml, where the plate blocks the straight path and the field stalls (known target)."""
+    from pathlib import Path
+
+    from vsplan.sweep.backends import knowledge
+    from vsplan.sweep.config import load_sweep_config
+    from vsplan.sweep.occluders import trial_occluders, with_occluders
+    from vsplan.sweep.scenarios import draw_scenario
+
+    cfg = load_sweep_config(Path(__file__).resolve().parents[2] / "configs" / "sweeps" / "occluders.toml")
+    sc = draw_scenario(cfg, 9)
+    kn = with_occluders(knowledge(sc, cfg), sc, trial_occluders(cfg, sc))
+    for strategy in ("field", "global", "auto"):
+        dt, res = _time(lambda strategy=strategy: plan_known_target(
+            kn.model_points, sc.s_init, sc.s_goal, kn.K_hat, kn.image_size, occluders=list(kn.occluders),
+            strategy=strategy, rng=np.random.default_rng(0), **cfg.plan.occlusion_options(),
+            **cfg.plan.options(kn.image_size[0])), repeats)  # fmt: skip
+        print(f"occluders.toml trial 9, known, strategy {strategy:6s}: {dt * 1e3:9.1f} ms, {len(res.upsilon)} steps, "
+              f"{res.status}")
+        name = "global_plan_ms" if strategy == "global" else f"trial9_{strategy}_plan_ms"
+        figures[name] = dt * 1e3
 
 
 if __name__ == "__main__":
