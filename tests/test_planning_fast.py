@@ -58,6 +58,8 @@ def assert_same_plan(f, r):
 
 
 def check(kind, case, **opts):
+    """The field's plan both ways (``strategy="field"``: the compiled kernel against the reference generator)."""
+    opts.setdefault("strategy", "field")
     f = plan(kind, case, "fast", **opts)
     r = plan(kind, case, "reference", **opts)
     assert_same_plan(f, r)

@@ -202,7 +202,8 @@ def test_the_joint_limit_potential_keeps_the_plan_inside_the_limits(joint_limits
     for impl in ("fast", "reference"):
         for gain in (0.0, 1.0):
             js = JointLimitSettings(chain, ARM_HAND_EYE, q_init, gain=gain)
-            plans[impl, gain] = plan_known_target(oP, s_i, s_g, K, (640, 480), alpha=50, implementation=impl, joints=js)
+            plans[impl, gain] = plan_known_target(oP, s_i, s_g, K, (640, 480), alpha=50, implementation=impl, joints=js,
+                                                  strategy="field")  # fmt: skip
     # without the potential the planned path drives joint 3 (elbow) into its upper limit: a named failure
     off = plans["fast", 0.0]
     assert off.status == PlanStatus.JOINT_LIMIT and "joints inside their limits" in off.message
@@ -217,3 +218,23 @@ def test_the_joint_limit_potential_keeps_the_plan_inside_the_limits(joint_limits
         assert f.status == r.status and f.steps == r.steps
         assert np.allclose(f.joint_positions, r.joint_positions, atol=1e-8)
         assert np.allclose(f.upsilon, r.upsilon, atol=1e-10)
+
+
+def test_the_global_planner_keeps_the_joints_inside_where_the_field_reaches_a_limit(joint_limits_case):
+    """Without the joint-limit potential the field ends JOINT_LIMIT on this scene (above); strategy "auto" then
+    searches the pose space with the joints tracked along every edge and finds a plan whose joints stay inside
+    their limits all along."""
+    from vsplan.planning import PlanStatus, plan_known_target
+    from vsplan.planning.joint_limits import JointLimitSettings, planned_joints
+    from vsplan.robot_models import ARM_HAND_EYE
+
+    oP, s_i, s_g, K, chain, q_init = joint_limits_case
+    js = JointLimitSettings(chain, ARM_HAND_EYE, q_init, gain=0.0)
+    plan = plan_known_target(oP, s_i, s_g, K, (640, 480), alpha=50, joints=js, rng=np.random.default_rng(0))
+    assert plan.status == PlanStatus.CONVERGED, plan.message
+    assert plan.message.startswith("field: joint_limit")
+    assert plan.min_joint_limit_margin > 0
+    # the joints re-tracked from the start along the planned poses stay inside too
+    Q = planned_joints(js.model(plan.upsilon[0], 1.0), plan.upsilon)
+    margins = js.model(plan.upsilon[0], 1.0).potential.margins(Q)
+    assert margins.min() > 0, margins.min()

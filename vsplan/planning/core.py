@@ -300,193 +300,216 @@ def generate_path(
         (steps, 6), ``features`` (steps, N, 2), ``depth`` (steps, N), ``gRc`` (steps, 3, 3),
         ``force_attractive``/``force_repulsive`` (steps, 6), ``margin_px`` (steps,), ``step_length`` (steps,).
     """
-    K = np.asarray(K, dtype=float)
-    opts = opts.for_image(image_size[0])
-    clearance = border_clearance(model, np.asarray(upsilon_init, dtype=float), K, image_size, opts)
-    lim = ImageLimits.from_intrinsics(K, image_size, opts.alpha, clearance)
-    u0, v0 = K[0, 2], K[1, 2]
-    p_goal = model.features(np.zeros(6))[0]
-    alpha_je = influence_distances(p_goal[:, 0] - u0, p_goal[:, 1] - v0, lim, opts.goal_fraction)
+    run = _FieldRun(model, upsilon_init, K, image_size, opts, occlusion, joints)
+    for k in range(run.budget):
+        if run.step(k):
+            break
+    return run.result()
 
-    def margins(p: Array) -> Array:
-        return lim.margin(p[:, 0] - u0, p[:, 1] - v0)
 
-    def forces(ups: Array, p: Array, depth: Array, gRc: Array) -> tuple[Array, Array, Array]:
-        J = model.jacobian(ups, p, depth, gRc)
+class _FieldRun:
+    """The state of one :func:`generate_path` run: the current sample, the step rule and the records."""
+
+    def __init__(self, model: ImageModel, upsilon_init: Array, K: Array, image_size: tuple[int, int],
+                 opts: PlannerOptions, occlusion: OcclusionPotential | None,
+                 joints: ArmPlanningModel | None) -> None:  # fmt: skip
+        self.model, self.joints = model, joints
+        K = np.asarray(K, dtype=float)
+        self.opts = opts = opts.for_image(image_size[0])
+        clearance = border_clearance(model, np.asarray(upsilon_init, dtype=float), K, image_size, opts)
+        self.lim = lim = ImageLimits.from_intrinsics(K, image_size, opts.alpha, clearance)
+        self.u0, self.v0 = u0, v0 = K[0, 2], K[1, 2]
+        p_goal = model.features(np.zeros(6))[0]
+        self.alpha_je = influence_distances(p_goal[:, 0] - u0, p_goal[:, 1] - v0, lim, opts.goal_fraction)
+        ups = np.array(upsilon_init, dtype=float)
+        if occlusion is not None and len(occlusion):
+            check_goal_visible(occlusion, *model.features(np.zeros(6))[:2])
+            check_goal_visible(occlusion, *model.features(ups)[:2], name="initial",
+                               required_px=occlusion.clearance_px, upsilon=ups)  # fmt: skip
+        else:
+            occlusion = None
+        self.occlusion = occlusion
+        p, depth, gRc = model.features(ups)
+        self.ups, self.p, self.depth, self.gRc = ups, p, depth, gRc
+        self.q = None if joints is None else joints.q_init.copy()
+        self.rec_fo: list[Array] = []
+        self.rec_q, self.rec_fq = [self.q], []
+        self.budget = iteration_budget(p, p_goal, ups[3:], image_size, opts)
+        self.rec_om = [] if occlusion is None else [occlusion.min_distance(ups, p, depth)]
+        self.rec_u, self.rec_p, self.rec_d, self.rec_R = [ups.copy()], [p], [depth], [gRc]
+        self.rec_fa, self.rec_fr, self.rec_eps = [], [], [0.0]
+        self.dist = [vec_norm(ups)]
+        self.arc = [0.0]  # cumulative Upsilon length travelled, per sample
+        self.status, self.message = PlanStatus.ITERATION_CAP, f"no convergence within {self.budget} steps"
+        self.far = FAR_DIAGONALS * math.hypot(lim.u_M - lim.u_m, lim.v_M - lim.v_m)
+
+    # -- the terms and the step rules ---------------------------------------------------------------------
+    def margins(self, p: Array) -> Array:
+        return self.lim.margin(p[:, 0] - self.u0, p[:, 1] - self.v0)
+
+    def forces(self, ups: Array, p: Array, depth: Array, gRc: Array) -> tuple[Array, Array, Array]:
+        """``J = ds/dUpsilon``, ``F_a`` (Eq. 2) and ``F_r`` (Eq. 3) at a sample."""
+        opts = self.opts
+        J = self.model.jacobian(ups, p, depth, gRc)
         fa = attractive_force(ups, opts.a)
         if opts.repulsion:
-            g = repulsive_gradient_s(p[:, 0] - u0, p[:, 1] - v0, lim, alpha_je, opts.barrier)
+            g = repulsive_gradient_s(p[:, 0] - self.u0, p[:, 1] - self.v0, self.lim, self.alpha_je, opts.barrier)
             fr = repulsive_force_from_jacobian(J, g, opts.b)
         else:
             fr = np.zeros(6)
         return J, fa, fr
 
-    ups = np.array(upsilon_init, dtype=float)
-    if occlusion is not None and len(occlusion):
-        check_goal_visible(occlusion, *model.features(np.zeros(6))[:2])
-        check_goal_visible(occlusion, *model.features(ups)[:2], name="initial",
-                           required_px=occlusion.clearance_px, upsilon=ups)  # fmt: skip
-    else:
-        occlusion = None
+    def occ_force(self, ups: Array, p: Array, depth: Array, gRc: Array) -> Array:
+        occ = self.occlusion
+        return np.zeros(6) if occ is None else occ.force(self.model, ups, p, depth, gRc)
 
-    def occ_force(ups: Array, p: Array, depth: Array, gRc: Array) -> Array:
-        return np.zeros(6) if occlusion is None else occlusion.force(model, ups, p, depth, gRc)
+    def occ_ok(self, ups: Array, p: Array, depth: Array, cand: Array, p_new: Array, depth_new: Array) -> bool:
+        return self.occlusion is None or self.occlusion.step_safe(ups, p, depth, p_new, depth_new, cand,
+                                                                   self.opts.displacement_fraction)  # fmt: skip
 
-    def occ_ok(ups: Array, p: Array, depth: Array, cand: Array, p_new: Array, depth_new: Array) -> bool:
-        return occlusion is None or occlusion.step_safe(ups, p, depth, p_new, depth_new, cand,
-                                                         opts.displacement_fraction)  # fmt: skip
+    def joint_force(self, ups: Array, q: Array | None) -> Array:
+        return np.zeros(6) if self.joints is None else self.joints.force(ups, q)
 
-    p, depth, gRc = model.features(ups)
-    rec_fo: list[Array] = []
-    q = None if joints is None else joints.q_init.copy()
-    rec_q, rec_fq = [q], []
+    def joints_ok(self, q: Array | None, q_new: Array | None) -> bool:
+        return self.joints is None or joint_step_safe(self.joints, q, q_new, self.opts.displacement_fraction)
 
-    def joint_force(ups: Array, q: Array | None) -> Array:
-        return np.zeros(6) if joints is None else joints.force(ups, q)
+    def track(self, target: Array, q: Array | None) -> Array | None:
+        return None if self.joints is None else self.joints.track(target, q, iterations=1)
 
-    def joints_ok(q: Array | None, q_new: Array | None) -> bool:
-        return joints is None or joint_step_safe(joints, q, q_new, opts.displacement_fraction)
-
-    budget = iteration_budget(p, p_goal, ups[3:], image_size, opts)
-    rec_om = [] if occlusion is None else [occlusion.min_distance(ups, p, depth)]
-
-    def occ_record() -> None:
-        if occlusion is not None:  # the step rule has just evaluated this pose (memoized)
-            rec_om.append(occlusion.min_distance(ups, p, depth))
-    rec_u, rec_p, rec_d, rec_R = [ups.copy()], [p], [depth], [gRc]
-    rec_fa, rec_fr, rec_eps = [], [], [0.0]
-    dist = [vec_norm(ups)]
-    arc = [0.0]  # cumulative Upsilon length travelled, per sample
-    status, message = PlanStatus.ITERATION_CAP, f"no convergence within {budget} steps"
-    W = opts.stall_window
-    far = FAR_DIAGONALS * math.hypot(lim.u_M - lim.u_m, lim.v_M - lim.v_m)
-
-    for k in range(budget):
-        J, fa, fr = forces(ups, p, depth, gRc)
-        fo = occ_force(ups, p, depth, gRc)
-        rec_fa.append(fa)
-        rec_fr.append(fr)
-        rec_fo.append(fo)
-        fq = joint_force(ups, q)
-        rec_fq.append(fq)
-        d = dist[-1]
+    # -- one iteration ------------------------------------------------------------------------------------
+    def step(self, k: int) -> bool:
+        """Iteration ``k`` of Eq. (1): forces, the final step or a safe step, the stall test; True to stop."""
+        opts, ups, p, depth, gRc, q = self.opts, self.ups, self.p, self.depth, self.gRc, self.q
+        J, fa, fr = self.forces(ups, p, depth, gRc)
+        fo = self.occ_force(ups, p, depth, gRc)
+        self.rec_fa.append(fa)
+        self.rec_fr.append(fr)
+        self.rec_fo.append(fo)
+        fq = self.joint_force(ups, q)
+        self.rec_fq.append(fq)
+        d = self.dist[-1]
         F = fa + fr + fo + fq
         nF = vec_norm(F)
         if nF == 0.0:
-            status, message = PlanStatus.LOCAL_MINIMUM, f"zero total force at step {k}"
-            break
+            self.status, self.message = PlanStatus.LOCAL_MINIMUM, f"zero total force at step {k}"
+            return True
         direction = F / nF
         rate = image_rate(J, direction)
         no_fr = not (np.any(fr) or np.any(fo) or np.any(fq))
-        if no_fr and rate * d <= opts.step_px:
-            # Final step: straight onto the goal (F is along -Upsilon there, so this is Eq. (1) with eps = d).
-            target = np.zeros(6)
-            p_new, depth_new, R_new = model.features(target)
-            q_new = None if joints is None else joints.track(target, q, iterations=1)
-            ok = ((not opts.repulsion) or _safe(p, p_new, depth_new, margins, opts)) and joints_ok(q, q_new)
-            if ok and occ_ok(ups, p, depth, target, p_new, depth_new):
-                ups, p, depth, gRc, q = target, p_new, depth_new, R_new, q_new
-                _append(rec_u, rec_p, rec_d, rec_R, rec_eps, ups, p, depth, gRc, d)
-                rec_q.append(q)
-                occ_record()
-                dist.append(0.0)
-                arc.append(arc[-1] + d)
-                rec_fa.append(np.zeros(6))
-                rec_fr.append(np.zeros(6))
-                rec_fo.append(np.zeros(6))
-                rec_fq.append(np.zeros(6))
-                status, message = PlanStatus.CONVERGED, f"goal reached in {k + 1} steps"
-                break
+        if no_fr and rate * d <= opts.step_px and self._final_step(k, d):
+            return True
         eps = opts.step_px / rate if rate > 0 else d
         if no_fr and d < eps:
             eps = d
+        taken = self._safe_step(k, F, eps, rate)
+        if taken is None:
+            return True
+        cand, p_new, depth_new, R_new, q_new, eps = taken
+        self._accept(cand, p_new, depth_new, R_new, q_new, eps, vec_norm(cand))
+        if not opts.repulsion and (np.any(depth_new <= 0) or np.any(np.hypot(p_new[:, 0] - self.u0,
+                                                                              p_new[:, 1] - self.v0) > self.far)):
+            # Without the barrier, a point's image diverges as it approaches the camera plane (Z -> 0+).
+            self.status, self.message = PlanStatus.DEGENERATE, f"a point went behind the camera at step {k + 1}"
+            return True
+        return self._stalled(k, fo)
+
+    def _final_step(self, k: int, d: float) -> bool:
+        """Straight onto the goal (F is along -Upsilon there, so this is Eq. (1) with eps = d) if safe."""
+        opts, ups, p, depth, q = self.opts, self.ups, self.p, self.depth, self.q
+        target = np.zeros(6)
+        p_new, depth_new, R_new = self.model.features(target)
+        q_new = self.track(target, q)
+        ok = ((not opts.repulsion) or _safe(p, p_new, depth_new, self.margins, opts)) and self.joints_ok(q, q_new)
+        if not (ok and self.occ_ok(ups, p, depth, target, p_new, depth_new)):
+            return False
+        self._accept(target, p_new, depth_new, R_new, q_new, d, 0.0)
+        for rec in (self.rec_fa, self.rec_fr, self.rec_fo, self.rec_fq):
+            rec.append(np.zeros(6))
+        self.status, self.message = PlanStatus.CONVERGED, f"goal reached in {k + 1} steps"
+        return True
+
+    def _safe_step(self, k: int, F: Array, eps: float, rate: float) -> tuple | None:
+        """The step of Eq. (1) along ``F``, halved from ``eps`` until every rule holds; None (status set) if it
+        collapses below ``min_step_px``."""
+        opts, ups, p, depth, q = self.opts, self.ups, self.p, self.depth, self.q
         while True:
             cand = path_step(ups, F, eps)
-            p_new, depth_new, R_new = model.features(cand)
-            q_new = None if joints is None else joints.track(cand, q, iterations=1)
-            image_ok = not opts.repulsion or _safe(p, p_new, depth_new, margins, opts)
-            occ_pass = occ_ok(ups, p, depth, cand, p_new, depth_new) if image_ok else False
-            if image_ok and occ_pass and joints_ok(q, q_new):
-                break
+            p_new, depth_new, R_new = self.model.features(cand)
+            q_new = self.track(cand, q)
+            image_ok = not opts.repulsion or _safe(p, p_new, depth_new, self.margins, opts)
+            occ_pass = self.occ_ok(ups, p, depth, cand, p_new, depth_new) if image_ok else False
+            if image_ok and occ_pass and self.joints_ok(q, q_new):
+                return cand, p_new, depth_new, R_new, q_new, eps
             eps *= 0.5
             if not eps * rate >= opts.min_step_px:  # NaN-safe: an infinite or undefined rate collapses too
-                if image_ok:
-                    if not occ_pass:
-                        status = PlanStatus.OCCLUDED
-                        message = (
-                            f"no step moving a point more than {opts.min_step_px:g} px keeps the marks off the "
-                            f"occluders at step {k}"
-                        )
-                    else:
-                        status = PlanStatus.JOINT_LIMIT
-                        message = (
-                            f"no step moving a point more than {opts.min_step_px:g} px keeps the joints inside "
-                            f"their limits at step {k}"
-                        )
+                what = f"no step moving a point more than {opts.min_step_px:g} px"
+                if not image_ok:
+                    self.status, self.message = PlanStatus.STEP_COLLAPSE, f"no border-safe step moving a point " \
+                        f"more than {opts.min_step_px:g} px at step {k}"
+                elif not occ_pass:
+                    self.status = PlanStatus.OCCLUDED
+                    self.message = f"{what} keeps the marks off the occluders at step {k}"
                 else:
-                    status = PlanStatus.STEP_COLLAPSE
-                    message = f"no border-safe step moving a point more than {opts.min_step_px:g} px at step {k}"
-                break
-        if status in (PlanStatus.STEP_COLLAPSE, PlanStatus.OCCLUDED, PlanStatus.JOINT_LIMIT):
-            break
-        ups, p, depth, gRc, q = cand, p_new, depth_new, R_new, q_new
-        _append(rec_u, rec_p, rec_d, rec_R, rec_eps, ups, p, depth, gRc, eps)
-        rec_q.append(q)
-        occ_record()
-        dist.append(vec_norm(ups))
-        arc.append(arc[-1] + eps)
-        if not opts.repulsion and (np.any(depth <= 0) or np.any(np.hypot(p[:, 0] - u0, p[:, 1] - v0) > far)):
-            # Without the barrier, a point's image diverges as it approaches the camera plane (Z -> 0+).
-            status, message = PlanStatus.DEGENERATE, f"a point went behind the camera at step {k + 1}"
-            break
-        n = len(dist)
-        if n > W and min(dist[: n - W]) - min(dist[n - W :]) < opts.stall_fraction * (arc[-1] - arc[n - 1 - W]):
-            status = PlanStatus.LOCAL_MINIMUM
-            message = (
-                f"no progress over the last {W} steps at step {k + 1}: ||Upsilon|| = {dist[-1]:.4f}, "
-                f"best {min(dist):.4f}"
-            )
-            if np.any(fo):
-                status = PlanStatus.OCCLUDED
-                gap = occlusion.min_distance(ups, p, depth)  # type: ignore[union-attr]
-                message += f"; stalled against an occluder (a mark {gap:.1f} px from it)"
-            break
+                    self.status = PlanStatus.JOINT_LIMIT
+                    self.message = f"{what} keeps the joints inside their limits at step {k}"
+                return None
 
-    # Forces at the last sample (for a complete per-step record).
-    if len(rec_fa) < len(rec_u):
-        _, fa, fr = forces(ups, p, depth, gRc)
-        rec_fa.append(fa)
-        rec_fr.append(fr)
-        rec_fo.append(occ_force(ups, p, depth, gRc))
-        rec_fq.append(joint_force(ups, q))
-    feats = np.array(rec_p)
-    extra = {}
-    if occlusion is not None:
-        extra = {
-            "force_occlusion": np.array(rec_fo[: len(rec_u)]),
-            "occlusion_margin_px": np.array(rec_om),
-        }
-    if joints is not None:
-        Q = np.array(rec_q)
-        extra.update({
-            "joints": Q,
-            "joint_margin": joints.potential.margins(Q).min(axis=1),
-            "force_joint_limit": np.array(rec_fq[: len(rec_u)]),
-        })
-    return {
-        **extra,
-        "status": status,
-        "message": message,
-        "max_iterations": budget,
-        "upsilon": np.array(rec_u),
-        "features": feats,
-        "depth": np.array(rec_d),
-        "gRc": np.array(rec_R),
-        "force_attractive": np.array(rec_fa[: len(rec_u)]),
-        "force_repulsive": np.array(rec_fr[: len(rec_u)]),
-        "margin_px": lim.margin(feats[:, :, 0] - u0, feats[:, :, 1] - v0).min(axis=1) + lim.clearance,
-        "step_length": np.array(rec_eps),
-    }
+    def _accept(self, ups: Array, p: Array, depth: Array, gRc: Array, q: Array | None, eps: float,
+                dist: float) -> None:  # fmt: skip
+        """Make ``ups`` the current sample and record it."""
+        self.ups, self.p, self.depth, self.gRc, self.q = ups, p, depth, gRc, q
+        _append(self.rec_u, self.rec_p, self.rec_d, self.rec_R, self.rec_eps, ups, p, depth, gRc, eps)
+        self.rec_q.append(q)
+        if self.occlusion is not None:  # the step rule has just evaluated this pose (memoized)
+            self.rec_om.append(self.occlusion.min_distance(ups, p, depth))
+        self.dist.append(dist)
+        self.arc.append(self.arc[-1] + eps)
+
+    def _stalled(self, k: int, fo: Array) -> bool:
+        """The local-minimum detector of :class:`PlannerOptions` (``stall_window``, ``stall_fraction``)."""
+        dist, arc, W = self.dist, self.arc, self.opts.stall_window
+        n = len(dist)
+        if not (n > W and min(dist[: n - W]) - min(dist[n - W :])
+                < self.opts.stall_fraction * (arc[-1] - arc[n - 1 - W])):  # fmt: skip
+            return False
+        self.status = PlanStatus.LOCAL_MINIMUM
+        self.message = (
+            f"no progress over the last {W} steps at step {k + 1}: ||Upsilon|| = {dist[-1]:.4f}, "
+            f"best {min(dist):.4f}"
+        )
+        if np.any(fo):
+            self.status = PlanStatus.OCCLUDED
+            gap = self.occlusion.min_distance(self.ups, self.p, self.depth)  # type: ignore[union-attr]
+            self.message += f"; stalled against an occluder (a mark {gap:.1f} px from it)"
+        return True
+
+    # -- the output ---------------------------------------------------------------------------------------
+    def result(self) -> dict:
+        """The dictionary of :func:`generate_path` (forces completed at the last sample)."""
+        n = len(self.rec_u)
+        if len(self.rec_fa) < n:
+            _, fa, fr = self.forces(self.ups, self.p, self.depth, self.gRc)
+            self.rec_fa.append(fa)
+            self.rec_fr.append(fr)
+            self.rec_fo.append(self.occ_force(self.ups, self.p, self.depth, self.gRc))
+            self.rec_fq.append(self.joint_force(self.ups, self.q))
+        feats = np.array(self.rec_p)
+        extra = {}
+        if self.occlusion is not None:
+            extra = {"force_occlusion": np.array(self.rec_fo[:n]), "occlusion_margin_px": np.array(self.rec_om)}
+        if self.joints is not None:
+            Q = np.array(self.rec_q)
+            extra.update({"joints": Q, "joint_margin": self.joints.potential.margins(Q).min(axis=1),
+                          "force_joint_limit": np.array(self.rec_fq[:n])})  # fmt: skip
+        return {
+            **extra, "status": self.status, "message": self.message, "max_iterations": self.budget,
+            "upsilon": np.array(self.rec_u), "features": feats, "depth": np.array(self.rec_d),
+            "gRc": np.array(self.rec_R), "force_attractive": np.array(self.rec_fa[:n]),
+            "force_repulsive": np.array(self.rec_fr[:n]),
+            "margin_px": self.lim.margin(feats[:, :, 0] - self.u0, feats[:, :, 1] - self.v0).min(axis=1)
+            + self.lim.clearance,
+            "step_length": np.array(self.rec_eps),
+        }  # fmt: skip
 
 
 def _safe(p: Array, p_new: Array, depth_new: Array, margins, opts: PlannerOptions) -> bool:

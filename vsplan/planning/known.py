@@ -103,6 +103,30 @@ def known_target_jacobian(p: Array, Z: Array, K: Array, thetau: Array, gRc: Arra
     return seq_matmul(interaction_matrix_pixels(p, Z, K), M_upsilon(thetau, gRc, 1.0))
 
 
+def _view_poses(oP: Array, si: Array, sg: Array, K: Array, iMo: ArrayLike | None,
+                gMo: ArrayLike | None) -> dict[str, Array]:  # fmt: skip
+    """``{"iMo", "gMo"}``: the given target poses (checked rigid) or their estimates from the initial and desired
+    images (:func:`estimate_pose`); every model point must be in front of both cameras
+    (:class:`PointBehindCameraError`)."""
+    poses = {}
+    for name, given, s in (("iMo", iMo, si), ("gMo", gMo, sg)):
+        M = estimate_pose(oP, s, K, name) if given is None else check_rigid(given, name)
+        Z = (oP @ M[:3, :3].T + M[:3, 3])[:, 2]
+        if np.any(Z <= 0):
+            cam = "initial" if name == "iMo" else "desired"
+            raise PointBehindCameraError(
+                f"{name}: target point {int(np.argmin(Z))} is behind the {cam} camera (Z = {Z.min():.3f} m)"
+            )
+        poses[name] = M
+    return poses
+
+
+def _initial_upsilon(poses: dict[str, Array]) -> tuple[Array, Array]:
+    """``(Upsilon_0, gMo)`` from the two target poses (sec. 2): ``gRi = gRo iRo^T``, ``gti = -gRi ito + gto``."""
+    gMi = poses["gMo"] @ inv_pose(poses["iMo"])
+    return np.concatenate((gMi[:3, 3], matrix_to_rotvec(gMi[:3, :3]))), poses["gMo"]
+
+
 def plan_known_target(
     model_points: ArrayLike,
     s_init: ArrayLike,
@@ -136,33 +160,23 @@ def plan_known_target(
     image_size : (int, int)
         ``(width, height)`` in pixels.
     iMo, gMo : array_like, shape (4, 4), optional
-        Target poses in the initial and goal camera frames; estimated from ``s_init`` / ``s_goal`` by
-        :func:`estimate_pose` when not given. Given poses are checked: every point must be in front.
+        Target poses in the initial and goal camera frames (checked); default :func:`estimate_pose` of the views.
     implementation : {"fast", "reference"}
-        ``"fast"`` (default) runs Eq. (1) in the compiled kernel of :mod:`vsplan.planning.fast`;
-        ``"reference"`` runs the readable :func:`~vsplan.planning.core.generate_path` with
-        :class:`KnownTargetModel`. Both give the same path (to rounding).
+        Eq. (1) in the compiled kernel (:mod:`vsplan.planning.fast`, default) or the readable
+        :func:`~vsplan.planning.core.generate_path`: the same path (to rounding).
     occluders : list of array_like, each (V, 3), optional
-        Vertices of convex occluders in the **target frame** (m); their pose in the goal frame follows from
-        ``gMo``. Adds the occlusion potential (:mod:`vsplan.planning.occlusion`; the reference path generator
-        runs then).
+        Convex occluders' vertices in the **target frame** (m) (the goal frame's follow from ``gMo``): the
+        occlusion potential (:mod:`vsplan.planning.occlusion`; the reference path generator runs then).
     occlusion_margin_px, occlusion_gain, occlusion_clearance_px : float or None
-        Margin ``m`` (px), gain ``b_o`` and clearance ``c`` (px) of the occlusion potential; None: their
-        defaults for the image width (:func:`~vsplan.planning.occlusion.default_margin`, ``default_clearance``).
+        ``m`` (px), ``b_o``, ``c`` (px) of the occlusion potential (None: :mod:`~vsplan.planning.occlusion`'s defaults).
     joints : JointLimitSettings, optional
-        The robot (T-RA 2002): its joints are tracked along the plan (``PlanResult.joint_positions``,
-        ``joint_margin``) and, with ``joints.gain > 0``, the joint-limit force is added to Eq. (1); a plan that
-        cannot keep the joints inside their limits ends ``JOINT_LIMIT``.
-    strategy : {"field", "global", "auto"}
-        Which planner makes the plan (:mod:`vsplan.planning.strategy`): the potential field, the global search
-        in the pose space refined by the field, or (default) the field then the search when the field stalls
-        (``local_minimum``, ``occluded``, ``joint_limit``); no path within the search's budget ends
-        ``NO_PATH_FOUND``.
-    search : SearchOptions, optional
-        The global planner's settings (:class:`vsplan.planning.global_search.SearchOptions`).
-    rng : numpy.random.Generator, optional
-        The global planner's random source (default: seeded from the scene,
-        :func:`vsplan.planning.strategy.default_rng`).
+        The robot (T-RA 2002): joints tracked along the plan; with ``joints.gain > 0`` the joint-limit force is
+        added to Eq. (1) (a plan that cannot keep them inside their limits ends ``JOINT_LIMIT``).
+    strategy, search, rng
+        Which planner makes the plan (:mod:`vsplan.planning.strategy`: ``"field"``, ``"global"`` or, default,
+        ``"auto"``: the field, then the global search if it stalls; no path within the budget:
+        ``NO_PATH_FOUND``), the search's :class:`~vsplan.planning.global_search.SearchOptions` and its
+        ``numpy.random.Generator`` (default: seeded from the scene).
     **options
         Fields of :class:`~vsplan.planning.core.PlannerOptions` (``alpha`` px, ``repulsion``, ``step_px``, ...).
 
@@ -174,41 +188,22 @@ def plan_known_target(
     Raises
     ------
     InvalidInputError
-        Bad shapes, fewer than 4 points, NaN/inf, invalid ``K``, collinear points; subclasses
-        ``PointOutsideImageError``, ``PointBehindCameraError``, ``DegenerateGeometryError``.
+        Bad shapes, fewer than 4 points, NaN/inf, invalid ``K``, collinear points (and its subclasses).
     """
-    opts = PlannerOptions(**options)
+    opts = PlannerOptions(**options)  # alpha resolved for the image width by plan_path and build_result
     check_implementation(implementation)
     check_strategy(strategy)
     si, sg, K, size = validate_views(s_init, s_goal, K, image_size)
-    opts = opts.for_image(size[0])
     oP = as_points(model_points, "model_points", 3)
     if oP.shape[0] != si.shape[0]:
         raise InvalidInputError(f"model_points has {oP.shape[0]} points but s_init has {si.shape[0]}")
-    poses = {}
-    for name, given, s in (("iMo", iMo, si), ("gMo", gMo, sg)):
-        M = estimate_pose(oP, s, K, name) if given is None else check_rigid(given, name)
-        Z = (oP @ M[:3, :3].T + M[:3, 3])[:, 2]
-        if np.any(Z <= 0):
-            cam = "initial" if name == "iMo" else "desired"
-            raise PointBehindCameraError(
-                f"{name}: target point {int(np.argmin(Z))} is behind the {cam} camera (Z = {Z.min():.3f} m)"
-            )
-        poses[name] = M
-    # Upsilon_i from the two poses (sec. 2): gRi = gRo iRo^T, gti = -gRi ito + gto.
-    gMi = poses["gMo"] @ inv_pose(poses["iMo"])
-    ups0 = np.concatenate((gMi[:3, 3], matrix_to_rotvec(gMi[:3, :3])))
-    gP = oP @ poses["gMo"][:3, :3].T + poses["gMo"][:3, 3]
-    model = KnownTargetModel(gP, K)
+    ups0, gMo = _initial_upsilon(_view_poses(oP, si, sg, K, iMo, gMo))
+    model = KnownTargetModel(oP @ gMo[:3, :3].T + gMo[:3, 3], K)
     arm = None if joints is None else joints.model(ups0, 1.0)
-    occlusion = None
-    if occluders:
-        gMo = poses["gMo"]
-        gX = [np.asarray(X, dtype=float) @ gMo[:3, :3].T + gMo[:3, 3] for X in occluders]
-        occlusion = occlusion_potential(gX, K, size[0], occlusion_margin_px, occlusion_gain, occlusion_clearance_px)
+    gX = [np.asarray(X, dtype=float) @ gMo[:3, :3].T + gMo[:3, 3] for X in occluders or ()]
+    occlusion = occlusion_potential(gX, K, size[0], occlusion_margin_px, occlusion_gain,
+                                    occlusion_clearance_px) if gX else None  # fmt: skip
     path = plan_path(model, ups0, K, size, opts, implementation, occlusion=occlusion, joints=arm, strategy=strategy,
                      search=search, rng=rng)  # fmt: skip
     gMk = stack_poses(path["gRc"], path["upsilon"][:, :3])
-    return build_result(
-        "known_target", path, si, sg, K, size, opts, gMk=gMk, depths=path["depth"], d_star=None
-    )
+    return build_result("known_target", path, si, sg, K, size, opts, gMk=gMk, depths=path["depth"], d_star=None)

@@ -131,20 +131,10 @@ def plan_planar_target(
     occlusion_margin_px, occlusion_gain, occlusion_clearance_px : float or None
         Margin ``m`` (px), gain ``b_o`` and clearance ``c`` (px) of the occlusion potential; None: their
         defaults for the image width (:func:`~vsplan.planning.occlusion.default_margin`, ``default_clearance``).
-    joints : JointLimitSettings, optional
-        The robot (T-RA 2002): its joints are tracked along the plan (``PlanResult.joint_positions``,
-        ``joint_margin``) and, with ``joints.gain > 0``, the joint-limit force is added to Eq. (1); a plan that
-        cannot keep the joints inside their limits ends ``JOINT_LIMIT``.
-    strategy : {"field", "global", "auto"}
-        Which planner makes the plan (:mod:`vsplan.planning.strategy`): the potential field, the global search
-        in the pose space refined by the field, or (default) the field then the search when the field stalls
-        (``local_minimum``, ``occluded``, ``joint_limit``); no path within the search's budget ends
-        ``NO_PATH_FOUND``.
-    search : SearchOptions, optional
-        The global planner's settings (:class:`vsplan.planning.global_search.SearchOptions`).
-    rng : numpy.random.Generator, optional
-        The global planner's random source (default: seeded from the scene,
-        :func:`vsplan.planning.strategy.default_rng`).
+    joints, strategy, search, rng
+        The robot (T-RA 2002), which planner makes the plan (``"auto"``: the field, then the global search when
+        it stalls), the global planner's settings and its generator: as for
+        :func:`~vsplan.planning.known.plan_known_target`.
     **options
         Fields of :class:`~vsplan.planning.core.PlannerOptions`.
 
@@ -164,10 +154,9 @@ def plan_planar_target(
     ups0 = np.concatenate((motion.gtc_over_d, matrix_to_rotvec(motion.gRc)))
     model = PlanarTargetModel(sg, motion.n_star, K, d_star)
     arm = None if joints is None else joints.model(ups0, float(d_star))
-    occlusion = None
-    if occluders:
-        gX = [np.asarray(X, dtype=float) / d_star for X in occluders]
-        occlusion = occlusion_potential(gX, K, size[0], occlusion_margin_px, occlusion_gain, occlusion_clearance_px)
+    gX = [np.asarray(X, dtype=float) / d_star for X in occluders or ()]
+    occlusion = occlusion_potential(gX, K, size[0], occlusion_margin_px, occlusion_gain,
+                                    occlusion_clearance_px) if gX else None  # fmt: skip
     path = plan_path(model, ups0, K, size, opts, implementation, occlusion=occlusion, joints=arm, strategy=strategy,
                      search=search, rng=rng)  # fmt: skip
     gMk = stack_poses(path["gRc"], d_star * path["upsilon"][:, :3])
