@@ -129,7 +129,7 @@ def test_no_path_within_the_budget_is_no_path_found_never_a_success():
     r = plan_known("auto", max_nodes=2)
     assert r.status == PlanStatus.NO_PATH_FOUND and not r.converged
     assert r.failure_class == "no_path_found"
-    assert "budget of 2 tree nodes" in r.message and r.message.startswith("field: occluded")
+    assert "budget of 2 samples and tree nodes" in r.message and r.message.startswith("field: occluded")
 
 
 def test_auto_returns_the_field_plan_unchanged_where_the_field_converges():

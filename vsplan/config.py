@@ -275,7 +275,7 @@ class PlannerConfig(_Model):
     #: search when the field stalls: local_minimum, occluded, joint_limit). The search finding no path within
     #: global_max_nodes ends the plan no_path_found.
     strategy: Literal["field", "global", "auto"] = "auto"
-    #: Budget of the global planner: tree nodes grown before no_path_found.
+    #: Budget of the global planner: samples (and at most as many tree nodes) before no_path_found.
     global_max_nodes: Annotated[int, Field(ge=1)] = _SEARCH.max_nodes
     #: Dense edge check of the global planner: largest image motion (px) of a mark or an occluder vertex between
     #: two checked poses.

@@ -60,7 +60,8 @@ class SearchOptions:
     Attributes
     ----------
     max_nodes : int
-        Budget: tree nodes added before the search gives up (``no_path_found``).
+        Budget: the search gives up (``no_path_found``) after this many samples or tree nodes, whichever
+        comes first.
     step : float
         Longest tree edge in normalized ``Upsilon`` units (translation divided by the mean desired depth,
         rotation in rad).
@@ -336,8 +337,8 @@ def search_path(cons: Constraints, upsilon_init: Array, rng: np.random.Generator
                 break
         if len(nodes) > opt.max_nodes:
             break
-    return SearchResult(None, len(nodes), f"no path within the budget of {opt.max_nodes} tree nodes "
-                                          f"({len(nodes)} grown)")  # fmt: skip
+    return SearchResult(None, len(nodes), f"no path within the budget of {opt.max_nodes} samples and tree nodes "
+                                          f"({len(nodes)} nodes grown)")  # fmt: skip
 
 
 def _sample(x0: Array, spread: float, rng: np.random.Generator) -> Array:
