@@ -252,16 +252,20 @@ def test_servo25d_four_point_frame_equals_the_reference_bit_for_bit():
             s[2] = 0.5 * (s[0] + s[1])  # collinear: the reference raises
         n_prior = rng.normal(size=3)
         n_prior /= np.linalg.norm(n_prior)
-        ctl._n_chosen = n_prior
+
+        def four_point_motion(s, n_prior=n_prior):
+            H = ctl._homography(s)
+            return H, ctl._decomposition(s, H, n_prior)
+
         try:
             G = homography_4_points(ctl.m_star, ctl._norm(s))
             H_ref = normalize_euclidean(G, ctl._m_star_h)
             ref = choose_motion(H_ref, ctl._m_star_h, n_prior)
         except (DegenerateGeometryError, PointBehindCameraError) as exc:
             with pytest.raises(type(exc), match=str(exc).split("(")[0]):
-                ctl._four_point_motion(s)
+                four_point_motion(s)
             continue
-        H, motion = ctl._four_point_motion(s)
+        H, motion = four_point_motion(s)
         assert np.array_equal(H, H_ref)
         counts[cv2.decomposeHomographyMat(H, np.eye(3))[0]] += 1
         if ref is None:
