@@ -65,7 +65,8 @@ def _run(plan, faults: FaultSettings, stamped: bool, method: str = "planned_know
 
 def _true_tracking_error(r, log, latency: int) -> float:
     """Max over the frames whose measurement is fresh (not a dropped frame) of the measurement against the
-    reference of the frame it was measured at (px)."""
+    reference of the frame it was measured at (px), from an unstamped run's record (whose ``s_star`` is the
+    reference of the frame the measurement is delivered at)."""
     s, s_star = r.record["s"], r.record["s_star"]
     dropped = set(log.dropped)
     errs = [np.linalg.norm(s[k] - s_star[k - latency], axis=1).max()
@@ -84,11 +85,13 @@ def test_stamped_measurements_keep_the_tracking_error_at_the_clean_runs(method, 
     # measured: stamped 0.18 / 0.40 / 0.25 px, the clean run 0.1-0.3 px; unstamped 14.6 px (known drop30,
     # converged), 73 px and lost at frame 30 (latency3), 15.4 px (planar drop30, converged 14 frames later).
     # Bounds: 1 px (the loop's own accuracy is 0.5 px at the goal) against 10 px.
+    # The stamped run's record compares each measurement with the reference of its own frame, so its metric is that
+    # error (every frame, the stale ones too).
     plan = _plan(method)
     r, log = _run(plan, faults, stamped=True, method=method)
     assert r.outcome is Outcome.CONVERGED, r.message
     assert r.metrics.final_translation_error_mm <= 2.0
-    assert _true_tracking_error(r, log, faults.latency_frames) <= 1.0
+    assert r.metrics.max_tracking_error_px <= 1.0
     u, ulog = _run(plan, faults, stamped=False, method=method)
     assert u.outcome is unstamped_outcome, u.message
     assert _true_tracking_error(u, ulog, faults.latency_frames) >= 10.0
@@ -128,3 +131,38 @@ def test_a_stale_measurement_is_moved_by_the_models_image_motion(plan):
     dx = ctl.dt * (L1 @ T1 + L2 @ T2)
     expected = (x1.ravel() + dx).reshape(-1, 2) * [K[0, 0], K[1, 1]] + K[:2, 2]
     np.testing.assert_allclose(info["s_predicted"], expected, rtol=0, atol=1e-9)
+
+
+def test_a_stale_measurement_is_recorded_against_its_own_frames_reference(plan):
+    """The loop's ``s_star`` (and so ``tracking_error_px``) of a frame that re-delivers frame m's measurement is the
+    reference of frame m (``info["s_star_measured"]``), not of the frame it is delivered at."""
+    faulty = FaultyPlant(ProjectionPlant.from_case(CASE, dt=0.04), FaultSettings(drop_fraction=0.3),
+                         rng=np.random.default_rng(0))  # fmt: skip
+    ctl = _controller(plan)
+    r = run_servo(faulty, ctl, ServoSettings.from_config(ServoConfig(), CASE.s_goal, np.eye(4)))
+    dropped = [k for k in faulty.log.dropped if 0 < k < ctl.K_end]
+    assert len(dropped) > 10
+    for k in dropped:
+        m = max(j for j in range(k) if j not in set(faulty.log.dropped))  # the frame last delivered fresh
+        np.testing.assert_array_equal(r.record["s_star"][k], ctl.s_ref[m])
+        np.testing.assert_array_equal(r.info[k]["s_star"], ctl.s_ref[k])
+
+
+@pytest.mark.slow
+def test_the_gantrys_30pct_dropped_frames_track_within_20px(tmp_path):
+    """experiments/fault_table.py's 30 % dropped-frame row (configs/paper/fig5_known_target.toml on the gantry,
+    rendered): converged with a maximum tracking error of 1.83 px measured (the clean run 0.26 px). Compared
+    with the reference of the frame it is delivered at (the record before ``s_star_measured``) the same run
+    counts the staleness: 44.8 px. Asserted: the issue's 20 px."""
+    from vsplan.config import load_config
+    from vsplan.stages.calibrate import run_calibrate
+    from vsplan.stages.plan import run_plan
+    from vsplan.stages.servo import run_servo_stage
+
+    path = "configs/paper/fig5_known_target.toml"
+    cfg = load_config(path, {"faults.drop_fraction": 0.3})
+    run_calibrate(cfg, tmp_path)
+    run_plan(cfg, tmp_path)
+    r = run_servo_stage(cfg, tmp_path)
+    assert r.outcome is Outcome.CONVERGED, r.message
+    assert r.metrics.max_tracking_error_px < 20.0

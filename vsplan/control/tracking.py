@@ -589,7 +589,8 @@ class TrajectoryTrackingIBVS:
             normalized error ``x - x*_k``, ``lambda``, ``ref_index`` (fractional plan index),
             ``feedforward`` (6,) the feed-forward screw actually added, ``integral`` (6,) the integral term
             ``-lambda_I xi`` added; with ``measured_at < k`` also ``s_predicted`` (N, 2) px, the measurement
-            moved forward to frame ``k``.
+            moved forward to frame ``k``, and ``s_star_measured`` (N, 2) px, the reference of the frame it was
+            measured at (what the loop's tracking error compares it with).
         """
         tracking = k <= self.K_end
         kk = k if tracking else self.K_end
@@ -681,6 +682,7 @@ class TrajectoryTrackingIBVS:
         }
         if moved is not None:
             info["s_predicted"] = s + moved.reshape(-1, 2) @ self.K_hat[:2, :2].T
+            info["s_star_measured"] = self.s_ref[min(int(measured_at), self.K_end)]  # type: ignore[arg-type]
         if self.observer is not None:
             self._T_prev = T if math.isfinite(T.dot(T)) else None
         if stamped and math.isfinite(T.dot(T)):

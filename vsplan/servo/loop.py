@@ -195,8 +195,10 @@ class ServoResult:
     record : dict of str to ndarray
         Columnar per-frame record, ``F`` frames (0 .. ``frame``):
 
-        ``t`` (F,) s; ``k`` (F,) int; ``s`` (F, N, 2) measured px; ``s_star`` (F, N, 2) px (NaN where the
-        controller has no time-varying reference); ``error_px`` (F,) ``max_j |s_j - s_goal_j|``;
+        ``t`` (F,) s; ``k`` (F,) int; ``s`` (F, N, 2) measured px; ``s_star`` (F, N, 2) px, the reference the
+        measurement is compared with: the controller's reference at the frame ``s`` was measured at (a stale or
+        late measurement's own, ``info["s_star_measured"]``), NaN where the controller has no time-varying
+        reference; ``error_px`` (F,) ``max_j |s_j - s_goal_j|``;
         ``tracking_error_px`` (F,) ``max_j |s_j - s*_j|`` (NaN without ``s_star``); ``twist`` (F, 6)
         (m/s, rad/s; NaN on the last frame, where no twist was applied, unless the run ended on a joint
         limit or a non-finite twist); ``joint_positions``, ``joint_velocities`` (F, J) (NaN where no
@@ -412,7 +414,7 @@ def run_servo(
             if "event" in info:
                 events.append(dict(info["event"]))
                 k_timeout = timeout_frame()  # a new reference (replan) has a new duration
-            ref = info.get("s_star")
+            ref = info.get("s_star_measured", info.get("s_star"))  # a stale measurement: its own frame's reference
             if ref is not None:
                 s_star = ref
                 if stream:
