@@ -2,20 +2,14 @@ r"""Online estimate of the target plane's depths from the image motion, for the 
 
 **Why.** The tracking law (Eq. 14-16) is stable while the loop matrix ``L-hat^+ L`` has eigenvalues with
 positive real parts. With a planar target ``L-hat = L(s*_k, rho_k d*-hat)`` (Eq. 4, 8-9) takes its depth
-*ratios* from the normal ``n*`` of the initial-desired homography's decomposition (Eq. 7). With a wrong
-``K_hat`` that homography is ``A~^-1 A H A^-1 A~`` (Eq. 12), not a Euclidean homography, and its normal is
-biased: by 5-8 deg on the failing scenes of ``configs/sweeps/broad_targets_20pct.toml`` (+20 % on ``fx, fy,
-u0, v0`` and ``d*``). On small or nearly fronto-parallel targets the perspective that separates ``v_x`` from
-``w_y`` is then wrong, and the loop matrix gets an eigenvalue with a negative or small real part (trial 8 of
-that sweep: min real part -0.15 at the goal; trials 15, 35, 78 negative from the first frame). The normal of
-the homography of a *later* view is no better (trial 31: 6-9 deg all along the path, the perspective of a
-small target being second order against the first-order Eq. 12 distortion). In the ``K_hat`` normalized
-coordinates ``x-hat = K_hat^-1 K x`` the scene is still a plane with the *true* depths (the third row of
-``K_hat^-1 K`` is ``(0, 0, 1)``) and normal ``K^T K_hat^-T n``; with that normal in ``L-hat`` (an oracle)
-23 of the 31 failing scenes of the sweep's first 200 converged.
+*ratios* from the normal ``n*`` of the initial-desired homography's decomposition (Eq. 7); with a wrong
+``K_hat`` that homography is ``A~^-1 A H A^-1 A~`` (Eq. 12), its normal is biased, and on small or nearly
+fronto-parallel targets the loop matrix can get an eigenvalue with a negative real part. In the ``K_hat``
+normalized coordinates the scene is still a plane with the true depths (the third row of ``K_hat^-1 K`` is
+``(0, 0, 1)``), which the camera's own motion shows.
 
-**What is observed.** The camera's own motion shows those depths: with the twist ``T = (v, w)`` applied over
-a period, the image of a point of the plane moves by (Eq. 4)
+**What is observed.** With the twist ``T = (v, w)`` applied over a period, the image of a point of the plane
+moves by (Eq. 4)
 
 .. math::
 
@@ -32,27 +26,21 @@ linear in the plane parameter ``w`` (3,). The plane is fixed in the world, so in
    \dot{\mathbf{w}} = -\boldsymbol{\omega} \times \mathbf{w} + \mathbf{w}\, (\mathbf{w}^T \mathbf{v}).
 
 :class:`PlaneDepthObserver` is the extended Kalman filter of this model (a depth observer in the sense of
-De Luca, Oriolo & Robuffo Giordano, "Feature depth observation for image-based visual servoing", ICRA 2008,
-with the planar constraint: 3 unknowns for all the marks): prediction with the applied twist (Euler step,
-Jacobian ``F = I + dt (-[omega]_x + (w^T v) I + w v^T)``, :meth:`transition_jacobian`; process noise
-proportional to the predicted change, :data:`PROCESS_SIGMA`), update with the
-measured displacement ``(x_k - x_{k-1}) / dt - L_omega w`` (at the mid-point of the two images, measurement
-matrix ``D_j = (L_v(x_j) v) x-bar_j^T``). It is started from the plan's depths at the first reference sample
-(the least-squares ``w`` with ``x-bar_j^T w = 1 / Z*_0j``), so it gives the plan's model until the motion
-says otherwise, and it estimates the depths *the loop sees* in ``K_hat`` coordinates, i.e. those that make
-``L-hat`` match the measured image motion (including what a depth can absorb of the ``K_hat`` error).
-Without translation (``v = 0``) the update carries no information and the estimate is only propagated.
+De Luca, Oriolo & Robuffo Giordano, ICRA 2008, with the planar constraint: 3 unknowns for all the marks):
+prediction with the applied twist (Euler step, Jacobian ``F = I + dt (-[omega]_x + (w^T v) I + w v^T)``,
+:meth:`~PlaneDepthObserver.transition_jacobian`; process noise proportional to the predicted change,
+:data:`PROCESS_SIGMA`), update with the measured displacement ``(x_k - x_{k-1}) / dt - L_omega w`` (at the
+mid-point of the two images, measurement matrix ``D_j = (L_v(x_j) v) x-bar_j^T``). It starts from the plan's
+depths at the first reference sample (the least-squares ``w`` with ``x-bar_j^T w = 1 / Z*_0j``), so it gives
+the plan's model until the motion says otherwise, and it estimates the depths *the loop sees* in ``K_hat``
+coordinates (those that make ``L-hat`` match the measured image motion). Without translation (``v = 0``) the
+update carries no information and the estimate is only propagated.
 
 The tracking law uses these depths in its feedback term only (:class:`~vsplan.control.TrajectoryTrackingIBVS`,
-``depth_observer``; ``servo.tracking_depth = "observer"``, the default, for planar plans). A known-target
-plan measures its marks' depths in each image instead (:mod:`vsplan.control.model_depths`): the observer
-reads motion the twist did not command, e.g. an external push, as a depth change. Measured with the
-defaults (projection mode, the first 200 scenes
-of the configs' seed): ``broad_targets_20pct`` planned_planar 165 -> 200 converged (the 31 depth-model
-failures and the 4 wrong-normal ones); ``broad_targets`` 200 / 200, unchanged; ``broad_targets_rendered``
-18 / 24, the same trials as without it. The filter costs a few 3x3 and (2N)x(2N) products per frame.
-
-This module imports neither PyBullet nor MCAP.
+``depth_observer``; ``servo.tracking_depth = "observer"``, the default for planar plans). A known-target plan
+measures its marks' depths in each image instead (:mod:`vsplan.control.model_depths`): the observer reads
+motion the twist did not command, e.g. a push, as a depth change. Measured effect: docs/DESIGN.md, hazards.
+The filter costs a few 3x3 and (2N)x(2N) products per frame. This module imports neither PyBullet nor MCAP.
 """
 
 from __future__ import annotations

@@ -2,16 +2,11 @@ r"""Depths of a known planar target's marks measured in the current image, for t
 
 **Why.** The tracking law (Eq. 14-16) is stable while the loop matrix ``L-hat^+ L`` has eigenvalues with
 positive real parts. A known-target plan (sec. 2) gives ``L-hat = L(s*_k, Z*_k)`` the depths of the model at
-the planned poses, and those poses come from a pose estimate with the estimated intrinsics ``K_hat``: with a
-wrong ``K_hat`` the estimated tilt of the target is wrong, so the depth *ratios* ``Z*_ki / Z*_kj`` are wrong
-(by 1-3 % on ``configs/sweeps/broad_targets_20pct.toml``, +20 % on ``fx, fy, u0, v0`` and ``d*``). On small
-targets (52-76 mm at 0.25-0.5 m) the columns of ``L`` for ``v_x`` and ``omega_y`` (and ``v_y``, ``omega_x``)
-are nearly parallel (condition number 400-600) and are told apart only by the perspective, i.e. by the depth
-ratios: there 1-3 % are enough to give ``L-hat^+ L`` an eigenvalue with a negative real part (trial 10:
-min real part 0.96 at frame 66, -0.25 at frame 74, -1.69 at frame 80; the tracking error grows from 1.6 px
-at frame 66 to 521 px at frame 82 and every mark leaves the image). A uniform scale of the depths does not do this
-(``L(x, Z / c) = L(x, Z) diag(c I_3, I_3)``, whose inverse has positive eigenvalues): with the true depths
-in ``L-hat`` the same trial keeps min real part 0.83 all along.
+the planned poses, which come from a pose estimated with ``K_hat``: with a wrong ``K_hat`` the depth *ratios*
+``Z*_ki / Z*_kj`` are wrong. On small targets the columns of ``L`` for ``v_x`` and ``omega_y`` (and ``v_y``,
+``omega_x``) are nearly parallel and told apart only by the perspective, i.e. by the depth ratios, so a few
+per cent give ``L-hat^+ L`` an eigenvalue with a negative real part. A uniform scale of the depths does not
+(``L(x, Z / c) = L(x, Z) diag(c I_3, I_3)``, whose inverse has positive eigenvalues).
 
 **What is measured.** The marks lie in a plane ``pi`` of the model; with ``(a_j, b_j)`` their coordinates in
 an orthonormal basis of that plane and ``cMpi = [r_1 r_2 r_3 | t]`` the plane frame in the camera, the
@@ -31,20 +26,15 @@ any intrinsic matrix ``K`` is ``(0, 0, 1)``, so the third row of ``G`` is ``lamb
    \qquad \mu_j = \mathbf{G}_{3,:} (a_j, b_j, 1)^T :
 
 the depth ratios ``mu_i / mu_j`` follow from the image and the model alone, **whatever the intrinsics**. The
-scale ``lambda`` is the only part that needs ``K``: with ``K_hat``,
-``lambda-hat = sqrt(||c_1|| ||c_2||)`` of the columns ``c_1, c_2`` of ``K_hat^-1 G`` (exact with ``K_hat = K``;
-~20 % off with 20 % error on the focal lengths, a uniform scale of the depths, harmless as above, the same
-size as the plan's). ``G`` is :func:`vsplan.homography.homography_4_points` for four marks (exact, a few
-microseconds), the least squares of :func:`vsplan.homography.estimate_homography` for more. On
-broad_targets_20pct trial 10 the measured depths are ``1.1749 Z_j`` for all four marks at frame 0 (the
-ratios exact to 1e-4), and along that same failing run min Re eig(``L-hat^+ L``) with them stays >= 0.55
-(``tests/test_model_depths.py``); the first 200 trials of that sweep: planned_known 197 -> 200 converged.
+scale ``lambda`` is the only part that needs ``K``: with ``K_hat``, ``lambda-hat = sqrt(||c_1|| ||c_2||)`` of
+the columns ``c_1, c_2`` of ``K_hat^-1 G`` (exact with ``K_hat = K``; with a wrong focal length a uniform
+scale of the depths, harmless as above). ``G`` is :func:`vsplan.homography.homography_4_points` for four marks
+(exact), the least squares of :func:`vsplan.homography.estimate_homography` for more. Measured effect:
+docs/DESIGN.md, hazards (``tests/test_model_depths.py``).
 
 Unlike an observer of the image motion (:mod:`vsplan.control.depth_observer`), the measurement has no memory
-and uses no commanded velocity: a push or any motion the twist did not command cannot bias it (the observer
-read a push as a depth change, ``tests/test_occlusion_replanning.py``), and it needs no motion to be right.
-
-This module imports neither PyBullet nor MCAP.
+and uses no commanded velocity: a push or any motion the twist did not command cannot bias it, and it needs
+no motion to be right. This module imports neither PyBullet nor MCAP.
 """
 
 from __future__ import annotations

@@ -1,17 +1,13 @@
 r"""The two-fold ambiguity of the planar decomposition, resolved online by the tracking's own motion.
 
 The planar planner (sec. 3) decomposes the homography between the initial and the desired image, Eq. (7).
-Two of its decompositions put every point in front of both cameras (the others are culled), and two
-views cannot tell them apart: both reproduce both images exactly. The planner takes the one whose normal
-``n*`` is closest to a prior (the goal optical axis, :func:`vsplan.homography.choose_decomposition`), which
-is right for the paper's fronto-parallel target and wrong for a tilted one in about a quarter of the broad
-scenes (26/100 of ``configs/sweeps/broad_targets.toml``'s first trials). With the wrong ``(R, t/d*, n*)`` the
-intermediate images ``H_k m*`` of Eq. (11) are images of a plane that is not the target: no camera pose
-reproduces them, and tracking them by Eq. (14)-(16) moved a mark out of the image in 25 of those 26 runs
-(the tracking error reached 28-561 px within ~15 frames).
+Two of its decompositions put every point in front of both cameras, and two views cannot tell them apart:
+both reproduce both images exactly. The planner takes the one whose normal ``n*`` is closest to a prior
+(:func:`vsplan.homography.choose_decomposition`); with the wrong one the intermediate images ``H_k m*`` of
+Eq. (11) are images of a plane that is not the target, which no camera pose reproduces.
 
-A third view decides. The normal of the target plane is fixed in the goal frame, and Eq. (7) says that the
-homography of *every* view restricted to the plane's directions is a rotation:
+**The shape of the image.** The normal of the target plane is fixed in the goal frame, and Eq. (7) says that
+the homography of *every* view restricted to the plane's directions is a rotation:
 
 .. math:: \mathbf{H}_\pi \mathbf{a} = {}^c\mathbf{R}_g \mathbf{a} \quad \forall\, \mathbf{a} \perp \mathbf{n}^*
           \qquad (7)
@@ -22,51 +18,30 @@ values (up to the scale of ``H``). The *normal residual* of a hypothesis ``n``,
 .. math:: \kappa(\mathbf{H}, \mathbf{n}) = \sigma_1(\mathbf{H}[\mathbf{a}\ \mathbf{b}])
           / \sigma_2(\mathbf{H}[\mathbf{a}\ \mathbf{b}]) - 1 \ \ge 0,
 
-vanishes for the true normal in every view, and for the other candidate only in the initial view (where
-both fit). :class:`PlaneNormalCheck` computes ``kappa`` of every candidate on the current image's homography
-(Eq. 5-6 with ``K_hat``) at each frame while the question is open, sums them over the frames of the plan
-(``S_plan``, ``S_other``: the sum averages the pixel noise of the 4-point homography, which is the same for
-both normals, while a wrong normal's ``kappa`` grows with the motion), and
+vanishes for the true normal in every view, and for the other candidate only in the initial view.
+:class:`PlaneNormalCheck` computes ``kappa`` of every candidate on the current image's homography (Eq. 5-6
+with ``K_hat``) at each frame while the question is open, sums them over the frames (``S_plan``,
+``S_other``: the sum averages the pixel noise of the 4-point homography, the same for both normals, while a
+wrong normal's ``kappa`` grows with the motion), and
 
 * **switches** when, after at least ``min_frames`` frames, ``S_plan > kappa_min`` and
   ``S_plan > ratio * S_other``: it replans from the current image with the other normal as the decomposition
-  prior (the new decomposition then takes the candidate consistent with it) and continues on the new plan from
-  that frame (checked again the same way, at most ``max_switches`` times);
+  prior and continues on the new plan from that frame (checked again, at most ``max_switches`` times);
 * **confirms** the plan when ``S_other > kappa_min`` and ``S_other > ratio * S_plan``: checking stops;
 * leaves the question **undecided** (keeps the plan) once ``horizon`` of the reference's duration has passed:
-  with a wrong ``K_hat`` ``H`` is ``A~^-1 A H A^-1 A~`` (Eq. 12), which fits no normal exactly, and on
-  strongly tilted targets both normals' ``kappa`` then grow alike.
+  with a wrong ``K_hat`` ``H`` is ``A~^-1 A H A^-1 A~`` (Eq. 12), which fits no normal exactly.
 
-Measured on the first 200 scenes of ``configs/sweeps/broad_targets.toml`` (exact calibration) the prior took
-the wrong normal in 47: the check switched on all 47 within 6 frames (tracking error <= 0.8 px at the switch)
-and on none of the 153 others; with +20 % on the intrinsics and d* (``broad_targets_20pct``) it switched on 43
-of 47 and on none of the 153 others. In rendered 320x240 runs (blob noise, ``kappa`` ~0.1 per frame for both
-normals) the ratio of the sums stayed within 0.3-1.6 on right plans and reached 2.5 after 15-20 frames on the
-wrong ones. With Gaussian pixel noise in projection mode (first 30 scenes, 640x480): at 0.1 px the check switched
-on 4 of the 5 wrong plans and on none of the 25 right ones (with the plan's depths in ``L-hat``; with the
-depth observer of :mod:`vsplan.control.depth_observer`, the default, on 2 of the 5: the tracker follows a
-wrong plane's images more closely, so the views discriminate less); at 0.3 px on 2 of 5, and once wrongly (trial 26,
-frame 3): the 4-point homography of a small distant target is then too noisy (``kappa`` 0.3-18 per frame for
-both normals). ``kappa`` is scale-free and costs one 4-point homography and a 2x2 eigenvalue problem per
-candidate per frame while the question is open.
-
-**The image motion decides too.** ``kappa`` measures a second-order effect (the shape of the image), so blob
-noise hides it for a long time. The depths do not: the two candidates give the marks different depths in the
-initial camera (their ratios differ by 10-30 % on tilted targets), and the image *motion* under the applied
-twist depends on the depths to first order (Eq. 4). The check therefore also carries each candidate's plane
+**The image motion.** ``kappa`` measures a second-order effect, which pixel noise hides for a long time; the
+depths do not: the two candidates give the marks different depths in the initial camera, and the image motion
+under the applied twist depends on them to first order (Eq. 4). The check also carries each candidate's plane
 along the applied twists and sums the squared residual between the measured displacement rate of the marks and
 the one each plane predicts (:meth:`PlaneNormalCheck._flow_evidence`); it switches when the plan's sum exceeds
 :data:`FLOW_RATIO` times the other's by at least :data:`FLOW_MIN_PX` per mark. The shape test keeps the first
-word: it is tested first, and its confirmation closes the question (with a wrong ``K_hat`` the flow of Eq. (4)
-fits neither plane exactly; on ``broad_targets_20pct`` trial 75 the flow alone rejected the right plan 3
-frames after the shape test had switched to it, 4.0 : 1); the flow test only rejects. On the first 200 scenes
-of ``broad_targets`` and ``broad_targets_20pct`` (projection mode) every result is unchanged; with 0.1 px of
-pixel noise it rejects all 5 wrong plans of the first 30 scenes within 7 frames (the shape test alone 2-4 of
-5); on rendered 320x240 scenes ``broad_targets_rendered`` trial 7 switches at frame 8 instead of 57 and
-converges on the xArm6 and the Panda (lost at frames 11-12 before). Costs a few (N, M + 1) products per frame
-while the question is open.
+word (tested first; its confirmation closes the question, since with a wrong ``K_hat`` the flow fits neither
+plane exactly); the flow test only rejects. Measured rates: docs/DESIGN.md, hazards.
 
-This module imports neither PyBullet nor MCAP.
+Cost while the question is open: one 4-point homography, a 2x2 eigenvalue problem and a few (N, M + 1)
+products per candidate per frame. This module imports neither PyBullet nor MCAP.
 """
 
 from __future__ import annotations

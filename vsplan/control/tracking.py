@@ -65,35 +65,21 @@ def integral_carry(ff: ArrayLike, min_fraction: float | None = None) -> Array:
        \quad \text{where } \lVert \mathbf{f}_k \rVert \ge \beta \max_l \lVert \mathbf{f}_l \rVert,
        \qquad \rho_k = \min(1, \max(0, \rho_k)) \text{ elsewhere},
 
-    so where the feed-forward grows or shrinks (the time law accelerating, the path turning) the integral
-    follows it at once instead of integrating the change: a plain integral (``rho = 1``) lags the change
-    ``M df/dt`` by ``~ M (df/dt) / lambda_I`` (it rejects a step of the feed-forward's error, not a ramp),
-    while the carried one only has to learn the change of ``M`` itself. When the reference comes to rest
-    (``f -> 0``) the integral goes to 0 with it, so nothing is left to reset at the end of the path.
-    ``rho_k = 1`` where ``f_k = 0`` (no feed-forward: no model to carry, e.g. the first frame of the backward
-    difference) and on the last frame.
+    so where the feed-forward grows or shrinks the integral follows it at once instead of integrating the
+    change: a plain integral (``rho = 1``) lags a ramp of the feed-forward's error by ``~ M (df/dt) /
+    lambda_I``, the carried one only has to learn the change of ``M``. When the reference comes to rest
+    (``f -> 0``) the integral goes to 0 with it. ``rho_k = 1`` where ``f_k = 0`` and on the last frame.
 
     **The gate** ``beta`` (:data:`CARRY_MIN_FRACTION`). ``M-hat_k`` is a ratio: what the integral holds that is
-    *not* the feed-forward's error (pixel noise, a wrong plane's error, the transient learned just after rest)
-    is divided by ``|f_k|`` too. Near rest, where ``|f_k|`` is small, ``rho`` is the ratio of two small
-    feed-forwards (2-3 per frame while the time law accelerates from rest) and the product of the ``rho`` over
-    the acceleration is ``|f_peak| / |f_1|``: the ungated carry amplified a wrong plane's error in 0.1 px noise
-    until the marks left the image (trials 2 and 26 of
-    ``tests/test_plane_normal.py::test_pixel_noise_does_not_switch_right_plans``). Below ``beta`` of the
-    feed-forward's peak the carry may only shrink the integral (``0 <= rho <= 1``), never grow it. Measured
-    (``tests/test_control_tracking.py``, ``tests/test_plane_normal.py``): the Fig. 7 case keeps 4.73 px for
-    ``beta`` 0.1-0.5 and the noisy wrong-normal scenes all converge for ``beta`` 0.1-0.5 (trial 2 is lost at
-    0.02, as without the gate); ``beta = 0.25`` is inside both ranges.
+    *not* the feed-forward's error (pixel noise, a wrong plane's error) is divided by ``|f_k|`` too, and near
+    rest the product of the ``rho`` over the acceleration is ``|f_peak| / |f_1|``. Below ``beta`` of the
+    feed-forward's peak the carry may only shrink the integral (``0 <= rho <= 1``), never grow it.
 
     **The integral's own size** (:data:`CARRY_MAX_INTEGRAL_RATIO`, applied frame by frame by the controller, as it
-    depends on the state). A feed-forward error is a fraction of the feed-forward: on the Fig. 7 case (20 % on
-    ``K`` and ``d*``) the integral term ``lambda_I |xi|`` is 0.11 (median) to 0.24 (max) of ``|f|`` where ``rho >
-    1``. After a push or a target move the integral holds the disturbance's correction instead, and a replanned
-    reference's feed-forward, growing from rest, grew it with itself: the fault table's target move with
-    replanning tracked with 35.8 px instead of 12.7 px (frames 62-70), the push with 47.1 instead of 38.1 px.
-    So ``rho > 1`` is applied only while ``lambda_I |xi| <= 0.5 |f|`` (``rho = 1`` otherwise): 12.6 px and
-    38.1 px; the Fig. 7 case is unchanged (4.73 px), and of the first 200 ``broad_targets_20pct`` scenes 4 known
-    and 15 planar runs move (none by more than 1 px worse, 5 better; every run converges).
+    depends on the state). A feed-forward error is a fraction of the feed-forward; after a push or a target move
+    the integral holds the disturbance's correction instead, which a replanned reference's feed-forward, growing
+    from rest, would grow with itself. So ``rho > 1`` is applied only while ``lambda_I |xi| <= 0.5 |f|``.
+    Measured figures of both rules: docs/DESIGN.md, hazards.
 
     Parameters
     ----------
@@ -124,183 +110,49 @@ def integral_carry(ff: ArrayLike, min_fraction: float | None = None) -> Array:
 class TrajectoryTrackingIBVS:
     r"""Track planned image trajectories ``s*(t)`` with the task function of Eq. (14)-(16), plus integral action.
 
-    **The paper's law** (sec. 4). With the task function
+    **The paper's law** (sec. 4). With the task function ``e = L-hat^+ (s(t) - s*(t))`` (Eq. 14) and
+    ``T = -lambda e - de/dt`` (Eq. 15) with ``de/dt = -L-hat^+ ds*/dt`` (Eq. 16), discretized:
+    ``T = -lambda L-hat^+ (s_k - s*_k) + L-hat^+ ds*_k/dt``. ``L-hat = L(s*_k, Z*_k)`` (Eq. 4) at the *current
+    desired* point (known target: the planned depths; planar target: ``Z*_k = rho_k d*-hat``, Eq. 8-9); pixels
+    are normalized with ``K_hat``. With ``L L-hat^+ = I + Delta`` (a wrong model) the error obeys
+    ``de/dt = -lambda (I + Delta) e + Delta L-hat^+ ds*/dt``: the proportional law lags by
+    ``~ Delta L-hat^+ ds*/dt / lambda``, proportional to the reference speed and the calibration error.
+
+    **Integral action** (``integral_gain = lambda_I > 0``):
 
     .. math::
 
-       \mathbf{e} = \widehat{\mathbf{L}}^+ (\mathbf{s}(t) - \mathbf{s}^*(t))          \quad (14)
+       \mathbf{T} = -\lambda\, \mathbf{e} - \lambda_I \boldsymbol{\xi}
+           + \widehat{\mathbf{L}}^+ \frac{\partial \mathbf{s}^*}{\partial t}, \qquad
+       \boldsymbol{\xi}_{k+1} = \rho_k (\boldsymbol{\xi}_k + \Delta t\, \mathbf{e}_k)
 
-    and ``T = -lambda e - de/dt`` (Eq. 15) with ``de/dt = -L-hat^+ ds*/dt`` (Eq. 16), the discretized law is
-    ``T = -lambda L-hat^+ (s_k - s*_k) + L-hat^+ (s*_{k+1} - s*_k) / dt`` (forward difference; the paper's is
-    backward). ``L-hat = L(s*_k, Z*_k)`` (Eq. 4) at the *current desired* point (known target: the planned
-    depths ``Z*_k``; planar target: ``Z*_k = rho_k d*-hat``, Eq. 8-9). Pixels are normalized with the
-    estimated intrinsics ``K_hat``.
+    absorbs a constant or slowly varying feed-forward error; what is left is driven by its rate of change
+    (which the time law bounds). The integral acts on ``e``, i.e. only in the 6 directions the camera can move,
+    so the part of ``s - s*`` no motion removes (the H1 floor) cannot wind it up. ``rho_k`` carries it along
+    with the feed-forward (:func:`integral_carry`: the feed-forward's error is linear in it), gated near rest
+    and never growing an integral term beyond :data:`CARRY_MAX_INTEGRAL_RATIO` of the feed-forward; ``rho = 1``
+    is the plain integral. Once the reference has ended the integral is reset and servoing continues on the
+    constant final reference with ``lam_final``, no feed-forward (sec. 5) and the integral gain scaled by
+    ``(lam_final / lam)^2`` (the same damping ratio), which removes a constant actuation bias.
 
-    **Why it lags under calibration error.** The true camera moves the image as ``ds/dt = L T``. With
-    ``L L-hat^+ = I + Delta`` on the range of ``L-hat`` (``Delta`` ~ 20 % with 20 % errors on ``K`` and
-    ``d*``: the feed-forward is scaled by ``d*-hat / d*`` in translation and distorted by ``K_hat``), the
-    error ``e`` obeys
+    **Time parameterisation** (the paper leaves it open): ``limits`` (the plan smoothed and timed from rest to
+    rest within image and camera speed and acceleration limits, :mod:`vsplan.control.timing`) or ``plan_dt``
+    (the raw plan, one sample every ``plan_dt`` seconds, linearly interpolated; default ``dt``).
 
-    .. math::
+    **Depths of the feedback.** ``depth_observer``: ``L-hat_k = L(s*_k, Z-hat_k)`` with the plane's depths
+    observed from the image motion (:class:`~vsplan.control.depth_observer.PlaneDepthObserver`); ``model_points``:
+    the depths of a known planar target measured in each image
+    (:class:`~vsplan.control.model_depths.ModelPlaneDepths`). The feed-forward keeps the plan's
+    ``L(s*_k, Z*_k)``: it is the plan's camera velocity.
 
-       \dot{\mathbf{e}} = -\lambda (\mathbf{I} + \Delta)\, \mathbf{e}
-           + \Delta\, \widehat{\mathbf{L}}^+ \dot{\mathbf{s}}^*,
+    **Partial occlusion.** Marks given as NaN are left out of Eq. (14) while the measured ones give ``L-hat``
+    rank 6 (three points in general position); otherwise the twist is NaN and ``info["lost"]`` says why.
+    **Time-stamped measurements**: see :meth:`twist`.
 
-    so with the proportional term alone it settles at ``e ~ Delta L-hat^+ ds*/dt / lambda``: proportional to the
-    reference speed and to the calibration error (on the Fig. 7 case, 7-8 px of the 12 px maximum error; the
-    rest, ~4.5 px, is the H1 floor: no true camera pose reproduces the planned images exactly).
-
-    **Integral action** (this class, ``integral_gain = lambda_I > 0``): Eq. (15) becomes
-
-    .. math::
-
-       \mathbf{T} = -\lambda\, \mathbf{e} - \lambda_I \int_0^t \mathbf{e}\, d\tau
-           + \widehat{\mathbf{L}}^+ \frac{\partial \mathbf{s}^*}{\partial t}
-
-    (discretized: ``xi_{k+1} = xi_k + dt e_k``, ``T_k = -lambda e_k - lambda_I xi_k + L-hat^+ ds*_k/dt``; below,
-    the carried form, the default with a time law). The
-    error now obeys ``e-ddot = -(I + Delta)(lambda e-dot + lambda_I e) + d/dt(Delta L-hat^+ ds*/dt)``: a
-    feed-forward error that is constant or slowly varying is absorbed by the integral, and the error left
-    is driven by its *rate of change* (the reference's acceleration, which the time law bounds) instead of
-    its size. ``lambda_I = lambda^2 / 4`` places both poles at ``-lambda / 2`` (critically damped with the
-    nominal model). The integral acts on ``e = L-hat^+ (s - s*)``, i.e. only in the 6 directions the camera
-    can move: the part of ``s - s*`` no camera motion removes (the H1 floor) cannot wind it up. The integral
-    acts while the reference moves; it estimates the feed-forward's error, which vanishes with the
-    feed-forward when the time law brings the reference to rest, so once the reference has ended it is
-    reset (measured on the Fig. 7 case in projection mode: the twist changes by 0.004 m/s there) and
-    servoing continues on the constant final reference with the gain ``lam_final``, no feed-forward (sec. 5,
-    "servoing is prolonged with a small gain and a constant reference") and the integral gain scaled by
-    ``(lam_final / lam)^2`` (same damping ratio), which removes a constant actuation bias (a dynamically
-    actuated arm stalled 0.63 px from the goal with the proportional term alone).
-
-    **The integral carried along with the feed-forward** (``integral_follows_feedforward``, the default). A
-    plain integral rejects a constant feed-forward error, not a changing one: the error ``Delta L-hat^+
-    ds*/dt`` grows and shrinks with the feed-forward (the time law accelerating, the path turning), and the
-    integral follows a ramp of it only with the lag ``~ (d/dt Delta L-hat^+ ds*/dt) / lambda_I``. Since that
-    error is linear in the feed-forward ``f_k``, the integral is carried from frame to frame by the
-    least-norm model of it, ``xi_{k+1} = rho_k (xi_k + dt e_k)``,
-    ``rho_k = f_k . f_{k+1} / |f_k|^2`` (:func:`integral_carry`, where the mechanism is derived): it then
-    has to learn only the change of ``Delta`` along the path, and it goes to zero with the feed-forward when the
-    reference comes to rest. Measured with the camera moving at 0.8 of the command (the feed-forward's error
-    exactly ``-0.2 f``): while the time law decelerates at 320 px/s^2 the plain integral's error grows by
-    0.89 px (predicted ``0.2 a / (0.8 lambda_I)`` = 1.11 px), the carried one's by 0.00 px
-    (``tests/test_control_tracking.py``).
-
-    The carry scales *everything* the integral holds with the feed-forward, also what is not the
-    feed-forward's error; near rest, where the feed-forward is small, ``rho`` is a ratio of small numbers and
-    the ungated carry amplified a wrong plane's error in 0.1 px of pixel noise (before
-    :class:`~vsplan.control.plane_normal.PlaneNormalCheck` rejects it: trials 2 and 26 of
-    ``tests/test_plane_normal.py::test_pixel_noise_does_not_switch_right_plans`` were lost, 260 / 336 px of
-    tracking error, where the plain integral converges). Below :data:`CARRY_MIN_FRACTION` of its peak the
-    feed-forward may therefore only shrink the integral, never grow it (:func:`integral_carry`'s gate); with
-    the gate those scenes converge. Measured on the first 200 scenes of ``broad_targets`` and
-    ``broad_targets_20pct`` (projection mode, planned_known and planned_planar; plain -> carried): every run
-    converges with both; on the 20 % scenes the median maximum tracking error drops 3.26 -> 1.95 px (known)
-    and 5.57 -> 2.82 px (planar), its 95th percentile 4.89 -> 4.45 px (known) but rises 9.61 -> 10.82 px
-    (planar: 13 scenes worse by more than 1 px, where the feedback oscillates with both; the worst, trial 178,
-    10.4 -> 42.4 px, is the depth observer's estimate running away for four frames; with every rule of
-    :func:`integral_carry`). With 0.1 px of noise
-    (converged, plain -> carried: exact calibration known 163 -> 163, planar 160 -> 159; 20 %: 164 -> 164,
-    150 -> 148) the runs that changed end 0.1-0.4 px from the goal image and 4-5 mm from the goal pose: the
-    noisy desired image defines a goal pose several mm off for these targets, and which of the two laws meets
-    the 2 mm tolerance on some frame is a lottery (about 18 % of both time out that way).
-    Off (``integral_follows_feedforward = False``): the plain integral, ``rho = 1``.
-
-    What the integral leaves on the Fig. 7 case (projection mode, the library's defaults with the depth
-    observer, the plan keeping the disks' 12 mm radius off the border; ``tests/test_control_tracking.py``):
-    plain, 5.91 px at frame 121 of 151, where the H1 floor is 4.34 px (least-squares best true
-    image of the reference), the integral's equilibrium (the true image with ``L-hat_k^+ (s - s*) = 0``)
-    4.57 px from the reference and the measured image 1.79 px from that equilibrium (lag, the feed-forward and
-    its 20 % error shrinking after the path's turn at frames 100-110; the three are the worst mark's distances,
-    not additive). Carried: 4.73 px at frame 120, floor 4.41 px, equilibrium 4.60 px, lag 0.76 px. On the
-    gantry: 5.86 px plain, 4.73 px carried (``make reproduce-figures``).
-
-    **Time parameterisation** (the paper leaves it open). Exactly one of:
-
-    * ``limits`` (a :class:`~vsplan.control.timing.PathLimits`; ``max_speed_px_s`` alone is a shorthand for
-      a pixel speed limit without acceleration limit): the plan is smoothed (its barrier zig-zag averaged
-      out) and timed from rest to rest within the image and camera speed and acceleration limits
-      (:mod:`vsplan.control.timing`); needs ``gMk`` for the camera limits.
-    * ``plan_dt`` (default: the control period ``dt``, the paper's discretization): the raw plan advances
-      one sample every ``plan_dt`` seconds, linearly interpolated in between.
-
-    **Partial occlusion.** Marks given as NaN (not measured) are left out of Eq. (14): ``e`` and ``L-hat`` keep
-    the rows of the measured marks, which suffice while they give ``L-hat`` rank 6 (three points in general
-    position); otherwise the twist is NaN and ``info["lost"]`` says why. The feed-forward is the reference's
-    and keeps every mark. ``info["marks_used"]`` (N,) bool says which marks were used.
-
-    The reference at every control frame ``0 .. K_end`` is resampled once at construction, and ``L-hat^+``
-    and the feed-forward are precomputed for every frame, so :meth:`twist` costs a few small matrix-vector
-    products. ``L-hat^+`` comes from the normal equations (:func:`vsplan.control.base.pinv_full_rank`).
-
-    Parameters
-    ----------
-    s_star : array_like, shape (steps, N, 2)
-        Planned image points ``s*_k`` in pixels (``PlanResult.features``), ``N >= 3``.
-    Z_star : array_like, shape (steps, N)
-        Depths used in ``L-hat`` (m): ``Z*_k`` or ``rho_k * d*-hat`` (``PlanResult.reference_depths``).
-    K_hat : array_like, shape (3, 3)
-        Estimated intrinsics (px), used to normalize ``s`` and ``s*``.
-    dt : float
-        Control period (s); also the ``Delta t`` of the feed-forward difference.
-    lam : float
-        Gain ``lambda`` while tracking (1/s).
-    lam_final : float
-        Gain on the constant final reference once the path has ended (1/s).
-    feedforward : {"backward", "forward", "none"} or bool
-        The estimate of ``L-hat^+ ds*/dt``. ``"backward"`` (or True, the default): the paper's
-        ``L-hat^+ (s*_k - s*_{k-1}) / dt``. ``"forward"``: ``L-hat^+ (s*_{k+1} - s*_k) / dt``, the motion the
-        reference makes over the period the twist is applied (no one-frame lag). ``"none"`` (or False):
-        pure feedback, for comparison.
-    plan_dt : float, optional
-        Seconds per raw plan sample (see above). Default ``dt`` when no ``limits`` are given.
-    max_speed_px_s : float, optional
-        Shorthand for ``limits = PathLimits(max_speed_px_s)``.
-    limits : PathLimits, optional
-        Time law of the smoothed plan. Exclusive with ``plan_dt`` and ``max_speed_px_s``.
-    gMk : array_like, shape (steps, 4, 4), optional
-        Planned camera poses (``PlanResult.gMk``), for the camera speed limits.
-    integral_gain : float or None
-        ``lambda_I`` (1/s^2), >= 0; 0 is the paper's proportional law; None (default):
-        :func:`~vsplan.control.base.default_integral_gain` of ``lam``, as the config's ``servo.integral_gain``.
-    depth_observer : bool
-        False (the paper's): ``L-hat = L(s*_k, Z*_k)`` with the plan's depths. True: the feedback term of
-        Eq. (14) uses ``L-hat_k = L(s*_k, Z-hat_k)``, ``1 / Z-hat_kj = x-bar*_kj^T w-hat_k``, the depths of the
-        target plane estimated online from the image motion by
-        :class:`~vsplan.control.depth_observer.PlaneDepthObserver`:
-
-        .. math:: \mathbf{T} = -\lambda\, \widehat{\mathbf{L}}_k^+(\widehat{\mathbf{Z}}_k)
-                  (\mathbf{s} - \mathbf{s}^*_k) - \lambda_I \boldsymbol{\xi}
-                  + \mathbf{L}^+(\mathbf{s}^*_k, \mathbf{Z}^*_k)\, \frac{\partial \mathbf{s}^*}{\partial t}
-
-        The error obeys ``de/dt = -lambda L-hat_k^+ L e + ...``: its stability is that of the loop matrix
-        ``L-hat_k^+ L``, which the plan's depth *ratios* (from the normal of Eq. 7, biased by a wrong
-        ``K_hat``, Eq. 12) can make lose positivity; the motion shows the depths the loop sees (measured in
-        that module's docstring). The feed-forward keeps the plan's ``L(s*_k, Z*_k)``: it is the plan's camera
-        velocity (the observed depths in it raised the Fig. 7 case's maximum tracking error on the gantry
-        from 5.61 to 7.32 px: what a depth absorbs of the ``K_hat`` error in the flow is not the plan's motion;
-        in the feedback only: 5.73 px; exact calibration, Fig. 6: 0.28 px).
-        The first frame uses the plan's depths (no motion yet); so does a frame where the estimate puts a
-        point behind the camera.
-    model_points : array_like, shape (N, 3), optional
-        A known planar target's model (m), for a known-target plan: the feedback term of Eq. (14) uses
-        ``L-hat_k = L(s*_k, Z-hat)`` with ``Z-hat`` the depths of the marks *measured in the current image*
-        from the model-to-image homography (:class:`~vsplan.control.model_depths.ModelPlaneDepths`: their
-        ratios do not depend on the intrinsics, only their common scale does), the feed-forward keeping the
-        plan's ``L(s*_k, Z*_k)`` as with ``depth_observer``. The plan's depths come from a pose estimated with
-        ``K_hat``: their ratios are wrong with a wrong ``K_hat``, and on a small target, where only the
-        perspective separates ``v_x`` from ``omega_y``, that is enough to give ``L-hat^+ L`` an eigenvalue
-        with a negative real part (measured in that module's docstring). A frame where a mark is not
-        measured uses the plan's depths. Exclusive with ``depth_observer``.
-    integral_follows_feedforward : bool or None
-        True: the integral is carried from frame to frame with the feed-forward,
-        ``xi_{k+1} = rho_k (xi_k + dt e_k)`` (:func:`integral_carry`, gated near rest); False: the plain
-        integral (``rho = 1``). None (default): True with a time law (``limits`` / ``max_speed_px_s``), False
-        with ``plan_dt`` (the raw plan, one sample per ``plan_dt``): there the feed-forward keeps the plan's
-        barrier zig-zag, ``rho`` follows it frame by frame (0.14-2.19 on a ``calibration_error`` scene whose
-        feed-forward alternates between 0.07 and 0.03 m/s every frame) and the carried integral injects that
-        chatter into the twist (``configs/sweeps/calibration_error.toml``, 40 % error: 13 planar runs lost by
-        less than 1.5 px at the border, 11 of which converge with the plain integral).
+    The reference at every control frame ``0 .. K_end``, ``L-hat^+`` (normal equations,
+    :func:`vsplan.control.base.pinv_full_rank`) and the feed-forward are computed once at construction; the
+    common frame is compiled (:func:`vsplan.control._kernels.tracking_frame`). Measured figures (Fig. 7's lag,
+    the carry's rules): docs/DESIGN.md, hazards.
 
     Attributes
     ----------
@@ -334,6 +186,67 @@ class TrajectoryTrackingIBVS:
         model_points: ArrayLike | None = None,
         integral_follows_feedforward: bool | None = None,
     ) -> None:
+        r"""Precompute the reference, ``L-hat^+`` and the feed-forward of every control frame.
+
+        Parameters
+        ----------
+        s_star : array_like, shape (steps, N, 2)
+            Planned image points ``s*_k`` (px, ``PlanResult.features``), ``N >= 3``.
+        Z_star : array_like, shape (steps, N)
+            Depths of ``L-hat`` (m): ``Z*_k`` or ``rho_k d*-hat`` (``PlanResult.reference_depths``).
+        K_hat : array_like, shape (3, 3)
+            Estimated intrinsics (px), used to normalize ``s`` and ``s*``.
+        dt : float
+            Control period (s); also the ``Delta t`` of the feed-forward difference.
+        lam, lam_final : float
+            Gain ``lambda`` while tracking, and on the constant final reference (1/s).
+        feedforward : {"backward", "forward", "none"} or bool
+            ``L-hat^+ ds*/dt`` estimated by ``(s*_k - s*_{k-1}) / dt`` (``"backward"`` or True, the paper's),
+            ``(s*_{k+1} - s*_k) / dt`` (``"forward"``: the motion over the period the twist is applied), or none.
+        plan_dt : float, optional
+            Seconds per raw plan sample. Default ``dt`` when no ``limits`` are given.
+        max_speed_px_s : float, optional
+            Shorthand for ``limits = PathLimits(max_speed_px_s)``.
+        limits : PathLimits, optional
+            Time law of the smoothed plan. Exclusive with ``plan_dt`` and ``max_speed_px_s``.
+        gMk : array_like, shape (steps, 4, 4), optional
+            Planned camera poses (``PlanResult.gMk``), for the camera speed limits.
+        integral_gain : float or None
+            ``lambda_I`` (1/s^2), >= 0; 0 is the paper's proportional law; None:
+            :func:`~vsplan.control.base.default_integral_gain` of ``lam``.
+        depth_observer : bool
+            True: the feedback's ``L-hat_k = L(s*_k, Z-hat_k)`` with ``1 / Z-hat_kj = x-bar*_kj^T w-hat_k``, the
+            plane observed online (:class:`~vsplan.control.depth_observer.PlaneDepthObserver`); the plan's depths
+            on the first frame (no motion yet) and where the estimate puts a point behind the camera.
+        model_points : array_like, shape (N, 3), optional
+            A known planar target's model (m): the feedback's depths measured in the current image
+            (:class:`~vsplan.control.model_depths.ModelPlaneDepths`; the plan's where a mark is not measured).
+            Exclusive with ``depth_observer``.
+        integral_follows_feedforward : bool or None
+            True: the carried integral (:func:`integral_carry`); False: the plain one. None: True with a time
+            law, False with ``plan_dt``, whose raw feed-forward keeps the barrier's zig-zag, which ``rho`` would
+            follow frame by frame and inject into the twist.
+
+        Raises
+        ------
+        InvalidInputError
+            Shapes, non-finite values, gains, or exclusive options given together.
+        """
+        s_star, Z_star = self._check_path(s_star, Z_star)
+        self._set_gains(dt, lam, lam_final, integral_gain, feedforward)
+        self._set_time_law(plan_dt, max_speed_px_s, limits)
+        self._norm = NormalizedCamera(K_hat)
+        self.K_hat = self._norm.K_hat
+        self.n_points = int(s_star.shape[1])
+        self._resample(s_star, Z_star, gMk)
+        self._precompute_frames(integral_follows_feedforward)
+        self._set_depths(depth_observer, model_points)
+        self._init_state()
+        self._setup_kernel()
+
+    @staticmethod
+    def _check_path(s_star: ArrayLike, Z_star: ArrayLike) -> tuple[Array, Array]:
+        """``s_star`` (steps, N, 2) and ``Z_star`` (steps, N) as float arrays, checked (N >= 3, finite)."""
         s_star = np.asarray(s_star, dtype=float)
         if s_star.ndim != 3 or s_star.shape[2] != 2 or s_star.shape[0] < 1:
             raise InvalidInputError(f"s_star must have shape (steps, N, 2), got {s_star.shape}")
@@ -341,7 +254,11 @@ class TrajectoryTrackingIBVS:
             raise InvalidInputError(f"s_star: need at least 3 points for a rank-6 L, got {s_star.shape[1]}")
         if not np.all(np.isfinite(s_star)):
             raise InvalidInputError("s_star contains NaN or inf")
-        Z_star = check_depths(Z_star, "Z_star", s_star.shape[:2])
+        return s_star, check_depths(Z_star, "Z_star", s_star.shape[:2])
+
+    def _set_gains(self, dt: float, lam: float, lam_final: float, integral_gain: float | None,
+                   feedforward: bool | str) -> None:  # fmt: skip
+        """The period, the gains and the feed-forward's difference, checked."""
         self.dt = check_positive(dt, "dt")
         self.lam = check_positive(lam, "lam")
         self.lam_final = check_positive(lam_final, "lam_final")
@@ -355,6 +272,9 @@ class TrajectoryTrackingIBVS:
         if feedforward not in ("backward", "forward", "none"):
             raise InvalidInputError(f"feedforward must be 'backward', 'forward' or 'none', got {feedforward!r}")
         self.feedforward = str(feedforward)
+
+    def _set_time_law(self, plan_dt: float | None, max_speed_px_s: float | None, limits: PathLimits | None) -> None:
+        """One of ``plan_dt``, ``max_speed_px_s`` (a pixel speed limit) or ``limits``."""
         if sum(x is not None for x in (plan_dt, max_speed_px_s, limits)) > 1:
             raise InvalidInputError("give one of plan_dt, max_speed_px_s or limits")
         if max_speed_px_s is not None:
@@ -362,10 +282,11 @@ class TrajectoryTrackingIBVS:
         self.limits = limits
         self.max_speed_px_s = None if limits is None else limits.max_speed_px_s
         self.plan_dt = self.dt if plan_dt is None else check_positive(plan_dt, "plan_dt")
-        self._norm = NormalizedCamera(K_hat)
-        self.K_hat = self._norm.K_hat
-        self.n_points = int(s_star.shape[1])
 
+    def _resample(self, s_star: Array, Z_star: Array, gMk: ArrayLike | None) -> None:
+        """The reference ``s_ref``, ``Z_ref`` at every control frame ``0 .. K_end``: the smoothed, timed plan of
+        the time law, or the raw plan at ``plan_dt`` per sample (linearly interpolated)."""
+        limits = self.limits
         self.timed: TimedPath | None = None
         if limits is not None:
             self.timed = time_path(smooth_path(s_star, Z_star, gMk), limits)
@@ -388,6 +309,10 @@ class TrajectoryTrackingIBVS:
             self.s_ref = s_star.copy()  # exact samples, no interpolation round-off
             self.Z_ref = Z_star.copy()
 
+
+    def _precompute_frames(self, integral_follows_feedforward: bool | None) -> None:
+        """``L-hat_k`` (Eq. 4), its pseudo-inverse, the feed-forward ``L-hat^+ ds*/dt`` (Eq. 16) and the carry
+        factors of every control frame."""
         # L-hat = L(s*_k, Z*_k) (Eq. 4) and its pseudo-inverse at every control frame.
         n_frames, n = self.s_ref.shape[0], self.n_points
         self.x_ref = self._norm(self.s_ref.reshape(-1, 2)).reshape(n_frames, n, 2)
@@ -407,19 +332,25 @@ class TrajectoryTrackingIBVS:
         self.integral_follows_feedforward = (self.timed is not None if integral_follows_feedforward is None
                                              else bool(integral_follows_feedforward))  # fmt: skip
         self.integral_carry = integral_carry(self.ff) if self.integral_follows_feedforward else np.ones(n_frames)
+        self.L_pinv = np.ascontiguousarray(self.L_pinv)
+        self.ff = np.ascontiguousarray(self.ff)
+
+    def _set_depths(self, depth_observer: bool, model_points: ArrayLike | None) -> None:
+        """The feedback's depths: the plane observer, the model measured in the image, or the plan's."""
         if depth_observer and model_points is not None:
             raise InvalidInputError("give depth_observer or model_points, not both")
         self.observer = (PlaneDepthObserver(self.x_ref[0], self.Z_ref[0], self.dt, float(self.K_hat[0, 0]))
                          if depth_observer else None)  # fmt: skip
         self.model_depths = None if model_points is None else ModelPlaneDepths(model_points, self.K_hat)
-        if self.model_depths is not None and len(self.model_depths.ab) != n:
-            raise InvalidInputError(f"model_points has {len(self.model_depths.ab)} marks, the plan {n}")
+        if self.model_depths is not None and len(self.model_depths.ab) != self.n_points:
+            raise InvalidInputError(f"model_points has {len(self.model_depths.ab)} marks, the plan {self.n_points}")
+
+    def _init_state(self) -> None:
+        """The integral, the stamped-measurement history and the per-frame constants of :meth:`twist`."""
         self._x_prev: Array | None = None
         self._T_prev: Array | None = None
-        self.L_pinv = np.ascontiguousarray(self.L_pinv)
-        self.ff = np.ascontiguousarray(self.ff)
-        self._flat_ref = self.x_ref.reshape(n_frames, 2 * n)
-        self._all_marks = np.ones(n, dtype=bool)
+        self._flat_ref = self.x_ref.reshape(self.x_ref.shape[0], 2 * self.n_points)
+        self._all_marks = np.ones(self.n_points, dtype=bool)
         self._all_marks.flags.writeable = False  # shared by the frames' info["marks_used"]
         self._xi = np.zeros(6)
         self._final = False
@@ -432,7 +363,6 @@ class TrajectoryTrackingIBVS:
         # time-stamped measurements: (frame, twist, dt L-hat_k T) of the frames applied, newest last
         self._applied: deque[tuple[int, Array, Array]] = deque(maxlen=STAMP_HISTORY_FRAMES)
         self._stamp: int | None = None  # frame of the measurement last given (stamped mode)
-        self._setup_kernel()
 
     def _setup_kernel(self) -> None:
         """The compiled frame (:func:`vsplan.control._kernels.tracking_frame`, with the depth observer
@@ -554,21 +484,16 @@ class TrajectoryTrackingIBVS:
     def twist(self, s: Array, k: int, measured_at: int | None = None) -> tuple[Array, dict[str, Any]]:
         r"""Camera screw at frame ``k`` (discretized Eq. 15-16).
 
-        **Time-stamped measurements** (``measured_at``). A measurement taken at frame ``m < k`` (a dropped
-        frame re-delivers the last one; a latency delivers an older one) is not compared with the reference
-        of frame ``k``, which has moved on since: it is first moved forward by the image motion that the
-        twists applied at frames ``m .. k-1`` cause in the model of the law,
+        **Time-stamped measurements** (``measured_at``). A measurement taken at frame ``m < k`` (a dropped frame
+        re-delivers the last one; a latency delivers an older one) is first moved forward by the image motion that
+        the twists applied at frames ``m .. k-1`` cause in the model of the law,
 
         .. math:: \hat{\mathbf{x}}_k = \mathbf{x}_m + \Delta t \sum_{j=m}^{k-1} \widehat{\mathbf{L}}_j \mathbf{T}_j
 
         (normalized coordinates, ``L-hat_j`` the interaction matrix the law used at frame ``j``, Eq. 4), and
-        Eq. (14) is evaluated on ``x-hat_k - x*_k``. A stale measurement compared with the moving reference
-        reads the reference's motion as a tracking error: the feedback then adds the feed-forward once more per
-        stale frame, and the first fresh frame corrects the accumulated overshoot at once (30 % dropped frames
-        on the Figure 5 case: a mark jumped more than the tracker's 30 px gate at frame 110). The depth
-        observer is corrected only by a pair of measurements of consecutive frames, with the twist applied
-        between them, and only predicted otherwise. Without ``measured_at`` (the default, a plant that does
-        not stamp) every measurement is taken to be of frame ``k``.
+        Eq. (14) is evaluated on ``x-hat_k - x*_k``: compared with the moving reference, a stale measurement reads
+        the reference's motion as tracking error. The depth observer is corrected only by measurements of
+        consecutive frames. Without ``measured_at`` every measurement is taken to be of frame ``k``.
 
         Parameters
         ----------
@@ -585,15 +510,46 @@ class TrajectoryTrackingIBVS:
             ``(v, w)`` in the camera frame (m/s, rad/s).
         info : dict
             ``phase`` ("track" up to ``K_end``, then "final"), ``s_star`` (N, 2) px, ``marks_used`` (N,) bool,
-            ``error`` (2N,) the
-            normalized error ``x - x*_k``, ``lambda``, ``ref_index`` (fractional plan index),
-            ``feedforward`` (6,) the feed-forward screw actually added, ``integral`` (6,) the integral term
-            ``-lambda_I xi`` added; with ``measured_at < k`` also ``s_predicted`` (N, 2) px, the measurement
-            moved forward to frame ``k``, and ``s_star_measured`` (N, 2) px, the reference of the frame it was
-            measured at (what the loop's tracking error compares it with).
+            ``error`` (2N,) the normalized error ``x - x*_k``, ``lambda``, ``ref_index`` (fractional plan index),
+            ``feedforward`` (6,) added, ``integral`` (6,) the term ``-lambda_I xi`` added; with ``measured_at < k``
+            also ``s_predicted`` (N, 2) px, the measurement moved forward to frame ``k``, and ``s_star_measured``
+            (N, 2) px, the reference of the frame it was measured at (what the loop's tracking error uses).
         """
         tracking = k <= self.K_end
         kk = k if tracking else self.K_end
+        compiled = self._observe_frame(s, k, kk, tracking, measured_at)
+        if compiled is not None:
+            return compiled
+        flat_ref, P, ff, s_ref, ref_index, Lk, carry = self._rows[kk]
+        Lk, P = self._feedback_matrix(s, k, kk, Lk, P)
+        x = self._norm.flat(s)
+        moved = None
+        if measured_at is not None:
+            self._stamp = measured_at
+            if measured_at < k:
+                moved = self._motion_since(int(measured_at))
+                x = x + moved
+        e = x - flat_ref
+        task, used, lost = self._task(e, P, Lk)
+        phase = "track" if tracking else "final"
+        if task is None:
+            return np.full(6, np.nan), {"phase": phase, "s_star": s_ref, "marks_used": used, "lost": lost}
+        T, lam, ff, integral = self._law(task, ff, carry, tracking, k)
+        info = {"phase": phase, "s_star": s_ref, "error": e, "lambda": lam, "ref_index": ref_index,
+                "feedforward": ff, "integral": integral, "marks_used": used}  # fmt: skip
+        if moved is not None:
+            info["s_predicted"] = s + moved.reshape(-1, 2) @ self.K_hat[:2, :2].T
+            info["s_star_measured"] = self.s_ref[min(int(measured_at), self.K_end)]  # type: ignore[arg-type]
+        if self.observer is not None:
+            self._T_prev = T if math.isfinite(T.dot(T)) else None
+        if measured_at is not None and math.isfinite(T.dot(T)):
+            self._applied.append((k, T, self.dt * Lk.dot(T)))
+        return T, info
+
+    def _observe_frame(self, s: Array, k: int, kk: int, tracking: bool,
+                       measured_at: int | None) -> tuple[Array, dict[str, Any]] | None:  # fmt: skip
+        """The depth observer's correction with ``s`` and, where it applies (a frame measured when it is given), the
+        compiled frame's ``(T, info)``; None where :meth:`twist`'s reference path computes the frame."""
         stamped = measured_at is not None
         observed = self.observer is None  # whether the observer has seen s (none to update)
         if not stamped and self._step is not None:  # the common frame, compiled (the observer's update with it)
@@ -601,15 +557,10 @@ class TrajectoryTrackingIBVS:
             if type(compiled) is tuple:
                 return compiled
             observed = observed or compiled
-        flat_ref, P, ff, s_ref, ref_index, Lk, carry = self._rows[kk]
         if stamped:
             if measured_at > k:  # type: ignore[operator]
                 raise InvalidInputError(f"measured_at = {measured_at} is after the control frame k = {k}")
             fresh = measured_at != self._stamp
-        # The feedback's L-hat_k = L(s*_k, Z-hat): the observer's depths (none before any motion, k = 0) or the
-        # ones measured in the image s (a stale one's: its frame's); the plan's where there are none (or a
-        # point would be behind the camera). The feed-forward ff stays the plan's.
-        Z = None
         if not observed:
             if stamped:
                 self._observe_stamped(s, int(measured_at), fresh)  # type: ignore[arg-type]
@@ -619,6 +570,13 @@ class TrajectoryTrackingIBVS:
             compiled = self._compiled_twist(s, k, kk, tracking, True)
             if type(compiled) is tuple:
                 return compiled
+        return None
+
+    def _feedback_matrix(self, s: Array, k: int, kk: int, Lk: Array, P: Array) -> tuple[Array, Array]:
+        """The feedback's ``L-hat_k = L(s*_k, Z-hat)`` (2N, 6) and its pseudo-inverse: the observer's depths (none
+        before any motion, ``k = 0``) or the ones measured in the image ``s`` (a stale one's: its frame's); the
+        plan's ``Lk``, ``P`` where there are none. The feed-forward stays the plan's."""
+        Z = None
         if self.observer is not None:
             if k > 0:
                 Z = self.observer.depths(self.x_ref[kk])
@@ -627,67 +585,45 @@ class TrajectoryTrackingIBVS:
         if Z is not None:
             Lk = interaction_matrix(self.x_ref[kk], Z)
             P = pinv_full_rank(Lk)
-        x = self._norm.flat(s)
-        moved = None
-        if stamped:
-            self._stamp = measured_at
-            if measured_at < k:  # type: ignore[operator]
-                moved = self._motion_since(int(measured_at))  # type: ignore[arg-type]
-                x = x + moved
-        e = x - flat_ref
+        return Lk, P
+
+    def _task(self, e: Array, P: Array, Lk: Array) -> tuple[Array | None, Array, str | None]:
+        """Eq. (14) ``L-hat^+ e`` (6,), the marks used (N,) bool, and None; on a partial occlusion on the measured
+        marks while their ``L-hat`` keeps rank 6, else ``(None, used, why)``."""
         if math.isfinite(e.dot(e)):  # every mark measured (one dot product: NaN and inf propagate)
             used, full = self._all_marks, True
         else:
             used = np.isfinite(e).reshape(-1, 2).all(axis=1)
             full = bool(used.all())
         if full:
-            task = P.dot(e)  # Eq. (14) (ndarray.dot: the same product as @, at a third of the call cost)
-        else:  # partial occlusion: Eq. (14) on the measured marks, while their L-hat keeps rank 6
-            rows = np.repeat(used, 2)
-            Lv = Lk[rows]
-            sv = np.linalg.svd(Lv, compute_uv=False) if Lv.shape[0] >= 6 else np.zeros(1)
-            if sv.size < 6 or sv[-1] < RANK_TOL * sv[0]:
-                missing = ", ".join(str(j) for j in np.flatnonzero(~used))
-                info = {"phase": "track" if tracking else "final", "s_star": s_ref, "marks_used": used,
-                        "lost": f"marks {missing} not measured: the {int(used.sum())} measured marks do not give "
-                                f"a rank-6 interaction matrix"}  # fmt: skip
-                return np.full(6, np.nan), info
-            task = pinv_full_rank(Lv) @ e[rows]
+            return P.dot(e), used, None  # ndarray.dot: the same product as @, at a third of the call cost
+        rows = np.repeat(used, 2)
+        Lv = Lk[rows]
+        sv = np.linalg.svd(Lv, compute_uv=False) if Lv.shape[0] >= 6 else np.zeros(1)
+        if sv.size < 6 or sv[-1] < RANK_TOL * sv[0]:
+            missing = ", ".join(str(j) for j in np.flatnonzero(~used))
+            return None, used, (f"marks {missing} not measured: the {int(used.sum())} measured marks do not give "
+                                f"a rank-6 interaction matrix")  # fmt: skip
+        return pinv_full_rank(Lv) @ e[rows], used, None
+
+    def _law(self, task: Array, ff: Array, carry: float, tracking: bool, k: int) -> tuple[Array, float, Array, Array]:
+        """``T`` (6,) of Eq. (15) with the integral, and the integral's update: while tracking
+        ``T = ff - lambda e - lambda_I xi`` (the integral carried, :func:`integral_carry`); after the reference's end
+        the final phase's (the integral restarted at 0). Returns ``(T, lambda, feed-forward, integral term)``."""
         integral = self._gi0 * self._xi  # -lambda_I xi
         if tracking:
-            lam = self.lam
             T = ff - self._lam0 * task
             T += integral
             carry = self._carry_allowed(carry, self._xi, ff)
             self._xi = (self._xi + self._dt0 * task) * carry  # carried along with the feed-forward (integral_carry)
-        else:
-            lam = self.lam_final
-            ff = np.zeros(6)
-            if k == self.K_end + 1 or not self._final:
-                self._xi = np.zeros(6)  # the feed-forward error it absorbed has ended with the reference
-                self._final = True
-            integral = self._gf0 * self._xi
-            T = self._lf0 * task + integral
-            self._xi = self._xi + self._dt0 * task
-
-        info = {
-            "phase": "track" if tracking else "final",
-            "s_star": s_ref,
-            "error": e,
-            "lambda": lam,
-            "ref_index": ref_index,
-            "feedforward": ff,
-            "integral": integral,
-            "marks_used": used,
-        }
-        if moved is not None:
-            info["s_predicted"] = s + moved.reshape(-1, 2) @ self.K_hat[:2, :2].T
-            info["s_star_measured"] = self.s_ref[min(int(measured_at), self.K_end)]  # type: ignore[arg-type]
-        if self.observer is not None:
-            self._T_prev = T if math.isfinite(T.dot(T)) else None
-        if stamped and math.isfinite(T.dot(T)):
-            self._applied.append((k, T, self.dt * Lk.dot(T)))
-        return T, info
+            return T, self.lam, ff, integral
+        if k == self.K_end + 1 or not self._final:
+            self._xi = np.zeros(6)  # the feed-forward error it absorbed has ended with the reference
+            self._final = True
+        integral = self._gf0 * self._xi
+        T = self._lf0 * task + integral
+        self._xi = self._xi + self._dt0 * task
+        return T, self.lam_final, np.zeros(6), integral
 
     def _compiled_twist(
         self, s: Array, k: int, kk: int, tracking: bool, stamped: bool
