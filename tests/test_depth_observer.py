@@ -224,3 +224,34 @@ def test_observer_restores_a_positive_loop_matrix_at_the_goal():
     x_goal = (np.linalg.inv(kn.K_hat) @ np.column_stack((s_goal, np.ones(len(s_goal)))).T).T[:, :2]
     Z_obs = tracker.observer.depths(x_goal)
     assert _loop_min_real_at_goal(sc, plan, Z_obs, s_goal) > 0.5  # measured 0.822
+
+
+def test_process_noise_is_shaped_to_what_the_measurement_observes():
+    """``process_noise``: along a direction the frame's measurement observes strongly ``Q`` is ``sigma^2``, along one
+    it does not observe 0, and ``0 <= Q <= sigma^2 I`` (eigenvalues) in every case (measured: 0.9997 sigma^2 and 0
+    on this rank-2 measurement)."""
+    from vsplan.control.depth_observer import process_noise
+
+    rng = np.random.default_rng(4)
+    D = rng.normal(size=(8, 2)) @ np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])  # observes w_x, w_y only
+    sigma, r = 0.05, 1e-6
+    Q = process_noise(sigma, D, r)
+    ev, V = np.linalg.eigh(Q)
+    assert np.all(ev >= -1e-15) and np.all(ev <= sigma**2 * (1 + 1e-12))
+    np.testing.assert_allclose(Q[2], 0.0, atol=1e-15)  # the unobserved w_z gets no process noise
+    assert Q[0, 0] > 0.99 * sigma**2 and Q[1, 1] > 0.99 * sigma**2
+    np.testing.assert_allclose(process_noise(0.0, D, r), 0.0)
+
+
+def test_a_weakly_observed_direction_does_not_run_away():
+    """broad_targets_20pct trial 178 (planned_planar, projection): with an isotropic process noise the estimate ran
+    away in a weakly observed direction for four frames, 42.4 px of maximum tracking error; shaped to what each
+    frame observes (``process_noise``) 6.7 px measured (the first 200 scenes: median 2.82 -> 2.78 px, 95th
+    percentile 10.8 -> 7.9 px, every run converged). Asserted 20 px."""
+    cfg = load_sweep_config(CONFIG_20, {"methods": ["planned_planar"]})
+    sc = draw_scenario(cfg, 178)
+    backend = make_backend(cfg, sc)
+    s_init, s_goal = backend.views()
+    row, _ = run_method("planned_planar", cfg, sc, backend, s_init, s_goal)
+    assert row["outcome"] == "converged", row["message"]
+    assert row["max_tracking_error_px"] < 20.0

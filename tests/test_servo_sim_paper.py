@@ -134,10 +134,11 @@ def test_converged_cases_reach_the_goal_in_view(paper_run, name):
         # exact calibration: measured 0.26 / 0.20 px; the issue's target is <= 1 px
         ("fig5_known_target", 1.0),
         ("fig6_planar", 1.0),
-        # +20 % on K and d*: measured 4.73 px with the integral carried along with the feed-forward (the
+        # +20 % on K and d*: measured 4.93 px with the integral carried along with the feed-forward (the
         # default; 5.86 px with the plain integral, 12.07 px with the paper's proportional law) on the plan whose
         # barrier keeps the disks' image radius off the border; the H1 floor is ~4.4-4.6 px. 5.0 px is the
-        # issue's target, 0.27 px above the measured value.
+        # issue's target, 0.07 px above the measured value (the observer's shaped process noise costs this case
+        # 0.2 px: docs/DESIGN.md, hazards).
         ("fig7_planar_20pct_error", 5.0),
     ],
 )

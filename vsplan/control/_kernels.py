@@ -399,9 +399,9 @@ def observer_update(w: np.ndarray, P: np.ndarray, x_prev: np.ndarray, x: np.ndar
               = (\mathbf{L}_v(\mathbf{x}_j) \mathbf{v})\, \bar{\mathbf{x}}_j^T \mathbf{w} \qquad (4)
 
     :meth:`~vsplan.control.depth_observer.PlaneDepthObserver._update_general` (prediction with the transition
-    Jacobian and the process noise ``q |w_{k+1|k} - w|``, correction with the displacement at the mid-points
-    and the measurement noise ``r``), for ``x_prev``, ``x`` (2N,) normalized and ``T`` (6,). False (nothing
-    changed) if a coordinate is not finite or the innovation covariance is singular.
+    Jacobian and the process noise of :func:`~vsplan.control.depth_observer.process_noise`, correction with the
+    displacement at the mid-points and the measurement noise ``r``), for ``x_prev``, ``x`` (2N,) normalized and
+    ``T`` (6,). False (nothing changed) if a coordinate is not finite or a solve is singular.
     """
     n2 = x.shape[0]
     for i in range(n2):
@@ -421,14 +421,6 @@ def observer_update(w: np.ndarray, P: np.ndarray, x_prev: np.ndarray, x: np.ndar
     d0, d1, d2 = wp[0] - a0, wp[1] - a1, wp[2] - a2
     noise = q * math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
     noise *= noise
-    FP = np.empty((3, 3))
-    for i in range(3):
-        for j in range(3):
-            FP[i, j] = F[i, 0] * P[0, j] + F[i, 1] * P[1, j] + F[i, 2] * P[2, j]
-    Pp = np.empty((3, 3))
-    for i in range(3):
-        for j in range(3):
-            Pp[i, j] = FP[i, 0] * F[j, 0] + FP[i, 1] * F[j, 1] + FP[i, 2] * F[j, 2] + (noise if i == j else 0.0)
     # the measurement at the mid-points: y_j = flow_j - L_w(x_m) omega, D_j = (L_v(x_m) v) (x_m, y_m, 1)
     y = np.empty(n2)
     D = np.empty((n2, 3))
@@ -441,6 +433,28 @@ def observer_update(w: np.ndarray, P: np.ndarray, x_prev: np.ndarray, x: np.ndar
         ly = 0.0 * v0 + -1.0 * v1 + ym * v2
         D[2 * j, 0], D[2 * j, 1], D[2 * j, 2] = lx * xm, lx * ym, lx
         D[2 * j + 1, 0], D[2 * j + 1, 1], D[2 * j + 1, 2] = ly * xm, ly * ym, ly
+    # the process noise shaped to what the frame observes: Q = sigma^2 B (B + I)^-1, B = sigma^2 D^T D / r
+    Bq = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            acc = 0.0
+            for k in range(n2):
+                acc += D[k, i] * D[k, j]
+            Bq[i, j] = noise * acc / r
+    A = Bq.copy()
+    for i in range(3):
+        A[i, i] += 1.0
+    X = Bq.copy()
+    if not _lu_solve(A, X):
+        return False
+    FP = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            FP[i, j] = F[i, 0] * P[0, j] + F[i, 1] * P[1, j] + F[i, 2] * P[2, j]
+    Pp = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            Pp[i, j] = FP[i, 0] * F[j, 0] + FP[i, 1] * F[j, 1] + FP[i, 2] * F[j, 2] + noise * 0.5 * (X[i, j] + X[j, i])
     DP = np.empty((n2, 3))
     for i in range(n2):
         for j in range(3):

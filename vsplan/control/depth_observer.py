@@ -29,8 +29,9 @@ linear in the plane parameter ``w`` (3,). The plane is fixed in the world, so in
 De Luca, Oriolo & Robuffo Giordano, ICRA 2008, with the planar constraint: 3 unknowns for all the marks):
 prediction with the applied twist (Euler step, Jacobian ``F = I + dt (-[omega]_x + (w^T v) I + w v^T)``,
 :meth:`~PlaneDepthObserver.transition_jacobian`; process noise proportional to the predicted change,
-:data:`PROCESS_SIGMA`), update with the measured displacement ``(x_k - x_{k-1}) / dt - L_omega w`` (at the
-mid-point of the two images, measurement matrix ``D_j = (L_v(x_j) v) x-bar_j^T``). It starts from the plan's
+:data:`PROCESS_SIGMA`, shaped to the directions the frame's measurement observes, :func:`process_noise`),
+update with the measured displacement ``(x_k - x_{k-1}) / dt - L_omega w`` (at the mid-point of the two
+images, measurement matrix ``D_j = (L_v(x_j) v) x-bar_j^T``). It starts from the plan's
 depths at the first reference sample (the least-squares ``w`` with ``x-bar_j^T w = 1 / Z*_0j``), so it gives
 the plan's model until the motion says otherwise, and it estimates the depths *the loop sees* in ``K_hat``
 coordinates (those that make ``L-hat`` match the measured image motion). Without translation (``v = 0``) the
@@ -166,13 +167,16 @@ class PlaneDepthObserver:
         :meth:`measurement_matrix`), for any set of measured marks."""
         F = self.transition_jacobian(self.w, T)
         w = self.transition(self.w, T)
-        P = F @ self.P @ F.T + (self.q * float(np.linalg.norm(w - self.w))) ** 2 * np.eye(3)
         ok = np.isfinite(x).all(axis=1) & np.isfinite(x_prev).all(axis=1)
-        if ok.sum() >= 2:
+        measured = ok.sum() >= 2
+        if measured:
             xm = 0.5 * (x[ok] + x_prev[ok])
+            D = self.measurement_matrix(xm, T[:3])
+        sigma = self.q * float(np.linalg.norm(w - self.w))
+        P = F @ self.P @ F.T + (process_noise(sigma, D, self.r) if measured else np.zeros((3, 3)))
+        if measured:
             L = interaction_matrix(xm, np.ones(len(xm))).reshape(-1, 2, 6)
             y = ((x[ok] - x_prev[ok]) / self.dt - L[:, :, 3:] @ T[3:]).reshape(-1)
-            D = self.measurement_matrix(xm, T[:3])
             S = D @ P @ D.T + self.r * np.eye(len(y))
             G = np.linalg.solve(S, D @ P).T  # Kalman gain P D^T S^-1 (S symmetric)
             w = w + G @ (y - D @ w)
@@ -185,6 +189,24 @@ class PlaneDepthObserver:
         if not all(z > 0 for z in inv.tolist()):
             return None
         return 1.0 / inv
+
+
+def process_noise(sigma: float, D: Array, r: float) -> Array:
+    r"""The prediction's covariance ``Q`` (3, 3), shaped to what the frame's measurement observes.
+
+    .. math:: \mathbf{Q} = \sigma^2\, \mathbf{B} (\mathbf{B} + \mathbf{I})^{-1}, \qquad
+              \mathbf{B} = \sigma^2 \mathbf{D}^T \mathbf{D} / r
+
+    with ``sigma`` the prediction's standard deviation (:data:`PROCESS_SIGMA` times the predicted change, 1/m),
+    ``D`` (2N, 3) the measurement matrix (Eq. 4) and ``r`` the measurement variance. Along a direction the
+    measurement observes well (information ``>> 1 / sigma^2``) ``Q`` is ``sigma^2``; along one it barely
+    observes, ``sigma^4`` times that information, i.e. nearly 0. An isotropic ``sigma^2 I`` inflates the
+    covariance there too, and the gain then amplifies the pixel noise into the estimate (a Kalman gain of
+    ``~ 1 / d`` for a direction observed with a small ``d``).
+    """
+    B = (sigma * sigma / r) * (D.T @ D)
+    X = np.linalg.solve(B + np.eye(3), B)
+    return sigma * sigma * 0.5 * (X + X.T)
 
 
 def plane_transition(w: Array, T: Array, dt: float) -> Array:
@@ -211,4 +233,4 @@ def _homogeneous(x: Array) -> Array:
     return np.array([(a, b, 1.0) for a, b in x.tolist()]).reshape(-1, 3)
 
 
-__all__ = ["INITIAL_SIGMA", "PIXEL_SIGMA", "PROCESS_SIGMA", "PlaneDepthObserver", "plane_transition"]
+__all__ = ["INITIAL_SIGMA", "PIXEL_SIGMA", "PROCESS_SIGMA", "PlaneDepthObserver", "plane_transition", "process_noise"]
