@@ -36,6 +36,18 @@ def test_version_flag_and_command() -> None:
     assert _vsplan("version").stdout.strip() == __version__
 
 
+def test_version_is_the_project_version_0_2_0() -> None:
+    """The version has one source, pyproject.toml's, read back from the installed package's metadata."""
+    import tomllib
+
+    declared = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["version"]
+    assert declared == "0.2.0"
+    assert __version__ == declared, "stale install: re-run `make venv` (pip install -e .) after a version change"
+    assert _vsplan("--version").stdout.strip() == "vsplan 0.2.0"
+    cff = (ROOT / "CITATION.cff").read_text()
+    assert re.search(r"^version: (\S+)$", cff, re.M).group(1) == declared
+
+
 @pytest.mark.parametrize("short", ["-h", "--help"])
 def test_help_on_every_command(short: str) -> None:
     runner = CliRunner()
