@@ -2,4 +2,5 @@
 
 from vsplan.cli import main
 
-main()
+if __name__ == "__main__":  # importing the module (e.g. the API reference's autodoc) runs nothing
+    main()

@@ -362,7 +362,7 @@ def sweep(
     the trials already done.
 
     Reads the sweep config (and OUT/ when resuming). Writes OUT/trials.parquet, OUT/summary.md (success rates
-    with Wilson 95% intervals, failure causes), OUT/*.png, OUT/sweep.json (and OUT/logs/).
+    with Wilson 95% intervals, failure causes), OUT/<figure>.png, OUT/sweep.json (and OUT/logs/).
     """
     with _exit_codes(config):
         from vsplan.sweep.cli import sweep_main
@@ -475,7 +475,7 @@ def export(
     (calibrations, path, scene, results, outcome) are offered latched (transient local). Play it with
     `ros2 bag play OUT`, read it with rosbags.
 
-    Reads RUN_DIR/*.mcap. Writes OUT/. Prints what it wrote. An existing OUT is kept unless --force.
+    Reads the stage logs RUN_DIR/<stage>.mcap. Writes OUT/. Prints what it wrote. An existing OUT is kept unless --force.
     """
     with _exit_codes():
         from vsplan.logging.export import FORMATS, export_run

@@ -4,17 +4,17 @@ Every way of running a method goes through here: the pipeline (``vsplan plan`` /
 sweeps (both backends, :mod:`vsplan.sweep.backends`) and the benchmarks. A method is one
 :class:`MethodSpec`; adding one is one entry. The built-in ones:
 
-=================  ==========================================  ================================================
-name               plans                                       controller
-=================  ==========================================  ================================================
-``planned_known``  :func:`~vsplan.planning.plan_known_target`  :class:`~vsplan.control.TrajectoryTrackingIBVS`
-``planned_planar`` :func:`~vsplan.planning.plan_planar_target` :class:`~vsplan.control.TrajectoryTrackingIBVS` (*)
-``ibvs_current``   --                                          :class:`~vsplan.control.ClassicalIBVS`, L(s, Z)
-``ibvs_desired``   --                                          :class:`~vsplan.control.ClassicalIBVS`, L(s*, Z*)
-``ibvs_mean``      --                                          :class:`~vsplan.control.ClassicalIBVS`, mean
-``pbvs``           --                                          :class:`~vsplan.control.PBVS` (PnP, model)
-``vs25d``          --                                          :class:`~vsplan.control.Servo25D` (homography)
-=================  ==========================================  ================================================
+==================  ===========================================  ===================================================
+name                plans                                        controller
+==================  ===========================================  ===================================================
+``planned_known``   :func:`~vsplan.planning.plan_known_target`   :class:`~vsplan.control.TrajectoryTrackingIBVS`
+``planned_planar``  :func:`~vsplan.planning.plan_planar_target`  :class:`~vsplan.control.TrajectoryTrackingIBVS` (*)
+``ibvs_current``    --                                           :class:`~vsplan.control.ClassicalIBVS`, L(s, Z)
+``ibvs_desired``    --                                           :class:`~vsplan.control.ClassicalIBVS`, L(s*, Z*)
+``ibvs_mean``       --                                           :class:`~vsplan.control.ClassicalIBVS`, mean
+``pbvs``            --                                           :class:`~vsplan.control.PBVS` (PnP, model)
+``vs25d``           --                                           :class:`~vsplan.control.Servo25D` (homography)
+==================  ===========================================  ===================================================
 
 (*) :class:`~vsplan.control.plane_normal.PlaneNormalCheck`: the decomposition of Eq. (7) leaves two plane
 normals; the tracking's first frames tell which one the target has, and a plan made with the other is

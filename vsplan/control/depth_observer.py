@@ -74,7 +74,7 @@ INITIAL_SIGMA = 0.3
 #: motion, so a camera at rest neither drifts nor inflates the covariance: near the goal the estimate keeps
 #: what the motion showed, and the noise of a nearly static image cannot move it). Measured on the failing
 #: broad_targets_20pct seeds of tests/test_depth_observer.py: 0.5 left trial 8 diverging, 3.0 trial 15; 1.5
-#: converges all. (A constant drift instead, 0.1 |w| per sqrt(s), made a rendered 320x240 run time out near the
+#: converges all. (A constant drift instead, 0.1 ``|w|`` per sqrt(s), made a rendered 320x240 run time out near the
 #: goal: a camera at rest inflated the covariance until the blob noise moved the estimate.)
 PROCESS_SIGMA = 1.5
 #: Standard deviation of a measured image position (px), converted to a displacement rate per period.
