@@ -388,47 +388,38 @@ REGULATOR_TIME_S = 60.0
 class ServoConfig(_Model):
     r"""The closed loop (sec. 4) and the regulators: timing, gains, measurement, termination.
 
-    The defaults are the ones measured to make the planned method converge robustly on the paper's case at
-    640x480 on the gantry, with exact parameters and with +20 % error on ``fx, fy, u0, v0`` and ``d*``
-    (``tests/test_servo_sim_paper.py``):
+    Each default is chosen so that the planned method converges on the paper's case on the gantry, with exact
+    parameters and with +20 % error on ``fx, fy, u0, v0`` and ``d*`` (``tests/test_servo_sim_paper.py``);
+    the figures they give are in ``figures/summary.md`` (``make reproduce-figures``) and the measured
+    hazards behind them in ``docs/DESIGN.md``.
 
-    * **Reference timing** -- the time law of :mod:`vsplan.control.timing`: the plan is smoothed (with Eq. (3)
-      as printed the step-by-step arc length was 2.0-2.3x that of the smoothed path; with the default smooth
-      barrier 1.01-1.02x) and timed from rest to rest with the fastest planned point at <= ``max_speed_px_s``
-      (default 0.25 image widths/s, 160 px/s at 640x480) and <= ``max_accel_px_s2`` (default 0.5 widths/s^2),
-      and the planned camera at <= 0.25 m/s, 43 deg/s, 0.5 m/s^2, 86 deg/s^2 (the gantry's joints allow 0.5 m/s
-      and 2 rad/s). The paper's Fig. 5-7 paths then take 5.7-6.6 s; timed at constant speed along the zig-zag
-      they moved at ~40 % of the intended 160 px/s (10-14 s). ``plan_dt_s = 1 / rate_hz`` is the paper's one raw
-      sample per period instead (~33 s for the paper's 830-840 samples of 1 px).
-    * **Time budget** -- ``max_time_s`` unset: the tracking reference's duration plus ``settle_s`` (10 s), so
-      a converged plan never times out for lack of time (the regulators: 60 s).
+    * **Reference timing** -- the time law of :mod:`vsplan.control.timing`: the plan is smoothed along its
+      step index and timed from rest to rest with the fastest planned point within ``max_speed_px_s`` and
+      ``max_accel_px_s2`` and the planned camera within ``max_speed_m_s``, ``max_speed_deg_s``,
+      ``max_accel_m_s2`` and ``max_accel_deg_s2``, inside the gantry's joint rates.
+      Why: timed at constant speed along the barrier's zig-zag the reference would move slower than
+      intended. ``plan_dt_s = 1 / rate_hz`` is the paper's one raw plan sample per period instead.
+    * **Time budget** -- ``max_time_s`` unset: the tracking reference's duration plus ``settle_s``, so a
+      converged plan never times out for lack of time (the regulators: ``REGULATOR_TIME_S``).
     * **Feed-forward** -- ``"forward"``: ``L-hat^+ (s*_{k+1} - s*_k) / dt``, the reference's motion over
-      the period the twist is applied; the paper's backward difference lags one frame (measured on a smooth
-      reference, ``tests/test_control_tracking.py``: 1.16 px forward, 3.10 px backward, 118 px without).
-    * **Tracking gains** -- ``tracking_gain = 12``/s (``lam dt = 0.48``) and ``integral_gain`` =
-      ``tracking_gain^2 / 2`` = 72/s^2 (damping ratio 1/sqrt(2) of the nominal loop). With a 20 % calibration
-      error the feed-forward is ~20 % wrong; the proportional term alone leaves a lag ~ ``Delta v / lam``, the
-      integral absorbs it (:class:`~vsplan.control.TrajectoryTrackingIBVS`). Measured on the paper's case
-      (planar plan, +20 % on ``K`` and ``d*``): projection mode 10.9 px proportional only, 5.10 px with the
-      integral, against an H1 floor of 4.79 px (the best-fit true-camera residual of the planned images); on
-      the gantry at 640x480 12.07 -> 5.29 px (floor 4.53 px; gain 16 with twice the integral gain gives
-      5.22 px). What is left above the floor is lag behind the integral's equilibrium, where the feed-forward
-      (and its error) changes: 1.79 px at the maximum (projection mode, the plan keeping the disks' radius off
-      the border, ``tests/test_control_tracking.py``: 5.91 px, H1 floor 4.34 px there; gantry 5.86 px) with the
-      plain integral. Carried along with the feed-forward (``integral_follows_feedforward``, the default): lag
-      0.76 px, 4.73 px (gantry 4.73 px). Exact calibration: 0.26 / 0.20 px on the gantry (Fig. 5 / Fig. 6).
-    * **Final gain** -- 1.5/s on the constant final reference (sec. 5, "a small gain"): the error left at
-      the end of the path (0.2-0.4 px exact, 5.4 px with 20 % errors) is under 0.5 px in 1.8 s (5.6 s at 0.5).
-    * **Regulator gain** -- 0.5/s for IBVS, PBVS, 2.5D: on the paper's case 1/s saturates the wrist
-      (2 rad/s) and PBVS's first frame moves a mark 30.3 px (beyond the 30 px gate at 640x480), i.e. the
-      tracker, not the method, would fail.
-    * **Convergence** -- 0.5 px and the true camera within 2 mm / 0.2 deg of the goal: looser than the
-      pose error measured when the planned method reaches 0.5 px on the paper's case at 640x480
-      (0.2-0.6 mm, 0.02-0.08 deg), so there the pixel criterion decides; at 320x240 a 0.5 px residual
-      allows ~1.3 mm / 0.2 deg along the weakly observable ``t_x`` / ``w_y`` combination and the
-      regulators keep going until the pose criterion holds too. With pixel noise the desired image is taught
-      as the mean of ``teach_frames`` frames and both criteria are judged on means over
-      ``convergence_window_frames``, the pose against the one the taught image implies
+      the period the twist is applied; the paper's backward difference lags one period
+      (``tests/test_control_tracking.py``).
+    * **Tracking gains** -- ``tracking_gain`` ``lam`` and ``integral_gain`` = ``lam^2 / 2`` (damping ratio
+      1/sqrt(2) of the nominal loop). With a calibration error the feed-forward is wrong in proportion to
+      it; the proportional term alone leaves a lag ~ ``Delta v / lam``, the integral absorbs it
+      (:class:`~vsplan.control.TrajectoryTrackingIBVS`), and carried along with the feed-forward
+      (``integral_follows_feedforward``) it also follows where the feed-forward changes.
+    * **Final gain** -- ``final_gain``, small (sec. 5, "a small gain"), on the constant final reference
+      brings the error left at the end of the path under ``convergence_px``.
+    * **Regulator gain** -- ``gain`` for IBVS, PBVS, 2.5D: twice it saturates the gantry's wrist on the
+      paper's case and PBVS's first frame would move a mark beyond the tracker's gate, i.e. the tracker, not
+      the method, would fail.
+    * **Convergence** -- ``convergence_px`` and the true camera within ``convergence_translation_mm`` /
+      ``convergence_rotation_deg`` of the goal: at 640x480 the pixel criterion decides; at 320x240 a residual
+      of ``convergence_px`` still allows millimetres along the weakly observable ``t_x`` / ``w_y``
+      combination and the regulators keep going until the pose criterion holds too. With pixel noise the
+      desired image is taught as the mean of ``teach_frames`` frames and both criteria are judged on means
+      over ``convergence_window_frames``, the pose against the one the taught image implies
       (:class:`vsplan.servo.loop.ServoSettings`; docs/DESIGN.md, "Convergence under noise").
     """
 
@@ -439,11 +430,11 @@ class ServoConfig(_Model):
     #: Integral gain lambda_I of the tracking law (1/s^2); default tracking_gain^2 / 2; 0: the paper's law.
     integral_gain: NonNegative | None = None
     #: The integral carried along with the feed-forward, xi_{k+1} = rho_k (xi_k + dt e_k) with
-    #: rho_k = f_k . f_{k+1} / |f_k|^2 where |f_k| >= 0.25 of its peak, else only shrinking (0 <= rho <= 1), and
-    #: rho_k > 1 only while the integral term is at most half the feed-forward
-    #: (vsplan.control.tracking.integral_carry: the feed-forward's error is linear in it): Fig. 7 4.73 px instead
-    #: of 5.86 px on the gantry; false: the plain integral (rho = 1). Default (unset): true with the time law,
-    #: false with plan_dt_s (the raw plan's feed-forward keeps the barrier's zig-zag, which the carry would follow).
+    #: rho_k = f_k . f_{k+1} / ||f_k||^2 where ||f_k|| >= 0.25 of its peak, else only shrinking (0 <= rho <= 1),
+    #: and rho_k > 1 only while the integral term is at most half the feed-forward
+    #: (vsplan.control.tracking.integral_carry: the feed-forward's error is linear in it; the Fig. 7 tracking
+    #: error it gives is in docs/DESIGN.md); false: the plain integral (rho = 1). Default (unset): true with the
+    #: time law, false with plan_dt_s (the raw plan's feed-forward keeps the barrier's zig-zag).
     integral_follows_feedforward: bool | None = None
     #: Gain on the constant final reference after the planned path ends (the paper's "small gain"), 1/s.
     final_gain: Positive = FINAL_GAIN

@@ -1,0 +1,107 @@
+"""docs/results.md and the README's headline table are generated (experiments/results_doc.py) and current:
+the paper's and the arms' sections equal figures/summary.md and figures/robots/summary.md, every section names
+a commit and a command, a section writer replaces only its own section, and the README is a front door."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import re
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _results_doc():
+    spec = importlib.util.spec_from_file_location("results_doc", ROOT / "experiments" / "results_doc.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["results_doc"] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+rd = _results_doc()
+DOC = (ROOT / "docs" / "results.md").read_text()
+SECTIONS = rd.read_sections(DOC)
+
+
+@pytest.mark.parametrize(("name", "summary"), [("paper", "figures/summary.md"),
+                                               ("robots", "figures/robots/summary.md")])
+def test_figure_sections_are_current_against_the_summaries(name, summary):
+    body = rd.strip_title((ROOT / summary).read_text())
+    assert name in SECTIONS, f"docs/results.md has no {name!r} section: run make reproduce-figures"
+    assert SECTIONS[name].endswith("\n" + body), (
+        f"docs/results.md's {name!r} section differs from {summary}: "
+        f"python experiments/results_doc.py --section {name} --file {summary}")
+
+
+def test_every_registered_section_is_there_once_and_names_a_commit_and_a_command():
+    assert list(SECTIONS) == [s.name for s in rd.SECTIONS]  # each once, in the registry's order
+    for name, text in SECTIONS.items():
+        assert re.search(r"commit `[0-9a-f]{7,}(\+uncommitted)?`|commit `none`", text), name
+        assert re.search(r"(by|command) `[^`]+`", text), name
+    generated = [n for n, t in SECTIONS.items() if "commit `none`" not in t]
+    assert {"paper", "robots"} <= set(generated)
+
+
+def test_nothing_outside_the_sections_but_the_header():
+    outside = re.sub(r"<!-- results:(\w+) begin -->.*?<!-- results:\1 end -->", "", DOC, flags=re.S).strip()
+    assert outside == rd._HEADER.format(archive=rd.ARCHIVE).strip()
+
+
+def test_a_section_writer_replaces_only_its_own_section(tmp_path):
+    doc = tmp_path / "results.md"
+    rd.init_sections(doc)
+    before = rd.read_sections(doc.read_text())
+    rd.write_section("faults", "| a | b |\n|---|---|\n| 1 | 2 |", "abc1234", "python x.py", doc)
+    after = rd.read_sections(doc.read_text())
+    assert after.keys() == before.keys()
+    assert [n for n in after if after[n] != before[n]] == ["faults"]
+    assert "Generated at commit `abc1234` by `python x.py`" in after["faults"] and after["faults"].endswith("| 1 | 2 |")
+    rd.write_section("faults", "new body", "def5678", "python y.py", doc)  # rewriting is idempotent in shape
+    again = rd.read_sections(doc.read_text())
+    assert again["faults"].endswith("new body") and "| 1 | 2 |" not in again["faults"]
+    assert {n: t for n, t in again.items() if n != "faults"} == {n: t for n, t in before.items() if n != "faults"}
+
+
+def test_unknown_section_and_missing_file_are_named_errors(tmp_path, capsys):
+    with pytest.raises(rd.SectionError, match="unknown section 'nope'"):
+        rd.write_section("nope", "x", "abc1234", "cmd", tmp_path / "r.md")
+    assert rd.main(["--section", "paper", "--file", str(tmp_path / "missing.md"), "--doc", str(tmp_path / "r.md")]) == 2
+    assert "--file" in capsys.readouterr().err and not (tmp_path / "r.md").exists()
+
+
+def test_broken_markers_are_refused(tmp_path):
+    doc = tmp_path / "r.md"
+    doc.write_text(rd.begin_marker("faults") + "\nhalf a section\n")
+    with pytest.raises(rd.SectionError, match="broken markers"):
+        rd.write_section("faults", "x", "abc1234", "cmd", doc)
+
+
+def test_readme_headline_table_is_generated_from_the_summary_and_current():
+    readme = (ROOT / "README.md").read_text()
+    i = readme.index(rd.HEADLINE_BEGIN) + len(rd.HEADLINE_BEGIN)
+    block = readme[i:readme.index(rd.HEADLINE_END)].strip("\n")
+    summary = json.loads((ROOT / "figures" / "summary.json").read_text())
+    expected = rd.headline_table(summary, "COMMIT")
+    assert re.sub(r"commit `[^`]+`", "commit `COMMIT`", block) == expected, (
+        "README.md's headline table is stale: python experiments/results_doc.py --headline")
+    assert all(f"`{name}`" in block for _, names in rd.CLAIMS for name in names)
+
+
+def test_readme_is_a_front_door():
+    readme = (ROOT / "README.md").read_text()
+    assert len(readme.splitlines()) <= 200
+    assert "make reproduce-figures" in readme and "make test" in readme
+    for page in ("docs/results.md", "docs/DESIGN.md", "docs/config.md", "CHANGELOG.md", "docs/tutorial.md"):
+        assert f"]({page})" in readme, page
+        assert (ROOT / page).exists(), page
+    # Every number outside the generated block, the code and the citation is no measurement: none has a unit
+    # of a measured quantity (px, mm, deg, s, trials/s, us, ms).
+    prose = re.sub(re.escape(rd.HEADLINE_BEGIN) + ".*?" + re.escape(rd.HEADLINE_END), "", readme, flags=re.S)
+    prose = re.sub(r"```.*?```", "", prose, flags=re.S)
+    measured = re.findall(r"\b\d+(?:\.\d+)?\s?(?:px|mm|deg|ms|us|s|%|trials/s)\b", prose)
+    assert measured == [], measured
