@@ -8,8 +8,19 @@ metadata indexes, channels) inconsistent with the full scan.
 
 :func:`recover` writes a new, valid MCAP with every intact chunk, message, schema, channel,
 metadata and attachment record of a damaged file. It does not rely on the summary (a truncated
-file has none) and, unlike mcap's ``StreamReader``, it does not stop at the first damaged record:
-it skips chunks whose CRC fails and re-synchronizes on the next intact chunk after damaged framing.
+file has none); it skips chunks whose CRC fails and re-synchronizes on the next intact chunk after
+damaged framing.
+
+The scan is split by record type as mcap's own ``mcap.stream_reader.StreamReader`` is (one handler
+per opcode, :class:`_Scan`), and each record's body is parsed by mcap's record classes
+(``vsplan.logging._records.parse_body``). The framing itself is read here, because
+``StreamReader`` (mcap 1.6) cannot serve a doctor: it yields records without their byte offsets (the
+report gives each issue's offset, and the summary's indexes are checked against the offsets of the
+chunks and metadata); it reads a body without bounding it by the declared length, so a corrupt length
+or a file cut inside a record raises from inside its generator, which is then finished, with no way to
+re-synchronize on the next intact chunk; a CRC mismatch (``validate_crcs``) likewise ends the
+iteration; it skips an unknown opcode by its length instead of reporting lost framing; and it checks
+no attachment CRC.
 
 Command line: ``python -m vsplan.logging.doctor LOG.mcap [--recover OUT.mcap]``.
 """
@@ -24,6 +35,7 @@ from collections import Counter
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import BinaryIO
 
 from mcap.opcode import Opcode
 from mcap.records import (
@@ -213,225 +225,265 @@ def doctor(path: str | Path) -> DoctorReport:
         Only if the file does not exist or is not a regular file.
     """
     p, buf = _read(path)
-    size = len(buf)
-    rep = DoctorReport(path=p, size=size)
-
-    def issue(offset: int, kind: str, detail: str) -> None:
-        rep.issues.append(Issue(offset, kind, detail))
-
-    if size < len(MAGIC) or buf[: len(MAGIC)] != MAGIC:
-        issue(0, "magic", "does not start with the MCAP magic: not an MCAP file or damaged header")
+    rep = DoctorReport(path=p, size=len(buf))
+    if len(buf) < len(MAGIC) or buf[: len(MAGIC)] != MAGIC:
+        rep.issues.append(Issue(0, "magic", "does not start with the MCAP magic: not an MCAP file or damaged header"))
         return rep
-
-    schemas: dict[int, Schema] = {}
-    channels: dict[int, Channel] = {}
-    counts: Counter[int] = Counter()
-    chunks: list[_ChunkInfo] = []
-    metadata_at: dict[int, str] = {}
-    last_chunk: _ChunkInfo | None = None
-    data_end: tuple[int, DataEnd] | None = None
-    summary_start: int | None = None  # where the first record after DATA_END starts
-    summary_records: list[tuple[int, McapRecord]] = []
-    footer: tuple[int, Footer] | None = None
-    first_data_issue: int | None = None
-    decoded: Counter[int] = Counter()
-    undecodable: Counter[int] = Counter()
-
-    def check_message(off: int, msg: Message) -> None:
-        ch = channels.get(msg.channel_id)
-        detail = _decode_problem(ch, schemas.get(ch.schema_id) if ch is not None else None, msg.data)
-        if detail is None:
-            decoded[msg.channel_id] += 1
-            return
-        undecodable[msg.channel_id] += 1
-        if undecodable[msg.channel_id] == 1:  # one issue per channel, the count in the summary line
-            issue(off, "message_decode", detail)
-
-    def note_channel(off: int, ch: Channel) -> None:
-        old = channels.get(ch.id)
-        if old is not None and (old.topic, old.schema_id, old.message_encoding) != (
-            ch.topic,
-            ch.schema_id,
-            ch.message_encoding,
-        ):
-            issue(off, "record", f"channel {ch.id} redefined: {old.topic!r} vs {ch.topic!r}")
-        channels.setdefault(ch.id, ch)
-
-    pos = len(MAGIC)
-    first = True
-    while True:
-        if footer is not None:
-            break
-        if pos == size:
-            rep.truncated = True
-            where = "summary" if data_end is not None else "data section"
-            issue(pos, "truncated", f"file ends at a record boundary in the {where}, before the footer")
-            break
-        if size - pos < RECORD_PREFIX:
-            rep.truncated = True
-            issue(pos, "truncated", f"file ends inside a record prefix ({size - pos} bytes left)")
-            break
-        opcode, length = read_prefix(buf, pos)
-        end = pos + RECORD_PREFIX + length
-        if opcode not in KNOWN_OPCODES or end > size:
-            # framing lost: a corrupt opcode/length, or the file is cut inside this record
-            found = find_next_chunk(buf, pos + 1) if data_end is None else None
-            if found is not None:
-                issue(
-                    pos,
-                    "framing",
-                    f"{opcode_name(opcode)} record with length {length} breaks the record framing; "
-                    f"skipping {found[0] - pos} bytes to the next intact chunk @{found[0]}",
-                )
-                first_data_issue = pos if first_data_issue is None else first_data_issue
-                last_chunk = None
-                pos = found[0]
-                continue
-            if opcode not in KNOWN_OPCODES:
-                issue(pos, "framing", f"unknown opcode {opcode_name(opcode)}: record framing is lost from here")
-                break
-            rep.truncated = True
-            issue(
-                pos,
-                "truncated",
-                f"{opcode_name(opcode)} record declares {length} bytes but only {size - pos - RECORD_PREFIX} "
-                "remain: the file is cut inside this record",
-            )
-            break
-        body = memoryview(buf)[pos + RECORD_PREFIX : end]
-        try:
-            rec = parse_body(opcode, body)
-        except RecordError as exc:
-            issue(pos, "record", exc.detail)
-            if data_end is None and first_data_issue is None:
-                first_data_issue = pos
-            pos = end
-            last_chunk = None
-            continue
-        if first:
-            first = False
-            if not isinstance(rec, Header):
-                issue(pos, "record", f"first record is {opcode_name(opcode)}, not HEADER")
-        in_summary = data_end is not None
-        if isinstance(rec, Footer):
-            footer = (pos, rec)
-            pos = end
-            break
-        if in_summary:
-            summary_records.append((pos, rec))  # type: ignore[arg-type]
-            pos = end
-            continue
-        if isinstance(rec, MessageIndex):
-            if last_chunk is None:
-                issue(pos, "message_index", "MESSAGE_INDEX record not directly after a chunk")
-            elif last_chunk.ok:
-                want = last_chunk.index.get(rec.channel_id, [])
-                if sorted(rec.records) != sorted(want):
-                    issue(
-                        pos,
-                        "message_index",
-                        f"message index of channel {rec.channel_id} disagrees with chunk @{last_chunk.offset}",
-                    )
-                    first_data_issue = pos if first_data_issue is None else first_data_issue
-            pos = end
-            continue
-        last_chunk = None
-        if isinstance(rec, Chunk):
-            info = _ChunkInfo(pos, end - pos, rec, ok=True)
-            chunks.append(info)
-            last_chunk = info
-            try:
-                data = chunk_data(rec)
-                inner = list(iter_chunk_records(data))
-            except RecordError as exc:
-                info.ok = False
-                issue(pos, exc.kind, f"chunk @{pos}: {exc.detail}")
-                first_data_issue = pos if first_data_issue is None else first_data_issue
-            else:
-                for ioff, _iop, irec in inner:
-                    if isinstance(irec, Schema):
-                        schemas.setdefault(irec.id, irec)
-                    elif isinstance(irec, Channel):
-                        note_channel(pos, irec)
-                    elif isinstance(irec, Message):
-                        counts[irec.channel_id] += 1
-                        check_message(pos, irec)
-                        info.index.setdefault(irec.channel_id, []).append((irec.log_time, ioff))
-                times = [t for recs in info.index.values() for t, _ in recs]
-                if times and (min(times) != rec.message_start_time or max(times) != rec.message_end_time):
-                    issue(pos, "record", f"chunk @{pos}: message time range in header disagrees with content")
-        elif isinstance(rec, Schema):
-            schemas.setdefault(rec.id, rec)
-        elif isinstance(rec, Channel):
-            note_channel(pos, rec)
-        elif isinstance(rec, Message):
-            counts[rec.channel_id] += 1
-            check_message(pos, rec)
-        elif isinstance(rec, Metadata):
-            metadata_at[pos] = rec.name
-            rep.metadata.append(rec.name)
-        elif isinstance(rec, Attachment):
-            if not attachment_crc_ok(body):
-                issue(pos, "attachment_crc", f"attachment {rec.name!r}: CRC mismatch")
-        elif isinstance(rec, DataEnd):
-            data_end = (pos, rec)
-            summary_start = end
-            if rec.data_section_crc != 0:
-                rep.data_crc_checked = True
-                crc = zlib.crc32(memoryview(buf)[:pos])
-                if crc != rec.data_section_crc:
-                    where = first_data_issue if first_data_issue is not None else len(MAGIC)
-                    issue(
-                        where,
-                        "data_crc",
-                        f"data section CRC mismatch (stored 0x{rec.data_section_crc:08x}, computed "
-                        f"0x{crc:08x}): damage somewhere in bytes {where}..{pos}",
-                    )
-        pos = end
-
-    rep.chunks = len(chunks)
-    rep.bad_chunks = sum(not c.ok for c in chunks)
-    topic_of = {cid: ch.topic for cid, ch in channels.items()}
-    rep.messages = _by_topic(counts, topic_of)
-    rep.decoded = _by_topic(decoded, topic_of)
-    for cid, n in undecodable.items():
-        if n > 1:
-            issue(size, "message_decode", f"{topic_of.get(cid, cid)}: {n} messages in all do not decode")
-
-    if footer is None:
-        return rep
-
-    foff, frec = footer
-    tail = foff + RECORD_PREFIX + FOOTER_BODY
-    if buf[tail : tail + len(MAGIC)] != MAGIC:
-        if size < tail + len(MAGIC):
-            rep.truncated = True
-            issue(tail, "truncated", "file ends before the closing magic")
-        else:
-            issue(tail, "footer", "closing magic is wrong")
-    elif size != tail + len(MAGIC):
-        issue(tail + len(MAGIC), "trailing", f"{size - tail - len(MAGIC)} bytes after the closing magic")
-
-    if data_end is None:
-        issue(foff, "footer", "footer without a DATA_END record before it")
-    if frec.summary_crc != 0:
-        rep.summary_crc_checked = True
-        start = frec.summary_start if frec.summary_start else foff
-        if start > foff:
-            issue(foff, "footer", f"footer points its summary at {start}, after the footer")
-        else:
-            crc = zlib.crc32(memoryview(buf)[start : foff + RECORD_PREFIX + 8 + 8])
-            if crc != frec.summary_crc:
-                issue(start, "summary_crc", f"summary CRC mismatch (stored 0x{frec.summary_crc:08x}, 0x{crc:08x})")
-    if frec.summary_start == 0:
-        issue(foff, "summary_missing", "the file has no summary section (no indexes or statistics)")
-        return rep
-    rep.has_summary = True
-    if summary_start is not None and frec.summary_start != summary_start:
-        issue(foff, "footer", f"footer says the summary starts at {frec.summary_start}, it starts at {summary_start}")
-
-    _check_summary(rep, summary_records, schemas, channels, counts, chunks, metadata_at, issue)
+    scan = _Scan(buf, rep)
+    scan.scan()
+    scan.count()
+    if scan.footer is not None and scan.check_footer():
+        _check_summary(rep, scan.summary_records, scan.schemas, scan.channels, scan.counts, scan.chunks,
+                       scan.metadata_at, scan.issue)
     return rep
+
+
+class _Scan:
+    """One :func:`doctor` pass over a file's records: the state, and one handler per record type.
+
+    :meth:`scan` frames the records from after the magic to the footer (re-synchronizing on the next
+    intact chunk after damaged framing in the data section), :meth:`on_record` dispatches each parsed
+    record; :meth:`count` fills the report's counts and :meth:`check_footer` checks the footer and the
+    closing magic. Every problem goes to the report through :meth:`issue`, in file order.
+    """
+
+    def __init__(self, buf: bytes, rep: DoctorReport) -> None:
+        self.buf, self.size, self.rep = buf, len(buf), rep
+        self.schemas: dict[int, Schema] = {}
+        self.channels: dict[int, Channel] = {}
+        self.counts: Counter[int] = Counter()
+        self.decoded: Counter[int] = Counter()
+        self.undecodable: Counter[int] = Counter()
+        self.chunks: list[_ChunkInfo] = []
+        self.metadata_at: dict[int, str] = {}
+        self.last_chunk: _ChunkInfo | None = None
+        self.data_end: tuple[int, DataEnd] | None = None
+        self.summary_start: int | None = None  # where the first record after DATA_END starts
+        self.summary_records: list[tuple[int, McapRecord]] = []
+        self.footer: tuple[int, Footer] | None = None
+        self.first_data_issue: int | None = None
+        self.handlers: dict[type, Callable[[int, int, memoryview, McapRecord], None]] = {
+            Chunk: self.on_chunk, Schema: self.on_schema, Channel: self.on_channel, Message: self.on_message,
+            Metadata: self.on_metadata, Attachment: self.on_attachment, DataEnd: self.on_data_end,
+        }  # fmt: skip
+
+    def issue(self, offset: int, kind: str, detail: str) -> None:
+        self.rep.issues.append(Issue(offset, kind, detail))
+
+    def mark_data_issue(self, pos: int) -> None:
+        """Remember the first damaged offset of the data section (the data CRC's issue points there)."""
+        if self.first_data_issue is None:
+            self.first_data_issue = pos
+
+    # --- framing --------------------------------------------------------------------------------------
+
+    def scan(self) -> None:
+        """Frame and parse every record from after the magic until the footer or where framing ends."""
+        pos: int | None = len(MAGIC)
+        first = True
+        while pos is not None and self.footer is None and not self._at_end(pos):
+            opcode, length = read_prefix(self.buf, pos)
+            end = pos + RECORD_PREFIX + length
+            if opcode not in KNOWN_OPCODES or end > self.size:
+                pos = self._framing_lost(pos, opcode, length)
+                continue
+            body = memoryview(self.buf)[pos + RECORD_PREFIX : end]
+            try:
+                rec = parse_body(opcode, body)
+            except RecordError as exc:
+                self.issue(pos, "record", exc.detail)
+                if self.data_end is None:
+                    self.mark_data_issue(pos)
+                pos, self.last_chunk = end, None
+                continue
+            if first:
+                first = False
+                if not isinstance(rec, Header):
+                    self.issue(pos, "record", f"first record is {opcode_name(opcode)}, not HEADER")
+            self.on_record(pos, end, body, rec)
+            pos = end
+
+    def _at_end(self, pos: int) -> bool:
+        """True (and the truncation reported) if the file ends at ``pos`` or inside the record prefix there."""
+        if pos == self.size:
+            self.rep.truncated = True
+            where = "summary" if self.data_end is not None else "data section"
+            self.issue(pos, "truncated", f"file ends at a record boundary in the {where}, before the footer")
+            return True
+        if self.size - pos < RECORD_PREFIX:
+            self.rep.truncated = True
+            self.issue(pos, "truncated", f"file ends inside a record prefix ({self.size - pos} bytes left)")
+            return True
+        return False
+
+    def _framing_lost(self, pos: int, opcode: int, length: int) -> int | None:
+        """A corrupt opcode or length, or a file cut inside this record: where to go on, or None to stop."""
+        found = find_next_chunk(self.buf, pos + 1) if self.data_end is None else None
+        if found is not None:
+            self.issue(pos, "framing", f"{opcode_name(opcode)} record with length {length} breaks the record "
+                       f"framing; skipping {found[0] - pos} bytes to the next intact chunk @{found[0]}")
+            self.mark_data_issue(pos)
+            self.last_chunk = None
+            return found[0]
+        if opcode not in KNOWN_OPCODES:
+            self.issue(pos, "framing", f"unknown opcode {opcode_name(opcode)}: record framing is lost from here")
+            return None
+        self.rep.truncated = True
+        self.issue(pos, "truncated", f"{opcode_name(opcode)} record declares {length} bytes but only "
+                   f"{self.size - pos - RECORD_PREFIX} remain: the file is cut inside this record")
+        return None
+
+    # --- records --------------------------------------------------------------------------------------
+
+    def on_record(self, pos: int, end: int, body: memoryview, rec: McapRecord) -> None:
+        """Dispatch one parsed record: the footer, a summary record, or a data-section record's handler."""
+        if isinstance(rec, Footer):
+            self.footer = (pos, rec)
+            return
+        if self.data_end is not None:
+            self.summary_records.append((pos, rec))
+            return
+        if isinstance(rec, MessageIndex):
+            self.on_message_index(pos, rec)
+            return
+        self.last_chunk = None
+        handler = self.handlers.get(type(rec))
+        if handler is not None:
+            handler(pos, end, body, rec)
+
+    def on_message_index(self, pos: int, rec: MessageIndex) -> None:
+        """A MESSAGE_INDEX must follow its chunk and list exactly that chunk's messages of its channel."""
+        if self.last_chunk is None:
+            self.issue(pos, "message_index", "MESSAGE_INDEX record not directly after a chunk")
+        elif self.last_chunk.ok:
+            if sorted(rec.records) != sorted(self.last_chunk.index.get(rec.channel_id, [])):
+                self.issue(pos, "message_index", f"message index of channel {rec.channel_id} disagrees with "
+                           f"chunk @{self.last_chunk.offset}")
+                self.mark_data_issue(pos)
+
+    def on_chunk(self, pos: int, end: int, body: memoryview, rec: Chunk) -> None:
+        """Decompress and CRC-check a chunk, then handle its records as the data section's own."""
+        info = _ChunkInfo(pos, end - pos, rec, ok=True)
+        self.chunks.append(info)
+        self.last_chunk = info
+        try:
+            inner = list(iter_chunk_records(chunk_data(rec)))
+        except RecordError as exc:
+            info.ok = False
+            self.issue(pos, exc.kind, f"chunk @{pos}: {exc.detail}")
+            self.mark_data_issue(pos)
+            return
+        for ioff, _iop, irec in inner:
+            if isinstance(irec, Schema):
+                self.schemas.setdefault(irec.id, irec)
+            elif isinstance(irec, Channel):
+                self.note_channel(pos, irec)
+            elif isinstance(irec, Message):
+                self.counts[irec.channel_id] += 1
+                self.check_message(pos, irec)
+                info.index.setdefault(irec.channel_id, []).append((irec.log_time, ioff))
+        times = [t for recs in info.index.values() for t, _ in recs]
+        if times and (min(times) != rec.message_start_time or max(times) != rec.message_end_time):
+            self.issue(pos, "record", f"chunk @{pos}: message time range in header disagrees with content")
+
+    def on_schema(self, pos: int, end: int, body: memoryview, rec: Schema) -> None:
+        self.schemas.setdefault(rec.id, rec)
+
+    def on_channel(self, pos: int, end: int, body: memoryview, rec: Channel) -> None:
+        self.note_channel(pos, rec)
+
+    def on_message(self, pos: int, end: int, body: memoryview, rec: Message) -> None:
+        self.counts[rec.channel_id] += 1
+        self.check_message(pos, rec)
+
+    def on_metadata(self, pos: int, end: int, body: memoryview, rec: Metadata) -> None:
+        self.metadata_at[pos] = rec.name
+        self.rep.metadata.append(rec.name)
+
+    def on_attachment(self, pos: int, end: int, body: memoryview, rec: Attachment) -> None:
+        if not attachment_crc_ok(body):
+            self.issue(pos, "attachment_crc", f"attachment {rec.name!r}: CRC mismatch")
+
+    def on_data_end(self, pos: int, end: int, body: memoryview, rec: DataEnd) -> None:
+        """The end of the data section: the summary starts after it; compare the data section's CRC."""
+        self.data_end = (pos, rec)
+        self.summary_start = end
+        if rec.data_section_crc == 0:
+            return
+        self.rep.data_crc_checked = True
+        crc = zlib.crc32(memoryview(self.buf)[:pos])
+        if crc != rec.data_section_crc:
+            where = self.first_data_issue if self.first_data_issue is not None else len(MAGIC)
+            self.issue(where, "data_crc", f"data section CRC mismatch (stored 0x{rec.data_section_crc:08x}, "
+                       f"computed 0x{crc:08x}): damage somewhere in bytes {where}..{pos}")
+
+    def check_message(self, off: int, msg: Message) -> None:
+        """Count a message that decodes with its channel's schema; report the first that does not."""
+        ch = self.channels.get(msg.channel_id)
+        detail = _decode_problem(ch, self.schemas.get(ch.schema_id) if ch is not None else None, msg.data)
+        if detail is None:
+            self.decoded[msg.channel_id] += 1
+            return
+        self.undecodable[msg.channel_id] += 1
+        if self.undecodable[msg.channel_id] == 1:  # one issue per channel, the count in the summary line
+            self.issue(off, "message_decode", detail)
+
+    def note_channel(self, off: int, ch: Channel) -> None:
+        """Keep a channel's first definition; report a redefinition that differs."""
+        old = self.channels.get(ch.id)
+        if old is not None and (old.topic, old.schema_id, old.message_encoding) != (
+            ch.topic, ch.schema_id, ch.message_encoding,
+        ):  # fmt: skip
+            self.issue(off, "record", f"channel {ch.id} redefined: {old.topic!r} vs {ch.topic!r}")
+        self.channels.setdefault(ch.id, ch)
+
+    # --- after the scan -------------------------------------------------------------------------------
+
+    def count(self) -> None:
+        """The report's chunk and per-topic counts; one issue per channel with several undecodable messages."""
+        rep = self.rep
+        rep.chunks = len(self.chunks)
+        rep.bad_chunks = sum(not c.ok for c in self.chunks)
+        topic_of = {cid: ch.topic for cid, ch in self.channels.items()}
+        rep.messages = _by_topic(self.counts, topic_of)
+        rep.decoded = _by_topic(self.decoded, topic_of)
+        for cid, n in self.undecodable.items():
+            if n > 1:
+                self.issue(self.size, "message_decode", f"{topic_of.get(cid, cid)}: {n} messages in all do not decode")
+
+    def check_footer(self) -> bool:
+        """Check the closing magic, DATA_END and the summary CRC; True if there is a summary to check."""
+        rep, buf, size = self.rep, self.buf, self.size
+        foff, frec = self.footer
+        tail = foff + RECORD_PREFIX + FOOTER_BODY
+        if buf[tail : tail + len(MAGIC)] != MAGIC:
+            if size < tail + len(MAGIC):
+                rep.truncated = True
+                self.issue(tail, "truncated", "file ends before the closing magic")
+            else:
+                self.issue(tail, "footer", "closing magic is wrong")
+        elif size != tail + len(MAGIC):
+            self.issue(tail + len(MAGIC), "trailing", f"{size - tail - len(MAGIC)} bytes after the closing magic")
+        if self.data_end is None:
+            self.issue(foff, "footer", "footer without a DATA_END record before it")
+        if frec.summary_crc != 0:
+            rep.summary_crc_checked = True
+            start = frec.summary_start if frec.summary_start else foff
+            if start > foff:
+                self.issue(foff, "footer", f"footer points its summary at {start}, after the footer")
+            else:
+                crc = zlib.crc32(memoryview(buf)[start : foff + RECORD_PREFIX + 8 + 8])
+                if crc != frec.summary_crc:
+                    self.issue(start, "summary_crc",
+                               f"summary CRC mismatch (stored 0x{frec.summary_crc:08x}, 0x{crc:08x})")
+        if frec.summary_start == 0:
+            self.issue(foff, "summary_missing", "the file has no summary section (no indexes or statistics)")
+            return False
+        rep.has_summary = True
+        if self.summary_start is not None and frec.summary_start != self.summary_start:
+            self.issue(foff, "footer",
+                       f"footer says the summary starts at {frec.summary_start}, it starts at {self.summary_start}")
+        return True
 
 
 def _decode_problem(ch: Channel | None, schema: Schema | None, data: bytes) -> str | None:
@@ -713,9 +765,23 @@ def recover(in_path: str | Path, out_path: str | Path, *, overwrite: bool = Fals
         raise LogError(out, "recover() cannot write over its input")
     if out.exists() and not overwrite:
         raise LogExistsError(out)
-
-    # pass 1: definitions (the data section first, the summary as a fallback)
     state = _Salvage()
+    schemas, channels = _definitions(buf, state)
+    res = RecoverResult(source=src, output=out)
+    res.chunks_recovered, res.chunks_dropped, res.resyncs = state.chunks_ok, state.chunks_bad, state.resyncs
+    res.damage_offset = min(state.damage, default=None)
+    tmp = partial_path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with open(tmp, "wb") as fh:
+        _write_recovered(fh, buf, state.header, schemas, channels, res)
+        fh.flush()
+    publish(tmp, out, overwrite)
+    return res
+
+
+def _definitions(buf: bytes, state: _Salvage) -> tuple[dict[int, Schema], dict[int, Channel]]:
+    """Recovery's first pass: every intact schema and channel, the data section's first, the summary's as a
+    fallback for those whose data-section record was lost."""
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
     s_schemas: dict[int, Schema] = {}
@@ -729,73 +795,61 @@ def recover(in_path: str | Path, out_path: str | Path, *, overwrite: bool = Fals
         schemas.setdefault(sid, sc)
     for cid, ch in s_channels.items():
         channels.setdefault(cid, ch)
+    return schemas, channels
 
-    res = RecoverResult(source=src, output=out)
-    res.chunks_recovered, res.chunks_dropped, res.resyncs = state.chunks_ok, state.chunks_bad, state.resyncs
-    res.damage_offset = min(state.damage, default=None)
 
-    tmp = partial_path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
+def _write_recovered(fh: BinaryIO, buf: bytes, header: Header | None, schemas: dict[int, Schema],
+                     channels: dict[int, Channel], res: RecoverResult) -> None:
+    """Recovery's second pass: copy the data section's intact messages, metadata and attachments to ``fh``
+    (a new MCAP, zstd chunks, every index), registering each channel and its schema on first use."""
+    w = Writer(fh, compression=CompressionType.ZSTD, index_types=IndexType.ALL, enable_data_crcs=True)
+    library = f"vsplan/{vsplan_version()} recover" + (f" of {header.library}" if header else "")
+    w.start(profile=header.profile if header else "", library=library)
+    schema_map: dict[int, int] = {0: 0}
+    channel_map: dict[int, int] = {}
     per_topic: Counter[str] = Counter()
-    with open(tmp, "wb") as fh:
-        w = Writer(fh, compression=CompressionType.ZSTD, index_types=IndexType.ALL, enable_data_crcs=True)
-        header = state.header
-        library = f"vsplan/{vsplan_version()} recover" + (f" of {header.library}" if header else "")
-        w.start(profile=header.profile if header else "", library=library)
-        schema_map: dict[int, int] = {0: 0}
-        channel_map: dict[int, int] = {}
 
-        def ensure_channel(cid: int) -> int | None:
-            if cid in channel_map:
-                return channel_map[cid]
-            ch = channels.get(cid)
-            if ch is None:
-                return None
-            if ch.schema_id not in schema_map:
-                sc = schemas.get(ch.schema_id)
-                if sc is None:
-                    return None
-                schema_map[ch.schema_id] = w.register_schema(sc.name, sc.encoding, sc.data)
-                res.schemas += 1
-            channel_map[cid] = w.register_channel(
-                ch.topic, ch.message_encoding, schema_map[ch.schema_id], dict(ch.metadata)
-            )
-            res.channels += 1
+    def ensure_channel(cid: int) -> int | None:
+        if cid in channel_map:
             return channel_map[cid]
+        ch = channels.get(cid)
+        if ch is None:
+            return None
+        if ch.schema_id not in schema_map:
+            sc = schemas.get(ch.schema_id)
+            if sc is None:
+                return None
+            schema_map[ch.schema_id] = w.register_schema(sc.name, sc.encoding, sc.data)
+            res.schemas += 1
+        channel_map[cid] = w.register_channel(ch.topic, ch.message_encoding, schema_map[ch.schema_id],
+                                              dict(ch.metadata))
+        res.channels += 1
+        return channel_map[cid]
 
-        for in_summary, rec in _salvage(buf, _Salvage()):
-            if in_summary:
+    for in_summary, rec in _salvage(buf, _Salvage()):
+        if in_summary:
+            continue
+        if isinstance(rec, Message):
+            new_id = ensure_channel(rec.channel_id)
+            if new_id is None:
+                res.orphaned_messages += 1
                 continue
-            if isinstance(rec, Message):
-                new_id = ensure_channel(rec.channel_id)
-                if new_id is None:
-                    res.orphaned_messages += 1
-                    continue
-                w.add_message(new_id, rec.log_time, rec.data, rec.publish_time, rec.sequence)
-                res.messages += 1
-                per_topic[channels[rec.channel_id].topic] += 1
-            elif isinstance(rec, Metadata):
-                w.add_metadata(rec.name, dict(rec.metadata))
-                res.metadata += 1
-            elif isinstance(rec, Attachment):
-                w.add_attachment(rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data)
-                res.attachments += 1
-        w.add_metadata(
-            RECOVER_METADATA,
-            {
-                "source": str(src),
-                "messages": str(res.messages),
-                "chunks_recovered": str(res.chunks_recovered),
-                "chunks_dropped": str(res.chunks_dropped),
-                "orphaned_messages": str(res.orphaned_messages),
-                "damage_offset": "" if res.damage_offset is None else str(res.damage_offset),
-            },
-        )
-        w.finish()
-        fh.flush()
+            w.add_message(new_id, rec.log_time, rec.data, rec.publish_time, rec.sequence)
+            res.messages += 1
+            per_topic[channels[rec.channel_id].topic] += 1
+        elif isinstance(rec, Metadata):
+            w.add_metadata(rec.name, dict(rec.metadata))
+            res.metadata += 1
+        elif isinstance(rec, Attachment):
+            w.add_attachment(rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data)
+            res.attachments += 1
+    w.add_metadata(RECOVER_METADATA, {
+        "source": str(res.source), "messages": str(res.messages), "chunks_recovered": str(res.chunks_recovered),
+        "chunks_dropped": str(res.chunks_dropped), "orphaned_messages": str(res.orphaned_messages),
+        "damage_offset": "" if res.damage_offset is None else str(res.damage_offset),
+    })  # fmt: skip
+    w.finish()
     res.messages_per_topic = dict(per_topic)
-    publish(tmp, out, overwrite)
-    return res
 
 
 def main(argv: list[str] | None = None) -> int:
