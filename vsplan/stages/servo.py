@@ -92,8 +92,7 @@ def run_servo_stage(
     fault_rng = np.random.default_rng(seed.spawn(1)[0])
     noise = NoiseSettings(feature_std_px=cfg.faults.pixel_noise_px) if cfg.faults.pixel_noise_px > 0 else None
     every = cfg.logging.image_every
-    dt = cfg.servo.dt
-    total = int(math.ceil(cfg.servo.max_time_s / dt)) if cfg.servo.max_time_s is not None else None
+    total = int(math.ceil(cfg.servo.max_time_s / cfg.servo.dt)) if cfg.servo.max_time_s is not None else None
     scene = scene_from_config(cfg)
     try:
         with scene_errors(cfg):  # refuse a target not seen by both cameras before the log is opened
@@ -111,70 +110,16 @@ def run_servo_stage(
         return wrapped[-1]
 
     try:
-        K_true = scene.intrinsics.K
-        size = scene.intrinsics.image_size
-        oP, eMc_true = scene.oP, scene.eMc
         views = CapturedViews(s_goal=planin.s_goal, s_init=planin.s_init, image_goal=None, image_init=None)
         t_wall = time.perf_counter()
         with McapLogWriter(
             out, stage="servo", config=config_to_dict(cfg), seed=cfg.seed, overwrite=force,
             flush_interval_s=cfg.logging.flush_interval_s,
         ) as log:
-            log.write(tp.SERVO["calibration"], CAMERA_CALIBRATION, t0,
-                      camera_calibration_msg(t0, "camera", calib.K_used, *size))
-            planned_wMc = None if planin.plan is None else np.array([scene.wMc_goal @ M for M in planin.plan.gMk])
-            log.write(tp.SERVO["scene"], SCENE_UPDATE, t0, scene3d.static_scene(t0, scene, K_true, planned_wMc))
-            robot, client = scene.robot, scene.world.client
-            last_position: list[Any] = []
+            _write_static(log, scene, calib.K_used, planin, t0)
             if progress is not None:
                 progress(0, total)
-
-            def on_frame(frame: dict[str, Any], info: dict[str, Any], image: Any) -> None:
-                k = int(frame["k"])
-                t = t0 + float(frame["t"])
-                wMc = frame["wMc"]
-                wMo = scene.target.wMo  # the target may move (fault target_move)
-                cP = transform_points(inv_pose(wMc) @ wMo, oP)
-                p_true, Z = project_points(cP, K_true)
-                proj_margin = float(np.where(Z > 0, image_margin(p_true, size), -np.inf).min())
-                # after this frame's command; on the frame where the loop stops (no command) the robot's state
-                q = frame["joint_positions"] if frame["joint_positions"] is not None else robot.joint_positions()
-                qd = frame["joint_velocities"]
-                commanded = qd is not None
-                rec = {
-                    "k": k, "s": frame["s"], "s_star": frame["s_star"], "error_px": frame["error_px"],
-                    "tracking_error_px": frame["tracking_error_px"], "twist": frame["twist"],
-                    "joint_positions": q, "joint_velocities": np.full(len(q), np.nan) if qd is None else qd,
-                    "wMc": wMc, "translation_error_mm": 1e3 * frame["translation_error_m"],
-                    "rotation_error_deg": math.degrees(frame["rotation_error_rad"]),
-                    "margin_px": frame["margin_px"], "projected_margin_px": proj_margin,
-                    "distance_m": frame["distance_m"], "lost": bool(frame["lost"]),
-                    "velocity_saturated": bool(frame["velocity_saturated"]),
-                    "lambda": float(info.get("lambda", math.nan)), "commanded": commanded,
-                    "phase": str(info.get("phase", "")) if commanded else "stopped",
-                    "marks_used": [bool(x) for x in frame["marks_used"]],
-                }  # fmt: skip
-                log.write(tp.SERVO_STATE, SERVO_STATE, t, record_msg(SERVO_STATE, t, rec))
-                log.write(tp.SERVO["features"], IMAGE_ANNOTATIONS, t, image_annotations_msg(
-                    t, {"measured": frame["s"], "planned": frame["s_star"], "desired": planin.s_goal}))
-                log.write(tp.SERVO["tf"], FRAME_TRANSFORMS, t, frame_transforms_msg(t, [
-                    ("world", "flange", wMc @ inv_pose(eMc_true)), ("flange", "camera", eMc_true),
-                    ("world", "target", wMo),
-                ]))
-                log.write(tp.SERVO_JOINTS, JOINT_STATES, t, joint_states_msg(t, robot.joint_names, q, qd))
-                entities = [scene3d.robot_entity(t, scene3d.link_origins(client, robot.body, robot.base_pose),
-                                                 robot.name)]
-                if last_position:  # the followed camera path grows by one segment per frame
-                    entities.append(scene3d.path_entity(t, f"followed_path/{k}", [last_position[0], wMc[:3, 3]],
-                                                        "green"))
-                last_position[:] = [wMc[:3, 3].copy()]
-                log.write(tp.SERVO["scene"], SCENE_UPDATE, t, scene3d.scene_update(entities))
-                if every and image is not None and k % every == 0:
-                    log.write(tp.SERVO["image"], COMPRESSED_IMAGE, t,
-                              compressed_image_msg(t, "camera", image, quality=cfg.logging.jpeg_quality))
-                if progress is not None:
-                    progress(k + 1, total)
-
+            on_frame = _FrameLog(log, scene, cfg, planin.s_goal, t0, progress, total)
             with scene_errors(cfg):
                 result = run_experiment(
                     scene, experiment_method(cfg.plan.method, cfg.servo.method), planin.plan, calib.K_used,
@@ -184,31 +129,113 @@ def run_servo_stage(
                     roi=cfg.sim.roi,
                 )
             if wrapped:
-                flog = wrapped[0].log
-                log.add_metadata("vsplan.faults", {
-                    "drop_fraction": repr(faults.drop_fraction), "latency_frames": str(faults.latency_frames),
-                    "occlusion": faults.describe_occlusion() if faults.occludes else "",
-                    "dropped_frames": json.dumps(flog.dropped), "occluded_frames": json.dumps(flog.occluded),
-                    "pushed_frames": json.dumps(flog.pushed), "target_moved_frame": json.dumps(flog.target_moved),
-                    "frames": str(flog.frames),
-                })  # fmt: skip
+                _write_fault_metadata(log, faults, wrapped[0])
             if result.events:
                 log.add_metadata("vsplan.events", {"events": json.dumps(result.events, default=str),
                                                    "replans": str(len(result.events))})  # fmt: skip
-            wall = time.perf_counter() - t_wall
-            m = result.metrics
-            t_end = t0 + result.frame * dt
-            log.write(tp.SERVO_OUTCOME, SERVO_OUTCOME, t_end, record_msg(SERVO_OUTCOME, t_end, {
-                "method": cfg.servo.method, "outcome": str(result.outcome), "converged": result.converged,
-                "message": result.message, "frame": result.frame, "final_error_px": m.final_error_px,
-                "final_translation_error_mm": m.final_translation_error_mm,
-                "final_rotation_error_deg": m.final_rotation_error_deg,
-                "max_tracking_error_px": m.max_tracking_error_px, "min_margin_px": m.min_margin_px,
-                "max_distance_m": m.max_distance_m, "initial_distance_m": m.initial_distance_m,
-                "max_joint_velocity": m.max_joint_velocity, "iterations": m.iterations, "sim_time_s": m.sim_time_s,
-                "wall_time_s": wall, "rate_hz": cfg.servo.rate_hz,
-            }))  # fmt: skip
-            log.add_metadata(TIMELINE_METADATA, timeline_metadata(t0, t_end + dt))
+            _write_outcome(log, cfg, result, t0, time.perf_counter() - t_wall)
     finally:
         scene.close()
     return result
+
+
+def _write_static(log: McapLogWriter, scene: Any, K_used: Any, planin: Any, t0: float) -> None:
+    """The records written once at the start: the intrinsics the controller uses and the static 3D scene
+    (with the planned camera path in the world frame)."""
+    size = scene.intrinsics.image_size
+    log.write(tp.SERVO["calibration"], CAMERA_CALIBRATION, t0, camera_calibration_msg(t0, "camera", K_used, *size))
+    planned_wMc = None if planin.plan is None else np.array([scene.wMc_goal @ M for M in planin.plan.gMk])
+    log.write(tp.SERVO["scene"], SCENE_UPDATE, t0, scene3d.static_scene(t0, scene, scene.intrinsics.K, planned_wMc))
+
+
+class _FrameLog:
+    """``run_experiment``'s per-frame callback: one frame's state, annotations, transforms, joints, 3D scene
+    and (every ``logging.image_every`` frames) image to the servo log, then the progress."""
+
+    def __init__(self, log: McapLogWriter, scene: Any, cfg: ExperimentConfig, s_goal: Any, t0: float,
+                 progress: Callable[[int, int | None], None] | None, total: int | None) -> None:
+        self.log, self.scene, self.cfg, self.s_goal, self.t0 = log, scene, cfg, s_goal, t0
+        self.progress, self.total = progress, total
+        self.last_position: list[Any] = []
+
+    def __call__(self, frame: dict[str, Any], info: dict[str, Any], image: Any) -> None:
+        log, scene = self.log, self.scene
+        robot, client, eMc_true = scene.robot, scene.world.client, scene.eMc
+        k = int(frame["k"])
+        t = self.t0 + float(frame["t"])
+        wMc = frame["wMc"]
+        wMo = scene.target.wMo  # the target may move (fault target_move)
+        # after this frame's command; on the frame where the loop stops (no command) the robot's state
+        q = frame["joint_positions"] if frame["joint_positions"] is not None else robot.joint_positions()
+        qd = frame["joint_velocities"]
+        rec = self._state(frame, info, wMc, wMo, q, qd)
+        log.write(tp.SERVO_STATE, SERVO_STATE, t, record_msg(SERVO_STATE, t, rec))
+        log.write(tp.SERVO["features"], IMAGE_ANNOTATIONS, t, image_annotations_msg(
+            t, {"measured": frame["s"], "planned": frame["s_star"], "desired": self.s_goal}))
+        log.write(tp.SERVO["tf"], FRAME_TRANSFORMS, t, frame_transforms_msg(t, [
+            ("world", "flange", wMc @ inv_pose(eMc_true)), ("flange", "camera", eMc_true), ("world", "target", wMo),
+        ]))
+        log.write(tp.SERVO_JOINTS, JOINT_STATES, t, joint_states_msg(t, robot.joint_names, q, qd))
+        entities = [scene3d.robot_entity(t, scene3d.link_origins(client, robot.body, robot.base_pose), robot.name)]
+        if self.last_position:  # the followed camera path grows by one segment per frame
+            entities.append(scene3d.path_entity(t, f"followed_path/{k}", [self.last_position[0], wMc[:3, 3]],
+                                                "green"))
+        self.last_position[:] = [wMc[:3, 3].copy()]
+        log.write(tp.SERVO["scene"], SCENE_UPDATE, t, scene3d.scene_update(entities))
+        every = self.cfg.logging.image_every
+        if every and image is not None and k % every == 0:
+            log.write(tp.SERVO["image"], COMPRESSED_IMAGE, t,
+                      compressed_image_msg(t, "camera", image, quality=self.cfg.logging.jpeg_quality))
+        if self.progress is not None:
+            self.progress(k + 1, self.total)
+
+    def _state(self, frame: dict[str, Any], info: dict[str, Any], wMc: Any, wMo: Any, q: Any, qd: Any) -> dict:
+        """The ``/servo/state`` record of one frame (the true marks' margin projected with the true camera)."""
+        K_true, size = self.scene.intrinsics.K, self.scene.intrinsics.image_size
+        cP = transform_points(inv_pose(wMc) @ wMo, self.scene.oP)
+        p_true, Z = project_points(cP, K_true)
+        proj_margin = float(np.where(Z > 0, image_margin(p_true, size), -np.inf).min())
+        commanded = qd is not None
+        return {
+            "k": int(frame["k"]), "s": frame["s"], "s_star": frame["s_star"], "error_px": frame["error_px"],
+            "tracking_error_px": frame["tracking_error_px"], "twist": frame["twist"],
+            "joint_positions": q, "joint_velocities": np.full(len(q), np.nan) if qd is None else qd,
+            "wMc": wMc, "translation_error_mm": 1e3 * frame["translation_error_m"],
+            "rotation_error_deg": math.degrees(frame["rotation_error_rad"]),
+            "margin_px": frame["margin_px"], "projected_margin_px": proj_margin,
+            "distance_m": frame["distance_m"], "lost": bool(frame["lost"]),
+            "velocity_saturated": bool(frame["velocity_saturated"]),
+            "lambda": float(info.get("lambda", math.nan)), "commanded": commanded,
+            "phase": str(info.get("phase", "")) if commanded else "stopped",
+            "marks_used": [bool(x) for x in frame["marks_used"]],
+        }  # fmt: skip
+
+
+def _write_fault_metadata(log: McapLogWriter, faults: FaultSettings, plant: FaultyPlant) -> None:
+    """The ``vsplan.faults`` metadata: the fault settings and the frames each fault hit."""
+    flog = plant.log
+    log.add_metadata("vsplan.faults", {
+        "drop_fraction": repr(faults.drop_fraction), "latency_frames": str(faults.latency_frames),
+        "occlusion": faults.describe_occlusion() if faults.occludes else "",
+        "dropped_frames": json.dumps(flog.dropped), "occluded_frames": json.dumps(flog.occluded),
+        "pushed_frames": json.dumps(flog.pushed), "target_moved_frame": json.dumps(flog.target_moved),
+        "frames": str(flog.frames),
+    })  # fmt: skip
+
+
+def _write_outcome(log: McapLogWriter, cfg: ExperimentConfig, result: ServoResult, t0: float, wall: float) -> None:
+    """The ``/servo/outcome`` record and the stage's timeline metadata (it ends one period after the last frame)."""
+    m = result.metrics
+    dt = cfg.servo.dt
+    t_end = t0 + result.frame * dt
+    log.write(tp.SERVO_OUTCOME, SERVO_OUTCOME, t_end, record_msg(SERVO_OUTCOME, t_end, {
+        "method": cfg.servo.method, "outcome": str(result.outcome), "converged": result.converged,
+        "message": result.message, "frame": result.frame, "final_error_px": m.final_error_px,
+        "final_translation_error_mm": m.final_translation_error_mm,
+        "final_rotation_error_deg": m.final_rotation_error_deg,
+        "max_tracking_error_px": m.max_tracking_error_px, "min_margin_px": m.min_margin_px,
+        "max_distance_m": m.max_distance_m, "initial_distance_m": m.initial_distance_m,
+        "max_joint_velocity": m.max_joint_velocity, "iterations": m.iterations, "sim_time_s": m.sim_time_s,
+        "wall_time_s": wall, "rate_hz": cfg.servo.rate_hz,
+    }))  # fmt: skip
+    log.add_metadata(TIMELINE_METADATA, timeline_metadata(t0, t_end + dt))
