@@ -182,11 +182,9 @@ def run_experiment(
         (:func:`~vsplan.sim.scene.build_paper_scene`). The robot is moved; the scene stays usable.
     method : str
         A method of the registry (:mod:`vsplan.methods`): ``"planned_known"`` / ``"planned_planar"``
-        track ``plan`` (Eq. 14-16; the planned method without repulsion is one on a plan made with
-        ``repulsion=False``); ``"ibvs_*"``, ``"pbvs"``, ``"vs25d"`` are the regulators.
+        track ``plan`` (Eq. 14-16); ``"ibvs_*"``, ``"pbvs"``, ``"vs25d"`` are the regulators.
     plan : PlanResult or None
-        Required for a planned method (converged, same image size and number of marks); must be None for
-        the regulators.
+        A planned method's (converged, same image size and marks); None for the regulators.
     K_hat : array_like, shape (3, 3)
         Estimated intrinsics (px): normalization, ``L-hat``, PnP, homography.
     d_star_hat : float
@@ -209,11 +207,9 @@ def run_experiment(
         ``Plant -> Plant`` applied to the plant the loop runs on, after the views are captured and the
         tracker started (e.g. fault injection, :class:`vsplan.servo.faults.FaultyPlant`). The capture and
         the controller (its depth callback) use the unwrapped plant.
-    keep_images : bool
-        Keep every rendered frame in ``ServoResult.images``.
-    frame_images : bool
-        Attach the rendered frame to every observation (to ``on_frame``, for logging), without keeping them all
-        in the result. Implied by ``keep_images``.
+    keep_images, frame_images : bool
+        Keep every rendered frame in ``ServoResult.images``; pass each to ``on_frame`` (for logging)
+        without keeping them (implied by ``keep_images``).
     supersample : int
         Renderer anti-aliasing factor (1 = off).
     roi : bool

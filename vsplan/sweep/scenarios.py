@@ -20,9 +20,8 @@ rendered mode, when a disk is seen edge-on (``edge_on``): its image's minor axis
 is below ``acceptance.min_disk_axis_px`` in one of the views. (Projection mode measures exact points at any
 angle and keeps those scenes: a rendered sweep shares a seed's scenes with the projection sweep except the
 ones it cannot measure.) The target's tilt is drawn relative to the *goal*
-camera; the initial camera, rotated by the displacement, can see the same plate edge-on (trials 2 and 20 of
-``broad_targets_rendered``: lines of sight 87-88 deg from the plate's normal, minor axes 0.3-0.6 px, no
-blob detected).
+camera; the initial camera, rotated by the displacement, can see the same plate edge-on (a line of sight
+nearly in the plate's plane: a sub-pixel minor axis, no blob detected).
 
 Scenario files (``[scenarios] file = "PATH"``, CSV or Parquet, :func:`read_scenario_file`) replace the
 draw: row ``i`` is trial ``i``'s target pose ``gMo`` (``target_rotvec_*`` rad, ``target_t_*`` m, in the
