@@ -44,6 +44,7 @@ class Section:
     title: str
     command: str
     file: str | None = None
+    figures: tuple[str, ...] = ()  # images the command writes, shown above the table (paths from the root)
 
 
 def _sweep(name: str, title: str) -> Section:
@@ -57,7 +58,9 @@ def _bench(script: str, title: str) -> Section:
 
 
 SECTIONS: tuple[Section, ...] = (
-    Section("paper", "The paper's cases (sec. 5)", "make reproduce-figures", "figures/summary.md"),
+    Section("paper", "The paper's cases (sec. 5)", "make reproduce-figures", "figures/summary.md",
+            ("figures/fig5_known_target.png", "figures/fig6_planar.png", "figures/fig7_planar_20pct_error.png",
+             "figures/fig4c_planned.png")),
     Section("robots", "Real arms: xArm6 and Franka Panda", "make reproduce-figures", "figures/robots/summary.md"),
     Section("faults", "Faults on the paper's case", "python experiments/fault_table.py"),
     _sweep("paper_random_targets", "Sweep: the paper's displacement, random targets (projection)"),
@@ -136,7 +139,9 @@ def render_section(section: Section, body: str | None, commit: str | None, comma
                  f"The 0.1.0 release's measurement is in [{ARCHIVE}]({ARCHIVE})."]
     else:
         source = f" (from `{section.file}`)" if section.file else ""
-        head += [f"Generated at commit `{commit}` by `{command}`{source}.", "", body]
+        head += [f"Generated at commit `{commit}` by `{command}`{source}.", ""]
+        head += [f"![{Path(f).stem}](../{f})\n" for f in section.figures if (ROOT / f).exists()]
+        head += [body]
     return "\n".join(head + [end_marker(section.name)])
 
 
