@@ -104,9 +104,11 @@ class SectionError(ValueError):
     """A section name that is not registered, or a document whose markers are broken."""
 
 
-def _git(*args: str) -> str:
+def _git(*args: str, strip: bool = True) -> str:
     res = subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True, check=False)
-    return res.stdout.strip() if res.returncode == 0 else ""
+    if res.returncode != 0:
+        return ""
+    return res.stdout.strip() if strip else res.stdout
 
 
 def source_commit(file: Path | None = None) -> str:
@@ -116,7 +118,8 @@ def source_commit(file: Path | None = None) -> str:
         if rel and _git("ls-files", rel) and not _git("status", "--porcelain", "--", rel):
             return _git("log", "-1", "--format=%h", "--", rel) or "unknown"
     head = _git("rev-parse", "--short", "HEAD") or "unknown"
-    changed = [line[3:] for line in _git("status", "--porcelain", "--untracked-files=no").splitlines()]
+    status = _git("status", "--porcelain", "--untracked-files=no", strip=False)  # "XY path" lines
+    changed = [line[3:] for line in status.splitlines()]
     dirty = [p for p in changed if not p.startswith(GENERATED_PATHS)]
     return f"{head}+uncommitted" if dirty else head
 

@@ -105,3 +105,25 @@ def test_readme_is_a_front_door():
     prose = re.sub(r"```.*?```", "", prose, flags=re.S)
     measured = re.findall(r"\b\d+(?:\.\d+)?\s?(?:px|mm|deg|ms|us|s|%|trials/s)\b", prose)
     assert measured == [], measured
+
+
+def test_source_commit_marks_uncommitted_code_but_not_generated_outputs(tmp_path, monkeypatch):
+    import subprocess
+
+    def git(*args):
+        subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True)
+
+    git("init", "-q")
+    (tmp_path / "figures").mkdir()
+    (tmp_path / "figures" / "summary.md").write_text("# t\nold\n")
+    (tmp_path / "code.py").write_text("x = 1\n")
+    git("add", "-A")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-q", "-m", "c")
+    monkeypatch.setattr(rd, "ROOT", tmp_path)
+    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=tmp_path, capture_output=True,
+                          text=True).stdout.strip()
+    assert rd.source_commit() == head and rd.source_commit(tmp_path / "figures" / "summary.md") == head
+    (tmp_path / "figures" / "summary.md").write_text("# t\nnew\n")  # a regenerated output: still HEAD's code
+    assert rd.source_commit() == head and rd.source_commit(tmp_path / "figures" / "summary.md") == head
+    (tmp_path / "code.py").write_text("x = 2\n")  # the code changed: the numbers are not HEAD's
+    assert rd.source_commit() == f"{head}+uncommitted"
