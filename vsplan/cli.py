@@ -475,7 +475,8 @@ def export(
     (calibrations, path, scene, results, outcome) are offered latched (transient local). Play it with
     `ros2 bag play OUT`, read it with rosbags.
 
-    Reads the stage logs RUN_DIR/<stage>.mcap. Writes OUT/. Prints what it wrote. An existing OUT is kept unless --force.
+    Reads the stage logs RUN_DIR/<stage>.mcap. Writes OUT/. Prints what it wrote. An existing OUT is kept
+    unless --force.
     """
     with _exit_codes():
         from vsplan.logging.export import FORMATS, export_run
