@@ -132,6 +132,21 @@ def strip_title(text: str) -> str:
     return "\n".join(lines).strip("\n")
 
 
+_IMAGE = re.compile(r"!\[([^\]]*)\]\(([^)\s]+)\)")
+
+
+def rebase_images(body: str, file: Path) -> str:
+    """``file``'s image links made relative to ``docs/``; an image the repository does not track (a sweep's
+    figures outside the tree, or not committed) is left out, so the page never links a missing file."""
+    def link(m: re.Match[str]) -> str:
+        target = (file.parent / m.group(2)).resolve()
+        if not target.is_relative_to(ROOT) or not _git("ls-files", str(target.relative_to(ROOT))):
+            return ""
+        return f"![{m.group(1)}](../{target.relative_to(ROOT)})"
+
+    return re.sub(r"\n{3,}", "\n\n", _IMAGE.sub(link, body))
+
+
 def render_section(section: Section, body: str | None, commit: str | None, command: str | None) -> str:
     """The section's text between (and including) its markers."""
     head = [begin_marker(section.name), f"## {section.title}", ""]
@@ -282,8 +297,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.file is not None:
             if not args.file.exists():
                 raise SectionError(f"--file: {args.file} does not exist (run `{section.command}` first)")
-            body, command, commit = strip_title(args.file.read_text()), args.command or section.command, \
-                source_commit(args.file)
+            body = rebase_images(strip_title(args.file.read_text()), args.file)
+            command, commit = args.command or section.command, source_commit(args.file)
         else:
             command_list = cmd or (shlex.split(section.command) if args.run else [])
             if not command_list:

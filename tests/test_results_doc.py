@@ -31,7 +31,7 @@ SECTIONS = rd.read_sections(DOC)
 @pytest.mark.parametrize(("name", "summary"), [("paper", "figures/summary.md"),
                                                ("robots", "figures/robots/summary.md")])
 def test_figure_sections_are_current_against_the_summaries(name, summary):
-    body = rd.strip_title((ROOT / summary).read_text())
+    body = rd.rebase_images(rd.strip_title((ROOT / summary).read_text()), ROOT / summary)
     assert name in SECTIONS, f"docs/results.md has no {name!r} section: run make reproduce-figures"
     assert SECTIONS[name].endswith("\n" + body), (
         f"docs/results.md's {name!r} section differs from {summary}: "
@@ -127,3 +127,10 @@ def test_source_commit_marks_uncommitted_code_but_not_generated_outputs(tmp_path
     assert rd.source_commit() == head and rd.source_commit(tmp_path / "figures" / "summary.md") == head
     (tmp_path / "code.py").write_text("x = 2\n")  # the code changed: the numbers are not HEAD's
     assert rd.source_commit() == f"{head}+uncommitted"
+
+
+def test_images_of_a_generated_file_are_relinked_or_left_out(tmp_path):
+    body = "a\n\n![tracked](fig5_known_target.png)\n\n![untracked](nowhere.png)\n\nb"
+    out = rd.rebase_images(body, ROOT / "figures" / "summary.md")
+    assert out == "a\n\n![tracked](../figures/fig5_known_target.png)\n\nb"
+    assert rd.rebase_images(body, tmp_path / "summary.md") == "a\n\nb"  # outside the tree: no image survives
