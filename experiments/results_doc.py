@@ -147,8 +147,9 @@ def rebase_images(body: str, file: Path) -> str:
     return re.sub(r"\n{3,}", "\n\n", _IMAGE.sub(link, body))
 
 
-def render_section(section: Section, body: str | None, commit: str | None, command: str | None) -> str:
-    """The section's text between (and including) its markers."""
+def render_section(section: Section, body: str | None, commit: str | None, command: str | None,
+                   source: str | None = None) -> str:
+    """The section's text between (and including) its markers; ``source``: the file the body was read from."""
     head = [begin_marker(section.name), f"## {section.title}", ""]
     if body is None:
         head += [f"Not generated on this tree yet: commit `none`, command `{section.command}`"
@@ -156,8 +157,8 @@ def render_section(section: Section, body: str | None, commit: str | None, comma
                     if section.file else f" (`python experiments/results_doc.py --section {section.name} --run`)."),
                  f"The 0.1.0 release's measurement is in [{ARCHIVE}]({ARCHIVE})."]
     else:
-        source = f" (from `{section.file}`)" if section.file else ""
-        head += [f"Generated at commit `{commit}` by `{command}`{source}.", ""]
+        origin = f" (from `{source}`)" if source else ""
+        head += [f"Generated at commit `{commit}` by `{command}`{origin}.", ""]
         head += [f"![{Path(f).stem}](../{f})\n" for f in section.figures if (ROOT / f).exists()]
         head += [body]
     return "\n".join(head + [end_marker(section.name)])
@@ -189,12 +190,12 @@ def _load(path: Path) -> str:
 
 
 def write_section(name: str, body: str | None, commit: str | None, command: str | None,
-                  path: Path = RESULTS_DOC) -> None:
+                  path: Path = RESULTS_DOC, source: str | None = None) -> None:
     """Replace section ``name`` of ``path`` (created with the page's header if missing)."""
     if name not in BY_NAME:
         raise SectionError(f"unknown section {name!r}; registered: {', '.join(BY_NAME)}")
     section = BY_NAME[name]
-    doc = replace_section(_load(path), section, render_section(section, body, commit, command))
+    doc = replace_section(_load(path), section, render_section(section, body, commit, command, source))
     path.write_text(doc)
 
 
@@ -299,6 +300,8 @@ def main(argv: list[str] | None = None) -> int:
                 raise SectionError(f"--file: {args.file} does not exist (run `{section.command}` first)")
             body = rebase_images(strip_title(args.file.read_text()), args.file)
             command, commit = args.command or section.command, source_commit(args.file)
+            resolved = args.file.resolve()
+            source = str(resolved.relative_to(ROOT)) if resolved.is_relative_to(ROOT) else str(args.file)
         else:
             command_list = cmd or (shlex.split(section.command) if args.run else [])
             if not command_list:
@@ -306,8 +309,8 @@ def main(argv: list[str] | None = None) -> int:
             if command_list[0] == "python":
                 command_list = [sys.executable, *command_list[1:]]
             body = "```text\n" + _run(command_list).strip("\n") + "\n```"
-            command, commit = shlex.join(cmd) if cmd else section.command, source_commit()
-        write_section(section.name, body, commit, command, args.doc)
+            command, commit, source = shlex.join(cmd) if cmd else section.command, source_commit(), None
+        write_section(section.name, body, commit, command, args.doc, source)
     except SectionError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
