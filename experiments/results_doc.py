@@ -147,6 +147,14 @@ def rebase_images(body: str, file: Path) -> str:
     return re.sub(r"\n{3,}", "\n\n", _IMAGE.sub(link, body))
 
 
+def file_body(file: Path) -> str:
+    """A generated Markdown file as a section's body: its title dropped, its headings one level down (under
+    the section's own), its images relinked (:func:`rebase_images`)."""
+    body = strip_title(file.read_text())
+    body = re.sub(r"^(#{2,5}) ", lambda m: "#" + m.group(1) + " ", body, flags=re.M)
+    return rebase_images(body, file)
+
+
 def render_section(section: Section, body: str | None, commit: str | None, command: str | None,
                    source: str | None = None) -> str:
     """The section's text between (and including) its markers; ``source``: the file the body was read from."""
@@ -298,7 +306,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.file is not None:
             if not args.file.exists():
                 raise SectionError(f"--file: {args.file} does not exist (run `{section.command}` first)")
-            body = rebase_images(strip_title(args.file.read_text()), args.file)
+            body = file_body(args.file)
             command, commit = args.command or section.command, source_commit(args.file)
             resolved = args.file.resolve()
             source = str(resolved.relative_to(ROOT)) if resolved.is_relative_to(ROOT) else str(args.file)

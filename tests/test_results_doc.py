@@ -31,7 +31,7 @@ SECTIONS = rd.read_sections(DOC)
 @pytest.mark.parametrize(("name", "summary"), [("paper", "figures/summary.md"),
                                                ("robots", "figures/robots/summary.md")])
 def test_figure_sections_are_current_against_the_summaries(name, summary):
-    body = rd.rebase_images(rd.strip_title((ROOT / summary).read_text()), ROOT / summary)
+    body = rd.file_body(ROOT / summary)
     assert name in SECTIONS, f"docs/results.md has no {name!r} section: run make reproduce-figures"
     assert SECTIONS[name].endswith("\n" + body), (
         f"docs/results.md's {name!r} section differs from {summary}: "
@@ -127,6 +127,12 @@ def test_source_commit_marks_uncommitted_code_but_not_generated_outputs(tmp_path
     assert rd.source_commit() == head and rd.source_commit(tmp_path / "figures" / "summary.md") == head
     (tmp_path / "code.py").write_text("x = 2\n")  # the code changed: the numbers are not HEAD's
     assert rd.source_commit() == f"{head}+uncommitted"
+
+
+def test_a_files_headings_go_under_the_section(tmp_path):
+    f = tmp_path / "summary.md"
+    f.write_text("# Title\n\nintro\n\n## Part\n\ntext #not a heading\n\n### Sub\n")
+    assert rd.file_body(f) == "intro\n\n### Part\n\ntext #not a heading\n\n#### Sub"
 
 
 def test_images_of_a_generated_file_are_relinked_or_left_out(tmp_path):
