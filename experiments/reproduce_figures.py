@@ -113,18 +113,21 @@ def main(argv: list[str] | None = None) -> int:
         "# vsplan: the paper's cases (Mezouar & Chaumette 2000, sec. 5)",
         "",
         "Produced by `make reproduce-figures` (experiments/reproduce_figures.py) from the runs' MCAP logs.",
+        "Centroid noise: the rendered camera's sensor model ([sensor], on by default) at rest at the initial "
+        "pose, the largest per-mark std (px).",
         f"Total wall time: {total:.0f} s for {len(configs)} cases ({args.jobs} in parallel).",
         "",
         "| case | method | outcome | final error (px) | final error (mm) | final error (deg) | max tracking "
-        "error (px) | min image margin (px) | planned min margin (px) | iterations |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "error (px) | min image margin (px) | planned min margin (px) | iterations | centroid noise (px) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for m in rows:
         lines.append(
             f"| {m['case']} | {m['method']} | {m['outcome']} | {fmt(m['final_feature_error_px'])} | "
             f"{fmt(m['final_translation_error_mm'])} | {fmt(m['final_rotation_error_deg'], 3)} | "
             f"{fmt(m['max_tracking_error_px'])} | {fmt(m['min_image_margin_px'], 1)} | "
-            f"{fmt(m['planned_min_image_margin_px'], 1)} | {m['iterations']} |"
+            f"{fmt(m['planned_min_image_margin_px'], 1)} | {m['iterations']} | "
+            f"{fmt(m.get('centroid_noise_max_px'), 4)} |"
         )
     arms = [m for m in rows if m.get("robot") not in (None, "gantry")]
     if arms:

@@ -20,7 +20,7 @@ from vsplan.sim.robots import UnreachablePoseError
 from vsplan.sim.scene import build_paper_scene
 from vsplan.sim.target import InvalidTargetError
 from vsplan.sim.views import capture_views, check_views, measure_views
-from vsplan.vision.blobs import BlobDetectorConfig
+from vsplan.vision.marks import MarkDetectorConfig
 
 SMALL = {"translation": (0.01, -0.01, -0.02), "thetau_deg": (0.0, 0.0, 5.0)}
 
@@ -147,7 +147,7 @@ def test_bad_estimates_and_settings(scene, views):
 
 
 def test_marks_not_detected_in_a_captured_image(scene):
-    plant = scene.make_plant(detector=BlobDetectorConfig(min_area=100000))  # no blob is that large
+    plant = scene.make_plant(detector=MarkDetectorConfig(min_area=100000))  # no mark is that large
     with pytest.raises(TargetNotVisibleError, match="desired image: not every mark is measured"):
         measure_views(plant, scene)
 

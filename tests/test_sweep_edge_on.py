@@ -1,8 +1,9 @@
 """Views with a disk seen edge-on are not valid scenes (issue 10: "both views valid").
 
 ``broad_targets_rendered``'s trials 2 and 20 (tilt 53-57 deg *from the goal camera*) were seen from the
-initial camera 87-88 deg from the plate's normal: lines 0.3-0.6 px thick in which the detector found no blob,
-so every method ended ``detection_failed``. The acceptance rejects such draws by the minor axis of each
+initial camera 87-88 deg from the plate's normal: lines 0.3-0.6 px thick in which the global-Otsu detector
+found no blob (every method ended ``detection_failed``) and whose centroids, where the per-mark detector finds
+them, are not the disks' (below). The acceptance rejects such draws by the minor axis of each
 disk's image (:func:`vsplan.sweep.scenarios.min_disk_axis_px`, ``acceptance.min_disk_axis_px``, reason
 ``edge_on``).
 """
@@ -58,27 +59,38 @@ def test_edge_on_views_are_rejected():
             assert min_disk_axis_px(cfg, sc.model_points, cMo) >= cfg.acceptance.min_disk_axis_px
 
 
-@pytest.mark.parametrize("trial", [2])
-def test_an_edge_on_disk_is_not_detected(trial):
-    """The rule's reason, rendered: the release's trial-2 initial view (disks 0.61 px thick) loses the marks.
+@pytest.mark.parametrize("trial", [2, 20])
+def test_an_edge_on_disk_is_not_measured_accurately(trial):
+    """The rule's reason, rendered: the release's trial-2 and -20 initial views (disks 0.61 / 0.31 px thick).
 
-    Point-sampled (supersample = 1) it showed 0 blobs; box-filtered 2 x 2 (the default) the thin disks keep
-    their light and 1 blob of 4 is found (measured): marks 1-3 not detected either way."""
+    The per-mark detector (:mod:`vsplan.vision.marks`) finds the four thin lines (box-filtered 2 x 2 they keep
+    some light; the old global Otsu found 1 of 4), but their centroids are not the disks' image centroids:
+    the worst measured 1.46 / 0.50 px from the exact ellipse centres (valid views: <= 0.13 px), and one frame
+    of the sensor model's noise moves them by 0.68 / 0.87 px, where a disk 2 px across moves by ~0.005 px."""
     pytest.importorskip("pybullet")
+    from vsplan.sim.sensor import SensorModel
     from vsplan.sim.views import make_plant
     from vsplan.sweep.backends import RenderedBackend
+    from vsplan.vision.disk_projection import projected_disk_centroid
 
     cfg = load_sweep_config(CONFIG, {"acceptance": {"min_disk_axis_px": 0.0}})
     sc = draw_scenario(cfg, trial)
     backend = RenderedBackend(cfg, sc)
     try:
         scene = backend.scene
-        plant = make_plant(scene)
         scene.robot.set_joint_positions(scene.q_init)
-        plant.reset_tracking()
-        obs = plant.observe()
-        assert obs.lost is not None and "mark 1 not detected near its reference" in obs.lost
-        assert "mark 2 not detected" in obs.lost and "mark 3 not detected" in obs.lost
-        assert "(1 blobs for 4 marks)" in obs.lost
+        feats = []
+        for sensor in (None, SensorModel()):
+            plant = make_plant(scene, sensor=sensor, sensor_rng=np.random.default_rng(0))
+            plant.reset_tracking()
+            obs = plant.observe()
+            assert obs.lost is None
+            feats.append(obs.features)
+        cMo = inv_pose(plant.camera_pose()) @ scene.target.wMo
+        exact = np.array([projected_disk_centroid(cMo, P, scene.target.disk_radius, scene.intrinsics.K)
+                          for P in scene.oP])
+        err = np.linalg.norm(feats[0] - exact, axis=1)
+        assert err.max() > 0.4, err
+        assert np.abs(feats[1] - feats[0]).max() > 0.3
     finally:
         backend.close()

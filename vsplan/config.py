@@ -245,6 +245,42 @@ class SimConfig(_Model):
     roi: bool = True
 
 
+class SensorConfig(_Model):
+    """The rendered camera's image sensor (:mod:`vsplan.sim.sensor`): photon and read noise, quantization, blur,
+    an illumination change. Rendered mode only (``faults.pixel_noise_px`` is projection mode's noise).
+
+    The default is a global-shutter machine-vision camera on the Sony IMX273 (e.g. Basler ace acA1440-220um,
+    EMVA 1288: saturation capacity ~10.7 ke-, temporal dark noise ~2.2 e-), streamed as Mono8, exposed so
+    that the white marks reach 80 % of the full well. The resulting centroid noise is measured at rest at the
+    start of every run (``noise_frames``) and reported (servo.mcap's ``vsplan.sensor`` record, metrics).
+    """
+
+    #: Apply the sensor model; false: the renderer's noise-free image.
+    enabled: bool = True
+    #: Saturation capacity (electrons).
+    full_well_e: Positive = 10700.0
+    #: Temporal dark (read) noise, standard deviation (electrons).
+    read_noise_e: NonNegative = 2.2
+    #: Conversion gain (DN per electron); default: the full well at full scale, (2^bit_depth - 1) / full_well_e.
+    gain_dn_per_e: Positive | None = None
+    #: Bits of the delivered pixel values (1-8; delivered as 8-bit grey levels).
+    bit_depth: Annotated[int, Field(ge=1, le=8)] = 8
+    #: Electrons of a rendered white pixel as a fraction of the full well (1 puts white at saturation).
+    exposure: Annotated[float, Field(gt=0, le=4, allow_inf_nan=False)] = 0.8
+    #: Exposure time (s): the extent of the motion blur.
+    exposure_time_s: Positive = 0.005
+    #: Renders averaged along the camera's motion over the exposure (motion blur); 0 = none.
+    motion_blur_samples: Annotated[int, Field(ge=0, le=16)] = 0
+    #: Standard deviation of a Gaussian defocus blur (px); 0 = in focus.
+    defocus_sigma_px: Annotated[float, Field(ge=0, le=10, allow_inf_nan=False)] = 0.0
+    #: Illumination change over a run: the scene's light is 1 + a sin(2 pi t / T) (a in [0, 1)).
+    illumination_amplitude: Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False)] = 0.0
+    #: T of the illumination change (s).
+    illumination_period_s: Positive = 10.0
+    #: Frames observed at rest at the initial pose to measure the centroid noise (px std per mark); 0 = not measured.
+    noise_frames: Annotated[int, Field(ge=0, le=1000)] = 20
+
+
 class CalibrationErrorConfig(_Model):
     """Errors of what the planners and controllers are told (injected after calibration).
 
@@ -637,6 +673,7 @@ class ExperimentConfig(_Model):
     plan: PlanConfig = PlanConfig()
     servo: ExperimentServoConfig = ExperimentServoConfig()
     faults: FaultsConfig = FaultsConfig()
+    sensor: SensorConfig = SensorConfig()
     logging: LoggingConfig = LoggingConfig()
 
     @property

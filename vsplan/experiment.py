@@ -49,6 +49,7 @@ from vsplan.sim.plant import NoiseSettings
 from vsplan.sim.rendering import DEFAULT_SUPERSAMPLE
 from vsplan.sim.roi_render import DEFAULT_ROI
 from vsplan.sim.scene import PaperScene
+from vsplan.sim.sensor import SensorModel
 from vsplan.sim.views import CapturedViews, check_views, make_plant, measure_views
 from vsplan.teach import view_information, view_pose
 
@@ -172,6 +173,8 @@ def run_experiment(
     frame_images: bool = False,
     supersample: int = DEFAULT_SUPERSAMPLE,
     roi: bool = DEFAULT_ROI,
+    sensor: SensorModel | None = None,
+    sensor_rng: np.random.Generator | None = None,
 ) -> ServoResult:
     """Build and run one closed-loop experiment on the PyBullet plant.
 
@@ -215,6 +218,8 @@ def run_experiment(
     roi : bool
         Render only the windows around the tracked marks while no frame image is kept
         (:mod:`vsplan.sim.roi_render`; the same features, bit for bit, on the paper case).
+    sensor, sensor_rng : SensorModel and numpy.random.Generator, optional
+        The camera's sensor model (:mod:`vsplan.sim.sensor`; None: the noise-free render) and its generator.
 
     Returns
     -------
@@ -243,7 +248,7 @@ def run_experiment(
     check_views(scene)
 
     plant = make_plant(scene, eMc_hat, sv, noise, rng, keep_images=keep_images or frame_images,
-                       supersample=supersample, roi=roi)  # fmt: skip
+                       supersample=supersample, roi=roi, sensor=sensor, sensor_rng=sensor_rng)  # fmt: skip
     if views is None:
         views = measure_views(plant, scene, keep_images=False, teach_frames=sv.teach_frames)
     _check_plan_goal(plan, views)

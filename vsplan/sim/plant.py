@@ -19,17 +19,27 @@ from numpy.typing import ArrayLike, NDArray
 from vsplan._types import Array
 from vsplan.camera import Intrinsics, InvalidInputError, project_points
 from vsplan.errors import FiducialNotFoundError
-from vsplan.geometry import check_rigid, inv_pose, transform_points, twist_transform
+from vsplan.geometry import (
+    check_rigid,
+    inv_pose,
+    make_pose,
+    matrix_to_rotvec,
+    rotvec_to_matrix,
+    transform_points,
+    twist_transform,
+)
 from vsplan.plant import ActuationResult, Observation
 from vsplan.sim.fiducial_target import FiducialTarget
 from vsplan.sim.mark_regions import DEFAULT_MARGIN_PX
 from vsplan.sim.rendering import DEFAULT_SUPERSAMPLE, Lighting, PixelBox, Renderer
 from vsplan.sim.robots import Robot
 from vsplan.sim.roi_render import DEFAULT_MAX_FRACTION, DEFAULT_ROI, mark_windows, render_windows
+from vsplan.sim.sensor import SensorModel
 from vsplan.sim.target import PlanarTarget
 from vsplan.sim.world import SimWorld
-from vsplan.vision.blobs import BlobDetectorConfig, detect_blobs
+from vsplan.vision.blobs import to_gray
 from vsplan.vision.fiducials import MarkerDetector
+from vsplan.vision.marks import MarkDetectorConfig, detect_mark_at, detect_marks_startup, detect_marks_tracked
 from vsplan.vision.tracking import MarkTracker, TrackResult
 
 
@@ -63,7 +73,8 @@ class NoiseSettings:
 class BulletPlant:
     """Eye-in-hand camera on a PyBullet robot, looking at a :class:`PlanarTarget` or a :class:`FiducialTarget`.
 
-    Disks are found by thresholding and tracked from frame to frame (:class:`~vsplan.vision.tracking.MarkTracker`);
+    Disks are found by per-mark local thresholds (:mod:`vsplan.vision.marks`) and tracked from frame to frame
+    (:class:`~vsplan.vision.tracking.MarkTracker`);
     a fiducial marker's corners are found in each frame by its id (:class:`~vsplan.vision.fiducials.MarkerDetector`).
 
     Parameters
@@ -83,13 +94,20 @@ class BulletPlant:
     noise : NoiseSettings, optional
     rng : numpy.random.Generator, optional
         Required when ``noise`` is enabled.
-    detector : BlobDetectorConfig, optional
+    detector : MarkDetectorConfig, optional
+        The per-mark detector (:mod:`vsplan.vision.marks`): a start-up scan when tracking (re)starts, then
+        one window per tracked mark.
     gate : float
         Tracking gate (px).
     damping : float
         Damped-least-squares ``lambda`` (unitless; the flange Jacobian's singular values are O(0.1-1)).
     keep_images : bool
         Attach the rendered image to each :class:`Observation`.
+    sensor : SensorModel, optional
+        The camera's sensor (:mod:`vsplan.sim.sensor`), whatever the target: the detectors see its grey image.
+        None: the renderer's noise-free RGB image.
+    sensor_rng : numpy.random.Generator, optional
+        The sensor's noise; required with ``sensor``.
     lighting, near, far, supersample
         Forwarded to :class:`~vsplan.sim.rendering.Renderer` (``supersample`` at least the target's
         ``min_supersample``: 4 for a :class:`FiducialTarget`).
@@ -130,7 +148,7 @@ class BulletPlant:
         substeps: int = 4,
         noise: NoiseSettings | None = None,
         rng: np.random.Generator | None = None,
-        detector: BlobDetectorConfig | None = None,
+        detector: MarkDetectorConfig | None = None,
         gate: float = 15.0,
         damping: float = 1e-3,
         keep_images: bool = True,
@@ -143,6 +161,8 @@ class BulletPlant:
         supersample_marks_only: bool = True,
         roi: bool = DEFAULT_ROI,
         roi_max_fraction: float = DEFAULT_MAX_FRACTION,
+        sensor: SensorModel | None = None,
+        sensor_rng: np.random.Generator | None = None,
     ) -> None:
         self.eMc = check_rigid(eMc, "eMc").copy()
         self.eMc_control = (
@@ -164,7 +184,13 @@ class BulletPlant:
         self.dt = float(dt)
         self.substeps = int(substeps)
         self.rng = rng
-        self.detector = detector if detector is not None else BlobDetectorConfig()
+        self.detector = detector if detector is not None else MarkDetectorConfig()
+        if sensor is not None and sensor_rng is None:
+            raise InvalidInputError("a sensor model is given: pass a numpy.random.Generator as sensor_rng")
+        self.sensor = sensor
+        self.sensor_rng = sensor_rng
+        self.frames = 0  # observations made: the sensor's time is frames * dt
+        self._prev_wMc: Array | None = None
         self.damping = float(damping)
         self.keep_images = keep_images
         self.renderer = Renderer(  # a marker's straight edges need finer sampling than disks (min_supersample)
@@ -212,6 +238,7 @@ class BulletPlant:
         self.tracker.reset()
         self._frame = -1
         self._reference = None if reference is None else self._check_reference(reference)
+        self._prev_wMc = None  # the robot may have been placed: no motion blur across the jump
 
     def render(self, wMc: ArrayLike | None = None, windows: list[PixelBox] | None = None) -> NDArray[np.uint8]:
         """Rendered RGB image (H, W, 3) uint8 at ``wMc`` (default: the current camera pose), no noise.
@@ -259,8 +286,76 @@ class BulletPlant:
         half = self.tracker.gate + 0.5 * extent + DEFAULT_MARGIN_PX
         return mark_windows(disks, pred, half, self.image_size, self.roi_max_fraction)
 
+    def exposure_poses(self, wMc: Array) -> list[Array]:
+        """Camera poses sampled over the exposure that ends at ``wMc`` (motion blur), oldest first.
+
+        The camera's motion over the last period ``D = prev^-1 wMc`` is taken as uniform: the ``n`` samples
+        are ``wMc D(s)^-1`` at ``s = tau (j + 1/2) / n`` of the exposure ``tau`` before the frame, with
+        ``D(s)`` the rotation vector and translation of ``D`` scaled by ``s / dt``. One pose (``wMc``) without
+        motion blur or before the first motion.
+        """
+        sensor = self.sensor
+        if sensor is None or sensor.motion_blur_samples == 0 or self._prev_wMc is None:
+            return [wMc]
+        D = inv_pose(self._prev_wMc) @ wMc
+        rv, t = matrix_to_rotvec(D[:3, :3]), D[:3, 3]
+        n = sensor.motion_blur_samples
+        poses = []
+        for j in reversed(range(n)):
+            a = sensor.exposure_time_s * (j + 0.5) / n / self.dt
+            poses.append(wMc @ inv_pose(make_pose(rotvec_to_matrix(a * rv), a * t)))
+        return poses
+
+    def capture(self) -> NDArray[np.uint8]:
+        """The image the detector sees at the current pose: the sensor's grey (H, W, 3) image, else the render.
+
+        Only the :meth:`detection_windows` are rendered while they apply. With a sensor model the rendered grey
+        levels (averaged over :meth:`exposure_poses`) go through
+        :meth:`SensorModel.expose <vsplan.sim.sensor.SensorModel.expose>` at time ``frames * dt``;
+        otherwise the rendered RGB image, plus ``noise.image_std`` Gaussian grey-level noise when set.
+        """
+        wMc = self.camera_pose()
+        windows = self.detection_windows(wMc)
+        if self.sensor is not None:
+            assert self.sensor_rng is not None
+            poses = self.exposure_poses(wMc)
+            gray = np.mean([to_gray(self.render(M, windows)).astype(np.float32) for M in poses], axis=0)
+            out = self.sensor.expose(gray, self.frames * self.dt, self.sensor_rng)
+            self._prev_wMc = wMc
+            return np.repeat(out[:, :, None], 3, axis=2)
+        image = self.render(wMc, windows)
+        if self.noise.image_std > 0:
+            assert self.rng is not None
+            noisy = image.astype(float) + self.rng.normal(0.0, self.noise.image_std, image.shape)
+            image = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
+        return image
+
+    def _track(self, image: NDArray[np.uint8]) -> TrackResult:
+        """Detect and track the marks in ``image``: windows around the tracks, or a start-up scan."""
+        gray = to_gray(image)
+        if self.tracker.initialized:
+            centers, halves = self.tracker.windows(self.detector.margin_px)
+            blobs, notes = detect_marks_tracked(gray, centers, halves, self.detector)
+            return self.tracker.update(blobs, notes)
+        if self._reference is not None:
+            ref = self._reference
+        else:
+            ref, Z = self.projected_marks()
+            if np.any(Z <= 0):
+                ref = np.where(Z[:, None] > 0, ref, -1e6)
+        blobs = detect_marks_startup(gray, self.detector)
+        res = self.tracker.initialize(blobs, ref)
+        if res.lost is not None:  # say why each missing mark was not found near its reference
+            half = self.tracker.init_gate
+            notes = {i: detect_mark_at(gray, ref[i], half, self.detector).reason
+                     for i, st in enumerate(res.status) if st == "missing"}  # fmt: skip
+            self.tracker.reset()
+            res = self.tracker.initialize(blobs, ref, {i: r for i, r in notes.items() if r})
+        return res
+
     def observe(self) -> Observation:
-        """Render at the current camera pose and measure the features (disks tracked, or the marker's corners).
+        """Render at the current camera pose (through the sensor model) and measure the features (disks
+        tracked, or the marker's corners).
 
         Returns
         -------
@@ -268,34 +363,18 @@ class BulletPlant:
             ``features`` (N, 2) px in the target's mark order (NaN for marks not measured), ``lost``
             with the reasons and frame index, ``image`` when ``keep_images``.
         """
-        wMc = self.camera_pose()
-        image = self.render(wMc, self.detection_windows(wMc))
-        detect_img = image
-        if self.noise.image_std > 0:
-            assert self.rng is not None
-            noisy = image.astype(float) + self.rng.normal(0.0, self.noise.image_std, image.shape)
-            detect_img = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
-        feats, lost = self._track_disks(detect_img) if self.marker_detector is None else self._find_marker(detect_img)
+        image = self.capture()
+        self.frames += 1
+        if self.marker_detector is None:
+            res = self._track(image)
+            self.last_track = res
+            feats, lost = res.features.copy(), res.lost
+        else:
+            feats, lost = self._find_marker(image)
         if self.noise.feature_std_px > 0:
             assert self.rng is not None
             feats = feats + self.rng.normal(0.0, self.noise.feature_std_px, feats.shape)
-        return Observation(features=feats, lost=lost, image=detect_img if self.keep_images else None)
-
-    def _track_disks(self, image: NDArray[np.uint8]) -> tuple[Array, str | None]:
-        """The disks' centroids (N, 2) px in model order (NaN where lost) and the tracker's reason, if any."""
-        blobs = detect_blobs(image, self.detector)
-        if self.tracker.initialized:
-            res = self.tracker.update(blobs)
-        else:
-            if self._reference is not None:
-                ref = self._reference
-            else:
-                ref, Z = self.projected_marks()
-                if np.any(Z <= 0):
-                    ref = np.where(Z[:, None] > 0, ref, -1e6)
-            res = self.tracker.initialize(blobs, ref)
-        self.last_track = res
-        return res.features.copy(), res.lost
+        return Observation(features=feats, lost=lost, image=image if self.keep_images else None)
 
     def _find_marker(self, image: NDArray[np.uint8]) -> tuple[Array, str | None]:
         """The marker's corners (4, 2) px (NaN if not found) and the detector's reason, if any."""
@@ -305,6 +384,39 @@ class BulletPlant:
             return self.marker_detector.detect(image), None
         except FiducialNotFoundError as exc:
             return np.full((4, 2), np.nan), f"{exc} [frame {self._frame}]"
+
+    def measure_centroid_noise(self, n_frames: int, rng: np.random.Generator) -> Array:
+        """Centroid noise at rest: the standard deviation of each mark's measured centroid over ``n_frames``.
+
+        The camera does not move; tracking starts afresh, the sensor draws from ``rng`` (the plant's own
+        generator, frame count and tracks are restored afterwards, so a run's draws do not depend on whether
+        the noise was measured).
+
+        Parameters
+        ----------
+        n_frames : int
+            Frames observed (>= 2).
+        rng : numpy.random.Generator
+
+        Returns
+        -------
+        ndarray, shape (N, 2)
+            ``(std u, std v)`` per mark (px, ``ddof = 1``); NaN for a mark not measured in every frame.
+        """
+        if n_frames < 2:
+            raise InvalidInputError(f"n_frames must be >= 2, got {n_frames}")
+        saved = (self.sensor_rng, self.rng, self.frames, self._prev_wMc, self.keep_images)
+        self.sensor_rng = rng
+        self.rng = rng if self.rng is not None else None
+        self.keep_images = False
+        self.reset_tracking(self._reference)
+        try:
+            feats = np.array([self.observe().features for _ in range(int(n_frames))])
+        finally:
+            self.sensor_rng, self.rng, self.frames, self._prev_wMc, self.keep_images = saved
+            self.reset_tracking(self._reference)
+        std = np.std(feats, axis=0, ddof=1)
+        return np.where(np.all(np.isfinite(feats), axis=0), std, np.nan)
 
     # ------------------------------------------------------------- actuation
     def apply_camera_twist(self, T: ArrayLike) -> ActuationResult:

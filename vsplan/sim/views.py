@@ -24,6 +24,7 @@ from vsplan.sim.plant import BulletPlant, NoiseSettings
 from vsplan.sim.rendering import DEFAULT_SUPERSAMPLE
 from vsplan.sim.roi_render import DEFAULT_ROI
 from vsplan.sim.scene import PaperScene
+from vsplan.sim.sensor import SensorModel
 from vsplan.teach import teach_view
 
 
@@ -105,6 +106,8 @@ def make_plant(
     keep_images: bool = False,
     supersample: int = DEFAULT_SUPERSAMPLE,
     roi: bool = DEFAULT_ROI,
+    sensor: SensorModel | None = None,
+    sensor_rng: np.random.Generator | None = None,
 ) -> BulletPlant:
     """The :class:`BulletPlant` of an experiment: true ``K`` and ``eMc`` render, ``eMc_hat`` controls.
 
@@ -124,12 +127,16 @@ def make_plant(
         Anti-aliasing factor of the renderer (1 = off).
     roi : bool
         Render only the windows around the tracked marks (:mod:`vsplan.sim.roi_render`) when no image is kept.
+    sensor : SensorModel, optional
+        The camera's sensor model (:mod:`vsplan.sim.sensor`; None: the noise-free render).
+    sensor_rng : numpy.random.Generator, optional
+        Required with ``sensor``.
     """
     sv = servo if servo is not None else ServoConfig()
     return scene.make_plant(
         dt=sv.dt, substeps=sv.substeps, noise=noise, rng=rng, gate=sv.gate(scene.intrinsics.width),
         damping=sv.dls_damping, keep_images=keep_images, eMc_control=eMc_hat, supersample=supersample,
-        roi=roi,
+        roi=roi, sensor=sensor, sensor_rng=sensor_rng,
     )  # fmt: skip
 
 
@@ -184,6 +191,8 @@ def capture_views(
     keep_images: bool = True,
     supersample: int = DEFAULT_SUPERSAMPLE,
     teach_frames: int = 1,
+    sensor: SensorModel | None = None,
+    sensor_rng: np.random.Generator | None = None,
 ) -> CapturedViews:
     """Measure the desired image (robot at ``q_goal``) and the initial image (robot at ``q_init``).
 
@@ -206,6 +215,8 @@ def capture_views(
         Renderer anti-aliasing factor.
     teach_frames : int
         Frames averaged into the desired image (:func:`measure_views`; ``servo.teach_frames`` in the sweeps).
+    sensor, sensor_rng
+        The camera's sensor model and its generator (:func:`make_plant`).
 
     Returns
     -------
@@ -219,8 +230,34 @@ def capture_views(
         A mark is not detected in one of the rendered images (touching the border, merged, ...).
     """
     check_views(scene)
-    plant = make_plant(scene, servo=servo, noise=noise, rng=rng, supersample=supersample)
+    plant = make_plant(scene, servo=servo, noise=noise, rng=rng, supersample=supersample, sensor=sensor,
+                       sensor_rng=sensor_rng)  # fmt: skip
     return measure_views(plant, scene, keep_images, teach_frames)
 
 
-__all__ = ["CapturedViews", "capture_views", "check_views", "make_plant", "measure_views"]
+def centroid_noise(
+    scene: PaperScene,
+    sensor: SensorModel,
+    rng: np.random.Generator,
+    n_frames: int = 20,
+    q: ArrayLike | None = None,
+    servo: ServoConfig | None = None,
+    supersample: int = DEFAULT_SUPERSAMPLE,
+) -> Array:
+    """The centroid noise the sensor model gives at rest: per mark, the std of its centroid over ``n_frames``.
+
+    The robot is put at ``q`` (default ``q_init``, where a run starts) and left there; a plant of its own
+    (:func:`make_plant`) observes ``n_frames`` frames without moving
+    (:meth:`BulletPlant.measure_centroid_noise <vsplan.sim.plant.BulletPlant.measure_centroid_noise>`).
+
+    Returns
+    -------
+    ndarray, shape (N, 2)
+        ``(std u, std v)`` per mark (px); NaN for a mark not measured in every frame.
+    """
+    scene.robot.set_joint_positions(scene.q_init if q is None else np.asarray(q, dtype=float))
+    plant = make_plant(scene, servo=servo, supersample=supersample, sensor=sensor, sensor_rng=rng)
+    return plant.measure_centroid_noise(n_frames, rng)
+
+
+__all__ = ["CapturedViews", "capture_views", "centroid_noise", "check_views", "make_plant", "measure_views"]

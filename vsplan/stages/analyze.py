@@ -22,7 +22,7 @@ from scipy.spatial.transform import Rotation
 from vsplan.logging import McapLogWriter, read_mcap, record_msg, topic_frame
 from vsplan.stages import topics as tp
 from vsplan.stages.common import OutputExistsError, StageInputError, input_log, prepare_output, stage_path
-from vsplan.stages.figures import four_panel_figure, images_figure, trajectories_figure
+from vsplan.stages.figures import four_panel_figure, images_figure, sensor_note, trajectories_figure
 from vsplan.stages.records import ANALYSIS_METRICS
 from vsplan.stages.timeline import TIMELINE_METADATA, stage_span, stage_start_s, timeline_metadata
 
@@ -127,6 +127,7 @@ def compute_metrics(run_dir: Path) -> tuple[dict, dict]:
         metrics["injected_intrinsics_error"] = cal["injected_intrinsics_error"]
         metrics["injected_d_star_error"] = cal["injected_d_star_error"]
         metrics["calibration_rms_px"] = cal["rms_reprojection_px"]
+    metrics.update(_sensor_metrics(servo_log))
     ref = s_star if np.isfinite(s_star).any() else np.broadcast_to(s_goal, s.shape)
     series = {
         "planned": planned, "s": s, "t": t, "twist": twist, "error": (s - ref).reshape(len(s), -1),
@@ -137,6 +138,18 @@ def compute_metrics(run_dir: Path) -> tuple[dict, dict]:
         "silhouettes": silhouettes,
     }  # fmt: skip
     return metrics, series
+
+
+def _sensor_metrics(servo_log) -> dict:
+    """The rendered camera's centroid noise at rest (servo.mcap's ``vsplan.sensor`` record): per mark
+    ``(std u, std v)`` px, the largest, and the frames it was measured over; None without a sensor model."""
+    sensor = servo_log.metadata.get("vsplan.sensor", {})
+    measured = "centroid_noise_px" in sensor
+    return {
+        "centroid_noise_px": json.loads(sensor["centroid_noise_px"]) if measured else None,
+        "centroid_noise_max_px": _finite_or_none(float(sensor["centroid_noise_max_px"])) if measured else None,
+        "noise_frames": int(sensor["noise_frames"]) if measured else None,
+    }
 
 
 def _initial_desired_images(plan_log) -> tuple[np.ndarray, np.ndarray] | None:
@@ -253,7 +266,7 @@ def run_analyze(run_dir: Path, *, force: bool = False, title: str | None = None)
     four_panel_figure(
         adir / "figure.png", label, series["image_size"], series["planned"], series["s"], series["t"],
         series["twist"], series["error"], series["s_init"], series["s_goal"], series["error_label"],
-        silhouettes=series["silhouettes"],
+        silhouettes=series["silhouettes"], note=sensor_note(metrics["centroid_noise_px"], metrics["noise_frames"]),
     )
     if series["planned"] is not None:
         trajectories_figure(

@@ -84,6 +84,7 @@ def four_panel_figure(
     s_goal: np.ndarray,
     error_label: str = "s - s* (px)",
     silhouettes: list | None = None,
+    note: str | None = None,
 ) -> None:
     """The paper's panels: (a) planned, (b) followed trajectories, (c) velocities (cm/s, deg/s), (d) pixel error.
 
@@ -100,6 +101,8 @@ def four_panel_figure(
         Pixel error per coordinate (px).
     silhouettes : list of ndarray, each (M, 2), optional
         Occluder silhouettes (px) drawn in panels (a) and (b) (:func:`plot_trajectories`).
+    note : str, optional
+        A line written in panel (d) (e.g. the sensor model's centroid noise, :func:`sensor_note`).
     """
     fig, axes = plt.subplots(2, 2, figsize=(11, 8.5))
     if planned is None:
@@ -125,10 +128,30 @@ def four_panel_figure(
     ax.set_title(f"(d) error on pixel coordinates, {error_label}", fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(handles=error_legend_handles(error.shape[1] // 2), fontsize=7, ncol=2, loc="upper right")
+    if note:
+        ax.text(0.02, 0.02, note, transform=ax.transAxes, fontsize=7, va="bottom", ha="left",
+                bbox={"facecolor": "white", "alpha": 0.8, "edgecolor": "0.7"})
     fig.suptitle(title, fontsize=11)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     save_figure(fig, path)
+
+
+def sensor_note(noise_px: list | None, frames: int | None = None) -> str | None:
+    """Panel (d)'s line on the camera's sensor model: the centroid noise at rest per mark (px, std), or None.
+
+    Parameters
+    ----------
+    noise_px : list of (std u, std v) per mark, or None
+        ``metrics["centroid_noise_px"]`` (servo.mcap's ``vsplan.sensor`` record).
+    frames : int, optional
+        Frames it was measured over.
+    """
+    if not noise_px:
+        return None
+    per_mark = ", ".join(f"{max(u, v):.3f}" for u, v in noise_px)
+    over = f", {frames} frames" if frames else ""
+    return f"centroid noise at rest (sensor model{over}):\n{per_mark} px std per mark"
 
 
 def error_legend_handles(n_points: int) -> list[Line2D]:

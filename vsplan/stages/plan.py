@@ -33,11 +33,19 @@ from vsplan.methods import plan as plan_method
 from vsplan.planning import PlanResult
 from vsplan.planning.joint_limits import ArmPlanningModel, JointLimitSettings, planned_joints
 from vsplan.sim.occluder import occluder_vertices
+from vsplan.sim.sensor import SensorModel
 from vsplan.sim.views import capture_views
 from vsplan.stages import scene3d
 from vsplan.stages import topics as tp
 from vsplan.stages.calibrate import load_calibration
-from vsplan.stages.common import input_log, occluder_specs, prepare_output, scene_errors, scene_from_config
+from vsplan.stages.common import (
+    input_log,
+    occluder_specs,
+    prepare_output,
+    scene_errors,
+    scene_from_config,
+    stage_seed,
+)
 from vsplan.stages.plan_record import PlanInputs, read_plan, write_plan
 from vsplan.stages.timeline import TIMELINE_METADATA, stage_start_s, timeline_metadata
 
@@ -65,7 +73,9 @@ def run_plan(
     scene = scene_from_config(cfg)
     try:
         with scene_errors(cfg):  # named errors if a mark is behind a camera or outside an image
-            views = capture_views(scene)
+            sensor = SensorModel.from_config(cfg.sensor)  # the desired and initial images through the camera
+            views = capture_views(scene, sensor=sensor, sensor_rng=np.random.default_rng(stage_seed(cfg, "plan"))
+                                  if sensor is not None else None)  # fmt: skip
         oP = scene.oP
         w, h = scene.intrinsics.image_size
         wMc_goal, wMo = scene.wMc_goal, scene.wMo

@@ -55,13 +55,36 @@ from vsplan.plant import Plant
 from vsplan.servo.faults import FaultSettings, FaultyPlant
 from vsplan.servo.loop import ServoResult
 from vsplan.sim.plant import NoiseSettings
-from vsplan.sim.views import CapturedViews, check_views
+from vsplan.sim.sensor import SensorModel
+from vsplan.sim.views import CapturedViews, centroid_noise, check_views
 from vsplan.stages import scene3d
 from vsplan.stages import topics as tp
 from vsplan.stages.calibrate import load_calibration
 from vsplan.stages.common import StageInputError, prepare_output, scene_errors, scene_from_config, stage_seed
 from vsplan.stages.plan import load_plan
 from vsplan.stages.timeline import TIMELINE_METADATA, stage_start_s, timeline_metadata
+
+#: Metadata record of servo.mcap with the sensor model's settings and the centroid noise it gives at rest.
+SENSOR_METADATA = "vsplan.sensor"
+
+
+def sensor_metadata(cfg: ExperimentConfig, scene: Any, sensor: SensorModel | None,
+                    rng: np.random.Generator) -> dict[str, str] | None:
+    """The :data:`SENSOR_METADATA` record: ``[sensor]``'s settings and the centroid noise measured at rest.
+
+    The noise is measured at the initial pose over ``sensor.noise_frames`` frames
+    (:func:`vsplan.sim.views.centroid_noise`, its own generator); ``centroid_noise_px`` is the per-mark
+    ``(std u, std v)`` (px, JSON), ``centroid_noise_max_px`` the largest. None without a sensor model.
+    """
+    if sensor is None:
+        return None
+    rec = {"settings": json.dumps(cfg.sensor.model_dump(mode="json"))}
+    if cfg.sensor.noise_frames >= 2:
+        std = centroid_noise(scene, sensor, rng, cfg.sensor.noise_frames, servo=cfg.servo)
+        rec["centroid_noise_px"] = json.dumps([[round(float(x), 5) for x in row] for row in std])
+        rec["centroid_noise_max_px"] = repr(round(float(np.nanmax(std)), 5)) if np.isfinite(std).any() else "nan"
+        rec["noise_frames"] = str(cfg.sensor.noise_frames)
+    return rec
 
 
 def fault_settings(cfg: ExperimentConfig) -> FaultSettings:
@@ -89,7 +112,9 @@ def run_servo_stage(
     seed = stage_seed(cfg, "servo")
     rng = np.random.default_rng(seed)
     faults = fault_settings(cfg)
-    fault_rng = np.random.default_rng(seed.spawn(1)[0])
+    fault_seq, sensor_seq, sensor_noise_seq = seed.spawn(3)  # the faults' child first, as before the sensor
+    fault_rng = np.random.default_rng(fault_seq)
+    sensor = SensorModel.from_config(cfg.sensor)
     noise = NoiseSettings(feature_std_px=cfg.faults.pixel_noise_px) if cfg.faults.pixel_noise_px > 0 else None
     every = cfg.logging.image_every
     total = int(math.ceil(cfg.servo.max_time_s / cfg.servo.dt)) if cfg.servo.max_time_s is not None else None
@@ -111,11 +136,14 @@ def run_servo_stage(
 
     try:
         views = CapturedViews(s_goal=planin.s_goal, s_init=planin.s_init, image_goal=None, image_init=None)
+        sensor_record = sensor_metadata(cfg, scene, sensor, np.random.default_rng(sensor_noise_seq))
         t_wall = time.perf_counter()
         with McapLogWriter(
             out, stage="servo", config=config_to_dict(cfg), seed=cfg.seed, overwrite=force,
             flush_interval_s=cfg.logging.flush_interval_s,
         ) as log:
+            if sensor_record is not None:
+                log.add_metadata(SENSOR_METADATA, sensor_record)
             _write_static(log, scene, calib.K_used, planin, t0)
             if progress is not None:
                 progress(0, total)
@@ -126,7 +154,8 @@ def run_servo_stage(
                     calib.d_star_hat, calib.eMc_used, cfg.servo, views=views, noise=noise,
                     rng=rng if noise is not None else None, on_frame=on_frame,
                     wrap_plant=wrap_plant if faults.enabled else None, frame_images=every > 0,
-                    roi=cfg.sim.roi,
+                    roi=cfg.sim.roi, sensor=sensor,
+                    sensor_rng=np.random.default_rng(sensor_seq) if sensor is not None else None,
                 )
             if wrapped:
                 _write_fault_metadata(log, faults, wrapped[0])

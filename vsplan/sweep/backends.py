@@ -22,6 +22,7 @@ Both apply the sweep's ``[faults]`` (the experiment's keys) through :class:`vspl
 
 from __future__ import annotations
 
+import math
 from typing import Any, Protocol
 
 import numpy as np
@@ -43,6 +44,14 @@ from vsplan.sweep.occluders import OccludingPlant, trial_occluders, with_occlude
 from vsplan.sweep.scenarios import STREAM_FAULTS, STREAM_NOISE, STREAM_VIEWS, Scenario, clearance_m, trial_generator
 from vsplan.teach import TaughtView, teach_view, view_information, view_pose
 
+#: The rendered camera's sensor noise (``[sensor]``) of trial ``i``: the captured views', each closed-loop run's
+#: (every method of a trial the same draws) and the measurement of the centroid noise at rest; streams of
+#: their own (after the planner's 6), so the geometry, calibration, pixel-noise, fault and planner draws stay those
+#: of a sweep without a sensor.
+STREAM_SENSOR_VIEWS = 7
+STREAM_SENSOR = 8
+STREAM_SENSOR_NOISE = 9
+
 
 class Backend(Protocol):
     """What a trial needs from a simulator: the measured views, and one closed-loop run per method."""
@@ -57,6 +66,10 @@ class Backend(Protocol):
 
     def joint_limits(self) -> JointLimitSettings | None:
         """The robot as the planner may know it (``plan.joint_limit_gain > 0``), or None."""
+        ...
+
+    def centroid_noise_px(self) -> float:
+        """The largest per-mark centroid std at rest at the initial pose (px), NaN where not measured."""
         ...
 
     def close(self) -> None: ...
@@ -197,6 +210,10 @@ class ProjectionBackend:
         """None: a free-flying camera has no joints (the config refuses ``plan.joint_limit_gain`` here)."""
         return None
 
+    def centroid_noise_px(self) -> float:
+        """NaN: no images (the pixel noise is ``noise_px``, drawn per trial)."""
+        return math.nan
+
     def close(self) -> None:
         """Nothing to release."""
 
@@ -213,6 +230,7 @@ class RenderedBackend:
     def __init__(self, cfg: SweepConfig, sc: Scenario) -> None:
         from vsplan.sim.plant import NoiseSettings
         from vsplan.sim.scene import W_R_GOAL, build_scene
+        from vsplan.sim.sensor import SensorModel
         from vsplan.vision.fiducials import MarkerSpec
 
         self.cfg = cfg
@@ -229,10 +247,28 @@ class RenderedBackend:
             raise UnreachableScenarioError(str(exc)) from None
         self.eMc_hat = self.scene.eMc @ sc.cMc_hat
         self.noise = NoiseSettings(feature_std_px=sc.noise_px)
+        self.sensor = SensorModel.from_config(cfg.sensor)
         self._views = None
 
     def _rng(self, stream: int) -> np.random.Generator | None:
         return trial_generator(self.cfg.seed, self.sc.trial, stream) if self.noise.enabled else None
+
+    def _sensor_rng(self, stream: int) -> np.random.Generator | None:
+        return trial_generator(self.cfg.seed, self.sc.trial, stream) if self.sensor is not None else None
+
+    def centroid_noise_px(self) -> float:
+        """The sensor model's centroid noise at rest at the initial pose (px; ``sensor.noise_frames`` frames,
+        :func:`vsplan.sim.views.centroid_noise`): the largest per-mark, per-axis std; NaN without a sensor model
+        or frames, or when a mark is not measured in every frame."""
+        from vsplan.sim.views import centroid_noise
+
+        n = self.cfg.sensor.noise_frames
+        if self.sensor is None or n < 2:
+            return math.nan
+        std = centroid_noise(self.scene, self.sensor, self._sensor_rng(STREAM_SENSOR_NOISE), n,  # type: ignore[arg-type]
+                             servo=self.cfg.servo, supersample=self.cfg.rendered.supersample)  # fmt: skip
+        worst = float(np.max(std))
+        return worst if math.isfinite(worst) else math.nan  # the one NaN object: rows compare equal
 
     def views(self) -> tuple[Array, Array]:
         """The desired and initial images rendered and measured (:func:`~vsplan.sim.views.capture_views`), the
@@ -246,9 +282,11 @@ class RenderedBackend:
         from vsplan.sim.views import capture_views
 
         try:
-            self._views = capture_views(self.scene, self.noise, self._rng(STREAM_VIEWS), self.cfg.servo,
-                                        keep_images=False, supersample=self.cfg.rendered.supersample,
-                                        teach_frames=self.cfg.servo.teach_frames)  # fmt: skip
+            self._views = capture_views(
+                self.scene, self.noise, self._rng(STREAM_VIEWS), self.cfg.servo, keep_images=False,
+                supersample=self.cfg.rendered.supersample, teach_frames=self.cfg.servo.teach_frames,
+                sensor=self.sensor, sensor_rng=self._sensor_rng(STREAM_SENSOR_VIEWS),
+            )
         except InvalidInputError as exc:
             raise ViewError(str(exc)) from None
         return self._views.s_init, self._views.s_goal
@@ -276,6 +314,7 @@ class RenderedBackend:
                 views=self._views, noise=self.noise, rng=self._rng(STREAM_NOISE),
                 supersample=self.cfg.rendered.supersample, roi=self.cfg.rendered.roi,
                 wrap_plant=wrap if faults.enabled else None,
+                sensor=self.sensor, sensor_rng=self._sensor_rng(STREAM_SENSOR),
             )  # fmt: skip
         finally:
             for w in wrapped:  # the next method starts with every mark visible

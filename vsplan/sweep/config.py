@@ -47,6 +47,7 @@ from vsplan.config import (
     NonNegative,
     PlannerConfig,
     Positive,
+    SensorConfig,
     ServoConfig,
     TargetConfig,
     _Model,
@@ -478,6 +479,8 @@ class SweepConfig(_Model):
     servo: ServoConfig = ServoConfig()
     plan: PlannerConfig = PlannerConfig()
     rendered: RenderedSpec = RenderedSpec()
+    #: The rendered camera's sensor model (rendered mode only; the experiment's ``[sensor]`` keys).
+    sensor: SensorConfig = SensorConfig()
     scenarios: ScenariosSpec = ScenariosSpec()
     occluders: OccludersSpec = OccludersSpec()
 

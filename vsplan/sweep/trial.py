@@ -26,7 +26,7 @@ import numpy as np
 
 from vsplan._types import Array
 from vsplan.errors import InvalidInputError, UnreachableScenarioError, ViewError
-from vsplan.geometry import pose_error
+from vsplan.geometry import inv_pose, pose_error
 from vsplan.methods import get_method
 from vsplan.methods import plan as plan_method
 from vsplan.planning import failure_class
@@ -58,6 +58,12 @@ PLAN_COLUMNS = ("plan_status", "plan_steps", "plan_time_s", "plan_min_margin_px"
 #: The measured desired image's own pose (:func:`goal_view_pose_error`), one value per trial in every row.
 GOAL_VIEW_COLUMNS = ("goal_view_pose_error_mm", "goal_view_pose_error_deg", "goal_view_beyond_tolerance")
 
+#: What the rendered camera sees of the trial's marks, one value per trial in every row (:func:`view_columns`):
+#: whether every disk is in front of both cameras and entirely inside both images, the narrowest disk image
+#: of the two views (px, its minor axis; NaN in projection mode), and the sensor model's centroid noise at
+#: rest at the initial pose (px, largest per-mark std; NaN without images or when the views failed).
+VIEW_COLUMNS = ("marks_visible", "min_disk_axis_px", "centroid_noise_px")
+
 #: Columns that differ between two runs of the same trial (timings).
 NONDETERMINISTIC_COLUMNS = ("wall_time_s", "plan_time_s")
 MESSAGE_CHARS = 240
@@ -87,7 +93,36 @@ def _empty_row(cfg: SweepConfig, sc: Scenario, method: str) -> dict[str, Any]:
     row["gain"] = math.nan
     row["n_occluders"] = len(trial_occluders(cfg, sc)) if not sc.invalid else 0
     row.update(_goal_view_columns(cfg, math.nan, math.nan))
+    row.update(view_columns(cfg, sc) if not sc.invalid else {"marks_visible": False, "min_disk_axis_px": math.nan})
+    row["centroid_noise_px"] = math.nan
     return row
+
+
+def view_columns(cfg: SweepConfig, sc: Scenario) -> dict[str, Any]:
+    """``marks_visible`` and ``min_disk_axis_px`` of :data:`VIEW_COLUMNS` from the true geometry.
+
+    A disk of radius ``R`` (``target.disk_radius_mm`` in rendered mode, 0 in projection mode) is visible in a
+    view when its centre is in front of the camera and its image ellipse (major semi-axis ``a``,
+    :func:`~vsplan.vision.disk_projection.disk_image_semi_axes`) lies inside the image: the centre's
+    distance to the border exceeds ``a``.
+    """
+    from vsplan.camera import image_margin, project_points
+    from vsplan.geometry import transform_points
+    from vsplan.sweep.backends import mark_radius_m
+    from vsplan.vision.disk_projection import disk_image_semi_axes
+
+    radius = mark_radius_m(cfg)
+    visible, axis = True, math.inf
+    K, size = sc.intrinsics.K, sc.intrinsics.image_size
+    for cMo in (sc.gMo, inv_pose(sc.gMi) @ sc.gMo):
+        cP = transform_points(cMo, sc.model_points)
+        if np.any(cP[:, 2] <= 0):
+            return {"marks_visible": False, "min_disk_axis_px": math.nan}
+        p, _ = project_points(cP, K)
+        semi = disk_image_semi_axes(cMo, sc.model_points, radius, K) if radius > 0 else np.zeros((len(p), 2))
+        visible = visible and bool(np.all(image_margin(p, size) > semi[:, 0]))
+        axis = min(axis, 2.0 * float(semi[:, 1].min()))
+    return {"marks_visible": visible, "min_disk_axis_px": axis if radius > 0 else math.nan}
 
 
 def _goal_view_columns(cfg: SweepConfig, err_mm: float, err_deg: float) -> dict[str, Any]:
@@ -211,6 +246,7 @@ def run_trial(cfg: SweepConfig, trial: int, log_dir: str | Path | None = None) -
                 rows.append(row)
             return rows
         goal_view = _goal_view_columns(cfg, *goal_view_pose_error(sc, s_goal))
+        goal_view["centroid_noise_px"] = backend.centroid_noise_px()
         for method in cfg.methods:
             row, result = run_method(method, cfg, sc, backend, s_init, s_goal)
             row.update(goal_view)

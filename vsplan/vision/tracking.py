@@ -159,6 +159,7 @@ class MarkTracker:
     _pos: Array | None = field(default=None, init=False, repr=False)
     _vel: Array | None = field(default=None, init=False, repr=False)
     _area: Array | None = field(default=None, init=False, repr=False)
+    _extent: Array | None = field(default=None, init=False, repr=False)
     frame: int = field(default=-1, init=False)
 
     def __post_init__(self) -> None:
@@ -179,14 +180,40 @@ class MarkTracker:
 
     def reset(self) -> None:
         """Forget the tracks (the next frame must go through :meth:`initialize`)."""
-        self._pos = self._vel = self._area = None
+        self._pos = self._vel = self._area = self._extent = None
         self.frame = -1
 
-    def initialize(self, blobs: list[Blob], reference: ArrayLike) -> TrackResult:
+    def windows(self, margin: float = 4.0) -> tuple[Array, Array]:
+        """Where to look for each mark in the next frame: predicted positions and window half-sizes.
+
+        The prediction is the one :meth:`update` gates against (constant velocity or the previous position);
+        the half-size is ``gate`` plus half the mark's last bounding box plus ``margin``
+        (px), so a mark that moved by up to the gate is inside its window with ``margin`` px around it.
+
+        Returns
+        -------
+        centers : ndarray, shape (N, 2)
+            px.
+        half_sizes : ndarray, shape (N,)
+            px, the same in ``u`` and ``v``.
+
+        Raises
+        ------
+        RuntimeError
+            Before a successful :meth:`initialize`.
+        """
+        if self._pos is None or self._vel is None or self._extent is None:
+            raise RuntimeError("MarkTracker.windows called before a successful initialize")
+        pred = self._pos + (self._vel if self.constant_velocity else 0.0)
+        return pred, self.gate + 0.5 * self._extent + float(margin)
+
+    def initialize(self, blobs: list[Blob], reference: ArrayLike,
+                   notes: dict[int, str] | None = None) -> TrackResult:
         """Match ``blobs`` to ``reference`` (N, 2) px and start the tracks (frame 0).
 
         The tracks start only if every mark is matched to a blob not touching the border within
-        ``init_gate``; otherwise the result is lost and the tracker stays uninitialised.
+        ``init_gate``; otherwise the result is lost and the tracker stays uninitialised. ``notes`` maps a
+        mark to the detector's account of why it found nothing there (appended to that mark's reason).
         """
         ref = np.atleast_2d(np.asarray(reference, dtype=float))
         if ref.shape != (self.n_marks, 2) or not np.all(np.isfinite(ref)):
@@ -196,13 +223,15 @@ class MarkTracker:
         feats = np.full((self.n_marks, 2), np.nan)
         areas = np.full(self.n_marks, np.nan)
         sizes = np.full(self.n_marks, np.nan)
+        extents = np.full(self.n_marks, np.nan)
         status = ["ok"] * self.n_marks
         reasons: list[str] = []
         for i, j in enumerate(index):
             if j < 0:
                 status[i] = "missing"
+                why = f" ({notes[i]})" if notes and i in notes else ""
                 reasons.append(
-                    f"mark {i} not detected near its reference ({len(blobs)} blobs for {self.n_marks} marks)"
+                    f"mark {i} not detected near its reference ({len(blobs)} blobs for {self.n_marks} marks){why}"
                 )
                 continue
             b = blobs[j]
@@ -213,16 +242,23 @@ class MarkTracker:
             feats[i] = b.centroid
             areas[i] = b.area
             sizes[i] = b.size
+            extents[i] = max(b.bbox[2], b.bbox[3])
         lost = self._compose(reasons)
         if lost is None:
             self._pos = feats.copy()
             self._vel = np.zeros_like(feats)
             self._area = sizes
+            self._extent = extents
         return TrackResult(feats, lost, status, areas, self.frame)
 
-    def update(self, blobs: list[Blob]) -> TrackResult:
-        """Track the marks into a new frame."""
-        if self._pos is None or self._vel is None or self._area is None:
+    def update(self, blobs: list[Blob], notes: dict[int, str] | None = None) -> TrackResult:
+        """Track the marks into a new frame.
+
+        ``notes`` maps a mark to the detector's account of why its window held no mark
+        (:func:`vsplan.vision.marks.detect_marks_tracked`); it is appended to that mark's reason when the
+        mark is not measured.
+        """
+        if self._pos is None or self._vel is None or self._area is None or self._extent is None:
             raise RuntimeError("MarkTracker.update called before a successful initialize")
         self.frame += 1
         N = self.n_marks
@@ -237,6 +273,7 @@ class MarkTracker:
             for i in range(N):
                 status[i] = "missing"
             reasons.append(f"no blob detected (0 blobs for {N} marks)")
+            reasons.extend(notes[i] for i in sorted(notes or {}))
             return TrackResult(feats, self._compose(reasons), status, areas, self.frame)
         C = blob_centroids(blobs)
         D = np.linalg.norm(pred[:, None, :] - C[None, :, :], axis=2)
@@ -279,7 +316,17 @@ class MarkTracker:
             feats[i] = b.centroid
             areas[i] = b.area
             sizes[i] = b.size
+            self._extent[i] = max(b.bbox[2], b.bbox[3])
         ok = ~np.isnan(feats[:, 0])
+        if notes:
+            reasons.extend(notes[i] for i in sorted(notes) if i < N and not ok[i])
+        self._advance(feats, sizes, ok)
+        return TrackResult(feats, self._compose(reasons), status, areas, self.frame, predicted=self._pos.copy())
+
+    def _advance(self, feats: Array, sizes: Array, ok: NDArray[np.bool_]) -> None:
+        """Move the tracks to this frame: measured marks to their blobs, the others by the affine motion of the
+        measured ones (at least three), else kept in place with zero velocity."""
+        assert self._pos is not None and self._vel is not None and self._area is not None
         prev = self._pos.copy()
         self._vel[ok] = feats[ok] - self._pos[ok]
         self._pos[ok] = feats[ok]
@@ -292,7 +339,6 @@ class MarkTracker:
             else:
                 self._vel[miss] = moved - prev[miss]
                 self._pos[miss] = moved
-        return TrackResult(feats, self._compose(reasons), status, areas, self.frame, predicted=self._pos.copy())
 
     def _compose(self, reasons: list[str]) -> str | None:
         if not reasons:
