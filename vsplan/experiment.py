@@ -101,13 +101,19 @@ def plan_from_views(
 
 
 def noise_rule(scene: PaperScene, views: CapturedViews, s_goal: Array, noise: NoiseSettings | None) -> dict[str, Any]:
-    """The convergence rule's noise inputs (:class:`~vsplan.servo.loop.ServoSettings`) of a rendered run.
+    r"""The convergence rule's noise inputs (:class:`~vsplan.servo.loop.ServoSettings`) of a rendered run.
 
     The noise is the centroid noise measured at the goal while the desired image was taught
     (``views.goal_noise_px``, over ``views.teach_frames`` frames), else the declared ``noise.feature_std_px``;
     with noise the pose criterion is checked against the pose ``s_goal`` implies
-    (:func:`vsplan.teach.view_pose` with the true ``K``, model and target pose) and its ``J^T J``. Noise-free:
-    nothing (the one-frame rule on ``scene.wMc_goal``).
+    (:func:`vsplan.teach.view_pose` with the true ``K``, model and target pose) and its ``J^T J``. The pose
+    a noise-free measurement at the goal implies (``views.s_goal_ideal``) is not the goal either: a rendered
+    disk's centroid is not its centre's pinhole image. That offset is shared by every measurement near the goal
+    and is not the noise's, so it is removed:
+
+    .. math:: {}^w M_v = {}^w M_g \, {}^g\hat M_{taught} \, ({}^g\hat M_{ideal})^{-1}
+
+    Noise-free: nothing (the one-frame rule on ``scene.wMc_goal``).
     """
     sigma = views.goal_noise_px if views.teach_frames > 1 else 0.0
     if sigma <= 0 and noise is not None and noise.enabled:
@@ -117,6 +123,9 @@ def noise_rule(scene: PaperScene, views: CapturedViews, s_goal: Array, noise: No
     gMo = np.linalg.inv(scene.wMc_goal) @ scene.wMo
     K = scene.intrinsics.K
     gMv = view_pose(scene.oP, s_goal, K, gMo)
+    gM0 = None if views.s_goal_ideal is None else view_pose(scene.oP, views.s_goal_ideal, K, gMo)
+    if gMv is not None and gM0 is not None:
+        gMv = gMv @ np.linalg.inv(gM0)  # the detector's own offset at the goal is not the noise's
     if gMv is None:
         return {"noise_px": sigma, "teach_frames": views.teach_frames}
     return {"noise_px": sigma, "teach_frames": views.teach_frames, "wMc_view": scene.wMc_goal @ gMv,

@@ -43,6 +43,10 @@ class CapturedViews:
         the frames there were identical or only one was taken.
     teach_frames : int
         Frames ``s_goal`` is the mean of (teach by showing, :func:`vsplan.teach.teach_view`).
+    s_goal_ideal : ndarray, shape (N, 2), optional
+        The desired image measured once at the goal without the sensor's and the plant's noise: the detector's
+        systematic offsets from the pinhole projection of the mark centres (a disk's centroid is not its
+        centre's image), which every measurement near the goal shares. None when the plant has no noise.
     """
 
     s_goal: Array
@@ -51,6 +55,7 @@ class CapturedViews:
     image_init: NDArray[np.uint8] | None
     goal_noise_px: float = 0.0
     teach_frames: int = 1
+    s_goal_ideal: Array | None = None
 
     @property
     def n_marks(self) -> int:
@@ -168,6 +173,7 @@ def measure_views(
         scene.robot.set_joint_positions(scene.q_goal)
         plant.reset_tracking()
         taught = teach_view(lambda: measured("desired").features, teach_frames)
+        ideal = _noise_free_observation(plant) if taught.frames > 1 else None
         scene.robot.set_joint_positions(scene.q_init)
         plant.reset_tracking()
         measured("initial")
@@ -180,7 +186,27 @@ def measure_views(
         image_init=out["initial"].image if keep_images else None,
         goal_noise_px=taught.noise_px,
         teach_frames=taught.frames,
+        s_goal_ideal=ideal,
     )
+
+
+def _noise_free_observation(plant: BulletPlant) -> Array | None:
+    """The features (N, 2) px measured once at the current pose without the sensor's and the plant's noise,
+    or None when the plant has none (or a mark is not measured). The plant's state (sensor time, tracks,
+    random streams) is as before: no generator is drawn from."""
+    from vsplan.sim.plant import NoiseSettings
+
+    if plant.sensor is None and not plant.noise.enabled:
+        return None
+    saved = plant.sensor, plant.noise, plant.frames, plant._prev_wMc
+    plant.sensor, plant.noise = None, NoiseSettings()
+    try:
+        plant.reset_tracking()
+        obs = plant.observe()
+    finally:
+        plant.sensor, plant.noise, plant.frames, plant._prev_wMc = saved
+        plant.reset_tracking()
+    return None if obs.lost is not None else np.array(obs.features, dtype=float)
 
 
 def capture_views(
