@@ -154,6 +154,21 @@ class SensorModel:
         low = mu < POISSON_EXACT_BELOW_E
         if np.any(low):
             n[low] = rng.poisson(mu[low]) + self.read_noise_e * rng.standard_normal(int(low.sum()))
+        return self._deliver(n)
+
+    def expose_mean(self, gray: ArrayLike, t: float) -> NDArray[np.uint8]:
+        """The delivered 8-bit image without the photon and read noise: :meth:`expose` with ``n = mu``.
+
+        The detector's systematic offsets in this camera's images (e.g. a disk's centroid against its centre's
+        pinhole image) without its random ones.
+        """
+        g = np.asarray(gray, dtype=np.float32)
+        if g.ndim != 2:
+            raise InvalidInputError(f"sensor input must be a grey image (H, W), got shape {g.shape}")
+        return self._deliver(self.blur(g) * np.float32(self.illumination(t) * self.exposure * self.full_well_e / 255.0))
+
+    def _deliver(self, n: NDArray[np.float32]) -> NDArray[np.uint8]:
+        """Electrons ``n`` (H, W), overwritten, to the delivered image: saturation, gain, rounding, 8 bits."""
         np.minimum(n, np.float32(self.full_well_e), out=n)
         n *= np.float32(self.gain)
         dn = np.clip(np.rint(n, out=n), 0, self.max_dn, out=n)

@@ -10,6 +10,7 @@ backend all capture their views here.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -44,7 +45,7 @@ class CapturedViews:
     teach_frames : int
         Frames ``s_goal`` is the mean of (teach by showing, :func:`vsplan.teach.teach_view`).
     s_goal_ideal : ndarray, shape (N, 2), optional
-        The desired image measured once at the goal without the sensor's and the plant's noise: the detector's
+        The desired image measured once at the goal through the same camera without its noise: the detector's
         systematic offsets from the pinhole projection of the mark centres (a disk's centroid is not its
         centre's image), which every measurement near the goal shares. None when the plant has no noise.
     """
@@ -190,16 +191,32 @@ def measure_views(
     )
 
 
+class _NoiseFreeSensor:
+    """A sensor model's noise-free exposure (:meth:`~vsplan.sim.sensor.SensorModel.expose_mean`), its other
+    attributes the model's."""
+
+    def __init__(self, sensor: SensorModel) -> None:
+        self._sensor = sensor
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._sensor, name)
+
+    def expose(self, gray: Array, t: float, rng: np.random.Generator | None = None) -> NDArray[np.uint8]:
+        """The noise-free delivered image of ``gray`` at ``t`` (``rng`` is not drawn from)."""
+        return self._sensor.expose_mean(gray, t)
+
+
 def _noise_free_observation(plant: BulletPlant) -> Array | None:
-    """The features (N, 2) px measured once at the current pose without the sensor's and the plant's noise,
-    or None when the plant has none (or a mark is not measured). The plant's state (sensor time, tracks,
-    random streams) is as before: no generator is drawn from."""
+    """The features (N, 2) px measured once at the current pose through the same camera without its noise
+    (the sensor's noise-free exposure, no pixel noise), or None when the plant has none (or a mark is not
+    measured). The plant's state (sensor time, tracks, random streams) is as before: no generator is drawn
+    from."""
     from vsplan.sim.plant import NoiseSettings
 
     if plant.sensor is None and not plant.noise.enabled:
         return None
     saved = plant.sensor, plant.noise, plant.frames, plant._prev_wMc
-    plant.sensor, plant.noise = None, NoiseSettings()
+    plant.sensor, plant.noise = None if plant.sensor is None else _NoiseFreeSensor(plant.sensor), NoiseSettings()
     try:
         plant.reset_tracking()
         obs = plant.observe()
