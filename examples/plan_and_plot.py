@@ -3,7 +3,7 @@
     python examples/plan_and_plot.py [--out planned.png] [--show]
 
 The scene is the paper's (sec. 5): four marks on a 15 cm square, 0.4 m in front of the desired camera, the
-initial camera displaced by t = (300, 550, 120) mm, u theta = (28, 78, 147) deg (``vsplan.scenarios``).
+initial camera displaced by t = (300, 550, 120) mm, u theta = (28, 78, 147) deg (``vsplan.cases``).
 Both planners of Mezouar & Chaumette (ICRA 2000) run on the exact image points:
 
 * ``plan_known_target`` (sec. 2): the target model is known, Upsilon = (t, u theta) of the camera;
@@ -24,7 +24,7 @@ import matplotlib
 import numpy as np
 
 from vsplan.planning import PlanResult, plan_known_target, plan_planar_target
-from vsplan.scenarios import paper_case
+from vsplan.cases import paper_case
 
 
 def plan_both(width: int = 640, height: int = 480) -> tuple[PlanResult, PlanResult, object]:

@@ -18,8 +18,9 @@ import sys
 
 import numpy as np
 
+from vsplan.errors import UnreachablePoseError
 from vsplan.geometry import inv_pose, make_pose, matrix_to_rotvec, rotvec_to_matrix
-from vsplan.kinematics import KinematicChain, UnreachablePoseError
+from vsplan.kinematics import KinematicChain
 from vsplan.robot_models import ARM_HAND_EYE, ARMS, resolve_urdf
 from vsplan.sim.scene import ARM_JOINT_MARGIN, paper_camera_poses
 

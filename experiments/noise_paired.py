@@ -18,8 +18,8 @@ import json
 import sys
 from collections import Counter
 
-from vsplan.sweep.config import load_sweep_config
 from vsplan.sweep.report import wilson_interval
+from vsplan.sweep.sweep_config import load_sweep_config
 from vsplan.sweep.trial import run_trial
 
 

@@ -45,8 +45,8 @@ def test_the_visp_peer_runs_ibvs_as_the_law_says():
     sys.path.insert(0, str(BENCH))
     from _visp_peer import build_peer, run_peer
 
+    from vsplan.cases import paper_case
     from vsplan.geometry import make_pose, rotvec_to_matrix
-    from vsplan.scenarios import paper_case
 
     binary, reason = build_peer()
     if binary is None:

@@ -5,13 +5,13 @@ import pytest
 
 from vsplan.camera import (
     Intrinsics,
-    InvalidInputError,
     interaction_matrix,
     interaction_matrix_pixels,
     normalized_to_pixel,
     pixel_to_normalized,
     project_points,
 )
+from vsplan.errors import InvalidInputError
 from vsplan.geometry import integrate_twist, inv_pose, make_pose, rotvec_to_matrix, transform_points
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from vsplan.config import ExperimentConfig
 from vsplan.config_doc import DOC_PATH, field_comments, render
-from vsplan.sweep.config import SweepConfig
+from vsplan.sweep.sweep_config import SweepConfig
 
 
 def test_docs_config_md_is_current():

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from vsplan.config import config_from_dict, config_to_dict, load_config
-from vsplan.sweep.config import load_sweep_config
+from vsplan.sweep.sweep_config import load_sweep_config
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 ALL = sorted(CONFIGS.rglob("*.toml"))

@@ -7,11 +7,11 @@ does is printed (``pytest -s``) and asserted, so a change in behaviour shows up 
 import numpy as np
 import pytest
 
+from vsplan.cases import paper_case
 from vsplan.config import ServoConfig
 from vsplan.control import PBVS, ClassicalIBVS, Servo25D, TrajectoryTrackingIBVS
 from vsplan.geometry import transform_points
 from vsplan.planning import plan_known_target, plan_planar_target
-from vsplan.scenarios import paper_case
 from vsplan.servo.loop import Outcome, ServoSettings, run_servo
 from vsplan.servo.projection import ProjectionPlant
 

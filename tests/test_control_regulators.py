@@ -3,10 +3,11 @@
 import numpy as np
 import pytest
 
-from vsplan.camera import Intrinsics, InvalidInputError, interaction_matrix, pixel_to_normalized
+from vsplan.camera import Intrinsics, interaction_matrix, pixel_to_normalized
+from vsplan.cases import make_case, square_target
 from vsplan.control import PBVS, ClassicalIBVS, Controller, Servo25D, pinv_full_rank
+from vsplan.errors import InvalidInputError
 from vsplan.geometry import inv_pose, make_pose, pose_from_thetau, transform_points
-from vsplan.scenarios import make_case, square_target
 from vsplan.servo.loop import Outcome, ServoSettings, run_servo
 from vsplan.servo.projection import ProjectionPlant
 

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from vsplan.camera import Intrinsics
+from vsplan.cases import make_case, square_target
 from vsplan.control import Servo25D, interaction_matrix_25d
 from vsplan.geometry import (
     integrate_twist,
@@ -14,7 +15,6 @@ from vsplan.geometry import (
     rotvec_to_matrix,
     transform_points,
 )
-from vsplan.scenarios import make_case, square_target
 from vsplan.servo.loop import ServoSettings, run_servo
 from vsplan.servo.projection import ProjectionPlant, project_model
 

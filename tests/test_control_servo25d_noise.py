@@ -15,8 +15,8 @@ from vsplan.homography import PlanarMotion
 from vsplan.servo.loop import Outcome, ServoSettings, run_servo
 from vsplan.servo.projection import ProjectionPlant
 from vsplan.sweep.backends import ProjectionBackend
-from vsplan.sweep.config import load_sweep_config
 from vsplan.sweep.scenarios import draw_scenario
+from vsplan.sweep.sweep_config import load_sweep_config
 
 BROAD = "configs/sweeps/broad_targets.toml"
 

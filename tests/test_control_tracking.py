@@ -6,12 +6,13 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from vsplan.camera import Intrinsics, InvalidInputError, interaction_matrix, pixel_to_normalized
+from vsplan.camera import Intrinsics, interaction_matrix, pixel_to_normalized
+from vsplan.cases import make_case, paper_case, square_target
 from vsplan.control import TrajectoryTrackingIBVS
 from vsplan.control.timing import PathLimits, fastest_point_arc, smooth_path, smoothing_scale, time_path
+from vsplan.errors import InvalidInputError
 from vsplan.geometry import inv_pose, make_pose, pose_from_thetau
 from vsplan.planning import PlanResult, PlanStatus, plan_planar_target
-from vsplan.scenarios import make_case, paper_case, square_target
 from vsplan.servo.loop import Outcome, ServoSettings, run_servo
 from vsplan.servo.projection import ProjectionPlant, straight_line_reference
 
@@ -277,7 +278,7 @@ class _ScaledActuation:
 
 
 def test_integral_carry_is_the_feed_forward_ratio():
-    from vsplan.control.tracking import integral_carry
+    from vsplan.control.trajectory_tracking import integral_carry
 
     f = np.array([[0.0] * 6, [1.0, 0, 0, 0, 0, 2.0], [2.0, 0, 0, 0, 0, 4.0], [0, 3.0, 0, 0, 0, 0], [1.0] * 6])
     rho = integral_carry(f)
@@ -290,7 +291,7 @@ def test_carry_only_shrinks_the_integral_near_rest():
     """The gate of ``integral_carry``: where ``|f_k|`` is below ``beta`` (0.25) of the peak the factor is clipped
     to [0, 1] (a ratio of small feed-forwards must not amplify what the integral holds), elsewhere it is the
     projection ratio; ``min_fraction = 0`` is the ungated carry, and a fraction outside [0, 1] is refused."""
-    from vsplan.control.tracking import CARRY_MIN_FRACTION, integral_carry
+    from vsplan.control.trajectory_tracking import CARRY_MIN_FRACTION, integral_carry
 
     assert CARRY_MIN_FRACTION == 0.25
     mag = np.array([0.01, 0.03, 0.1, 0.2, 0.5, 1.0, 1.0, 0.6, 0.1, -0.05])  # from rest, a reversal at the end
@@ -308,7 +309,7 @@ def test_carry_only_shrinks_the_integral_near_rest():
 
 
 def test_carried_integral_follows_a_changing_feed_forward_error():
-    """``integral_follows_feedforward`` (vsplan.control.tracking.integral_carry): with the camera moving at 0.8 of
+    """``integral_follows_feedforward`` (vsplan.control.trajectory_tracking.integral_carry): with the camera moving at 0.8 of
     the command the feed-forward's error is ``-0.2 f``. While the time law decelerates at its 320 px/s^2 limit
     the plain integral lags the ramp of that error by ``0.2 a / (0.8 lambda_I)`` = 1.11 px (fastest point;
     measured 1.30 px, the error growing by 0.89 px: the PI loop's overshoot); the carried integral scales with the
@@ -420,7 +421,7 @@ def test_the_carry_follows_the_time_law_only():
     224); the default (plain there) converges."""
     from pathlib import Path
 
-    from vsplan.sweep.config import load_sweep_config
+    from vsplan.sweep.sweep_config import load_sweep_config
     from vsplan.sweep.trial import run_trial
 
     s, Z = reference(steps=101, profile="linear")
@@ -447,7 +448,7 @@ def test_the_carry_does_not_grow_an_integral_larger_than_a_feed_forward_error():
     the measurement on the reference (no error), a small integral is carried by ``rho_k``, one as large as the
     feed-forward is kept as it is; the same on the compiled frame and on the reference path (a stale, time-stamped
     measurement)."""
-    from vsplan.control.tracking import CARRY_MAX_INTEGRAL_RATIO
+    from vsplan.control.trajectory_tracking import CARRY_MAX_INTEGRAL_RATIO
 
     assert CARRY_MAX_INTEGRAL_RATIO == 0.5
     s, Z = reference(steps=101, profile="linear")

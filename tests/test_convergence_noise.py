@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 
 from vsplan.camera import Intrinsics
+from vsplan.cases import square_target
 from vsplan.config import ConfigError, ServoConfig
 from vsplan.control import ClassicalIBVS
 from vsplan.errors import InvalidInputError
 from vsplan.geometry import inv_pose, make_pose, rotvec_to_matrix, transform_points
-from vsplan.scenarios import square_target
 from vsplan.servo.loop import NOISE_BAND_SIGMAS, Outcome, ServoSettings, run_servo
 from vsplan.servo.projection import ProjectionPlant, project_model
 from vsplan.teach import teach_view, view_information, view_pose
@@ -152,7 +152,7 @@ def test_rendered_teach_by_showing_measures_the_centroid_noise_and_keeps_a_noise
     """On the PyBullet gantry (320x240): noise-free, two identical frames are measured and the desired image is the
     one-frame capture exactly; with 0.3 px of centroid noise, 25 frames are averaged and the pooled estimate finds
     the noise (measured 0.28 px on a broad_targets trial; 192 degrees of freedom: ~5 % spread)."""
-    from vsplan.sim.plant import NoiseSettings
+    from vsplan.sim.bullet_plant import NoiseSettings
     from vsplan.sim.scene import build_paper_scene
     from vsplan.sim.views import capture_views
 

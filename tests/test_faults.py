@@ -14,11 +14,12 @@ import numpy as np
 import pytest
 from _reliability import ci_config, run_stages
 
-from vsplan.camera import Intrinsics, InvalidInputError
+from vsplan.camera import Intrinsics
+from vsplan.cases import make_case, square_target
 from vsplan.control import ClassicalIBVS
+from vsplan.errors import InvalidInputError
 from vsplan.geometry import inv_pose, make_pose, pose_from_thetau, transform_points
 from vsplan.logging import read_mcap
-from vsplan.scenarios import make_case, square_target
 from vsplan.servo.faults import FaultSettings, FaultyPlant
 from vsplan.servo.loop import Outcome, ServoSettings, run_servo
 from vsplan.servo.projection import ProjectionPlant

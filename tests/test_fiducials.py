@@ -8,10 +8,10 @@ import pytest
 from _photos import marker_to_image_homography, photo_like
 
 from vsplan.camera import Intrinsics, project_points
+from vsplan.cases import square_target
 from vsplan.config import ARUCO_DICTIONARY_SIZES, TargetConfig, config_from_dict
 from vsplan.errors import ConfigError, FiducialNotFoundError, InvalidInputError, TargetNotVisibleError
 from vsplan.geometry import inv_pose, make_pose, transform_points
-from vsplan.scenarios import square_target
 from vsplan.sim.fiducial_target import FiducialTarget
 from vsplan.sim.rendering import Renderer
 from vsplan.sim.scene import look_at, paper_camera_poses
@@ -129,8 +129,8 @@ def test_sweep_marker_targets():
     """A rendered sweep's marker: refused extra marks and occlusion faults; accepted scenes keep every corner
     the margin plus the quiet zone's image inside both images, and every module >= min_disk_axis_px across."""
     from vsplan.camera import image_margin
-    from vsplan.sweep.config import load_sweep_config, sweep_config_from_dict
     from vsplan.sweep.scenarios import clearance_m, draw_scenario, min_disk_axis_px
+    from vsplan.sweep.sweep_config import load_sweep_config, sweep_config_from_dict
 
     base = {"mode": "rendered", "target": {"kind": "aruco"}}
     with pytest.raises(ConfigError, match="extra_marks"):

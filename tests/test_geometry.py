@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
+from vsplan.errors import NotRigidError
 from vsplan.geometry import (
     Lw,
     Lw_inverse,
-    NotRigidError,
     check_rigid,
     integrate_twist,
     inv_pose,

@@ -23,9 +23,9 @@ from vsplan.planning.global_search import Constraints, SearchOptions
 from vsplan.planning.known import KnownTargetModel
 from vsplan.planning.occlusion import occlusion_potential
 from vsplan.sweep.backends import knowledge
-from vsplan.sweep.config import load_sweep_config, sweep_config_from_dict
 from vsplan.sweep.occluders import trial_occluders, with_occluders
 from vsplan.sweep.scenarios import draw_scenario
+from vsplan.sweep.sweep_config import load_sweep_config, sweep_config_from_dict
 
 SWEEP = Path(__file__).resolve().parents[1] / "configs" / "sweeps" / "occluders.toml"
 TRIAL = 9
@@ -133,7 +133,7 @@ def test_no_path_within_the_budget_is_no_path_found_never_a_success():
 
 
 def test_auto_returns_the_field_plan_unchanged_where_the_field_converges():
-    from vsplan.scenarios import paper_case
+    from vsplan.cases import paper_case
 
     case = paper_case()
     args = (case.model_points, case.s_init, case.s_goal, case.intrinsics.K, case.intrinsics.image_size)

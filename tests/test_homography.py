@@ -3,16 +3,10 @@
 import numpy as np
 import pytest
 
-from vsplan.camera import (
-    Intrinsics,
-    PointBehindCameraError,
-    image_margin,
-    pixel_to_normalized,
-    project_points,
-)
+from vsplan.camera import Intrinsics, image_margin, pixel_to_normalized, project_points
+from vsplan.errors import DegenerateGeometryError, PointBehindCameraError
 from vsplan.geometry import inv_pose, make_pose, rotvec_to_matrix, transform_points
 from vsplan.homography import (
-    DegenerateGeometryError,
     candidate_depths,
     check_not_collinear,
     decompose_homography,

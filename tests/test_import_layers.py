@@ -2,7 +2,7 @@
 
 Layers (docs/DESIGN.md, "Layers"), lowest first; a module may import its own layer and the ones below::
 
-    0 base      _types, errors
+    0 base      _types, errors, _numba (the compiled kernels' cache)
     1 math      geometry, camera, homography, scenarios, estimates
     2 math      planning, control, kinematics (URDF chains, numpy)
     3 settings  config (pydantic models of the TOML files, the defaults of the layers above), plant (interface)
@@ -27,8 +27,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1] / "vsplan"
 
 LAYERS: list[tuple[str, ...]] = [
-    ("vsplan", "vsplan._types", "vsplan.errors"),
-    ("vsplan.geometry", "vsplan.camera", "vsplan.homography", "vsplan.scenarios", "vsplan.estimates"),
+    ("vsplan", "vsplan._types", "vsplan.errors", "vsplan._numba"),
+    ("vsplan.geometry", "vsplan.camera", "vsplan.homography", "vsplan.cases", "vsplan.estimates"),
     ("vsplan.planning", "vsplan.control", "vsplan.kinematics"),
     ("vsplan.config", "vsplan.plant", "vsplan.teach"),
     ("vsplan.vision", "vsplan.sim", "vsplan.robot_models"),

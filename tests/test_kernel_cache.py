@@ -1,4 +1,4 @@
-"""The compiled kernels' on-disk cache follows every source it depends on (vsplan/planning/_kernel_cache.py).
+"""The compiled kernels' on-disk cache follows every source it depends on (vsplan/_numba.py).
 
 numba's ``cache=True`` alone keys a function's cached machine code on its own file only: with the same two
 modules as below but without ``key_cache_on_sources``, the edited dependency was ignored (measured: the
@@ -23,7 +23,7 @@ PLANNING = Path(vsplan.__file__).parent / "planning"
 
 LEAF = """
 import sys
-from vsplan.planning._kernel_cache import kernel_jit, key_cache_on_sources
+from vsplan._numba import kernel_jit, key_cache_on_sources
 
 
 @kernel_jit
@@ -36,7 +36,7 @@ key_cache_on_sources(sys.modules[__name__], [])
 
 TOP = """
 import sys
-from vsplan.planning._kernel_cache import kernel_jit, key_cache_on_sources
+from vsplan._numba import kernel_jit, key_cache_on_sources
 from kpkg import leaf
 
 

@@ -9,8 +9,9 @@ import numpy as np
 import pybullet_data
 import pytest
 
+from vsplan.errors import UnreachablePoseError, URDFError
 from vsplan.geometry import make_pose, pose_error, rotvec_to_matrix
-from vsplan.kinematics import KinematicChain, UnreachablePoseError, URDFError, scale_to_velocity_limits
+from vsplan.kinematics import KinematicChain, scale_to_velocity_limits
 from vsplan.sim.robots import load_robot
 from vsplan.sim.world import EARTH_GRAVITY, SimWorld
 

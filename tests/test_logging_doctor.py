@@ -17,10 +17,10 @@ from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, Message
 from mcap.stream_reader import breakup_chunk
 
+from vsplan.errors import LogError, LogExistsError
 from vsplan.logging import foxglove as fox
 from vsplan.logging import schemas as sch
 from vsplan.logging.doctor import RECOVER_METADATA, RecoverResult, doctor, main, recover
-from vsplan.logging.errors import LogError, LogExistsError
 from vsplan.logging.reader import read_mcap, stage_of
 from vsplan.logging.writer import McapLogWriter, partial_path
 

@@ -8,8 +8,8 @@ import foxglove.messages as fm
 import numpy as np
 import pytest
 
+from vsplan.errors import SchemaError
 from vsplan.logging import foxglove as fox
-from vsplan.logging.schemas import SchemaError
 
 
 def _official(msg) -> dict:

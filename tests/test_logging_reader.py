@@ -9,9 +9,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from vsplan.errors import LogError
 from vsplan.logging import foxglove as fox
 from vsplan.logging import schemas as sch
-from vsplan.logging.errors import LogError
 from vsplan.logging.reader import (
     flatten_messages,
     read_mcap,

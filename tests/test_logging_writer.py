@@ -14,9 +14,9 @@ from mcap.reader import make_reader
 from mcap.records import Chunk, Message
 from mcap.stream_reader import StreamReader, breakup_chunk
 
+from vsplan.errors import LogExistsError
 from vsplan.logging import foxglove as fox
 from vsplan.logging import schemas as sch
-from vsplan.logging.errors import LogExistsError
 from vsplan.logging.reader import read_mcap
 from vsplan.logging.writer import (
     ABORT_METADATA,

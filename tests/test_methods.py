@@ -12,10 +12,10 @@ import pandas as pd
 import pytest
 
 from vsplan import methods
+from vsplan.cases import paper_case
 from vsplan.config import PlannerConfig, ServoConfig
 from vsplan.control import ClassicalIBVS, TrajectoryTrackingIBVS
 from vsplan.errors import InvalidInputError
-from vsplan.scenarios import paper_case
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "tests" / "data" / "entry_point_method"

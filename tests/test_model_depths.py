@@ -15,18 +15,18 @@ import numpy as np
 import pytest
 
 from vsplan.camera import Intrinsics, interaction_matrix, project_points
+from vsplan.cases import square_target
 from vsplan.control.base import pinv_full_rank
 from vsplan.control.model_depths import ModelPlaneDepths, is_planar, plane_coordinates
-from vsplan.control.tracking import TrajectoryTrackingIBVS
+from vsplan.control.trajectory_tracking import TrajectoryTrackingIBVS
 from vsplan.errors import InvalidInputError
 from vsplan.geometry import make_pose, rotvec_to_matrix, transform_points
 from vsplan.methods import ControllerInputs, make_controller
 from vsplan.methods import plan as plan_method
-from vsplan.scenarios import square_target
 from vsplan.servo.loop import ServoSettings, run_servo
 from vsplan.sweep.backends import knowledge, make_backend
-from vsplan.sweep.config import load_sweep_config
 from vsplan.sweep.scenarios import draw_scenario
+from vsplan.sweep.sweep_config import load_sweep_config
 from vsplan.sweep.trial import run_method
 
 CONFIG_20 = Path(__file__).resolve().parents[1] / "configs" / "sweeps" / "broad_targets_20pct.toml"

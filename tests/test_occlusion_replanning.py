@@ -15,18 +15,18 @@ import pytest
 from _reliability import ci_config, run_stages
 
 from vsplan.camera import Intrinsics
+from vsplan.cases import make_case, square_target
 from vsplan.config import ServoConfig
 from vsplan.control import TrajectoryTrackingIBVS
 from vsplan.control.replanning import ReplanningTracker
 from vsplan.geometry import inv_pose, make_pose, pose_error, pose_from_thetau
 from vsplan.logging import read_mcap
 from vsplan.planning import plan_known_target
-from vsplan.scenarios import make_case, square_target
 from vsplan.servo.faults import FaultSettings, FaultyPlant
 from vsplan.servo.loop import Outcome, ServoSettings, run_servo
 from vsplan.servo.projection import ProjectionPlant
 from vsplan.vision.blobs import Blob
-from vsplan.vision.tracking import MarkTracker, propagate_affine
+from vsplan.vision.mark_tracking import MarkTracker, propagate_affine
 
 INTR = Intrinsics(800.0, 800.0, 320.0, 240.0, 640, 480)
 K = INTR.K

@@ -7,10 +7,10 @@ from dataclasses import fields
 import numpy as np
 import pytest
 
+from vsplan.cases import paper_case
 from vsplan.errors import StageInputError
 from vsplan.logging import McapLogWriter
 from vsplan.planning import PlanResult, plan_known_target, plan_planar_target
-from vsplan.scenarios import paper_case
 from vsplan.stages.plan_record import PLAN_RECORD, PlanInputs, read_plan, write_plan
 
 CASE = paper_case()

@@ -29,8 +29,8 @@ from vsplan.methods import ControllerInputs, make_controller
 from vsplan.methods import plan as plan_method
 from vsplan.servo.loop import ServoSettings, run_servo
 from vsplan.sweep.backends import knowledge, make_backend
-from vsplan.sweep.config import load_sweep_config
 from vsplan.sweep.scenarios import draw_scenario
+from vsplan.sweep.sweep_config import load_sweep_config
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "sweeps" / "broad_targets.toml"
 K = np.array([[800.0, 0.0, 320.0], [0.0, 800.0, 240.0], [0.0, 0.0, 1.0]])
@@ -198,7 +198,7 @@ def test_the_carry_gate_keeps_the_noisy_wrong_normal_scene(monkeypatch):
     wrong plane's error the integral learned) the marks leave the image before the check switches (measured
     260 px of tracking error, no switch); with the gate (0.25) the check switches and the run converges
     (measured 1.3 px)."""
-    import vsplan.control.tracking as tracking
+    import vsplan.control.trajectory_tracking as tracking
 
     cfg = load_sweep_config(CONFIG, {"methods": ["planned_planar"], "trials": 30, "faults.pixel_noise_px": 0.1,
                                      "servo.tracking_depth": "plan"})  # fmt: skip

@@ -15,15 +15,15 @@ Measured on 200 scenes of seed 2026: known 200/200, planar 200/200 converged in 
 import numpy as np
 
 from vsplan.camera import Intrinsics, image_margin
-from vsplan.geometry import inv_pose, make_pose, rotvec_to_matrix
-from vsplan.planning import plan_known_target, plan_planar_target
-from vsplan.scenarios import (
+from vsplan.cases import (
     PAPER_THETAU_DEG,
     PAPER_TRANSLATION_M,
     initial_pose_from_displacement,
     make_case,
     square_target,
 )
+from vsplan.geometry import inv_pose, make_pose, rotvec_to_matrix
+from vsplan.planning import plan_known_target, plan_planar_target
 
 INTR = Intrinsics(800.0, 800.0, 320.0, 240.0, 640, 480)
 GMI = initial_pose_from_displacement(PAPER_TRANSLATION_M, PAPER_THETAU_DEG)

@@ -20,8 +20,8 @@ from vsplan.methods import plan as plan_method
 from vsplan.planning import plan_known_target, plan_planar_target
 from vsplan.planning.potentials import ImageLimits, mark_clearance_px
 from vsplan.sweep.backends import knowledge
-from vsplan.sweep.config import load_sweep_config
 from vsplan.sweep.scenarios import draw_scenario
+from vsplan.sweep.sweep_config import load_sweep_config
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "sweeps" / "broad_targets_rendered.toml"
 METHODS = ("planned_known", "planned_planar")

@@ -4,12 +4,17 @@ behind the target plane (det H <= 0, which ``cv2.decomposeHomographyMat`` does n
 import numpy as np
 import pytest
 
-from vsplan.camera import InvalidInputError, PointBehindCameraError
+from vsplan.cases import make_case, paper_case
+from vsplan.errors import (
+    CameraBehindPlaneError,
+    DegenerateGeometryError,
+    InvalidInputError,
+    PointBehindCameraError,
+    PointOutsideImageError,
+)
 from vsplan.geometry import make_pose, rotvec_to_matrix
-from vsplan.homography import CameraBehindPlaneError, DegenerateGeometryError, planar_motion_from_images
+from vsplan.homography import planar_motion_from_images
 from vsplan.planning import FAILURE_CLASSES, PlanStatus, failure_class, plan_known_target, plan_planar_target
-from vsplan.planning.inputs import PointOutsideImageError
-from vsplan.scenarios import make_case, paper_case
 
 CASE = paper_case()
 K = CASE.intrinsics.K

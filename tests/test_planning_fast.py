@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from vsplan.camera import image_margin
+from vsplan.cases import make_case, paper_case
 from vsplan.geometry import Lw_inverse, make_pose, rotvec_to_matrix
 from vsplan.homography import planar_motion_from_images
 from vsplan.planning import PlanStatus, fast, plan_known_target, plan_planar_target
@@ -22,7 +23,6 @@ from vsplan.planning.core import PlannerOptions, generate_path, image_rate, repu
 from vsplan.planning.known import KnownTargetModel
 from vsplan.planning.planar import PlanarTargetModel
 from vsplan.planning.potentials import ImageLimits, influence_distances
-from vsplan.scenarios import make_case, paper_case
 
 CASE = paper_case()
 K = CASE.intrinsics.K

@@ -13,6 +13,7 @@ limits of Eq. 3 moved inwards) the same holds: the clearance is a constant of th
 import numpy as np
 import pytest
 
+from vsplan.cases import paper_case
 from vsplan.geometry import matrix_to_rotvec, rotvec_to_matrix
 from vsplan.homography import planar_motion_from_images
 from vsplan.planning.core import repulsive_force
@@ -28,7 +29,6 @@ from vsplan.planning.potentials import (
     repulsive_potential,
     smooth_barrier_term,
 )
-from vsplan.scenarios import paper_case
 
 CASE = paper_case()
 K = CASE.intrinsics.K

@@ -3,12 +3,10 @@
 import numpy as np
 import pytest
 
-from vsplan.camera import InvalidInputError, PointBehindCameraError
+from vsplan.cases import paper_case
+from vsplan.errors import DegenerateGeometryError, InvalidInputError, PointBehindCameraError, PointOutsideImageError
 from vsplan.geometry import make_pose
-from vsplan.homography import DegenerateGeometryError
 from vsplan.planning import plan_known_target, plan_planar_target
-from vsplan.planning.inputs import PointOutsideImageError
-from vsplan.scenarios import paper_case
 
 CASE = paper_case()
 K = CASE.intrinsics.K

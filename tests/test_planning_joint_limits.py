@@ -10,7 +10,7 @@ import numpy as np
 import pybullet_data
 import pytest
 
-from vsplan.camera import InvalidInputError
+from vsplan.errors import InvalidInputError
 from vsplan.geometry import inv_pose, make_pose, matrix_to_rotvec
 from vsplan.kinematics import KinematicChain
 from vsplan.planning.joint_limits import (

@@ -9,6 +9,7 @@ of a silhouette (else ``F_o = 0`` trivially). Measured worst relative error (h =
 import numpy as np
 import pytest
 
+from vsplan.cases import paper_case
 from vsplan.geometry import make_pose
 from vsplan.homography import planar_motion_from_images
 from vsplan.planning.known import KnownTargetModel
@@ -20,7 +21,6 @@ from vsplan.planning.occlusion import (
     point_polygon,
 )
 from vsplan.planning.planar import PlanarTargetModel
-from vsplan.scenarios import paper_case
 
 CASE = paper_case()
 K = CASE.intrinsics.K

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from vsplan.camera import image_margin
+from vsplan.cases import paper_case
 from vsplan.planning import PlanStatus, plan_known_target, plan_planar_target
-from vsplan.scenarios import paper_case
 
 CASE = paper_case()
 K = CASE.intrinsics.K

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from vsplan.camera import Intrinsics
+from vsplan.cases import make_case, paper_case, square_target
 from vsplan.control import ClassicalIBVS, TrajectoryTrackingIBVS
 from vsplan.geometry import inv_pose, make_pose, pose_from_thetau, transform_points
-from vsplan.scenarios import make_case, paper_case, square_target
 from vsplan.servo.loop import Outcome, ServoSettings, run_servo
 from vsplan.servo.projection import ProjectionPlant
 

@@ -3,10 +3,11 @@
 import numpy as np
 import pytest
 
-from vsplan.camera import InvalidInputError, image_margin, project_points
+from vsplan.camera import image_margin, project_points
+from vsplan.cases import paper_case
+from vsplan.errors import InvalidInputError
 from vsplan.geometry import integrate_twist, inv_pose, make_pose, pose_error, transform_points
-from vsplan.scenarios import paper_case
-from vsplan.servo.plant import Plant
+from vsplan.plant import Plant
 from vsplan.servo.projection import ProjectionPlant, project_model, straight_line_reference
 
 CASE = paper_case()

@@ -9,16 +9,19 @@ import pytest
 from pydantic import ValidationError
 
 from vsplan import methods
-from vsplan.camera import InvalidInputError, PointBehindCameraError
 from vsplan.config import PlannerConfig, ServoConfig
-from vsplan.errors import TargetNotVisibleError
+from vsplan.errors import (
+    InvalidInputError,
+    InvalidTargetError,
+    NotRigidError,
+    PointBehindCameraError,
+    PointOutsideImageError,
+    TargetNotVisibleError,
+)
 from vsplan.experiment import plan_from_views, run_experiment
-from vsplan.geometry import NotRigidError
-from vsplan.planning.inputs import PointOutsideImageError
-from vsplan.sim.plant import NoiseSettings
+from vsplan.sim.bullet_plant import NoiseSettings
 from vsplan.sim.robots import UnreachablePoseError
 from vsplan.sim.scene import build_paper_scene
-from vsplan.sim.target import InvalidTargetError
 from vsplan.sim.views import capture_views, check_views, measure_views
 from vsplan.vision.marks import MarkDetectorConfig
 

@@ -17,7 +17,7 @@ from vsplan.experiment import plan_from_views, run_experiment
 from vsplan.geometry import integrate_twist, make_pose, pose_error, rotvec_to_matrix, twist_transform
 from vsplan.methods import BUILTIN_METHODS
 from vsplan.servo.loop import Outcome
-from vsplan.sim.plant import NoiseSettings
+from vsplan.sim.bullet_plant import NoiseSettings
 from vsplan.sim.scene import build_paper_scene
 from vsplan.sim.views import capture_views, make_plant
 

@@ -15,6 +15,7 @@ from dataclasses import fields
 import numpy as np
 import pytest
 
+from vsplan.cases import paper_case
 from vsplan.config import (
     REGULATOR_TIME_S,
     CalibrationErrorConfig,
@@ -28,10 +29,9 @@ from vsplan.config import (
 from vsplan.control import PBVS, ClassicalIBVS, Servo25D, TrajectoryTrackingIBVS
 from vsplan.planning import PlannerOptions
 from vsplan.planning.core import default_alpha
-from vsplan.scenarios import paper_case
 from vsplan.servo.loop import ServoSettings
 from vsplan.sim.scene import build_paper_scene
-from vsplan.sweep.config import SweepConfig, sweep_config_from_dict
+from vsplan.sweep.sweep_config import SweepConfig, sweep_config_from_dict
 
 SHARED_PLANNER_KEYS = {"alpha_px", "barrier", "goal_fraction", "repulsion", "attractive_gain", "repulsive_gain",
                        "step_px", "max_iterations", "stall_window", "occlusion_avoidance", "occlusion_clearance_px",
@@ -173,10 +173,10 @@ def test_the_rendered_supersampling_default_is_one_value():
     view capture (``vsplan.sim.rendering.DEFAULT_SUPERSAMPLE``) and of a sweep's ``[rendered] supersample``: the
     sweep config keeps its own literal (loading it must not import PyBullet), so this test holds them equal."""
     from vsplan.experiment import run_experiment
-    from vsplan.sim.plant import BulletPlant
+    from vsplan.sim.bullet_plant import BulletPlant
     from vsplan.sim.rendering import DEFAULT_SUPERSAMPLE
     from vsplan.sim.views import capture_views
-    from vsplan.sweep.config import RenderedSpec
+    from vsplan.sweep.sweep_config import RenderedSpec
 
     assert DEFAULT_SUPERSAMPLE == 2
     assert RenderedSpec().supersample == DEFAULT_SUPERSAMPLE
@@ -191,10 +191,10 @@ def test_the_roi_rendering_default_is_one_value():
     PyBullet), so this test holds them equal."""
     from vsplan.config import SimConfig
     from vsplan.experiment import run_experiment
-    from vsplan.sim.plant import BulletPlant
+    from vsplan.sim.bullet_plant import BulletPlant
     from vsplan.sim.roi_render import DEFAULT_ROI
     from vsplan.sim.views import make_plant
-    from vsplan.sweep.config import RenderedSpec
+    from vsplan.sweep.sweep_config import RenderedSpec
 
     assert RenderedSpec().roi == SimConfig().roi == DEFAULT_ROI
     for fn in (BulletPlant.__init__, run_experiment, make_plant):

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vsplan.camera import Intrinsics, InvalidInputError, project_points
+from vsplan.camera import Intrinsics, project_points
+from vsplan.errors import InvalidInputError
 from vsplan.geometry import inv_pose, make_pose, transform_points
 from vsplan.sim.occluder import OccluderSpec, SceneOccluders, occluder_vertices
 from vsplan.sim.rendering import Renderer

@@ -12,16 +12,10 @@ import numpy as np
 import pytest
 
 from vsplan.camera import image_margin
-from vsplan.geometry import (
-    NotRigidError,
-    integrate_twist,
-    inv_pose,
-    make_pose,
-    pose_error,
-    pose_from_thetau,
-)
-from vsplan.servo.plant import ActuationResult, Observation
-from vsplan.sim.plant import BulletPlant, NoiseSettings
+from vsplan.errors import NotRigidError
+from vsplan.geometry import integrate_twist, inv_pose, make_pose, pose_error, pose_from_thetau
+from vsplan.plant import ActuationResult, Observation
+from vsplan.sim.bullet_plant import BulletPlant, NoiseSettings
 from vsplan.sim.robots import UnreachablePoseError
 from vsplan.sim.scene import build_paper_scene
 from vsplan.vision.disk_projection import perspective_bias, projected_disk_centroid

@@ -14,7 +14,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vsplan.camera import Intrinsics, InvalidInputError, project_points
+from vsplan.camera import Intrinsics, project_points
+from vsplan.errors import InvalidInputError
 from vsplan.geometry import inv_pose, make_pose, transform_points
 from vsplan.sim.rendering import Renderer, opengl_projection_matrix, optical_to_opengl, supersampled_intrinsics
 from vsplan.sim.scene import look_at
@@ -26,7 +27,7 @@ from vsplan.vision.disk_projection import (
     projected_disk_centroid,
     projected_disk_centroid_numeric,
 )
-from vsplan.vision.tracking import match_to_reference
+from vsplan.vision.mark_tracking import match_to_reference
 
 W, H = 320, 240
 #: Object frame of a plate lying face up on the table (z_o points down, marks seen from above).

@@ -11,7 +11,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vsplan.geometry import NotRigidError, inv_pose, make_pose, matrix_to_rotvec, pose_error, twist_transform
+from vsplan.errors import NotRigidError
+from vsplan.geometry import inv_pose, make_pose, matrix_to_rotvec, pose_error, twist_transform
 from vsplan.sim.robots import Robot, UnreachablePoseError, load_gantry6, load_xarm6
 from vsplan.sim.world import SimWorld
 

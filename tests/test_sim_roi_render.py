@@ -19,8 +19,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vsplan.camera import Intrinsics, InvalidInputError
+from vsplan.camera import Intrinsics
 from vsplan.config import ServoConfig
+from vsplan.errors import InvalidInputError
 from vsplan.experiment import plan_from_views, run_experiment
 from vsplan.geometry import inv_pose, make_pose
 from vsplan.sim.mark_regions import disk_pixel_boxes

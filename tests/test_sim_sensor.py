@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from vsplan.camera import InvalidInputError
 from vsplan.config import ExperimentConfig, SensorConfig
+from vsplan.errors import InvalidInputError
 from vsplan.sim.scene import build_paper_scene
 from vsplan.sim.sensor import SensorModel
 from vsplan.vision.blobs import to_gray
@@ -171,8 +171,8 @@ def test_motion_blur_is_the_image_averaged_over_the_exposure(paper_scene):
     its image averaged over the exposure, so its centroid lies at the mean of the exposure's positions,
     ``d tau / (2 dt)`` behind the frame's (``d`` its image motion over the period; the half-level edges of a
     disk smeared symmetrically do not move, its centroid does)."""
+    from vsplan.vision.mark_tracking import match_to_reference
     from vsplan.vision.marks import detect_marks_startup
-    from vsplan.vision.tracking import match_to_reference
 
     scene = paper_scene
     model = SensorModel(motion_blur_samples=8, exposure_time_s=1.0 / 25.0)

@@ -23,7 +23,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vsplan.camera import Intrinsics, InvalidInputError
+from vsplan.camera import Intrinsics
+from vsplan.errors import InvalidInputError
 from vsplan.geometry import inv_pose, make_pose, transform_points
 from vsplan.sim.mark_regions import DEFAULT_MARGIN_PX, disk_pixel_boxes
 from vsplan.sim.rendering import Renderer, crop_intrinsics
@@ -32,7 +33,7 @@ from vsplan.sim.target import PlanarTarget
 from vsplan.sim.world import SimWorld
 from vsplan.vision.blobs import detect_blobs
 from vsplan.vision.disk_projection import disk_boundary, projected_disk_centroid
-from vsplan.vision.tracking import match_to_reference
+from vsplan.vision.mark_tracking import match_to_reference
 
 W, H = 320, 240
 INTR = Intrinsics(400.0, 400.0, 159.5, 119.5, W, H)
@@ -146,6 +147,6 @@ def test_crop_intrinsics_shift_the_principal_point():
 
 def test_the_sweeps_default_is_the_renderers():
     from vsplan.sim.rendering import DEFAULT_SUPERSAMPLE
-    from vsplan.sweep.config import RenderedSpec
+    from vsplan.sweep.sweep_config import RenderedSpec
 
     assert RenderedSpec().supersample == DEFAULT_SUPERSAMPLE == 2

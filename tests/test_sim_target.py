@@ -5,10 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vsplan.camera import Intrinsics, InvalidInputError
+from vsplan.camera import Intrinsics
+from vsplan.errors import InvalidInputError, InvalidTargetError
 from vsplan.geometry import make_pose
 from vsplan.sim.rendering import Renderer
-from vsplan.sim.target import InvalidTargetError, PlanarTarget, square_marks, validate_marks
+from vsplan.sim.target import PlanarTarget, square_marks, validate_marks
 from vsplan.sim.world import SimWorld
 from vsplan.vision.blobs import detect_blobs
 

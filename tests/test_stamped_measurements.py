@@ -1,6 +1,6 @@
 """Time-stamped measurements (``Observation.frame``): the tracking law moves a stale or late measurement forward
 by the image motion its model predicts for the twists applied since it was taken
-(:meth:`vsplan.control.tracking.TrajectoryTrackingIBVS.twist`, ``measured_at``).
+(:meth:`vsplan.control.trajectory_tracking.TrajectoryTrackingIBVS.twist`, ``measured_at``).
 
 Paper case (known target, exact calibration), projection mode, the registry's planned_known controller with
 the config's defaults, faults injected by :class:`~vsplan.servo.faults.FaultyPlant` (seed 0). "Unstamped" is
@@ -17,9 +17,9 @@ import pytest
 
 from vsplan import methods
 from vsplan.camera import interaction_matrix
+from vsplan.cases import paper_case
 from vsplan.config import PlannerConfig, ServoConfig
 from vsplan.errors import InvalidInputError
-from vsplan.scenarios import paper_case
 from vsplan.servo.faults import FaultSettings, FaultyPlant
 from vsplan.servo.loop import Outcome, ServoSettings, run_servo
 from vsplan.servo.projection import ProjectionPlant

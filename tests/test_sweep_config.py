@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from vsplan.config import ConfigError
-from vsplan.sweep.config import ALL_METHODS, load_sweep_config, sweep_config_from_dict
+from vsplan.sweep.sweep_config import ALL_METHODS, load_sweep_config, sweep_config_from_dict
 
 ROOT = Path(__file__).resolve().parents[1]
 SWEEPS = ROOT / "configs" / "sweeps"

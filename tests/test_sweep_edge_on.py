@@ -17,8 +17,8 @@ import pytest
 
 from vsplan.camera import project_points
 from vsplan.geometry import inv_pose, make_pose, rotvec_to_matrix, transform_points
-from vsplan.sweep.config import load_sweep_config
 from vsplan.sweep.scenarios import REJECTION_REASONS, draw_scenario, min_disk_axis_px
+from vsplan.sweep.sweep_config import load_sweep_config
 from vsplan.vision.disk_projection import disk_boundary, disk_image_semi_axes
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "sweeps" / "broad_targets_rendered.toml"

@@ -6,9 +6,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from vsplan.sweep.config import load_sweep_config
 from vsplan.sweep.report import NOISE_BIN_PX, noise_success, wilson_interval
 from vsplan.sweep.scenarios import draw_scenario
+from vsplan.sweep.sweep_config import load_sweep_config
 
 SWEEPS = Path(__file__).resolve().parents[1] / "configs" / "sweeps"
 #: study -> the sweep whose scenes it shares

@@ -10,9 +10,9 @@ import pytest
 from vsplan.errors import ConfigError
 from vsplan.geometry import inv_pose, matrix_to_rotvec, transform_points
 from vsplan.planning.occlusion import OcclusionPotential
-from vsplan.sweep.config import load_sweep_config, sweep_config_from_dict
 from vsplan.sweep.occluders import OccludingPlant, draw_occluders
 from vsplan.sweep.scenarios import draw_scenario
+from vsplan.sweep.sweep_config import load_sweep_config, sweep_config_from_dict
 from vsplan.sweep.trial import run_trial
 
 SWEEPS = Path(__file__).resolve().parents[1] / "configs" / "sweeps"

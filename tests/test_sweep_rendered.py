@@ -6,10 +6,10 @@ import pandas as pd
 import pytest
 
 from vsplan.sweep.backends import make_backend
-from vsplan.sweep.config import sweep_config_from_dict
 from vsplan.sweep.report import write_report
 from vsplan.sweep.run import run_sweep
 from vsplan.sweep.scenarios import draw_scenario
+from vsplan.sweep.sweep_config import sweep_config_from_dict
 
 TINY = {
     "name": "rendered_tiny",
@@ -77,7 +77,7 @@ def test_an_arm_sweep_plans_with_the_joint_limits():
 
     from vsplan.methods import plan as plan_method
     from vsplan.sweep.backends import knowledge
-    from vsplan.sweep.config import load_sweep_config
+    from vsplan.sweep.sweep_config import load_sweep_config
 
     config = Path(__file__).resolve().parents[1] / "configs" / "sweeps" / "broad_targets_rendered_panda.toml"
     out = {}
@@ -117,7 +117,7 @@ def test_an_arm_sweeps_planner_is_given_the_hand_eye_estimate():
     from pathlib import Path
 
     from vsplan.geometry import pose_error
-    from vsplan.sweep.config import load_sweep_config
+    from vsplan.sweep.sweep_config import load_sweep_config
 
     config = Path(__file__).resolve().parents[1] / "configs" / "sweeps" / "broad_targets_rendered_panda.toml"
     cfg = load_sweep_config(config, {"methods": ["planned_known"], "plan.joint_limit_gain": 1.0,

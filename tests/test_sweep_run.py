@@ -10,10 +10,10 @@ import pytest
 from distributed import LocalCluster
 
 from vsplan.config import ConfigError
-from vsplan.sweep.cli import sweep_main
-from vsplan.sweep.config import sweep_config_from_dict
+from vsplan.sweep.command import sweep_main
 from vsplan.sweep.report import summary_table, wilson_interval
 from vsplan.sweep.run import PARTS_DIR, read_rows, run_sweep
+from vsplan.sweep.sweep_config import sweep_config_from_dict
 from vsplan.sweep.trial import NONDETERMINISTIC_COLUMNS, run_trial, run_trials
 
 SMALL = {

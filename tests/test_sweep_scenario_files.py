@@ -13,18 +13,18 @@ import pandas as pd
 import pytest
 
 from vsplan.config import ConfigError
-from vsplan.sweep.config import load_sweep_config, sweep_config_from_dict
+from vsplan.errors import ScenarioFileError
 from vsplan.sweep.scenarios import (
     INITIAL_COLUMNS,
     SIDE_COLUMN,
     TARGET_COLUMNS,
-    ScenarioFileError,
     camera_plane_side,
     draw_scenario,
     read_scenario_file,
     trial_count,
     write_scenario_file,
 )
+from vsplan.sweep.sweep_config import load_sweep_config, sweep_config_from_dict
 from vsplan.sweep.trial import NONDETERMINISTIC_COLUMNS, run_trial
 
 #: Broad scenes with calibration errors and pixel noise, so the replay must also reproduce those streams.

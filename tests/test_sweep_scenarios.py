@@ -4,10 +4,11 @@ import numpy as np
 import pytest
 
 from vsplan.camera import image_margin
+from vsplan.cases import paper_case
+from vsplan.errors import ScenarioDrawError
 from vsplan.geometry import inv_pose, matrix_to_rotvec, transform_points
-from vsplan.scenarios import paper_case
-from vsplan.sweep.config import sweep_config_from_dict
-from vsplan.sweep.scenarios import ScenarioDrawError, draw_scenario
+from vsplan.sweep.scenarios import draw_scenario
+from vsplan.sweep.sweep_config import sweep_config_from_dict
 
 RANDOM = {
     "displacement": {"rotation_deg": {"range": [90, 180]}, "translation_mm": {"range": [0, 800]}},

@@ -6,12 +6,12 @@ import math
 import numpy as np
 import pytest
 
+from vsplan.cases import paper_case
 from vsplan.geometry import integrate_twist, make_pose, rotvec_to_matrix
 from vsplan.logging import read_mcap
-from vsplan.scenarios import paper_case
 from vsplan.servo.projection import ProjectionPlant
 from vsplan.sweep.backends import HandEyeErrorPlant
-from vsplan.sweep.config import sweep_config_from_dict
+from vsplan.sweep.sweep_config import sweep_config_from_dict
 from vsplan.sweep.trial import NONDETERMINISTIC_COLUMNS, run_trial
 
 PAPER_RANDOM = {"target": {"side_mm": {"range": [150, 200]}, "tilt_deg": {"range": [0, 15]},
@@ -134,8 +134,8 @@ def test_goal_view_pose_error_and_the_rule_against_the_pose_the_desired_image_im
 
     import pandas as pd
 
-    from vsplan.sweep.config import load_sweep_config
     from vsplan.sweep.report import goal_view_timeouts
+    from vsplan.sweep.sweep_config import load_sweep_config
 
     config = Path(__file__).resolve().parents[1] / "configs" / "sweeps" / "broad_targets.toml"
     one = load_sweep_config(config, {"methods": ["planned_planar"], "faults.pixel_noise_px": 0.1, "servo.teach_frames": 1})

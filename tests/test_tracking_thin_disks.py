@@ -27,7 +27,7 @@ from vsplan.sim.scene import look_at
 from vsplan.sim.target import PlanarTarget, square_marks
 from vsplan.sim.world import SimWorld
 from vsplan.vision.blobs import detect_blobs
-from vsplan.vision.tracking import MarkTracker
+from vsplan.vision.mark_tracking import MarkTracker
 
 W, H = 160, 120
 INTR = Intrinsics(400.0, 400.0, 79.5, 59.5, W, H)

@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from vsplan.camera import InvalidInputError
+from vsplan.errors import InvalidInputError
 from vsplan.vision.blobs import BlobDetectorConfig, blob_centroids, detect_blobs
 
 SHIFT = 8  # cv2 drawing with 8 fractional bits

@@ -11,15 +11,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vsplan.camera import Intrinsics, InvalidInputError, project_points
+from vsplan.camera import Intrinsics, project_points
+from vsplan.errors import InvalidInputError
 from vsplan.geometry import inv_pose, make_pose, transform_points
 from vsplan.sim.rendering import Renderer
 from vsplan.sim.sensor import SensorModel
 from vsplan.sim.target import PlanarTarget, square_marks
 from vsplan.sim.world import SimWorld
 from vsplan.vision.blobs import blob_centroids, detect_blobs, to_gray
+from vsplan.vision.mark_tracking import MarkTracker, match_to_reference
 from vsplan.vision.marks import MarkDetectorConfig, detect_mark_at, detect_marks_startup, detect_marks_tracked
-from vsplan.vision.tracking import MarkTracker, match_to_reference
 
 W, H = 320, 240
 INTR = Intrinsics(400.0, 400.0, W / 2, H / 2, W, H)

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vsplan.camera import InvalidInputError
+from vsplan.errors import InvalidInputError
 from vsplan.vision.blobs import Blob
-from vsplan.vision.tracking import MarkTracker, match_to_reference
+from vsplan.vision.mark_tracking import MarkTracker, match_to_reference
 
 REF = np.array([[100.0, 80.0], [220.0, 80.0], [220.0, 180.0], [100.0, 180.0]])
 

@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from vsplan._types import Array
-from vsplan.errors import InvalidInputError, PointBehindCameraError  # noqa: F401  (re-exported under the old name)
+from vsplan.errors import InvalidInputError
 
 
 @dataclass(frozen=True)

@@ -122,7 +122,7 @@ def _one_line(text: str) -> str:
 def _exit_codes(config: Path | None = None):
     """Map exceptions to the documented exit codes with a one-line message on stderr.
 
-    A :class:`~vsplan.stages.common.SceneConfigError` (it names the scene's fields) is prefixed with the
+    A :class:`~vsplan.errors.SceneConfigError` (it names the scene's fields) is prefixed with the
     ``config`` file it comes from.
     """
     try:
@@ -365,7 +365,7 @@ def sweep(
     with Wilson 95% intervals, failure causes), OUT/<figure>.png, OUT/sweep.json (and OUT/logs/).
     """
     with _exit_codes(config):
-        from vsplan.sweep.cli import sweep_main
+        from vsplan.sweep.command import sweep_main
 
         code = sweep_main(config, out, scheduler=scheduler, workers=workers, logs=logs, quiet=quiet)
         if code:

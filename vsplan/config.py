@@ -1,7 +1,7 @@
 """Configuration: pydantic models of the TOML files under ``configs/`` -- the one settings model of vsplan.
 
 An experiment (``vsplan run``, ``configs/paper``) and a sweep (``vsplan sweep``, ``configs/sweeps``,
-:mod:`vsplan.sweep.config`) share the sections defined here, with the same keys, units, validation and
+:mod:`vsplan.sweep.sweep_config`) share the sections defined here, with the same keys, units, validation and
 defaults: ``[camera]`` (:class:`CameraConfig`), the planner (:class:`PlannerConfig`, the experiment's
 ``[plan]`` adds ``method``), the closed loop (:class:`ServoConfig`, the experiment's ``[servo]`` adds
 ``method``), the calibration errors (:class:`CalibrationErrorConfig`) and the faults (:class:`FaultsConfig`).
@@ -25,12 +25,12 @@ from typing import Annotated, Any, Literal, TypeVar
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from vsplan.camera import Intrinsics
+from vsplan.cases import PAPER_THETAU_DEG
 from vsplan.control.base import FINAL_GAIN, REGULATOR_GAIN, TRACKING_GAIN, default_integral_gain
 from vsplan.errors import ConfigError
 from vsplan.planning.core import PlannerOptions, default_alpha
 from vsplan.planning.global_search import SearchOptions
 from vsplan.planning.occlusion import box_vertices, occluder_pose
-from vsplan.scenarios import PAPER_THETAU_DEG
 
 #: The planner's defaults (:class:`vsplan.planning.PlannerOptions`); the config models read theirs from it.
 _PLANNER = PlannerOptions()
@@ -284,7 +284,7 @@ class SensorConfig(_Model):
 class CalibrationErrorConfig(_Model):
     """Errors of what the planners and controllers are told (injected after calibration).
 
-    The sweep's ``[calibrate]`` section has these keys as distributions (:mod:`vsplan.sweep.config`).
+    The sweep's ``[calibrate]`` section has these keys as distributions (:mod:`vsplan.sweep.sweep_config`).
     """
 
     #: Relative error put on fx, fy, u0, v0 (0.2 = the paper's +20 %): the estimate is ``(1 + e)`` times the truth.
@@ -468,7 +468,7 @@ class ServoConfig(_Model):
     #: The integral carried along with the feed-forward, xi_{k+1} = rho_k (xi_k + dt e_k) with
     #: rho_k = f_k . f_{k+1} / ||f_k||^2 where ||f_k|| >= 0.25 of its peak, else only shrinking (0 <= rho <= 1),
     #: and rho_k > 1 only while the integral term is at most half the feed-forward
-    #: (vsplan.control.tracking.integral_carry: the feed-forward's error is linear in it; the Fig. 7 tracking
+    #: (vsplan.control.trajectory_tracking.integral_carry: the feed-forward's error is linear in it; the Fig. 7 tracking
     #: error it gives is in docs/DESIGN.md); false: the plain integral (rho = 1). Default (unset): true with the
     #: time law, false with plan_dt_s (the raw plan's feed-forward keeps the barrier's zig-zag).
     integral_follows_feedforward: bool | None = None

@@ -31,8 +31,7 @@
         ViewError                           the initial or desired image cannot be measured
         UnreachableScenarioError            the rendered robot cannot reach the goal or initial pose
 
-The modules that raise them re-export them under their old names (``vsplan.camera.InvalidInputError``
-is this class), so ``except`` clauses written against either name catch the same errors.
+Every module raises them from here; import them from :mod:`vsplan.errors`.
 """
 
 from __future__ import annotations

@@ -45,7 +45,7 @@ from vsplan.methods import plan as plan_method
 from vsplan.planning import PlanResult
 from vsplan.plant import Plant
 from vsplan.servo.loop import ServoResult, ServoSettings, run_servo
-from vsplan.sim.plant import NoiseSettings
+from vsplan.sim.bullet_plant import NoiseSettings
 from vsplan.sim.rendering import DEFAULT_SUPERSAMPLE
 from vsplan.sim.roi_render import DEFAULT_ROI
 from vsplan.sim.scene import PaperScene
@@ -241,7 +241,7 @@ def run_experiment(
     InvalidInputError
         Unknown method; missing / unconverged / mismatched plan, or a plan given to a regulator;
         invalid ``K_hat`` or ``d_star_hat``; views of the wrong shape. (Fewer than 4 marks is refused when
-        the scene is built: :class:`~vsplan.sim.target.InvalidTargetError`.)
+        the scene is built: :class:`~vsplan.errors.InvalidTargetError`.)
     NotRigidError
         ``eMc_hat`` is not a rigid transform.
     PointBehindCameraError, PointOutsideImageError, TargetNotVisibleError

@@ -17,7 +17,7 @@ from numpy.typing import ArrayLike
 from scipy.spatial.transform import Rotation
 
 from vsplan._types import Array
-from vsplan.errors import NotRigidError  # noqa: F401  (re-exported under the old name)
+from vsplan.errors import NotRigidError
 
 
 def seq_matmul(A: ArrayLike, B: ArrayLike) -> Array:

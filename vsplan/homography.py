@@ -19,8 +19,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from vsplan._types import Array
-from vsplan.camera import PointBehindCameraError, pixel_to_normalized
-from vsplan.errors import CameraBehindPlaneError, DegenerateGeometryError, InvalidInputError  # noqa: F401  (re-exported)
+from vsplan.camera import pixel_to_normalized
+from vsplan.errors import CameraBehindPlaneError, DegenerateGeometryError, InvalidInputError, PointBehindCameraError
 from vsplan.geometry import seq_matmul
 
 _I3 = np.eye(3)

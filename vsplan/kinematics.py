@@ -28,8 +28,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from vsplan._types import Array
-from vsplan.camera import InvalidInputError
-from vsplan.errors import UnreachablePoseError, URDFError  # noqa: F401  (re-exported under the old names)
+from vsplan.errors import InvalidInputError, UnreachablePoseError, URDFError
 from vsplan.geometry import check_rigid, make_pose, matrix_to_rotvec, rotvec_to_matrix
 
 JacobianFrame = Literal["world", "flange", "mixed"]

@@ -2,7 +2,7 @@
 
 Two implementations: :class:`vsplan.servo.projection.ProjectionPlant` (free-flying camera, exact
 projections + noise, no rendering; used by sweeps and fast tests) and
-:class:`vsplan.sim.plant.BulletPlant` (PyBullet eye-in-hand robot, rendered images, blob detection).
+:class:`vsplan.sim.bullet_plant.BulletPlant` (PyBullet eye-in-hand robot, rendered images, blob detection).
 The loop in :mod:`vsplan.servo.loop` only sees this protocol, so both run the same code path. It lives
 below both the simulator and the loop (docs/DESIGN.md, "Layers"); this module imports neither PyBullet
 nor MCAP.

@@ -15,7 +15,7 @@ import numpy as np
 import pybullet_data
 from numpy.typing import ArrayLike
 
-from vsplan.camera import InvalidInputError
+from vsplan.errors import InvalidInputError
 from vsplan.geometry import make_pose, rotvec_to_matrix
 from vsplan.kinematics import KinematicChain
 

@@ -22,8 +22,8 @@ from _report import report
 from vsplan.sim.scene import build_paper_scene
 from vsplan.sim.sensor import SensorModel
 from vsplan.vision.blobs import detect_blobs, to_gray
+from vsplan.vision.mark_tracking import MarkTracker
 from vsplan.vision.marks import detect_marks_startup, detect_marks_tracked
-from vsplan.vision.tracking import MarkTracker
 
 
 def _ms(fn, repeats: int) -> float:

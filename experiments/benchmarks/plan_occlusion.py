@@ -23,11 +23,11 @@ import time
 import numpy as np
 from _report import report
 
+from vsplan.cases import paper_case
 from vsplan.geometry import inv_pose
 from vsplan.planning import plan_known_target, plan_planar_target
 from vsplan.planning.known import KnownTargetModel
 from vsplan.planning.occlusion import box_vertices, occluder_pose, occlusion_potential
-from vsplan.scenarios import paper_case
 
 CASE = paper_case()
 K = CASE.intrinsics.K
@@ -94,9 +94,9 @@ def _global_figures(figures: dict, repeats: int) -> None:
     from pathlib import Path
 
     from vsplan.sweep.backends import knowledge
-    from vsplan.sweep.config import load_sweep_config
     from vsplan.sweep.occluders import trial_occluders, with_occluders
     from vsplan.sweep.scenarios import draw_scenario
+    from vsplan.sweep.sweep_config import load_sweep_config
 
     cfg = load_sweep_config(Path(__file__).resolve().parents[2] / "configs" / "sweeps" / "occluders.toml")
     sc = draw_scenario(cfg, 9)

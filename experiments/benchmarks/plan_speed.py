@@ -1,6 +1,6 @@
 """Speed of the planners on the paper case (sec. 5): fast (compiled) path vs the reference implementation.
 
-Plans the paper case (``vsplan.scenarios.paper_case()``) with both planners (known target, sec. 2; planar
+Plans the paper case (``vsplan.cases.paper_case()``) with both planners (known target, sec. 2; planar
 target, sec. 3) with the library defaults (smooth barrier, alpha 50 px, 1 px steps), and prints per planner:
 
 * warm whole plans (``plan_known_target`` / ``plan_planar_target``: pose or homography estimation, Eq. (1)
@@ -30,13 +30,13 @@ from collections.abc import Callable
 
 import numpy as np
 
+from vsplan.cases import paper_case
 from vsplan.geometry import inv_pose, matrix_to_rotvec
 from vsplan.homography import planar_motion_from_images
 from vsplan.planning import fast, plan_known_target, plan_planar_target
 from vsplan.planning.core import PlannerOptions, generate_path
 from vsplan.planning.known import KnownTargetModel, estimate_pose
 from vsplan.planning.planar import PlanarTargetModel
-from vsplan.scenarios import paper_case
 
 CASE = paper_case()
 K = CASE.intrinsics.K
@@ -47,7 +47,7 @@ COLD_SNIPPET = """
 import json, sys, time
 t0 = time.perf_counter()
 from vsplan.planning import plan_known_target
-from vsplan.scenarios import paper_case
+from vsplan.cases import paper_case
 c = paper_case()
 t1 = time.perf_counter()
 plan = lambda: plan_known_target(c.model_points, c.s_init, c.s_goal, c.intrinsics.K, c.intrinsics.image_size,

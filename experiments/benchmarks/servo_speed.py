@@ -35,9 +35,9 @@ from _visp_peer import MODES, build_peer, run_peer
 
 from vsplan import methods
 from vsplan.camera import interaction_matrix
+from vsplan.cases import paper_case
 from vsplan.config import PlannerConfig, ServoConfig
 from vsplan.control import pinv_full_rank
-from vsplan.scenarios import paper_case
 from vsplan.servo.loop import ServoSettings, run_servo
 from vsplan.servo.projection import ProjectionPlant
 

@@ -29,8 +29,8 @@ from pathlib import Path
 
 from _report import report
 
-from vsplan.sweep.config import load_sweep_config
 from vsplan.sweep.run import run_sweep
+from vsplan.sweep.sweep_config import load_sweep_config
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -13,7 +13,7 @@ from vsplan.control.base import Controller, pinv_full_rank
 from vsplan.control.ibvs import ClassicalIBVS, InteractionModel
 from vsplan.control.pbvs import PBVS
 from vsplan.control.servo25d import Servo25D, interaction_matrix_25d
-from vsplan.control.tracking import TrajectoryTrackingIBVS
+from vsplan.control.trajectory_tracking import TrajectoryTrackingIBVS
 
 __all__ = [
     "PBVS",

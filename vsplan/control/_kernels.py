@@ -4,7 +4,7 @@ Each function is a scalar, loop-level transcription of a readable reference that
 for the common frame (every mark measured, no time stamp) where numpy's per-call cost on (2N, 6) arrays
 dominates:
 
-* :func:`tracking_step`: one frame of :meth:`vsplan.control.tracking.TrajectoryTrackingIBVS.twist`
+* :func:`tracking_step`: one frame of :meth:`vsplan.control.trajectory_tracking.TrajectoryTrackingIBVS.twist`
   (Eq. 14-16 with the integral term): normalization with ``K_hat``, ``e = x - x*_k``, the feedback's
   ``L-hat_k`` (Eq. 4, :func:`interaction_matrix`, reference :func:`vsplan.camera.interaction_matrix`) at the
   depths measured in the image (:func:`model_depths`, reference
@@ -25,7 +25,7 @@ dominates:
 The elementwise arithmetic is the reference's, operation for operation; the matrix products and the 6x6
 and (2N)x(2N) solves are loops where the reference calls BLAS and LAPACK (``dgemv``, ``dgesv``), so the
 results agree to rounding, not bit for bit (``tests/test_control_kernels.py``: ~1e-15 relative on random
-inputs, 1e-12 asserted). The cache is keyed on this file's source (:mod:`vsplan.planning._kernel_cache`).
+inputs, 1e-12 asserted). The cache is keyed on this file's source (:mod:`vsplan._numba`).
 
 This module imports numba (the tracking law imports it when it is built) and neither PyBullet nor MCAP.
 """
@@ -37,7 +37,7 @@ import sys
 
 import numpy as np
 
-from vsplan.planning import _kernel_cache
+from vsplan import _numba as _kernel_cache
 
 _jit = _kernel_cache.kernel_jit
 
@@ -247,7 +247,7 @@ def tracking_step(
               \qquad \boldsymbol{\xi} \leftarrow \boldsymbol{\xi} + \Delta t\, \widehat{\mathbf{L}}_k^+
               (\mathbf{x} - \mathbf{x}^*_k) \qquad (14)-(16)
 
-    :meth:`vsplan.control.tracking.TrajectoryTrackingIBVS.twist` for an unstamped frame (its documented
+    :meth:`vsplan.control.trajectory_tracking.TrajectoryTrackingIBVS.twist` for an unstamped frame (its documented
     compiled counterpart). ``s`` (N, 2) px; ``x = (s - pp) * inv_f`` (``NormalizedCamera.flat``); ``flat_ref``
     (2N,) ``x*_k``; ``P_plan`` (6, 2N) the plan's ``L-hat^+``; ``ff`` (6,) the feed-forward (ignored when not
     ``tracking``: the final phase has none); ``xi`` (6,) the integral; ``lam`` ``lambda`` (1/s) and ``gain_i``
@@ -335,7 +335,7 @@ def tracking_frame(s: np.ndarray, blk: np.ndarray, cst: np.ndarray, xi: np.ndarr
                    depth_mode: int) -> int:  # fmt: skip
     r""":func:`tracking_step` on packed arguments (fewer of them: the per-call cost of a compiled function grows with
     its arguments), then the integral carried with the feed-forward: ``out[12:18] *= carry`` while ``tracking``
-    (:func:`vsplan.control.tracking.integral_carry`; the product numpy gives).
+    (:func:`vsplan.control.trajectory_tracking.integral_carry`; the product numpy gives).
 
     ``blk``: the frame's row of :func:`pack_frame_rows`; ``cst``: :func:`pack_constants`. The other arguments and
     the return value are :func:`tracking_step`'s.
@@ -617,5 +617,5 @@ def warmup() -> float:
     return time.perf_counter() - t0
 
 
-# The compiled code reads only this module and the decorator's options (:mod:`vsplan.planning._kernel_cache`).
+# The compiled code reads only this module and the decorator's options (:mod:`vsplan._numba`).
 _kernel_cache.key_cache_on_sources(sys.modules[__name__], [])

@@ -16,7 +16,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from vsplan._types import Array
-from vsplan.camera import InvalidInputError, validate_K
+from vsplan.camera import validate_K
+from vsplan.errors import InvalidInputError
 
 #: Default gain lambda (1/s) of the regulators (:class:`~vsplan.control.ClassicalIBVS`, :class:`~vsplan.control.PBVS`,
 #: :class:`~vsplan.control.Servo25D`): the one value, which :class:`vsplan.config.ServoConfig` ``gain`` reads (0.5/s:
@@ -76,7 +77,7 @@ def controller_twist(ctl: Any, s: Array, k: int, measured_at: int | None) -> tup
     The one place that decides whether a measurement's time stamp reaches a control law (the loop and the
     wrappers that delegate to a tracker call it). A regulator's reference is constant, so a stamp would change
     nothing there; the tracking law moves a stale measurement forward in time
-    (:meth:`vsplan.control.tracking.TrajectoryTrackingIBVS.twist`).
+    (:meth:`vsplan.control.trajectory_tracking.TrajectoryTrackingIBVS.twist`).
     """
     if measured_at is None or not getattr(ctl, "accepts_stamps", False):
         return ctl.twist(s, k)

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from vsplan.camera import InvalidInputError, interaction_matrix
+from vsplan.camera import interaction_matrix
 from vsplan.control.base import (
     REGULATOR_GAIN,
     Array,
@@ -22,6 +22,7 @@ from vsplan.control.base import (
     check_positive,
     pinv_full_rank,
 )
+from vsplan.errors import InvalidInputError
 
 
 class InteractionModel(StrEnum):

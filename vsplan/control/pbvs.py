@@ -14,8 +14,9 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike
 
-from vsplan.camera import InvalidInputError, validate_K
+from vsplan.camera import validate_K
 from vsplan.control.base import REGULATOR_GAIN, Array, check_features, check_positive
+from vsplan.errors import InvalidInputError
 from vsplan.geometry import check_rigid, fast_matrix_to_rotvec, make_pose
 from vsplan.planning.known import estimate_pose as estimate_pose_refined
 

@@ -29,7 +29,7 @@ import numpy as np
 
 from vsplan._types import Array
 from vsplan.control.base import controller_twist
-from vsplan.control.tracking import TrajectoryTrackingIBVS
+from vsplan.control.trajectory_tracking import TrajectoryTrackingIBVS
 from vsplan.errors import InvalidInputError
 from vsplan.planning.result import PlanResult
 

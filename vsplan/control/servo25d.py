@@ -16,11 +16,10 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike
 
-from vsplan.camera import InvalidInputError, PointBehindCameraError
 from vsplan.control.base import REGULATOR_GAIN, Array, NormalizedCamera, check_features, check_positive
+from vsplan.errors import DegenerateGeometryError, InvalidInputError, PointBehindCameraError
 from vsplan.geometry import Lw, fast_matrix_to_rotvec, rotvec_to_matrix
 from vsplan.homography import (
-    DegenerateGeometryError,
     PlanarMotion,
     candidate_depths,
     choose_motion,

@@ -45,7 +45,7 @@ from scipy.ndimage import gaussian_filter1d
 from scipy.spatial.transform import Rotation
 
 from vsplan._types import Array
-from vsplan.camera import InvalidInputError
+from vsplan.errors import InvalidInputError
 
 #: Relative change of the arc length below which the smoothing scale is accepted (see :func:`smoothing_scale`).
 ARC_RTOL = 0.01

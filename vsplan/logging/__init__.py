@@ -10,8 +10,8 @@ The same messages can be streamed live to Foxglove (:mod:`vsplan.logging.live`).
 This package imports neither PyBullet nor anything of planning or control.
 """
 
+from vsplan.errors import LiveViewError, LogError, LogExistsError, SchemaError
 from vsplan.logging.doctor import DoctorReport, Issue, RecoverResult, doctor, recover
-from vsplan.logging.errors import LogError, LogExistsError
 from vsplan.logging.foxglove import (
     CAMERA_CALIBRATION,
     COMPRESSED_IMAGE,
@@ -28,7 +28,7 @@ from vsplan.logging.foxglove import (
     joint_states_msg,
     poses_in_frame_msg,
 )
-from vsplan.logging.live import DEFAULT_PORT, LiveServer, LiveViewError, live_view
+from vsplan.logging.live import DEFAULT_PORT, LiveServer, live_view
 from vsplan.logging.reader import (
     McapLog,
     flatten_messages,
@@ -44,7 +44,6 @@ from vsplan.logging.schemas import (
     PLAN_STATE,
     SERVO_OUTCOME,
     SERVO_STATE,
-    SchemaError,
     define_record_schema,
     get_schema,
     record_fields_from_example,

@@ -34,7 +34,7 @@ from mcap.records import (
     SummaryOffset,
 )
 
-from vsplan.errors import RecordError  # noqa: F401  (re-exported under the old name)
+from vsplan.errors import RecordError
 
 try:  # lz4 is optional in mcap
     import lz4.frame as _lz4

@@ -57,13 +57,13 @@ from mcap.records import (
 )
 from mcap.writer import CompressionType, IndexType, Writer
 
+from vsplan.errors import LogError, LogExistsError, RecordError
 from vsplan.logging import foxglove as fox
 from vsplan.logging._records import (
     FOOTER_BODY,
     KNOWN_OPCODES,
     MAGIC,
     RECORD_PREFIX,
-    RecordError,
     attachment_crc_ok,
     chunk_data,
     find_next_chunk,
@@ -72,7 +72,6 @@ from vsplan.logging._records import (
     parse_body,
     read_prefix,
 )
-from vsplan.logging.errors import LogError, LogExistsError
 from vsplan.logging.writer import partial_path, publish, vsplan_version
 
 RECOVER_METADATA = "vsplan.recovered"

@@ -17,7 +17,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from vsplan.logging.errors import LogError, LogExistsError
+from vsplan.errors import LogError, LogExistsError
 from vsplan.logging.reader import read_mcap, topic_frame
 
 #: Stage logs of a run directory, in pipeline order (relative paths).

@@ -28,7 +28,8 @@ from google.protobuf.descriptor import FieldDescriptor
 from google.protobuf.message import DecodeError
 from numpy.typing import ArrayLike, NDArray
 
-from vsplan.logging.schemas import SchemaError, time_ns
+from vsplan.errors import SchemaError
+from vsplan.logging.schemas import time_ns
 
 SCHEMA_ENCODING = "protobuf"
 """MCAP schema encoding of the Foxglove-typed channels (the SDK's ``Schema.encoding``)."""

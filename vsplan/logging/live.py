@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 import foxglove
 from foxglove.websocket import ChannelView, Client, ServerListener
 
-from vsplan.errors import LiveViewError  # noqa: F401  (re-exported under the old name)
+from vsplan.errors import LiveViewError
 
 DEFAULT_PORT = 8765
 

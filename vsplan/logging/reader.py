@@ -1,6 +1,6 @@
 """Read vsplan MCAP logs back: messages per topic, metadata, and flat pandas tables.
 
-Every problem with a file is raised as :class:`~vsplan.logging.errors.LogError`, whose message
+Every problem with a file is raised as :class:`~vsplan.errors.LogError`, whose message
 starts with the file's path: missing file, not an MCAP file, truncated or unfinished (no footer:
 typically the ``.partial`` of a killed process), corrupt (CRC or decoding errors), wrong stage.
 Damaged files can be inspected with :func:`vsplan.logging.doctor.doctor` and salvaged with
@@ -39,9 +39,9 @@ from mcap.reader import make_reader
 from mcap.records import Channel, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
+from vsplan.errors import LogError
 from vsplan.logging import foxglove as fox
 from vsplan.logging._records import MAGIC
-from vsplan.logging.errors import LogError
 from vsplan.logging.schemas import field_specs_of_schema
 from vsplan.logging.writer import ABORT_METADATA, RUN_METADATA
 

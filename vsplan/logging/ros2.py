@@ -44,7 +44,7 @@ from typing import Any
 
 import numpy as np
 
-from vsplan.logging.errors import LogError, LogExistsError
+from vsplan.errors import LogError, LogExistsError
 from vsplan.logging.reader import read_mcap
 
 COMMAND_TOPIC = "/servo/command"

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from vsplan.errors import SchemaError  # noqa: F401  (re-exported under the old name)
+from vsplan.errors import SchemaError
 
 SCHEMA_ENCODING = "jsonschema"
 """MCAP schema encoding of every vsplan schema."""

@@ -29,13 +29,12 @@ from typing import IO, Any
 
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, IndexType, Writer
 
+from vsplan.errors import LogExistsError, SchemaError
 from vsplan.logging import foxglove as fox
-from vsplan.logging.errors import LogExistsError
 from vsplan.logging.live import LiveServer, active_live_server
 from vsplan.logging.schemas import (
     MESSAGE_ENCODING,
     SCHEMA_ENCODING,
-    SchemaError,
     encode_message,
     get_schema,
     is_record_schema,

@@ -22,7 +22,7 @@ import sys
 
 import numpy as np
 
-from vsplan.planning import _kernel_cache
+from vsplan import _numba as _kernel_cache
 from vsplan.planning import _so3_kernels as so3
 from vsplan.planning._so3_kernels import lw_inverse, rotvec_to_matrix
 
@@ -423,5 +423,5 @@ def force(
     return force_at(lower, upper, beta, T, Jm, ups, scale, eVc, q, gain, out)
 
 
-# Key the on-disk cache on this file and the rotation kernels it compiles in (:mod:`vsplan.planning._kernel_cache`).
+# Key the on-disk cache on this file and the rotation kernels it compiles in (:mod:`vsplan._numba`).
 _kernel_cache.key_cache_on_sources(sys.modules[__name__], [so3])

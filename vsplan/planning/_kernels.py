@@ -18,7 +18,7 @@ This module imports numba; :mod:`vsplan.planning.fast` imports it lazily, on the
 ``import vsplan.planning`` does not pay for numba. ``cache=True`` stores the machine code in
 ``__pycache__`` (or numba's user-wide cache when that is not writable), so a fresh process loads it instead
 of compiling again; the cache is keyed on the sources of every kernel module and constant it uses
-(:mod:`vsplan.planning._kernel_cache`), so an edit of any of them compiles afresh.
+(:mod:`vsplan._numba`), so an edit of any of them compiles afresh.
 ``error_model="numpy"`` gives IEEE results (inf/nan) for divisions by zero, as numpy
 does in the reference (a point reaching ``Z = 0`` without the barrier). This module imports neither
 PyBullet nor MCAP.
@@ -31,8 +31,8 @@ import sys
 
 import numpy as np
 
+from vsplan import _numba as _kernel_cache
 from vsplan.planning import _joint_limit_kernels as jk
-from vsplan.planning import _kernel_cache
 from vsplan.planning import _so3_kernels as so3
 from vsplan.planning import joint_limits as _joint_limits
 from vsplan.planning import kinds as _kinds
@@ -568,5 +568,5 @@ def generate_path(
 
 
 # The compiled code inlines the joint-limit and rotation kernels and reads constants of ``kinds`` and
-# ``joint_limits``: key its on-disk cache on all of their sources (:mod:`vsplan.planning._kernel_cache`).
+# ``joint_limits``: key its on-disk cache on all of their sources (:mod:`vsplan._numba`).
 _kernel_cache.key_cache_on_sources(sys.modules[__name__], [jk, so3, _joint_limits, _kinds])

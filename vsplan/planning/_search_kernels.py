@@ -17,7 +17,8 @@ import sys
 
 import numpy as np
 
-from vsplan.planning import _kernel_cache, _kernels, occlusion
+from vsplan import _kernels, occlusion
+from vsplan import _numba as _kernel_cache
 from vsplan.planning._kernels import features
 
 _jit = _kernel_cache.kernel_jit
@@ -212,5 +213,5 @@ def _valid(p: np.ndarray, depth: np.ndarray, m_img: float, m_occ: float, image_r
 
 
 # The compiled code inlines the path generator's features (and what they inline) and reads Z_NEAR: key its
-# on-disk cache on those sources (:mod:`vsplan.planning._kernel_cache`).
+# on-disk cache on those sources (:mod:`vsplan._numba`).
 _kernel_cache.key_cache_on_sources(sys.modules[__name__], [_kernels, occlusion])

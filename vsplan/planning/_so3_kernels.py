@@ -19,7 +19,7 @@ import sys
 
 import numpy as np
 
-from vsplan.planning._kernel_cache import kernel_jit, key_cache_on_sources
+from vsplan._numba import kernel_jit, key_cache_on_sources
 
 _jit = kernel_jit
 

@@ -6,8 +6,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from vsplan._types import Array
-from vsplan.camera import InvalidInputError, image_margin, validate_image_size, validate_K
-from vsplan.errors import PointOutsideImageError  # noqa: F401  (re-exported under the old name)
+from vsplan.camera import image_margin, validate_image_size, validate_K
+from vsplan.errors import InvalidInputError, PointOutsideImageError
 from vsplan.homography import check_not_collinear
 
 

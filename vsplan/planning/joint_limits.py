@@ -47,7 +47,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from vsplan._types import Array
-from vsplan.camera import InvalidInputError
+from vsplan.errors import InvalidInputError
 from vsplan.geometry import (
     Lw_inverse,
     check_rigid,

@@ -7,11 +7,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from vsplan._types import Array
-from vsplan.camera import (
-    InvalidInputError,
-    PointBehindCameraError,
-    interaction_matrix_pixels,
-)
+from vsplan.camera import interaction_matrix_pixels
+from vsplan.errors import DegenerateGeometryError, InvalidInputError, PointBehindCameraError
 from vsplan.geometry import (
     M_upsilon,
     check_rigid,
@@ -21,7 +18,6 @@ from vsplan.geometry import (
     rotvec_to_matrix,
     seq_matmul,
 )
-from vsplan.homography import DegenerateGeometryError
 from vsplan.planning.core import PlannerOptions, build_result, stack_poses
 from vsplan.planning.fast import Implementation, check_implementation
 from vsplan.planning.global_search import SearchOptions

@@ -56,7 +56,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from vsplan._types import Array
-from vsplan.camera import InvalidInputError, interaction_matrix
+from vsplan.camera import interaction_matrix
+from vsplan.errors import InvalidInputError
 from vsplan.geometry import Lw_inverse, make_pose, matrix_to_rotvec, rotvec_to_matrix
 
 #: Nearest camera depth (in the planner's translation units) of an occluder vertex that still projects; an

@@ -6,7 +6,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from vsplan._types import Array
-from vsplan.camera import InvalidInputError, interaction_matrix_pixels, pixel_to_normalized
+from vsplan.camera import interaction_matrix_pixels, pixel_to_normalized
+from vsplan.errors import InvalidInputError
 from vsplan.geometry import M_upsilon, matrix_to_rotvec, rotvec_to_matrix, seq_matmul
 from vsplan.homography import homography_from_motion, planar_motion_from_images, rho, transfer_points
 from vsplan.planning.core import PlannerOptions, build_result, stack_poses

@@ -12,7 +12,7 @@ r"""Compiled (numba) per-frame kernels of the rendering-free plant (:class:`vspl
 
 All are bit for bit the float arithmetic of the references (``tests/test_servo_projection.py``); the
 product ``cP = wRc^T (wP - wtc)``, which numpy hands to BLAS, stays numpy's. The cache is keyed on this file's
-source (:mod:`vsplan.planning._kernel_cache`).
+source (:mod:`vsplan._numba`).
 
 This module imports numba (the plant imports it when it is built) and neither PyBullet nor MCAP.
 """
@@ -24,7 +24,7 @@ import sys
 
 import numpy as np
 
-from vsplan.planning import _kernel_cache
+from vsplan import _numba as _kernel_cache
 
 _jit = _kernel_cache.kernel_jit
 
@@ -136,5 +136,5 @@ def warmup() -> float:
     return time.perf_counter() - t0
 
 
-# The compiled code reads only this module and the decorator's options (:mod:`vsplan.planning._kernel_cache`).
+# The compiled code reads only this module and the decorator's options (:mod:`vsplan._numba`).
 _kernel_cache.key_cache_on_sources(sys.modules[__name__], [])

@@ -25,7 +25,7 @@ a camera that is not at the goal.
   observation's ``lost`` reason is suffixed with the injected occlusion, so the run's outcome names it.
   The loop (:func:`vsplan.servo.loop.run_servo`) servos on the marks still measured while they suffice
   (``ServoSettings.max_occlusion_s``, ``min_marks``); the tracker predicts the hidden ones and re-acquires
-  them (:class:`vsplan.vision.tracking.MarkTracker`).
+  them (:class:`vsplan.vision.mark_tracking.MarkTracker`).
 * **Push** (``push_start_s``, ``push_duration_s``, ``push_twist``): during that window the camera screw
   ``push_twist`` (m/s, rad/s, camera frame) is added to the commanded one: a disturbance of the motion
   (the robot is shoved), not of the measurement.
@@ -37,11 +37,11 @@ a camera that is not at the goal.
 
 Every delivered observation carries the frame it was measured at (``Observation.frame``): the tracking law
 moves a stale or late measurement forward by the motion its model predicts for the twists applied since
-(:meth:`vsplan.control.tracking.TrajectoryTrackingIBVS.twist`); the regulators ignore the stamp.
+(:meth:`vsplan.control.trajectory_tracking.TrajectoryTrackingIBVS.twist`); the regulators ignore the stamp.
 
 Order within a frame: target move and occlusion (before measuring) -> measure -> latency -> drop; the push is
 added when the frame's twist is applied. Pixel noise is the
-wrapped plant's own (``NoiseSettings.feature_std_px`` of :class:`~vsplan.sim.plant.BulletPlant`).
+wrapped plant's own (``NoiseSettings.feature_std_px`` of :class:`~vsplan.sim.bullet_plant.BulletPlant`).
 
 This module imports neither PyBullet nor MCAP.
 """
@@ -56,8 +56,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from vsplan.camera import InvalidInputError
 from vsplan.config import FaultsConfig
+from vsplan.errors import InvalidInputError
 from vsplan.plant import ActuationResult, Array, Observation, Plant
 
 #: The faults' defaults (all off): :class:`vsplan.config.FaultsConfig`'s.
@@ -243,7 +243,7 @@ def _default_mover(plant: Any) -> Callable[[Array], None] | None:
 
 
 class FaultyPlant:
-    """A :class:`~vsplan.servo.plant.Plant` that injects the faults of :class:`FaultSettings` into another.
+    """A :class:`~vsplan.plant.Plant` that injects the faults of :class:`FaultSettings` into another.
 
     Parameters
     ----------

@@ -1,6 +1,6 @@
 """A rendering-free plant: a free-flying camera, exact projections of the target model, optional noise.
 
-Used by the fast tests and the Monte-Carlo sweeps; it implements :class:`vsplan.servo.plant.Plant`, so
+Used by the fast tests and the Monte-Carlo sweeps; it implements :class:`vsplan.plant.Plant`, so
 :func:`vsplan.servo.loop.run_servo` drives it exactly like the PyBullet plant. Also: a reference
 generator (straight line in ``Upsilon``, projected through the model) to build planned-like image
 trajectories without the planner.
@@ -15,7 +15,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from vsplan.camera import Intrinsics, InvalidInputError, image_margin, validate_image_size, validate_K
+from vsplan.camera import Intrinsics, image_margin, validate_image_size, validate_K
+from vsplan.cases import PlanningCase
+from vsplan.errors import InvalidInputError
 from vsplan.geometry import (
     check_rigid,
     inv_pose,
@@ -25,7 +27,6 @@ from vsplan.geometry import (
     transform_points,
 )
 from vsplan.plant import ActuationResult, Array, Observation
-from vsplan.scenarios import PlanningCase
 
 #: The (empty) joint state of a free-flying camera, shared by every ActuationResult (read-only).
 _NO_JOINTS = np.zeros(0)
@@ -133,7 +134,7 @@ class ProjectionPlant:
 
     @classmethod
     def from_case(cls, case: PlanningCase, **kwargs: Any) -> ProjectionPlant:
-        """Plant for a :class:`vsplan.scenarios.PlanningCase`: the world is the goal camera frame.
+        """Plant for a :class:`vsplan.cases.PlanningCase`: the world is the goal camera frame.
 
         ``wMo = case.gMo``, the camera starts at ``case.gMi`` (so the goal pose is the identity), with the
         case's true intrinsics; ``kwargs`` go to the constructor (``dt``, ``noise_px``, ``rng``, ...).

@@ -33,7 +33,7 @@ from vsplan.vision.fiducials import MarkerSpec, marker_corners, marker_image
 #: Pixels pulled in around the plate's image when its box is supersampled (rounding and the quad's outline).
 BOX_MARGIN_PX = 2
 
-#: Samples per pixel side the marker's box is rendered with at least (:class:`~vsplan.sim.plant.BulletPlant`):
+#: Samples per pixel side the marker's box is rendered with at least (:class:`~vsplan.sim.bullet_plant.BulletPlant`):
 #: a straight edge box-filtered from 2 x 2 samples has coverages in steps of 1/2 along it, and its fitted
 #: corners moved with the sub-pixel position (0.093 px standard deviation along a slow camera motion, 113 px
 #: marker at 320x240; 0.013 px at 4 x 4, measured; :func:`~vsplan.vision.fiducials.refine_corners_on_edges`).

@@ -17,7 +17,7 @@ import pybullet
 from numpy.typing import ArrayLike
 
 from vsplan._types import Array
-from vsplan.camera import InvalidInputError
+from vsplan.errors import InvalidInputError
 from vsplan.geometry import check_rigid
 from vsplan.planning.occlusion import box_vertices, occluder_pose
 from vsplan.sim.pbutil import pose_to_pos_quat

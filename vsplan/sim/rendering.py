@@ -20,10 +20,11 @@ from numpy.typing import ArrayLike, NDArray
 from pybullet_utils.bullet_client import BulletClient
 
 from vsplan._types import Array
-from vsplan.camera import Intrinsics, InvalidInputError
+from vsplan.camera import Intrinsics
+from vsplan.errors import InvalidInputError
 from vsplan.geometry import check_rigid, inv_pose
 
-#: Default anti-aliasing factor of the rendered pipeline (:class:`vsplan.sim.plant.BulletPlant`, the sweeps'
+#: Default anti-aliasing factor of the rendered pipeline (:class:`vsplan.sim.bullet_plant.BulletPlant`, the sweeps'
 #: ``[rendered] supersample``): each pixel of a mark is the mean of 2 x 2 samples (centroid error
 #: ~0.03 px instead of ~0.10 px for one sample per pixel, ``tests/test_sim_supersampling.py``).
 DEFAULT_SUPERSAMPLE = 2

@@ -26,9 +26,9 @@ import pybullet
 from numpy.typing import ArrayLike
 
 from vsplan._types import Array
-from vsplan.camera import InvalidInputError
+from vsplan.errors import InvalidInputError, UnreachablePoseError
 from vsplan.geometry import check_rigid, matrix_to_rotvec
-from vsplan.kinematics import JacobianFrame, KinematicChain, UnreachablePoseError, scale_to_velocity_limits
+from vsplan.kinematics import JacobianFrame, KinematicChain, scale_to_velocity_limits
 from vsplan.planning.joint_limits import JointLimitPotential, null_space_avoidance
 from vsplan.robot_models import ARMS, ROBOT_NAMES, ArmSpec, gantry6_urdf_path, resolve_urdf
 from vsplan.sim.pbutil import pos_quat_to_pose, pose_to_pos_quat

@@ -24,7 +24,7 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from vsplan.camera import InvalidInputError
+from vsplan.errors import InvalidInputError
 from vsplan.sim.rendering import PixelBox, Renderer
 
 #: Whether the rendered plant renders only the windows around tracked marks (the plant, the pipeline's

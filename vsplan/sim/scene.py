@@ -18,13 +18,13 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from vsplan._types import Array
-from vsplan.camera import Intrinsics, InvalidInputError
+from vsplan.camera import Intrinsics
+from vsplan.cases import initial_pose_from_displacement
 from vsplan.config import default_focal_px
-from vsplan.errors import InvalidTargetError
+from vsplan.errors import InvalidInputError, InvalidTargetError
 from vsplan.geometry import check_rigid, inv_pose, make_pose, rotvec_to_matrix
-from vsplan.scenarios import initial_pose_from_displacement
+from vsplan.sim.bullet_plant import BulletPlant
 from vsplan.sim.fiducial_target import FiducialTarget
-from vsplan.sim.plant import BulletPlant
 from vsplan.sim.robots import ARMS, ROBOT_NAMES, Robot, UnreachablePoseError, load_robot
 from vsplan.sim.target import PlanarTarget, square_marks
 from vsplan.sim.world import EARTH_GRAVITY, SimWorld

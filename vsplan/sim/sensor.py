@@ -5,7 +5,7 @@ rendered grey level ``I`` (0-255, box-filtered over the pixel by the renderer) i
 machine-vision camera delivers:
 
 1. optics: an optional Gaussian defocus blur (``defocus_sigma_px``); motion blur is the plant's (it
-   averages renders along the camera's motion over the exposure, :class:`~vsplan.sim.plant.BulletPlant`);
+   averages renders along the camera's motion over the exposure, :class:`~vsplan.sim.bullet_plant.BulletPlant`);
 2. exposure: the mean number of electrons ``mu = e(t) x_w (I / 255)``, with ``x_w = exposure * full_well``
    the electrons of a rendered white pixel and ``e(t) = 1 + a sin(2 pi t / T)`` an illumination change;
 3. noise: ``n_e ~ Poisson(mu) + N(0, sigma_r^2)`` (photon noise, read noise), clipped to the full well
@@ -31,8 +31,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from vsplan._types import Array
-from vsplan.camera import InvalidInputError
 from vsplan.config import SensorConfig
+from vsplan.errors import InvalidInputError
 
 #: Mean electrons below which the photon noise is drawn from the Poisson law itself (above: its normal
 #: approximation with the same mean and variance).

@@ -22,9 +22,9 @@ import pybullet
 from numpy.typing import ArrayLike
 
 from vsplan._types import Array
-from vsplan.errors import InvalidTargetError  # noqa: F401  (re-exported under the old name)
+from vsplan.cases import square_target
+from vsplan.errors import InvalidTargetError
 from vsplan.geometry import check_rigid, transform_points
-from vsplan.scenarios import square_target
 from vsplan.sim.mark_regions import disk_pixel_boxes
 from vsplan.sim.pbutil import pose_to_pos_quat
 from vsplan.sim.world import SimWorld
@@ -78,7 +78,7 @@ def square_marks(side: float) -> Array:
     """Four disk centres at the corners of a square of ``side`` metres, shape (4, 3).
 
     Order: ``(-s/2, -s/2), (s/2, -s/2), (s/2, s/2), (-s/2, s/2)``, ``z = 0``
-    (:func:`vsplan.scenarios.square_target`).
+    (:func:`vsplan.cases.square_target`).
     """
     return square_target(float(side))
 

@@ -2,7 +2,7 @@
 
 :func:`capture_views` puts the robot at ``q_goal`` and at ``q_init``, renders and measures the marks;
 :func:`check_views` refuses a scene whose cameras do not see every mark, before anything is rendered;
-:func:`make_plant` builds the :class:`~vsplan.sim.plant.BulletPlant` of an experiment from its
+:func:`make_plant` builds the :class:`~vsplan.sim.bullet_plant.BulletPlant` of an experiment from its
 :class:`~vsplan.config.ServoConfig`. The pipeline's plan stage, the servo runner and the rendered sweep
 backend all capture their views here.
 """
@@ -20,7 +20,7 @@ from vsplan.config import ServoConfig
 from vsplan.errors import PointBehindCameraError, PointOutsideImageError, TargetNotVisibleError
 from vsplan.geometry import inv_pose, transform_points
 from vsplan.plant import Observation
-from vsplan.sim.plant import BulletPlant, NoiseSettings
+from vsplan.sim.bullet_plant import BulletPlant, NoiseSettings
 from vsplan.sim.rendering import DEFAULT_SUPERSAMPLE
 from vsplan.sim.roi_render import DEFAULT_ROI
 from vsplan.sim.scene import PaperScene
@@ -194,7 +194,7 @@ def _noise_free_observation(plant: BulletPlant) -> Array | None:
     """The features (N, 2) px measured once at the current pose without the sensor's and the plant's noise,
     or None when the plant has none (or a mark is not measured). The plant's state (sensor time, tracks,
     random streams) is as before: no generator is drawn from."""
-    from vsplan.sim.plant import NoiseSettings
+    from vsplan.sim.bullet_plant import NoiseSettings
 
     if plant.sensor is None and not plant.noise.enabled:
         return None
@@ -274,7 +274,7 @@ def centroid_noise(
 
     The robot is put at ``q`` (default ``q_init``, where a run starts) and left there; a plant of its own
     (:func:`make_plant`) observes ``n_frames`` frames without moving
-    (:meth:`BulletPlant.measure_centroid_noise <vsplan.sim.plant.BulletPlant.measure_centroid_noise>`).
+    (:meth:`BulletPlant.measure_centroid_noise <vsplan.sim.bullet_plant.BulletPlant.measure_centroid_noise>`).
 
     Returns
     -------

@@ -14,7 +14,7 @@ import pybullet_data
 from numpy.typing import ArrayLike
 from pybullet_utils.bullet_client import BulletClient
 
-from vsplan.camera import InvalidInputError
+from vsplan.errors import InvalidInputError
 from vsplan.sim.pbutil import quiet_native_output
 
 #: Standard gravity in the world frame (z up), m/s^2: what a world with dynamic actuation uses.

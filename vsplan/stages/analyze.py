@@ -19,9 +19,10 @@ import numpy as np
 import pandas as pd
 from scipy.spatial.transform import Rotation
 
+from vsplan.errors import OutputExistsError, StageInputError
 from vsplan.logging import McapLogWriter, read_mcap, record_msg, topic_frame
 from vsplan.stages import topics as tp
-from vsplan.stages.common import OutputExistsError, StageInputError, input_log, prepare_output, stage_path
+from vsplan.stages.common import input_log, prepare_output, stage_path
 from vsplan.stages.figures import four_panel_figure, images_figure, sensor_note, trajectories_figure
 from vsplan.stages.records import ANALYSIS_METRICS
 from vsplan.stages.timeline import TIMELINE_METADATA, stage_span, stage_start_s, timeline_metadata

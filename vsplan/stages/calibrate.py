@@ -16,6 +16,7 @@ import numpy as np
 
 from vsplan._types import Array
 from vsplan.config import ExperimentConfig, config_to_dict
+from vsplan.errors import CalibrationError, StageInputError
 from vsplan.estimates import estimated_intrinsics, hand_eye_error, intrinsics_factors, random_unit_vector
 from vsplan.geometry import inv_pose, make_pose, pose_error
 from vsplan.logging import (
@@ -32,10 +33,9 @@ from vsplan.logging import (
 )
 from vsplan.stages import records  # noqa: F401  (declares the record schemas)
 from vsplan.stages import topics as tp
-from vsplan.stages.common import StageInputError, input_log, prepare_output, scene_from_config, stage_seed
+from vsplan.stages.common import input_log, prepare_output, scene_from_config, stage_seed
 from vsplan.stages.timeline import CALIBRATION_VIEW_PERIOD_S, TIMELINE_METADATA, stage_start_s, timeline_metadata
 from vsplan.vision.calibration import (
-    CalibrationError,
     calibrate_hand_eye,
     calibrate_intrinsics,
     chessboard_points,

@@ -14,7 +14,7 @@ import numpy as np
 
 from vsplan._types import Array
 from vsplan.config import ExperimentConfig
-from vsplan.errors import OutputExistsError, SceneConfigError, StageInputError  # noqa: F401  (re-exported)
+from vsplan.errors import OutputExistsError, SceneConfigError, StageInputError
 from vsplan.geometry import check_rigid, make_pose, rotvec_to_matrix
 from vsplan.logging import LogError, require_stage
 
@@ -47,9 +47,9 @@ def _scene_fields(cfg: ExperimentConfig, exc: BaseException) -> str:
 def scene_errors(cfg: ExperimentConfig) -> Iterator[None]:
     """Re-raise the simulator's refusals of the configured scene as :class:`SceneConfigError` naming fields.
 
-    Converted: :class:`~vsplan.sim.target.InvalidTargetError` (collinear or overlapping marks),
-    :class:`~vsplan.sim.robots.UnreachablePoseError`, :class:`~vsplan.camera.PointBehindCameraError`,
-    :class:`~vsplan.planning.inputs.PointOutsideImageError` and
+    Converted: :class:`~vsplan.errors.InvalidTargetError` (collinear or overlapping marks),
+    :class:`~vsplan.errors.UnreachablePoseError`, :class:`~vsplan.errors.PointBehindCameraError`,
+    :class:`~vsplan.errors.PointOutsideImageError` and
     :class:`~vsplan.errors.TargetNotVisibleError` (a mark behind, outside or not detected in the
     initial or desired image).
     """

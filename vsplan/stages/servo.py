@@ -31,6 +31,7 @@ import numpy as np
 
 from vsplan.camera import image_margin, project_points
 from vsplan.config import ExperimentConfig, config_to_dict
+from vsplan.errors import StageInputError
 from vsplan.experiment import run_experiment
 from vsplan.geometry import inv_pose, transform_points
 from vsplan.logging import (
@@ -54,13 +55,13 @@ from vsplan.methods import experiment_method
 from vsplan.plant import Plant
 from vsplan.servo.faults import FaultSettings, FaultyPlant
 from vsplan.servo.loop import ServoResult
-from vsplan.sim.plant import NoiseSettings
+from vsplan.sim.bullet_plant import NoiseSettings
 from vsplan.sim.sensor import SensorModel
 from vsplan.sim.views import CapturedViews, centroid_noise, check_views
 from vsplan.stages import scene3d
 from vsplan.stages import topics as tp
 from vsplan.stages.calibrate import load_calibration
-from vsplan.stages.common import StageInputError, prepare_output, scene_errors, scene_from_config, stage_seed
+from vsplan.stages.common import prepare_output, scene_errors, scene_from_config, stage_seed
 from vsplan.stages.plan import load_plan
 from vsplan.stages.timeline import TIMELINE_METADATA, stage_start_s, timeline_metadata
 

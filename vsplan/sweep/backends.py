@@ -39,9 +39,9 @@ from vsplan.robot_models import ARM_HAND_EYE, ARMS
 from vsplan.servo.faults import FaultSettings, FaultyPlant
 from vsplan.servo.loop import ServoResult, ServoSettings, run_servo
 from vsplan.servo.projection import ProjectionPlant
-from vsplan.sweep.config import SweepConfig
 from vsplan.sweep.occluders import OccludingPlant, trial_occluders, with_occluders
 from vsplan.sweep.scenarios import STREAM_FAULTS, STREAM_NOISE, STREAM_VIEWS, Scenario, clearance_m, trial_generator
+from vsplan.sweep.sweep_config import SweepConfig
 from vsplan.teach import TaughtView, teach_view, view_information, view_pose
 
 #: The rendered camera's sensor noise (``[sensor]``) of trial ``i``: the captured views', each closed-loop run's
@@ -228,7 +228,7 @@ class RenderedBackend:
     """
 
     def __init__(self, cfg: SweepConfig, sc: Scenario) -> None:
-        from vsplan.sim.plant import NoiseSettings
+        from vsplan.sim.bullet_plant import NoiseSettings
         from vsplan.sim.scene import W_R_GOAL, build_scene
         from vsplan.sim.sensor import SensorModel
         from vsplan.vision.fiducials import MarkerSpec
@@ -322,7 +322,7 @@ class RenderedBackend:
         return result, get_method(method).gain_value(self.cfg.servo)
 
     def joint_limits(self) -> JointLimitSettings | None:
-        """With ``plan.joint_limit_gain > 0`` (an arm, :class:`~vsplan.sweep.config.SweepConfig` checks it): the
+        """With ``plan.joint_limit_gain > 0`` (an arm, :class:`~vsplan.sweep.sweep_config.SweepConfig` checks it): the
         robot's chain, its joints at the initial image and the hand-eye *estimate* ``eMc-hat``, as an
         experiment's plan stage gives them (T-RA 2002; :class:`~vsplan.planning.joint_limits.JointLimitSettings`);
         otherwise None (the paper's planner)."""

@@ -17,8 +17,8 @@ from typing import Any
 
 from vsplan.logging import McapLogWriter, define_record_schema
 from vsplan.servo.loop import ServoResult
-from vsplan.sweep.config import SweepConfig
 from vsplan.sweep.scenarios import Scenario
+from vsplan.sweep.sweep_config import SweepConfig
 
 SWEEP_SERVO_STATE = "vsplan.SweepServoState"
 SWEEP_SERVO_OUTCOME = "vsplan.SweepServoOutcome"

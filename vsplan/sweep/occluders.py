@@ -1,4 +1,4 @@
-"""Random occluders in a projection-mode sweep (``[occluders]``, :class:`vsplan.sweep.config.OccludersSpec`).
+"""Random occluders in a projection-mode sweep (``[occluders]``, :class:`vsplan.sweep.sweep_config.OccludersSpec`).
 
 Each occluder is a square plate put where it matters: on the line of sight of a random mark ``j`` from the
 point ``c = (1 - lambda) gti`` of the straight camera path (``lambda`` = ``path_fraction``), at

@@ -24,8 +24,8 @@ import numpy as np
 import pandas as pd
 
 from vsplan.planning import FAILURE_CLASSES
-from vsplan.sweep.config import ALL_METHODS
 from vsplan.sweep.run import SWEEP_FILE, TRIALS_FILE
+from vsplan.sweep.sweep_config import ALL_METHODS
 from vsplan.sweep.trial import INVALID_SCENARIO, OUTCOME_CATEGORIES
 
 #: Target columns the report breaks the success rate down by, with their labels.

@@ -36,8 +36,8 @@ from typing import Any
 import pandas as pd
 
 from vsplan.config import ConfigError
-from vsplan.sweep.config import SweepConfig
 from vsplan.sweep.scenarios import draw_scenario, trial_count
+from vsplan.sweep.sweep_config import SweepConfig
 from vsplan.sweep.trial import run_trials, warm_up
 
 TRIALS_FILE = "trials.parquet"
@@ -278,7 +278,7 @@ def run_sweep(
     ------
     ConfigError
         ``out`` holds another sweep, or the scenario distributions never keep the target in view
-        (:class:`~vsplan.sweep.scenarios.ScenarioDrawError`, checked on trial 0 before any cluster starts).
+        (:class:`~vsplan.errors.ScenarioDrawError`, checked on trial 0 before any cluster starts).
     """
     t_start = time.perf_counter()
     out = Path(out)

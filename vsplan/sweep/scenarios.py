@@ -49,10 +49,10 @@ import pandas as pd
 
 from vsplan._types import Array
 from vsplan.camera import Intrinsics, image_margin
-from vsplan.errors import ScenarioDrawError, ScenarioFileError  # noqa: F401  (re-exported under the old name)
+from vsplan.errors import ScenarioDrawError, ScenarioFileError
 from vsplan.estimates import estimated_intrinsics, hand_eye_error, intrinsics_factors, random_unit_vector
 from vsplan.geometry import inv_pose, make_pose, matrix_to_rotvec, rotvec_to_matrix, transform_points
-from vsplan.sweep.config import SweepConfig
+from vsplan.sweep.sweep_config import SweepConfig
 from vsplan.vision.disk_projection import disk_image_semi_axes
 from vsplan.vision.fiducials import MarkerSpec
 
@@ -116,7 +116,7 @@ class Scenario:
     K_hat : ndarray, shape (3, 3)
         Estimated intrinsics given to planners and controllers.
     intrinsics_error : float
-        The drawn relative error level ``e`` (see :class:`~vsplan.sweep.config.CalibrateSpec`).
+        The drawn relative error level ``e`` (see :class:`~vsplan.sweep.sweep_config.CalibrateSpec`).
     d_star, d_star_hat : float
         True distance of the target plane to the goal camera (m), and its estimate.
     d_star_error : float
@@ -214,7 +214,7 @@ def _rotation_about(axis: Array, angle_rad: float) -> Array:
 
 
 def _marks(cfg: SweepConfig, rng: np.random.Generator, side: float, n_extra: int) -> Array | None:
-    """Square corners (order of :func:`vsplan.scenarios.square_target`) + ``n_extra`` random inner marks."""
+    """Square corners (order of :func:`vsplan.cases.square_target`) + ``n_extra`` random inner marks."""
     h = 0.5 * side
     pts = [(-h, -h), (h, -h), (h, h), (-h, h)]
     sep = cfg.target.separation_m
@@ -532,7 +532,7 @@ def _read_scenario_file(path: str, _mtime_ns: int, _size: int) -> pd.DataFrame:
 
 def _tilt_yaw_deg(gRo: Array) -> tuple[float, float]:
     """``(tilt, yaw)`` (deg) of ``gRo = R_tilt R_z(yaw)`` with ``R_tilt`` about an axis in the image plane
-    (the drawn sweeps' parameterization, :class:`~vsplan.sweep.config.TargetSpec`)."""
+    (the drawn sweeps' parameterization, :class:`~vsplan.sweep.sweep_config.TargetSpec`)."""
     n = gRo[:, 2]
     tilt = float(np.arccos(np.clip(n[2], -1.0, 1.0)))
     axis = np.cross([0.0, 0.0, 1.0], n)

@@ -32,9 +32,9 @@ from vsplan.methods import plan as plan_method
 from vsplan.planning import failure_class
 from vsplan.servo.loop import ServoResult
 from vsplan.sweep.backends import Backend, knowledge, make_backend
-from vsplan.sweep.config import SweepConfig
 from vsplan.sweep.occluders import trial_occluders, with_occluders
 from vsplan.sweep.scenarios import Scenario, draw_scenario
+from vsplan.sweep.sweep_config import SweepConfig
 from vsplan.teach import view_pose
 
 #: Outcome groups of the report; ``planning_failed:*`` and the rest (``error:*``, ``unreachable``,

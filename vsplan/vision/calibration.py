@@ -12,7 +12,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from vsplan._types import Array
-from vsplan.errors import CalibrationError  # noqa: F401  (re-exported under the old name)
+from vsplan.errors import CalibrationError
 from vsplan.geometry import make_pose
 
 

@@ -14,7 +14,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from vsplan._types import Array
-from vsplan.camera import PointBehindCameraError, project_points
+from vsplan.camera import project_points
+from vsplan.errors import PointBehindCameraError
 from vsplan.geometry import transform_points
 
 

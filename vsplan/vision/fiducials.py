@@ -5,7 +5,7 @@ black border one module wide around the bits. :func:`marker_image` draws it
 (``cv2.aruco.generateImageMarker``) inside a white quiet zone. Its four features are the corners of the black
 border, in ``cv2.aruco``'s order (top-left, top-right, bottom-right, bottom-left of the marker's own image);
 :func:`marker_corners` puts them in the object frame so that the marker's image column runs along ``+x_o`` and
-its row along ``+y_o`` -- the order and positions of :func:`vsplan.scenarios.square_target` for a square of the
+its row along ``+y_o`` -- the order and positions of :func:`vsplan.cases.square_target` for a square of the
 marker's side. :func:`detect_marker` finds the marker by its id with ``cv2.aruco.ArucoDetector`` (corner
 refinement ``CORNER_REFINE_SUBPIX``): the id is the correspondence, no matching step. Every failure names
 its cause (:class:`FiducialNotFoundError`).

@@ -19,7 +19,7 @@ background puts the background on the bright side, and one threshold cannot serv
   uneven light); each candidate is then measured by :func:`detect_mark_at` with a window around it, and
   duplicates are merged.
 - :func:`detect_marks_tracked`: the marks of a tracked frame, one window per mark around its prediction
-  (:meth:`vsplan.vision.tracking.MarkTracker.windows`); a mark not found gets the reason.
+  (:meth:`vsplan.vision.mark_tracking.MarkTracker.windows`); a mark not found gets the reason.
 
 Pixel convention of :mod:`vsplan.camera`: pixel ``(row v, column u)`` has its centre at ``(u, v)``.
 This module imports neither PyBullet nor MCAP.
@@ -34,7 +34,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from vsplan._types import Array
-from vsplan.camera import InvalidInputError
+from vsplan.errors import InvalidInputError
 from vsplan.vision.blobs import Blob, _weighted_centroid, to_gray
 
 #: A window grows by this factor (at most ``_GROW_STEPS`` times) while the mark's region reaches its edge.

@@ -35,7 +35,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import linear_sum_assignment
 
 from vsplan._types import Array
-from vsplan.camera import InvalidInputError
+from vsplan.errors import InvalidInputError
 from vsplan.vision.blobs import Blob, blob_centroids
 
 #: Per-mark status values of :class:`TrackResult`.

@@ -1,4 +1,4 @@
-"""``BulletPlant``: the PyBullet eye-in-hand robot as a :class:`vsplan.servo.plant.Plant`.
+"""``BulletPlant``: the PyBullet eye-in-hand robot as a :class:`vsplan.plant.Plant`.
 
 ``observe()`` renders the image at the camera pose ``wMc = wMe @ eMc`` and detects/tracks the marks;
 ``apply_camera_twist(T)`` maps the camera screw to the flange through ``eMc_control`` (the hand-eye
@@ -17,8 +17,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from vsplan._types import Array
-from vsplan.camera import Intrinsics, InvalidInputError, project_points
-from vsplan.errors import FiducialNotFoundError
+from vsplan.camera import Intrinsics, project_points
+from vsplan.errors import FiducialNotFoundError, InvalidInputError
 from vsplan.geometry import (
     check_rigid,
     inv_pose,
@@ -39,8 +39,8 @@ from vsplan.sim.target import PlanarTarget
 from vsplan.sim.world import SimWorld
 from vsplan.vision.blobs import to_gray
 from vsplan.vision.fiducials import MarkerDetector
+from vsplan.vision.mark_tracking import MarkTracker, TrackResult
 from vsplan.vision.marks import MarkDetectorConfig, detect_mark_at, detect_marks_startup, detect_marks_tracked
-from vsplan.vision.tracking import MarkTracker, TrackResult
 
 
 @dataclass(frozen=True)
@@ -74,7 +74,7 @@ class BulletPlant:
     """Eye-in-hand camera on a PyBullet robot, looking at a :class:`PlanarTarget` or a :class:`FiducialTarget`.
 
     Disks are found by per-mark local thresholds (:mod:`vsplan.vision.marks`) and tracked from frame to frame
-    (:class:`~vsplan.vision.tracking.MarkTracker`);
+    (:class:`~vsplan.vision.mark_tracking.MarkTracker`);
     a fiducial marker's corners are found in each frame by its id (:class:`~vsplan.vision.fiducials.MarkerDetector`).
 
     Parameters

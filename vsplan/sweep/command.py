@@ -5,9 +5,9 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from vsplan.sweep.config import load_sweep_config
 from vsplan.sweep.report import summary_table, write_report
 from vsplan.sweep.run import read_rows, run_sweep
+from vsplan.sweep.sweep_config import load_sweep_config
 
 
 def sweep_main(
@@ -23,7 +23,7 @@ def sweep_main(
     Parameters
     ----------
     config : Path
-        Sweep TOML file (:class:`vsplan.sweep.config.SweepConfig`).
+        Sweep TOML file (:class:`vsplan.sweep.sweep_config.SweepConfig`).
     out : Path
         Output directory: ``trials.parquet``, ``summary.md``, figures, ``sweep.json`` (and ``logs/``).
     scheduler : str, optional
@@ -42,7 +42,7 @@ def sweep_main(
 
     Raises
     ------
-    vsplan.config.ConfigError
+    vsplan.errors.ConfigError
         Bad config file, or ``out`` holds a sweep of another config (the CLI exits 2).
     """
     cfg = load_sweep_config(config)

@@ -39,6 +39,7 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import AfterValidator, BaseModel, BeforeValidator, Field, field_validator, model_validator
 
+from vsplan.cases import PAPER_THETAU_DEG, PAPER_TRANSLATION_M
 from vsplan.config import (
     CalibrationErrorConfig,
     CameraConfig,
@@ -55,7 +56,6 @@ from vsplan.config import (
     validate_model,
 )
 from vsplan.methods import BUILTIN_METHODS, method_names
-from vsplan.scenarios import PAPER_THETAU_DEG, PAPER_TRANSLATION_M
 
 #: The built-in methods a sweep can compare, in report order (entry points add theirs, :mod:`vsplan.methods`).
 ALL_METHODS: tuple[str, ...] = tuple(m.name for m in BUILTIN_METHODS)

@@ -76,7 +76,7 @@ def key_cache_on_sources(module: ModuleType, dependencies: Sequence[ModuleType])
             if cache_file is None or not hasattr(cache_file, "_source_stamp"):
                 raise RuntimeError(  # pragma: no cover - numba's cache internals changed
                     f"cannot key numba's cache of {module.__name__}.{obj.py_func.__name__} on its sources "
-                    "(numba's cache internals changed): update vsplan/planning/_kernel_cache.py"
+                    "(numba's cache internals changed): update vsplan/_numba.py"
                 )
             cache_file._source_stamp = ("vsplan-kernel-sources", digest)
     return digest

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from vsplan.camera import InvalidInputError, interaction_matrix
+from vsplan.camera import interaction_matrix
 from vsplan.control.base import (
     FINAL_GAIN,
     TRACKING_GAIN,
@@ -30,6 +30,7 @@ from vsplan.control.base import (
 from vsplan.control.depth_observer import PlaneDepthObserver
 from vsplan.control.model_depths import ModelPlaneDepths
 from vsplan.control.timing import PathLimits, TimedPath, smooth_path, time_path
+from vsplan.errors import InvalidInputError
 from vsplan.planning.result import PlanResult
 
 #: Smallest singular value of the measured marks' ``L-hat``, relative to its largest, accepted as rank 6.
