@@ -30,8 +30,9 @@ def hand_eye() -> np.ndarray:
     return ARM_HAND_EYE.copy()
 
 
-def path_margin(chain: KinematicChain, home: np.ndarray, wMe_goal: np.ndarray, wMe_init: np.ndarray,
-                n: int = 60) -> tuple[float, np.ndarray, np.ndarray]:
+def path_margin(
+    chain: KinematicChain, home: np.ndarray, wMe_goal: np.ndarray, wMe_init: np.ndarray, n: int = 60
+) -> tuple[float, np.ndarray, np.ndarray]:
     """Minimum joint margin (rad) along the interpolated path; the goal and initial configurations."""
     q_goal = chain.ik(wMe_goal, q0=home, margin=ARM_JOINT_MARGIN, n_random_starts=4)
     q_init = chain.ik(wMe_init, q0=q_goal, margin=ARM_JOINT_MARGIN, n_random_starts=4)
@@ -59,14 +60,22 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for x in np.arange(-0.7, 0.5 + 1e-9, args.step):
         for y in np.arange(-0.3, 1.1 + 1e-9, args.step):
-            chain = KinematicChain.from_urdf(resolve_urdf(spec.urdf), spec.flange_link,
-                                             base_pose=make_pose(np.eye(3), [x, y, 0.0]), name=spec.name)
+            chain = KinematicChain.from_urdf(
+                resolve_urdf(spec.urdf), spec.flange_link, base_pose=make_pose(np.eye(3), [x, y, 0.0]), name=spec.name
+            )
             try:
                 m, qg, qi = path_margin(chain, home, wMc_goal @ eMc_inv, wMc_init @ eMc_inv)
             except UnreachablePoseError:
                 continue
-            rows.append({"x": round(float(x), 3), "y": round(float(y), 3), "min_margin_rad": round(m, 4),
-                         "q_goal": np.round(qg, 3).tolist(), "q_init": np.round(qi, 3).tolist()})
+            rows.append(
+                {
+                    "x": round(float(x), 3),
+                    "y": round(float(y), 3),
+                    "min_margin_rad": round(m, 4),
+                    "q_goal": np.round(qg, 3).tolist(),
+                    "q_init": np.round(qi, 3).tolist(),
+                }
+            )
     rows.sort(key=lambda r: -r["min_margin_rad"])
     if args.json:
         print(json.dumps({"robot": args.robot, "reachable_bases": len(rows), "best": rows[:5]}))

@@ -34,7 +34,10 @@ def run_case(config: Path, run_dir: Path) -> tuple[str, int, float, str]:
     env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
     proc = subprocess.run(
         [sys.executable, "-m", "vsplan", "run", "--config", str(config), "--out", str(run_dir), "--force", "--quiet"],
-        capture_output=True, text=True, env=env, check=False,
+        capture_output=True,
+        text=True,
+        env=env,
+        check=False,
     )
     return config.stem, proc.returncode, time.perf_counter() - t0, (proc.stderr or "")[-2000:]
 
@@ -156,8 +159,9 @@ def main(argv: list[str] | None = None) -> int:
     if failed:
         lines += ["", "Cases that did not run: " + ", ".join(n for n, _, _ in failed)]
     (args.figures / "summary.md").write_text("\n".join(lines) + "\n")
-    (args.figures / "summary.json").write_text(json.dumps({"cases": rows, **extra, "total_wall_time_s": total},
-                                                          indent=2, default=str) + "\n")
+    (args.figures / "summary.json").write_text(
+        json.dumps({"cases": rows, **extra, "total_wall_time_s": total}, indent=2, default=str) + "\n"
+    )
     print("\n".join(lines))
     return 1 if failed else 0
 

@@ -49,8 +49,12 @@ class Section:
 
 def _sweep(name: str, title: str) -> Section:
     out = f"sweeps/{name}"
-    return Section(f"sweep_{name}", title,
-                   f"vsplan sweep --config configs/sweeps/{name}.toml --out {out} --workers 1", f"{out}/summary.md")
+    return Section(
+        f"sweep_{name}",
+        title,
+        f"vsplan sweep --config configs/sweeps/{name}.toml --out {out} --workers 1",
+        f"{out}/summary.md",
+    )
 
 
 def _bench(script: str, title: str) -> Section:
@@ -58,9 +62,18 @@ def _bench(script: str, title: str) -> Section:
 
 
 SECTIONS: tuple[Section, ...] = (
-    Section("paper", "The paper's cases (sec. 5)", "make reproduce-figures", "figures/summary.md",
-            ("figures/fig5_known_target.png", "figures/fig6_planar.png", "figures/fig7_planar_20pct_error.png",
-             "figures/fig4c_planned.png")),
+    Section(
+        "paper",
+        "The paper's cases (sec. 5)",
+        "make reproduce-figures",
+        "figures/summary.md",
+        (
+            "figures/fig5_known_target.png",
+            "figures/fig6_planar.png",
+            "figures/fig7_planar_20pct_error.png",
+            "figures/fig4c_planned.png",
+        ),
+    ),
     Section("robots", "Real arms: xArm6 and Franka Panda", "make reproduce-figures", "figures/robots/summary.md"),
     Section("faults", "Faults on the paper's case", "python experiments/fault_table.py"),
     _sweep("paper_random_targets", "Sweep: the paper's displacement, random targets (projection)"),
@@ -138,6 +151,7 @@ _IMAGE = re.compile(r"!\[([^\]]*)\]\(([^)\s]+)\)")
 def rebase_images(body: str, file: Path) -> str:
     """``file``'s image links made relative to ``docs/``; an image the repository does not track (a sweep's
     figures outside the tree, or not committed) is left out, so the page never links a missing file."""
+
     def link(m: re.Match[str]) -> str:
         target = (file.parent / m.group(2)).resolve()
         if not target.is_relative_to(ROOT) or not _git("ls-files", str(target.relative_to(ROOT))):
@@ -155,15 +169,21 @@ def file_body(file: Path) -> str:
     return rebase_images(body, file)
 
 
-def render_section(section: Section, body: str | None, commit: str | None, command: str | None,
-                   source: str | None = None) -> str:
+def render_section(
+    section: Section, body: str | None, commit: str | None, command: str | None, source: str | None = None
+) -> str:
     """The section's text between (and including) its markers; ``source``: the file the body was read from."""
     head = [begin_marker(section.name), f"## {section.title}", ""]
     if body is None:
-        head += [f"Not generated on this tree yet: commit `none`, command `{section.command}`"
-                 + (f" (then `python experiments/results_doc.py --section {section.name} --file {section.file}`)."
-                    if section.file else f" (`python experiments/results_doc.py --section {section.name} --run`)."),
-                 f"The 0.1.0 release's measurement is in [{ARCHIVE}]({ARCHIVE})."]
+        head += [
+            f"Not generated on this tree yet: commit `none`, command `{section.command}`"
+            + (
+                f" (then `python experiments/results_doc.py --section {section.name} --file {section.file}`)."
+                if section.file
+                else f" (`python experiments/results_doc.py --section {section.name} --run`)."
+            ),
+            f"The 0.1.0 release's measurement is in [{ARCHIVE}]({ARCHIVE}).",
+        ]
     else:
         origin = f" (from `{source}`)" if source else ""
         head += [f"Generated at commit `{commit}` by `{command}`{origin}.", ""]
@@ -180,7 +200,7 @@ def replace_section(doc: str, section: Section, text: str) -> str:
     if b in doc:
         i, j = doc.index(b), doc.index(e) + len(e)
         return doc[:i] + text + doc[j:]
-    later = [s for s in SECTIONS[SECTIONS.index(section) + 1:] if begin_marker(s.name) in doc]
+    later = [s for s in SECTIONS[SECTIONS.index(section) + 1 :] if begin_marker(s.name) in doc]
     if later:
         i = doc.index(begin_marker(later[0].name))
         return doc[:i] + text + "\n\n" + doc[i:]
@@ -197,8 +217,14 @@ def _load(path: Path) -> str:
     return path.read_text() if path.exists() else _HEADER.format(archive=ARCHIVE)
 
 
-def write_section(name: str, body: str | None, commit: str | None, command: str | None,
-                  path: Path = RESULTS_DOC, source: str | None = None) -> None:
+def write_section(
+    name: str,
+    body: str | None,
+    commit: str | None,
+    command: str | None,
+    path: Path = RESULTS_DOC,
+    source: str | None = None,
+) -> None:
     """Replace section ``name`` of ``path`` (created with the page's header if missing)."""
     if name not in BY_NAME:
         raise SectionError(f"unknown section {name!r}; registered: {', '.join(BY_NAME)}")
@@ -224,8 +250,10 @@ HEADLINE_END = "<!-- results:headline end -->"
 
 #: The paper's claims (sec. 5) and the cases of figures/summary.json that test them.
 CLAIMS: tuple[tuple[str, tuple[str, ...]], ...] = (
-    ("Classical IBVS (L at s, s* or their mean) fails on this displacement", ("ibvs_current", "ibvs_desired",
-                                                                              "ibvs_mean")),
+    (
+        "Classical IBVS (L at s, s* or their mean) fails on this displacement",
+        ("ibvs_current", "ibvs_desired", "ibvs_mean"),
+    ),
     ("PBVS fails on it too", ("pbvs",)),
     ("Without the barrier the planned features leave the image (Fig. 4c)", ("fig4c_no_repulsion",)),
     ("The planned path of a known target is followed to the goal (Fig. 5)", ("fig5_known_target",)),
@@ -236,8 +264,10 @@ CLAIMS: tuple[tuple[str, tuple[str, ...]], ...] = (
 
 def _outcome(m: dict) -> str:
     if m["outcome"] == "converged":
-        text = (f"converged in {m['iterations']} frames, {m['final_translation_error_mm']:.2f} mm / "
-                f"{m['final_rotation_error_deg']:.3f} deg from the goal")
+        text = (
+            f"converged in {m['iterations']} frames, {m['final_translation_error_mm']:.2f} mm / "
+            f"{m['final_rotation_error_deg']:.3f} deg from the goal"
+        )
     else:
         text = f"{m['outcome']} after {m['iterations']} frames"
     if m.get("max_tracking_error_px") is not None:
@@ -255,12 +285,20 @@ def headline_table(summary: dict, commit: str) -> str:
         for i, name in enumerate(n for n in names if n in cases):
             rows.append(f"| {claim if i == 0 else ''} | `{name}` | {_outcome(cases[name])} |")
     if "fig6_fig7_planned_max_distance_px" in summary:
-        rows.append(f"| The planned trajectories hardly depend on the calibration error (H1, sec. 3.2) | "
-                    f"Fig. 6 vs Fig. 7 plans | {summary['fig6_fig7_planned_max_distance_px']:.1f} px apart at most, "
-                    f"along point paths up to {summary['fig6_planned_longest_point_path_px']:.0f} px |")
-    return "\n".join([*rows, "", f"Generated from `figures/summary.json` (commit `{commit}`, `make reproduce-figures`) "
-                      "by `python experiments/results_doc.py --headline`; every case in "
-                      "[docs/results.md](docs/results.md)."])
+        rows.append(
+            f"| The planned trajectories hardly depend on the calibration error (H1, sec. 3.2) | "
+            f"Fig. 6 vs Fig. 7 plans | {summary['fig6_fig7_planned_max_distance_px']:.1f} px apart at most, "
+            f"along point paths up to {summary['fig6_planned_longest_point_path_px']:.0f} px |"
+        )
+    return "\n".join(
+        [
+            *rows,
+            "",
+            f"Generated from `figures/summary.json` (commit `{commit}`, `make reproduce-figures`) "
+            "by `python experiments/results_doc.py --headline`; every case in "
+            "[docs/results.md](docs/results.md).",
+        ]
+    )
 
 
 def write_headline(summary_json: Path = ROOT / "figures" / "summary.json", readme: Path = README) -> None:

@@ -23,8 +23,14 @@ from vsplan.stages.plan import run_plan
 from vsplan.stages.servo import run_servo_stage
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs" / "robots"
-SMALL = {"camera.width": 320, "camera.height": 240, "camera.fx": 400.0, "camera.fy": 400.0,
-         "calibrate.source": "ground_truth", "logging.image_every": 0}
+SMALL = {
+    "camera.width": 320,
+    "camera.height": 240,
+    "camera.fx": 400.0,
+    "camera.fy": 400.0,
+    "calibrate.source": "ground_truth",
+    "logging.image_every": 0,
+}
 #: Smallest joint-limit margin (rad) measured over the run and along the plan, per case (analyze's metrics). The
 #: test asks for half of each: room for other paths of the same case, not for one that grazes a limit.
 MEASURED_MARGIN_RAD = {"xarm6_fig5": (0.896, 0.898), "panda_fig7": (0.581, 0.271)}
@@ -50,7 +56,9 @@ def test_arm_converges_in_closed_loop_with_dynamics_inside_its_joint_limits(case
     assert len(q) > 100 and q.shape[1] == chain.n_dof and np.all(q > chain.lower) and np.all(q < chain.upper)
 
 
-@pytest.mark.parametrize(("case", "outcome"), [("xarm6_no_joint_limits", "joint_limit"), ("xarm6_joint_limits", "converged")])
+@pytest.mark.parametrize(
+    ("case", "outcome"), [("xarm6_no_joint_limits", "joint_limit"), ("xarm6_joint_limits", "converged")]
+)
 def test_the_joint_limit_pair_at_ci_size(case, outcome, tmp_path):
     """Without the joint-limit potential the paper's plan drives the xArm6's elbow (joint 3) into its upper limit
     and the servo stops there; with it the plan keeps every joint >= 0.3 rad inside and the run converges

@@ -24,7 +24,9 @@ def random_scene(rng, n=5):
 def test_interaction_matrix_matches_finite_differences_of_projections(seed):
     """s(t) of fixed world points seen by a camera moving at screw T: ds/dt = L T (Eq. 4), rel. 1e-6."""
     rng = np.random.default_rng(seed)
-    K = Intrinsics(rng.uniform(300, 1000), rng.uniform(300, 1000), rng.uniform(100, 500), rng.uniform(100, 400), 640, 480).K
+    K = Intrinsics(
+        rng.uniform(300, 1000), rng.uniform(300, 1000), rng.uniform(100, 500), rng.uniform(100, 400), 640, 480
+    ).K
     cP = random_scene(rng)
     T = rng.normal(size=6)
     h = 1e-6

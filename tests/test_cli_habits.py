@@ -22,8 +22,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _vsplan(*args: str, cwd: Path = ROOT) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "vsplan", *args], capture_output=True, text=True, timeout=600,
-                          cwd=cwd)
+    return subprocess.run([sys.executable, "-m", "vsplan", *args], capture_output=True, text=True, timeout=600, cwd=cwd)
 
 
 def _commands() -> list[str]:
@@ -79,11 +78,11 @@ def test_exit_0_results_on_stdout_progress_on_stderr_and_quiet_silences_progress
     # rounded: "final error 0.208 px", not 0.20755997323925293 (measured on this case)
     final = re.search(r"final error (\S+) px", loud.stdout).group(1)
     assert len(final.replace("0.", "").replace(".", "")) <= 3, loud.stdout
-    servo = _vsplan("servo", "--config", str(ROOT / "configs/small/planned_planar.toml"), "--out", str(run),
-                    "--force")
+    servo = _vsplan("servo", "--config", str(ROOT / "configs/small/planned_planar.toml"), "--out", str(run), "--force")
     assert servo.returncode == 0 and servo.stdout.startswith("servo: converged")
-    quiet_servo = _vsplan("servo", "--config", str(ROOT / "configs/small/planned_planar.toml"), "--out", str(run),
-                          "--force", "-q")
+    quiet_servo = _vsplan(
+        "servo", "--config", str(ROOT / "configs/small/planned_planar.toml"), "--out", str(run), "--force", "-q"
+    )
     assert quiet_servo.stdout == servo.stdout and quiet_servo.stderr == ""
     inspect = _vsplan("inspect", str(run / "servo.mcap"))
     assert inspect.returncode == 0 and "/servo/state" in inspect.stdout and inspect.stderr == ""
@@ -115,7 +114,9 @@ def _one_chunk_log(path: Path) -> None:
     with McapLogWriter(path, stage="test", flush_interval_s=100.0) as log:
         for i in range(10):
             img = rng.integers(0, 255, (24, 32, 3), dtype=np.uint8)
-            log.write("/servo/camera/image", fox.COMPRESSED_IMAGE, i * 0.04, fox.compressed_image_msg(i * 0.04, "c", img))
+            log.write(
+                "/servo/camera/image", fox.COMPRESSED_IMAGE, i * 0.04, fox.compressed_image_msg(i * 0.04, "c", img)
+            )
 
 
 def test_recover_that_recovers_nothing_says_so_and_exits_1(tmp_path: Path) -> None:
@@ -160,8 +161,11 @@ def test_enum_values_survive_toml_and_old_names_are_refused_naming_the_new(tmp_p
     assert _parse_overrides(["servo.ibvs_depth=true_depth"], None) == {"servo.ibvs_depth": "true_depth"}
     assert load_config(cfg_path, {"servo.ibvs_depth": "true_depth"}).servo.ibvs_depth == "true_depth"
     assert load_config(cfg_path, {"calibrate.source": "ground_truth"}).calibrate.source == "ground_truth"
-    for key, old, new in (("servo.ibvs_depth", "true", "true_depth"), ("servo.ibvs_depth", "desired", "estimated"),
-                          ("calibrate.source", "true", "ground_truth")):
+    for key, old, new in (
+        ("servo.ibvs_depth", "true", "true_depth"),
+        ("servo.ibvs_depth", "desired", "estimated"),
+        ("calibrate.source", "true", "ground_truth"),
+    ):
         with pytest.raises(ConfigError, match=f"was renamed '{new}'"):
             load_config(cfg_path, _parse_overrides([f"{key}={old}"], None))  # `true` arrives as a TOML boolean
     res = _vsplan("plan", "--config", str(cfg_path), "--out", str(tmp_path), "--set", "servo.ibvs_depth=true")
@@ -196,7 +200,11 @@ def test_plan_reports_progress_from_0_to_its_steps(small_planar_run: Path, tmp_p
     run = tmp_path / "run"
     shutil.copytree(small_planar_run, run)
     calls: list[tuple[int, int]] = []
-    p = run_plan(load_config(ROOT / "configs/small/planned_planar.toml"), run, force=True,
-                 progress=lambda k, n: calls.append((k, n)))
+    p = run_plan(
+        load_config(ROOT / "configs/small/planned_planar.toml"),
+        run,
+        force=True,
+        progress=lambda k, n: calls.append((k, n)),
+    )
     assert calls[0] == (0, p.plan.steps) and calls[-1] == (p.plan.steps, p.plan.steps)
     assert [k for k, _ in calls] == sorted(k for k, _ in calls)

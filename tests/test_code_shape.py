@@ -57,16 +57,22 @@ def docstring_lengths(path: Path) -> list[tuple[str, int]]:
 
 def test_the_measure_counts_a_body_without_its_docstring(tmp_path):
     src = tmp_path / "m.py"
-    src.write_text('def f():\n    """Doc\n\n    more.\n    """\n    a = 1\n    return a\n\n\nclass C:\n'
-                   '    def g(self):\n        pass\n')
+    src.write_text(
+        'def f():\n    """Doc\n\n    more.\n    """\n    a = 1\n    return a\n\n\nclass C:\n'
+        "    def g(self):\n        pass\n"
+    )
     assert function_lengths(src) == [("f", 1, 2), ("C.g", 11, 1)]
     assert docstring_lengths(src) == [("f", 3)]
 
 
 def test_no_function_longer_than_80_lines_outside_the_kernels():
-    long = [f"{p.relative_to(ROOT)}:{line} {name} ({n} lines)"
-            for p in _sources() if p.name != "_kernels.py"
-            for name, line, n in function_lengths(p) if n > MAX_FUNCTION_LINES]
+    long = [
+        f"{p.relative_to(ROOT)}:{line} {name} ({n} lines)"
+        for p in _sources()
+        if p.name != "_kernels.py"
+        for name, line, n in function_lengths(p)
+        if n > MAX_FUNCTION_LINES
+    ]
     assert long == [], "split these functions:\n" + "\n".join(long)
 
 
@@ -80,6 +86,10 @@ def test_no_module_basename_twice():
 
 
 def test_no_docstring_longer_than_60_lines():
-    long = [f"{p.relative_to(ROOT)} {name} ({n} lines)"
-            for p in _sources() for name, n in docstring_lengths(p) if n > MAX_DOCSTRING_LINES]
+    long = [
+        f"{p.relative_to(ROOT)} {name} ({n} lines)"
+        for p in _sources()
+        for name, n in docstring_lengths(p)
+        if n > MAX_DOCSTRING_LINES
+    ]
     assert long == [], "shorten these docstrings (history goes to docs/DESIGN.md or CHANGELOG.md):\n" + "\n".join(long)

@@ -43,7 +43,7 @@ def test_load_config_file_errors(tmp_path):
 
 def test_overrides_apply_and_are_validated(tmp_path):
     f = tmp_path / "c.toml"
-    f.write_text('[servo]\ntracking_gain = 0.5\n')
+    f.write_text("[servo]\ntracking_gain = 0.5\n")
     cfg = load_config(f, {"servo.tracking_gain": 0.3, "seed": 4})
     assert cfg.servo.tracking_gain == 0.3 and cfg.seed == 4
     with pytest.raises(ConfigError, match=r"servo\.tracking_gain"):

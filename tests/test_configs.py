@@ -29,8 +29,17 @@ def test_the_glob_finds_the_shipped_configs():
     dirs = {p.parent.name for p in ALL}
     assert {"paper", "small", "ci", "sweeps"} <= dirs
     paper = {p.stem for p in ALL if p.parent.name == "paper"}
-    nine = {"fig4c_no_repulsion", "fig5_known_target", "fig6_planar", "fig7_planar_20pct_error", "ibvs_current",
-            "ibvs_desired", "ibvs_mean", "pbvs", "vs25d"}
+    nine = {
+        "fig4c_no_repulsion",
+        "fig5_known_target",
+        "fig6_planar",
+        "fig7_planar_20pct_error",
+        "ibvs_current",
+        "ibvs_desired",
+        "ibvs_mean",
+        "pbvs",
+        "vs25d",
+    }
     assert nine <= paper, nine - paper  # the paper's nine cases, plus the occluder cases of issue 13
     assert len(SWEEPS) >= 5
 

@@ -102,8 +102,11 @@ def test_planned_method_known_target_keeps_the_target_in_view_and_converges():
     plan = plan_known_target(CASE.model_points, CASE.s_init, CASE.s_goal, K, SIZE)
     assert plan.converged, plan.message
     for ff in ("backward", "forward"):
-        r = run(lambda p, ff=ff: TrajectoryTrackingIBVS.from_plan(
-            plan, K, DT, feedforward=ff, lam=LAM, lam_final=1.5, integral_gain=LAM_I, limits=LIMITS))
+        r = run(
+            lambda p, ff=ff: TrajectoryTrackingIBVS.from_plan(
+                plan, K, DT, feedforward=ff, lam=LAM, lam_final=1.5, integral_gain=LAM_I, limits=LIMITS
+            )
+        )
         describe(f"planned + tracking IBVS (feed-forward {ff})", r)
         print(f"   max tracking error {r.metrics.max_tracking_error_px:.2f} px")
         assert r.converged, r.message
@@ -129,9 +132,19 @@ def test_planned_method_planar_target_with_20_percent_errors():
     assert plan.converged, plan.message
     errs = {}
     for li in (0.0, LAM_I):
-        r = run(lambda p, li=li: TrajectoryTrackingIBVS.from_plan(
-            plan, K_hat, DT, d_star_hat=d_hat, lam=LAM, lam_final=1.5, feedforward="forward", integral_gain=li,
-            limits=LIMITS))
+        r = run(
+            lambda p, li=li: TrajectoryTrackingIBVS.from_plan(
+                plan,
+                K_hat,
+                DT,
+                d_star_hat=d_hat,
+                lam=LAM,
+                lam_final=1.5,
+                feedforward="forward",
+                integral_gain=li,
+                limits=LIMITS,
+            )
+        )
         describe(f"planar plan + tracking, 20 % errors, lambda_I = {li}", r)
         print(f"   max tracking error {r.metrics.max_tracking_error_px:.2f} px")
         assert r.converged, r.message

@@ -137,15 +137,18 @@ def test_smoothing_removes_the_barrier_zigzag_of_the_paper_plan():
     """DESIGN.md: the paper barrier's path zig-zags (step-by-step arc ~2-3.6x the arc sampled every 50 steps)."""
     case = paper_case()
     # Eq. (3) as printed (the default smooth barrier has no zig-zag: its raw and smoothed arcs agree)
-    plan = plan_planar_target(case.s_init, case.s_goal, case.intrinsics.K, case.intrinsics.image_size, case.d_star,
-                              barrier="paper")
+    plan = plan_planar_target(
+        case.s_init, case.s_goal, case.intrinsics.K, case.intrinsics.image_size, case.d_star, barrier="paper"
+    )
     sm = smooth_path(plan.features, plan.reference_depths(case.d_star), plan.gMk)
     raw = fastest_point_arc(plan.features)[-1]
     idx = np.unique(np.r_[np.arange(0, plan.steps, 50), plan.steps - 1])
     coarse = fastest_point_arc(plan.features[idx])[-1]
     smooth = fastest_point_arc(sm.features)[-1]
-    print(f"\nsigma {sm.sigma_steps} steps: arc {raw:.0f} px raw, {smooth:.0f} px smoothed, {coarse:.0f} px every 50 steps;"
-          f" max deviation {sm.max_deviation_px:.2f} px")
+    print(
+        f"\nsigma {sm.sigma_steps} steps: arc {raw:.0f} px raw, {smooth:.0f} px smoothed, {coarse:.0f} px every 50 steps;"
+        f" max deviation {sm.max_deviation_px:.2f} px"
+    )
     # measured: 1606 px raw, 803 px smoothed, 753 px every 50 steps (which also cuts the path's bends);
     # deviation 1.31 px, the zig-zag's own amplitude
     assert raw > 1.8 * smooth
@@ -228,7 +231,9 @@ def test_integral_action_removes_the_lag_of_a_wrong_feed_forward():
 
 def test_integral_is_reset_and_dropped_after_the_reference():
     s, Z = reference(steps=21, profile="linear")
-    ctl = TrajectoryTrackingIBVS(s, Z, K, DT, lam=2.0, lam_final=0.5, integral_gain=1.0, limits=PathLimits(100.0, 200.0))
+    ctl = TrajectoryTrackingIBVS(
+        s, Z, K, DT, lam=2.0, lam_final=0.5, integral_gain=1.0, limits=PathLimits(100.0, 200.0)
+    )
     meas = ctl.s_ref[0] + 2.0
     T0, i0 = ctl.twist(meas, 0)
     T1, i1 = ctl.twist(meas, 0)  # same input: the integral has grown by dt * e
@@ -239,7 +244,9 @@ def test_integral_is_reset_and_dropped_after_the_reference():
     _, info = ctl.twist(meas, ctl.K_end + 1)  # the final phase starts from a zero integral
     assert info["phase"] == "final" and not np.any(info["integral"])
     _, info = ctl.twist(meas, ctl.K_end + 2)
-    np.testing.assert_allclose(info["integral"], -(0.5 / 2.0) ** 2 * DT * (ctl.L_pinv[-1] @ info["error"]), rtol=1e-12)
+    np.testing.assert_allclose(
+        info["integral"], -((0.5 / 2.0) ** 2) * DT * (ctl.L_pinv[-1] @ info["error"]), rtol=1e-12
+    )
 
 
 def _fit_pose(res, wMc, n_out, iterations=10):
@@ -334,8 +341,10 @@ def test_carried_integral_follows_a_changing_feed_forward_error():
             rise = float(np.nanmax(trk[decel]) - trk[decel[0]])  # growth of the error while decelerating
             res[carry, gain] = (float(np.nanmax(trk[decel])), float(np.nanmax(trk[: ctl.K_end + 1])),
                                 float(np.linalg.norm(last)), rise)  # fmt: skip
-    print(f"\ndecelerating, 0.8 actuation: plain {res[False, 0.8][0]:.2f} px, carried {res[True, 0.8][0]:.2f} px; "
-          f"exact: {res[False, 1.0][1]:.3f} / {res[True, 1.0][1]:.3f} px")
+    print(
+        f"\ndecelerating, 0.8 actuation: plain {res[False, 0.8][0]:.2f} px, carried {res[True, 0.8][0]:.2f} px; "
+        f"exact: {res[False, 1.0][1]:.3f} / {res[True, 1.0][1]:.3f} px"
+    )
     predicted = 0.2 * 320.0 / (0.8 * 72.0)  # ramp of the feed-forward error over the integral gain (px)
     assert 0.9 * predicted < res[False, 0.8][0] < 1.4 * predicted  # measured 1.29 px against 1.11 px
     # while decelerating the plain integral's error grows (measured by 0.89 px), the carried one's does not (0.00)
@@ -391,7 +400,14 @@ def _fig7_decomposition(carry):
     ref = ctl.s_ref[k]
     fit = _fit_pose(lambda c: (image(c) - ref).ravel(), r.record["wMc"][k], 8)
     eq = _fit_pose(lambda c: pinv[k] @ ((image(c) - ref) / K_hat[0, 0]).ravel(), fit, 6)
-    return float(trk[k]), k, ctl.K_end, worst(image(fit), ref), worst(image(eq), ref), worst(r.record["s"][k], image(eq))
+    return (
+        float(trk[k]),
+        k,
+        ctl.K_end,
+        worst(image(fit), ref),
+        worst(image(eq), ref),
+        worst(r.record["s"][k], image(eq)),
+    )
 
 
 def test_fig7_maximum_tracking_error_is_the_h1_floor_plus_the_lag_the_carried_integral_leaves():
@@ -403,7 +419,9 @@ def test_fig7_maximum_tracking_error_is_the_h1_floor_plus_the_lag_the_carried_in
     turn at frames 100-110. Carried: 4.94 px at frame 119, floor 4.47 px, equilibrium 4.74 px, lag 0.76 px (the
     three are distances of the worst mark, not additive)."""
     plain, carried = _fig7_decomposition(False), _fig7_decomposition(True)
-    print("\n(max px, frame, K_end, floor, equilibrium, lag): plain", np.round(plain, 2), "carried", np.round(carried, 2))
+    print(
+        "\n(max px, frame, K_end, floor, equilibrium, lag): plain", np.round(plain, 2), "carried", np.round(carried, 2)
+    )
     for _err, k, k_end, floor, at_eq, _lag in (plain, carried):
         assert 0.6 * k_end < k < k_end  # late in the path, while tracking (measured 121 / 119 of 151)
         assert 4.2 < floor < 4.6  # measured 4.34 / 4.47 px: the part no controller removes

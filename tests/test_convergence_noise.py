@@ -46,8 +46,15 @@ def _rest_run(side, dist, sigma, seed, *, rule="noise", s_ref_offset_px=0.0, max
         st = ServoSettings(taught.s_goal, np.eye(4), max_time_s=max_time_s)
     else:
         gMv = view_pose(oP, taught.s_goal, INTR.K, gMo)
-        st = ServoSettings(taught.s_goal, np.eye(4), max_time_s=max_time_s, noise_px=sigma, teach_frames=taught.frames,
-                           wMc_view=gMv, view_information=view_information(oP, INTR.K, inv_pose(gMv) @ gMo))
+        st = ServoSettings(
+            taught.s_goal,
+            np.eye(4),
+            max_time_s=max_time_s,
+            noise_px=sigma,
+            teach_frames=taught.frames,
+            wMc_view=gMv,
+            view_information=view_information(oP, INTR.K, inv_pose(gMv) @ gMo),
+        )
     return run_servo(plant, ctl, st), st
 
 
@@ -156,7 +163,9 @@ def test_rendered_teach_by_showing_measures_the_centroid_noise_and_keeps_a_noise
     from vsplan.sim.scene import build_paper_scene
     from vsplan.sim.views import capture_views
 
-    with build_paper_scene(320, 240, robot="gantry", translation=[0.01, -0.01, 0.02], thetau_deg=[2.0, -2.0, 5.0]) as sc:
+    with build_paper_scene(
+        320, 240, robot="gantry", translation=[0.01, -0.01, 0.02], thetau_deg=[2.0, -2.0, 5.0]
+    ) as sc:
         once = capture_views(sc, keep_images=False)
         taught = capture_views(sc, keep_images=False, teach_frames=25)
         assert taught.teach_frames == 2 and taught.goal_noise_px == 0.0

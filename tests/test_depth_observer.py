@@ -61,7 +61,9 @@ def test_transition_jacobian_matches_finite_differences():
     J = obs.transition_jacobian(w, T)
     h = 1e-6
     J_fd = np.column_stack([(obs.transition(w + h * e, T) - obs.transition(w - h * e, T)) / (2 * h) for e in np.eye(3)])
-    np.testing.assert_allclose(J, J_fd, atol=1e-8)  # measured 1.3e-10 (quadratic model: central FD exact up to rounding)
+    np.testing.assert_allclose(
+        J, J_fd, atol=1e-8
+    )  # measured 1.3e-10 (quadratic model: central FD exact up to rounding)
 
 
 def test_plane_model_follows_the_camera_motion():
@@ -83,7 +85,7 @@ def test_measurement_matrix_gives_the_translational_flow():
     X = _plane_points(n, d)
     x = X[:, :2] / X[:, 2:]
     v = np.array([0.1, -0.2, 0.05])
-    flow = (interaction_matrix(x, X[:, 2]) @ np.concatenate((v, np.zeros(3))))
+    flow = interaction_matrix(x, X[:, 2]) @ np.concatenate((v, np.zeros(3)))
     D = PlaneDepthObserver.measurement_matrix(x, v)
     np.testing.assert_allclose(D @ (n / d), flow, atol=1e-12)  # measured 3e-17
 

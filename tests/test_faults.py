@@ -26,8 +26,12 @@ from vsplan.servo.projection import ProjectionPlant
 
 INTR = Intrinsics(400.0, 400.0, 160.0, 120.0, 320, 240)
 GMO = make_pose(np.eye(3), [0.0, 0.0, 0.4])
-GMI = GMO @ pose_from_thetau([0, 0, 0], np.deg2rad([5.0, -4.0, 12.0])) @ inv_pose(GMO) @ make_pose(
-    np.eye(3), [0.02, -0.01, -0.03])
+GMI = (
+    GMO
+    @ pose_from_thetau([0, 0, 0], np.deg2rad([5.0, -4.0, 12.0]))
+    @ inv_pose(GMO)
+    @ make_pose(np.eye(3), [0.02, -0.01, -0.03])
+)
 CASE = make_case(INTR, square_target(0.15), GMO, GMI)
 Z_GOAL = transform_points(CASE.gMo, CASE.model_points)[:, 2]
 TWIST = np.array([0.01, -0.005, 0.002, 0.01, 0.0, 0.02])
@@ -104,8 +108,11 @@ def test_an_occluded_run_ends_feature_lost_at_the_occlusion():
 @pytest.mark.parametrize(
     ("settings", "frame"),
     # measured convergence frames (clean run: 123); +/-3 frames, ~2.5 % of the run
-    [(FaultSettings(drop_fraction=0.3), 122), (FaultSettings(latency_frames=1), 118),
-     (FaultSettings(latency_frames=4), 102)],
+    [
+        (FaultSettings(drop_fraction=0.3), 122),
+        (FaultSettings(latency_frames=1), 118),
+        (FaultSettings(latency_frames=4), 102),
+    ],
     ids=["drop30", "latency1", "latency4"],
 )
 def test_faulty_runs_converge_only_at_the_true_goal(settings, frame):
@@ -217,7 +224,9 @@ def test_stage_pixel_noise_is_seeded_and_named_outcome(planned, tmp_path):
     _, s_other, _ = _servo_stage(planned, tmp_path / "other", max_time_s=3.0, pixel_noise_px=2.0, seed=1)
     _, s_clean, _ = _servo_stage(planned, tmp_path / "clean")
     np.testing.assert_array_equal(s_again, s)  # seeded: a rerun is identical to the bit
-    assert {k: v for k, v in again.items() if k != "wall_time_s"} == {k: v for k, v in outcome.items() if k != "wall_time_s"}
+    assert {k: v for k, v in again.items() if k != "wall_time_s"} == {
+        k: v for k, v in outcome.items() if k != "wall_time_s"
+    }
     assert not np.array_equal(s_other[0], s[0])  # ... and the noise does come from the seed
     d = (s[0] - s_clean[0]).ravel()
     assert 0.5 < np.std(d) < 5.0  # 2 px noise on the first measurement (8 values, measured std 2.1 px)

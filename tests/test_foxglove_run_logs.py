@@ -48,8 +48,13 @@ def test_every_foxglove_message_of_a_run_validates_against_the_official_definiti
                 if schema.name == fox.IMAGE_ANNOTATIONS:
                     assert len(decoded["texts"]) == len(decoded["circles"]) > 0  # every point is labelled
     assert sum(checked.values()) == total_foxglove > 0  # 100 % of the Foxglove-typed messages
-    for name in (fox.COMPRESSED_IMAGE, fox.CAMERA_CALIBRATION, fox.IMAGE_ANNOTATIONS, fox.FRAME_TRANSFORMS,
-                 fox.POSES_IN_FRAME):
+    for name in (
+        fox.COMPRESSED_IMAGE,
+        fox.CAMERA_CALIBRATION,
+        fox.IMAGE_ANNOTATIONS,
+        fox.FRAME_TRANSFORMS,
+        fox.POSES_IN_FRAME,
+    ):
         assert checked[name] > 0, f"no {name} message in the run"
 
 
@@ -59,24 +64,38 @@ def test_export_parquet_writes_one_table_per_topic(run_dir: Path, tmp_path: Path
     from vsplan.logging import read_mcap, topic_frame
 
     dest = tmp_path / "pq"
-    res = subprocess.run([sys.executable, "-m", "vsplan", "export", str(run_dir), "--to", "parquet", "--out", str(dest)],
-                         capture_output=True, text=True, timeout=300, cwd=ROOT)
+    res = subprocess.run(
+        [sys.executable, "-m", "vsplan", "export", str(run_dir), "--to", "parquet", "--out", str(dest)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=ROOT,
+    )
     assert res.returncode == 0, res.stderr
     written = [Path(line) for line in res.stdout.splitlines()]
     expected = []
     for path in _logs(run_dir):
         log = read_mcap(path)
-        expected += [dest / log.stage / (t.strip("/").replace("/", "_") + ".parquet")
-                     for t in sorted(log.topics)]
+        expected += [dest / log.stage / (t.strip("/").replace("/", "_") + ".parquet") for t in sorted(log.topics)]
     assert written == expected and all(p.exists() for p in written)
     servo = read_mcap(run_dir / "servo.mcap")
     table = pd.read_parquet(dest / "servo" / "servo_state.parquet")
     pd.testing.assert_frame_equal(table, topic_frame(servo, "/servo/state"), check_dtype=False)
-    again = subprocess.run([sys.executable, "-m", "vsplan", "export", str(run_dir), "-o", str(dest)],
-                           capture_output=True, text=True, timeout=300, cwd=ROOT)
+    again = subprocess.run(
+        [sys.executable, "-m", "vsplan", "export", str(run_dir), "-o", str(dest)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=ROOT,
+    )
     assert again.returncode == 2 and "--force" in again.stderr and again.stdout == ""  # nothing replaced
-    bad = subprocess.run([sys.executable, "-m", "vsplan", "export", str(run_dir), "--to", "csv", "-o", str(dest)],
-                         capture_output=True, text=True, timeout=300, cwd=ROOT)
+    bad = subprocess.run(
+        [sys.executable, "-m", "vsplan", "export", str(run_dir), "--to", "csv", "-o", str(dest)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=ROOT,
+    )
     assert bad.returncode == 2 and "--to 'csv'" in bad.stderr
 
 

@@ -53,9 +53,9 @@ def test_printed_Lw_inverse_is_the_goal_frame_velocity():
     w_goal = rng.normal(size=3)
     h = 1e-6
     # Rotating by w_goal expressed in the goal (left) frame.
-    d_fd = (matrix_to_rotvec(rotvec_to_matrix(h * w_goal) @ R) - matrix_to_rotvec(rotvec_to_matrix(-h * w_goal) @ R)) / (
-        2 * h
-    )
+    d_fd = (
+        matrix_to_rotvec(rotvec_to_matrix(h * w_goal) @ R) - matrix_to_rotvec(rotvec_to_matrix(-h * w_goal) @ R)
+    ) / (2 * h)
     np.testing.assert_allclose(printed_Lw_inverse(tu) @ d_fd, w_goal, rtol=1e-7, atol=1e-7)
     # ...and it is NOT the camera-frame one used with L:
     assert np.linalg.norm(printed_Lw_inverse(tu) - Lw_inverse(tu)) > 0.1

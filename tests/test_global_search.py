@@ -56,8 +56,12 @@ def known_setup():
     gP = kn.model_points @ gMo[:3, :3].T + gMo[:3, 3]
     gX = [X @ gMo[:3, :3].T + gMo[:3, 3] for X in kn.occluders]
     ups0 = np.concatenate((sc.gMi[:3, 3], matrix_to_rotvec(sc.gMi[:3, :3])))
-    pot = occlusion_potential(gX, kn.K_hat, kn.image_size[0], **{
-        "margin_px": cfg.plan.occlusion_margin_px, "clearance_px": cfg.plan.occlusion_clearance_px})
+    pot = occlusion_potential(
+        gX,
+        kn.K_hat,
+        kn.image_size[0],
+        **{"margin_px": cfg.plan.occlusion_margin_px, "clearance_px": cfg.plan.occlusion_clearance_px},
+    )
     opts = PlannerOptions(**cfg.plan.options(kn.image_size[0]))
     return KnownTargetModel(gP, kn.K_hat), ups0, pot, opts
 

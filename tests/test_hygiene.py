@@ -21,16 +21,28 @@ def test_license_is_the_bsd_3_clause_pyproject_declares() -> None:
 def test_citation_cites_the_paper() -> None:
     text = (ROOT / "CITATION.cff").read_text()
     assert text.startswith("cff-version: 1.2.0")
-    for needle in ("Path Planning in Image Space for Robust Visual Servoing", "family-names: Mezouar",
-                   "family-names: Chaumette", "year: 2000", "ICRA 2000", "license: BSD-3-Clause"):
+    for needle in (
+        "Path Planning in Image Space for Robust Visual Servoing",
+        "family-names: Mezouar",
+        "family-names: Chaumette",
+        "year: 2000",
+        "ICRA 2000",
+        "license: BSD-3-Clause",
+    ):
         assert needle in text, needle
 
 
 def test_example_plans_both_ways_and_plots_headless(tmp_path: Path) -> None:
     out = tmp_path / "planned.png"
     env = dict(os.environ, MPLBACKEND="Agg")
-    res = subprocess.run([sys.executable, str(ROOT / "examples" / "plan_and_plot.py"), "--out", str(out)],
-                         capture_output=True, text=True, timeout=300, env=env, cwd=tmp_path)
+    res = subprocess.run(
+        [sys.executable, str(ROOT / "examples" / "plan_and_plot.py"), "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env,
+        cwd=tmp_path,
+    )
     assert res.returncode == 0, res.stderr
     lines = res.stdout.splitlines()
     # measured: both converge on the paper case (1721 and 2045 steps), endpoints within 0.00 px

@@ -77,7 +77,9 @@ class Viewer:
 
     def subscribe(self, channel_id: int) -> None:
         self.subs[len(self.subs) + 1] = channel_id
-        self.ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": len(self.subs), "channelId": channel_id}]}))
+        self.ws.send(
+            json.dumps({"op": "subscribe", "subscriptions": [{"id": len(self.subs), "channelId": channel_id}]})
+        )
 
     def pump(self, timeout_s: float) -> bool:
         """Handle one frame (False if none came within ``timeout_s``)."""

@@ -34,10 +34,15 @@ def _quat_to_matrix(q: dict) -> np.ndarray:
 
 
 def test_schema_names_and_encodings_are_the_sdks() -> None:
-    for const, cls in [(fox.COMPRESSED_IMAGE, fm.CompressedImage), (fox.CAMERA_CALIBRATION, fm.CameraCalibration),
-                       (fox.IMAGE_ANNOTATIONS, fm.ImageAnnotations), (fox.FRAME_TRANSFORMS, fm.FrameTransforms),
-                       (fox.POSES_IN_FRAME, fm.PosesInFrame), (fox.SCENE_UPDATE, fm.SceneUpdate),
-                       (fox.JOINT_STATES, fm.JointStates)]:
+    for const, cls in [
+        (fox.COMPRESSED_IMAGE, fm.CompressedImage),
+        (fox.CAMERA_CALIBRATION, fm.CameraCalibration),
+        (fox.IMAGE_ANNOTATIONS, fm.ImageAnnotations),
+        (fox.FRAME_TRANSFORMS, fm.FrameTransforms),
+        (fox.POSES_IN_FRAME, fm.PosesInFrame),
+        (fox.SCENE_UPDATE, fm.SceneUpdate),
+        (fox.JOINT_STATES, fm.JointStates),
+    ]:
         assert const == cls.get_schema().name and const.startswith("foxglove.")
         assert fox.official_schema(const) == ("protobuf", bytes(cls.get_schema().data))
     with pytest.raises(SchemaError, match="not a message type"):

@@ -46,8 +46,10 @@ def test_fig5_occluder_converges_with_every_mark_seen(tmp_path):
     assert m["first_occluded_frame"] is None
     # Measured in the rendered images: every 5th logged camera pose, re-rendered with and without the plate,
     # shows the same 4 disks (same areas and centroids: none is even partly hidden).
-    cfg = load_config(PAPER / "fig5_occluder.toml", {"camera.width": 320, "camera.height": 240,
-                                                     "camera.fx": 400.0, "camera.fy": 400.0})
+    cfg = load_config(
+        PAPER / "fig5_occluder.toml",
+        {"camera.width": 320, "camera.height": 240, "camera.fx": 400.0, "camera.fy": 400.0},
+    )
     bare = cfg.model_copy(update={"scene": cfg.scene.model_copy(update={"occluders": []})})
     wMc = read_mcap(tmp_path / "servo.mcap").array("/servo/state", "wMc").reshape(-1, 4, 4)
     wMc = wMc[np.all(np.isfinite(wMc.reshape(len(wMc), -1)), axis=1)]

@@ -110,6 +110,7 @@ def test_the_tracker_predicts_a_hidden_mark_and_reacquires_it():
     A = 1.01 * np.array([[np.cos(0.035), -np.sin(0.035)], [np.sin(0.035), np.cos(0.035)]])
     b = np.array([3.0, -2.0])
     pos = np.array([[100.0, 100.0], [200.0, 100.0], [200.0, 200.0], [100.0, 200.0]])
+
     def blob(p):
         return Blob(centroid=np.array(p, dtype=float), area=300, bbox=(0, 0, 1, 1), touches_border=False)
 

@@ -110,7 +110,9 @@ def test_each_log_has_its_topics_and_schemas(run_dir, stage):
         assert topic in log.topics, f"{stage}.mcap lacks {topic}; has {sorted(log.topics)}"
         assert log.schemas[topic] == schema
         # Foxglove types: the SDK's protobuf schema and encoding; vsplan records: JSON schema and JSON
-        assert log.encodings[topic] == (("protobuf", "protobuf") if schema.startswith("foxglove.") else ("jsonschema", "json"))
+        assert log.encodings[topic] == (
+            ("protobuf", "protobuf") if schema.startswith("foxglove.") else ("jsonschema", "json")
+        )
     run = log.metadata["vsplan.run"]
     assert json.loads(run["config"])["name"] == "test_small"
     assert run["seed"] == "3" and "git_commit" in run and "vsplan_version" in run
@@ -133,9 +135,20 @@ def test_servo_log_is_per_frame_in_simulated_time(run_dir):
 def test_analyze_reproduces_the_metrics_from_the_logs_alone(run_dir):
     _, out, mem = run_dir
     m = json.loads((out / "analyze" / "metrics.json").read_text())
-    for key in ("method", "outcome", "converged", "final_feature_error_px", "final_translation_error_mm",
-                "final_rotation_error_deg", "max_tracking_error_px", "min_image_margin_px",
-                "planned_min_image_margin_px", "iterations", "simulated_time_s", "wall_time_s"):
+    for key in (
+        "method",
+        "outcome",
+        "converged",
+        "final_feature_error_px",
+        "final_translation_error_mm",
+        "final_rotation_error_deg",
+        "max_tracking_error_px",
+        "min_image_margin_px",
+        "planned_min_image_margin_px",
+        "iterations",
+        "simulated_time_s",
+        "wall_time_s",
+    ):
         assert key in m, key
     assert m["method"] == "planned_known_target"
     assert m["outcome"] == mem["outcome"] == "converged" and m["converged"] is True
@@ -169,7 +182,9 @@ def test_inspect_lists_topics(run_dir):
     assert "/plan/features" in r.output and "vsplan.PlanFeatures" in r.output and "stage=plan" in r.output
 
 
-@pytest.mark.parametrize("command", ["calibrate", "plan", "servo", "analyze", "run", "inspect", "doctor", "recover", "sweep"])
+@pytest.mark.parametrize(
+    "command", ["calibrate", "plan", "servo", "analyze", "run", "inspect", "doctor", "recover", "sweep"]
+)
 def test_help_of_every_command(command):
     r = invoke(command, "--help")
     assert r.exit_code == 0

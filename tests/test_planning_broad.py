@@ -83,7 +83,9 @@ def test_library_defaults_converge_in_view_on_broad_scenes():
                 failures.append((i, kind, str(r.status), r.message, info))
     for f in failures:
         print("failure:", f)
-    print(f"converged in view: known {ok['known']}/{N_SCENES}, planar {ok['planar']}/{N_SCENES}; median steps "
-          f"known {np.median(steps['known']):.0f}, planar {np.median(steps['planar']):.0f}")
+    print(
+        f"converged in view: known {ok['known']}/{N_SCENES}, planar {ok['planar']}/{N_SCENES}; median steps "
+        f"known {np.median(steps['known']):.0f}, planar {np.median(steps['planar']):.0f}"
+    )
     assert ok["known"] >= 0.99 * N_SCENES
     assert ok["planar"] >= 0.99 * N_SCENES

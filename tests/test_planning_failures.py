@@ -69,7 +69,12 @@ def test_every_failed_status_has_a_class(status, name):
     }[status]
     case = CASE
     if status == PlanStatus.DEGENERATE:  # the straight line in Upsilon takes a point behind the camera
-        case = make_case(CASE.intrinsics, CASE.model_points, CASE.gMo, make_pose(rotvec_to_matrix([0, np.deg2rad(170), 0]), [0, 0, 0.8]))
+        case = make_case(
+            CASE.intrinsics,
+            CASE.model_points,
+            CASE.gMo,
+            make_pose(rotvec_to_matrix([0, np.deg2rad(170), 0]), [0, 0, 0.8]),
+        )
     # the field's own outcomes (strategy "auto" would run the global planner after a local minimum)
     r = plan_known_target(case.model_points, case.s_init, case.s_goal, K, SIZE, strategy="field", **opts)
     assert r.status == status, r.message

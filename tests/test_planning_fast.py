@@ -31,7 +31,9 @@ SIZE = CASE.intrinsics.image_size
 
 def plan(kind, case, implementation, **opts):
     if kind == "known":
-        return plan_known_target(case.model_points, case.s_init, case.s_goal, K, SIZE, implementation=implementation, **opts)
+        return plan_known_target(
+            case.model_points, case.s_init, case.s_goal, K, SIZE, implementation=implementation, **opts
+        )
     return plan_planar_target(case.s_init, case.s_goal, K, SIZE, case.d_star, implementation=implementation, **opts)
 
 
@@ -120,7 +122,9 @@ def test_ill_conditioned_symmetric_case():
     r = plan("known", case, "reference")
     assert_same_plan(f, r)
     assert f.status == PlanStatus.CONVERGED
-    g = plan_known_target(case.model_points, case.s_init * (1 + 1e-15), case.s_goal, K, SIZE, implementation="reference")
+    g = plan_known_target(
+        case.model_points, case.s_init * (1 + 1e-15), case.s_goal, K, SIZE, implementation="reference"
+    )
     assert g.status == PlanStatus.CONVERGED
     assert g.steps != r.steps or np.abs(g.upsilon - r.upsilon).max() > 1e-9
 
@@ -141,7 +145,9 @@ def random_case(rng, planar):
         ex = rng.normal(size=3)
         ex -= (ex @ ez) * ez
         ex /= np.linalg.norm(ex)
-        case = make_case(CASE.intrinsics, pts, CASE.gMo, CASE.gMo @ make_pose(np.column_stack((ex, np.cross(ez, ex), ez)), c))
+        case = make_case(
+            CASE.intrinsics, pts, CASE.gMo, CASE.gMo @ make_pose(np.column_stack((ex, np.cross(ez, ex), ez)), c)
+        )
         ok = min(image_margin(case.s_init, SIZE).min(), image_margin(case.s_goal, SIZE).min()) > 5
         if ok and np.linalg.svd(case.s_init - case.s_init.mean(0), compute_uv=False)[1] > 20:
             return case
@@ -197,7 +203,9 @@ def test_random_cases(kind):
             g = plan(kind, perturbed(case), "reference", **opts)
             spread = np.abs(g.upsilon - r.upsilon).max() if g.steps == r.steps else np.inf
             if spread < 1e-6:
-                raise AssertionError(f"random case {i} ({opts}): fast and reference differ on a well-conditioned path") from None
+                raise AssertionError(
+                    f"random case {i} ({opts}): fast and reference differ on a well-conditioned path"
+                ) from None
             assert f.status == r.status, f"random case {i}: {f.status} != {r.status}"
             excused.append(i)
     print(f"{kind}: {len(strict)} random cases agree to 1e-12 / 1e-9 px; ill-conditioned (status only): {excused}")
@@ -211,7 +219,9 @@ def test_random_cases_cover_several_outcomes():
     for case, opts, _ in RANDOM:
         seen.add((plan("known", case, "fast", **opts).status, opts["repulsion"], opts["barrier"]))
     assert {
-        (PlanStatus.CONVERGED, True, "smooth"), (PlanStatus.CONVERGED, True, "paper"), (PlanStatus.CONVERGED, False, "smooth")
+        (PlanStatus.CONVERGED, True, "smooth"),
+        (PlanStatus.CONVERGED, True, "paper"),
+        (PlanStatus.CONVERGED, False, "smooth"),
     } <= seen
 
 
@@ -237,7 +247,16 @@ def test_path_dicts_agree(kind):
     assert f.keys() == r.keys()
     assert (f["status"], f["message"]) == (r["status"], r["message"])
     assert f["max_iterations"] == r["max_iterations"]
-    for key in ("upsilon", "features", "depth", "gRc", "force_attractive", "force_repulsive", "margin_px", "step_length"):
+    for key in (
+        "upsilon",
+        "features",
+        "depth",
+        "gRc",
+        "force_attractive",
+        "force_repulsive",
+        "margin_px",
+        "step_length",
+    ):
         assert f[key].shape == r[key].shape, key
         np.testing.assert_allclose(f[key], r[key], rtol=1e-10, atol=1e-10, err_msg=key)
 
@@ -268,7 +287,14 @@ def test_kernel_features_jacobian_and_repulsive_force_match_models(kind, barrier
     alpha_je = influence_distances(pg[:, 0] - K[0, 2], pg[:, 1] - K[1, 2], lim, 0.5)
     rng = np.random.default_rng(9)
     n = pts.shape[0]
-    p, depth, R, Li, g, fr = np.empty((n, 2)), np.empty(n), np.empty((3, 3)), np.empty((3, 3)), np.empty(2 * n), np.empty(6)
+    p, depth, R, Li, g, fr = (
+        np.empty((n, 2)),
+        np.empty(n),
+        np.empty((3, 3)),
+        np.empty((3, 3)),
+        np.empty(2 * n),
+        np.empty(6),
+    )
     J = np.empty((2 * n, 6))
     tscale = 1.0 if kind == "known" else CASE.d_star
     active = 0
@@ -289,8 +315,16 @@ def test_kernel_features_jacobian_and_repulsive_force_match_models(kind, barrier
         direc = rng.normal(size=6)
         assert kn.image_rate(J, direc) == pytest.approx(image_rate(J_ref, direc), rel=1e-12)
         nz = kn.barrier_gradient(
-            kn.SMOOTH if barrier == "smooth" else kn.PAPER, K[0, 2], K[1, 2], lim.u_m, lim.u_M, lim.v_m, lim.v_M,
-            alpha_je, p, g,
+            kn.SMOOTH if barrier == "smooth" else kn.PAPER,
+            K[0, 2],
+            K[1, 2],
+            lim.u_m,
+            lim.u_M,
+            lim.v_m,
+            lim.v_M,
+            alpha_je,
+            p,
+            g,
         )
         kn.repulsive_force(J, g, 1.0, nz, fr)
         fr_ref = repulsive_force(model, ups, p_ref, depth_ref, R_ref, K, lim, alpha_je, barrier)

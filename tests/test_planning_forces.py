@@ -97,8 +97,10 @@ def test_total_force_is_minus_gradient(name, alpha, barrier, clearance):
             ) / (2 * h)
         rel = np.linalg.norm(F + grad) / np.linalg.norm(F)
         worst = max(worst, rel)
-    print(f"{name} {barrier} alpha={alpha} clearance={clearance}: worst relative error over {len(poses)} poses = "
-          f"{worst:.2e}")
+    print(
+        f"{name} {barrier} alpha={alpha} clearance={clearance}: worst relative error over {len(poses)} poses = "
+        f"{worst:.2e}"
+    )
     assert worst < 1e-6
 
 

@@ -22,15 +22,19 @@ from vsplan.planning.joint_limits import (
 )
 
 DATA = pybullet_data.getDataPath()
-EMC = make_pose(np.array([[0.0, -1.0, 0.0], [0.98480775, 0.0, 0.17364818], [-0.17364818, 0.0, 0.98480775]]),
-                [0.07, 0.0, 0.03])
+EMC = make_pose(
+    np.array([[0.0, -1.0, 0.0], [0.98480775, 0.0, 0.17364818], [-0.17364818, 0.0, 0.98480775]]), [0.07, 0.0, 0.03]
+)
 
 
 def _chain(name: str) -> KinematicChain:
     if name == "xarm6":
-        return KinematicChain.from_urdf(f"{DATA}/xarm/xarm6_robot.urdf", base_pose=make_pose(np.eye(3), [-0.2, 0.35, 0]))
-    return KinematicChain.from_urdf(f"{DATA}/franka_panda/panda.urdf", "panda_link8",
-                                    base_pose=make_pose(np.eye(3), [-0.2, 0.35, 0]))
+        return KinematicChain.from_urdf(
+            f"{DATA}/xarm/xarm6_robot.urdf", base_pose=make_pose(np.eye(3), [-0.2, 0.35, 0])
+        )
+    return KinematicChain.from_urdf(
+        f"{DATA}/franka_panda/panda.urdf", "panda_link8", base_pose=make_pose(np.eye(3), [-0.2, 0.35, 0])
+    )
 
 
 def _near_limits(chain: KinematicChain, rng: np.random.Generator) -> np.ndarray:
@@ -83,8 +87,10 @@ def test_camera_screw_matrix_is_the_derivative_of_the_camera_pose():
                 e = np.eye(6)[i]
                 A = inv_pose(camera_pose_of(ups, s)) @ camera_pose_of(ups + h * e, s)
                 B = inv_pose(camera_pose_of(ups, s)) @ camera_pose_of(ups - h * e, s)
-                fd = (np.concatenate([A[:3, 3], matrix_to_rotvec(A[:3, :3])])
-                      - np.concatenate([B[:3, 3], matrix_to_rotvec(B[:3, :3])])) / (2 * h)
+                fd = (
+                    np.concatenate([A[:3, 3], matrix_to_rotvec(A[:3, :3])])
+                    - np.concatenate([B[:3, 3], matrix_to_rotvec(B[:3, :3])])
+                ) / (2 * h)
                 assert np.allclose(M[:, i], fd, atol=1e-7)  # measured ~1e-10
 
 

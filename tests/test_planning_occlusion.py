@@ -39,8 +39,11 @@ def setups():
     planar = PlanarTargetModel(CASE.s_goal, motion.n_star, K, d_star=CASE.d_star)
     return {
         "known": (known, OcclusionPotential([gX], K, margin_px=MARGIN, clearance_px=CLEAR), 1.0),
-        "planar": (planar, OcclusionPotential([gX / CASE.d_star], K, margin_px=MARGIN, clearance_px=CLEAR),
-                   CASE.d_star),
+        "planar": (
+            planar,
+            OcclusionPotential([gX / CASE.d_star], K, margin_px=MARGIN, clearance_px=CLEAR),
+            CASE.d_star,
+        ),
     }
 
 

@@ -101,8 +101,10 @@ def test_planar_with_20_percent_intrinsics_error(error, measured_px, margin_px):
     lam = np.linspace(0, 1, 1001)
     dist = np.linalg.norm(resample_at_path_parameter(wrong, lam) - resample_at_path_parameter(exact, lam), axis=2)
     path_len = np.linalg.norm(np.diff(exact.features, axis=0), axis=2).sum(axis=0).max()
-    print(f"error {error:+.0%}: max distance {dist.max():.1f} px, mean {dist.mean():.1f} px, path {path_len:.0f} px, "
-          f"min margin {wrong.margin_px.min():.2f} px")
+    print(
+        f"error {error:+.0%}: max distance {dist.max():.1f} px, mean {dist.mean():.1f} px, path {path_len:.0f} px, "
+        f"min margin {wrong.margin_px.min():.2f} px"
+    )
     assert dist.max() == pytest.approx(measured_px, rel=0.15)
 
 

@@ -66,7 +66,9 @@ def test_step_moves_the_fastest_point_by_step_px(kind, step_px):
     assert np.median(disp) >= 0.95 * step_px
 
 
-@pytest.mark.parametrize(("side", "distance"), [(0.05, 0.2), (0.05, 0.4), (0.1, 0.2), (0.1, 0.4), (0.15, 0.4), (0.22, 0.4)])
+@pytest.mark.parametrize(
+    ("side", "distance"), [(0.05, 0.2), (0.05, 0.4), (0.1, 0.2), (0.1, 0.4), (0.15, 0.4), (0.22, 0.4)]
+)
 def test_known_and_planar_take_comparable_numbers_of_steps(side, distance):
     """Same scene, any d*, target size and distance: planar and known step counts within 2x.
 

@@ -28,14 +28,16 @@ DOC = (ROOT / "docs" / "results.md").read_text()
 SECTIONS = rd.read_sections(DOC)
 
 
-@pytest.mark.parametrize(("name", "summary"), [("paper", "figures/summary.md"),
-                                               ("robots", "figures/robots/summary.md")])
+@pytest.mark.parametrize(
+    ("name", "summary"), [("paper", "figures/summary.md"), ("robots", "figures/robots/summary.md")]
+)
 def test_figure_sections_are_current_against_the_summaries(name, summary):
     body = rd.file_body(ROOT / summary)
     assert name in SECTIONS, f"docs/results.md has no {name!r} section: run make reproduce-figures"
     assert SECTIONS[name].endswith("\n" + body), (
         f"docs/results.md's {name!r} section differs from {summary}: "
-        f"python experiments/results_doc.py --section {name} --file {summary}")
+        f"python experiments/results_doc.py --section {name} --file {summary}"
+    )
 
 
 def test_every_registered_section_is_there_once_and_names_a_commit_and_a_command():
@@ -84,11 +86,12 @@ def test_broken_markers_are_refused(tmp_path):
 def test_readme_headline_table_is_generated_from_the_summary_and_current():
     readme = (ROOT / "README.md").read_text()
     i = readme.index(rd.HEADLINE_BEGIN) + len(rd.HEADLINE_BEGIN)
-    block = readme[i:readme.index(rd.HEADLINE_END)].strip("\n")
+    block = readme[i : readme.index(rd.HEADLINE_END)].strip("\n")
     summary = json.loads((ROOT / "figures" / "summary.json").read_text())
     expected = rd.headline_table(summary, "COMMIT")
     assert re.sub(r"commit `[^`]+`", "commit `COMMIT`", block) == expected, (
-        "README.md's headline table is stale: python experiments/results_doc.py --headline")
+        "README.md's headline table is stale: python experiments/results_doc.py --headline"
+    )
     assert all(f"`{name}`" in block for _, names in rd.CLAIMS for name in names)
 
 
@@ -120,8 +123,9 @@ def test_source_commit_marks_uncommitted_code_but_not_generated_outputs(tmp_path
     git("add", "-A")
     git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-q", "-m", "c")
     monkeypatch.setattr(rd, "ROOT", tmp_path)
-    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=tmp_path, capture_output=True,
-                          text=True).stdout.strip()
+    head = subprocess.run(
+        ["git", "rev-parse", "--short", "HEAD"], cwd=tmp_path, capture_output=True, text=True
+    ).stdout.strip()
     assert rd.source_commit() == head and rd.source_commit(tmp_path / "figures" / "summary.md") == head
     (tmp_path / "figures" / "summary.md").write_text("# t\nnew\n")  # a regenerated output: still HEAD's code
     assert rd.source_commit() == head and rd.source_commit(tmp_path / "figures" / "summary.md") == head

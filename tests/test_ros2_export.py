@@ -86,8 +86,8 @@ def test_ros2_bag_has_every_topic_and_count_and_the_logged_values(small_planar_r
     assert {t: kinds[t][0] for t in expected_types} == expected_types
 
     # the planned camera path: every pose as logged (floats copied, so exactly)
-    (_, path), = source["/plan/path"][1]
-    (_, ros_path), = got["/plan/path"]
+    ((_, path),) = source["/plan/path"][1]
+    ((_, ros_path),) = got["/plan/path"]
     assert ros_path.header.frame_id == path["frame_id"]
     assert [_xyz(p.position) + [p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w]
             for p in ros_path.poses] == [[p["position"][k] for k in "xyz"] + [p["orientation"][k] for k in "xyzw"]
@@ -95,32 +95,37 @@ def test_ros2_bag_has_every_topic_and_count_and_the_logged_values(small_planar_r
     # the command: /servo/state's twist (v, w) in the camera frame, frame by frame (the final frame, which
     # commands nothing, logs null: NaN in the bag)
     states = [m for _, m in source["/servo/state"][1]]
-    np.testing.assert_array_equal([_xyz(m.twist.linear) + _xyz(m.twist.angular) for _, m in got["/servo/command"]],
-                                  np.array([s["twist"] for s in states], dtype=float))
+    np.testing.assert_array_equal(
+        [_xyz(m.twist.linear) + _xyz(m.twist.angular) for _, m in got["/servo/command"]],
+        np.array([s["twist"] for s in states], dtype=float),
+    )
     assert {m.header.frame_id for _, m in got["/servo/command"]} == {"camera"}
     # camera intrinsics and the image size they go with
-    (_, cal), = source["/servo/camera/calibration"][1]
-    (_, info), = got["/servo/camera/calibration"]
+    ((_, cal),) = source["/servo/camera/calibration"][1]
+    ((_, info),) = got["/servo/camera/calibration"]
     assert list(info.k) == cal["K"] and list(info.p) == cal["P"] and (info.width, info.height) == (320, 240)
     (_, img), (_, ros_img) = source["/servo/camera/image"][1][0], got["/servo/camera/image"][0]
     assert bytes(ros_img.data) == img["data"] and ros_img.format == "jpeg"
     assert cv2.imdecode(np.frombuffer(bytes(ros_img.data), dtype=np.uint8), cv2.IMREAD_COLOR).shape == (240, 320, 3)
     # the outcome record: every field back through JSON
-    (_, outcome), = source["/servo/outcome"][1]
-    (_, diag), = got["/servo/outcome"]
-    status, = diag.status
+    ((_, outcome),) = source["/servo/outcome"][1]
+    ((_, diag),) = got["/servo/outcome"]
+    (status,) = diag.status
     assert status.name == "/servo/outcome" and status.hardware_id == "vsplan.ServoOutcome" and status.level == 0
-    assert {kv.key: json.loads(kv.value) for kv in status.values} == {k: v for k, v in outcome.items() if k != "timestamp"}
+    assert {kv.key: json.loads(kv.value) for kv in status.values} == {
+        k: v for k, v in outcome.items() if k != "timestamp"
+    }
     # joints and transforms
     joints = [m for _, m in source["/servo/joint_states"][1]]
     assert [list(m.position) for _, m in got["/servo/joint_states"]] == [[j["position"] for j in m["joints"]]
                                                                           for m in joints]  # fmt: skip
     (_, tf0), (_, ros_tf0) = source["/servo/tf"][1][0], got["/servo/tf"][0]
-    assert [(t.header.frame_id, t.child_frame_id, _xyz(t.transform.translation)) for t in ros_tf0.transforms] == \
-        [(t["parent_frame_id"], t["child_frame_id"], [t["translation"][k] for k in "xyz"]) for t in tf0["transforms"]]
+    assert [(t.header.frame_id, t.child_frame_id, _xyz(t.transform.translation)) for t in ros_tf0.transforms] == [
+        (t["parent_frame_id"], t["child_frame_id"], [t["translation"][k] for k in "xyz"]) for t in tf0["transforms"]
+    ]
     # the 3D scene: one marker per primitive of each entity (target: plate + 4 marks; frustum; planned path)
-    (_, scene), = source["/plan/scene"][1]
-    (_, markers), = got["/plan/scene"]
+    ((_, scene),) = source["/plan/scene"][1]
+    ((_, markers),) = got["/plan/scene"]
     n_prims = sum(len(e[k]) for e in scene["entities"] for k in ("cubes", "spheres", "cylinders", "lines"))
     assert len(markers.markers) == n_prims and {m.ns for m in markers.markers} == {e["id"] for e in scene["entities"]}
 

@@ -144,8 +144,9 @@ def test_tracking_convergence_is_only_checked_after_the_reference_ended():
     plant = ProjectionPlant(CASE.model_points, CASE.gMo, CASE.intrinsics, np.eye(4), dt=DT)
     ref = np.repeat(CASE.s_goal[None], 11, axis=0)
     Z = np.repeat(Z_GOAL[None], 11, axis=0)
-    ctl = TrajectoryTrackingIBVS(ref, Z, CASE.intrinsics.K, DT, plan_dt=5 * DT,
-                                 lam=1.0, lam_final=0.5, integral_gain=0.0)  # the paper's law
+    ctl = TrajectoryTrackingIBVS(
+        ref, Z, CASE.intrinsics.K, DT, plan_dt=5 * DT, lam=1.0, lam_final=0.5, integral_gain=0.0
+    )  # the paper's law
     assert ctl.K_end == 50
     r = run_servo(plant, ctl, settings())
     assert r.outcome is Outcome.CONVERGED and r.frame == 50

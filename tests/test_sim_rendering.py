@@ -39,9 +39,22 @@ def grid_world():
     """Table + a plate with 12 disks (radius 1 cm) on a 4 x 3 grid."""
     gx, gy = np.meshgrid(np.linspace(-0.09, 0.09, 4), np.linspace(-0.06, 0.06, 3))
     # irregular sub-millimetre jitter so the 12 disks sample 12 different sub-pixel phases
-    jitter = 1e-3 * np.array([[0.13, -0.71], [0.52, 0.33], [-0.38, 0.91], [0.77, -0.24], [-0.61, 0.08],
-                              [0.29, -0.47], [-0.86, 0.64], [0.41, 0.19], [-0.17, -0.93], [0.95, 0.57],
-                              [-0.49, -0.36], [0.06, 0.82]])
+    jitter = 1e-3 * np.array(
+        [
+            [0.13, -0.71],
+            [0.52, 0.33],
+            [-0.38, 0.91],
+            [0.77, -0.24],
+            [-0.61, 0.08],
+            [0.29, -0.47],
+            [-0.86, 0.64],
+            [0.41, 0.19],
+            [-0.17, -0.93],
+            [0.95, 0.57],
+            [-0.49, -0.36],
+            [0.06, 0.82],
+        ]
+    )
     oP = np.column_stack([gx.ravel() + jitter[:, 0], gy.ravel() + jitter[:, 1], np.zeros(12)])
     with SimWorld() as world:
         world.add_table(top_z=-0.01)

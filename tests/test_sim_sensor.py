@@ -119,8 +119,9 @@ def test_plant_needs_a_generator_with_a_sensor(paper_scene):
 def test_motion_blur_poses_span_the_exposure_before_the_frame(paper_scene):
     """With the camera moved by D over the last period, the exposure's n samples lie on the path from
     ``wMc D(tau/dt)^-1`` to ``wMc``: their translations step by ``t tau / (n dt)``, oldest first."""
-    plant = paper_scene.make_plant(sensor=SensorModel(motion_blur_samples=4, exposure_time_s=0.01),
-                                   sensor_rng=np.random.default_rng(0))
+    plant = paper_scene.make_plant(
+        sensor=SensorModel(motion_blur_samples=4, exposure_time_s=0.01), sensor_rng=np.random.default_rng(0)
+    )
     wMc = plant.camera_pose()
     prev = wMc.copy()
     prev[:3, 3] -= wMc[:3, :3] @ np.array([0.02, 0.0, 0.0])  # moved 20 mm along the camera's x in dt
@@ -156,12 +157,14 @@ def test_centroid_noise_at_rest_matches_the_propagated_pixel_noise(paper_scene):
     for blob in detect_marks_startup(np.clip(np.rint(ideal), 0, 255).astype(np.uint8)):
         i = int(np.argmin(np.linalg.norm(ref - blob.centroid, axis=1)))
         x, y, w, h = blob.bbox
-        sl = np.s_[y - 1: y + h + 1, x - 1: x + w + 1]
-        bg = np.median(ideal[y - 4: y + h + 4, x - 4: x + w + 4][[0, -1]])
+        sl = np.s_[y - 1 : y + h + 1, x - 1 : x + w + 1]
+        bg = np.median(ideal[y - 4 : y + h + 4, x - 4 : x + w + 4][[0, -1]])
         wgt = np.clip(ideal[sl] - bg, 0.0, None)
         vs, us = np.mgrid[sl]
-        pred = [np.sqrt((((c - blob.centroid[k]) ** 2) * var[sl] * (wgt > 0)).sum()) / wgt.sum()
-                for k, c in enumerate((us, vs))]
+        pred = [
+            np.sqrt((((c - blob.centroid[k]) ** 2) * var[sl] * (wgt > 0)).sum()) / wgt.sum()
+            for k, c in enumerate((us, vs))
+        ]
         ratio = std[i] / np.array(pred)
         assert np.all(ratio > 0.7) and np.all(ratio < 1.4), (std[i], pred)
 
@@ -183,8 +186,9 @@ def test_motion_blur_is_the_image_averaged_over_the_exposure(paper_scene):
     plant.apply_camera_twist([0.15, 0.0, 0.0, 0.0, 0.0, 0.0])
     p1 = plant.projected_marks()[0]
     blurred = detect_marks_startup(plant.observe().image)
-    sharp = detect_marks_startup(model.expose(to_gray(plant.render()).astype(np.float32), 0.0,
-                                              np.random.default_rng(1)))
+    sharp = detect_marks_startup(
+        model.expose(to_gray(plant.render()).astype(np.float32), 0.0, np.random.default_rng(1))
+    )
     ib, _ = match_to_reference(blurred, p1, 10.0)
     js, _ = match_to_reference(sharp, p1, 10.0)
     assert np.all(ib >= 0) and np.all(js >= 0)

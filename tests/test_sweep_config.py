@@ -44,7 +44,11 @@ def test_distributions_number_range_levels():
         ({"mode": "opengl"}, "mode", "projection"),
         ({"displacement": {"rotation_deg": {"range": [90, 200]}}}, "displacement.rotation_deg", "[0, 180]"),
         ({"displacement": {"rotation_deg": {"range": [120, 90]}}}, "displacement.rotation_deg", "low <= high"),
-        ({"displacement": {"rotation_deg": {"value": 90, "range": [0, 1]}}}, "displacement.rotation_deg", "exactly one"),
+        (
+            {"displacement": {"rotation_deg": {"value": 90, "range": [0, 1]}}},
+            "displacement.rotation_deg",
+            "exactly one",
+        ),
         ({"displacement": {"thetau_deg": [0, 0, 90], "rotation_deg": 90}}, "displacement", "not both"),
         ({"displacement": {"axis": [0, 0, 0], "rotation_deg": 90}}, "displacement.axis", "zero"),
         ({"calibrate": {"intrinsics_error": {"levels": [0.1, 5.5]}}}, "calibrate.intrinsics_error", "(-0.9, 5)"),

@@ -87,8 +87,9 @@ def test_an_edge_on_disk_is_not_measured_accurately(trial):
             assert obs.lost is None
             feats.append(obs.features)
         cMo = inv_pose(plant.camera_pose()) @ scene.target.wMo
-        exact = np.array([projected_disk_centroid(cMo, P, scene.target.disk_radius, scene.intrinsics.K)
-                          for P in scene.oP])
+        exact = np.array(
+            [projected_disk_centroid(cMo, P, scene.target.disk_radius, scene.intrinsics.K) for P in scene.oP]
+        )
         err = np.linalg.norm(feats[0] - exact, axis=1)
         assert err.max() > 0.4, err
         assert np.abs(feats[1] - feats[0]).max() > 0.3

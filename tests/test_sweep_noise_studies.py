@@ -12,7 +12,10 @@ from vsplan.sweep.sweep_config import load_sweep_config
 
 SWEEPS = Path(__file__).resolve().parents[1] / "configs" / "sweeps"
 #: study -> the sweep whose scenes it shares
-STUDIES = {"broad_targets_noise.toml": "broad_targets.toml", "broad_targets_noise_20pct.toml": "broad_targets_20pct.toml"}
+STUDIES = {
+    "broad_targets_noise.toml": "broad_targets.toml",
+    "broad_targets_noise_20pct.toml": "broad_targets_20pct.toml",
+}
 
 
 def test_every_noise_study_is_listed():

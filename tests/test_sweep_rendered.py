@@ -85,8 +85,9 @@ def test_an_arm_sweep_plans_with_the_joint_limits():
         # the noise-free render: with the sensor model's noise (views 0.007 px apart) the joint-limit planner
         # stalls at step 223 on this trial ("no step ... keeps the joints inside their limits"), a planning
         # fragility reported to the planner's owners, not what this test is about
-        cfg = load_sweep_config(config, {"methods": ["planned_known"], "plan.joint_limit_gain": gain,
-                                         "sensor.enabled": False})
+        cfg = load_sweep_config(
+            config, {"methods": ["planned_known"], "plan.joint_limit_gain": gain, "sensor.enabled": False}
+        )
         sc = draw_scenario(cfg, 2)
         backend = make_backend(cfg, sc)
         try:

@@ -124,11 +124,18 @@ def test_tilt_and_yaw_of_a_file_row_are_those_of_the_drawn_parameterization():
     ("content", "match"),
     [
         ("target_rotvec_x,target_rotvec_y\n0,0\n", r"missing column\(s\) \['target_rotvec_z'"),
-        (",".join([*TARGET_COLUMNS, SIDE_COLUMN]) + "\n0,0,0,0,0,0.4,0.15\n0,0,0,0,0,nan,0.15\n",
-         "column target_t_z, row 1: not a finite number"),
-        (",".join([*TARGET_COLUMNS, SIDE_COLUMN]) + "\n0,0,0,0,0,0.4,-0.1\n", "column side_m, row 0: the side must be > 0"),
-        (",".join([*TARGET_COLUMNS, SIDE_COLUMN, "initial_t_x"]) + "\n0,0,0,0,0,0.4,0.15,0\n",
-         "all initial-pose columns or none"),
+        (
+            ",".join([*TARGET_COLUMNS, SIDE_COLUMN]) + "\n0,0,0,0,0,0.4,0.15\n0,0,0,0,0,nan,0.15\n",
+            "column target_t_z, row 1: not a finite number",
+        ),
+        (
+            ",".join([*TARGET_COLUMNS, SIDE_COLUMN]) + "\n0,0,0,0,0,0.4,-0.1\n",
+            "column side_m, row 0: the side must be > 0",
+        ),
+        (
+            ",".join([*TARGET_COLUMNS, SIDE_COLUMN, "initial_t_x"]) + "\n0,0,0,0,0,0.4,0.15,0\n",
+            "all initial-pose columns or none",
+        ),
         (",".join([*TARGET_COLUMNS, SIDE_COLUMN]) + "\n", "no rows"),
     ],
     ids=["missing_column", "nan", "side", "partial_initial", "empty"],

@@ -138,7 +138,9 @@ def test_goal_view_pose_error_and_the_rule_against_the_pose_the_desired_image_im
     from vsplan.sweep.sweep_config import load_sweep_config
 
     config = Path(__file__).resolve().parents[1] / "configs" / "sweeps" / "broad_targets.toml"
-    one = load_sweep_config(config, {"methods": ["planned_planar"], "faults.pixel_noise_px": 0.1, "servo.teach_frames": 1})
+    one = load_sweep_config(
+        config, {"methods": ["planned_planar"], "faults.pixel_noise_px": 0.1, "servo.teach_frames": 1}
+    )
     r5, r0 = run_trial(one, 5)[0], run_trial(one, 0)[0]
     assert r5["goal_view_beyond_tolerance"] and r5["outcome"] == "converged"
     assert r5["goal_view_pose_error_mm"] == pytest.approx(2.43, abs=0.01)  # measured 2.433 mm

@@ -83,7 +83,9 @@ def test_a_mark_fused_with_another_bright_blob_is_declared_merged(frames):
     blob = min(detect_blobs(img), key=lambda b: np.linalg.norm(b.centroid - tr.positions[2]))
     x, y, w, h = blob.bbox
     # a bright region of the mark's shape touching it on the right (e.g. a reflection): one blob
-    img[y:y + h, x + w - 1:x + 2 * w - 1] = np.maximum(img[y:y + h, x + w - 1:x + 2 * w - 1], img[y:y + h, x:x + w])
+    img[y : y + h, x + w - 1 : x + 2 * w - 1] = np.maximum(
+        img[y : y + h, x + w - 1 : x + 2 * w - 1], img[y : y + h, x : x + w]
+    )
     res = tr.update(detect_blobs(img))
     assert res.status[2] == "merged" and "mark 2 merged with another blob" in res.lost
     assert res.status[:2] == ["ok", "ok"] and res.status[3] == "ok"

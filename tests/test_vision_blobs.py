@@ -15,8 +15,15 @@ SHIFT = 8  # cv2 drawing with 8 fractional bits
 def _draw(centres, radii, size=(240, 320), bg=30, fg=230, aa=True):
     img = np.full(size, bg, np.uint8)
     for (u, v), r in zip(centres, radii, strict=True):
-        cv2.circle(img, (round(u * 2**SHIFT), round(v * 2**SHIFT)), round(r * 2**SHIFT), int(fg), -1,
-                   cv2.LINE_AA if aa else cv2.LINE_8, SHIFT)
+        cv2.circle(
+            img,
+            (round(u * 2**SHIFT), round(v * 2**SHIFT)),
+            round(r * 2**SHIFT),
+            int(fg),
+            -1,
+            cv2.LINE_AA if aa else cv2.LINE_8,
+            SHIFT,
+        )
     return img
 
 

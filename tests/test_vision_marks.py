@@ -101,8 +101,10 @@ def test_through_the_sensor_model(background):
     assert _errors(blobs, truth).max() < 0.15  # measured 0.02-0.08 px with the noise
     tracked, reasons = detect_marks_tracked(noisy, truth + 2.0, np.full(4, 12.0))
     assert not reasons and len(tracked) == 4
-    a, b = blob_centroids(sorted(blobs, key=lambda x: tuple(x.bbox))), blob_centroids(
-        sorted(tracked, key=lambda x: tuple(x.bbox)))
+    a, b = (
+        blob_centroids(sorted(blobs, key=lambda x: tuple(x.bbox))),
+        blob_centroids(sorted(tracked, key=lambda x: tuple(x.bbox))),
+    )
     assert np.allclose(a, b, atol=1e-9)
 
 
@@ -114,7 +116,7 @@ def test_a_missing_mark_is_named_with_its_cause():
     assert tracker.initialize(detect_marks_startup(gray), truth).lost is None
     hidden = gray.copy()
     u, v = np.rint(truth[2]).astype(int)
-    hidden[v - 12: v + 13, u - 12: u + 13] = gray[v, u - 30]  # the plate's level
+    hidden[v - 12 : v + 13, u - 12 : u + 13] = gray[v, u - 30]  # the plate's level
     centers, halves = tracker.windows()
     blobs, notes = detect_marks_tracked(hidden, centers, halves)
     res = tracker.update(blobs, notes)

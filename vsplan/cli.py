@@ -33,7 +33,8 @@ app = typer.Typer(
     context_settings={"help_option_names": ["-h", "--help"]},
     help="Image-space path planning for robust visual servoing (Mezouar & Chaumette, ICRA 2000).\n\n"
     "Results go to stdout, progress to stderr (-q silences it). Exit codes: "
-    + "; ".join(f"{k} {v}" for k, v in EXIT_CODES.items()) + ".",
+    + "; ".join(f"{k} {v}" for k, v in EXIT_CODES.items())
+    + ".",
 )
 err = Console(stderr=True)
 
@@ -46,11 +47,18 @@ def _print_version(value: bool) -> None:
 
 @app.callback()
 def _main_options(
-    version: Annotated[bool, typer.Option(
-        "--version", callback=_print_version, is_eager=True, help="Print the vsplan version and exit.",
-    )] = False,  # fmt: skip
+    version: Annotated[
+        bool,
+        typer.Option(
+            "--version",
+            callback=_print_version,
+            is_eager=True,
+            help="Print the vsplan version and exit.",
+        ),
+    ] = False,  # fmt: skip
 ) -> None:
     """Image-space path planning for robust visual servoing (Mezouar & Chaumette, ICRA 2000)."""
+
 
 ConfigOpt = Annotated[Path, typer.Option("--config", "-c", help="Experiment config (TOML), see configs/.")]
 OutOpt = Annotated[Path, typer.Option("--out", "-o", help="Run directory (created if missing).")]
@@ -177,8 +185,12 @@ class _Progress:
             from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
             self._bar = Progress(
-                TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
-                TimeElapsedColumn(), console=err, transient=True,
+                TextColumn("{task.description}"),
+                BarColumn(),
+                TextColumn("{task.completed}/{task.total}"),
+                TimeElapsedColumn(),
+                console=err,
+                transient=True,
             )
             self._bar.__enter__()
             self._task = self._bar.add_task(self.label, total=total, completed=done)
@@ -206,8 +218,14 @@ def _num(value: float | None, fmt: str = ".3g") -> str:
 
 
 @app.command()
-def calibrate(config: ConfigOpt, out: OutOpt, force: ForceOpt = False, quiet: QuietOpt = False,
-              set_: SetOpt = None, seed: SeedOpt = None) -> None:
+def calibrate(
+    config: ConfigOpt,
+    out: OutOpt,
+    force: ForceOpt = False,
+    quiet: QuietOpt = False,
+    set_: SetOpt = None,
+    seed: SeedOpt = None,
+) -> None:
     """Calibrate the simulated camera: render a chessboard from >= 15 robot poses, estimate the intrinsics
     (cv2.calibrateCamera) and the hand-eye transform (cv2.calibrateHandEye), inject the config's errors.
 
@@ -219,8 +237,10 @@ def calibrate(config: ConfigOpt, out: OutOpt, force: ForceOpt = False, quiet: Qu
         cfg = _load(config, set_, seed)
         with _Progress(quiet, "calibrate: views") as prog:
             r = run_calibrate(cfg, out, force=force, progress=prog)
-        _result(f"calibrate: {r['n_detected']}/{r['n_views']} views, RMS {_num(r['rms_reprojection_px'])} px, "
-                f"hand-eye error {_num(r['hand_eye_error_mm'])} mm -> {out / 'calibrate.mcap'}")
+        _result(
+            f"calibrate: {r['n_detected']}/{r['n_views']} views, RMS {_num(r['rms_reprojection_px'])} px, "
+            f"hand-eye error {_num(r['hand_eye_error_mm'])} mm -> {out / 'calibrate.mcap'}"
+        )
 
 
 ImagesOpt = Annotated[tuple[Path, Path] | None, typer.Option(
@@ -231,21 +251,49 @@ ImagesOpt = Annotated[tuple[Path, Path] | None, typer.Option(
 @app.command()
 def plan(
     out: OutOpt,
-    config: Annotated[Path | None, typer.Option("--config", "-c", help="Experiment config (TOML), see configs/; "
-                                                "with --images optional (its plan and target sections).")] = None,
-    force: ForceOpt = False, quiet: QuietOpt = False, set_: SetOpt = None, seed: SeedOpt = None,
+    config: Annotated[
+        Path | None,
+        typer.Option(
+            "--config",
+            "-c",
+            help="Experiment config (TOML), see configs/; with --images optional (its plan and target sections).",
+        ),
+    ] = None,
+    force: ForceOpt = False,
+    quiet: QuietOpt = False,
+    set_: SetOpt = None,
+    seed: SeedOpt = None,
     images: ImagesOpt = None,
-    intrinsics: Annotated[Path | None, typer.Option(
-        "--intrinsics", help="With --images: OpenCV calibration file (cv2.FileStorage YAML/XML with camera_matrix, "
-        "distortion_coefficients) or ROS camera_info YAML.")] = None,
-    model: Annotated[Path | None, typer.Option(
-        "--model", help="With --images: the target's points (CSV or text rows x, y[, z] in m, in the desired "
-        "image's order): the known-target planner (sec. 2); without, the planar one (sec. 3).")] = None,
-    target: Annotated[str | None, typer.Option(
-        "--target", help="With --images: target.kind, 'disks' or 'aruco' (default: the config's, else disks).")] = None,
-    d_star: Annotated[float | None, typer.Option(
-        "--d-star", help="With --images: distance (m) of the target plane to the desired camera; scales a planar "
-        "plan's camera path (default 1: in units of d*).")] = None,
+    intrinsics: Annotated[
+        Path | None,
+        typer.Option(
+            "--intrinsics",
+            help="With --images: OpenCV calibration file (cv2.FileStorage YAML/XML with camera_matrix, "
+            "distortion_coefficients) or ROS camera_info YAML.",
+        ),
+    ] = None,
+    model: Annotated[
+        Path | None,
+        typer.Option(
+            "--model",
+            help="With --images: the target's points (CSV or text rows x, y[, z] in m, in the desired "
+            "image's order): the known-target planner (sec. 2); without, the planar one (sec. 3).",
+        ),
+    ] = None,
+    target: Annotated[
+        str | None,
+        typer.Option(
+            "--target", help="With --images: target.kind, 'disks' or 'aruco' (default: the config's, else disks)."
+        ),
+    ] = None,
+    d_star: Annotated[
+        float | None,
+        typer.Option(
+            "--d-star",
+            help="With --images: distance (m) of the target plane to the desired camera; scales a planar "
+            "plan's camera path (default 1: in units of d*).",
+        ),
+    ] = None,
 ) -> None:
     """Capture the initial and desired images in the simulator, extract the features and plan the image
     trajectories (known target, sec. 2; planar target, sec. 3; or none for the classical baselines).
@@ -271,9 +319,18 @@ def plan(
         _result(f"plan: {p.method}: {status} -> {out / 'plan.mcap'}")
 
 
-def _plan_images(out: Path, config: Path | None, images: tuple[Path, Path], intrinsics: Path | None,
-                 model: Path | None, target: str | None, d_star: float | None, force: bool,
-                 set_: list[str] | None, seed: int | None) -> None:
+def _plan_images(
+    out: Path,
+    config: Path | None,
+    images: tuple[Path, Path],
+    intrinsics: Path | None,
+    model: Path | None,
+    target: str | None,
+    d_star: float | None,
+    force: bool,
+    set_: list[str] | None,
+    seed: int | None,
+) -> None:
     """``vsplan plan --images``: :func:`vsplan.stages.plan_images.plan_from_images`."""
     with _exit_codes(config):
         from vsplan.config import ConfigError, TargetConfig, validate_model
@@ -289,14 +346,24 @@ def _plan_images(out: Path, config: Path | None, images: tuple[Path, Path], intr
                              planner=cfg.plan if cfg is not None else None, force=force)  # fmt: skip
         assert p.plan is not None
         tables = " + plan_features.csv, plan_camera.csv (and .parquet)" if p.plan.converged else ""
-        _result(f"plan: {p.method} from {images[0].name}, {images[1].name}: {p.plan.status}, {p.plan.steps} steps "
-                f"-> {out / 'plan.mcap'}{tables}")
+        _result(
+            f"plan: {p.method} from {images[0].name}, {images[1].name}: {p.plan.status}, {p.plan.steps} steps "
+            f"-> {out / 'plan.mcap'}{tables}"
+        )
 
 
 @app.command()
-def servo(config: ConfigOpt, out: OutOpt, force: ForceOpt = False, quiet: QuietOpt = False,
-          set_: SetOpt = None, seed: SeedOpt = None, live: LiveOpt = False, port: PortOpt = 8765,
-          linger: LingerOpt = None) -> None:
+def servo(
+    config: ConfigOpt,
+    out: OutOpt,
+    force: ForceOpt = False,
+    quiet: QuietOpt = False,
+    set_: SetOpt = None,
+    seed: SeedOpt = None,
+    live: LiveOpt = False,
+    port: PortOpt = 8765,
+    linger: LingerOpt = None,
+) -> None:
     """Run the closed loop (trajectory-tracking IBVS, eq. 14-16, or a classical baseline) on the PyBullet
     eye-in-hand robot, rendering and measuring every frame. The outcome is recorded, not an exit code.
 
@@ -322,14 +389,24 @@ def analyze(out: OutOpt, force: ForceOpt = False, quiet: QuietOpt = False) -> No
         from vsplan.stages.analyze import run_analyze
 
         m = run_analyze(out, force=force)
-        _result(f"analyze: {m['method']}: {m['outcome']}, final error {_num(m['final_feature_error_px'], '.3f')} px "
-                f"-> {out / 'analyze'}")
+        _result(
+            f"analyze: {m['method']}: {m['outcome']}, final error {_num(m['final_feature_error_px'], '.3f')} px "
+            f"-> {out / 'analyze'}"
+        )
 
 
 @app.command()
-def run(config: ConfigOpt, out: OutOpt, force: ForceOpt = False, quiet: QuietOpt = False,
-        set_: SetOpt = None, seed: SeedOpt = None, live: LiveOpt = False, port: PortOpt = 8765,
-        linger: LingerOpt = None) -> None:
+def run(
+    config: ConfigOpt,
+    out: OutOpt,
+    force: ForceOpt = False,
+    quiet: QuietOpt = False,
+    set_: SetOpt = None,
+    seed: SeedOpt = None,
+    live: LiveOpt = False,
+    port: PortOpt = 8765,
+    linger: LingerOpt = None,
+) -> None:
     """Run calibrate, plan, servo and analyze in order.
 
     Reads the config. Writes OUT/calibrate.mcap, plan.mcap, servo.mcap and OUT/analyze/. With --live every
@@ -373,8 +450,10 @@ def sweep(
 
 
 @app.command()
-def inspect(file: Annotated[Path, typer.Argument(help="An MCAP file.")],
-            as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False) -> None:
+def inspect(
+    file: Annotated[Path, typer.Argument(help="An MCAP file.")],
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
+) -> None:
     """Summarize an MCAP log: topics, schema names, message counts, time span and metadata.
 
     Reads FILE. Writes nothing.
@@ -384,8 +463,12 @@ def inspect(file: Annotated[Path, typer.Argument(help="An MCAP file.")],
 
         log = read_mcap(file)
         topics = {
-            t: {"schema": log.schemas.get(t), "messages": len(m),
-                "t_start_s": m[0][0] if m else None, "t_end_s": m[-1][0] if m else None}
+            t: {
+                "schema": log.schemas.get(t),
+                "messages": len(m),
+                "t_start_s": m[0][0] if m else None,
+                "t_end_s": m[-1][0] if m else None,
+            }
             for t, m in sorted(log.topics.items())
         }
         info = {"file": str(file), "stage": log.stage, "topics": topics, "metadata": log.metadata}
@@ -458,8 +541,9 @@ def recover(
 def export(
     run_dir: Annotated[Path, typer.Argument(help="A run directory (vsplan run --out).")],
     to: Annotated[str, typer.Option("--to", help="parquet (a table per topic) or ros2 (a ROS 2 bag).")] = "parquet",
-    out: Annotated[Path | None, typer.Option(
-        "--out", "-o", help="Where to write (default RUN_DIR/parquet or RUN_DIR/ros2).")] = None,
+    out: Annotated[
+        Path | None, typer.Option("--out", "-o", help="Where to write (default RUN_DIR/parquet or RUN_DIR/ros2).")
+    ] = None,
     force: ForceOpt = False,
 ) -> None:
     """Export every stage log of a run: tables for pandas, or a ROS 2 bag for ROS 2 tools.

@@ -312,6 +312,7 @@ class CalibrateConfig(CalibrationErrorConfig):
     @classmethod
     def _renamed_source(cls, value: object) -> object:
         return _refuse_renamed("calibrate.source", value, {"true": "ground_truth"}, ("estimate", "ground_truth"))
+
     #: Rendered views of the calibration pattern.
     n_poses: Annotated[int, Field(ge=15)] = 15
     #: Calibration pattern.
@@ -521,8 +522,10 @@ class ServoConfig(_Model):
     @field_validator("ibvs_depth", mode="before")
     @classmethod
     def _renamed_ibvs_depth(cls, value: object) -> object:
-        return _refuse_renamed("servo.ibvs_depth", value, {"desired": "estimated", "true": "true_depth"},
-                               ("estimated", "true_depth"))
+        return _refuse_renamed(
+            "servo.ibvs_depth", value, {"desired": "estimated", "true": "true_depth"}, ("estimated", "true_depth")
+        )
+
     #: Convergence: every feature within this of the goal image (px) ...
     convergence_px: Positive = 0.5
     #: ... and the true camera within this of the goal position (mm) ...
@@ -687,8 +690,10 @@ class ExperimentConfig(_Model):
     def _consistent(self) -> ExperimentConfig:
         n_marks = 4 if self.scene.marks_m is None else len(self.scene.marks_m)
         if self.target.kind == "aruco" and self.scene.marks_m is not None:
-            raise ValueError("scene.marks_m: a target.kind = 'aruco' target's features are its marker's four "
-                             "corners (side scene.target_side_m); remove marks_m")
+            raise ValueError(
+                "scene.marks_m: a target.kind = 'aruco' target's features are its marker's four "
+                "corners (side scene.target_side_m); remove marks_m"
+            )
         if self.target.kind == "aruco" and self.faults.occluded_marks:
             raise ValueError("faults.occlude_mark hides a disk; a target.kind = 'aruco' marker has none")
         if any(j >= n_marks for j in self.faults.occluded_marks):

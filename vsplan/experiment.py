@@ -95,8 +95,13 @@ def plan_from_views(
     planner : PlannerConfig, optional
         Planner settings (defaults: :class:`~vsplan.config.PlannerConfig`'s).
     """
-    kn = Knowledge(np.asarray(K_hat, dtype=float), float(d_star_hat), scene.oP, scene.intrinsics.image_size,
-                   mark_radius_m=scene.target.clearance_m)  # the rendered disks (marker's quiet zone) stay inside
+    kn = Knowledge(
+        np.asarray(K_hat, dtype=float),
+        float(d_star_hat),
+        scene.oP,
+        scene.intrinsics.image_size,
+        mark_radius_m=scene.target.clearance_m,
+    )  # the rendered disks (marker's quiet zone) stay inside
     return plan_method(method, kn, views.s_init, views.s_goal, planner if planner is not None else PlannerConfig())
 
 

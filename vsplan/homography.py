@@ -355,9 +355,7 @@ def choose_decomposition(
         if np.all(zg > 0) and np.all(zc > 0):
             visible.append(c)
     if not visible:
-        raise PointBehindCameraError(
-            "no decomposition of the homography puts every point in front of both cameras"
-        )
+        raise PointBehindCameraError("no decomposition of the homography puts every point in front of both cameras")
     return max(visible, key=lambda c: float(c.n_star @ prior))
 
 

@@ -67,7 +67,6 @@ ARMS: dict[str, ArmSpec] = {
 }
 
 
-
 #: Hand-eye transform ``eMc`` of the arm cases (configs/robots, the rendered sweeps, experiments/arm_placement.py):
 #: a flange-mounted camera 7 cm off the flange axis, 3 cm out, turned 90 deg about the flange z axis and tilted
 #: 10 deg (``rpy_deg = (-10, 0, 90)``, ``R = Rz(yaw) Ry(pitch) Rx(roll)``).

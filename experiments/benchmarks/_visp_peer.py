@@ -48,8 +48,16 @@ def build_peer() -> tuple[Path | None, str]:
 
 
 def run_peer(
-    binary: Path, mode: str, gMo: np.ndarray, gMi: np.ndarray, oP: np.ndarray, *,
-    iterations: int, batches: int, gain: float, dt: float,
+    binary: Path,
+    mode: str,
+    gMo: np.ndarray,
+    gMi: np.ndarray,
+    oP: np.ndarray,
+    *,
+    iterations: int,
+    batches: int,
+    gain: float,
+    dt: float,
 ) -> dict:
     """One run of the harness: ViSP's IBVS with the interaction matrix ``mode`` from ``gMi`` to the goal.
 

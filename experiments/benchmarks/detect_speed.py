@@ -48,8 +48,9 @@ def run(args: argparse.Namespace, figures: dict) -> None:
     sensor = SensorModel()
     rng = np.random.default_rng(0)
     print(f"640x480, default sensor model, repeats={args.repeats}")
-    print(f"{'pose':>5} {'start-up ms':>12} {'tracked ms':>11} {'otsu ms':>8} {'otsu/start-up':>14} "
-          f"{'otsu/tracked':>13}")
+    print(
+        f"{'pose':>5} {'start-up ms':>12} {'tracked ms':>11} {'otsu ms':>8} {'otsu/start-up':>14} {'otsu/tracked':>13}"
+    )
     with build_paper_scene(640, 480) as scene:
         plant = scene.make_plant(keep_images=False)
         for name, wMc, q0 in (("goal", scene.wMc_goal, scene.q_goal), ("init", scene.wMc_init, scene.q_init)):
@@ -62,8 +63,9 @@ def run(args: argparse.Namespace, figures: dict) -> None:
             startup = _ms(lambda g=gray: detect_marks_startup(g), args.repeats)
             tracked = _ms(lambda g=gray, c=centers, h=halves: detect_marks_tracked(g, c, h), args.repeats)
             otsu = _ms(lambda g=gray: detect_blobs(g), args.repeats)
-            print(f"{name:>5} {startup:12.2f} {tracked:11.2f} {otsu:8.2f} {otsu / startup:14.2f} "
-                  f"{otsu / tracked:13.2f}")
+            print(
+                f"{name:>5} {startup:12.2f} {tracked:11.2f} {otsu:8.2f} {otsu / startup:14.2f} {otsu / tracked:13.2f}"
+            )
             figures.update({f"startup_ms_{name}": startup, f"tracked_ms_{name}": tracked, f"otsu_ms_{name}": otsu,
                             f"otsu_over_startup_{name}": otsu / startup,
                             f"otsu_over_tracked_{name}": otsu / tracked})  # fmt: skip

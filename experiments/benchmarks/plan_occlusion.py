@@ -68,8 +68,9 @@ def main() -> None:
                 dt, res = _time(lambda kw=kw, plan=plan: plan(**dict(kw)), args.repeats)
                 steps = len(res.upsilon)
                 print(f"{name:8s} {case:26s} {dt * 1e3:9.1f} {steps:6d} {dt / steps * 1e6:8.1f}  {res.status}")
-                key = case.split(",")[0].split(" (")[0].replace(" ", "_") + ("_" + kw["implementation"] if
-                                                                               "implementation" in kw else "")
+                key = case.split(",")[0].split(" (")[0].replace(" ", "_") + (
+                    "_" + kw["implementation"] if "implementation" in kw else ""
+                )
                 figures[f"{name}_{key}_ms"] = dt * 1e3
                 figures[f"{name}_{key}_steps"] = steps
         gP = CASE.model_points @ CASE.gMo[:3, :3].T + CASE.gMo[:3, 3]
@@ -106,8 +107,10 @@ def _global_figures(figures: dict, repeats: int) -> None:
             kn.model_points, sc.s_init, sc.s_goal, kn.K_hat, kn.image_size, occluders=list(kn.occluders),
             strategy=strategy, rng=np.random.default_rng(0), **cfg.plan.occlusion_options(),
             **cfg.plan.options(kn.image_size[0])), repeats)  # fmt: skip
-        print(f"occluders.toml trial 9, known, strategy {strategy:6s}: {dt * 1e3:9.1f} ms, {len(res.upsilon)} steps, "
-              f"{res.status}")
+        print(
+            f"occluders.toml trial 9, known, strategy {strategy:6s}: {dt * 1e3:9.1f} ms, {len(res.upsilon)} steps, "
+            f"{res.status}"
+        )
         name = "global_plan_ms" if strategy == "global" else f"trial9_{strategy}_plan_ms"
         figures[name] = dt * 1e3
 

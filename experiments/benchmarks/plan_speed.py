@@ -171,9 +171,7 @@ def run(args: argparse.Namespace, figures: dict) -> None:
         ]
     for (label, t), key in zip(rows, ("cold_fast_compile", "cold_fast_cached", "cold_reference"), strict=True):
         figures[f"{key}_first_plan_s"] = t["first_s"]
-        print(
-            f"  {label:<44} {t['import_s']:6.3f} s  {t['first_s']:7.3f} s  {1e3 * t['second_s']:7.2f} ms"
-        )
+        print(f"  {label:<44} {t['import_s']:6.3f} s  {t['first_s']:7.3f} s  {1e3 * t['second_s']:7.2f} ms")
     print(
         "  (import: vsplan.planning without numba; the fast path's 1st plan imports numba, then compiles or "
         "loads the kernel)"

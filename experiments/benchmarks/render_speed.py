@@ -93,8 +93,10 @@ def _interleaved(plant, wMc: np.ndarray, rounds: int, repeats: int) -> dict[str,
 def run_roi(args: argparse.Namespace, figures: dict) -> None:
     """Part 2: windows vs full frame (render + detection) on the paper case at 640x480, interleaved rounds."""
     print(f"\nregion of interest, paper case 640x480, {args.rounds} interleaved rounds of {args.repeats} frames")
-    print(f"{'pose':>5} {'area':>6} {'full ms':>8} {'roi ms':>8} {'ratio':>6} {'render ms':>9} {'roi ms':>8} "
-          f"{'ratio':>6} {'features':>9}   (ms: render + blob detection, then render alone)")
+    print(
+        f"{'pose':>5} {'area':>6} {'full ms':>8} {'roi ms':>8} {'ratio':>6} {'render ms':>9} {'roi ms':>8} "
+        f"{'ratio':>6} {'features':>9}   (ms: render + blob detection, then render alone)"
+    )
     with build_paper_scene(640, 480, robot=args.robot) as scene:
         plant = scene.make_plant(supersample=args.supersample, keep_images=False, roi=True)
         for name, wMc, q0 in (("goal", scene.wMc_goal, scene.q_goal), ("init", scene.wMc_init, scene.q_init)):
@@ -110,10 +112,21 @@ def run_roi(args: argparse.Namespace, figures: dict) -> None:
                   f"{m['full_render']:9.1f} {m['roi_render']:8.1f} {m['render_ratio']:6.2f} "
                   f"{'equal' if equal else 'DIFFER':>9}")  # fmt: skip
             tag = f"640x480_{name}"
-            figures.update({f"roi_{k}_{tag}": v for k, v in (
-                ("full_ms", m["full"]), ("ms", m["roi"]), ("speedup", m["ratio"]),
-                ("render_full_ms", m["full_render"]), ("render_ms", m["roi_render"]),
-                ("render_speedup", m["render_ratio"]), ("features_equal", equal), ("area_fraction", area))})
+            figures.update(
+                {
+                    f"roi_{k}_{tag}": v
+                    for k, v in (
+                        ("full_ms", m["full"]),
+                        ("ms", m["roi"]),
+                        ("speedup", m["ratio"]),
+                        ("render_full_ms", m["full_render"]),
+                        ("render_ms", m["roi_render"]),
+                        ("render_speedup", m["render_ratio"]),
+                        ("features_equal", equal),
+                        ("area_fraction", area),
+                    )
+                }
+            )
 
 
 if __name__ == "__main__":

@@ -95,10 +95,15 @@ def control_step(controller, case, settings: ServoSettings, repeats: int, suffix
     )
     print(f"  whole frame (plant + control + record): {np.median(frame_us):.1f} us")
     print(f"  plant (ProjectionPlant observe + apply + call overhead): ~{np.median(plant_us):.1f} us per frame")
-    figures.update({f"control_step{suffix}_median_us": float(np.median(t)),
-                    f"control_step{suffix}_p90_us": float(np.percentile(t, 90)),
-                    f"frame{suffix}_us": float(np.median(frame_us)),
-                    f"plant{suffix}_us_per_frame": float(np.median(plant_us)), f"control{suffix}_frames": int(frames)})
+    figures.update(
+        {
+            f"control_step{suffix}_median_us": float(np.median(t)),
+            f"control_step{suffix}_p90_us": float(np.percentile(t, 90)),
+            f"frame{suffix}_us": float(np.median(frame_us)),
+            f"plant{suffix}_us_per_frame": float(np.median(plant_us)),
+            f"control{suffix}_frames": int(frames),
+        }
+    )
 
     # twist alone, cycling through the tracking and final phases with the recorded measurements
     s_rec = r.record["s"]

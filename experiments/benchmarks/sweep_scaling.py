@@ -93,8 +93,10 @@ def run(args: argparse.Namespace, figures: dict) -> int:
     figures["sweep_trials_per_s"] = med[max(counts)]
     figures["sweep_workers"] = max(counts)
     for n in counts[1:]:
-        print(f"speed-up {n} vs {base} worker(s): {med[n] / med[base]:.2f}x (median rates {med[n]:.2f} vs "
-              f"{med[base]:.2f} trials/s over {args.repeats} repeat(s))")
+        print(
+            f"speed-up {n} vs {base} worker(s): {med[n] / med[base]:.2f}x (median rates {med[n]:.2f} vs "
+            f"{med[base]:.2f} trials/s over {args.repeats} repeat(s))"
+        )
     return 0
 
 

@@ -156,8 +156,10 @@ class PlaneDepthObserver:
         pf = np.ascontiguousarray(x_prev, dtype=float).reshape(-1)
         Tf = np.ascontiguousarray(T, dtype=float)
         if xf.shape[0] >= 4 and xf.shape == pf.shape and Tf.shape == (6,):
-            if self.w.flags.writeable and self.P.flags.writeable and self._compiled_update(
-                self.w, self.P, pf, xf, Tf, self.dt, self.q, self.r
+            if (
+                self.w.flags.writeable
+                and self.P.flags.writeable
+                and self._compiled_update(self.w, self.P, pf, xf, Tf, self.dt, self.q, self.r)
             ):
                 return
         self._update_general(x_prev, x, T)

@@ -310,7 +310,6 @@ class TrajectoryTrackingIBVS:
             self.s_ref = s_star.copy()  # exact samples, no interpolation round-off
             self.Z_ref = Z_star.copy()
 
-
     def _precompute_frames(self, integral_follows_feedforward: bool | None) -> None:
         """``L-hat_k`` (Eq. 4), its pseudo-inverse, the feed-forward ``L-hat^+ ds*/dt`` (Eq. 16) and the carry
         factors of every control frame."""

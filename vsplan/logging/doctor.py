@@ -232,8 +232,16 @@ def doctor(path: str | Path) -> DoctorReport:
     scan.scan()
     scan.count()
     if scan.footer is not None and scan.check_footer():
-        _check_summary(rep, scan.summary_records, scan.schemas, scan.channels, scan.counts, scan.chunks,
-                       scan.metadata_at, scan.issue)
+        _check_summary(
+            rep,
+            scan.summary_records,
+            scan.schemas,
+            scan.channels,
+            scan.counts,
+            scan.chunks,
+            scan.metadata_at,
+            scan.issue,
+        )
     return rep
 
 
@@ -319,8 +327,12 @@ class _Scan:
         """A corrupt opcode or length, or a file cut inside this record: where to go on, or None to stop."""
         found = find_next_chunk(self.buf, pos + 1) if self.data_end is None else None
         if found is not None:
-            self.issue(pos, "framing", f"{opcode_name(opcode)} record with length {length} breaks the record "
-                       f"framing; skipping {found[0] - pos} bytes to the next intact chunk @{found[0]}")
+            self.issue(
+                pos,
+                "framing",
+                f"{opcode_name(opcode)} record with length {length} breaks the record "
+                f"framing; skipping {found[0] - pos} bytes to the next intact chunk @{found[0]}",
+            )
             self.mark_data_issue(pos)
             self.last_chunk = None
             return found[0]
@@ -328,8 +340,12 @@ class _Scan:
             self.issue(pos, "framing", f"unknown opcode {opcode_name(opcode)}: record framing is lost from here")
             return None
         self.rep.truncated = True
-        self.issue(pos, "truncated", f"{opcode_name(opcode)} record declares {length} bytes but only "
-                   f"{self.size - pos - RECORD_PREFIX} remain: the file is cut inside this record")
+        self.issue(
+            pos,
+            "truncated",
+            f"{opcode_name(opcode)} record declares {length} bytes but only "
+            f"{self.size - pos - RECORD_PREFIX} remain: the file is cut inside this record",
+        )
         return None
 
     # --- records --------------------------------------------------------------------------------------
@@ -356,8 +372,11 @@ class _Scan:
             self.issue(pos, "message_index", "MESSAGE_INDEX record not directly after a chunk")
         elif self.last_chunk.ok:
             if sorted(rec.records) != sorted(self.last_chunk.index.get(rec.channel_id, [])):
-                self.issue(pos, "message_index", f"message index of channel {rec.channel_id} disagrees with "
-                           f"chunk @{self.last_chunk.offset}")
+                self.issue(
+                    pos,
+                    "message_index",
+                    f"message index of channel {rec.channel_id} disagrees with chunk @{self.last_chunk.offset}",
+                )
                 self.mark_data_issue(pos)
 
     def on_chunk(self, pos: int, end: int, body: memoryview, rec: Chunk) -> None:
@@ -413,8 +432,12 @@ class _Scan:
         crc = zlib.crc32(memoryview(self.buf)[:pos])
         if crc != rec.data_section_crc:
             where = self.first_data_issue if self.first_data_issue is not None else len(MAGIC)
-            self.issue(where, "data_crc", f"data section CRC mismatch (stored 0x{rec.data_section_crc:08x}, "
-                       f"computed 0x{crc:08x}): damage somewhere in bytes {where}..{pos}")
+            self.issue(
+                where,
+                "data_crc",
+                f"data section CRC mismatch (stored 0x{rec.data_section_crc:08x}, "
+                f"computed 0x{crc:08x}): damage somewhere in bytes {where}..{pos}",
+            )
 
     def check_message(self, off: int, msg: Message) -> None:
         """Count a message that decodes with its channel's schema; report the first that does not."""
@@ -473,15 +496,19 @@ class _Scan:
             else:
                 crc = zlib.crc32(memoryview(buf)[start : foff + RECORD_PREFIX + 8 + 8])
                 if crc != frec.summary_crc:
-                    self.issue(start, "summary_crc",
-                               f"summary CRC mismatch (stored 0x{frec.summary_crc:08x}, 0x{crc:08x})")
+                    self.issue(
+                        start, "summary_crc", f"summary CRC mismatch (stored 0x{frec.summary_crc:08x}, 0x{crc:08x})"
+                    )
         if frec.summary_start == 0:
             self.issue(foff, "summary_missing", "the file has no summary section (no indexes or statistics)")
             return False
         rep.has_summary = True
         if self.summary_start is not None and frec.summary_start != self.summary_start:
-            self.issue(foff, "footer",
-                       f"footer says the summary starts at {frec.summary_start}, it starts at {self.summary_start}")
+            self.issue(
+                foff,
+                "footer",
+                f"footer says the summary starts at {frec.summary_start}, it starts at {self.summary_start}",
+            )
         return True
 
 
@@ -797,8 +824,14 @@ def _definitions(buf: bytes, state: _Salvage) -> tuple[dict[int, Schema], dict[i
     return schemas, channels
 
 
-def _write_recovered(fh: BinaryIO, buf: bytes, header: Header | None, schemas: dict[int, Schema],
-                     channels: dict[int, Channel], res: RecoverResult) -> None:
+def _write_recovered(
+    fh: BinaryIO,
+    buf: bytes,
+    header: Header | None,
+    schemas: dict[int, Schema],
+    channels: dict[int, Channel],
+    res: RecoverResult,
+) -> None:
     """Recovery's second pass: copy the data section's intact messages, metadata and attachments to ``fh``
     (a new MCAP, zstd chunks, every index), registering each channel and its schema on first use."""
     w = Writer(fh, compression=CompressionType.ZSTD, index_types=IndexType.ALL, enable_data_crcs=True)
@@ -820,8 +853,9 @@ def _write_recovered(fh: BinaryIO, buf: bytes, header: Header | None, schemas: d
                 return None
             schema_map[ch.schema_id] = w.register_schema(sc.name, sc.encoding, sc.data)
             res.schemas += 1
-        channel_map[cid] = w.register_channel(ch.topic, ch.message_encoding, schema_map[ch.schema_id],
-                                              dict(ch.metadata))
+        channel_map[cid] = w.register_channel(
+            ch.topic, ch.message_encoding, schema_map[ch.schema_id], dict(ch.metadata)
+        )
         res.channels += 1
         return channel_map[cid]
 

@@ -59,8 +59,9 @@ def _arrow_table(frame):
     return pa.table(columns)
 
 
-def export_run(run_dir: str | Path, to: str = "parquet", out_dir: str | Path | None = None,
-               force: bool = False) -> list[Path]:
+def export_run(
+    run_dir: str | Path, to: str = "parquet", out_dir: str | Path | None = None, force: bool = False
+) -> list[Path]:
     """Write one Parquet table per topic of every stage log of ``run_dir``, or one ROS 2 bag of them all.
 
     Parameters

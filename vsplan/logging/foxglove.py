@@ -50,8 +50,10 @@ ColorLike = str | Sequence[float]
 
 def is_foxglove_message(obj: Any) -> bool:
     """True for an object of a ``foxglove.messages`` type (it has ``encode`` and ``get_schema``)."""
-    return type(obj).__module__.startswith("foxglove") and callable(getattr(obj, "encode", None)) and callable(
-        getattr(type(obj), "get_schema", None)
+    return (
+        type(obj).__module__.startswith("foxglove")
+        and callable(getattr(obj, "encode", None))
+        and callable(getattr(type(obj), "get_schema", None))
     )
 
 
@@ -364,14 +366,17 @@ def poses_in_frame_msg(t_sim_s: float, frame_id: str, poses: Iterable[ArrayLike]
     )  # fmt: skip
 
 
-def joint_states_msg(t_sim_s: float, names: Sequence[str], positions: ArrayLike,
-                     velocities: ArrayLike | None = None) -> fm.JointStates:
+def joint_states_msg(
+    t_sim_s: float, names: Sequence[str], positions: ArrayLike, velocities: ArrayLike | None = None
+) -> fm.JointStates:
     """A ``foxglove.JointStates``: joint ``names`` with positions (rad or m) and velocities (rad/s or m/s)."""
     q = np.asarray(positions, dtype=float).reshape(-1)
     qd = None if velocities is None else np.asarray(velocities, dtype=float).reshape(-1)
     if len(names) != len(q) or (qd is not None and len(qd) != len(q)):
-        raise SchemaError(f"joint states: {len(names)} names for {len(q)} positions"
-                          + ("" if qd is None else f" and {len(qd)} velocities"))
+        raise SchemaError(
+            f"joint states: {len(names)} names for {len(q)} positions"
+            + ("" if qd is None else f" and {len(qd)} velocities")
+        )
     joints = []
     for i, name in enumerate(names):
         v = None if qd is None or not math.isfinite(qd[i]) else float(qd[i])

@@ -117,16 +117,18 @@ class LiveServer:
                 message_backlog_size=BACKLOG,  # per client; the oldest messages go first when a viewer lags
             )  # fmt: skip
         except Exception as exc:  # the SDK raises its own error type for a port in use
-            raise LiveViewError(f"cannot start the Foxglove WebSocket server on {host}:{port}: {exc} "
-                                "(choose another --port)") from exc
+            raise LiveViewError(
+                f"cannot start the Foxglove WebSocket server on {host}:{port}: {exc} (choose another --port)"
+            ) from exc
 
     @property
     def port(self) -> int:
         """The port the server listens on."""
         return int(self._server.port)
 
-    def log(self, topic: str, schema: tuple[str, str, bytes], message_encoding: str, data: bytes,
-            log_time_ns: int) -> None:
+    def log(
+        self, topic: str, schema: tuple[str, str, bytes], message_encoding: str, data: bytes, log_time_ns: int
+    ) -> None:
         """Send one encoded message (or hold it while nobody is subscribed); a topic's first message
         advertises its channel.
 

@@ -65,8 +65,14 @@ def _mul44(A: np.ndarray, B: np.ndarray, out: np.ndarray) -> None:
 
 @_jit
 def chain_fk_jacobian(
-    origins: np.ndarray, axes: np.ndarray, revolute: np.ndarray, tip: np.ndarray, base: np.ndarray,
-    q: np.ndarray, T: np.ndarray, Jm: np.ndarray,
+    origins: np.ndarray,
+    axes: np.ndarray,
+    revolute: np.ndarray,
+    tip: np.ndarray,
+    base: np.ndarray,
+    q: np.ndarray,
+    T: np.ndarray,
+    Jm: np.ndarray,
 ) -> None:
     """Tip pose ``T`` (4, 4) and mixed Jacobian ``Jm`` (6, n) (velocity of the tip origin, angular velocity,
     world axes) at ``q`` (:meth:`vsplan.kinematics.KinematicChain.jacobian`, ``frame="mixed"``)."""
@@ -259,11 +265,27 @@ def flange_pose_of(ups: np.ndarray, scale: float, wMg: np.ndarray, cMe: np.ndarr
 
 @_jit
 def track_from(
-    origins: np.ndarray, axes: np.ndarray, revolute: np.ndarray, tip: np.ndarray, base: np.ndarray,
-    lower: np.ndarray, upper: np.ndarray, beta: np.ndarray,
-    ups: np.ndarray, scale: float, wMg: np.ndarray, cMe: np.ndarray,
-    q_prev: np.ndarray, T0: np.ndarray, Jm0: np.ndarray, iterations: int, damping: float, max_step: float,
-    null_gain: float, null_step: float, q_out: np.ndarray,
+    origins: np.ndarray,
+    axes: np.ndarray,
+    revolute: np.ndarray,
+    tip: np.ndarray,
+    base: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    beta: np.ndarray,
+    ups: np.ndarray,
+    scale: float,
+    wMg: np.ndarray,
+    cMe: np.ndarray,
+    q_prev: np.ndarray,
+    T0: np.ndarray,
+    Jm0: np.ndarray,
+    iterations: int,
+    damping: float,
+    max_step: float,
+    null_gain: float,
+    null_step: float,
+    q_out: np.ndarray,
 ) -> None:
     """:meth:`ArmPlanningModel.track` into ``q_out`` (n,), given the tip pose ``T0`` (4, 4) and the mixed
     Jacobian ``Jm0`` (6, n) at ``q_prev`` (:func:`chain_fk_jacobian`; read, not written).
@@ -332,43 +354,120 @@ def track_from(
 
 @_jit
 def track(
-    origins: np.ndarray, axes: np.ndarray, revolute: np.ndarray, tip: np.ndarray, base: np.ndarray,
-    lower: np.ndarray, upper: np.ndarray, beta: np.ndarray,
-    ups: np.ndarray, scale: float, wMg: np.ndarray, cMe: np.ndarray,
-    q_prev: np.ndarray, iterations: int, damping: float, max_step: float,
-    null_gain: float, null_step: float, q_out: np.ndarray,
+    origins: np.ndarray,
+    axes: np.ndarray,
+    revolute: np.ndarray,
+    tip: np.ndarray,
+    base: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    beta: np.ndarray,
+    ups: np.ndarray,
+    scale: float,
+    wMg: np.ndarray,
+    cMe: np.ndarray,
+    q_prev: np.ndarray,
+    iterations: int,
+    damping: float,
+    max_step: float,
+    null_gain: float,
+    null_step: float,
+    q_out: np.ndarray,
 ) -> None:
     """:meth:`ArmPlanningModel.track` into ``q_out`` (n,) (:func:`track_from` with the kinematics at ``q_prev``)."""
     n = q_prev.shape[0]
     T0 = np.empty((4, 4))
     Jm0 = np.empty((6, n))
     chain_fk_jacobian(origins, axes, revolute, tip, base, q_prev, T0, Jm0)
-    track_from(origins, axes, revolute, tip, base, lower, upper, beta, ups, scale, wMg, cMe, q_prev, T0, Jm0,
-               iterations, damping, max_step, null_gain, null_step, q_out)
+    track_from(
+        origins,
+        axes,
+        revolute,
+        tip,
+        base,
+        lower,
+        upper,
+        beta,
+        ups,
+        scale,
+        wMg,
+        cMe,
+        q_prev,
+        T0,
+        Jm0,
+        iterations,
+        damping,
+        max_step,
+        null_gain,
+        null_step,
+        q_out,
+    )
 
 
 @_jit
 def track_straight_path(
-    origins: np.ndarray, axes: np.ndarray, revolute: np.ndarray, tip: np.ndarray, base: np.ndarray,
-    lower: np.ndarray, upper: np.ndarray, beta: np.ndarray,
-    ups0: np.ndarray, lams: np.ndarray, scale: float, wMg: np.ndarray, cMe: np.ndarray,
-    q0: np.ndarray, iterations: int, damping: float, max_step: float, q_out: np.ndarray,
+    origins: np.ndarray,
+    axes: np.ndarray,
+    revolute: np.ndarray,
+    tip: np.ndarray,
+    base: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    beta: np.ndarray,
+    ups0: np.ndarray,
+    lams: np.ndarray,
+    scale: float,
+    wMg: np.ndarray,
+    cMe: np.ndarray,
+    q0: np.ndarray,
+    iterations: int,
+    damping: float,
+    max_step: float,
+    q_out: np.ndarray,
 ) -> None:
     """Joints at the end of the straight path ``Upsilon = lam_k Upsilon_0`` (``lams`` (m,), in order), tracked
     sample by sample from ``q0`` by :func:`track` (no null-space motion), into ``q_out`` (n,)
     (:meth:`vsplan.planning.joint_limits.JointLimitSettings.model`)."""
     q = q0.copy()
     for lam in lams:
-        track(origins, axes, revolute, tip, base, lower, upper, beta, lam * ups0, scale, wMg, cMe, q, iterations,
-              damping, max_step, 0.0, 0.0, q_out)
+        track(
+            origins,
+            axes,
+            revolute,
+            tip,
+            base,
+            lower,
+            upper,
+            beta,
+            lam * ups0,
+            scale,
+            wMg,
+            cMe,
+            q,
+            iterations,
+            damping,
+            max_step,
+            0.0,
+            0.0,
+            q_out,
+        )
         q[:] = q_out
     q_out[:] = q
 
 
 @_jit
 def force_at(
-    lower: np.ndarray, upper: np.ndarray, beta: np.ndarray, T: np.ndarray, Jm: np.ndarray,
-    ups: np.ndarray, scale: float, eVc: np.ndarray, q: np.ndarray, gain: float, out: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    beta: np.ndarray,
+    T: np.ndarray,
+    Jm: np.ndarray,
+    ups: np.ndarray,
+    scale: float,
+    eVc: np.ndarray,
+    q: np.ndarray,
+    gain: float,
+    out: np.ndarray,
 ) -> bool:
     """:func:`force` given the tip pose ``T`` (4, 4) and the mixed Jacobian ``Jm`` (6, n) at ``q``
     (:func:`chain_fk_jacobian`)."""
@@ -405,9 +504,20 @@ def force_at(
 
 @_jit
 def force(
-    origins: np.ndarray, axes: np.ndarray, revolute: np.ndarray, tip: np.ndarray, base: np.ndarray,
-    lower: np.ndarray, upper: np.ndarray, beta: np.ndarray,
-    ups: np.ndarray, scale: float, eVc: np.ndarray, q: np.ndarray, gain: float, out: np.ndarray,
+    origins: np.ndarray,
+    axes: np.ndarray,
+    revolute: np.ndarray,
+    tip: np.ndarray,
+    base: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    beta: np.ndarray,
+    ups: np.ndarray,
+    scale: float,
+    eVc: np.ndarray,
+    q: np.ndarray,
+    gain: float,
+    out: np.ndarray,
 ) -> bool:
     """``F_q = -b_q M_Upsilon^T eVc^T (eJ^+)^T grad V_q`` into ``out`` (6,); returns whether it is nonzero
     (the kinematics at ``q`` computed only where ``grad V_q != 0``)."""

@@ -344,8 +344,31 @@ def _norm6(x: np.ndarray) -> float:
 
 @_jit
 def _forces(
-    kind, pts, d_star, fx, fy, u0, v0, u_m, u_M, v_m, v_M, alpha_je, barrier, repulsion, a, b, ups, p, depth, R,
-    Li, J, g, fa, fr,
+    kind,
+    pts,
+    d_star,
+    fx,
+    fy,
+    u0,
+    v0,
+    u_m,
+    u_M,
+    v_m,
+    v_M,
+    alpha_je,
+    barrier,
+    repulsion,
+    a,
+    b,
+    ups,
+    p,
+    depth,
+    R,
+    Li,
+    J,
+    g,
+    fa,
+    fr,
 ) -> bool:
     """Jacobian ``J`` and forces ``F_a``, ``F_r`` at one sample; returns whether ``F_r`` is non-zero."""
     jacobian(kind, d_star, fx, fy, u0, v0, ups, p, depth, R, Li, J)
@@ -459,8 +482,31 @@ def generate_path(
         nxt = steps
         ups = U[cur]
         fr_any = _forces(
-            kind, pts, d_star, fx, fy, u0, v0, u_m, u_M, v_m, v_M, alpha_je, barrier, repulsion, a, b, ups,
-            P[cur], D[cur], RR[cur], Li, J, g, FA[cur], FR[cur],
+            kind,
+            pts,
+            d_star,
+            fx,
+            fy,
+            u0,
+            v0,
+            u_m,
+            u_M,
+            v_m,
+            v_M,
+            alpha_je,
+            barrier,
+            repulsion,
+            a,
+            b,
+            ups,
+            P[cur],
+            D[cur],
+            RR[cur],
+            Li,
+            J,
+            g,
+            FA[cur],
+            FR[cur],
         )
         fq_any = False
         if jl:
@@ -489,8 +535,29 @@ def generate_path(
             features(kind, pts, nvec, fx, fy, u0, v0, U[nxt], P[nxt], D[nxt], RR[nxt])
             ok = (not repulsion) or _safe(P[cur], m_cur, P[nxt], D[nxt], u0, v0, u_m, u_M, v_m, v_M, frac)
             if jl and ok:
-                jk.track_from(jO, jA, jrev, jtip, jbase, jlo, jhi, jbeta, U[nxt], js, jwMg, jcMe, Q[cur], Tq, Jq,
-                              1, TRACK_DAMPING, TRACK_MAX_STEP, jng, jns, Q[nxt])
+                jk.track_from(
+                    jO,
+                    jA,
+                    jrev,
+                    jtip,
+                    jbase,
+                    jlo,
+                    jhi,
+                    jbeta,
+                    U[nxt],
+                    js,
+                    jwMg,
+                    jcMe,
+                    Q[cur],
+                    Tq,
+                    Jq,
+                    1,
+                    TRACK_DAMPING,
+                    TRACK_MAX_STEP,
+                    jng,
+                    jns,
+                    Q[nxt],
+                )
                 ok = jk.joints_safe(Q[cur], Q[nxt], jlo, jhi, frac)
             if ok:
                 EPS[nxt] = d
@@ -516,8 +583,29 @@ def generate_path(
             image_ok = (not repulsion) or _safe(P[cur], m_cur, P[nxt], D[nxt], u0, v0, u_m, u_M, v_m, v_M, frac)
             joints_ok = True
             if jl and image_ok:  # (a step the image rule rejects is halved whatever the joints do)
-                jk.track_from(jO, jA, jrev, jtip, jbase, jlo, jhi, jbeta, U[nxt], js, jwMg, jcMe, Q[cur], Tq, Jq,
-                              1, TRACK_DAMPING, TRACK_MAX_STEP, jng, jns, Q[nxt])
+                jk.track_from(
+                    jO,
+                    jA,
+                    jrev,
+                    jtip,
+                    jbase,
+                    jlo,
+                    jhi,
+                    jbeta,
+                    U[nxt],
+                    js,
+                    jwMg,
+                    jcMe,
+                    Q[cur],
+                    Tq,
+                    Jq,
+                    1,
+                    TRACK_DAMPING,
+                    TRACK_MAX_STEP,
+                    jng,
+                    jns,
+                    Q[nxt],
+                )
                 joints_ok = jk.joints_safe(Q[cur], Q[nxt], jlo, jhi, frac)
             if image_ok and joints_ok:
                 break
@@ -559,8 +647,31 @@ def generate_path(
         # Forces at the last sample (for a complete per-step record).
         last = steps - 1
         _forces(
-            kind, pts, d_star, fx, fy, u0, v0, u_m, u_M, v_m, v_M, alpha_je, barrier, repulsion, a, b, U[last],
-            P[last], D[last], RR[last], Li, J, g, FA[last], FR[last],
+            kind,
+            pts,
+            d_star,
+            fx,
+            fy,
+            u0,
+            v0,
+            u_m,
+            u_M,
+            v_m,
+            v_M,
+            alpha_je,
+            barrier,
+            repulsion,
+            a,
+            b,
+            U[last],
+            P[last],
+            D[last],
+            RR[last],
+            Li,
+            J,
+            g,
+            FA[last],
+            FR[last],
         )
         if jl:
             jk.force(jO, jA, jrev, jtip, jbase, jlo, jhi, jbeta, U[last], js, jeVc, Q[last], jgain, FQ[last])

@@ -203,8 +203,9 @@ def walk_edge(kind: int, pts: np.ndarray, nvec: np.ndarray, fx: float, fy: float
 
 
 @_jit
-def _valid(p: np.ndarray, depth: np.ndarray, m_img: float, m_occ: float, image_req: float, occ_req: float,
-           z_near: float) -> bool:
+def _valid(
+    p: np.ndarray, depth: np.ndarray, m_img: float, m_occ: float, image_req: float, occ_req: float, z_near: float
+) -> bool:
     """:meth:`vsplan.planning.global_search.Constraints.valid` without joints."""
     for j in range(p.shape[0]):
         if not (math.isfinite(p[j, 0]) and math.isfinite(p[j, 1]) and depth[j] > z_near):

@@ -172,8 +172,9 @@ class ImageModel(Protocol):
         ...
 
 
-def border_clearance(model: ImageModel, upsilon_init: Array, K: Array, image_size: tuple[int, int],
-                     opts: PlannerOptions) -> float:
+def border_clearance(
+    model: ImageModel, upsilon_init: Array, K: Array, image_size: tuple[int, int], opts: PlannerOptions
+) -> float:
     """The barrier's clearance (px) for this plan: the marks' image radius (Eq. 3's limits moved inwards).
 
     :func:`~vsplan.planning.potentials.mark_clearance_px` of ``opts.mark_radius_m`` at the marks' depths in
@@ -256,8 +257,9 @@ def image_rate(J: Array, direction: Array) -> float:
     return float(np.max(np.hypot(v[0::2], v[1::2])))
 
 
-def iteration_budget(p_init: Array, p_goal: Array, thetau_init: Array, image_size: tuple[int, int],
-                     opts: PlannerOptions) -> int:
+def iteration_budget(
+    p_init: Array, p_goal: Array, thetau_init: Array, image_size: tuple[int, int], opts: PlannerOptions
+) -> int:
     """Iteration cap derived from the problem when ``opts.max_iterations`` is ``None``.
 
     A lower bound of the fastest point's image path is ``L0 = max_j ||p_j,init - p_j,goal||`` plus the arc
@@ -406,8 +408,9 @@ class _FieldRun:
             return True
         cand, p_new, depth_new, R_new, q_new, eps = taken
         self._accept(cand, p_new, depth_new, R_new, q_new, eps, vec_norm(cand))
-        if not opts.repulsion and (np.any(depth_new <= 0) or np.any(np.hypot(p_new[:, 0] - self.u0,
-                                                                              p_new[:, 1] - self.v0) > self.far)):
+        if not opts.repulsion and (
+            np.any(depth_new <= 0) or np.any(np.hypot(p_new[:, 0] - self.u0, p_new[:, 1] - self.v0) > self.far)
+        ):
             # Without the barrier, a point's image diverges as it approaches the camera plane (Z -> 0+).
             self.status, self.message = PlanStatus.DEGENERATE, f"a point went behind the camera at step {k + 1}"
             return True
@@ -444,8 +447,10 @@ class _FieldRun:
             if not eps * rate >= opts.min_step_px:  # NaN-safe: an infinite or undefined rate collapses too
                 what = f"no step moving a point more than {opts.min_step_px:g} px"
                 if not image_ok:
-                    self.status, self.message = PlanStatus.STEP_COLLAPSE, f"no border-safe step moving a point " \
-                        f"more than {opts.min_step_px:g} px at step {k}"
+                    self.status, self.message = (
+                        PlanStatus.STEP_COLLAPSE,
+                        f"no border-safe step moving a point more than {opts.min_step_px:g} px at step {k}",
+                    )
                 elif not occ_pass:
                     self.status = PlanStatus.OCCLUDED
                     self.message = f"{what} keeps the marks off the occluders at step {k}"
@@ -474,8 +479,7 @@ class _FieldRun:
             return False
         self.status = PlanStatus.LOCAL_MINIMUM
         self.message = (
-            f"no progress over the last {W} steps at step {k + 1}: ||Upsilon|| = {dist[-1]:.4f}, "
-            f"best {min(dist):.4f}"
+            f"no progress over the last {W} steps at step {k + 1}: ||Upsilon|| = {dist[-1]:.4f}, best {min(dist):.4f}"
         )
         if np.any(fo):
             self.status = PlanStatus.OCCLUDED

@@ -59,8 +59,7 @@ def kernels() -> ModuleType:
             from vsplan.planning import _kernels
         except ImportError as exc:  # pragma: no cover - numba is a declared dependency
             raise ImportError(
-                "the fast planner needs numba (pip install numba); pass implementation='reference' to plan "
-                "without it"
+                "the fast planner needs numba (pip install numba); pass implementation='reference' to plan without it"
             ) from exc
         _KERNELS = _kernels
     return _KERNELS
@@ -79,8 +78,32 @@ def warmup() -> float:
     out[0][0] = [0.01, 0.0, 0.0, 0.0, 0.0, 0.01]
     alpha_je = np.full((pts.shape[0], 4), 30.0)
     kn.generate_path(
-        kn.KNOWN, pts, np.zeros(3), 1.0, 800.0, 800.0, 320.0, 240.0, -320.0, 320.0, -240.0, 240.0, alpha_je,
-        kn.SMOOTH, True, 1.0, 1.0, 1.0, 1e-6, 0.5, m - 1, 200, 0.05, FAR_DIAGONALS, *_joint_args(None, m), *out,
+        kn.KNOWN,
+        pts,
+        np.zeros(3),
+        1.0,
+        800.0,
+        800.0,
+        320.0,
+        240.0,
+        -320.0,
+        320.0,
+        -240.0,
+        240.0,
+        alpha_je,
+        kn.SMOOTH,
+        True,
+        1.0,
+        1.0,
+        1.0,
+        1e-6,
+        0.5,
+        m - 1,
+        200,
+        0.05,
+        FAR_DIAGONALS,
+        *_joint_args(None, m),
+        *out,
     )
     return time.perf_counter() - t0
 
@@ -167,18 +190,43 @@ def generate_path_fast(
     out[0][0] = ups0
     jargs = _joint_args(joints, rows)
     code, k, steps = kn.generate_path(
-        kind, pts, nvec, d_star, fx, fy, u0, v0, lim.u_m, lim.u_M, lim.v_m, lim.v_M, alpha_je,
-        kn.SMOOTH if opts.barrier == "smooth" else kn.PAPER, bool(opts.repulsion), float(opts.a), float(opts.b),
-        float(opts.step_px), float(opts.min_step_px), float(opts.displacement_fraction), budget,
-        int(opts.stall_window), float(opts.stall_fraction), FAR_DIAGONALS, *jargs, *out,
+        kind,
+        pts,
+        nvec,
+        d_star,
+        fx,
+        fy,
+        u0,
+        v0,
+        lim.u_m,
+        lim.u_M,
+        lim.v_m,
+        lim.v_M,
+        alpha_je,
+        kn.SMOOTH if opts.barrier == "smooth" else kn.PAPER,
+        bool(opts.repulsion),
+        float(opts.a),
+        float(opts.b),
+        float(opts.step_px),
+        float(opts.min_step_px),
+        float(opts.displacement_fraction),
+        budget,
+        int(opts.stall_window),
+        float(opts.stall_fraction),
+        FAR_DIAGONALS,
+        *jargs,
+        *out,
     )
     U, P, D, RR, FA, FR, EPS, DIST, _ = (x[:steps].copy() for x in out)
     status, message = _status_message(code, k, DIST, opts, budget)
     out_joints = {}
     if joints is not None:
         Q = jargs[-2][:steps].copy()
-        out_joints = {"joints": Q, "joint_margin": joints.potential.margins(Q).min(axis=1),
-                      "force_joint_limit": jargs[-1][:steps].copy()}
+        out_joints = {
+            "joints": Q,
+            "joint_margin": joints.potential.margins(Q).min(axis=1),
+            "force_joint_limit": jargs[-1][:steps].copy(),
+        }
     return {
         **out_joints,
         "status": status,
@@ -204,8 +252,7 @@ def _status_message(code: int, k: int, dist: Array, opts: PlannerOptions, budget
         return PlanStatus.LOCAL_MINIMUM, f"zero total force at step {k}"
     if code == kn.JOINT_LIMIT:
         return PlanStatus.JOINT_LIMIT, (
-            f"no step moving a point more than {opts.min_step_px:g} px keeps the joints inside their limits at "
-            f"step {k}"
+            f"no step moving a point more than {opts.min_step_px:g} px keeps the joints inside their limits at step {k}"
         )
     if code == kn.STEP_COLLAPSE:
         return PlanStatus.STEP_COLLAPSE, (
@@ -216,8 +263,7 @@ def _status_message(code: int, k: int, dist: Array, opts: PlannerOptions, budget
     if code == kn.STALL:
         W = opts.stall_window
         return PlanStatus.LOCAL_MINIMUM, (
-            f"no progress over the last {W} steps at step {k + 1}: ||Upsilon|| = {dist[-1]:.4f}, "
-            f"best {dist.min():.4f}"
+            f"no progress over the last {W} steps at step {k + 1}: ||Upsilon|| = {dist[-1]:.4f}, best {dist.min():.4f}"
         )
     return PlanStatus.ITERATION_CAP, f"no convergence within {budget} steps"
 

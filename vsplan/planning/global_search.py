@@ -211,8 +211,9 @@ class Constraints:
             return False
         return True
 
-    def edge(self, a: State, b_upsilon: Array, resolution_px: float | None = None,
-             keep_all: bool = False) -> list[State] | None:
+    def edge(
+        self, a: State, b_upsilon: Array, resolution_px: float | None = None, keep_all: bool = False
+    ) -> list[State] | None:
         """The checked poses of the straight edge ``a -> b_upsilon`` (excluding ``a``), or None if it is invalid.
 
         The edge is walked from ``a`` in steps of the path parameter adapted so that no mark moves more than

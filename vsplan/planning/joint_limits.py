@@ -234,8 +234,9 @@ class ArmPlanningModel:
         gMi = camera_pose_of(upsilon_init, self.s)
         self.wMg = chain.fk(self.q_init) @ self.eMc @ inv_pose(gMi)
 
-    def with_potential(self, potential: JointLimitPotential, gain: float, null_gain: float = 1.0,
-                       null_step: float = 0.005) -> ArmPlanningModel:
+    def with_potential(
+        self, potential: JointLimitPotential, gain: float, null_gain: float = 1.0, null_step: float = 0.005
+    ) -> ArmPlanningModel:
         """This model with another potential and gains (the same robot, hand-eye and ``wMg``, not recomputed)."""
         if not (np.isfinite(gain) and gain >= 0):
             raise InvalidInputError(f"joint-limit gain must be >= 0, got {gain}")
@@ -308,10 +309,21 @@ class ArmPlanningModel:
         ch = self.chain
         c = np.ascontiguousarray
         return (
-            c(np.array([j.origin for j in ch.joints])), c(np.array([j.axis for j in ch.joints])),
-            np.array([j.kind == "revolute" for j in ch.joints]), c(ch.tip_offset), c(ch.base_pose),
-            c(self.potential.lower), c(self.potential.upper), c(self.potential.beta), self.s, c(self.wMg),
-            c(self.cMe), c(self.eVc), self.gain, self.null_gain, self.null_step,
+            c(np.array([j.origin for j in ch.joints])),
+            c(np.array([j.axis for j in ch.joints])),
+            np.array([j.kind == "revolute" for j in ch.joints]),
+            c(ch.tip_offset),
+            c(ch.base_pose),
+            c(self.potential.lower),
+            c(self.potential.upper),
+            c(self.potential.beta),
+            self.s,
+            c(self.wMg),
+            c(self.cMe),
+            c(self.eVc),
+            self.gain,
+            self.null_gain,
+            self.null_step,
         )
 
     def residual(self, upsilon: ArrayLike, q: ArrayLike) -> float:

@@ -415,8 +415,10 @@ class OcclusionPotential:
             if not np.any(near):
                 continue
             if np.any(gap <= 0):
-                raise InvalidInputError(f"mark {int(j[np.argmin(gap)])} is within {self.clearance_px:g} px of "
-                                        f"occluder {o}'s silhouette: V_o is infinite")
+                raise InvalidInputError(
+                    f"mark {int(j[np.argmin(gap)])} is within {self.clearance_px:g} px of "
+                    f"occluder {o}'s silhouette: V_o is infinite"
+                )
             if Js is None:
                 Js = model.jacobian(upsilon, p, depth, gRc).reshape(-1, 2, 6)
             Jq = self.vertex_jacobian(upsilon, q, Z, gRc).reshape(-1, 2, 6)
@@ -428,8 +430,16 @@ class OcclusionPotential:
             grad += dphi @ g
         return -self.gain * grad
 
-    def step_safe(self, upsilon: Array, p: Array, depth: Array, p_new: Array, depth_new: Array, upsilon_new: Array,
-                  fraction: float) -> bool:
+    def step_safe(
+        self,
+        upsilon: Array,
+        p: Array,
+        depth: Array,
+        p_new: Array,
+        depth_new: Array,
+        upsilon_new: Array,
+        fraction: float,
+    ) -> bool:
         """Step rule: no active silhouette straddles the camera, every mark keeps a gap ``d - c > 0`` to every
         silhouette, and no gap (capped at the margin ``m``) shrinks by more than ``fraction`` of its current value in
         one step (the image-border rule of :class:`vsplan.planning.core.PlannerOptions`, applied to the
@@ -446,19 +456,30 @@ class OcclusionPotential:
 
 
 def occlusion_potential(
-    vertices: list, K: ArrayLike, width: int, margin_px: float | None = None, gain: float = 1.0,
+    vertices: list,
+    K: ArrayLike,
+    width: int,
+    margin_px: float | None = None,
+    gain: float = 1.0,
     clearance_px: float | None = None,
 ) -> OcclusionPotential:
     """An :class:`OcclusionPotential` with ``margin_px`` / ``clearance_px`` defaulting to
     :func:`default_margin` / :func:`default_clearance` of the image ``width`` (px)."""
     return OcclusionPotential(
-        list(vertices), K, margin_px=default_margin(width) if margin_px is None else float(margin_px), gain=gain,
+        list(vertices),
+        K,
+        margin_px=default_margin(width) if margin_px is None else float(margin_px),
+        gain=gain,
         clearance_px=default_clearance(width) if clearance_px is None else float(clearance_px),
     )
 
 
 def check_goal_visible(
-    pot: OcclusionPotential, p: Array, depth: Array, name: str = "desired", required_px: float | None = None,
+    pot: OcclusionPotential,
+    p: Array,
+    depth: Array,
+    name: str = "desired",
+    required_px: float | None = None,
     upsilon: Array | None = None,
 ) -> None:
     """Raise :class:`OccludedGoalError` if a ``name`` mark is within ``required_px`` of an occluder's silhouette.

@@ -162,6 +162,15 @@ def plan_planar_target(
                      search=search, rng=rng)  # fmt: skip
     gMk = stack_poses(path["gRc"], d_star * path["upsilon"][:, :3])
     return build_result(
-        "planar_target", path, si, sg, K, size, opts, gMk=gMk, rho=path["depth"], d_star=float(d_star),
+        "planar_target",
+        path,
+        si,
+        sg,
+        K,
+        size,
+        opts,
+        gMk=gMk,
+        rho=path["depth"],
+        d_star=float(d_star),
         n_star=motion.n_star,
     )

@@ -148,8 +148,14 @@ class FaultSettings:
         object.__setattr__(self, "_marks", tuple(sorted({int(j) for j in marks if int(j) >= 0})))
         if self.push_start_s is not None:
             tw = np.asarray(self.push_twist, dtype=float)
-            if not (math.isfinite(self.push_start_s) and self.push_start_s >= 0 and tw.shape == (6,)
-                    and np.all(np.isfinite(tw)) and math.isfinite(self.push_duration_s) and self.push_duration_s > 0):
+            if not (
+                math.isfinite(self.push_start_s)
+                and self.push_start_s >= 0
+                and tw.shape == (6,)
+                and np.all(np.isfinite(tw))
+                and math.isfinite(self.push_duration_s)
+                and self.push_duration_s > 0
+            ):
                 raise InvalidInputError("faults.push: start >= 0 s, duration > 0 s and a finite 6-vector twist needed")
         if self.target_move_s is not None:
             from vsplan.geometry import check_rigid

@@ -148,8 +148,15 @@ class ServoSettings:
 
     @classmethod
     def from_config(
-        cls, servo: ServoConfig, s_goal: Array, wMc_goal: Array, *, keep_images: bool = False,
-        noise_px: float = 0.0, teach_frames: int = 1, wMc_view: Array | None = None,
+        cls,
+        servo: ServoConfig,
+        s_goal: Array,
+        wMc_goal: Array,
+        *,
+        keep_images: bool = False,
+        noise_px: float = 0.0,
+        teach_frames: int = 1,
+        wMc_view: Array | None = None,
         view_information: Array | None = None,
     ) -> ServoSettings:
         """The termination rules of ``servo`` (mm, deg -> m, rad) for the goal ``(s_goal, wMc_goal)``; with
@@ -507,8 +514,16 @@ class _ServoLoop:
         return s, lost, partial, err, n_seen
 
     def _decide(
-        self, obs: Any, wMc: Array, lost: bool, partial: bool, err: float, n_seen: int, et: float,
-        er: float | None, dist: float,
+        self,
+        obs: Any,
+        wMc: Array,
+        lost: bool,
+        partial: bool,
+        err: float,
+        n_seen: int,
+        et: float,
+        er: float | None,
+        dist: float,
     ) -> tuple[Outcome | None, str, float | None]:
         """The outcome decided before the controller runs (None: none), its message, and the rotation error
         (rad) if it was computed."""
@@ -538,15 +553,21 @@ class _ServoLoop:
             and (er if er is not None else (er := _rotation_angle(self.Rg_T, wMc[:3, :3]))) <= st.tol_rotation_rad
             and self.controller.reference_ended(k)
         ):
-            return Outcome.CONVERGED, (
-                f"error {err:.3f} px, {et * 1e3:.3f} mm, {math.degrees(er):.4f} deg at t = {k * dt:.2f} s"
-            ), er
+            return (
+                Outcome.CONVERGED,
+                (f"error {err:.3f} px, {et * 1e3:.3f} mm, {math.degrees(er):.4f} deg at t = {k * dt:.2f} s"),
+                er,
+            )
         if k >= self.k_timeout:
             er = er if er is not None else _rotation_angle(self.Rg_T, wMc[:3, :3])
-            return Outcome.TIMEOUT, (
-                f"no convergence after {k * dt:.2f} s (error {err:.2f} px, {et * 1e3:.2f} mm, "
-                f"{math.degrees(er):.3f} deg)"
-            ), er
+            return (
+                Outcome.TIMEOUT,
+                (
+                    f"no convergence after {k * dt:.2f} s (error {err:.2f} px, {et * 1e3:.2f} mm, "
+                    f"{math.degrees(er):.3f} deg)"
+                ),
+                er,
+            )
         return None, "", er
 
     def _push(self, s: Array, wMc: Array, incomplete: bool) -> None:
@@ -729,4 +750,3 @@ def _finish(
         sim_time_s=iterations * dt,
     )
     return ServoResult(outcome, message, frame, record, infos, metrics, np.array(ctime), images)
-

@@ -165,9 +165,7 @@ class BulletPlant:
         sensor_rng: np.random.Generator | None = None,
     ) -> None:
         self.eMc = check_rigid(eMc, "eMc").copy()
-        self.eMc_control = (
-            self.eMc.copy() if eMc_control is None else check_rigid(eMc_control, "eMc_control").copy()
-        )
+        self.eMc_control = self.eMc.copy() if eMc_control is None else check_rigid(eMc_control, "eMc_control").copy()
         if not (np.isfinite(dt) and dt > 0):
             raise InvalidInputError(f"dt must be > 0 s, got {dt}")
         if int(substeps) < 1:
@@ -194,7 +192,11 @@ class BulletPlant:
         self.damping = float(damping)
         self.keep_images = keep_images
         self.renderer = Renderer(  # a marker's straight edges need finer sampling than disks (min_supersample)
-            world.client, intrinsics, near=near, far=far, lighting=lighting,
+            world.client,
+            intrinsics,
+            near=near,
+            far=far,
+            lighting=lighting,
             supersample=max(int(supersample), target.min_supersample),
         )
         self.supersample_marks_only = bool(supersample_marks_only)
@@ -442,8 +444,9 @@ class BulletPlant:
             saturated = saturated or sat
             q, qdot_eff, hit = self.robot.step_joint_velocities(qdot, h)
             joint_limit = joint_limit or hit
-        return ActuationResult(joint_positions=q, joint_velocities=qdot_eff, joint_limit=joint_limit,
-                               saturated=saturated)
+        return ActuationResult(
+            joint_positions=q, joint_velocities=qdot_eff, joint_limit=joint_limit, saturated=saturated
+        )
 
     # ------------------------------------------------------------ placement
     def flange_pose_for(self, wMc: ArrayLike) -> Array:

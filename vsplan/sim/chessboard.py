@@ -53,8 +53,9 @@ class Chessboard:
             visualFramePosition=[(x0 + x1) / 2, (y0 + y1) / 2, 0.0015],
         )
         pos, quat = pose_to_pos_quat(self.wMb)
-        self.body_ids.append(c.createMultiBody(baseMass=0, baseVisualShapeIndex=plate_vis, basePosition=pos,
-                                               baseOrientation=quat))
+        self.body_ids.append(
+            c.createMultiBody(baseMass=0, baseVisualShapeIndex=plate_vis, basePosition=pos, baseOrientation=quat)
+        )
         centres = []
         for a in range(self.cols + 1):
             for b in range(self.rows + 1):
@@ -67,8 +68,9 @@ class Chessboard:
         for centre in centres:
             M = self.wMb @ make_pose(np.eye(3), centre)
             p, q = pose_to_pos_quat(M)
-            self.body_ids.append(c.createMultiBody(baseMass=0, baseVisualShapeIndex=square_vis, basePosition=p,
-                                                   baseOrientation=q))
+            self.body_ids.append(
+                c.createMultiBody(baseMass=0, baseVisualShapeIndex=square_vis, basePosition=p, baseOrientation=q)
+            )
 
     @property
     def centre_b(self) -> Array:
@@ -83,8 +85,12 @@ class Chessboard:
 
 
 def calibration_views(
-    board: Chessboard, n: int, rng: np.random.Generator, distance: tuple[float, float] = (0.35, 0.55),
-    max_tilt_deg: float = 35.0, max_roll_deg: float = 40.0,
+    board: Chessboard,
+    n: int,
+    rng: np.random.Generator,
+    distance: tuple[float, float] = (0.35, 0.55),
+    max_tilt_deg: float = 35.0,
+    max_roll_deg: float = 40.0,
 ) -> list[Array]:
     """``n`` camera poses ``wMc`` looking at the board centre from varied directions (seeded).
 

@@ -167,8 +167,9 @@ class FiducialTarget:
         self.body_ids.clear()
 
 
-def _grid_mesh(texels: int, modules: int, px_per_module: int, size: float,
-               sign: float) -> tuple[list[list[float]], list[list[float]], list[int]]:
+def _grid_mesh(
+    texels: int, modules: int, px_per_module: int, size: float, sign: float
+) -> tuple[list[list[float]], list[list[float]], list[int]]:
     """The plate as a grid of quads whose vertices lie on every module boundary (and the plate's edges).
 
     TinyRenderer's texture coordinates inside a triangle are not exact under perspective (a corner of the

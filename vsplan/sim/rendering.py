@@ -115,8 +115,14 @@ def supersampled_intrinsics(intrinsics: Intrinsics, factor: int) -> Intrinsics:
     if s == 1:
         return intrinsics
     off = 0.5 * (s - 1)
-    return Intrinsics(intrinsics.fx * s, intrinsics.fy * s, intrinsics.u0 * s + off, intrinsics.v0 * s + off,
-                      intrinsics.width * s, intrinsics.height * s)
+    return Intrinsics(
+        intrinsics.fx * s,
+        intrinsics.fy * s,
+        intrinsics.u0 * s + off,
+        intrinsics.v0 * s + off,
+        intrinsics.width * s,
+        intrinsics.height * s,
+    )
 
 
 def crop_intrinsics(intrinsics: Intrinsics, x0: int, y0: int, x1: int, y1: int) -> Intrinsics:
@@ -277,8 +283,7 @@ class Renderer:
         proj = _column_major(opengl_projection_matrix(crop, self.near, self.far))
         return self._render_view(view, crop, proj, s)
 
-    def _render_view(self, view: list[float], intrinsics: Intrinsics, proj: list[float],
-                     s: int) -> NDArray[np.uint8]:
+    def _render_view(self, view: list[float], intrinsics: Intrinsics, proj: list[float], s: int) -> NDArray[np.uint8]:
         """One TinyRenderer call at ``intrinsics``' size, background filled, ``s x s`` blocks averaged."""
         W, H = intrinsics.image_size
         light = self.lighting

@@ -95,9 +95,7 @@ def pose_residual(wMe: ArrayLike, wMe_des: ArrayLike) -> Array:
     """Error screw ``(p_des - p, u theta of R_des R^T)``, shape (6,), m and rad, world axes."""
     wMe = np.asarray(wMe, dtype=float)
     wMe_des = np.asarray(wMe_des, dtype=float)
-    return np.concatenate(
-        [wMe_des[:3, 3] - wMe[:3, 3], matrix_to_rotvec(wMe_des[:3, :3] @ wMe[:3, :3].T)]
-    )
+    return np.concatenate([wMe_des[:3, 3] - wMe[:3, 3], matrix_to_rotvec(wMe_des[:3, :3] @ wMe[:3, :3].T)])
 
 
 Actuation = Literal["kinematic", "dynamic"]
@@ -188,8 +186,9 @@ class Robot:
         self.chain = KinematicChain.from_urdf(self.urdf_path, flange_name, base_pose=wMb, name=name)
         joints: list[JointInfo] = []
         for cj in self.chain.joints:
-            joints.append(JointInfo(joint_by_name[cj.name], cj.name, cj.kind, cj.lower, cj.upper,
-                                    cj.max_velocity, cj.max_effort))
+            joints.append(
+                JointInfo(joint_by_name[cj.name], cj.name, cj.kind, cj.lower, cj.upper, cj.max_velocity, cj.max_effort)
+            )
         self.joints = tuple(joints)
         on_chain = {jt.index for jt in joints}
         for j in range(c.getNumJoints(self.body)):
@@ -205,8 +204,14 @@ class Robot:
         self._q_ref = np.zeros(self.n_dof)
         if actuation == "dynamic":
             for jt in self.joints:  # PyBullet clamps motor velocities at maxJointVelocity (default 100 rad/s)
-                c.changeDynamics(self.body, jt.index, maxJointVelocity=jt.max_velocity, jointDamping=0.0,
-                                 linearDamping=0.0, angularDamping=0.0)
+                c.changeDynamics(
+                    self.body,
+                    jt.index,
+                    maxJointVelocity=jt.max_velocity,
+                    jointDamping=0.0,
+                    linearDamping=0.0,
+                    angularDamping=0.0,
+                )
         q0 = np.clip(np.zeros(self.n_dof), self.lower, self.upper) if home is None else self._check_q(home, "home")
         self.set_joint_positions(q0)
 
@@ -261,15 +266,22 @@ class Robot:
         """
         c = self.world.client
         c.setJointMotorControlArray(
-            self.body, self.joint_indices, pybullet.POSITION_CONTROL,
-            targetPositions=self._q_ref.tolist(), targetVelocities=qdot.tolist(),
+            self.body,
+            self.joint_indices,
+            pybullet.POSITION_CONTROL,
+            targetPositions=self._q_ref.tolist(),
+            targetVelocities=qdot.tolist(),
             forces=self.max_effort.tolist(),
-            positionGains=[DRIVE_POSITION_GAIN] * self.n_dof, velocityGains=[DRIVE_VELOCITY_GAIN] * self.n_dof,
+            positionGains=[DRIVE_POSITION_GAIN] * self.n_dof,
+            velocityGains=[DRIVE_VELOCITY_GAIN] * self.n_dof,
         )
         if self._other_movable:
             c.setJointMotorControlArray(
-                self.body, self._other_movable, pybullet.POSITION_CONTROL,
-                targetPositions=self._other_rest, forces=[100.0] * len(self._other_movable),
+                self.body,
+                self._other_movable,
+                pybullet.POSITION_CONTROL,
+                targetPositions=self._other_rest,
+                forces=[100.0] * len(self._other_movable),
             )
 
     def joint_state(self) -> tuple[Array, Array]:
@@ -379,9 +391,16 @@ class Robot:
         wMe_des = check_rigid(wMe_desired, "wMe_desired")
         q_ref = self.joint_positions() if q0 is None else self._check_q(q0, "q0")
         try:
-            q = self.chain.ik(wMe_des, q0=q_ref, margin=margin, tol_position=tol_position,
-                              tol_rotation=tol_rotation, max_iter=max_iter, n_random_starts=n_random_starts,
-                              seed=seed)
+            q = self.chain.ik(
+                wMe_des,
+                q0=q_ref,
+                margin=margin,
+                tol_position=tol_position,
+                tol_rotation=tol_rotation,
+                max_iter=max_iter,
+                n_random_starts=n_random_starts,
+                seed=seed,
+            )
         except UnreachablePoseError as exc:
             raise UnreachablePoseError(f"{self.name}: flange pose wMe={describe_pose(wMe_des)}: {exc}") from None
         return self._wrap_into_limits(q, q_ref, margin)
@@ -511,12 +530,16 @@ def _hide(world: SimWorld, robot: Robot) -> None:
 
 def load_gantry6(world: SimWorld, base_pose: ArrayLike | None = None, actuation: Actuation = "kinematic") -> Robot:
     """The 6-DOF gantry (3 prismatic + 3 revolute wrist) of ``assets/gantry6.urdf``, flange ``flange``."""
-    return Robot(world, gantry6_urdf_path(), flange_link="flange", base_pose=base_pose, name="gantry6",
-                 actuation=actuation)
+    return Robot(
+        world, gantry6_urdf_path(), flange_link="flange", base_pose=base_pose, name="gantry6", actuation=actuation
+    )
 
 
 def load_arm(
-    world: SimWorld, name: str, base_pose: ArrayLike | None = None, visible: bool = True,
+    world: SimWorld,
+    name: str,
+    base_pose: ArrayLike | None = None,
+    visible: bool = True,
     actuation: Actuation = "kinematic",
 ) -> Robot:
     """An arm of :data:`ARMS` (``"xarm6"``, ``"panda"``) from ``pybullet_data``, fixed base, at its home pose.
@@ -529,8 +552,15 @@ def load_arm(
     if name not in ARMS:
         raise InvalidInputError(f"unknown arm {name!r}; expected one of {tuple(ARMS)}")
     spec = ARMS[name]
-    robot = Robot(world, spec.urdf, flange_link=spec.flange_link, base_pose=base_pose, name=name,
-                  actuation=actuation, home=spec.home)
+    robot = Robot(
+        world,
+        spec.urdf,
+        flange_link=spec.flange_link,
+        base_pose=base_pose,
+        name=name,
+        actuation=actuation,
+        home=spec.home,
+    )
     if not visible:
         _hide(world, robot)
     return robot
@@ -553,10 +583,11 @@ def load_panda(
     return load_arm(world, "panda", base_pose, visible, actuation)
 
 
-
-
 def load_robot(
-    world: SimWorld, name: str, base_pose: ArrayLike | None = None, visible: bool = True,
+    world: SimWorld,
+    name: str,
+    base_pose: ArrayLike | None = None,
+    visible: bool = True,
     actuation: Actuation = "kinematic",
 ) -> Robot:
     """Load a robot by name: ``"gantry"``/``"gantry6"``, ``"xarm6"`` or ``"panda"``."""

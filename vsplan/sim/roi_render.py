@@ -216,7 +216,7 @@ def render_windows(
     for reg in regions if s > 1 and regions is not None else ():
         inside = [b for b in (_intersect(win, reg) for win in windows) if b is not None]
         for box in [tuple(reg)] if tuple(reg) in inside else inside:
-            rgb[box[1]:box[3], box[0]:box[2]] = renderer.render_crop(view, box, s)  # type: ignore[arg-type]
+            rgb[box[1] : box[3], box[0] : box[2]] = renderer.render_crop(view, box, s)  # type: ignore[arg-type]
     return rgb
 
 

@@ -155,8 +155,9 @@ def paper_camera_poses(
     p = np.asarray(target_position, dtype=float).reshape(3)
     wMg = make_pose(W_R_GOAL, p + np.array([0.0, 0.0, goal_distance]))
     gMo = make_pose(np.eye(3), [0.0, 0.0, goal_distance])
-    gMi = initial_pose_from_displacement(np.asarray(translation, dtype=float).reshape(3),
-                                         np.asarray(thetau_deg, dtype=float).reshape(3))
+    gMi = initial_pose_from_displacement(
+        np.asarray(translation, dtype=float).reshape(3), np.asarray(thetau_deg, dtype=float).reshape(3)
+    )
     return wMg @ gMo, wMg, wMg @ gMi
 
 
@@ -340,8 +341,11 @@ def build_scene(
     margin = (ARM_JOINT_MARGIN if robot in ARMS else 0.0) if joint_margin is None else float(joint_margin)
     world = SimWorld(time_step=time_step, gravity=EARTH_GRAVITY if actuation == "dynamic" else (0.0, 0.0, 0.0))
     try:
-        target = PlanarTarget(world, marks, disk_radius, wMo) if marker is None else _marker_target(world, marks,
-                                                                                                   marker, wMo)
+        target = (
+            PlanarTarget(world, marks, disk_radius, wMo)
+            if marker is None
+            else _marker_target(world, marks, marker, wMo)
+        )
         table_id = None
         if table:
             table_top = float(wMo[2, 3]) - target.plate_gap - target.plate_thickness - 0.001

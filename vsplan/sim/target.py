@@ -187,8 +187,9 @@ class PlanarTarget:
             pybullet.GEOM_MESH, vertices=verts, indices=idx, normals=normals, rgbaColor=list(self.disk_rgba)
         )
         for vis in (plate_vis, disk_vis):
-            self.body_ids.append(int(c.createMultiBody(baseMass=0.0, baseVisualShapeIndex=vis,
-                                                       basePosition=pos, baseOrientation=quat)))
+            self.body_ids.append(
+                int(c.createMultiBody(baseMass=0.0, baseVisualShapeIndex=vis, basePosition=pos, baseOrientation=quat))
+            )
 
     @property
     def n_marks(self) -> int:
@@ -284,8 +285,9 @@ class MarkOccluder:
             visualFramePosition=[0.0, 0.0, sign * self.standoff],
         )  # fmt: skip
         pos, quat = pose_to_pos_quat(self.target.wMo)
-        self.bodies[j] = int(c.createMultiBody(baseMass=0.0, baseVisualShapeIndex=vis, basePosition=pos,
-                                               baseOrientation=quat))
+        self.bodies[j] = int(
+            c.createMultiBody(baseMass=0.0, baseVisualShapeIndex=vis, basePosition=pos, baseOrientation=quat)
+        )
 
     def reveal(self, mark: int) -> None:
         """Show mark ``mark`` again; no-op if it is not hidden."""

@@ -36,8 +36,13 @@ METRIC_KEYS = (
 
 #: Every file analyze writes in ``run_dir/analyze`` (``analyze.mcap`` last: it marks a finished analysis).
 ANALYZE_OUTPUTS = (
-    "figure.png", "planned_trajectories.png", "initial_desired_images.png", "joints.png", "metrics.json",
-    "metrics.csv", "analyze.mcap",
+    "figure.png",
+    "planned_trajectories.png",
+    "initial_desired_images.png",
+    "joints.png",
+    "metrics.json",
+    "metrics.csv",
+    "analyze.mcap",
 )
 
 
@@ -159,8 +164,10 @@ def _initial_desired_images(plan_log) -> tuple[np.ndarray, np.ndarray] | None:
 
     if tp.PLAN_INITIAL_IMAGE not in plan_log.topics or tp.PLAN_DESIRED_IMAGE not in plan_log.topics:
         return None
-    return (decode_compressed_image(plan_log.messages(tp.PLAN_INITIAL_IMAGE)[0][1]),
-            decode_compressed_image(plan_log.messages(tp.PLAN_DESIRED_IMAGE)[0][1]))
+    return (
+        decode_compressed_image(plan_log.messages(tp.PLAN_INITIAL_IMAGE)[0][1]),
+        decode_compressed_image(plan_log.messages(tp.PLAN_DESIRED_IMAGE)[0][1]),
+    )
 
 
 def _occlusion_metrics(plan_log, servo_log, res: dict, state: pd.DataFrame) -> tuple[dict, list]:
@@ -234,8 +241,21 @@ def _joints_figure(run_dir: Path, path: Path, title: str, series: dict) -> None:
         plan_log = read_mcap(input_log(run_dir, "plan"), topics=["/plan/state"])
         qp = [x for x in plan_log.arrays("/plan/state", "joint_positions") if len(x) == n]
         q_planned = np.array(qp) if qp else None
-    joints_figure(path, title, series["image_size"], series["planned"], series["s"], series["s_init"],
-                  series["s_goal"], series["t"], q, q_planned, chain.lower, chain.upper, chain.joint_names)
+    joints_figure(
+        path,
+        title,
+        series["image_size"],
+        series["planned"],
+        series["s"],
+        series["s_init"],
+        series["s_goal"],
+        series["t"],
+        q,
+        q_planned,
+        chain.lower,
+        chain.upper,
+        chain.joint_names,
+    )
 
 
 def run_analyze(run_dir: Path, *, force: bool = False, title: str | None = None) -> dict:
@@ -265,27 +285,50 @@ def run_analyze(run_dir: Path, *, force: bool = False, title: str | None = None)
     case = series["case"]
     label = title or f"{case}: {metrics['method']} -> {metrics['outcome']}"
     four_panel_figure(
-        adir / "figure.png", label, series["image_size"], series["planned"], series["s"], series["t"],
-        series["twist"], series["error"], series["s_init"], series["s_goal"], series["error_label"],
-        silhouettes=series["silhouettes"], note=sensor_note(metrics["centroid_noise_px"], metrics["noise_frames"]),
+        adir / "figure.png",
+        label,
+        series["image_size"],
+        series["planned"],
+        series["s"],
+        series["t"],
+        series["twist"],
+        series["error"],
+        series["s_init"],
+        series["s_goal"],
+        series["error_label"],
+        silhouettes=series["silhouettes"],
+        note=sensor_note(metrics["centroid_noise_px"], metrics["noise_frames"]),
     )
     if series["planned"] is not None:
         trajectories_figure(
-            adir / "planned_trajectories.png", f"{case}: planned image trajectories",
-            series["image_size"], series["planned"], series["s_init"], series["s_goal"],
+            adir / "planned_trajectories.png",
+            f"{case}: planned image trajectories",
+            series["image_size"],
+            series["planned"],
+            series["s_init"],
+            series["s_goal"],
         )
     elif (adir / "planned_trajectories.png").exists():  # forced: a stale figure of an earlier, planned run
         (adir / "planned_trajectories.png").unlink()
     if series["images"] is not None:  # Figure 4(a)/(b)
-        images_figure(adir / "initial_desired_images.png", f"{case}: initial and desired images",
-                      *series["images"], series["s_init"], series["s_goal"])
+        images_figure(
+            adir / "initial_desired_images.png",
+            f"{case}: initial and desired images",
+            *series["images"],
+            series["s_init"],
+            series["s_goal"],
+        )
     _joints_figure(run_dir, adir / "joints.png", label, series)
     _atomic_write(adir / "metrics.json", json.dumps(metrics, indent=2, sort_keys=False) + "\n")
     _atomic_write(adir / "metrics.csv", pd.DataFrame([metrics]).to_csv(index=False))
     t_end = stage_start_s(run_dir, "analyze")  # an instant at the end of the servo stage
     with McapLogWriter(out, stage="analyze", overwrite=force) as log:
-        log.write(tp.ANALYZE_METRICS, ANALYSIS_METRICS, t_end,
-                  record_msg(ANALYSIS_METRICS, t_end, {"metrics_json": json.dumps(metrics)}))
+        log.write(
+            tp.ANALYZE_METRICS,
+            ANALYSIS_METRICS,
+            t_end,
+            record_msg(ANALYSIS_METRICS, t_end, {"metrics_json": json.dumps(metrics)}),
+        )
         log.add_metadata(TIMELINE_METADATA, timeline_metadata(t_end, t_end))
     return metrics
 

@@ -106,7 +106,11 @@ def run_calibrate(
         views: list[tuple[Array, Array, Array | None, Array]] = []  # (wMe, wMc, corners, image)
         board_pose = None
         with McapLogWriter(
-            out, stage="calibrate", config=config_to_dict(cfg), seed=cfg.seed, overwrite=force,
+            out,
+            stage="calibrate",
+            config=config_to_dict(cfg),
+            seed=cfg.seed,
+            overwrite=force,
             flush_interval_s=cfg.logging.flush_interval_s,
         ) as log:
             if cc.source == "estimate":
@@ -121,11 +125,25 @@ def run_calibrate(
                 K_est, rms = est.K, est.rms_px
                 for i, (wMe, _wMc, _corners, image) in enumerate(views):
                     t = t0 + i * CALIBRATION_VIEW_PERIOD_S
-                    log.write(tp.CALIBRATE["image"], COMPRESSED_IMAGE, t,
-                              compressed_image_msg(t, "camera", image, quality=cfg.logging.jpeg_quality))
-                    log.write(tp.CALIBRATE["tf"], FRAME_TRANSFORMS, t, frame_transforms_msg(t, [
-                        ("world", "flange", wMe), ("flange", "camera", eMc_true), ("world", "board", board_pose),
-                    ]))
+                    log.write(
+                        tp.CALIBRATE["image"],
+                        COMPRESSED_IMAGE,
+                        t,
+                        compressed_image_msg(t, "camera", image, quality=cfg.logging.jpeg_quality),
+                    )
+                    log.write(
+                        tp.CALIBRATE["tf"],
+                        FRAME_TRANSFORMS,
+                        t,
+                        frame_transforms_msg(
+                            t,
+                            [
+                                ("world", "flange", wMe),
+                                ("flange", "camera", eMc_true),
+                                ("world", "board", board_pose),
+                            ],
+                        ),
+                    )
             else:
                 K_est, eMc_est, rms = K_true.copy(), eMc_true.copy(), 0.0
             K_used, eMc_used = inject_errors(cfg, K_est, eMc_est)
@@ -156,8 +174,12 @@ def run_calibrate(
                 "injected_hand_eye_rotation_deg": cc.hand_eye_rotation_deg,
             }
             t_end = t0 + max(len(views) - 1, 0) * CALIBRATION_VIEW_PERIOD_S  # the result comes with the last view
-            log.write(tp.CALIBRATE["calibration"], CAMERA_CALIBRATION, t_end,
-                      camera_calibration_msg(t_end, "camera", K_used, w, h))
+            log.write(
+                tp.CALIBRATE["calibration"],
+                CAMERA_CALIBRATION,
+                t_end,
+                camera_calibration_msg(t_end, "camera", K_used, w, h),
+            )
             log.write(tp.CALIBRATION_RESULT, CALIBRATION, t_end, record_msg(CALIBRATION, t_end, result))
             log.add_metadata(TIMELINE_METADATA, timeline_metadata(t0, t_end + CALIBRATION_VIEW_PERIOD_S))
     finally:
@@ -221,4 +243,3 @@ def load_calibration(run_dir: Path) -> Calibration:
         d_star_hat=float(rec["d_star_hat_m"]),
         K_true=np.asarray(rec["K_true"], dtype=float).reshape(3, 3),
     )
-

@@ -42,8 +42,9 @@ def _image_axes(ax: Axes, size: tuple[int, int], title: str) -> None:
     ax.set_title(title, fontsize=10)
 
 
-def plot_trajectories(ax: Axes, traj: np.ndarray, size: tuple[int, int], title: str, s_init=None, s_goal=None,
-                      silhouettes=None) -> None:
+def plot_trajectories(
+    ax: Axes, traj: np.ndarray, size: tuple[int, int], title: str, s_init=None, s_goal=None, silhouettes=None
+) -> None:
     """Image trajectories of N points, shape (steps, N, 2) px, with the image border.
 
     The axes show the image plus a quarter of its size around it, widened (up to 3 image sizes) to show
@@ -52,8 +53,11 @@ def plot_trajectories(ax: Axes, traj: np.ndarray, size: tuple[int, int], title: 
     """
     _image_axes(ax, size, title)
     for i, poly in enumerate(silhouettes or []):
-        ax.add_patch(plt.Polygon(poly, closed=True, color="0.4", alpha=0.18, lw=0.6,
-                                 label="occluder silhouettes" if i == 0 else None))
+        ax.add_patch(
+            plt.Polygon(
+                poly, closed=True, color="0.4", alpha=0.18, lw=0.6, label="occluder silhouettes" if i == 0 else None
+            )
+        )
     if traj is not None and len(traj) and np.isfinite(traj).any():
         w, h = size
         lo = np.clip(np.nanmin(traj.reshape(-1, 2), axis=0), [-3 * w, -3 * h], None)
@@ -129,8 +133,16 @@ def four_panel_figure(
     ax.grid(alpha=0.3)
     ax.legend(handles=error_legend_handles(error.shape[1] // 2), fontsize=7, ncol=2, loc="upper right")
     if note:
-        ax.text(0.02, 0.02, note, transform=ax.transAxes, fontsize=7, va="bottom", ha="left",
-                bbox={"facecolor": "white", "alpha": 0.8, "edgecolor": "0.7"})
+        ax.text(
+            0.02,
+            0.02,
+            note,
+            transform=ax.transAxes,
+            fontsize=7,
+            va="bottom",
+            ha="left",
+            bbox={"facecolor": "white", "alpha": 0.8, "edgecolor": "0.7"},
+        )
     fig.suptitle(title, fontsize=11)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -157,8 +169,10 @@ def sensor_note(noise_px: list | None, frames: int | None = None) -> str | None:
 def error_legend_handles(n_points: int) -> list[Line2D]:
     """Legend of panel (d): one color per point, solid for the u coordinate, dashed for v."""
     handles = [Line2D([], [], color=COLORS[j % len(COLORS)], lw=1.5, label=f"point {j}") for j in range(n_points)]
-    handles += [Line2D([], [], color="k", lw=1.0, ls="-", label="u"), Line2D([], [], color="k", lw=1.0, ls="--",
-                                                                          label="v")]
+    handles += [
+        Line2D([], [], color="k", lw=1.0, ls="-", label="u"),
+        Line2D([], [], color="k", lw=1.0, ls="--", label="v"),
+    ]
     return handles
 
 
@@ -180,13 +194,16 @@ def images_figure(
         The measured initial and desired image points (px).
     """
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.6))
-    for ax, img, pts, name in ((axes[0], image_init, s_init, "(a) initial image"),
-                               (axes[1], image_goal, s_goal, "(b) desired image")):
+    for ax, img, pts, name in (
+        (axes[0], image_init, s_init, "(a) initial image"),
+        (axes[1], image_goal, s_goal, "(b) desired image"),
+    ):
         ax.imshow(img)
         for j, (u, v) in enumerate(pts):
             ax.plot(u, v, "+", color=COLORS[j % len(COLORS)], ms=10, mew=1.5)
-            ax.annotate(f"{j}", (u, v), xytext=(6, -6), textcoords="offset points", color=COLORS[j % len(COLORS)],
-                        fontsize=9)
+            ax.annotate(
+                f"{j}", (u, v), xytext=(6, -6), textcoords="offset points", color=COLORS[j % len(COLORS)], fontsize=9
+            )
         ax.set_xlabel("u (px)")
         ax.set_ylabel("v (px)")
         ax.set_title(name, fontsize=10)

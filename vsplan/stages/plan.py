@@ -112,21 +112,41 @@ def run_plan(
         q_plan = planned_joints(arm, plan.upsilon)
 
     with McapLogWriter(
-        out, stage="plan", config=config_to_dict(cfg), seed=cfg.seed, overwrite=force,
+        out,
+        stage="plan",
+        config=config_to_dict(cfg),
+        seed=cfg.seed,
+        overwrite=force,
         flush_interval_s=cfg.logging.flush_interval_s,
     ) as log:
         q = cfg.logging.jpeg_quality
         init_msg = compressed_image_msg(start, "camera", views.image_init, quality=q)
         log.write(tp.PLAN_INITIAL_IMAGE, COMPRESSED_IMAGE, start, init_msg)
         log.write(
-            tp.PLAN_DESIRED_IMAGE, COMPRESSED_IMAGE, start,
+            tp.PLAN_DESIRED_IMAGE,
+            COMPRESSED_IMAGE,
+            start,
             compressed_image_msg(start, "camera_goal", views.image_goal, quality=q),
         )
-        log.write(tp.PLAN["calibration"], CAMERA_CALIBRATION, start,
-                  camera_calibration_msg(start, "camera", calib.K_used, w, h))
-        log.write(tp.PLAN["tf"], FRAME_TRANSFORMS, start, frame_transforms_msg(start, [
-            ("world", "target", wMo), ("world", "camera_goal", wMc_goal), ("world", "camera_initial", wMc_init),
-        ]))
+        log.write(
+            tp.PLAN["calibration"],
+            CAMERA_CALIBRATION,
+            start,
+            camera_calibration_msg(start, "camera", calib.K_used, w, h),
+        )
+        log.write(
+            tp.PLAN["tf"],
+            FRAME_TRANSFORMS,
+            start,
+            frame_transforms_msg(
+                start,
+                [
+                    ("world", "target", wMo),
+                    ("world", "camera_goal", wMc_goal),
+                    ("world", "camera_initial", wMc_init),
+                ],
+            ),
+        )
         entities = [target_entity]
         if plan is not None:
             path = np.array([(wMc_goal @ M)[:3, 3] for M in plan.gMk])

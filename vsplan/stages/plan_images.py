@@ -156,8 +156,9 @@ def disk_features(image: np.ndarray, n: int, where: Path, reference: Array | Non
     return np.roll(c, -int(np.argmin(costs)), axis=0)
 
 
-def image_features(images: tuple[np.ndarray, np.ndarray], paths: tuple[Path, Path], target: TargetConfig,
-                   n: int) -> tuple[Array, Array]:
+def image_features(
+    images: tuple[np.ndarray, np.ndarray], paths: tuple[Path, Path], target: TargetConfig, n: int
+) -> tuple[Array, Array]:
     """``(s_init, s_goal)`` (n, 2) px measured in the (undistorted) initial and desired images."""
     marker = MarkerSpec.from_config(target)
     if marker is not None:
@@ -249,8 +250,16 @@ def plan_from_images(
     return inputs
 
 
-def _write(out: Path, inputs: PlanInputs, K: Array, size: tuple[int, int], d: float, pc: PlannerConfig,
-           planning_time: float, force: bool) -> None:
+def _write(
+    out: Path,
+    inputs: PlanInputs,
+    K: Array,
+    size: tuple[int, int],
+    d: float,
+    pc: PlannerConfig,
+    planning_time: float,
+    force: bool,
+) -> None:
     """``plan.mcap`` and the CSV / Parquet tables in ``out`` (created)."""
     out.mkdir(parents=True, exist_ok=True)
     assert inputs.plan is not None
@@ -265,5 +274,13 @@ def _write(out: Path, inputs: PlanInputs, K: Array, size: tuple[int, int], d: fl
         cam.to_parquet(out / "plan_camera.parquet", index=False)
 
 
-__all__ = ["CameraFile", "OUTPUT_FILES", "disk_features", "plan_from_images", "plan_tables", "read_image",
-           "read_intrinsics", "read_model"]
+__all__ = [
+    "CameraFile",
+    "OUTPUT_FILES",
+    "disk_features",
+    "plan_from_images",
+    "plan_tables",
+    "read_image",
+    "read_intrinsics",
+    "read_model",
+]

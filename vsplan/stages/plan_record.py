@@ -97,6 +97,7 @@ RESULT_FIELDS = {
     "min_joint_limit_margin_rad": ("number", "null for method 'none' (no plan is computed)"),
 }
 
+
 def _spec(f: StepField) -> str | tuple[str, str]:
     """A step field's spec, with the note saying when it is null (a field of one planner only)."""
     return f.spec if f.method is None else (f.spec, f"nulls unless the plan method is {f.method!r} (not computed)")
@@ -250,8 +251,7 @@ def read_plan(path: Path) -> PlanInputs:
         if count != r["steps"]:
             raise StageInputError(f"{path}: {topic} has {count} messages, expected {r['steps']}")
     arrays = {
-        f.attr: None if f.method not in (None, method) else log.array(f.topic, f.key).astype(float)
-        for f in PLAN_RECORD
+        f.attr: None if f.method not in (None, method) else log.array(f.topic, f.key).astype(float) for f in PLAN_RECORD
     }  # shaped by the record spec; null -> NaN
     planar = method == "planar_target"
     plan = PlanResult(

@@ -45,8 +45,11 @@ define_record_schema(
     {
         "k": "integer",
         "s": "number[][2]",
-        "s_star": ("number[][2]", "nulls where no reference is tracked: classical baselines, and the frame where "
-                   "the loop stops (commanded = false)"),
+        "s_star": (
+            "number[][2]",
+            "nulls where no reference is tracked: classical baselines, and the frame where "
+            "the loop stops (commanded = false)",
+        ),
         "error_px": "number",
         "tracking_error_px": ("number", "null where s_star is null"),
         "twist": ("number[6]", "nulls on the frame where the loop stops (commanded = false): no command is computed"),
@@ -59,13 +62,18 @@ define_record_schema(
         "projected_margin_px": "number",
         "distance_m": "number",
         "lost": "boolean",
-        "velocity_saturated": ("boolean", "the joint velocities of this period were scaled down (whole vector, "
-                               "direction kept) to the URDF's velocity limits"),
+        "velocity_saturated": (
+            "boolean",
+            "the joint velocities of this period were scaled down (whole vector, "
+            "direction kept) to the URDF's velocity limits",
+        ),
         "lambda": ("number", "null for controllers without a gain schedule and where the loop stops"),
         "commanded": ("boolean", "false on the frame where the loop stops (outcome reached): no command is computed"),
         "phase": ("string", "the tracking law's phase ('' for the regulators); 'stopped' where the loop stops"),
-        "marks_used": ("boolean[]", "per mark, whether the controller used it (partial occlusion); none where the "
-                       "loop stops"),
+        "marks_used": (
+            "boolean[]",
+            "per mark, whether the controller used it (partial occlusion); none where the loop stops",
+        ),
     },
     "Closed loop per frame: measured s and reference s* (px), camera twist (m/s, rad/s), joints, true pose. "
     "margin_px: measured points; projected_margin_px: true projections of the mark centres (negative outside).",

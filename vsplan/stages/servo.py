@@ -69,8 +69,9 @@ from vsplan.stages.timeline import TIMELINE_METADATA, stage_start_s, timeline_me
 SENSOR_METADATA = "vsplan.sensor"
 
 
-def sensor_metadata(cfg: ExperimentConfig, scene: Any, sensor: SensorModel | None,
-                    rng: np.random.Generator) -> dict[str, str] | None:
+def sensor_metadata(
+    cfg: ExperimentConfig, scene: Any, sensor: SensorModel | None, rng: np.random.Generator
+) -> dict[str, str] | None:
     """The :data:`SENSOR_METADATA` record: ``[sensor]``'s settings and the centroid noise measured at rest.
 
     The noise is measured at the initial pose over ``sensor.noise_frames`` frames
@@ -140,7 +141,11 @@ def run_servo_stage(
         sensor_record = sensor_metadata(cfg, scene, sensor, np.random.default_rng(sensor_noise_seq))
         t_wall = time.perf_counter()
         with McapLogWriter(
-            out, stage="servo", config=config_to_dict(cfg), seed=cfg.seed, overwrite=force,
+            out,
+            stage="servo",
+            config=config_to_dict(cfg),
+            seed=cfg.seed,
+            overwrite=force,
             flush_interval_s=cfg.logging.flush_interval_s,
         ) as log:
             if sensor_record is not None:
@@ -151,11 +156,21 @@ def run_servo_stage(
             on_frame = _FrameLog(log, scene, cfg, planin.s_goal, t0, progress, total)
             with scene_errors(cfg):
                 result = run_experiment(
-                    scene, experiment_method(cfg.plan.method, cfg.servo.method), planin.plan, calib.K_used,
-                    calib.d_star_hat, calib.eMc_used, cfg.servo, views=views, noise=noise,
-                    rng=rng if noise is not None else None, on_frame=on_frame,
-                    wrap_plant=wrap_plant if faults.enabled else None, frame_images=every > 0,
-                    roi=cfg.sim.roi, sensor=sensor,
+                    scene,
+                    experiment_method(cfg.plan.method, cfg.servo.method),
+                    planin.plan,
+                    calib.K_used,
+                    calib.d_star_hat,
+                    calib.eMc_used,
+                    cfg.servo,
+                    views=views,
+                    noise=noise,
+                    rng=rng if noise is not None else None,
+                    on_frame=on_frame,
+                    wrap_plant=wrap_plant if faults.enabled else None,
+                    frame_images=every > 0,
+                    roi=cfg.sim.roi,
+                    sensor=sensor,
                     sensor_rng=np.random.default_rng(sensor_seq) if sensor is not None else None,
                 )
             if wrapped:
@@ -182,8 +197,16 @@ class _FrameLog:
     """``run_experiment``'s per-frame callback: one frame's state, annotations, transforms, joints, 3D scene
     and (every ``logging.image_every`` frames) image to the servo log, then the progress."""
 
-    def __init__(self, log: McapLogWriter, scene: Any, cfg: ExperimentConfig, s_goal: Any, t0: float,
-                 progress: Callable[[int, int | None], None] | None, total: int | None) -> None:
+    def __init__(
+        self,
+        log: McapLogWriter,
+        scene: Any,
+        cfg: ExperimentConfig,
+        s_goal: Any,
+        t0: float,
+        progress: Callable[[int, int | None], None] | None,
+        total: int | None,
+    ) -> None:
         self.log, self.scene, self.cfg, self.s_goal, self.t0 = log, scene, cfg, s_goal, t0
         self.progress, self.total = progress, total
         self.last_position: list[Any] = []
@@ -200,22 +223,39 @@ class _FrameLog:
         qd = frame["joint_velocities"]
         rec = self._state(frame, info, wMc, wMo, q, qd)
         log.write(tp.SERVO_STATE, SERVO_STATE, t, record_msg(SERVO_STATE, t, rec))
-        log.write(tp.SERVO["features"], IMAGE_ANNOTATIONS, t, image_annotations_msg(
-            t, {"measured": frame["s"], "planned": frame["s_star"], "desired": self.s_goal}))
-        log.write(tp.SERVO["tf"], FRAME_TRANSFORMS, t, frame_transforms_msg(t, [
-            ("world", "flange", wMc @ inv_pose(eMc_true)), ("flange", "camera", eMc_true), ("world", "target", wMo),
-        ]))
+        log.write(
+            tp.SERVO["features"],
+            IMAGE_ANNOTATIONS,
+            t,
+            image_annotations_msg(t, {"measured": frame["s"], "planned": frame["s_star"], "desired": self.s_goal}),
+        )
+        log.write(
+            tp.SERVO["tf"],
+            FRAME_TRANSFORMS,
+            t,
+            frame_transforms_msg(
+                t,
+                [
+                    ("world", "flange", wMc @ inv_pose(eMc_true)),
+                    ("flange", "camera", eMc_true),
+                    ("world", "target", wMo),
+                ],
+            ),
+        )
         log.write(tp.SERVO_JOINTS, JOINT_STATES, t, joint_states_msg(t, robot.joint_names, q, qd))
         entities = [scene3d.robot_entity(t, scene3d.link_origins(client, robot.body, robot.base_pose), robot.name)]
         if self.last_position:  # the followed camera path grows by one segment per frame
-            entities.append(scene3d.path_entity(t, f"followed_path/{k}", [self.last_position[0], wMc[:3, 3]],
-                                                "green"))
+            entities.append(scene3d.path_entity(t, f"followed_path/{k}", [self.last_position[0], wMc[:3, 3]], "green"))
         self.last_position[:] = [wMc[:3, 3].copy()]
         log.write(tp.SERVO["scene"], SCENE_UPDATE, t, scene3d.scene_update(entities))
         every = self.cfg.logging.image_every
         if every and image is not None and k % every == 0:
-            log.write(tp.SERVO["image"], COMPRESSED_IMAGE, t,
-                      compressed_image_msg(t, "camera", image, quality=self.cfg.logging.jpeg_quality))
+            log.write(
+                tp.SERVO["image"],
+                COMPRESSED_IMAGE,
+                t,
+                compressed_image_msg(t, "camera", image, quality=self.cfg.logging.jpeg_quality),
+            )
         if self.progress is not None:
             self.progress(k + 1, self.total)
 

@@ -170,8 +170,11 @@ class ProjectionBackend:
         Wrapped in :class:`HandEyeErrorPlant` when the scenario has a hand-eye error.
         """
         raw = self._raw_plant(self.sc.gMi, trial_generator(self.cfg.seed, self.sc.trial, STREAM_NOISE))
-        plant = raw if np.allclose(self.sc.cMc_hat, np.eye(4), atol=0.0, rtol=0.0) else HandEyeErrorPlant(
-            raw, self.sc.cMc_hat)
+        plant = (
+            raw
+            if np.allclose(self.sc.cMc_hat, np.eye(4), atol=0.0, rtol=0.0)
+            else HandEyeErrorPlant(raw, self.sc.cMc_hat)
+        )
         occluders = trial_occluders(self.cfg, self.sc)  # [occluders]: marks behind them are lost
         return OccludingPlant(plant, occluders, self.sc.intrinsics.K) if occluders else plant
 
@@ -283,9 +286,15 @@ class RenderedBackend:
 
         try:
             self._views = capture_views(
-                self.scene, self.noise, self._rng(STREAM_VIEWS), self.cfg.servo, keep_images=False,
-                supersample=self.cfg.rendered.supersample, teach_frames=self.cfg.servo.teach_frames,
-                sensor=self.sensor, sensor_rng=self._sensor_rng(STREAM_SENSOR_VIEWS),
+                self.scene,
+                self.noise,
+                self._rng(STREAM_VIEWS),
+                self.cfg.servo,
+                keep_images=False,
+                supersample=self.cfg.rendered.supersample,
+                teach_frames=self.cfg.servo.teach_frames,
+                sensor=self.sensor,
+                sensor_rng=self._sensor_rng(STREAM_SENSOR_VIEWS),
             )
         except InvalidInputError as exc:
             raise ViewError(str(exc)) from None
@@ -344,5 +353,12 @@ def make_backend(cfg: SweepConfig, sc: Scenario) -> Backend:
     return RenderedBackend(cfg, sc)
 
 
-__all__ = ["Backend", "HandEyeErrorPlant", "ProjectionBackend", "RenderedBackend", "knowledge", "make_backend",
-           "mark_radius_m"]
+__all__ = [
+    "Backend",
+    "HandEyeErrorPlant",
+    "ProjectionBackend",
+    "RenderedBackend",
+    "knowledge",
+    "make_backend",
+    "mark_radius_m",
+]

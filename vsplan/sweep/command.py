@@ -53,11 +53,15 @@ def sweep_main(
         return 130
     summary = write_report(out)
     table = summary_table(read_rows(out))
-    print(f"{cfg.name}: {run.new_trials} new trials ({run.done_before} already done) in {run.wall_time_s:.1f} s"
-          + (f", {run.trials_per_s:.2f} trials/s on {run.workers} workers" if run.new_trials else ""))
+    print(
+        f"{cfg.name}: {run.new_trials} new trials ({run.done_before} already done) in {run.wall_time_s:.1f} s"
+        + (f", {run.trials_per_s:.2f} trials/s on {run.workers} workers" if run.new_trials else "")
+    )
     width = max(len(m) for m in table["method"])
     for r in table.itertuples():
-        print(f"  {r.method:<{width}}  {100 * r.success_rate:5.1f}%  [{100 * r.ci_low:5.1f}, {100 * r.ci_high:5.1f}]"
-              f"  ({r.converged}/{r.trials})")
+        print(
+            f"  {r.method:<{width}}  {100 * r.success_rate:5.1f}%  [{100 * r.ci_low:5.1f}, {100 * r.ci_high:5.1f}]"
+            f"  ({r.converged}/{r.trials})"
+        )
     print(f"report: {summary}")
     return 0

@@ -126,6 +126,7 @@ class OccludingPlant:
         D = self._pot.distances(ups, obs.features, depth)
         j, o = np.unravel_index(int(np.argmin(D)), D.shape)
         if D[j, o] <= 0:
-            return Observation(features=obs.features, lost=f"mark {j} hidden by occluder {o} "
-                                                           f"({-D[j, o]:.1f} px behind its silhouette)")
+            return Observation(
+                features=obs.features, lost=f"mark {j} hidden by occluder {o} ({-D[j, o]:.1f} px behind its silhouette)"
+            )
         return obs

@@ -385,9 +385,11 @@ def write_report(out: str | Path) -> Path:
     if runs:
         total_new = sum(r["new_trials"] for r in runs)
         last = next((r for r in reversed(runs) if r["new_trials"]), runs[-1])
-        md.append(f"- runs: {len(runs)} ({total_new} trials run in total); last run that computed: "
-                  f"{last['new_trials']} trials on {last['workers']} workers in {last['wall_time_s']:.1f} s wall "
-                  f"({last['compute_time_s']:.1f} s computing, {_num(last['trials_per_s'], '.2f')} trials/s)")
+        md.append(
+            f"- runs: {len(runs)} ({total_new} trials run in total); last run that computed: "
+            f"{last['new_trials']} trials on {last['workers']} workers in {last['wall_time_s']:.1f} s wall "
+            f"({last['compute_time_s']:.1f} s computing, {_num(last['trials_per_s'], '.2f')} trials/s)"
+        )
     md += ["", "## Success rate per method", ""]
     md.append(_md_table(
         ["method", "trials", "converged", "rate", "Wilson 95% CI", *OUTCOME_CATEGORIES[1:], "median final px",
@@ -396,10 +398,14 @@ def write_report(out: str | Path) -> Path:
           *[getattr(r, c) for c in OUTCOME_CATEGORIES[1:]], _num(r.median_final_error_px),
           _num(r.median_sim_time_s), _num(r.median_retreat_m)] for r in table.itertuples()],
     ))  # fmt: skip
-    md += ["", "Success = `converged`: every feature within the pixel tolerance of the desired image *and* the "
-           "camera within the pose tolerance of the goal; with pixel noise both averaged over the convergence window, "
-           "the pose against the one the taught desired image implies (docs/DESIGN.md, \"Convergence under noise\"). "
-           "Medians are over the converged runs.", ""]
+    md += [
+        "",
+        "Success = `converged`: every feature within the pixel tolerance of the desired image *and* the "
+        "camera within the pose tolerance of the goal; with pixel noise both averaged over the convergence window, "
+        'the pose against the one the taught desired image implies (docs/DESIGN.md, "Convergence under noise"). '
+        "Medians are over the converged runs.",
+        "",
+    ]
     md.append("![success rate](success_rate.png)")
     _plot_success(table, out / "success_rate.png", name)
     md += _scenario_md(df, out, name)
@@ -477,9 +483,13 @@ def _failures_md(df: pd.DataFrame, table: pd.DataFrame, out: Path) -> list[str]:
         md.append(_md_table(["class", *classes.columns], [[c, *map(int, r)] for c, r in classes.iterrows()]))
     gv = goal_view_timeouts(df)
     if gv is not None:
-        md += ["", "Timeouts whose *measured desired image* alone defines a goal pose beyond the pose tolerance "
-               "(`goal_view_beyond_tolerance`: the camera that sees that image exactly, "
-               ":func:`vsplan.sweep.trial.goal_view_pose_error`): the image converges, the pose cannot.", ""]
+        md += [
+            "",
+            "Timeouts whose *measured desired image* alone defines a goal pose beyond the pose tolerance "
+            "(`goal_view_beyond_tolerance`: the camera that sees that image exactly, "
+            ":func:`vsplan.sweep.trial.goal_view_pose_error`): the image converges, the pose cannot.",
+            "",
+        ]
         md.append(_md_table(["method", "timeouts", "of which the desired image is beyond the tolerance"],
                             [[m, int(r.timeouts), int(r.beyond)] for m, r in gv.iterrows()]))  # fmt: skip
     if len(fc):

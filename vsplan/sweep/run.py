@@ -359,4 +359,3 @@ def _execute(
         if queue:
             seq.add(client.submit(run_trials, cfg_future, queue.pop(), log_dir, pure=False))
     return n, time.perf_counter() - t0
-

@@ -363,8 +363,10 @@ def _acceptance(cfg: SweepConfig, oP: Array, gMo: Array, gMi: Array) -> tuple[st
         return "initial_view", s_init, s_goal
     if min(camera_plane_side(gMo, np.eye(4)), camera_plane_side(gMo, gMi)) <= 0.0:
         return "behind_plane", s_init, s_goal
-    if cfg.mode == "rendered" and min(min_disk_axis_px(cfg, oP, gMo),
-                                      min_disk_axis_px(cfg, oP, inv_pose(gMi) @ gMo)) < acc.min_disk_axis_px:
+    if (
+        cfg.mode == "rendered"
+        and min(min_disk_axis_px(cfg, oP, gMo), min_disk_axis_px(cfg, oP, inv_pose(gMi) @ gMo)) < acc.min_disk_axis_px
+    ):
         return "edge_on", s_init, s_goal
     return None, s_init, s_goal
 

@@ -122,8 +122,9 @@ def coverage_area(weights: Array, contrast: float) -> float:
     return float(np.sum(weights)) / float(contrast)
 
 
-def _weighted_centroid(gray: NDArray[np.uint8], labels: NDArray[np.int32], k: int,
-                       bbox: tuple[int, int, int, int]) -> tuple[Array, float]:
+def _weighted_centroid(
+    gray: NDArray[np.uint8], labels: NDArray[np.int32], k: int, bbox: tuple[int, int, int, int]
+) -> tuple[Array, float]:
     """Centroid weighted by (grey - local background) over blob ``k`` dilated by one pixel, and its coverage.
 
     Returns the centroid ``(u, v)`` (px), shape (2,), and the :func:`coverage_area` (px; NaN if the blob is

@@ -272,5 +272,13 @@ def _grey(image: ArrayLike) -> NDArray[np.uint8]:
     return img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
 
 
-__all__ = ["FiducialNotFoundError", "MarkerDetector", "MarkerSpec", "aruco_dictionary", "detect_marker",
-           "detector_parameters", "marker_corners", "marker_image"]
+__all__ = [
+    "FiducialNotFoundError",
+    "MarkerDetector",
+    "MarkerSpec",
+    "aruco_dictionary",
+    "detect_marker",
+    "detector_parameters",
+    "marker_corners",
+    "marker_image",
+]

@@ -207,8 +207,7 @@ class MarkTracker:
         pred = self._pos + (self._vel if self.constant_velocity else 0.0)
         return pred, self.gate + 0.5 * self._extent + float(margin)
 
-    def initialize(self, blobs: list[Blob], reference: ArrayLike,
-                   notes: dict[int, str] | None = None) -> TrackResult:
+    def initialize(self, blobs: list[Blob], reference: ArrayLike, notes: dict[int, str] | None = None) -> TrackResult:
         """Match ``blobs`` to ``reference`` (N, 2) px and start the tracks (frame 0).
 
         The tracks start only if every mark is matched to a blob not touching the border within
@@ -290,8 +289,7 @@ class MarkTracker:
                 if len(usable) < N:
                     status[i] = "missing"
                     reasons.append(
-                        f"mark {i} not detected (occluded or left the image: {len(usable)} usable blobs "
-                        f"for {N} marks)"
+                        f"mark {i} not detected (occluded or left the image: {len(usable)} usable blobs for {N} marks)"
                     )
                 else:
                     status[i] = "jump"

@@ -88,7 +88,8 @@ class MarkDetectorConfig:
             raise InvalidInputError(f"margin_px must be >= 3 px, got {self.margin_px}")
         if not (0 < self.level_step <= self.min_contrast / 4):
             raise InvalidInputError(
-                f"level_step must be in (0, min_contrast / 4 = {self.min_contrast / 4:g}], got {self.level_step}")
+                f"level_step must be in (0, min_contrast / 4 = {self.min_contrast / 4:g}], got {self.level_step}"
+            )
 
 
 @dataclass(frozen=True)
@@ -135,8 +136,9 @@ def _pick(labels: NDArray[np.int32], stats: NDArray[np.int32], cents: Array, c_l
     return int(np.argmin(d)) + 1
 
 
-def _search_once(gray: NDArray[np.uint8], center: Array, box: tuple[int, int, int, int],
-                 cfg: MarkDetectorConfig) -> tuple[Blob | None, str, bool]:
+def _search_once(
+    gray: NDArray[np.uint8], center: Array, box: tuple[int, int, int, int], cfg: MarkDetectorConfig
+) -> tuple[Blob | None, str, bool]:
     """One window: ``(blob, reason, grow)``; ``grow`` asks for a larger window (region reaches its edge)."""
     H, W = gray.shape
     x0, y0, x1, y1 = box
@@ -164,13 +166,16 @@ def _search_once(gray: NDArray[np.uint8], center: Array, box: tuple[int, int, in
     c, coverage = _weighted_centroid(win, labels, k, (bx, by, bw, bh))
     bbox = (bx + x0, by + y0, bw, bh)
     touches = bbox[0] == 0 or bbox[1] == 0 or bbox[0] + bw == W or bbox[1] + bh == H
-    blob = Blob(centroid=c + np.array([x0, y0], dtype=float), area=area, bbox=bbox, touches_border=touches,
-                coverage=coverage)
+    blob = Blob(
+        centroid=c + np.array([x0, y0], dtype=float), area=area, bbox=bbox, touches_border=touches, coverage=coverage
+    )
     return blob, "", False
 
 
 def detect_mark_at(
-    gray: NDArray[np.uint8], center: ArrayLike, half_size: float | tuple[float, float],
+    gray: NDArray[np.uint8],
+    center: ArrayLike,
+    half_size: float | tuple[float, float],
     config: MarkDetectorConfig | None = None,
 ) -> MarkSearch:
     """The isolated bright region nearest ``center`` in a window around it, with its sub-pixel centroid.
@@ -247,8 +252,9 @@ def max_pool2(gray: NDArray[np.uint8]) -> NDArray[np.uint8]:
     return g.reshape(g.shape[0] // 2, 2, g.shape[1] // 2, 2).max(axis=(1, 3))
 
 
-def _candidates(pooled: NDArray[np.uint8], level: float, cfg: MarkDetectorConfig, found: list[Blob],
-                full_area: int) -> list[tuple[int, int, int, int]]:
+def _candidates(
+    pooled: NDArray[np.uint8], level: float, cfg: MarkDetectorConfig, found: list[Blob], full_area: int
+) -> list[tuple[int, int, int, int]]:
     """Full-resolution bounding boxes of the regions above ``level`` that may be marks not found yet.
 
     Scanned on the 2 x 2 max-pooled frame ``pooled`` (a quarter of the connected-component labelling's cost;
@@ -305,7 +311,10 @@ def detect_marks_startup(image: ArrayLike, config: MarkDetectorConfig | None = N
 
 
 def detect_marks_tracked(
-    image: ArrayLike, centers: ArrayLike, half_sizes: ArrayLike, config: MarkDetectorConfig | None = None,
+    image: ArrayLike,
+    centers: ArrayLike,
+    half_sizes: ArrayLike,
+    config: MarkDetectorConfig | None = None,
 ) -> tuple[list[Blob], dict[int, str]]:
     """The marks of a tracked frame: one :func:`detect_mark_at` per mark around its predicted position.
 
@@ -341,5 +350,12 @@ def detect_marks_tracked(
     return blobs, reasons
 
 
-__all__ = ["MarkDetectorConfig", "MarkSearch", "detect_mark_at", "detect_marks_startup", "detect_marks_tracked",
-           "max_pool2", "startup_levels"]
+__all__ = [
+    "MarkDetectorConfig",
+    "MarkSearch",
+    "detect_mark_at",
+    "detect_marks_startup",
+    "detect_marks_tracked",
+    "max_pool2",
+    "startup_levels",
+]
