@@ -235,8 +235,8 @@ def test_servo25d_four_point_frame_equals_the_reference_bit_for_bit():
     falls back to the reference's errors on degenerate ones."""
     import cv2
 
-    from vsplan.camera import PointBehindCameraError
     from vsplan.control import Servo25D
+    from vsplan.errors import PointBehindCameraError
     from vsplan.homography import choose_motion, normalize_euclidean
 
     rng = np.random.default_rng(21)

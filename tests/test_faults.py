@@ -217,8 +217,10 @@ def test_stage_latency_delays_the_features_by_one_frame(planned, tmp_path):
 
 
 def test_stage_pixel_noise_is_seeded_and_named_outcome(planned, tmp_path):
-    """2 px of centroid noise: the same seed gives the same run, another seed another one; the 0.5 px image
-    tolerance cannot be met, so the run ends ``timeout`` (README's fault table) at its time limit."""
+    """2 px of centroid noise: the same seed gives the same run, another seed another one. One frame cannot
+    meet the 0.5 px image tolerance, but the windowed rule (servo.loop, docs/DESIGN.md "Convergence under
+    noise") judges the error averaged over the window against max(0.5 px, 3 sigma_e): the run converges
+    before its time limit, and says so with the noise it was judged at."""
     _, s, outcome = _servo_stage(planned, tmp_path, max_time_s=3.0, pixel_noise_px=2.0)
     _, s_again, again = _servo_stage(planned, tmp_path / "again", max_time_s=3.0, pixel_noise_px=2.0)
     _, s_other, _ = _servo_stage(planned, tmp_path / "other", max_time_s=3.0, pixel_noise_px=2.0, seed=1)
@@ -230,5 +232,6 @@ def test_stage_pixel_noise_is_seeded_and_named_outcome(planned, tmp_path):
     assert not np.array_equal(s_other[0], s[0])  # ... and the noise does come from the seed
     d = (s[0] - s_clean[0]).ravel()
     assert 0.5 < np.std(d) < 5.0  # 2 px noise on the first measurement (8 values, measured std 2.1 px)
-    assert outcome["outcome"] == "timeout"
-    assert outcome["frame"] == 75  # 3 s at 25 Hz
+    assert outcome["outcome"] == "converged", outcome
+    assert outcome["frame"] < 75  # before the 3 s limit at 25 Hz
+    assert "px noise" in outcome["message"], outcome["message"]

@@ -154,8 +154,19 @@ def test_check_waits_for_a_discriminating_view(broad_runs):
     assert max(kp, *ko) < 0.1 * KAPPA_MIN  # measured 1e-12
 
 
-@pytest.mark.parametrize("tracking_depth", ["plan", "observer"])
-def test_pixel_noise_does_not_switch_right_plans(tracking_depth):
+TAUGHT_SWITCHES = pytest.mark.xfail(
+    strict=True,
+    reason="open (docs/DESIGN.md): with the desired image taught over 25 frames the views' noise draws differ and "
+    "the image-motion test switches right plans at 0.1 px (observer: trial 2 lost at frame 11, trial 20 twice)",
+)
+
+
+@pytest.mark.parametrize(
+    "tracking_depth, teach_frames",
+    [("plan", 1), ("observer", 1), pytest.param("plan", 25, marks=TAUGHT_SWITCHES),
+     pytest.param("observer", 25, marks=TAUGHT_SWITCHES)],
+)  # fmt: skip
+def test_pixel_noise_does_not_switch_right_plans(tracking_depth, teach_frames):
     """With 0.1 px of Gaussian pixel noise the check never rejects a right normal and rejects every wrong one
     within 10 frames, and every one of those runs converges.
 
@@ -168,7 +179,8 @@ def test_pixel_noise_does_not_switch_right_plans(tracking_depth):
     trial 21 timed out at 16.5 px).
     """
     cfg = load_sweep_config(CONFIG, {"methods": ["planned_planar"], "trials": 30, "faults.pixel_noise_px": 0.1,
-                                     "servo.tracking_depth": tracking_depth})  # fmt: skip
+                                     "servo.tracking_depth": tracking_depth,
+                                     "servo.teach_frames": teach_frames})  # fmt: skip
     wrong, right_switched = [], 0
     for trial in range(30):
         sc = draw_scenario(cfg, trial)
@@ -200,8 +212,9 @@ def test_the_carry_gate_keeps_the_noisy_wrong_normal_scene(monkeypatch):
     (measured 1.3 px)."""
     import vsplan.control.trajectory_tracking as tracking
 
+    # single-frame views (servo.teach_frames = 1): the noise draws that make trial 2 a wrong-normal scene
     cfg = load_sweep_config(CONFIG, {"methods": ["planned_planar"], "trials": 30, "faults.pixel_noise_px": 0.1,
-                                     "servo.tracking_depth": "plan"})  # fmt: skip
+                                     "servo.tracking_depth": "plan", "servo.teach_frames": 1})  # fmt: skip
     assert cfg.servo.integral_follows_feedforward is None and cfg.servo.plan_dt_s is None  # time law: carried
     out = {}
     for beta in (0.0, tracking.CARRY_MIN_FRACTION):

@@ -42,6 +42,8 @@ CONVERGED = ("fig5_known_target", "fig6_planar", "fig7_planar_20pct_error", "vs2
 #: README, "Planning around an occluder": the Fig. 5 case with a plate on mark 2's straight path, with and
 #: without the occlusion potential (configs/paper/fig5_occluder*.toml).
 OCCLUDER = {"fig5_occluder": "converged", "fig5_occluder_no_avoidance": "feature_lost"}
+#: Fig. 6 and Fig. 7 with a fiducial marker (target.kind = "aruco"): max tracking error measured 0.22 / 4.65 px.
+FIDUCIAL = {"fig6_planar_aruco": 1.0, "fig7_planar_20pct_error_aruco": 5.0}
 
 
 def run_config(out: Path, name: str, extra: list[str] | None = None) -> dict:
@@ -76,7 +78,17 @@ def paper_run(tmp_path_factory):
 
 
 def test_every_paper_config_has_a_stated_outcome():
-    assert sorted(p.stem for p in PAPER.glob("*.toml")) == sorted([*LOST, *CONVERGED, *OCCLUDER])
+    assert sorted(p.stem for p in PAPER.glob("*.toml")) == sorted([*LOST, *CONVERGED, *OCCLUDER, *FIDUCIAL])
+
+
+@pytest.mark.parametrize("name", sorted(FIDUCIAL))
+def test_fiducial_cases_converge_and_track_the_plan(paper_run, name):
+    """Issue 23: the planar planner's Fig. 6 / Fig. 7 cases with an ArUco marker converge in the rendered loop
+    within the configs' tolerance, tracking the plan within the bound of their disk twins (1 px, 5 px)."""
+    m = paper_run(name)
+    assert m["outcome"] == "converged", m["outcome_message"]
+    assert m["final_translation_error_mm"] <= 2.0 and m["final_rotation_error_deg"] <= 0.2
+    assert m["max_tracking_error_px"] < FIDUCIAL[name], m["max_tracking_error_px"]
 
 
 @pytest.mark.parametrize("name", sorted(LOST))

@@ -113,9 +113,8 @@ def _parse_overrides(items: list[str] | None, seed: int | None) -> dict[str, Any
 
 
 def _input_errors() -> tuple[type[BaseException], ...]:
-    from vsplan.camera import InvalidInputError
     from vsplan.config import ConfigError
-    from vsplan.geometry import NotRigidError
+    from vsplan.errors import InvalidInputError, NotRigidError
     from vsplan.logging import LiveViewError, LogError, LogExistsError
 
     return (ConfigError, InvalidInputError, NotRigidError, LogError, LogExistsError, FileNotFoundError, LiveViewError)
@@ -138,7 +137,7 @@ def _exit_codes(config: Path | None = None):
     except typer.Exit:
         raise
     except _input_errors() as exc:
-        from vsplan.stages.common import SceneConfigError
+        from vsplan.errors import SceneConfigError
 
         where = f"{config}: " if config is not None and isinstance(exc, SceneConfigError) else ""
         typer.echo(f"error: {where}{_one_line(str(exc))}", err=True)  # one line, never wrapped

@@ -118,7 +118,8 @@ class HandEyeConfig(_Model):
     @classmethod
     def _rigid(cls, v):
         if v is not None:
-            from vsplan.geometry import NotRigidError, check_rigid
+            from vsplan.errors import NotRigidError
+            from vsplan.geometry import check_rigid
 
             try:
                 check_rigid(v, "matrix")

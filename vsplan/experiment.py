@@ -227,11 +227,9 @@ def run_experiment(
     keep_images, frame_images : bool
         Keep every rendered frame in ``ServoResult.images``; pass each to ``on_frame`` (for logging)
         without keeping them (implied by ``keep_images``).
-    supersample : int
-        Renderer anti-aliasing factor (1 = off).
-    roi : bool
-        Render only the windows around the tracked marks while no frame image is kept
-        (:mod:`vsplan.sim.roi_render`; the same features, bit for bit, on the paper case).
+    supersample, roi : int, bool
+        Renderer anti-aliasing factor (1 = off); render only the windows around the tracked marks while no
+        frame image is kept (:mod:`vsplan.sim.roi_render`, the same features as the full frame).
     sensor, sensor_rng : SensorModel and numpy.random.Generator, optional
         The camera's sensor model (:mod:`vsplan.sim.sensor`; None: the noise-free render) and its generator.
 

@@ -17,8 +17,8 @@ import sys
 
 import numpy as np
 
-from vsplan import _kernels, occlusion
 from vsplan import _numba as _kernel_cache
+from vsplan.planning import _kernels, occlusion
 from vsplan.planning._kernels import features
 
 _jit = _kernel_cache.kernel_jit

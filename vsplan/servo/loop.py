@@ -64,8 +64,7 @@ class Outcome(StrEnum):
 class ServoSettings:
     r"""Termination rules of :func:`run_servo`: the goal and :class:`vsplan.config.ServoConfig`'s tolerances.
 
-    Build it with :meth:`from_config`; the defaults are :class:`~vsplan.config.ServoConfig`'s (60 s,
-    0.5 px, 2 mm, 0.2 deg, 5 m), converted to SI.
+    Build it with :meth:`from_config`; the defaults are :class:`~vsplan.config.ServoConfig`'s, in SI.
 
     Attributes
     ----------
@@ -83,12 +82,11 @@ class ServoSettings:
     tol_rotation_rad : float
         ... and the rotation angle between ``wRc`` and ``wRc_goal`` ``<= tol_rotation_rad`` (rad).
     max_error_px : float, optional
-        Divergence: ``max_j |s_j - s_goal_j|`` beyond this (px). Default: the image diagonal (a larger
-        error means a measurement outside the image).
+        Divergence: ``max_j |s_j - s_goal_j|`` beyond this (px); default the image diagonal.
     max_distance_m : float
         Divergence: camera-to-target-origin distance beyond this (m).
     keep_images : bool
-        Keep ``Observation.image`` of every frame in ``ServoResult.images``.
+        Keep every ``Observation.image`` in ``ServoResult.images``.
     max_occlusion_s : float
         Partial occlusion: with a controller that accepts unmeasured marks (``accepts_partial``, NaN rows of
         ``s``), a frame where some marks are not measured does not end the run while at least ``min_marks``
@@ -116,10 +114,8 @@ class ServoSettings:
         of a chi-square with 6 degrees of freedom, :data:`POSE_BAND_CHI2`): where the image does not
         determine the pose to the tolerance (a small far target), the noise-driven motion along the weakly
         observed directions is not a failure to converge.
-    teach_frames : int
-        Frames the desired image ``s_goal`` was averaged over (teach by showing).
-    window_frames : int
-        ``W`` above.
+    teach_frames, window_frames : int
+        ``N``, the frames the desired image ``s_goal`` was averaged over (teach by showing), and ``W`` above.
     wMc_view : ndarray, shape (4, 4), optional
         The camera pose from which ``s_goal`` is seen exactly (the pose the measured desired image implies),
         for the pose criterion when ``noise_px > 0``; default ``wMc_goal``. The record's and the metrics' pose

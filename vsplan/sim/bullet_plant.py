@@ -97,10 +97,8 @@ class BulletPlant:
     detector : MarkDetectorConfig, optional
         The per-mark detector (:mod:`vsplan.vision.marks`): a start-up scan when tracking (re)starts, then
         one window per tracked mark.
-    gate : float
-        Tracking gate (px).
-    damping : float
-        Damped-least-squares ``lambda`` (unitless; the flange Jacobian's singular values are O(0.1-1)).
+    gate, damping : float
+        Tracking gate (px); damped-least-squares ``lambda`` (unitless; Jacobian singular values O(0.1-1)).
     keep_images : bool
         Attach the rendered image to each :class:`Observation`.
     sensor : SensorModel, optional
@@ -112,10 +110,8 @@ class BulletPlant:
         Forwarded to :class:`~vsplan.sim.rendering.Renderer` (``supersample`` at least the target's
         ``min_supersample``: 4 for a :class:`FiducialTarget`).
     supersample_marks_only : bool
-        Supersample only the pixel boxes around the target's disks or its marker plate (the target's
-        ``pixel_boxes`` at the true pose; the rest of the frame one
-        sample per pixel): the marks' pixels, hence the measured centroids, are those of the full
-        supersampled frame at a fraction of the cost. ``False``: the whole frame.
+        Supersample only the target's ``pixel_boxes`` at the true pose (the rest one sample per pixel): the
+        marks' pixels are those of the full supersampled frame at a fraction of the cost. ``False``: all of it.
     reference : array_like, shape (N, 2), optional
         Where to look for the marks when tracking (re)starts (px). ``None``: the pinhole projection of
         the disk centres at the true camera pose (the simulator's ground truth stands in for an

@@ -81,6 +81,17 @@ def inject_errors(cfg: ExperimentConfig, K_est: Array, eMc_est: Array) -> tuple[
     return K_used, eMc_est @ hand_eye_error(cc.hand_eye_translation_mm, cc.hand_eye_rotation_deg, direction, axis)
 
 
+def _log_views(
+    log: McapLogWriter, views: list, t0: float, eMc_true: Array, board_pose: Array | None, quality: int
+) -> None:
+    """The calibration views' images and frames (world, flange, camera, board), one per view period."""
+    for i, (wMe, _wMc, _corners, image) in enumerate(views):
+        t = t0 + i * CALIBRATION_VIEW_PERIOD_S
+        log.write(tp.CALIBRATE["image"], COMPRESSED_IMAGE, t, compressed_image_msg(t, "camera", image, quality=quality))
+        frames = [("world", "flange", wMe), ("flange", "camera", eMc_true), ("world", "board", board_pose)]
+        log.write(tp.CALIBRATE["tf"], FRAME_TRANSFORMS, t, frame_transforms_msg(t, frames))
+
+
 def run_calibrate(
     cfg: ExperimentConfig,
     run_dir: Path,
@@ -123,27 +134,7 @@ def run_calibrate(
                 except CalibrationError as err:
                     raise StageInputError(f"calibrate: {err}") from None
                 K_est, rms = est.K, est.rms_px
-                for i, (wMe, _wMc, _corners, image) in enumerate(views):
-                    t = t0 + i * CALIBRATION_VIEW_PERIOD_S
-                    log.write(
-                        tp.CALIBRATE["image"],
-                        COMPRESSED_IMAGE,
-                        t,
-                        compressed_image_msg(t, "camera", image, quality=cfg.logging.jpeg_quality),
-                    )
-                    log.write(
-                        tp.CALIBRATE["tf"],
-                        FRAME_TRANSFORMS,
-                        t,
-                        frame_transforms_msg(
-                            t,
-                            [
-                                ("world", "flange", wMe),
-                                ("flange", "camera", eMc_true),
-                                ("world", "board", board_pose),
-                            ],
-                        ),
-                    )
+                _log_views(log, views, t0, eMc_true, board_pose, cfg.logging.jpeg_quality)
             else:
                 K_est, eMc_est, rms = K_true.copy(), eMc_true.copy(), 0.0
             K_used, eMc_used = inject_errors(cfg, K_est, eMc_est)

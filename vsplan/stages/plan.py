@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from vsplan._types import Array
 from vsplan.config import ExperimentConfig, config_to_dict
 from vsplan.geometry import inv_pose
 from vsplan.logging import (
@@ -56,6 +57,17 @@ def plan_dt_of(cfg: ExperimentConfig) -> float:
     (With the default speed-based timing the servo re-times the path; the plan log is then indexed by step.)
     """
     return cfg.servo.plan_dt_s if cfg.servo.plan_dt_s is not None else 1.0 / cfg.servo.rate_hz
+
+
+def _log_views(log: McapLogWriter, start: float, views, K_used: Array, size: tuple[int, int], frames: list,
+               quality: int) -> None:  # fmt: skip
+    """The plan's static records: the initial and desired images, the camera calibration and the frames."""
+    log.write(tp.PLAN_INITIAL_IMAGE, COMPRESSED_IMAGE, start,
+              compressed_image_msg(start, "camera", views.image_init, quality=quality))  # fmt: skip
+    log.write(tp.PLAN_DESIRED_IMAGE, COMPRESSED_IMAGE, start,
+              compressed_image_msg(start, "camera_goal", views.image_goal, quality=quality))  # fmt: skip
+    log.write(tp.PLAN["calibration"], CAMERA_CALIBRATION, start, camera_calibration_msg(start, "camera", K_used, *size))
+    log.write(tp.PLAN["tf"], FRAME_TRANSFORMS, start, frame_transforms_msg(start, frames))
 
 
 def run_plan(
@@ -119,34 +131,8 @@ def run_plan(
         overwrite=force,
         flush_interval_s=cfg.logging.flush_interval_s,
     ) as log:
-        q = cfg.logging.jpeg_quality
-        init_msg = compressed_image_msg(start, "camera", views.image_init, quality=q)
-        log.write(tp.PLAN_INITIAL_IMAGE, COMPRESSED_IMAGE, start, init_msg)
-        log.write(
-            tp.PLAN_DESIRED_IMAGE,
-            COMPRESSED_IMAGE,
-            start,
-            compressed_image_msg(start, "camera_goal", views.image_goal, quality=q),
-        )
-        log.write(
-            tp.PLAN["calibration"],
-            CAMERA_CALIBRATION,
-            start,
-            camera_calibration_msg(start, "camera", calib.K_used, w, h),
-        )
-        log.write(
-            tp.PLAN["tf"],
-            FRAME_TRANSFORMS,
-            start,
-            frame_transforms_msg(
-                start,
-                [
-                    ("world", "target", wMo),
-                    ("world", "camera_goal", wMc_goal),
-                    ("world", "camera_initial", wMc_init),
-                ],
-            ),
-        )
+        frames = [("world", "target", wMo), ("world", "camera_goal", wMc_goal), ("world", "camera_initial", wMc_init)]
+        _log_views(log, start, views, calib.K_used, (w, h), frames, cfg.logging.jpeg_quality)
         entities = [target_entity]
         if plan is not None:
             path = np.array([(wMc_goal @ M)[:3, 3] for M in plan.gMk])
