@@ -4,7 +4,9 @@ The measurement: exact depths with the true intrinsics, exact *ratios* with wron
 ``K`` is ``(0, 0, 1)``), named errors. The closed loop: seeded +20 % calibration-error scenes of
 broad_targets_20pct where the known-target plan's depths made ``L-hat^+ L`` lose positivity fail with
 ``servo.tracking_depth = "plan"`` and converge with the measured depths; along trial 10's run the loop matrix
-keeps eigenvalues with positive real parts where the plan's depths gave a negative one.
+keeps eigenvalues with positive real parts where the plan's depths gave a negative one. Under pixel noise: the
+predicted spread of the measured depths matches a Monte Carlo one, and on noisy scenes of broad_targets_noise where
+the image does not determine them the gate keeps the plan's depths (lost without it).
 """
 
 from __future__ import annotations
@@ -16,8 +18,9 @@ import pytest
 
 from vsplan.camera import Intrinsics, interaction_matrix, project_points
 from vsplan.cases import square_target
+from vsplan.control import model_depths
 from vsplan.control.base import pinv_full_rank
-from vsplan.control.model_depths import ModelPlaneDepths, is_planar, plane_coordinates
+from vsplan.control.model_depths import DEPTH_STD_MAX, ModelPlaneDepths, is_planar, plane_coordinates
 from vsplan.control.trajectory_tracking import TrajectoryTrackingIBVS
 from vsplan.errors import InvalidInputError
 from vsplan.geometry import make_pose, rotvec_to_matrix, transform_points
@@ -30,6 +33,7 @@ from vsplan.sweep.sweep_config import load_sweep_config
 from vsplan.sweep.trial import run_method
 
 CONFIG_20 = Path(__file__).resolve().parents[1] / "configs" / "sweeps" / "broad_targets_20pct.toml"
+CONFIG_NOISE = Path(__file__).resolve().parents[1] / "configs" / "sweeps" / "broad_targets_noise.toml"
 K = Intrinsics(800.0, 800.0, 320.0, 240.0, 640, 480).K
 #: The sweeps' calibration-error model ("scale"): fx, fy, u0, v0 all x 1.2.
 K_HAT = np.diag([1.2, 1.2, 1.0]) @ K
@@ -161,3 +165,75 @@ def test_measured_depths_keep_the_loop_matrix_positive_where_the_plan_depths_do_
         measured_min = min(measured_min, np.linalg.eigvals(pinv_full_rank(L_hat) @ L).real.min())
     assert plan_min < -1.0  # measured -1.69
     assert measured_min > 0.5  # measured 0.555
+
+
+# ------------------------------------------------------------- pixel noise: depths the image does not determine
+@pytest.mark.parametrize(("side", "t", "sigma"), [(0.06, (0.02, -0.01, 0.35), 0.3), (0.06, (0.02, -0.01, 0.75), 0.3)])
+def test_predicted_log_depth_spread_matches_monte_carlo(side, t, sigma):
+    """``log_depth_std`` (finite differences of the closed form, first order) against the sample standard deviation
+    of ``log Z_j`` over 4000 noisy images: within 15 % (measured 0.0111 / 0.0110 at 0.35 m, 0.0434 / 0.0419 at
+    0.75 m, where the first order starts to bend; 4000 draws give the sample std ~1.1 % of statistical error)."""
+    oP, _, s = _view(side=side, t=t)
+    md = ModelPlaneDepths(oP, K, noise_px=sigma)
+    predicted = md.log_depth_std(s)
+    rng = np.random.default_rng(7)
+    logs = []
+    for _ in range(4000):
+        Z = md._measure(s + rng.normal(0.0, sigma, s.shape))
+        if Z is not None:
+            logs.append(np.log(Z))
+    sample = np.std(np.array(logs), axis=0).max()
+    assert len(logs) == 4000
+    assert abs(predicted / sample - 1) < 0.15, (predicted, sample)
+
+
+def test_the_gate_drops_undetermined_depths_and_keeps_exact_ones():
+    """60 mm target at 1 m, 0.3 px noise: predicted spread above DEPTH_STD_MAX (measured 0.074), depths None; at
+    0.35 m and 0.03 px (measured 0.0011) and noise-free they are measured as without the gate."""
+    oP, cP, s_far = _view(t=(0.02, -0.01, 1.0))
+    far = ModelPlaneDepths(oP, K, noise_px=0.3)
+    assert far.log_depth_std(s_far) > 2 * DEPTH_STD_MAX
+    assert not far.determined(s_far) and far.depths(s_far) is None
+    _, cP, s = _view()
+    near = ModelPlaneDepths(oP, K, noise_px=0.03)
+    assert near.determined(s)
+    np.testing.assert_allclose(near.depths(s), cP[:, 2], rtol=1e-10)
+    exact = ModelPlaneDepths(oP, K)
+    assert exact.log_depth_std(s_far) == 0.0 and exact.determined(s_far)
+    np.testing.assert_array_equal(exact.depths(s_far), exact._measure(s_far))
+    with pytest.raises(InvalidInputError, match="noise_px"):
+        ModelPlaneDepths(oP, K, noise_px=-1.0)
+
+
+def test_compiled_spread_equals_the_numpy_formula():
+    """Four marks take the compiled forward differences: the same value as the numpy ones (measured equal to
+    ~1e-12 relative, the rounding of the differences' quotients); inf where a mark is not measured."""
+    oP, _, s = _view(t=(0.02, -0.01, 0.75))
+    md = ModelPlaneDepths(oP, K, noise_px=0.3)
+    assert md.log_depth_std(s) == pytest.approx(md.log_depth_std(s, md._measure(s)), rel=1e-9)
+    s_nan = s.copy()
+    s_nan[2] = np.nan
+    assert md.log_depth_std(s_nan) == np.inf and not md.determined(s_nan)
+
+
+#: planned_known losses of broad_targets_noise (seed 1010, 0-0.5 px drawn per trial) with every measured depth used:
+#: feature_lost at 38.1 / 58.9 px of tracking error (0.38 / 0.31 px noise; predicted log-depth spread 0.5-2 along
+#: the path). With the gate both converge (max tracking error 1.8 / 1.2 px).
+NOISY = (26, 54)
+
+
+@pytest.mark.parametrize("trial", NOISY)
+def test_noisy_scenes_are_lost_without_the_gate_and_converge_with_it(trial, monkeypatch):
+    cfg = load_sweep_config(CONFIG_NOISE, {"methods": ["planned_known"]})
+    sc = draw_scenario(cfg, trial)
+    outcomes = {}
+    for gate in ("off", "on"):
+        if gate == "off":
+            monkeypatch.setattr(model_depths, "DEPTH_STD_MAX", np.inf)
+        else:
+            monkeypatch.undo()
+        backend = make_backend(cfg, sc)
+        s_init, s_goal = backend.views()
+        row, _ = run_method("planned_known", cfg, sc, backend, s_init, s_goal)
+        outcomes[gate] = row["outcome"]
+    assert outcomes == {"off": "feature_lost", "on": "converged"}, outcomes

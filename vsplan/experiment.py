@@ -105,6 +105,16 @@ def plan_from_views(
     return plan_method(method, kn, views.s_init, views.s_goal, planner if planner is not None else PlannerConfig())
 
 
+def measured_noise(views: CapturedViews, noise: NoiseSettings | None) -> float:
+    """The features' pixel noise (px, per coordinate) of a run: the centroid noise measured at the goal while the
+    desired image was taught (``views.goal_noise_px``, over ``views.teach_frames > 1`` frames), else the declared
+    ``noise.feature_std_px``, else 0."""
+    sigma = views.goal_noise_px if views.teach_frames > 1 else 0.0
+    if sigma <= 0 and noise is not None and noise.enabled:
+        sigma = float(noise.feature_std_px)
+    return float(sigma)
+
+
 def noise_rule(scene: PaperScene, views: CapturedViews, s_goal: Array, noise: NoiseSettings | None) -> dict[str, Any]:
     r"""The convergence rule's noise inputs (:class:`~vsplan.servo.loop.ServoSettings`) of a rendered run.
 
@@ -120,9 +130,7 @@ def noise_rule(scene: PaperScene, views: CapturedViews, s_goal: Array, noise: No
 
     Noise-free: nothing (the one-frame rule on ``scene.wMc_goal``).
     """
-    sigma = views.goal_noise_px if views.teach_frames > 1 else 0.0
-    if sigma <= 0 and noise is not None and noise.enabled:
-        sigma = float(noise.feature_std_px)
+    sigma = measured_noise(views, noise)
     if sigma <= 0:
         return {}
     gMo = np.linalg.inv(scene.wMc_goal) @ scene.wMo
@@ -265,7 +273,9 @@ def run_experiment(
         views = measure_views(plant, scene, keep_images=False, teach_frames=sv.teach_frames)
     _check_plan_goal(plan, views)
     knowledge = Knowledge(K_hat, d_hat, scene.oP, scene.intrinsics.image_size)
-    inputs = ControllerInputs(knowledge, views.s_goal, plan, sv, current_depth=plant.true_depths)
+    inputs = ControllerInputs(
+        knowledge, views.s_goal, plan, sv, current_depth=plant.true_depths, noise_px=measured_noise(views, noise)
+    )
     controller, _ = make_controller(method, inputs)
     # A planned method ends on the plan's last image (the desired image given to the planner); the
     # regulators regulate to the measured desired image.

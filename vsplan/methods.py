@@ -117,6 +117,9 @@ class ControllerInputs:
     current_depth : callable or None
         ``() -> (N,)`` true depths (m) of the marks at the current pose, when the plant can give them
         (used only with ``servo.ibvs_depth = "true_depth"``).
+    noise_px : float
+        The measured features' pixel noise (px, standard deviation per coordinate), as measured while the
+        desired image was taught (:class:`vsplan.teach.TaughtView`); 0 for exact measurements.
     """
 
     knowledge: Knowledge
@@ -124,6 +127,7 @@ class ControllerInputs:
     plan: PlanResult | None
     servo: ServoConfig
     current_depth: Callable[[], ArrayLike] | None = None
+    noise_px: float = 0.0
 
 
 PlanFunction = Callable[[Knowledge, Array, Array, PlannerConfig], PlanResult]
@@ -226,7 +230,8 @@ def _tracking(x: ControllerInputs) -> Controller:
     :mod:`vsplan.control.depth_observer`: the plan's depth ratios come from the normal a wrong ``K_hat``
     biases); a known-target plan on a planar model measures its marks' depths in every image from the
     model-to-image homography instead (:mod:`vsplan.control.model_depths`: ratios independent of ``K_hat``, no
-    memory, so a push is not read as a depth change as the observer did, ``tests/test_occlusion_replanning.py``);
+    memory, so a push is not read as a depth change as the observer did, ``tests/test_occlusion_replanning.py``;
+    the plan's where the taught noise ``x.noise_px`` leaves them undetermined);
     a non-planar model keeps the plan's depths (no measurement of that kind is built for it).
     """
     if x.plan is None:
@@ -242,7 +247,7 @@ def _tracking(x: ControllerInputs) -> Controller:
             feedforward=sv.feedforward, integral_gain=sv.integral,
             integral_follows_feedforward=sv.integral_follows_feedforward,
             depth_observer=online and plan.n_star is not None, model_points=kn.model_points if measured else None,
-            **sv.reference_timing(kn.image_size[0]),
+            noise_px=x.noise_px, **sv.reference_timing(kn.image_size[0]),
         )  # fmt: skip
 
     def replan_from(s_now: Array, n_prior: ArrayLike | None = None) -> PlanResult:

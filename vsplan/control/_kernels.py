@@ -140,6 +140,30 @@ def model_depths(ab: np.ndarray, s: np.ndarray, K_hat_inv: np.ndarray, Z: np.nda
 
 
 @_jit
+def model_log_depth_std(ab: np.ndarray, s: np.ndarray, K_hat_inv: np.ndarray, sigma: float, h: float) -> float:
+    r"""``sigma max_j ||d log Z_j / d p||`` of :func:`model_depths` at the pixels ``s`` (4, 2), by forward differences
+    of step ``h`` px (:meth:`vsplan.control.model_depths.ModelPlaneDepths.log_depth_std`, the same formula); inf
+    where :func:`model_depths` gives no depths at ``s`` or a perturbed image."""
+    Z0 = np.empty(4)
+    if not model_depths(ab, s, K_hat_inv, Z0):
+        return math.inf
+    Zi = np.empty(4)
+    sq = np.zeros(4)
+    p = s.copy()
+    for r in range(4):
+        for c in range(2):
+            p[r, c] = s[r, c] + h
+            ok = model_depths(ab, p, K_hat_inv, Zi)
+            p[r, c] = s[r, c]
+            if not ok:
+                return math.inf
+            for j in range(4):
+                d = (math.log(Zi[j]) - math.log(Z0[j])) / h
+                sq[j] += d * d
+    return sigma * math.sqrt(sq.max())
+
+
+@_jit
 def interaction_matrix(x: np.ndarray, Z: np.ndarray, L: np.ndarray) -> None:
     r"""Point interaction matrix (Eq. 4) of ``x`` (N, 2, normalized) at the depths ``Z`` (N,) into ``L`` (2N, 6).
 
@@ -601,6 +625,7 @@ def warmup() -> float:
         tracking_step(s, np.full(2, 320.0), np.full(2, 1.0 / 800.0), x.reshape(-1), P, np.zeros(6), np.zeros(6),
                       1.0, 0.5, 0.04, True, mode, x, x, np.eye(3), w, L, np.empty(26))  # fmt: skip
     observer_update(w, np.eye(3), x.reshape(-1), x.reshape(-1), np.zeros(6), 0.04, 1.5, 1e-6)
+    model_log_depth_std(x, s, np.eye(3), 0.3, 1e-4)
     blk = pack_frame_rows(x.reshape(1, -1), P.reshape(1, 6, -1), np.zeros((1, 6)), x.reshape(1, 4, 2))[0]
     cst = pack_constants(np.full(2, 320.0), np.full(2, 1.0 / 800.0), x, np.eye(3), 0.04, 1.5, 1e-6)
     for mode in (PLAN_DEPTHS, MODEL_DEPTHS):

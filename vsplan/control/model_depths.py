@@ -32,6 +32,17 @@ scale of the depths, harmless as above). ``G`` is :func:`vsplan.homography.homog
 (exact), the least squares of :func:`vsplan.homography.estimate_homography` for more. Measured effect:
 docs/DESIGN.md, hazards (``tests/test_model_depths.py``).
 
+**Where the image does not determine them.** With pixel noise of standard deviation ``sigma`` per coordinate
+the measured depths' errors are, to first order, ``delta log Z = J delta p`` with ``J = d log Z / d p``
+(4 x 2N, by finite differences of the closed form): a log-depth's standard deviation is
+``sigma_j = sigma ||J_j||``. On a small target far away the perspective that tells the tilt (the third row of
+``G``) is weak and ``||J_j||`` is large (1.5-6 per px on the 50-120 mm targets at 0.7-0.8 m that were lost
+under 0.3-0.4 px of noise, against 0.2-0.3 on converging scenes: docs/DESIGN.md, hazards), so the depths jump
+by 30-70 % frame to frame and ``L-hat^+ L`` takes negative eigenvalues. Depths whose largest ``sigma_j``
+exceeds :data:`DEPTH_STD_MAX` are not used (:meth:`ModelPlaneDepths.determined`; the tracking law falls back
+to the plan's, exact with ``K_hat = K``). ``sigma`` is the noise measured while the desired image was taught
+(:class:`vsplan.teach.TaughtView`); with exact measurements (``sigma = 0``) every measurement is used.
+
 Unlike an observer of the image motion (:mod:`vsplan.control.depth_observer`), the measurement has no memory
 and uses no commanded velocity: a push or any motion the twist did not command cannot bias it, and it needs
 no motion to be right. This module imports neither PyBullet nor MCAP.
@@ -51,6 +62,15 @@ from vsplan.homography import estimate_homography, homography_4_points
 #: Largest out-of-plane spread of the model, relative to its in-plane extent, accepted as planar (the
 #: smallest singular value of the centred model points over the largest).
 PLANAR_TOL = 1e-6
+
+#: Largest predicted standard deviation of a measured log-depth (relative depth error) for the measurement to be
+#: used: the measurement is there to correct the plan's depth ratios where ``K_hat`` is wrong (1-3 % off under
+#: 20 % intrinsics error, docs/DESIGN.md), and one noisier than the error it corrects makes ``L-hat`` worse.
+DEPTH_STD_MAX = 0.03
+
+#: Step of the finite differences of ``log Z`` in the pixels (px): 1e-6 of a coordinate of a few hundred px,
+#: far above the closed form's rounding (1e-13 relative) and far below its curvature's scale (the noise, ~0.1 px).
+_FD_STEP_PX = 1e-4
 
 
 def plane_coordinates(model_points: ArrayLike) -> Array:
@@ -93,22 +113,78 @@ class ModelPlaneDepths:
         The marks in the object frame (m), coplanar, ``N >= 4``.
     K_hat : array_like, shape (3, 3)
         Estimated intrinsics (px): they fix the depths' common scale only.
+    noise_px : float
+        Standard deviation of the measured pixels (px, per coordinate), e.g. :attr:`vsplan.teach.TaughtView.
+        noise_px`; 0 for exact measurements (every measurement used).
+
+    Raises
+    ------
+    InvalidInputError
+        A model that is not planar, a ``K_hat`` that is not a finite (3, 3) matrix, ``noise_px`` not finite >= 0.
     """
 
-    def __init__(self, model_points: ArrayLike, K_hat: ArrayLike) -> None:
+    def __init__(self, model_points: ArrayLike, K_hat: ArrayLike, noise_px: float = 0.0) -> None:
         self.ab = plane_coordinates(model_points)
         self.ab_h = np.column_stack((self.ab, np.ones(len(self.ab))))
         K_hat = np.asarray(K_hat, dtype=float)
         if K_hat.shape != (3, 3) or not np.all(np.isfinite(K_hat)):
             raise InvalidInputError(f"K_hat must be a finite (3, 3) matrix, got shape {K_hat.shape}")
         self.K_hat_inv = np.linalg.inv(K_hat)
+        if not (math.isfinite(noise_px) and noise_px >= 0):
+            raise InvalidInputError(f"noise_px must be finite and >= 0, got {noise_px}")
+        self.noise_px = float(noise_px)
 
     def depths(self, s: ArrayLike) -> Array | None:
         r"""``Z_j = mu_j / lambda-hat`` (m), shape (N,), of the marks seen at the pixels ``s`` (N, 2).
 
         None when a mark is not measured (a NaN row: four correspondences are needed), the marks do not
-        determine a homography, or a depth is not > 0 (the caller keeps the plan's depths then).
+        determine a homography, a depth is not > 0, or the noise leaves the depths undetermined
+        (:meth:`determined`): the caller keeps the plan's depths then.
         """
+        Z = self._measure(s)
+        if Z is None or (self.noise_px > 0 and self.log_depth_std(s, Z) > DEPTH_STD_MAX):
+            return None
+        return Z
+
+    def log_depth_std(self, s: ArrayLike, Z: Array | None = None) -> float:
+        r"""Largest predicted standard deviation of the measured ``log Z_j`` under the pixel noise (module docstring).
+
+        .. math:: \sigma_j = \sigma \left\lVert \frac{\partial \log Z_j}{\partial \mathbf{p}} \right\rVert,
+                  \qquad \max_j \sigma_j
+
+        by forward differences of :meth:`depths`' closed form (``2N`` more homographies; four marks: compiled,
+        :func:`vsplan.control._kernels.model_log_depth_std`). ``s`` (N, 2) px; ``Z`` (N,) m its depths if already
+        measured. 0 with ``noise_px = 0``; inf where the image or a perturbed one gives no depths.
+        """
+        if self.noise_px == 0:
+            return 0.0
+        s = np.asarray(s, dtype=float)
+        if s.shape == (4, 2) == self.ab.shape and Z is None:
+            from vsplan.control import _kernels  # numba: imported with the first use
+
+            return float(_kernels.model_log_depth_std(self.ab, np.ascontiguousarray(s), self.K_hat_inv,
+                                                      self.noise_px, _FD_STEP_PX))  # fmt: skip
+        Z0 = self._measure(s) if Z is None else Z
+        if Z0 is None:
+            return math.inf
+        logZ0, flat = np.log(Z0), s.ravel()
+        sq = np.zeros(len(Z0))
+        for i in range(flat.size):
+            p = flat.copy()
+            p[i] += _FD_STEP_PX
+            Zi = self._measure(p.reshape(s.shape))
+            if Zi is None:
+                return math.inf
+            sq += ((np.log(Zi) - logZ0) / _FD_STEP_PX) ** 2
+        return self.noise_px * math.sqrt(float(sq.max()))
+
+    def determined(self, s: ArrayLike) -> bool:
+        """True where the image ``s`` (N, 2) px determines the depths: :meth:`log_depth_std` <= :data:`DEPTH_STD_MAX`
+        (always with exact measurements, ``noise_px = 0``)."""
+        return self.noise_px == 0 or self.log_depth_std(s) <= DEPTH_STD_MAX
+
+    def _measure(self, s: ArrayLike) -> Array | None:
+        """The depths of the closed form (module docstring), shape (N,) m, or None (:meth:`depths`, ungated)."""
         s = np.asarray(s, dtype=float)
         if s.shape != self.ab.shape or not all(map(math.isfinite, s.ravel().tolist())):
             return None
@@ -128,4 +204,4 @@ class ModelPlaneDepths:
         return Z
 
 
-__all__ = ["PLANAR_TOL", "ModelPlaneDepths", "is_planar", "plane_coordinates"]
+__all__ = ["DEPTH_STD_MAX", "PLANAR_TOL", "ModelPlaneDepths", "is_planar", "plane_coordinates"]

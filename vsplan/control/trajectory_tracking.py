@@ -186,6 +186,7 @@ class TrajectoryTrackingIBVS:
         depth_observer: bool = False,
         model_points: ArrayLike | None = None,
         integral_follows_feedforward: bool | None = None,
+        noise_px: float = 0.0,
     ) -> None:
         r"""Precompute the reference, ``L-hat^+`` and the feed-forward of every control frame.
 
@@ -223,6 +224,9 @@ class TrajectoryTrackingIBVS:
             A known planar target's model (m): the feedback's depths measured in the current image
             (:class:`~vsplan.control.model_depths.ModelPlaneDepths`; the plan's where a mark is not measured).
             Exclusive with ``depth_observer``.
+        noise_px : float
+            The measurements' pixel noise (px, per coordinate; the taught one): measured model depths that it
+            leaves undetermined are not used (:meth:`~vsplan.control.model_depths.ModelPlaneDepths.determined`).
         integral_follows_feedforward : bool or None
             True: the carried integral (:func:`integral_carry`); False: the plain one. None: True with a time
             law, False with ``plan_dt``, whose raw feed-forward keeps the barrier's zig-zag, which ``rho`` would
@@ -241,7 +245,7 @@ class TrajectoryTrackingIBVS:
         self.n_points = int(s_star.shape[1])
         self._resample(s_star, Z_star, gMk)
         self._precompute_frames(integral_follows_feedforward)
-        self._set_depths(depth_observer, model_points)
+        self._set_depths(depth_observer, model_points, noise_px)
         self._init_state()
         self._setup_kernel()
 
@@ -335,13 +339,13 @@ class TrajectoryTrackingIBVS:
         self.L_pinv = np.ascontiguousarray(self.L_pinv)
         self.ff = np.ascontiguousarray(self.ff)
 
-    def _set_depths(self, depth_observer: bool, model_points: ArrayLike | None) -> None:
+    def _set_depths(self, depth_observer: bool, model_points: ArrayLike | None, noise_px: float) -> None:
         """The feedback's depths: the plane observer, the model measured in the image, or the plan's."""
         if depth_observer and model_points is not None:
             raise InvalidInputError("give depth_observer or model_points, not both")
         self.observer = (PlaneDepthObserver(self.x_ref[0], self.Z_ref[0], self.dt, float(self.K_hat[0, 0]))
                          if depth_observer else None)  # fmt: skip
-        self.model_depths = None if model_points is None else ModelPlaneDepths(model_points, self.K_hat)
+        self.model_depths = None if model_points is None else ModelPlaneDepths(model_points, self.K_hat, noise_px)
         if self.model_depths is not None and len(self.model_depths.ab) != self.n_points:
             raise InvalidInputError(f"model_points has {len(self.model_depths.ab)} marks, the plan {self.n_points}")
 
@@ -645,6 +649,8 @@ class TrajectoryTrackingIBVS:
         out = np.empty(self._out_len)
         obs = self.observer
         if obs is None:
+            if mode == self._kernels.MODEL_DEPTHS and not self.model_depths.determined(s):  # type: ignore[union-attr]
+                mode = self._kernels.PLAN_DEPTHS  # the noise leaves the measured depths undetermined: the plan's
             used = self._step(s, blk, self._cst, xi, self._w_k, self._L_k, out, lam, gain, carry, tracking, mode)
             if used < 0:
                 return True

@@ -188,7 +188,14 @@ class ProjectionBackend:
         sv = self.cfg.servo
         plant = self.plant()
         kn = with_occluders(knowledge(self.sc, self.cfg), self.sc, trial_occluders(self.cfg, self.sc))
-        inputs = ControllerInputs(kn, s_goal, plan, sv, current_depth=plant.true_depths)  # type: ignore[attr-defined]
+        inputs = ControllerInputs(
+            kn,
+            s_goal,
+            plan,
+            sv,
+            current_depth=plant.true_depths,  # type: ignore[attr-defined]
+            noise_px=self._taught_noise(),
+        )
         ctl, gain = make_controller(method, inputs)
         settings = ServoSettings.from_config(sv, s_goal, np.eye(4), **self._noise_rule(s_goal))
         faults = FaultSettings.from_config(self.cfg.faults)
@@ -196,6 +203,13 @@ class ProjectionBackend:
             rng = trial_generator(self.cfg.seed, self.sc.trial, STREAM_FAULTS)
             plant = FaultyPlant(plant, faults, rng=rng)
         return run_servo(plant, ctl, settings), gain
+
+    def _taught_noise(self) -> float:
+        """The pixel noise the controller is given (px): the one measured while teaching the desired image
+        (:attr:`vsplan.teach.TaughtView.noise_px`, over more than one frame), else the declared one."""
+        if self.taught is not None and self.taught.frames > 1:
+            return float(self.taught.noise_px)
+        return float(self.sc.noise_px)
 
     def _noise_rule(self, s_goal: Array) -> dict[str, Any]:
         """The convergence rule's noise inputs (:class:`~vsplan.servo.loop.ServoSettings`): the declared noise
