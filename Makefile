@@ -37,6 +37,7 @@ docs: $(STAMP)
 # pytest exit code 5 (no tests collected) is a failure here, like any non-zero code.
 test: $(STAMP)
 	$(BIN)/ruff check vsplan tests experiments
+	$(BIN)/ruff format --check vsplan tests experiments
 	$(BIN)/pytest -q
 
 # Golden-log regression only (configs/ci cases vs tests/golden/; also part of `make test`).
