@@ -109,10 +109,11 @@ def test_planar_with_20_percent_intrinsics_error(error, measured_px, margin_px):
 
 
 def test_no_progress_is_reported_not_converged():
-    """A stall detector asking more progress than the path makes ends the plan ``local_minimum`` (class
+    """A stall detector asking more progress than the path makes ends the field's plan ``local_minimum`` (class
     ``no_progress``), never ``converged``. (The former natural cases -- the goal within alpha of the border --
-    converge now: tests/test_planning_policy.py.)"""
-    r = plan("known", alpha=200.0, stall_window=10, stall_fraction=0.99)
+    converge now: tests/test_planning_policy.py.) The field alone (``strategy="field"``): the default ``auto``
+    hands such a stall to the global planner (tests/test_global_search.py)."""
+    r = plan("known", alpha=200.0, stall_window=10, stall_fraction=0.99, strategy="field")
     assert r.status == PlanStatus.LOCAL_MINIMUM, r.message
     assert not r.converged and r.failure_class == "no_progress"
     assert np.linalg.norm(r.upsilon[-1]) > 1e-3
