@@ -22,8 +22,8 @@ venv: $(STAMP)
 
 # The linter and the formatter (ruff format --check: the tree is formatted by `ruff format vsplan tests experiments`).
 lint: $(STAMP)
-	$(BIN)/ruff check vsplan tests experiments
-	$(BIN)/ruff format --check vsplan tests experiments
+	$(BIN)/ruff check vsplan tests experiments examples
+	$(BIN)/ruff format --check vsplan tests experiments examples
 
 # The documentation site (docs/_build/html/index.html): Sphinx with numpydoc and myst-parser, the API pages
 # generated from the docstrings, warnings as errors; then the doctest builder runs the tutorial's code
@@ -36,8 +36,8 @@ docs: $(STAMP)
 
 # pytest exit code 5 (no tests collected) is a failure here, like any non-zero code.
 test: $(STAMP)
-	$(BIN)/ruff check vsplan tests experiments
-	$(BIN)/ruff format --check vsplan tests experiments
+	$(BIN)/ruff check vsplan tests experiments examples
+	$(BIN)/ruff format --check vsplan tests experiments examples
 	$(BIN)/pytest -q
 
 # Golden-log regression only (configs/ci cases vs tests/golden/; also part of `make test`).

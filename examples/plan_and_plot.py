@@ -23,8 +23,8 @@ from pathlib import Path
 import matplotlib
 import numpy as np
 
-from vsplan.planning import PlanResult, plan_known_target, plan_planar_target
 from vsplan.cases import paper_case
+from vsplan.planning import PlanResult, plan_known_target, plan_planar_target
 
 
 def plan_both(width: int = 640, height: int = 480) -> tuple[PlanResult, PlanResult, object]:
@@ -56,8 +56,9 @@ def plot(known: PlanResult, planar: PlanResult, case, out: Path | None, show: bo
         ax.set_aspect("equal")
         ax.set_xlabel("u (px)")
         ax.set_ylabel("v (px)")
-        ax.set_title(f"{title}: {plan.status}, {plan.steps} steps, min margin {plan.margin_px.min():.0f} px",
-                     fontsize=9)
+        ax.set_title(
+            f"{title}: {plan.status}, {plan.steps} steps, min margin {plan.margin_px.min():.0f} px", fontsize=9
+        )
         ax.legend(fontsize=7, loc="lower right")
     fig.suptitle("Planned image trajectories, paper case (Mezouar & Chaumette, ICRA 2000)")
     fig.tight_layout()
@@ -76,8 +77,10 @@ def main(argv: list[str] | None = None) -> int:
     known, planar, case = plan_both()
     for name, plan in (("known target", known), ("planar target", planar)):
         end = np.abs(plan.features[-1] - case.s_goal).max()
-        print(f"{name}: {plan.status}, {plan.steps} steps, endpoint within {end:.2f} px of the desired points, "
-              f"min image margin {plan.margin_px.min():.1f} px")
+        print(
+            f"{name}: {plan.status}, {plan.steps} steps, endpoint within {end:.2f} px of the desired points, "
+            f"min image margin {plan.margin_px.min():.1f} px"
+        )
     plot(known, planar, case, args.out, args.show)
     print(f"wrote {args.out}")
     return 0 if known.converged and planar.converged else 1
