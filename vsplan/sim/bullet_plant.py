@@ -304,13 +304,16 @@ class BulletPlant:
             poses.append(wMc @ inv_pose(make_pose(rotvec_to_matrix(a * rv), a * t)))
         return poses
 
-    def capture(self) -> NDArray[np.uint8]:
+    def capture(self, noise_free: bool = False) -> NDArray[np.uint8]:
         """The image the detector sees at the current pose: the sensor's grey (H, W, 3) image, else the render.
 
         Only the :meth:`detection_windows` are rendered while they apply. With a sensor model the rendered grey
         levels (averaged over :meth:`exposure_poses`) go through
         :meth:`SensorModel.expose <vsplan.sim.sensor.SensorModel.expose>` at time ``frames * dt``;
         otherwise the rendered RGB image, plus ``noise.image_std`` Gaussian grey-level noise when set.
+        ``noise_free``: the sensor's mean exposure
+        (:meth:`SensorModel.expose_mean <vsplan.sim.sensor.SensorModel.expose_mean>`) and no grey-level noise;
+        no generator is drawn from.
         """
         wMc = self.camera_pose()
         windows = self.detection_windows(wMc)
@@ -318,11 +321,12 @@ class BulletPlant:
             assert self.sensor_rng is not None
             poses = self.exposure_poses(wMc)
             gray = np.mean([to_gray(self.render(M, windows)).astype(np.float32) for M in poses], axis=0)
-            out = self.sensor.expose(gray, self.frames * self.dt, self.sensor_rng)
+            t = self.frames * self.dt
+            out = self.sensor.expose_mean(gray, t) if noise_free else self.sensor.expose(gray, t, self.sensor_rng)
             self._prev_wMc = wMc
             return np.repeat(out[:, :, None], 3, axis=2)
         image = self.render(wMc, windows)
-        if self.noise.image_std > 0:
+        if self.noise.image_std > 0 and not noise_free:
             assert self.rng is not None
             noisy = image.astype(float) + self.rng.normal(0.0, self.noise.image_std, image.shape)
             image = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
@@ -351,9 +355,15 @@ class BulletPlant:
             res = self.tracker.initialize(blobs, ref, {i: r for i, r in notes.items() if r})
         return res
 
-    def observe(self) -> Observation:
+    def observe(self, noise_free: bool = False) -> Observation:
         """Render at the current camera pose (through the sensor model) and measure the features (disks
         tracked, or the marker's corners).
+
+        Parameters
+        ----------
+        noise_free : bool
+            Measure through the same camera without its noise: the sensor's mean exposure, no grey-level or
+            feature noise (:meth:`capture`); no generator is drawn from.
 
         Returns
         -------
@@ -361,7 +371,7 @@ class BulletPlant:
             ``features`` (N, 2) px in the target's mark order (NaN for marks not measured), ``lost``
             with the reasons and frame index, ``image`` when ``keep_images``.
         """
-        image = self.capture()
+        image = self.capture(noise_free)
         self.frames += 1
         if self.marker_detector is None:
             res = self._track(image)
@@ -369,7 +379,7 @@ class BulletPlant:
             feats, lost = res.features.copy(), res.lost
         else:
             feats, lost = self._find_marker(image)
-        if self.noise.feature_std_px > 0:
+        if self.noise.feature_std_px > 0 and not noise_free:
             assert self.rng is not None
             feats = feats + self.rng.normal(0.0, self.noise.feature_std_px, feats.shape)
         return Observation(features=feats, lost=lost, image=image if self.keep_images else None)

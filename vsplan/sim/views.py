@@ -10,7 +10,6 @@ backend all capture their views here.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -191,37 +190,19 @@ def measure_views(
     )
 
 
-class _NoiseFreeSensor:
-    """A sensor model's noise-free exposure (:meth:`~vsplan.sim.sensor.SensorModel.expose_mean`), its other
-    attributes the model's."""
-
-    def __init__(self, sensor: SensorModel) -> None:
-        self._sensor = sensor
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._sensor, name)
-
-    def expose(self, gray: Array, t: float, rng: np.random.Generator | None = None) -> NDArray[np.uint8]:
-        """The noise-free delivered image of ``gray`` at ``t`` (``rng`` is not drawn from)."""
-        return self._sensor.expose_mean(gray, t)
-
-
 def _noise_free_observation(plant: BulletPlant) -> Array | None:
     """The features (N, 2) px measured once at the current pose through the same camera without its noise
     (the sensor's noise-free exposure, no pixel noise), or None when the plant has none (or a mark is not
     measured). The plant's state (sensor time, tracks, random streams) is as before: no generator is drawn
     from."""
-    from vsplan.sim.bullet_plant import NoiseSettings
-
     if plant.sensor is None and not plant.noise.enabled:
         return None
-    saved = plant.sensor, plant.noise, plant.frames, plant._prev_wMc
-    plant.sensor, plant.noise = None if plant.sensor is None else _NoiseFreeSensor(plant.sensor), NoiseSettings()
+    saved = plant.frames, plant._prev_wMc
     try:
         plant.reset_tracking()
-        obs = plant.observe()
+        obs = plant.observe(noise_free=True)
     finally:
-        plant.sensor, plant.noise, plant.frames, plant._prev_wMc = saved
+        plant.frames, plant._prev_wMc = saved
         plant.reset_tracking()
     return None if obs.lost is not None else np.array(obs.features, dtype=float)
 
