@@ -78,3 +78,16 @@ def test_missing_steps_are_named(tmp_path):
         log.write("/plan/result", PLAN_RESULT, 0.0, msg)
     with pytest.raises(StageInputError, match=r"/plan/features has 0 messages, expected \d+"):
         read_plan(path)
+
+
+def test_the_taught_desired_image_round_trips(tmp_path):
+    """The teach record (frames, measured goal noise, the noise-free goal view) is written and read back as is."""
+    ideal = CASE.s_goal + 0.01
+    inputs = PlanInputs("none", CASE.s_init, CASE.s_goal, CASE.model_points, None, 0.04, 25, 0.0042, ideal)
+    back = _roundtrip(tmp_path, inputs, 0.4)
+    assert back.teach_frames == 25 and back.goal_noise_px == 0.0042
+    np.testing.assert_array_equal(back.s_goal_noise_free, ideal)
+    plain = _roundtrip(
+        tmp_path / "one", PlanInputs("none", CASE.s_init, CASE.s_goal, CASE.model_points, None, 0.04), 0.4
+    )
+    assert plain.teach_frames == 1 and plain.goal_noise_px == 0.0 and plain.s_goal_noise_free is None

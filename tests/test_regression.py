@@ -35,6 +35,7 @@ import re
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pandas.testing as pdt
 import pytest
@@ -250,14 +251,13 @@ def test_a_changed_control_gain_fails_naming_topic_and_column(runs, tmp_path):
 
 def test_the_final_phase_runs_in_the_golden(runs):
     """planned_known_10pct tracks the plan, then servos on the final reference with ``final_gain``: measured
-    32 frames "track" and 16 "final" (the integral tracking law leaves ~0.5 px at the end of the path, the
-    case's tolerance is 0.1 px; 17 final frames with point-sampled disks (supersample = 1), 31 / 15 on the plan
-    whose barrier ignored the disks' image radius, 16 final frames with the plan's depths in L-hat instead of
-    the measured ones, 18 on the plan of Eq. (3) as printed)."""
+    32 frames "track" and 29 "final". The integral tracking law leaves ~0.5 px at the end of the path (the
+    case's tolerance is 0.1 px), and the desired image, taught over 25 frames, is judged by the windowed
+    convergence rule (docs/DESIGN.md, "Convergence under noise"), which needs its window at the goal."""
     phases = read_golden(golden_path("planned_known_10pct", "/servo/state"))["phase"]
-    assert (phases == "final").sum() >= 2  # the golden keeps every 5th row: 16 final frames -> 3 rows
+    assert (phases == "final").sum() >= 2  # the golden keeps every 5th row: 29 final frames -> 6 rows
     state = topic_frame(read_mcap(runs("planned_known_10pct") / "servo.mcap"), "/servo/state")
-    assert (state["phase"] == "track").sum() == 32 and (state["phase"] == "final").sum() == 16
+    assert (state["phase"] == "track").sum() == 32 and (state["phase"] == "final").sum() == 29
 
 
 def test_a_changed_final_gain_fails_the_regression(runs, tmp_path):
@@ -273,3 +273,16 @@ def test_a_changed_final_gain_fails_the_regression(runs, tmp_path):
         compare_topic("planned_known_10pct", "/servo/state", out)
     assert str(info.value).startswith("planned_known_10pct /servo/state: "), str(info.value)
     compare_topic("planned_known_10pct", "/plan/features", out)  # the plan was not touched: still equal
+
+
+def test_the_pipeline_teaches_the_desired_image(runs):
+    """The plan stage measures the desired image as the sweeps do: the mean of ``servo.teach_frames`` (25) frames
+    through the sensor model, with the centroid noise it measured (0.0042 px on the paper case; > 0 whenever the
+    sensor is on) and the noise-free view of the same camera, which the servo stage's pose criterion uses."""
+    from vsplan.stages.plan import load_plan
+
+    planin = load_plan(runs("planned_known"))
+    assert planin.teach_frames == 25 and 0.0 < planin.goal_noise_px < 0.05
+    assert planin.s_goal_noise_free is not None
+    # the mean of 25 frames lies within a few sigma / sqrt(25) of the noise-free view (plus quantization)
+    assert np.abs(planin.s_goal - planin.s_goal_noise_free).max() < 0.05

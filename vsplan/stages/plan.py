@@ -33,9 +33,10 @@ from vsplan.methods import Knowledge, experiment_method
 from vsplan.methods import plan as plan_method
 from vsplan.planning import PlanResult
 from vsplan.planning.joint_limits import ArmPlanningModel, JointLimitSettings, planned_joints
+from vsplan.sim.bullet_plant import NoiseSettings
 from vsplan.sim.occluder import occluder_vertices
 from vsplan.sim.sensor import SensorModel
-from vsplan.sim.views import capture_views
+from vsplan.sim.views import CapturedViews, capture_views
 from vsplan.stages import scene3d
 from vsplan.stages import topics as tp
 from vsplan.stages.calibrate import load_calibration
@@ -70,6 +71,22 @@ def _log_views(log: McapLogWriter, start: float, views, K_used: Array, size: tup
     log.write(tp.PLAN["tf"], FRAME_TRANSFORMS, start, frame_transforms_msg(start, frames))
 
 
+def _capture(scene, cfg: ExperimentConfig) -> CapturedViews:
+    """The desired and initial images measured through the run's camera (:func:`capture_views`): the sensor
+    model and ``faults.pixel_noise_px`` as in the servo stage, the desired image taught over
+    ``servo.teach_frames`` frames. Generators: the plan stage's seed (sensor) and its first child (pixel noise).
+    """
+    seed = stage_seed(cfg, "plan")
+    sensor = SensorModel.from_config(cfg.sensor)
+    px = cfg.faults.pixel_noise_px
+    noise = NoiseSettings(feature_std_px=px) if px > 0 else None
+    return capture_views(
+        scene, noise, np.random.default_rng(seed.spawn(1)[0]) if noise is not None else None, cfg.servo,
+        keep_images=True, teach_frames=cfg.servo.teach_frames, sensor=sensor,
+        sensor_rng=np.random.default_rng(seed) if sensor is not None else None,
+    )  # fmt: skip
+
+
 def run_plan(
     cfg: ExperimentConfig,
     run_dir: Path,
@@ -85,9 +102,7 @@ def run_plan(
     scene = scene_from_config(cfg)
     try:
         with scene_errors(cfg):  # named errors if a mark is behind a camera or outside an image
-            sensor = SensorModel.from_config(cfg.sensor)  # the desired and initial images through the camera
-            views = capture_views(scene, sensor=sensor, sensor_rng=np.random.default_rng(stage_seed(cfg, "plan"))
-                                  if sensor is not None else None)  # fmt: skip
+            views = _capture(scene, cfg)
         oP = scene.oP
         w, h = scene.intrinsics.image_size
         wMc_goal, wMo = scene.wMc_goal, scene.wMo
@@ -138,7 +153,8 @@ def run_plan(
             path = np.array([(wMc_goal @ M)[:3, 3] for M in plan.gMk])
             entities.append(scene3d.path_entity(start, "planned_path", path, "blue"))
         log.write(tp.PLAN["scene"], SCENE_UPDATE, start, scene3d.scene_update(entities))
-        inputs = PlanInputs(pc.method, s_init, s_goal, oP, plan, dt)
+        inputs = PlanInputs(pc.method, s_init, s_goal, oP, plan, dt, views.teach_frames, views.goal_noise_px,
+                            views.s_goal_ideal)  # fmt: skip
         margin = np.nan if q_plan is None else float(np.min(np.minimum(q_plan - chain.lower, chain.upper - q_plan)))
         write_plan(log, inputs, K_used=calib.K_used, image_size=(w, h), d_star_hat=calib.d_star_hat,
                    alpha_px=pc.alpha(w), repulsion=pc.repulsion, planning_time_s=planning_time, wMc_goal=wMc_goal,

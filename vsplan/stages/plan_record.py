@@ -95,6 +95,12 @@ RESULT_FIELDS = {
     "min_margin_px": ("number", "null for method 'none' (no plan is computed)"),
     "robot": "string",
     "min_joint_limit_margin_rad": ("number", "null for method 'none' (no plan is computed)"),
+    "teach_frames": "integer",
+    "goal_noise_px": "number",
+    "s_goal_noise_free": (
+        "number[][2]",
+        "the simulator's noise-free measurement at the goal (evaluation only); empty without noise",
+    ),
 }
 
 
@@ -140,6 +146,14 @@ class PlanInputs:
         The planned path (``None`` for ``method = "none"``).
     plan_dt : float
         Seconds of reference per plan step.
+    teach_frames : int
+        Frames averaged into ``s_goal`` (teach by showing, :func:`vsplan.teach.teach_view`).
+    goal_noise_px : float
+        Centroid noise (px, per coordinate) measured over those frames (0 for one frame or a noise-free camera).
+    s_goal_noise_free : ndarray, shape (N, 2), optional
+        The simulator's noise-free measurement at the goal (:func:`vsplan.sim.views.measure_views`): the
+        detector's own offset, removed from the pose criterion under noise (evaluation only, not a planner
+        input). None without noise.
     """
 
     method: str
@@ -148,6 +162,9 @@ class PlanInputs:
     model_points: Array
     plan: PlanResult | None
     plan_dt: float
+    teach_frames: int = 1
+    goal_noise_px: float = 0.0
+    s_goal_noise_free: Array | None = None
 
 
 def write_plan(
@@ -198,6 +215,9 @@ def write_plan(
         "min_margin_px": np.nan if plan is None else float(plan.margin_px.min()),
         "robot": robot,
         "min_joint_limit_margin_rad": min_joint_limit_margin_rad,
+        "teach_frames": int(inputs.teach_frames),
+        "goal_noise_px": float(inputs.goal_noise_px),
+        "s_goal_noise_free": [] if inputs.s_goal_noise_free is None else inputs.s_goal_noise_free,
     }
     log.write("/plan/result", PLAN_RESULT, t0, record_msg(PLAN_RESULT, t0, summary))
     if plan is None:
@@ -244,8 +264,11 @@ def read_plan(path: Path) -> PlanInputs:
     s_goal = np.asarray(r["s_goal"], dtype=float).reshape(-1, 2)
     oP = np.asarray(r["model_points"], dtype=float).reshape(-1, 3)
     method = r["method"]
+    ideal = np.asarray(r.get("s_goal_noise_free", []), dtype=float).reshape(-1, 2)
+    teach = {"teach_frames": int(r.get("teach_frames", 1)), "goal_noise_px": float(r.get("goal_noise_px", 0.0)),
+             "s_goal_noise_free": ideal if ideal.size else None}  # fmt: skip
     if method == "none":
-        return PlanInputs("none", s_init, s_goal, oP, None, float(r["plan_dt_s"]))
+        return PlanInputs("none", s_init, s_goal, oP, None, float(r["plan_dt_s"]), **teach)
     for topic in TOPIC_SCHEMAS:
         count = len(log.topics.get(topic, []))
         if count != r["steps"]:
@@ -266,7 +289,7 @@ def read_plan(path: Path) -> PlanInputs:
         options=json.loads(r["planner_options"]),
         **arrays,
     )
-    return PlanInputs(method, s_init, s_goal, oP, plan, float(r["plan_dt_s"]))
+    return PlanInputs(method, s_init, s_goal, oP, plan, float(r["plan_dt_s"]), **teach)
 
 
 __all__ = ["PLAN_RECORD", "PLAN_RESULT", "PlanInputs", "StepField", "read_plan", "write_plan"]

@@ -137,7 +137,9 @@ def run_servo_stage(
         return wrapped[-1]
 
     try:
-        views = CapturedViews(s_goal=planin.s_goal, s_init=planin.s_init, image_goal=None, image_init=None)
+        views = CapturedViews(s_goal=planin.s_goal, s_init=planin.s_init, image_goal=None, image_init=None,
+                              goal_noise_px=planin.goal_noise_px, teach_frames=planin.teach_frames,
+                              s_goal_ideal=planin.s_goal_noise_free)  # fmt: skip
         sensor_record = sensor_metadata(cfg, scene, sensor, np.random.default_rng(sensor_noise_seq))
         t_wall = time.perf_counter()
         with McapLogWriter(
