@@ -540,6 +540,10 @@ class ServoConfig(_Model):
     #: Teach by showing: the desired image is the mean of this many frames measured at the goal (25 = 1 s at
     #: 25 Hz: its noise is 1/5 of one frame's, sigma / sqrt(25)); identical frames (no noise) are measured once.
     teach_frames: Annotated[int, Field(ge=1, le=1000)] = 25
+    #: The initial image the planners are given is the mean of this many frames measured at rest at the
+    #: initial pose before the run starts (vsplan.teach.measure_at_rest; one noisy frame of a small oblique
+    #: target can put its pose behind the camera); identical frames (no noise) are measured once.
+    initial_frames: Annotated[int, Field(ge=1, le=1000)] = 25
     #: Divergence: camera-target distance beyond this (m).
     max_distance_m: Positive = 5.0
     #: Damping of the damped-least-squares inverse of the robot Jacobian.

@@ -220,7 +220,8 @@ def run_experiment(
     servo : ServoConfig, optional
         Gains, timing, tolerances (defaults documented there).
     views : CapturedViews, optional
-        The measured images (e.g. the plan's). Default: captured now with this plant and ``rng`` (``teach_frames``).
+        The measured images (e.g. the plan's). Default: captured now with this plant and ``rng`` (``teach_frames``,
+        ``initial_frames``).
     noise : NoiseSettings, optional
         Measurement noise of the plant during the loop (and the capture, if ``views`` is None).
     rng : numpy.random.Generator, optional
@@ -270,7 +271,8 @@ def run_experiment(
     plant = make_plant(scene, eMc_hat, sv, noise, rng, keep_images=keep_images or frame_images,
                        supersample=supersample, roi=roi, sensor=sensor, sensor_rng=sensor_rng)  # fmt: skip
     if views is None:
-        views = measure_views(plant, scene, keep_images=False, teach_frames=sv.teach_frames)
+        views = measure_views(plant, scene, keep_images=False, teach_frames=sv.teach_frames,
+                              initial_frames=sv.initial_frames)  # fmt: skip
     _check_plan_goal(plan, views)
     knowledge = Knowledge(K_hat, d_hat, scene.oP, scene.intrinsics.image_size)
     inputs = ControllerInputs(

@@ -1,7 +1,9 @@
 r"""Teach by showing: the desired image measured at the goal, as a user measures it, and the pose it implies.
 
 A user puts the robot at the goal, lets the camera measure the marks for a while and stores the mean image
-as the desired one (:func:`teach_view`); the closed loop then converges to *that* image. Under noise it is
+as the desired one (:func:`teach_view`); the closed loop then converges to *that* image. The initial image
+the planners are given is measured the same way, at rest at the initial pose before the run starts
+(:func:`measure_at_rest`). Under noise it is
 not the exact projection from the goal: it is seen exactly from the camera :func:`view_pose` computes,
 which is what the convergence rule's pose criterion is checked against
 (:class:`vsplan.servo.loop.ServoSettings` ``wMc_view``); the pose error to the true goal stays in the record.
@@ -64,27 +66,63 @@ def teach_view(observe: Callable[[], Array], frames: int) -> TaughtView:
     InvalidInputError
         ``frames < 1``, or a frame that is not a finite (N, 2) array of the first frame's shape.
     """
+    return _mean_at_rest(observe, frames, "teach_frames", "teach by showing: a frame at the goal")
+
+
+def _mean_at_rest(observe: Callable[[], Array], frames: int, setting: str, what: str) -> TaughtView:
+    """:func:`teach_view`'s measurement; ``setting`` and ``what`` name the frame count and a frame in errors."""
     if int(frames) < 1:
-        raise InvalidInputError(f"teach_frames must be >= 1, got {frames}")
-    first = _frame(observe(), None)
+        raise InvalidInputError(f"{setting} must be >= 1, got {frames}")
+    first = _frame(observe(), None, what)
     if frames == 1:
         return TaughtView(first, 0.0, 1)
-    stack = [first, _frame(observe(), first.shape)]
+    stack = [first, _frame(observe(), first.shape, what)]
     if np.array_equal(stack[0], stack[1]):
         return TaughtView(first, 0.0, 2)
-    stack += [_frame(observe(), first.shape) for _ in range(int(frames) - 2)]
+    stack += [_frame(observe(), first.shape, what) for _ in range(int(frames) - 2)]
     S = np.array(stack)
     mean = S.mean(axis=0)
     dof = S.shape[1] * S.shape[2] * (S.shape[0] - 1)
     return TaughtView(mean, math.sqrt(float(((S - mean) ** 2).sum()) / dof), int(frames))
 
 
-def _frame(s: Array, shape: tuple[int, ...] | None) -> Array:
+def _frame(s: Array, shape: tuple[int, ...] | None, what: str) -> Array:
     s = np.array(s, dtype=float)
     if s.ndim != 2 or s.shape[1] != 2 or not np.all(np.isfinite(s)) or (shape is not None and s.shape != shape):
-        raise InvalidInputError(f"teach by showing: a frame at the goal is not a finite {shape or '(N, 2)'} array "
-                                f"(got shape {s.shape}): a mark is not measured there")  # fmt: skip
+        raise InvalidInputError(f"{what} is not a finite {shape or '(N, 2)'} array (got shape {s.shape}): a mark "
+                                "is not measured there")  # fmt: skip
     return s
+
+
+def measure_at_rest(observe: Callable[[], Array], frames: int) -> Array:
+    r"""The initial image the planners are given: the mean of ``frames`` frames at rest at the initial pose.
+
+    .. math:: s_0 = \frac{1}{F} \sum_{i=1}^{F} s_i
+
+    :func:`teach_view` at the initial pose (identical frames measured twice, the first one kept). Why: the
+    planned path starts from the homography (planar target, Eq. 5-7) or the pose (known target) of this image,
+    and one noisy frame of a small, oblique target puts the noise into the whole plan (the initial image's
+    points nearly collinear: a pose behind the camera, a homography with a near-zero singular value); the
+    mean's noise is ``sigma / sqrt(F)``.
+
+    Parameters
+    ----------
+    observe : callable
+        ``() -> (N, 2)`` px: one measurement at the initial pose (the servo's measurement path).
+    frames : int
+        ``F >= 1`` (``servo.initial_frames``).
+
+    Returns
+    -------
+    ndarray, shape (N, 2)
+        px.
+
+    Raises
+    ------
+    InvalidInputError
+        ``frames < 1``, or a frame that is not a finite (N, 2) array of the first frame's shape.
+    """
+    return _mean_at_rest(observe, frames, "initial_frames", "the initial image: a frame at the initial pose").s_goal
 
 
 def view_pose(model_points: Array, s_goal: Array, K: Array, gMo: Array) -> Array | None:
@@ -152,4 +190,4 @@ def view_information(model_points: Array, K: Array, vMo: Array, step: float = 1e
     return J.T @ J
 
 
-__all__ = ["TaughtView", "teach_view", "view_information", "view_pose"]
+__all__ = ["TaughtView", "measure_at_rest", "teach_view", "view_information", "view_pose"]

@@ -25,7 +25,7 @@ from vsplan.sim.rendering import DEFAULT_SUPERSAMPLE
 from vsplan.sim.roi_render import DEFAULT_ROI
 from vsplan.sim.scene import PaperScene
 from vsplan.sim.sensor import SensorModel
-from vsplan.teach import teach_view
+from vsplan.teach import measure_at_rest, teach_view
 
 
 @dataclass(frozen=True)
@@ -35,7 +35,8 @@ class CapturedViews:
     Attributes
     ----------
     s_goal, s_init : ndarray, shape (N, 2)
-        Measured mark centroids (px), target model order, with the robot at ``q_goal`` / ``q_init``.
+        Measured mark centroids (px), target model order, with the robot at ``q_goal`` / ``q_init`` (the means
+        of ``teach_frames`` / ``initial_frames`` frames there, :func:`measure_views`).
     image_goal, image_init : ndarray, shape (H, W, 3), uint8
         The images they were measured in (with the plant's noise, if any; the first frame at the goal).
     goal_noise_px : float
@@ -146,12 +147,13 @@ def make_plant(
 
 
 def measure_views(
-    plant: BulletPlant, scene: PaperScene, keep_images: bool = True, teach_frames: int = 1
+    plant: BulletPlant, scene: PaperScene, keep_images: bool = True, teach_frames: int = 1, initial_frames: int = 1
 ) -> CapturedViews:
     """Measure the desired (robot at ``q_goal``) then the initial image (robot at ``q_init``) with ``plant``.
 
     The desired image is taught by showing (:func:`vsplan.teach.teach_view`): the mean of ``teach_frames``
-    frames rendered and measured at rest at the goal, through the servo's camera, detector and tracker.
+    frames rendered and measured at rest at the goal, through the servo's camera, detector and tracker; the
+    initial image is the mean of ``initial_frames`` frames at rest there (:func:`vsplan.teach.measure_at_rest`).
 
     Raises
     ------
@@ -176,12 +178,12 @@ def measure_views(
         ideal = _noise_free_observation(plant) if taught.frames > 1 else None
         scene.robot.set_joint_positions(scene.q_init)
         plant.reset_tracking()
-        measured("initial")
+        s_init = measure_at_rest(lambda: measured("initial").features, initial_frames)
     finally:
         plant.keep_images = keep
     return CapturedViews(
         s_goal=np.array(taught.s_goal, dtype=float),
-        s_init=np.array(out["initial"].features, dtype=float),
+        s_init=np.array(s_init, dtype=float),
         image_goal=out["desired"].image if keep_images else None,
         image_init=out["initial"].image if keep_images else None,
         goal_noise_px=taught.noise_px,
@@ -217,6 +219,7 @@ def capture_views(
     teach_frames: int = 1,
     sensor: SensorModel | None = None,
     sensor_rng: np.random.Generator | None = None,
+    initial_frames: int = 1,
 ) -> CapturedViews:
     """Measure the desired image (robot at ``q_goal``) and the initial image (robot at ``q_init``).
 
@@ -241,6 +244,8 @@ def capture_views(
         Frames averaged into the desired image (:func:`measure_views`; ``servo.teach_frames`` in the sweeps).
     sensor, sensor_rng
         The camera's sensor model and its generator (:func:`make_plant`).
+    initial_frames : int
+        Frames averaged into the initial image (:func:`measure_views`; ``servo.initial_frames`` in the sweeps).
 
     Returns
     -------
@@ -256,7 +261,7 @@ def capture_views(
     check_views(scene)
     plant = make_plant(scene, servo=servo, noise=noise, rng=rng, supersample=supersample, sensor=sensor,
                        sensor_rng=sensor_rng)  # fmt: skip
-    return measure_views(plant, scene, keep_images, teach_frames)
+    return measure_views(plant, scene, keep_images, teach_frames, initial_frames)
 
 
 def centroid_noise(

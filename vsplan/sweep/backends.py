@@ -42,7 +42,7 @@ from vsplan.servo.projection import ProjectionPlant
 from vsplan.sweep.occluders import OccludingPlant, trial_occluders, with_occluders
 from vsplan.sweep.scenarios import STREAM_FAULTS, STREAM_NOISE, STREAM_VIEWS, Scenario, clearance_m, trial_generator
 from vsplan.sweep.sweep_config import SweepConfig
-from vsplan.teach import TaughtView, teach_view, view_information, view_pose
+from vsplan.teach import TaughtView, measure_at_rest, teach_view, view_information, view_pose
 
 #: The rendered camera's sensor noise (``[sensor]``) of trial ``i``: the captured views', each closed-loop run's
 #: (every method of a trial the same draws) and the measurement of the centroid noise at rest; streams of
@@ -156,12 +156,14 @@ class ProjectionBackend:
 
     def views(self) -> tuple[Array, Array]:
         """The desired image taught at the goal (:func:`~vsplan.teach.teach_view`: the mean of
-        ``servo.teach_frames`` noisy frames), then one noisy frame of the initial image, from the trial's view
+        ``servo.teach_frames`` noisy frames), then the initial image measured at rest at the initial pose
+        (:func:`~vsplan.teach.measure_at_rest`: the mean of ``servo.initial_frames``), from the trial's view
         stream."""
         rng = trial_generator(self.cfg.seed, self.sc.trial, STREAM_VIEWS)
         goal = self._raw_plant(np.eye(4), rng)
         self.taught = teach_view(lambda: goal.observe().features, self.cfg.servo.teach_frames)
-        s_init = self._raw_plant(self.sc.gMi, rng).observe().features
+        initial = self._raw_plant(self.sc.gMi, rng)
+        s_init = measure_at_rest(lambda: initial.observe().features, self.cfg.servo.initial_frames)
         return s_init, self.taught.s_goal
 
     def plant(self) -> Plant:
@@ -289,7 +291,8 @@ class RenderedBackend:
 
     def views(self) -> tuple[Array, Array]:
         """The desired and initial images rendered and measured (:func:`~vsplan.sim.views.capture_views`), the
-        desired one taught as the mean of ``servo.teach_frames`` frames.
+        desired one taught as the mean of ``servo.teach_frames`` frames, the initial one the mean of
+        ``servo.initial_frames``.
 
         Raises
         ------
@@ -307,6 +310,7 @@ class RenderedBackend:
                 keep_images=False,
                 supersample=self.cfg.rendered.supersample,
                 teach_frames=self.cfg.servo.teach_frames,
+                initial_frames=self.cfg.servo.initial_frames,
                 sensor=self.sensor,
                 sensor_rng=self._sensor_rng(STREAM_SENSOR_VIEWS),
             )
