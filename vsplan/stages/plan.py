@@ -74,7 +74,8 @@ def _log_views(log: McapLogWriter, start: float, views, K_used: Array, size: tup
 def _capture(scene, cfg: ExperimentConfig) -> CapturedViews:
     """The desired and initial images measured through the run's camera (:func:`capture_views`): the sensor
     model and ``faults.pixel_noise_px`` as in the servo stage, the desired image taught over
-    ``servo.teach_frames`` frames. Generators: the plan stage's seed (sensor) and its first child (pixel noise).
+    ``servo.teach_frames`` frames, the initial one the mean of ``servo.initial_frames``. Generators: the plan
+    stage's seed (sensor) and its first child (pixel noise).
     """
     seed = stage_seed(cfg, "plan")
     sensor = SensorModel.from_config(cfg.sensor)
@@ -82,7 +83,7 @@ def _capture(scene, cfg: ExperimentConfig) -> CapturedViews:
     noise = NoiseSettings(feature_std_px=px) if px > 0 else None
     return capture_views(
         scene, noise, np.random.default_rng(seed.spawn(1)[0]) if noise is not None else None, cfg.servo,
-        keep_images=True, teach_frames=cfg.servo.teach_frames, sensor=sensor,
+        keep_images=True, teach_frames=cfg.servo.teach_frames, initial_frames=cfg.servo.initial_frames, sensor=sensor,
         sensor_rng=np.random.default_rng(seed) if sensor is not None else None,
     )  # fmt: skip
 
