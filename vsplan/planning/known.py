@@ -30,10 +30,29 @@ from vsplan.planning.strategy import Strategy, check_strategy, plan_path
 
 
 def estimate_pose(model_points: Array, s: Array, K: Array, name: str = "view") -> Array:
-    """Pose ``cMo`` (4, 4) of the target from its image (pose estimation, [3] in the paper).
+    r"""Pose ``cMo`` (4, 4) of the target from its image (pose estimation, [3] in the paper).
 
-    Coplanar models use ``cv2.SOLVEPNP_IPPE`` (both solutions, the one with the smaller reprojection error
-    kept), others ``cv2.SOLVEPNP_SQPNP``; then Levenberg-Marquardt refinement (``cv2.solvePnPRefineLM``).
+    Coplanar models use ``cv2.SOLVEPNP_IPPE`` (both solutions), others ``cv2.SOLVEPNP_SQPNP``; the solutions are
+    taken in the order of their reprojection error and refined by Levenberg-Marquardt (``cv2.solvePnPRefineLM``);
+    the first refined pose with every model point in front of the camera is kept.
+
+    A coplanar model's pose ``(R, t)`` with the points behind the camera has a twin in front that images them
+    identically, the point reflection through the camera centre ``cP_j -> -cP_j``: with ``n`` the model plane's
+    unit normal, ``o = (n^T oP_j) n`` its point nearest the origin and ``Q = 2 n n^T - I`` the half turn about
+    ``n`` (``Q (oP_j - o) = -(oP_j - o)``),
+
+    .. math:: -({}^c\mathbf{R}_o\,{}^o\mathbf{P}_j + \mathbf{t}) = ({}^c\mathbf{R}_o \mathbf{Q})\,{}^o\mathbf{P}_j
+              - \mathbf{t} - 2\,{}^c\mathbf{R}_o\,\mathbf{o}:
+
+    the plate seen from its back. A noisy image of a plate seen nearly edge-on is often fitted best from that
+    side (the quadrilateral's orientation flipped by the noise) and the solvers then return only poses behind
+    the camera. Then each solution's twin is refined and the one of least reprojection error kept: the in-front
+    pose that fits the image as well, past edge-on by about the noise (measured: docs/DESIGN.md, hazards).
+
+    Raises
+    ------
+    DegenerateGeometryError
+        Collinear model points, or no solution.
     """
     obj = np.ascontiguousarray(model_points, dtype=np.float64)
     img = np.ascontiguousarray(s, dtype=np.float64)
@@ -41,14 +60,48 @@ def estimate_pose(model_points: Array, s: Array, K: Array, name: str = "view") -
     sv = np.linalg.svd(centred, compute_uv=False)
     if sv[1] < 1e-9 * max(sv[0], 1e-12):
         raise DegenerateGeometryError("model_points are collinear")
-    flag = cv2.SOLVEPNP_IPPE if sv[2] < 1e-9 * sv[0] else cv2.SOLVEPNP_SQPNP
+    planar = sv[2] < 1e-9 * sv[0]
+    flag = cv2.SOLVEPNP_IPPE if planar else cv2.SOLVEPNP_SQPNP
     n, rvecs, tvecs, errs = cv2.solvePnPGeneric(obj, img, K, None, flags=flag)
     if n == 0:
         raise DegenerateGeometryError(f"{name}: pose estimation found no solution")
-    best = int(np.argmin(np.asarray(errs).reshape(-1)))
-    rvec, tvec = cv2.solvePnPRefineLM(obj, img, K, None, rvecs[best].copy(), tvecs[best].copy())
-    R, _ = cv2.Rodrigues(rvec)
-    return make_pose(R, tvec.reshape(3))
+    order = np.argsort(np.asarray(errs).reshape(-1), kind="stable")
+    refined = []
+    for i in order:
+        M = _refine(obj, img, K, rvecs[i], tvecs[i])
+        if _in_front(obj, M):
+            return M
+        refined.append(M)
+    if planar:  # the twins through the camera centre (docstring), refined: the one of least reprojection error
+        n_o = np.linalg.svd(centred)[2][2]
+        o = float(n_o @ obj.mean(axis=0)) * n_o
+        Q = 2.0 * np.outer(n_o, n_o) - np.eye(3)
+        twins = [_refine(obj, img, K, cv2.Rodrigues(M[:3, :3] @ Q)[0], -M[:3, 3] - 2.0 * M[:3, :3] @ o)
+                 for M in refined]  # fmt: skip
+        front = [M for M in twins if _in_front(obj, M)]
+        if front:
+            return min(front, key=lambda M: _reprojection_sq(obj, img, K, M))
+    return refined[0]  # every point behind the camera: the caller reports it
+
+
+def _refine(obj: Array, img: Array, K: Array, rvec: Array, tvec: Array) -> Array:
+    """``cv2.solvePnPRefineLM`` of ``obj`` (N, 3) m onto ``img`` (N, 2) px from ``(rvec, tvec)``: ``cMo`` (4, 4)."""
+    r, t = cv2.solvePnPRefineLM(obj, img, K, None, np.array(rvec, dtype=float).reshape(3, 1),
+                                np.array(tvec, dtype=float).reshape(3, 1))  # fmt: skip
+    R, _ = cv2.Rodrigues(r)
+    return make_pose(R, t.reshape(3))
+
+
+def _reprojection_sq(obj: Array, img: Array, K: Array, M: Array) -> float:
+    """Sum of squared reprojection errors (px^2) of ``obj`` (N, 3) seen from ``M = cMo`` against ``img`` (N, 2)."""
+    cP = obj @ M[:3, :3].T + M[:3, 3]
+    p = cP[:, :2] / cP[:, 2:] @ K[:2, :2].T + K[:2, 2]
+    return float(((p - img) ** 2).sum())
+
+
+def _in_front(obj: Array, M: Array) -> bool:
+    """Whether every model point ``obj`` (N, 3) has ``Z > 0`` in the camera of ``M = cMo`` (4, 4)."""
+    return bool(np.all(obj @ M[2, :3] + M[2, 3] > 0))
 
 
 class KnownTargetModel:
