@@ -216,10 +216,10 @@ def test_compiled_spread_equals_the_numpy_formula():
     assert md.log_depth_std(s_nan) == np.inf and not md.determined(s_nan)
 
 
-#: planned_known losses of broad_targets_noise (seed 1010, 0-0.5 px drawn per trial) with every measured depth used:
-#: feature_lost at 38.1 / 58.9 px of tracking error (0.38 / 0.31 px noise; predicted log-depth spread 0.5-2 along
-#: the path). With the gate both converge (max tracking error 1.8 / 1.2 px).
-NOISY = (26, 54)
+#: planned_known losses of broad_targets_noise (seed 1010, 0-0.5 px drawn per trial; both views the mean of 25 frames
+#: at rest) with every measured depth used: feature_lost at 390 / 7.6 px of tracking error (0.31 / 0.31 px noise).
+#: With the gate both converge (max tracking error 1.2 / 1.4 px).
+NOISY = (54, 65)
 
 
 @pytest.mark.parametrize("trial", NOISY)

@@ -154,18 +154,7 @@ def test_check_waits_for_a_discriminating_view(broad_runs):
     assert max(kp, *ko) < 0.1 * KAPPA_MIN  # measured 1e-12
 
 
-TAUGHT_SWITCHES = pytest.mark.xfail(
-    strict=True,
-    reason="open (docs/DESIGN.md): with the desired image taught over 25 frames the views' noise draws differ and "
-    "the image-motion test switches right plans at 0.1 px (observer: trial 2 lost at frame 11, trial 20 twice)",
-)
-
-
-@pytest.mark.parametrize(
-    "tracking_depth, teach_frames",
-    [("plan", 1), ("observer", 1), pytest.param("plan", 25, marks=TAUGHT_SWITCHES),
-     pytest.param("observer", 25, marks=TAUGHT_SWITCHES)],
-)  # fmt: skip
+@pytest.mark.parametrize("tracking_depth, teach_frames", [("plan", 1), ("observer", 1), ("plan", 25), ("observer", 25)])
 def test_pixel_noise_does_not_switch_right_plans(tracking_depth, teach_frames):
     """With 0.1 px of Gaussian pixel noise the check never rejects a right normal and rejects every wrong one
     within 10 frames, and every one of those runs converges.
@@ -177,6 +166,11 @@ def test_pixel_noise_does_not_switch_right_plans(tracking_depth, teach_frames):
     With the shape test alone (the previous release): 4 of 5 switched with the plan's depths in ``L-hat``
     (trial 2 lost, 24-110 px of tracking error on the others), 2 of 5 with the depth observer (trial 2 lost,
     trial 21 timed out at 16.5 px).
+
+    Views taught over 25 frames (the desired image, and the initial one the plan starts from): wrong plans
+    2, 20, 21, 26, 28 switched at frames 3-6 (max tracking error 0.5-1.3 px), no right plan switched. With the
+    initial image one noisy frame (the desired one taught) the plan's candidates were noise (test below):
+    trial 2's right plan was switched by the shape test at frame 11 and lost, trial 20's twice.
     """
     cfg = load_sweep_config(CONFIG, {"methods": ["planned_planar"], "trials": 30, "faults.pixel_noise_px": 0.1,
                                      "servo.tracking_depth": tracking_depth,
@@ -202,6 +196,25 @@ def test_pixel_noise_does_not_switch_right_plans(tracking_depth, teach_frames):
         assert switches == 1 and frames[0] <= 10, (trial, frames)
         assert outcome == "converged", (trial, outcome)
         assert track < 5.0, (trial, track)  # measured <= 2.9 px
+
+
+def test_views_measured_at_rest_give_the_plan_a_candidate_near_the_true_normal():
+    """The check can only pick among the decomposition's candidates (Eq. 7): with 0.1 px of noise and both views
+    the mean of 25 frames at rest, one candidate lies within 5 deg of the true normal on every one of trials
+    0-29 (measured max 2.6 deg, median 0.2 deg). With the initial image one noisy frame (and the desired one
+    taught) it was 45.6 deg on trial 20 (both candidates 46 and 87 deg off) and > 5 deg on trials 2 and 26:
+    the image motion then rejected a plane the test calls right, the shape test a right one on trial 2."""
+    from vsplan.control.plane_normal import candidate_planes
+
+    cfg = load_sweep_config(CONFIG, {"methods": ["planned_planar"], "trials": 30, "faults.pixel_noise_px": 0.1})
+    assert cfg.servo.teach_frames == 25  # the default
+    nearest = []
+    for trial in range(30):
+        sc = draw_scenario(cfg, trial)
+        s_init, s_goal = make_backend(cfg, sc).views()
+        normals = candidate_planes(s_init, s_goal, sc.K_hat)[0]
+        nearest.append(np.degrees(np.arccos(np.clip(np.max(np.abs(normals @ sc.gMo[:3, 2])), -1.0, 1.0))))
+    assert max(nearest) < 5.0, np.round(nearest, 1)
 
 
 def test_the_carry_gate_keeps_the_noisy_wrong_normal_scene(monkeypatch):
