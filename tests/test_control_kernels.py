@@ -15,8 +15,10 @@ import pytest
 from vsplan.camera import interaction_matrix
 from vsplan.control import TrajectoryTrackingIBVS, pinv_full_rank
 from vsplan.control import _kernels as kern
+from vsplan.control.base import pinv_damped
 from vsplan.control.depth_observer import PlaneDepthObserver
 from vsplan.control.model_depths import ModelPlaneDepths
+from vsplan.control.trajectory_tracking import feedback_damping
 from vsplan.errors import DegenerateGeometryError
 from vsplan.homography import homography_4_points
 
@@ -82,12 +84,26 @@ def test_pinv_normal_equals_pinv_full_rank():
         for _ in range(500):
             L = interaction_matrix(rng.normal(scale=0.3, size=(n, 2)), rng.uniform(0.2, 2.0, size=n))
             P = np.empty((6, 2 * n))
-            assert kern.pinv_normal(L, P)
+            assert kern.pinv_normal(L, P, np.zeros(6))
             ref, svd = pinv_full_rank(L), np.linalg.pinv(L)
             c2 = np.linalg.cond(L) ** 2
             assert close(P, ref, rtol=c2 * eps)
             assert np.abs(P - svd).max() <= 2.0 * np.abs(ref - svd).max() + c2 * eps * np.abs(svd).max()
-    assert not kern.pinv_normal(np.zeros((8, 6)), np.empty((6, 8)))  # singular normal matrix
+    assert not kern.pinv_normal(np.zeros((8, 6)), np.empty((6, 8)), np.zeros(6))  # singular normal matrix
+
+
+def test_damped_pinv_normal_equals_pinv_damped():
+    """The damped normal equations (the tracking law's feedback under noise): the kernel and
+    :func:`~vsplan.control.base.pinv_damped` agree to rounding (measured <= 1e-13 relative: the damping only
+    improves the normal matrix's condition), and a zero damping is the undamped inverse bit for bit."""
+    rng = np.random.default_rng(12)
+    for _ in range(300):
+        L = interaction_matrix(rng.normal(scale=0.1, size=(4, 2)), rng.uniform(0.2, 2.0, size=4))
+        d = feedback_damping(rng.uniform(0.05, 0.5), 800.0, 0.04, 1.5, 2e-3, np.radians(0.2))
+        P = np.empty((6, 8))
+        assert kern.pinv_normal(L, P, d)
+        assert close(P, pinv_damped(L, d), rtol=1e-9)
+        assert np.array_equal(pinv_damped(L, np.zeros(6)), pinv_full_rank(L))
 
 
 def test_model_depths_equal_the_reference():
@@ -144,8 +160,9 @@ def _plan(rng, steps=40):
     return P, np.array(s), np.array(Z)
 
 
+@pytest.mark.parametrize("damped", [False, True])
 @pytest.mark.parametrize("depth", ["plan", "model", "observer"])
-def test_compiled_twist_equals_the_reference_path(depth):
+def test_compiled_twist_equals_the_reference_path(depth, damped):
     """twist() through tracking_step (the default) and through the numpy reference (``_step = None``) on the same
     random measurements (2 px noise), along the tracking phase and into the final phase: the same phase, twist,
     error, integral and feed-forward (module docstring's tolerances, relative to each vector's size); a frame
@@ -153,6 +170,8 @@ def test_compiled_twist_equals_the_reference_path(depth):
     rng = np.random.default_rng({"plan": 5, "model": 6, "observer": 7}[depth])
     P, s_star, Z_star = _plan(rng)
     kwargs = {"model": {"model_points": P}, "observer": {"depth_observer": True}}.get(depth, {})
+    if damped:  # the feedback's inverse damped as under 0.5 px of noise (feedback_damping)
+        kwargs["damping"] = feedback_damping(0.5, 800.0, 0.04, 0.5, 2e-3, np.radians(0.2))
     fast = TrajectoryTrackingIBVS(s_star, Z_star, K_HAT, 0.04, lam=3.0, lam_final=0.5, **kwargs)
     ref = TrajectoryTrackingIBVS(s_star, Z_star, K_HAT, 0.04, lam=3.0, lam_final=0.5, **kwargs)
     ref._step = None
@@ -215,7 +234,7 @@ def test_packed_frame_equals_tracking_step_bit_for_bit(depth):
             out, L = np.empty(26), np.empty((8, 6))
             used = kern.tracking_frame(s, blk, cst, xi, w, L, out, 3.0, 4.5, carry, True, mode)
         used_ref = kern.tracking_step(s, ctl._norm._pp, ctl._norm._inv_f, flat_ref, Pk, ff, xi, 3.0, 4.5, 0.04, True,
-                                      mode, ctl.x_ref[k], ab, K_inv, w, L_ref, out_ref)  # fmt: skip
+                                      mode, ctl.x_ref[k], ab, K_inv, w, L_ref, out_ref, ctl.damping)  # fmt: skip
         assert used == used_ref >= 0
         out_ref[12:18] = out_ref[12:18] * carry
         assert np.array_equal(out, out_ref)

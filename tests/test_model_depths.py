@@ -216,14 +216,15 @@ def test_compiled_spread_equals_the_numpy_formula():
     assert md.log_depth_std(s_nan) == np.inf and not md.determined(s_nan)
 
 
-#: planned_known losses of broad_targets_noise (seed 1010, 0-0.5 px drawn per trial; both views the mean of 25 frames
-#: at rest) with every measured depth used: feature_lost at 390 / 7.6 px of tracking error (0.31 / 0.31 px noise).
-#: With the gate both converge (max tracking error 1.2 / 1.4 px).
-NOISY = (54, 65)
+#: planned_known failures of broad_targets_noise (seed 1010, 0-0.5 px drawn per trial; both views the mean of 25
+#: frames at rest, the feedback damped under noise) with every measured depth used: trial 75 (73 mm target tilted
+#: 65 deg, 0.31 px) times out at 16.6 px, 573 mm from the goal; with the gate it converges. (Single-frame initial
+#: views, undamped: trials 26 and 54 were lost at 38 / 59 px.) The first 120 trials have no other.
+NOISY = (75,)
 
 
 @pytest.mark.parametrize("trial", NOISY)
-def test_noisy_scenes_are_lost_without_the_gate_and_converge_with_it(trial, monkeypatch):
+def test_noisy_scenes_fail_without_the_gate_and_converge_with_it(trial, monkeypatch):
     cfg = load_sweep_config(CONFIG_NOISE, {"methods": ["planned_known"]})
     sc = draw_scenario(cfg, trial)
     outcomes = {}
@@ -236,4 +237,4 @@ def test_noisy_scenes_are_lost_without_the_gate_and_converge_with_it(trial, monk
         s_init, s_goal = backend.views()
         row, _ = run_method("planned_known", cfg, sc, backend, s_init, s_goal)
         outcomes[gate] = row["outcome"]
-    assert outcomes == {"off": "feature_lost", "on": "converged"}, outcomes
+    assert outcomes["off"] != "converged" and outcomes["on"] == "converged", outcomes

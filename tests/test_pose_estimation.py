@@ -8,7 +8,7 @@ import numpy as np
 from vsplan.geometry import inv_pose, make_pose, rotvec_to_matrix
 from vsplan.planning.known import estimate_pose
 from vsplan.sweep.backends import make_backend
-from vsplan.sweep.scenarios import draw_scenario
+from vsplan.sweep.scenarios import STREAM_VIEWS, draw_scenario, trial_generator
 from vsplan.sweep.sweep_config import load_sweep_config
 
 SWEEPS = Path(__file__).resolve().parents[1] / "configs" / "sweeps"
@@ -45,17 +45,28 @@ def test_exact_images_give_the_pose_whichever_side_faces_the_camera():
         np.testing.assert_allclose(M, cMo, atol=1e-9)  # measured 1e-15
 
 
+def _one_frame_initial_view(cfg, sc):
+    """The trial's initial image as one noisy frame, drawn where the view stream has it after the desired image's
+    ``servo.teach_frames`` frames (the views before the initial one was averaged too)."""
+    rng = trial_generator(cfg.seed, sc.trial, STREAM_VIEWS)
+    backend = make_backend(cfg, sc)
+    goal = backend._raw_plant(np.eye(4), rng)
+    for _ in range(cfg.servo.teach_frames):
+        goal.observe()
+    return backend._raw_plant(sc.gMi, rng).observe().features
+
+
 def test_a_noisy_edge_on_view_gives_an_in_front_pose_near_the_truth():
-    """broad_targets_noise trials 217, 505, 714: the initial camera sees the 56-67 mm plate 0.2-0.5 deg from
-    edge-on at 0.7-0.9 m, and the 0.34-0.50 px of noise flips the quadrilateral's orientation: both IPPE
-    solutions, refined, put every point behind the camera (the planner refused these scenes with
-    ``point_behind_camera``). The pose found is in front, fits the image to about the noise (measured max
-    reprojection error 0.16-0.39 px) and lies within 1 deg / 8 mm of the true one (measured 0.64-0.97 deg,
-    3.8-7.4 mm)."""
+    """broad_targets_noise trials 217, 505, 714, the initial image one noisy frame: the initial camera sees the
+    56-67 mm plate 0.2-0.5 deg from edge-on at 0.7-0.9 m, and the 0.34-0.50 px of noise flips the
+    quadrilateral's orientation: both IPPE solutions, refined, put every point behind the camera (the planner
+    refused these scenes with ``point_behind_camera``). The pose found is in front, fits the image to about the
+    noise (measured max reprojection error 0.16-0.39 px) and lies within 1 deg / 8 mm of the true one (measured
+    0.64-0.97 deg, 3.8-7.4 mm)."""
     cfg = load_sweep_config(SWEEPS / "broad_targets_noise.toml", {"methods": ["planned_known"]})
     for trial in (217, 505, 714):
         sc = draw_scenario(cfg, trial)
-        s_init, _ = make_backend(cfg, sc).views()
+        s_init = _one_frame_initial_view(cfg, sc)
         oP = sc.model_points
         assert all(np.all(Z < 0) for Z in _refined_solvers(oP, s_init, sc.K_hat)), trial  # the premise
         M = estimate_pose(oP, s_init, sc.K_hat)
@@ -67,8 +78,8 @@ def test_a_noisy_edge_on_view_gives_an_in_front_pose_near_the_truth():
 
 
 def test_the_known_target_method_converges_on_the_noisy_edge_on_views():
-    """The same scenes through the whole trial (plan from the in-front pose, track, converge), exact and +20 %
-    calibration: measured converged on all six, max tracking error 1.6-4.2 px."""
+    """The same scenes through the whole trial (views the mean of 25 frames at rest; plan, track, converge), exact
+    and +20 % calibration: measured converged on all six."""
     from vsplan.sweep.trial import run_trial
 
     for study in ("broad_targets_noise.toml", "broad_targets_noise_20pct.toml"):

@@ -37,6 +37,7 @@ The name then works in a sweep's ``methods = [...]``. This module imports neithe
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from importlib.metadata import entry_points
@@ -52,6 +53,7 @@ from vsplan.control.base import Controller
 from vsplan.control.model_depths import is_planar
 from vsplan.control.plane_normal import PlaneNormalCheck
 from vsplan.control.replanning import ReplanningTracker
+from vsplan.control.trajectory_tracking import feedback_damping
 from vsplan.errors import InvalidInputError, PointBehindCameraError
 from vsplan.planning import PlanResult, plan_known_target, plan_planar_target
 from vsplan.planning.joint_limits import JointLimitSettings
@@ -239,6 +241,9 @@ def _tracking(x: ControllerInputs) -> Controller:
     sv, kn = x.servo, x.knowledge
     plan0, s_goal = x.plan, np.array(x.plan.features[-1], dtype=float)
 
+    tol_m, tol_rad = 1e-3 * sv.convergence_translation_mm, math.radians(sv.convergence_rotation_deg)
+    damping = feedback_damping(x.noise_px, float(kn.K_hat[0, 0]), sv.dt, sv.final_gain, tol_m, tol_rad)
+
     def build(plan: PlanResult) -> TrajectoryTrackingIBVS:
         online = sv.tracking_depth == "observer"
         measured = online and plan.method == "known_target" and is_planar(kn.model_points)
@@ -247,7 +252,7 @@ def _tracking(x: ControllerInputs) -> Controller:
             feedforward=sv.feedforward, integral_gain=sv.integral,
             integral_follows_feedforward=sv.integral_follows_feedforward,
             depth_observer=online and plan.n_star is not None, model_points=kn.model_points if measured else None,
-            noise_px=x.noise_px, **sv.reference_timing(kn.image_size[0]),
+            noise_px=x.noise_px, damping=damping, **sv.reference_timing(kn.image_size[0]),
         )  # fmt: skip
 
     def replan_from(s_now: Array, n_prior: ArrayLike | None = None) -> PlanResult:

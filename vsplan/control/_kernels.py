@@ -221,13 +221,13 @@ def _lu_solve(A: np.ndarray, B: np.ndarray) -> bool:
 
 
 @_jit
-def pinv_normal(L: np.ndarray, P: np.ndarray) -> bool:
-    r"""``L^+ = (L^T L)^{-1} L^T`` of a full-column-rank ``L`` (m, n) into ``P`` (n, m) (the normal equations).
+def pinv_normal(L: np.ndarray, P: np.ndarray, d: np.ndarray) -> bool:
+    r"""``(L^T L + diag(d))^{-1} L^T`` of a full-column-rank ``L`` (m, n) into ``P`` (n, m) (the normal equations).
 
-    .. math:: \mathbf{L}^+ = (\mathbf{L}^T \mathbf{L})^{-1} \mathbf{L}^T
+    .. math:: \mathbf{L}^+_d = (\mathbf{L}^T \mathbf{L} + \mathrm{diag}(\mathbf{d}))^{-1} \mathbf{L}^T
 
-    :func:`vsplan.control.base.pinv_full_rank`'s formula, solved by :func:`_lu_solve`. False if the normal matrix
-    is exactly singular (where the reference falls back to an SVD).
+    :func:`vsplan.control.base.pinv_damped`'s formula (``d`` (n,) >= 0; zero: ``L^+``, bit for bit), solved by
+    :func:`_lu_solve`. False if the normal matrix is exactly singular (where the reference falls back to an SVD).
     """
     m, n = L.shape
     A = np.empty((n, n))
@@ -237,6 +237,7 @@ def pinv_normal(L: np.ndarray, P: np.ndarray) -> bool:
             for i in range(m):
                 acc += L[i, r] * L[i, c]
             A[r, c] = acc
+        A[r, r] += d[r]
     for r in range(n):
         for i in range(m):
             P[r, i] = L[i, r]
@@ -263,6 +264,7 @@ def tracking_step(
     w: np.ndarray,
     L: np.ndarray,
     out: np.ndarray,
+    d: np.ndarray,
 ) -> int:
     r"""One frame of the tracking law (Eq. 14-16 with the integral term) with every mark measured.
 
@@ -278,7 +280,8 @@ def tracking_step(
     ``lambda_I`` (1/s^2) of the phase; ``depth_mode``: :data:`PLAN_DEPTHS` (``P_plan``), :data:`MODEL_DEPTHS`
     (measured in ``s`` from the model plane ``ab`` (4, 2) with ``K_hat_inv``, :func:`model_depths`) or
     :data:`PLANE_DEPTHS` (``1 / Z_j = (x*_kj, y*_kj, 1) w`` of the observer's plane ``w`` (3,)); a measured
-    depth that fails (or a point behind the camera) falls back to ``P_plan``, as the reference does.
+    depth that fails (or a point behind the camera) falls back to ``P_plan``, as the reference does; a measured
+    depths' ``L-hat_k^+`` is damped by ``d`` (6,) (:func:`pinv_normal`; ``P_plan`` is damped already).
 
     ``L`` (2N, 6) receives the measured-depth ``L-hat_k`` (when one is used). ``out`` (18 + 2N,) receives ``T``
     (6), ``-lambda_I xi`` (6), the next ``xi`` (6) and ``e`` (2N).
@@ -313,7 +316,7 @@ def tracking_step(
         if ok:
             interaction_matrix(x_ref, Z, L)
             P = np.empty((6, n2))
-            if not pinv_normal(L, P):
+            if not pinv_normal(L, P, d):
                 return SINGULAR
             used = depth_mode
     for r in range(6):
@@ -347,10 +350,13 @@ def pack_frame_rows(flat_ref: np.ndarray, P: np.ndarray, ff: np.ndarray, x_ref: 
 
 
 def pack_constants(pp: np.ndarray, inv_f: np.ndarray, ab: np.ndarray, K_hat_inv: np.ndarray, dt: float, q: float,
-                   r: float) -> np.ndarray:  # fmt: skip
-    """The constants of :func:`tracking_frame` in one (24,) array: ``pp`` (2), ``inv_f`` (2), ``ab`` (4, 2),
-    ``K_hat_inv`` (3, 3), ``dt``, the observer's ``q`` and ``r`` (0 without an observer)."""
-    return np.concatenate((np.ravel(pp), np.ravel(inv_f), np.ravel(ab), np.ravel(K_hat_inv), [dt, q, r])).astype(float)
+                   r: float, d: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
+    """The constants of :func:`tracking_frame` in one (30,) array: ``pp`` (2), ``inv_f`` (2), ``ab`` (4, 2),
+    ``K_hat_inv`` (3, 3), ``dt``, the observer's ``q`` and ``r`` (0 without an observer), the feedback's damping
+    ``d`` (6,) (default 0)."""
+    d = np.zeros(6) if d is None else np.ravel(d)
+    parts = (np.ravel(pp), np.ravel(inv_f), np.ravel(ab), np.ravel(K_hat_inv), [dt, q, r], d)
+    return np.concatenate(parts).astype(float)
 
 
 @_jit
@@ -367,7 +373,8 @@ def tracking_frame(s: np.ndarray, blk: np.ndarray, cst: np.ndarray, xi: np.ndarr
     n2 = 2 * s.shape[0]
     flat_ref, P, ff, x_ref = _frame_rows(blk, n2)
     used = tracking_step(s, cst[0:2], cst[2:4], flat_ref, P, ff, xi, lam, gain_i, cst[21], tracking, depth_mode,
-                         x_ref, cst[4:12].reshape((4, 2)), cst[12:21].reshape((3, 3)), w, L, out)  # fmt: skip
+                         x_ref, cst[4:12].reshape((4, 2)), cst[12:21].reshape((3, 3)), w, L, out,
+                         cst[24:30])  # fmt: skip
     if used >= 0 and tracking:
         for i in range(12, 18):
             out[i] = out[i] * carry
@@ -619,11 +626,11 @@ def warmup() -> float:
     L = np.empty((8, 6))
     P = np.empty((6, 8))
     interaction_matrix(x, np.ones(4), L)
-    pinv_normal(L, P)
+    pinv_normal(L, P, np.zeros(6))
     w = np.array([0.0, 0.0, 1.0])
     for mode in (PLAN_DEPTHS, MODEL_DEPTHS, PLANE_DEPTHS):
         tracking_step(s, np.full(2, 320.0), np.full(2, 1.0 / 800.0), x.reshape(-1), P, np.zeros(6), np.zeros(6),
-                      1.0, 0.5, 0.04, True, mode, x, x, np.eye(3), w, L, np.empty(26))  # fmt: skip
+                      1.0, 0.5, 0.04, True, mode, x, x, np.eye(3), w, L, np.empty(26), np.zeros(6))  # fmt: skip
     observer_update(w, np.eye(3), x.reshape(-1), x.reshape(-1), np.zeros(6), 0.04, 1.5, 1e-6)
     model_log_depth_std(x, s, np.eye(3), 0.3, 1e-4)
     blk = pack_frame_rows(x.reshape(1, -1), P.reshape(1, 6, -1), np.zeros((1, 6)), x.reshape(1, 4, 2))[0]

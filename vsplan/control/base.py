@@ -109,6 +109,30 @@ def pinv_full_rank(L: ArrayLike) -> Array:
         return np.linalg.pinv(L)
 
 
+def pinv_damped(L: ArrayLike, d: ArrayLike | None) -> Array:
+    r"""The damped least-squares inverse of full-column-rank matrices, ``(L^T L + diag(d))^-1 L^T``.
+
+    .. math:: \mathbf{L}^+_d = (\mathbf{L}^T \mathbf{L} + \mathrm{diag}(\mathbf{d}))^{-1} \mathbf{L}^T
+
+    :func:`pinv_full_rank` itself (bit for bit) when ``d`` is None or zero.
+
+    Parameters
+    ----------
+    L : array_like, shape (..., m, n) with m >= n
+    d : array_like, shape (n,), or None
+        The damping (>= 0), in the units of ``L^T L``'s diagonal.
+
+    Returns
+    -------
+    ndarray, shape (..., n, m)
+    """
+    if d is None or not np.any(d):
+        return pinv_full_rank(L)
+    L = np.asarray(L, dtype=float)
+    Lt = np.swapaxes(L, -1, -2)
+    return np.linalg.solve(Lt @ L + np.diag(np.asarray(d, dtype=float)), Lt)
+
+
 def check_features(s: ArrayLike, name: str, n: int | None = None, min_points: int = 3) -> Array:
     """Validate an (N, 2) array of image points (px): finite, ``N >= min_points`` (and ``N == n`` if given)."""
     s = np.asarray(s, dtype=float)

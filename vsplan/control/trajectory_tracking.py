@@ -25,6 +25,7 @@ from vsplan.control.base import (
     check_depths,
     check_positive,
     default_integral_gain,
+    pinv_damped,
     pinv_full_rank,
 )
 from vsplan.control.depth_observer import PlaneDepthObserver
@@ -108,6 +109,38 @@ def integral_carry(ff: ArrayLike, min_fraction: float | None = None) -> Array:
     return rho
 
 
+def feedback_damping(noise_px: float, f_px: float, dt: float, lam_final: float, tol_m: float, tol_rad: float) -> Array:
+    r"""The damping ``d`` (6,) of the tracking law's feedback inverse under pixel noise (``L-hat^+_d``, Eq. 14).
+
+    .. math:: \mathbf{d} = \sigma_x^2\, \frac{\lambda_f \Delta t}{2}
+              \left(\frac{1}{\tau_t^2} \mathbf{1}_3, \frac{1}{\tau_r^2} \mathbf{1}_3\right), \qquad
+              \sigma_x = \sigma / f
+
+    ``(L^T L + diag(d))^-1 L^T e`` is the estimate of the pose error from ``e = L delta + noise`` under a prior
+    of the pose tolerance (``tau_t`` m, ``tau_r`` rad per component) with the noise ``sigma_x`` (normalized) of
+    the error averaged over the final loop's memory (``2 / (lambda_f dt)`` frames). Directions whose pose error
+    of a tolerance's size the noise hides are corrected proportionally less. Why: on a small target ``L-hat``
+    has singular values ~1e-3 of its largest (``t_x / w_y``, ``t_y / w_x``), so ``L-hat^+`` turns pixel noise
+    into large twists along them; the true image moves under them by what a wrong ``K_hat`` leaves of ``L``
+    (``||L L-hat^+|| = 47`` on broad_targets_noise_20pct trial 149, 1.0 with the true ``K``), and that image noise
+    kept the error at 2-5 px (docs/DESIGN.md, hazards). Zero without noise.
+
+    Parameters
+    ----------
+    noise_px : float
+        Pixel noise per coordinate (px, the taught one), >= 0.
+    f_px : float
+        Focal length of ``K_hat`` (px).
+    dt, lam_final : float
+        Control period (s) and final gain (1/s).
+    tol_m, tol_rad : float
+        The convergence tolerance in translation (m) and rotation (rad).
+    """
+    sigma = float(noise_px) / float(f_px)
+    w = sigma * sigma * float(lam_final) * float(dt) / 2.0
+    return np.array([w / tol_m**2] * 3 + [w / tol_rad**2] * 3)
+
+
 class TrajectoryTrackingIBVS:
     r"""Track planned image trajectories ``s*(t)`` with the task function of Eq. (14)-(16), plus integral action.
 
@@ -145,6 +178,8 @@ class TrajectoryTrackingIBVS:
     the depths of a known planar target measured in each image
     (:class:`~vsplan.control.model_depths.ModelPlaneDepths`). The feed-forward keeps the plan's
     ``L(s*_k, Z*_k)``: it is the plan's camera velocity.
+
+    **Under pixel noise** the feedback's ``L-hat^+`` is damped (``damping``, :func:`feedback_damping`).
 
     **Partial occlusion.** Marks given as NaN are left out of Eq. (14) while the measured ones give ``L-hat``
     rank 6 (three points in general position); otherwise the twist is NaN and ``info["lost"]`` says why.
@@ -187,6 +222,7 @@ class TrajectoryTrackingIBVS:
         model_points: ArrayLike | None = None,
         integral_follows_feedforward: bool | None = None,
         noise_px: float = 0.0,
+        damping: ArrayLike | None = None,
     ) -> None:
         r"""Precompute the reference, ``L-hat^+`` and the feed-forward of every control frame.
 
@@ -231,6 +267,9 @@ class TrajectoryTrackingIBVS:
             True: the carried integral (:func:`integral_carry`); False: the plain one. None: True with a time
             law, False with ``plan_dt``, whose raw feed-forward keeps the barrier's zig-zag, which ``rho`` would
             follow frame by frame and inject into the twist.
+        damping : array_like, shape (6,), optional
+            The feedback's ``L-hat^+`` damped, ``(L^T L + diag(d))^-1 L^T`` (:func:`feedback_damping`; the
+            feed-forward keeps ``L-hat^+``). None or 0: the paper's ``L-hat^+``.
 
         Raises
         ------
@@ -238,6 +277,9 @@ class TrajectoryTrackingIBVS:
             Shapes, non-finite values, gains, or exclusive options given together.
         """
         s_star, Z_star = self._check_path(s_star, Z_star)
+        self.damping = np.zeros(6) if damping is None else np.asarray(damping, dtype=float).reshape(6)
+        if not np.all(np.isfinite(self.damping) & (self.damping >= 0)):
+            raise InvalidInputError(f"damping must be finite and >= 0, got {damping}")
         self._set_gains(dt, lam, lam_final, integral_gain, feedforward)
         self._set_time_law(plan_dt, max_speed_px_s, limits)
         self._norm = NormalizedCamera(K_hat)
@@ -338,6 +380,8 @@ class TrajectoryTrackingIBVS:
         self.integral_carry = integral_carry(self.ff) if self.integral_follows_feedforward else np.ones(n_frames)
         self.L_pinv = np.ascontiguousarray(self.L_pinv)
         self.ff = np.ascontiguousarray(self.ff)
+        #: the feedback's inverse of every frame (6, 2N): ``L-hat^+`` damped by ``damping`` (the same array undamped)
+        self.P_fb = self.L_pinv if not np.any(self.damping) else np.ascontiguousarray(pinv_damped(L, self.damping))
 
     def _set_depths(self, depth_observer: bool, model_points: ArrayLike | None, noise_px: float) -> None:
         """The feedback's depths: the plane observer, the model measured in the image, or the plan's."""
@@ -392,10 +436,10 @@ class TrajectoryTrackingIBVS:
                 ab, K_inv = self.model_depths.ab, self.model_depths.K_hat_inv
             else:  # the least-squares homography of N > 4 marks has no compiled counterpart
                 self._step = None
-        self._cst = _kernels.pack_constants(self._norm._pp, self._norm._inv_f, ab, K_inv, self.dt, q, r)
+        self._cst = _kernels.pack_constants(self._norm._pp, self._norm._inv_f, ab, K_inv, self.dt, q, r, self.damping)
         # one packed row per frame (x*_k, L-hat_k^+, feed-forward, x*_k as points: the same floats), then what the
         # frame's info needs, and the carry factor
-        packed = _kernels.pack_frame_rows(self._flat_ref, self.L_pinv, self.ff, self.x_ref)
+        packed = _kernels.pack_frame_rows(self._flat_ref, self.P_fb, self.ff, self.x_ref)
         self._packed_rows = list(zip(packed, self.ff, self.s_ref, self.ref_index.tolist(), self.integral_carry.tolist(),
                                      strict=True))  # fmt: skip
         self._out_len = 18 + 2 * n
@@ -410,7 +454,7 @@ class TrajectoryTrackingIBVS:
     def _rows(self) -> list[tuple[Array, Array, Array, Array, float, Array, float]]:
         """Per-frame rows of the reference path (:meth:`twist` where the compiled frame does not apply), as lists of
         views (indexing a list is cheaper than slicing the stacked arrays per call); built on first use."""
-        return list(zip(self._flat_ref, self.L_pinv, self.ff, self.s_ref, self.ref_index.tolist(), self.L,
+        return list(zip(self._flat_ref, self.P_fb, self.ff, self.s_ref, self.ref_index.tolist(), self.L,
                         self.integral_carry.tolist(), strict=True))  # fmt: skip
 
     @classmethod
@@ -588,7 +632,7 @@ class TrajectoryTrackingIBVS:
             Z = self.model_depths.depths(s)
         if Z is not None:
             Lk = interaction_matrix(self.x_ref[kk], Z)
-            P = pinv_full_rank(Lk)
+            P = pinv_damped(Lk, self.damping)
         return Lk, P
 
     def _task(self, e: Array, P: Array, Lk: Array) -> tuple[Array | None, Array, str | None]:
@@ -608,7 +652,7 @@ class TrajectoryTrackingIBVS:
             missing = ", ".join(str(j) for j in np.flatnonzero(~used))
             return None, used, (f"marks {missing} not measured: the {int(used.sum())} measured marks do not give "
                                 f"a rank-6 interaction matrix")  # fmt: skip
-        return pinv_full_rank(Lv) @ e[rows], used, None
+        return pinv_damped(Lv, self.damping) @ e[rows], used, None
 
     def _law(self, task: Array, ff: Array, carry: float, tracking: bool, k: int) -> tuple[Array, float, Array, Array]:
         """``T`` (6,) of Eq. (15) with the integral, and the integral's update: while tracking
