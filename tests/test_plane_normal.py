@@ -154,8 +154,8 @@ def test_check_waits_for_a_discriminating_view(broad_runs):
     assert max(kp, *ko) < 0.1 * KAPPA_MIN  # measured 1e-12
 
 
-@pytest.mark.parametrize("tracking_depth, teach_frames", [("plan", 1), ("observer", 1), ("plan", 25), ("observer", 25)])
-def test_pixel_noise_does_not_switch_right_plans(tracking_depth, teach_frames):
+@pytest.mark.parametrize("tracking_depth, frames", [("plan", 1), ("observer", 1), ("plan", 25), ("observer", 25)])
+def test_pixel_noise_does_not_switch_right_plans(tracking_depth, frames):
     """With 0.1 px of Gaussian pixel noise the check never rejects a right normal and rejects every wrong one
     within 10 frames, and every one of those runs converges.
 
@@ -167,14 +167,14 @@ def test_pixel_noise_does_not_switch_right_plans(tracking_depth, teach_frames):
     (trial 2 lost, 24-110 px of tracking error on the others), 2 of 5 with the depth observer (trial 2 lost,
     trial 21 timed out at 16.5 px).
 
-    Views taught over 25 frames (the desired image, and the initial one the plan starts from): wrong plans
+    Views the mean of 25 frames (the desired image taught, the initial one at rest, ``initial_frames``): wrong plans
     2, 20, 21, 26, 28 switched at frames 3-6 (max tracking error 0.5-1.3 px), no right plan switched. With the
     initial image one noisy frame (the desired one taught) the plan's candidates were noise (test below):
     trial 2's right plan was switched by the shape test at frame 11 and lost, trial 20's twice.
     """
     cfg = load_sweep_config(CONFIG, {"methods": ["planned_planar"], "trials": 30, "faults.pixel_noise_px": 0.1,
                                      "servo.tracking_depth": tracking_depth,
-                                     "servo.teach_frames": teach_frames})  # fmt: skip
+                                     "servo.teach_frames": frames, "servo.initial_frames": frames})  # fmt: skip
     wrong, right_switched = [], 0
     for trial in range(30):
         sc = draw_scenario(cfg, trial)
@@ -207,7 +207,7 @@ def test_views_measured_at_rest_give_the_plan_a_candidate_near_the_true_normal()
     from vsplan.control.plane_normal import candidate_planes
 
     cfg = load_sweep_config(CONFIG, {"methods": ["planned_planar"], "trials": 30, "faults.pixel_noise_px": 0.1})
-    assert cfg.servo.teach_frames == 25  # the default
+    assert cfg.servo.teach_frames == cfg.servo.initial_frames == 25  # the defaults
     nearest = []
     for trial in range(30):
         sc = draw_scenario(cfg, trial)
@@ -225,9 +225,11 @@ def test_the_carry_gate_keeps_the_noisy_wrong_normal_scene(monkeypatch):
     (measured 1.3 px)."""
     import vsplan.control.trajectory_tracking as tracking
 
-    # single-frame views (servo.teach_frames = 1): the noise draws that make trial 2 a wrong-normal scene
+    # single-frame views (servo.teach_frames = initial_frames = 1): the noise draws that make trial 2 a wrong-normal
+    # scene
     cfg = load_sweep_config(CONFIG, {"methods": ["planned_planar"], "trials": 30, "faults.pixel_noise_px": 0.1,
-                                     "servo.tracking_depth": "plan", "servo.teach_frames": 1})  # fmt: skip
+                                     "servo.tracking_depth": "plan", "servo.teach_frames": 1,
+                                     "servo.initial_frames": 1})  # fmt: skip
     assert cfg.servo.integral_follows_feedforward is None and cfg.servo.plan_dt_s is None  # time law: carried
     out = {}
     for beta in (0.0, tracking.CARRY_MIN_FRACTION):
