@@ -154,19 +154,8 @@ def test_check_waits_for_a_discriminating_view(broad_runs):
     assert max(kp, *ko) < 0.1 * KAPPA_MIN  # measured 1e-12
 
 
-TAUGHT_SWITCHES = pytest.mark.xfail(
-    strict=True,
-    reason="open (docs/DESIGN.md): with the desired image taught over 25 frames the views' noise draws differ and "
-    "the image-motion test switches right plans at 0.1 px (observer: trial 2 lost at frame 11, trial 20 twice)",
-)
-
-
-@pytest.mark.parametrize(
-    "tracking_depth, teach_frames",
-    [("plan", 1), ("observer", 1), pytest.param("plan", 25, marks=TAUGHT_SWITCHES),
-     pytest.param("observer", 25, marks=TAUGHT_SWITCHES)],
-)  # fmt: skip
-def test_pixel_noise_does_not_switch_right_plans(tracking_depth, teach_frames):
+@pytest.mark.parametrize("tracking_depth, frames", [("plan", 1), ("observer", 1), ("plan", 25), ("observer", 25)])
+def test_pixel_noise_does_not_switch_right_plans(tracking_depth, frames):
     """With 0.1 px of Gaussian pixel noise the check never rejects a right normal and rejects every wrong one
     within 10 frames, and every one of those runs converges.
 
@@ -177,10 +166,15 @@ def test_pixel_noise_does_not_switch_right_plans(tracking_depth, teach_frames):
     With the shape test alone (the previous release): 4 of 5 switched with the plan's depths in ``L-hat``
     (trial 2 lost, 24-110 px of tracking error on the others), 2 of 5 with the depth observer (trial 2 lost,
     trial 21 timed out at 16.5 px).
+
+    Views the mean of 25 frames (the desired image taught, the initial one at rest, ``initial_frames``): wrong plans
+    2, 20, 21, 26, 28 switched at frames 3-6 (max tracking error 0.5-1.3 px), no right plan switched. With the
+    initial image one noisy frame (the desired one taught) the plan's candidates were noise (test below):
+    trial 2's right plan was switched by the shape test at frame 11 and lost, trial 20's twice.
     """
     cfg = load_sweep_config(CONFIG, {"methods": ["planned_planar"], "trials": 30, "faults.pixel_noise_px": 0.1,
                                      "servo.tracking_depth": tracking_depth,
-                                     "servo.teach_frames": teach_frames})  # fmt: skip
+                                     "servo.teach_frames": frames, "servo.initial_frames": frames})  # fmt: skip
     wrong, right_switched = [], 0
     for trial in range(30):
         sc = draw_scenario(cfg, trial)
@@ -204,6 +198,25 @@ def test_pixel_noise_does_not_switch_right_plans(tracking_depth, teach_frames):
         assert track < 5.0, (trial, track)  # measured <= 2.9 px
 
 
+def test_views_measured_at_rest_give_the_plan_a_candidate_near_the_true_normal():
+    """The check can only pick among the decomposition's candidates (Eq. 7): with 0.1 px of noise and both views
+    the mean of 25 frames at rest, one candidate lies within 5 deg of the true normal on every one of trials
+    0-29 (measured max 2.6 deg, median 0.2 deg). With the initial image one noisy frame (and the desired one
+    taught) it was 45.6 deg on trial 20 (both candidates 46 and 87 deg off) and > 5 deg on trials 2 and 26:
+    the image motion then rejected a plane the test calls right, the shape test a right one on trial 2."""
+    from vsplan.control.plane_normal import candidate_planes
+
+    cfg = load_sweep_config(CONFIG, {"methods": ["planned_planar"], "trials": 30, "faults.pixel_noise_px": 0.1})
+    assert cfg.servo.teach_frames == cfg.servo.initial_frames == 25  # the defaults
+    nearest = []
+    for trial in range(30):
+        sc = draw_scenario(cfg, trial)
+        s_init, s_goal = make_backend(cfg, sc).views()
+        normals = candidate_planes(s_init, s_goal, sc.K_hat)[0]
+        nearest.append(np.degrees(np.arccos(np.clip(np.max(np.abs(normals @ sc.gMo[:3, 2])), -1.0, 1.0))))
+    assert max(nearest) < 5.0, np.round(nearest, 1)
+
+
 def test_the_carry_gate_keeps_the_noisy_wrong_normal_scene(monkeypatch):
     """Trial 2 (wrong normal) with 0.1 px of pixel noise: with the integral carried along with the feed-forward but
     ungated (``CARRY_MIN_FRACTION = 0``: the factor of two small feed-forwards near rest, 2-3 per frame, grows the
@@ -212,9 +225,11 @@ def test_the_carry_gate_keeps_the_noisy_wrong_normal_scene(monkeypatch):
     (measured 1.3 px)."""
     import vsplan.control.trajectory_tracking as tracking
 
-    # single-frame views (servo.teach_frames = 1): the noise draws that make trial 2 a wrong-normal scene
+    # single-frame views (servo.teach_frames = initial_frames = 1): the noise draws that make trial 2 a wrong-normal
+    # scene
     cfg = load_sweep_config(CONFIG, {"methods": ["planned_planar"], "trials": 30, "faults.pixel_noise_px": 0.1,
-                                     "servo.tracking_depth": "plan", "servo.teach_frames": 1})  # fmt: skip
+                                     "servo.tracking_depth": "plan", "servo.teach_frames": 1,
+                                     "servo.initial_frames": 1})  # fmt: skip
     assert cfg.servo.integral_follows_feedforward is None and cfg.servo.plan_dt_s is None  # time law: carried
     out = {}
     for beta in (0.0, tracking.CARRY_MIN_FRACTION):
