@@ -63,6 +63,7 @@ from vsplan.stages import topics as tp
 from vsplan.stages.calibrate import load_calibration
 from vsplan.stages.common import prepare_output, scene_errors, scene_from_config, stage_seed
 from vsplan.stages.plan import load_plan
+from vsplan.stages.plan_record import PlanInputs
 from vsplan.stages.timeline import TIMELINE_METADATA, stage_start_s, timeline_metadata
 
 #: Metadata record of servo.mcap with the sensor model's settings and the centroid noise it gives at rest.
@@ -92,6 +93,14 @@ def sensor_metadata(
 def fault_settings(cfg: ExperimentConfig) -> FaultSettings:
     """The :class:`FaultSettings` of the ``[faults]`` section (pixel noise is the plant's, not here)."""
     return FaultSettings.from_config(cfg.faults)
+
+
+def _plan_views(planin: PlanInputs) -> CapturedViews:
+    """The views the plan stage measured (``plan.mcap``): the initial and the taught desired image, the frames
+    and noise it was taught over, and the noise-free goal view the pose criterion uses under noise."""
+    return CapturedViews(s_goal=planin.s_goal, s_init=planin.s_init, image_goal=None, image_init=None,
+                         goal_noise_px=planin.goal_noise_px, teach_frames=planin.teach_frames,
+                         s_goal_ideal=planin.s_goal_noise_free)  # fmt: skip
 
 
 def run_servo_stage(
@@ -137,9 +146,7 @@ def run_servo_stage(
         return wrapped[-1]
 
     try:
-        views = CapturedViews(s_goal=planin.s_goal, s_init=planin.s_init, image_goal=None, image_init=None,
-                              goal_noise_px=planin.goal_noise_px, teach_frames=planin.teach_frames,
-                              s_goal_ideal=planin.s_goal_noise_free)  # fmt: skip
+        views = _plan_views(planin)
         sensor_record = sensor_metadata(cfg, scene, sensor, np.random.default_rng(sensor_noise_seq))
         t_wall = time.perf_counter()
         with McapLogWriter(
