@@ -228,16 +228,14 @@ def test_packed_frame_equals_tracking_step_bit_for_bit(depth):
         assert np.array_equal(wf, obs.w) and np.array_equal(Pf, obs.P)
 
 
-def test_servo25d_four_point_frame_equals_the_reference_bit_for_bit():
-    """Servo25D's compiled four-point frame (homography_normalized, scale_and_sign, choose_candidate around numpy's
-    singular value and OpenCV's decomposition) gives the reference's H and chosen motion exactly
-    (vsplan.homography.homography_4_points, normalize_euclidean, choose_motion), on random views of a plane, and
-    falls back to the reference's errors on degenerate ones."""
+def test_servo25d_four_point_homography_equals_the_reference_bit_for_bit():
+    """Servo25D's compiled four-point homography (homography_normalized, scale_and_sign around numpy's singular value)
+    gives the reference's H exactly (vsplan.homography.homography_4_points, normalize_euclidean) on random views of a
+    plane, and falls back to the reference's error on degenerate ones."""
     import cv2
 
     from vsplan.control import Servo25D
-    from vsplan.errors import PointBehindCameraError
-    from vsplan.homography import choose_motion, normalize_euclidean
+    from vsplan.homography import normalize_euclidean
 
     rng = np.random.default_rng(21)
     s_goal = np.array([[260.0, 180.0], [380.0, 185.0], [375.0, 300.0], [255.0, 295.0]])
@@ -250,27 +248,13 @@ def test_servo25d_four_point_frame_equals_the_reference_bit_for_bit():
         s, _ = _project(P, R, t, K)
         if trial % 300 == 0:
             s[2] = 0.5 * (s[0] + s[1])  # collinear: the reference raises
-        n_prior = rng.normal(size=3)
-        n_prior /= np.linalg.norm(n_prior)
-
-        def four_point_motion(s, n_prior=n_prior):
-            H = ctl._homography(s)
-            return H, ctl._decomposition(s, H, n_prior)
-
         try:
-            G = homography_4_points(ctl.m_star, ctl._norm(s))
-            H_ref = normalize_euclidean(G, ctl._m_star_h)
-            ref = choose_motion(H_ref, ctl._m_star_h, n_prior)
-        except (DegenerateGeometryError, PointBehindCameraError) as exc:
+            H_ref = normalize_euclidean(homography_4_points(ctl.m_star, ctl._norm(s)), ctl._m_star_h)
+        except DegenerateGeometryError as exc:
             with pytest.raises(type(exc), match=str(exc).split("(")[0]):
-                four_point_motion(s)
+                ctl._homography(s)
             continue
-        H, motion = four_point_motion(s)
+        H = ctl._homography(s)
         assert np.array_equal(H, H_ref)
         counts[cv2.decomposeHomographyMat(H, np.eye(3))[0]] += 1
-        if ref is None:
-            assert motion is None
-        else:
-            for key in ("cRg", "ctg_over_d", "n_star"):
-                assert np.array_equal(getattr(motion, key), getattr(ref, key)), key
     assert counts[4] > 1000, counts

@@ -86,11 +86,11 @@ def test_degenerate_homography_near_the_goal_gives_a_finite_twist():
     ctl.twist(CASE.s_init, 0)  # learns n* from a well-conditioned view
     T, info = ctl.twist(CASE.s_goal, 1)
     assert np.all(np.isfinite(T)) and np.abs(T).max() < 1e-9
-    # A pure rotation of 0.02 deg: H is (numerically) a rotation, OpenCV returns no normal.
+    # A pure rotation of 0.02 deg: H is (numerically) a rotation, whose decomposition has no normal; the fit with the
+    # normal learnt gives the rotation.
     wMc = pose_from_thetau([0, 0, 0], np.deg2rad([0.0, 0.0, 0.02]))
     s, _ = project_model(wMc, GMO, CASE.model_points, K)
     T, info = ctl.twist(s, 2)
-    assert info["degenerate_h"]
     np.testing.assert_allclose(info["thetau"], np.deg2rad([0.0, 0.0, 0.02]), atol=1e-9)
     np.testing.assert_allclose(T[3:], -ctl.lam * np.deg2rad([0.0, 0.0, 0.02]), atol=1e-9)
 

@@ -292,7 +292,8 @@ def _pbvs(x: ControllerInputs) -> Controller:
 
 
 def _vs25d(x: ControllerInputs) -> Controller:
-    return Servo25D(x.s_goal, x.knowledge.K_hat, d_star_hat=x.knowledge.d_star_hat, lam=x.servo.gain)
+    kn = x.knowledge
+    return Servo25D(x.s_goal, kn.K_hat, d_star_hat=kn.d_star_hat, lam=x.servo.gain, noise_px=x.noise_px)
 
 
 BUILTIN_METHODS: tuple[MethodSpec, ...] = (

@@ -14,9 +14,8 @@ dominates:
 * :func:`tracking_frame`: :func:`tracking_step` on packed arguments (:func:`pack_frame_rows`,
   :func:`pack_constants`) with the integral's carry, and :func:`observed_tracking_frame`: the depth observer's
   correction (:func:`observer_update`) and that frame in one call (what the tracking law calls per frame);
-* :func:`homography_normalized`, :func:`scale_and_sign`, :func:`choose_candidate`: the 2.5D controller's per-frame
-  homography, its scale and sign and the choice of its decomposition (:class:`vsplan.control.servo25d.Servo25D`;
-  references in :mod:`vsplan.homography`, bit for bit);
+* :func:`homography_normalized`, :func:`scale_and_sign`: the 2.5D controller's per-frame homography, its scale and
+  sign (:class:`vsplan.control.servo25d.Servo25D`; references in :mod:`vsplan.homography`, bit for bit);
 * :func:`homography_4_points`: Eq. (5) through four correspondences (reference
   :func:`vsplan.homography.homography_4_points`, the same operations in the same order);
 * :func:`observer_update`: one prediction and correction of the plane observer (reference
@@ -560,54 +559,6 @@ def scale_and_sign(G: np.ndarray, sigma: float, m_star_h: np.ndarray, H: np.ndar
     return True
 
 
-@_jit
-def choose_candidate(Rs: tuple, ts: tuple, ns: tuple, m_star_h: np.ndarray, n_prior: np.ndarray,
-                     normal: np.ndarray) -> int:  # fmt: skip
-    r"""The choice among ``cv2.decomposeHomographyMat``'s candidates ``(R_i, t_i, n_i)`` (tuples of (3, 3), (3, 1),
-    (3, 1) arrays): of those that put every point in front of both cameras, the normal closest to ``n_prior``.
-
-    .. math:: \max_i\ \mathbf{n}_i^T \mathbf{n}_{prior} \quad \text{s.t.} \quad \mathbf{n}_i^T \mathbf{m}^*_j > 0,
-              \ \left(\mathbf{R}_i \mathbf{m}^*_j / \mathbf{n}_i^T \mathbf{m}^*_j + \mathbf{t}_i\right)_3 > 0
-
-    :func:`vsplan.homography.choose_motion`'s loops on floats, in its order (bit for bit): returns the index
-    chosen (its unit normal in ``normal`` (3,)); -1 where no candidate has a defined normal (the reference returns
-    None), -2 where none puts every point in front (the reference raises).
-    """
-    n = len(Rs)
-    normals = np.empty((n, 3))
-    defined = np.zeros(n, dtype=np.bool_)
-    for i in range(n):
-        a, b, c = ns[i][0, 0], ns[i][1, 0], ns[i][2, 0]
-        norm = math.sqrt(a * a + b * b + c * c)
-        if math.isfinite(norm) and norm >= 1e-9:
-            defined[i] = True
-            normals[i, 0], normals[i, 1], normals[i, 2] = a / norm, b / norm, c / norm
-    if not defined.any():
-        return -1
-    p0, p1, p2 = n_prior[0], n_prior[1], n_prior[2]
-    best, best_dot = -2, -math.inf
-    for i in range(n):
-        if not defined[i]:
-            continue
-        a, b, c = normals[i, 0], normals[i, 1], normals[i, 2]
-        r20, r21, r22 = Rs[i][2, 0], Rs[i][2, 1], Rs[i][2, 2]
-        t2 = ts[i][2, 0]
-        front = True
-        for j in range(m_star_h.shape[0]):
-            x, y, w = m_star_h[j, 0], m_star_h[j, 1], m_star_h[j, 2]
-            nd = a * x + b * y + c * w
-            if not (nd > 0 and (r20 * x + r21 * y + r22 * w) / nd + t2 > 0):
-                front = False
-                break
-        if front:
-            d = a * p0 + b * p1 + c * p2
-            if d > best_dot:
-                best, best_dot = i, d
-    if best >= 0:
-        normal[0], normal[1], normal[2] = normals[best, 0], normals[best, 1], normals[best, 2]
-    return best
-
-
 def warmup() -> float:
     """Compile (or load from the on-disk cache) every kernel of this module for the argument types the tracking
     law passes; returns the seconds it took (a sweep worker calls it before its first trial)."""
@@ -636,9 +587,6 @@ def warmup() -> float:
     homography_normalized(s, np.full(2, 320.0), np.full(2, 1.0 / 800.0), x, G)
     m_h = np.column_stack((x, np.ones(4)))
     scale_and_sign(np.eye(3), 1.0, m_h, H)
-    for n in (1, 2, 4):  # cv2.decomposeHomographyMat's candidate counts
-        R, t = np.eye(3), np.ones((3, 1))
-        choose_candidate((R,) * n, (t,) * n, (t,) * n, m_h, w, np.empty(3))
     return time.perf_counter() - t0
 
 

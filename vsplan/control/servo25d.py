@@ -12,17 +12,16 @@ from __future__ import annotations
 import math
 from typing import Any
 
-import cv2
 import numpy as np
 from numpy.typing import ArrayLike
 
 from vsplan.control.base import REGULATOR_GAIN, Array, NormalizedCamera, check_features, check_positive
+from vsplan.control.normal_hypotheses import NOISE_FLOOR_PX, NormalHypotheses, PlaneFit, fit_plane_motion
 from vsplan.errors import DegenerateGeometryError, InvalidInputError, PointBehindCameraError
-from vsplan.geometry import Lw, fast_matrix_to_rotvec, rotvec_to_matrix
+from vsplan.geometry import Lw, fast_matrix_to_rotvec
 from vsplan.homography import (
     PlanarMotion,
     candidate_depths,
-    choose_motion,
     decompose_homography,
     estimate_homography,
     euclidean_homography,
@@ -30,9 +29,6 @@ from vsplan.homography import (
     motion_with_known_normal,
     normalize_euclidean,
 )
-
-#: The intrinsics of :func:`cv2.decomposeHomographyMat` for a homography in normalized coordinates.
-_I3 = np.eye(3)
 
 
 def interaction_matrix_25d(x: float, y: float, Z: float, thetau: ArrayLike) -> Array:
@@ -63,11 +59,6 @@ def interaction_matrix_25d(x: float, y: float, Z: float, thetau: ArrayLike) -> A
     ))  # fmt: skip
 
 
-#: How far (rad) the normal of one solution of Eq. (7) must have moved, and at least 3 times as far as the other's,
-#: before the other is taken as the plane's (:class:`Servo25D`): 0.1 rad = 5.7 deg.
-NORMAL_DRIFT_RAD = 0.1
-
-
 def admissible_motions(H: Array, m_star_h: Array) -> list[PlanarMotion]:
     """The decompositions of ``H`` (:func:`vsplan.homography.decompose_homography`) that put every point
     ``m_star_h`` (N, 3) in front of both cameras (:func:`vsplan.homography.candidate_depths`): two in general."""
@@ -77,64 +68,6 @@ def admissible_motions(H: Array, m_star_h: Array) -> list[PlanarMotion]:
         if np.all(zg > 0) and np.all(zc > 0):
             out.append(c)
     return out
-
-
-def fit_motion_to_points(motion: PlanarMotion, m_star_h: Array, m: Array, iterations: int = 3) -> PlanarMotion:
-    r"""The motion ``(cRg, ctg/d*)`` with the plane normal held at ``motion.n_star`` that best reprojects the points.
-
-    Gauss-Newton on the 6 parameters of ``H = cRg + (ctg / d*) n*^T`` (Eq. 7, ``n*`` fixed), from ``motion``,
-    minimizing the transfer error in normalized coordinates,
-
-    .. math:: \min_{\mathbf{R}, \mathbf{t}} \sum_j \left\lVert \pi\!\left((\mathbf{R} + \mathbf{t}\,
-              \mathbf{n}^{*T}) \mathbf{m}^*_j\right) - \mathbf{m}_j \right\rVert^2,
-              \qquad \pi(\mathbf{p}) = (p_1 / p_3,\ p_2 / p_3),
-
-    with ``R <- exp([delta_w]x) R``, ``t <- t + delta_t``. Four points give 8 equations for 6 unknowns: unlike the
-    exact four-point homography (8 parameters), the fit is a Euclidean homography of the plane ``n*``, so a
-    desired image measured with noise (no rigid motion of the plane reproduces it exactly) still has a pose where
-    the fit is the identity, the one that matches it best. For a consistent pair (exact projections, the true
-    normal) the fit is the exact homography's own motion.
-
-    Parameters
-    ----------
-    motion : PlanarMotion
-        Start, and the normal ``n*`` (unit, goal frame) held fixed.
-    m_star_h : ndarray, shape (N, 3)
-        Homogeneous normalized desired points.
-    m : ndarray, shape (N, 2)
-        Normalized current points.
-    iterations : int
-        Gauss-Newton steps.
-
-    Returns
-    -------
-    PlanarMotion
-        The fitted ``cRg`` (3, 3), ``ctg / d*`` (3,), and ``n*``.
-    """
-    n = motion.n_star
-    R, t = motion.cRg.copy(), motion.ctg_over_d.copy()
-    nd = m_star_h @ n  # (N,) n*^T m*_j
-    N = m.shape[0]
-    for _ in range(iterations):
-        q = m_star_h @ R.T  # (N, 3) R m*_j
-        p = q + nd[:, None] * t
-        iz = 1.0 / p[:, 2]
-        u, v = p[:, 0] * iz, p[:, 1] * iz
-        r = np.empty(2 * N)
-        r[0::2], r[1::2] = u - m[:, 0], v - m[:, 1]
-        # d pi / d p (2x3 per point) times d p / d(delta_w, delta_t) = [-[R m*]x, (n^T m*) I]
-        dp = np.zeros((N, 3, 6))
-        dp[:, 0, 1], dp[:, 0, 2] = q[:, 2], -q[:, 1]
-        dp[:, 1, 0], dp[:, 1, 2] = -q[:, 2], q[:, 0]
-        dp[:, 2, 0], dp[:, 2, 1] = q[:, 1], -q[:, 0]
-        dp[:, 0, 3] = dp[:, 1, 4] = dp[:, 2, 5] = nd
-        J = np.empty((2 * N, 6))
-        J[0::2] = iz[:, None] * (dp[:, 0] - u[:, None] * dp[:, 2])
-        J[1::2] = iz[:, None] * (dp[:, 1] - v[:, None] * dp[:, 2])
-        delta = np.linalg.lstsq(J, -r, rcond=None)[0]
-        R = rotvec_to_matrix(delta[:3]) @ R
-        t = t + delta[3:]
-    return PlanarMotion(R, t, n.copy())
 
 
 class Servo25D:
@@ -149,22 +82,17 @@ class Servo25D:
     1. The homography ``H`` between the desired and the current image (Eq. 5-7): the exact four-point one in
        normalized coordinates for four marks (:func:`vsplan.homography.homography_4_points`, compiled),
        :func:`~vsplan.homography.estimate_homography`'s least squares for more, scaled to
-       ``cRg + (ctg/d*) n*^T``.
-    2. The plane normal ``n*-hat`` (constant in the goal frame). The first frame's decomposition leaves the
-       admissible candidates (every point in front of both cameras: two in general). Each is followed by the
-       closest admissible candidate of later frames; the true normal stays, the other solution moves with the
-       camera, so once one has moved by :data:`NORMAL_DRIFT_RAD` and at least 3 times as far as the other, the
-       other is kept (until then the one closest to ``n_prior``). ``n*-hat`` is the mean of the kept
-       hypothesis' candidate normals weighted by ``|ctg/d*|^2`` (the normal is observed in proportion to the
-       translation; frames with ``|ctg/d*| <= t_min`` add nothing), so near the goal, where noise decides the
-       decomposition's normal, the estimate stays what the motion measured.
-    3. The motion ``(cRg, ctg/d*)`` fitted to the points with the normal held at ``n*-hat``
-       (:func:`fit_motion_to_points`, from :func:`~vsplan.homography.motion_with_known_normal`), and the error
-       from that Euclidean homography ``H_fit``: ``Z / Z* = (H_fit m*)_3``, the reference point's image
-       ``H_fit m*``. Why: a desired image measured with noise is no rigid view of the plane; the exact
-       four-point ``H`` is then never a rotation-free identity and its decomposition near the goal follows the
-       noise (no candidate may be admissible at all), while ``H_fit`` is the identity at the pose that matches
-       the desired image best.
+       ``cRg + (ctg/d*) n*^T``. The first frame with an admissible decomposition (every point in front of both
+       cameras: two in general) starts the hypotheses on the normal.
+    2. The motion and the plane normal from the points (:class:`~vsplan.control.normal_hypotheses.NormalHypotheses`):
+       per decomposition branch a recursive estimate of the constant ``n*`` (each frame fits ``(cRg, ctg/d*, n*)``
+       to the points with the estimate as the prior and weighs what the frame tells of the normal), the branch
+       used chosen by the likelihood of its fits. Why: with pixel noise one frame's normal is as good as its
+       perspective (undetermined on a small far target), and a desired image measured with noise is no rigid
+       view of the plane, so the exact ``H``'s own decomposition follows the noise; the fit is the Euclidean
+       homography ``H_fit`` closest to the points, the identity at the pose that matches the desired image best.
+    3. The error from ``H_fit``: ``Z / Z* = (H_fit m*)_3``, the reference point's image ``H_fit m*``,
+       ``theta u`` of the fitted rotation.
 
     Until some frame has an admissible decomposition there is no normal: the twist is zero
     (``info["no_normal"]``).
@@ -188,9 +116,10 @@ class Servo25D:
         The reference point: mark ``j``, or ``"centroid"``: the plane point seen at the centroid of the
         desired image points; its current image is ``H m*`` (a virtual point, central in the image).
     n_prior : array_like, shape (3,)
-        Prior plane normal in the goal frame (default: the goal camera's optical axis).
-    t_min : float
-        Smallest ``|ctg / d*|`` (unitless) whose decomposition adds to ``n*-hat`` (see above).
+        Prior plane normal in the goal frame (default: the goal camera's optical axis): the branch used first.
+    noise_px : float
+        Pixel noise of the measured points (px, std per coordinate; 0 for exact ones), the scale of the fits'
+        costs (at least :data:`~vsplan.control.normal_hypotheses.NOISE_FLOOR_PX`).
     """
 
     def __init__(
@@ -201,14 +130,18 @@ class Servo25D:
         lam: float = REGULATOR_GAIN,
         reference: int | str = "centroid",
         n_prior: ArrayLike = (0.0, 0.0, 1.0),
-        t_min: float = 0.02,
+        noise_px: float = 0.0,
     ) -> None:
         self.s_goal = check_features(s_goal, "s_goal", min_points=4)
         self._norm = NormalizedCamera(K_hat)
         self.K_hat = self._norm.K_hat
         self.d_star_hat = check_positive(d_star_hat, "d_star_hat")
         self.lam = check_positive(lam, "lam")
-        self.t_min = float(t_min)
+        self.noise_px = float(noise_px)
+        if not (math.isfinite(self.noise_px) and self.noise_px >= 0.0):
+            raise InvalidInputError(f"noise_px must be a finite number >= 0, got {noise_px!r}")
+        f = math.sqrt(abs(float(self.K_hat[0, 0] * self.K_hat[1, 1])))
+        self._sigma = max(self.noise_px, NOISE_FLOOR_PX) / f  # normalized units
         n_prior = np.asarray(n_prior, dtype=float).reshape(3)
         if not np.all(np.isfinite(n_prior)) or np.linalg.norm(n_prior) == 0:
             raise InvalidInputError("n_prior must be a finite non-zero 3-vector")
@@ -227,23 +160,39 @@ class Servo25D:
             self.m_ref_star = np.append(self.m_star[j], 1.0)
         self._m_star_h = np.ascontiguousarray(np.column_stack((self.m_star, np.ones(len(self.m_star)))))
         self._four = self.s_goal.shape[0] == 4
-        from vsplan.control import _kernels  # numba: the four-point frame compiled (imported with the controller)
+        from vsplan.control import _kernels  # numba: the four-point homography compiled (imported with the controller)
 
         self._kernels = _kernels
         self._m_star_c = np.ascontiguousarray(self.m_star)
         self.reset()
 
     def reset(self) -> None:
-        """Back to the prior normal."""
-        self.n_hat = self.n_prior.copy()
-        self._hypotheses: list[Array] | None = None  # the admissible normals of the first frame
-        self._drift: list[float] = []
-        self._sums: list[Array] = []
-        self._chosen: int | None = None
+        """Back to no normal (the next admissible frame starts the hypotheses)."""
+        self.normals: NormalHypotheses | None = None
+
+    @property
+    def n_hat(self) -> Array:
+        """The plane normal estimate used (3,), unit, goal frame (the prior before the first admissible frame)."""
+        return self.n_prior.copy() if self.normals is None else self.normals.n_hat
 
     def reference_ended(self, k: int) -> bool:
         """A regulator: the reference is constant."""
         return True
+
+    def _fit(self, s: Array) -> tuple[PlaneFit, Array, bool]:
+        """The frame's fit (:class:`~vsplan.control.normal_hypotheses.PlaneFit`), its measured ``H`` (3, 3) and
+        whether no decomposition has been admissible yet (then the motion with the prior's normal held)."""
+        H = self._homography(s)
+        m = self._norm(s)
+        if self.normals is not None:
+            return self.normals.update(m, H), H, False
+        candidates = admissible_motions(H, self._m_star_h)
+        if candidates:
+            self.normals = NormalHypotheses(candidates, self._m_star_h, m, self._sigma, self.n_prior)
+            return self.normals.last, H, False
+        held = np.diag([1e30, 1e30])  # the prior's normal held
+        start = motion_with_known_normal(H, self.n_prior)
+        return fit_plane_motion(start, held, self._m_star_h, m, self._sigma), H, True
 
     def error(self, s: Array) -> tuple[Array, dict[str, Any]]:
         """The 2.5D error ``e`` (6,) and the quantities it was computed from.
@@ -253,9 +202,8 @@ class Servo25D:
         DegenerateGeometryError
             No homography (three marks collinear, a coordinate not finite).
         """
-        H_measured = self._homography(s)
-        degenerate = self._update_normal(s, H_measured)
-        motion = fit_motion_to_points(motion_with_known_normal(H_measured, self.n_hat), self._m_star_h, self._norm(s))
+        fit, H_measured, no_normal = self._fit(s)
+        motion = fit.motion
         H = motion.cRg + np.outer(motion.ctg_over_d, motion.n_star)  # the fitted Euclidean homography (Eq. 7)
         (h00, h01, h02), (h10, h11, h12), (h20, h21, h22) = H.tolist()
         mx, my, _ = self.m_ref_star.tolist()
@@ -270,80 +218,16 @@ class Servo25D:
         info = {
             "H": H,
             "H_measured": H_measured,
-            "degenerate_h": degenerate,
+            "degenerate_h": no_normal or not fit.positive,
             "ratio": ratio,
             "x": x,
             "y": y,
             "thetau": tu,
             "n_star": motion.n_star,
+            "fit_cost": fit.cost,
+            "hypotheses": 0 if self.normals is None else len(self.normals.hypotheses),
         }
         return e, info
-
-    def _update_normal(self, s: Array, H: Array) -> bool:
-        """Update ``n*-hat`` from the decomposition of ``H`` (see the class docstring); True where the
-        decomposition gave no admissible candidate with a defined normal."""
-        if self._hypotheses is None:
-            self._hypotheses = [c.n_star for c in admissible_motions(H, self._m_star_h)]
-            self._drift = [0.0] * len(self._hypotheses)
-            self._sums = [np.zeros(3) for _ in self._hypotheses]
-            if len(self._hypotheses) == 1:
-                self._chosen = 0
-        if not self._hypotheses:
-            self._hypotheses = None  # nothing admissible yet: the next frame's decomposition starts them
-            return True
-        if self._chosen is None:
-            return self._compare_hypotheses(s, H)
-        try:
-            cand = self._decomposition(s, H, self.n_hat)
-        except PointBehindCameraError:
-            cand = None  # no admissible candidate: H's noise exceeds what its translation tells of the normal
-        if cand is None:
-            return True
-        self._accumulate(self._chosen, cand)
-        return False
-
-    def _compare_hypotheses(self, s: Array, H: Array) -> bool:
-        """While two normals are admissible: follow each with its closest admissible candidate, accumulate how far
-        that candidate's normal has moved from it, and keep the one that stays (``n*`` is constant in the goal
-        frame; the other solution of Eq. 7 moves with the camera) once the other has moved by
-        :data:`NORMAL_DRIFT_RAD` and at least 3 times as far; until then the one closest to ``n_prior``."""
-        degenerate = True
-        for i, hyp in enumerate(self._hypotheses):  # type: ignore[arg-type]
-            try:
-                cand = self._decomposition(s, H, hyp)
-            except PointBehindCameraError:
-                cand = None
-            if cand is None:
-                continue
-            degenerate = False
-            cos = float(np.clip(cand.n_star @ hyp, -1.0, 1.0))
-            self._drift[i] = max(self._drift[i], math.acos(cos))
-            self._accumulate(i, cand)
-        d = self._drift
-        if max(d) > NORMAL_DRIFT_RAD and max(d) >= 3.0 * min(d):
-            self._chosen = int(np.argmin(d))
-            self._sum_to_estimate(self._chosen)
-        else:
-            prior = self.n_prior
-            best = max(range(len(self._hypotheses)), key=lambda i: float(self._hypotheses[i] @ prior))  # type: ignore[index]
-            self._sum_to_estimate(best)
-        return degenerate
-
-    def _accumulate(self, i: int, cand: PlanarMotion) -> None:
-        """Add the candidate's normal to hypothesis ``i``'s sum, weighted by ``|ctg / d*|^2`` (the normal of Eq. 7
-        is observed in proportion to the translation), while ``|ctg / d*| > t_min``."""
-        t0, t1, t2 = cand.ctg_over_d.tolist()
-        t2n = t0 * t0 + t1 * t1 + t2 * t2
-        if math.sqrt(t2n) > self.t_min:
-            self._sums[i] = self._sums[i] + t2n * cand.n_star
-            if self._chosen == i:
-                self._sum_to_estimate(i)
-
-    def _sum_to_estimate(self, i: int) -> None:
-        """``n*-hat`` from hypothesis ``i``'s weighted sum (its first normal while the sum is empty)."""
-        total = self._sums[i]
-        norm = float(np.linalg.norm(total))
-        self.n_hat = total / norm if norm > 0 else self._hypotheses[i].copy()  # type: ignore[index]
 
     def _compiled(self, s: Array) -> bool:
         """Whether the frame ``s`` takes the compiled four-point path (four marks, a float64 (4, 2) array)."""
@@ -376,25 +260,6 @@ class Servo25D:
             H = normalize_euclidean(G, self._m_star_h)
         return H
 
-    def _decomposition(self, s: Array, H: Array, prior: Array) -> PlanarMotion | None:
-        """:func:`~vsplan.homography.choose_motion` of ``H`` with the previous frame's normal as the prior (on four
-        marks the choice compiled, :func:`vsplan.control._kernels.choose_candidate`, bit for bit around OpenCV's
-        decomposition); None where no candidate has a defined normal.
-
-        Raises
-        ------
-        PointBehindCameraError
-            No candidate puts every point in front of both cameras.
-        """
-        if not self._compiled(s):
-            return choose_motion(H, self._m_star_h, prior)
-        n, Rs, ts, ns = cv2.decomposeHomographyMat(H, _I3)
-        normal = np.empty(3)
-        best = self._kernels.choose_candidate(Rs, ts, ns, self._m_star_h, prior, normal) if n > 0 else -1
-        if best >= 0:
-            return PlanarMotion(Rs[best], ts[best].reshape(3), normal)
-        return choose_motion(H, self._m_star_h, prior)  # None, or raises PointBehindCameraError
-
     def twist(self, s: Array, k: int) -> tuple[Array, dict[str, Any]]:
         """Camera screw ``T = -lambda L-hat^-1 e``.
 
@@ -419,7 +284,7 @@ class Servo25D:
             e, info = self.error(s)
         except (DegenerateGeometryError, PointBehindCameraError) as exc:
             return np.full(6, np.nan), {"phase": "regulate", "lambda": self.lam, "failure": str(exc)}
-        if self._hypotheses is None:  # no decomposition admissible yet: no normal, no rotation to act on
+        if self.normals is None:  # no decomposition admissible yet: no normal, no rotation to act on
             info.update({"phase": "regulate", "error": e, "lambda": self.lam, "n_hat": self.n_hat, "no_normal": True})
             return np.zeros(6), info
         n0, n1, n2 = self.n_hat.tolist()
