@@ -39,8 +39,8 @@ def _views(sc, cMg):
 
 def test_fit_is_the_exact_motion_and_normal_for_exact_projections():
     """Exact projections: from a start 3 deg / 5 % of d* off and a normal 4 deg off, without a prior, the fit returns
-    the true ``(cRg, ctg / d*)`` and normal (8 equations, 8 unknowns; measured 1e-13, asserted 1e-8); with the normal
-    held at the truth by a prior (information 1e12), the true motion too."""
+    the true ``(cRg, ctg / d*)`` and normal (8 equations, 8 unknowns; measured 4e-14, asserted 1e-8); with the normal
+    held at the truth by a prior (information 1e12), the true motion too (measured 7e-16)."""
     _, sc = _broad(4, 0.0)
     cMg = make_pose(rotvec_to_matrix([0.2, -0.1, 0.3]), [0.03, -0.02, 0.05])
     m, m_star_h = _views(sc, cMg)
@@ -82,9 +82,10 @@ def _objective(R, t, n, n0, prior, m_star_h, m):
 
 
 def test_fit_is_a_minimum_of_its_objective():
-    """Noisy points and a prior: the fit is a stationary point of F (central differences in the 8 parameters,
-    each below 1e-4 per unit step, measured <= 7e-6, where F's curvature is ~1e7) and every perturbation of 1e-4
-    raises F."""
+    """Noisy points and a prior: the fit is a stationary point of F. Central differences of 1e-6 in the 8
+    parameters give gradients <= 6.2e-6 (measured) where F's curvature is 3e4-3e7 per unit^2: the fit is within
+    5e-12 of the stationary point in every parameter (asserted 1e-9: gradient / curvature, the curvature by second
+    differences of 1e-3); every perturbation of 1e-4 raises F."""
     fit, n0, prior, m_star_h, m = _noisy_fit()
     R, t, n = fit.motion.cRg, fit.motion.ctg_over_d, fit.motion.n_star
     B = tangent_basis(n)
@@ -93,15 +94,16 @@ def test_fit_is_a_minimum_of_its_objective():
     h = 1e-6
     for i in range(8):
         costs = []
-        for sgn in (1.0, -1.0, 100.0, -100.0):
+        for sgn in (1.0, -1.0, 100.0, -100.0, 1000.0, -1000.0):
             dx = np.zeros(8)
             dx[i] = sgn * h
             nn = n + B @ dx[6:]
             costs.append(_objective(rotvec_to_matrix(dx[:3]) @ R, t + dx[3:6], nn / np.linalg.norm(nn), n0, prior,
                                     m_star_h, m))  # fmt: skip
         grad = (costs[0] - costs[1]) / (2 * h)
-        assert abs(grad) < 1e-4 * max(c0, 1.0), (i, grad, c0)
-        assert min(costs[2:]) >= c0
+        curvature = (costs[4] - 2.0 * c0 + costs[5]) / (1000.0 * h) ** 2
+        assert abs(grad) / curvature < 1e-9, (i, grad, curvature)
+        assert min(costs[2:4]) >= c0
     assert c0 > 0  # the noisy points are not a rigid view of the plane
 
 
