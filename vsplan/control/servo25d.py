@@ -276,9 +276,10 @@ class Servo25D:
             ``(v, w)`` (m/s, rad/s), camera frame; NaN if the homography could not be used.
         info : dict
             ``phase``, ``error`` (6,), ``lambda``, ``Z_hat`` (m) of the reference point, ``ratio``,
-            ``thetau``, ``n_star`` and ``n_hat`` (the normal estimate, used in the fit and for ``Z*-hat``), ``H``
-            (the fitted Euclidean homography), ``H_measured``, ``degenerate_h`` (no admissible decomposition this
-            frame); ``no_normal`` while no decomposition has been admissible yet.
+            ``thetau``, ``n_star`` (the frame's fitted normal) and ``n_hat`` (the used branch's estimate, for
+            ``Z*-hat``), ``H`` (the fitted Euclidean homography), ``H_measured``, ``fit_cost`` (the frame's
+            chi-square), ``hypotheses`` (branches left), ``degenerate_h`` (no normal yet, or a fit that puts a
+            point behind a camera); ``no_normal`` while no decomposition has been admissible yet.
         """
         try:
             e, info = self.error(s)
