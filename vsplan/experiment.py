@@ -106,13 +106,13 @@ def plan_from_views(
 
 
 def measured_noise(views: CapturedViews, noise: NoiseSettings | None) -> float:
-    """The features' pixel noise (px, per coordinate) of a run: the centroid noise measured at the goal while the
-    desired image was taught (``views.goal_noise_px``, over ``views.teach_frames > 1`` frames), else the declared
-    ``noise.feature_std_px``, else 0."""
-    sigma = views.goal_noise_px if views.teach_frames > 1 else 0.0
-    if sigma <= 0 and noise is not None and noise.enabled:
-        sigma = float(noise.feature_std_px)
-    return float(sigma)
+    """The features' pixel noise (px, per coordinate) of a run: the larger of the centroid noise measured at the
+    goal while the desired image was taught (``views.goal_noise_px``, over ``views.teach_frames > 1`` frames)
+    and the declared ``noise.feature_std_px`` of the loop (which the teaching may not have seen, e.g. views
+    measured by an earlier stage without it), else 0."""
+    taught = views.goal_noise_px if views.teach_frames > 1 else 0.0
+    declared = float(noise.feature_std_px) if noise is not None and noise.enabled else 0.0
+    return float(max(taught, declared))
 
 
 def noise_rule(scene: PaperScene, views: CapturedViews, s_goal: Array, noise: NoiseSettings | None) -> dict[str, Any]:
