@@ -24,6 +24,20 @@ def photo_like(spec: MarkerSpec, H: np.ndarray, size: tuple[int, int], seed: int
     return np.clip(np.rint(img), 0, 255).astype(np.uint8)
 
 
+def exact_marker(
+    spec: MarkerSpec, corners_px: np.ndarray, size: tuple[int, int], S: int = 16, px: int = 40
+) -> np.ndarray:
+    """The marker with its black border's corners at ``corners_px`` (4, 2) on a grey (60) background, each pixel
+    the mean of ``S x S`` samples of the sharp warped marker (the box filter of a pixel's area, as the
+    renderer's supersampling, without blur or noise)."""
+    up = np.array([[S, 0.0, 0.5 * (S - 1)], [0.0, S, 0.5 * (S - 1)], [0.0, 0.0, 1.0]])  # image px -> sample px
+    H = up @ marker_to_image_homography(spec, corners_px, px)
+    W, Hh = size
+    big = cv2.warpPerspective(marker_image(spec, px).astype(np.float32), H, (W * S, Hh * S),
+                              flags=cv2.INTER_LINEAR, borderValue=60.0)  # fmt: skip
+    return np.clip(np.rint(cv2.resize(big, size, interpolation=cv2.INTER_AREA)), 0, 255).astype(np.uint8)
+
+
 def marker_to_image_homography(spec: MarkerSpec, corners_px: np.ndarray, px: int = 40) -> np.ndarray:
     """The homography taking :func:`marker_image` pixels (``px`` per module) to put its black border's
     corners at ``corners_px`` (4, 2) (pixel centres at integers: the border's corners are at ``q - 0.5``)."""

@@ -5,7 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-from _photos import marker_to_image_homography, photo_like
+from _photos import exact_marker, marker_to_image_homography, photo_like
 
 from vsplan.camera import Intrinsics, project_points
 from vsplan.cases import square_target
@@ -16,7 +16,14 @@ from vsplan.sim.fiducial_target import FiducialTarget
 from vsplan.sim.rendering import Renderer
 from vsplan.sim.scene import look_at, paper_camera_poses
 from vsplan.sim.world import SimWorld
-from vsplan.vision.fiducials import MarkerDetector, MarkerSpec, aruco_dictionary, marker_corners, marker_image
+from vsplan.vision.fiducials import (
+    MarkerDetector,
+    MarkerSpec,
+    _edge_offsets,
+    aruco_dictionary,
+    marker_corners,
+    marker_image,
+)
 
 INTR = Intrinsics(800.0, 800.0, 320.0, 240.0, 640, 480)
 
@@ -53,6 +60,36 @@ def test_detector_on_photo_like_image(dictionary):
     img = photo_like(spec, marker_to_image_homography(spec, corners), (640, 480))
     found = MarkerDetector(spec).detect(img)
     assert np.abs(found - corners).max() < 0.05
+
+
+def test_edge_profile_is_unbiased_for_any_half_length():
+    """A box-filtered step within 0.3 px of the profile's centre (where the second fit samples it) read on
+    profiles of any half-length ``h``, not only multiples of the 0.25 px sample step: the step within 0.01 px
+    (measured <= 0.004 px; a profile stopping short of ``+h`` put it 0.1-0.25 px outward)."""
+    for x0 in (19.7, 19.85, 20.0, 20.15, 20.3):
+        row = np.clip(np.arange(40) + 0.5 - x0, 0.0, 1.0) * 255.0  # pixel c integrates [c - 0.5, c + 0.5]
+        img = np.tile(np.rint(row).astype(np.uint8), (40, 1))
+        for h in (1.6, 1.9, 2.2, 2.67, 3.0):
+            s0 = _edge_offsets(img, np.array([[20.0, 20.0]]), np.array([1.0, 0.0]), h)
+            assert abs(20.0 + s0[0] - x0) < 0.01, (x0, h)
+
+
+def test_small_foreshortened_marker_corners_are_unbiased():
+    """Markers 24-48 px across, foreshortened to 0.55-1 of that across the other pair of edges, at any in-plane
+    angle, each pixel the mean of its area (the renderer's supersampled pixels, no blur or noise): every corner
+    within 0.03 px of where it was put (measured 0.019 px; with the profile's half-length from the edge's own
+    length and one fit, 0.17 px; with a profile short of its end as well, 0.33 px). A biased corner moves the
+    pose the image implies by millimetres on a small far marker."""
+    spec = MarkerSpec("DICT_4X4_50", 0)
+    det = MarkerDetector(spec)
+    rng = np.random.default_rng(1)
+    for _ in range(12):
+        side, squash, angle = rng.uniform(24.0, 48.0), rng.uniform(0.55, 1.0), rng.uniform(0.0, np.pi / 2)
+        R = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
+        square = np.array([[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]]) * [side, side * squash]
+        corners = square @ R.T + [80.0, 60.0] + rng.uniform(-1.0, 1.0, (4, 2))
+        found = det.detect(exact_marker(spec, corners, (160, 120)))
+        assert np.abs(found - corners).max() < 0.03
 
 
 def test_detector_failures_name_their_cause():

@@ -191,8 +191,12 @@ def _edge_offsets(grey: NDArray[np.uint8], points: Array, normal: Array, h: floa
     to the bright ``hi``; for a step at ``s0`` blurred symmetrically the bright fraction of the profile is
     ``(h - s0) / 2h`` whatever the blur (the area method), so ``s0 = h - 2 h mean((f - lo) / (hi - lo))``.
     Returns ``s0`` (M,) px, NaN where the contrast is under 20 grey levels.
+
+    The samples span exactly ``[-h, h]`` (``2 ceil(h / step) + 1`` of them, spacing ``<= step``): a profile
+    that stopped short of ``+h`` would count its missing bright end as dark and put every edge outward by the
+    shortfall (up to ``step``).
     """
-    s = np.arange(-h, h + 1e-9, step)
+    s = np.linspace(-h, h, 2 * int(np.ceil(h / step - 1e-9)) + 1)
     xy = points[:, None, :] + s[None, :, None] * normal[None, None, :]
     f = cv2.remap(grey.astype(np.float32), xy[..., 0].astype(np.float32), xy[..., 1].astype(np.float32),
                   cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)  # fmt: skip
@@ -201,8 +205,15 @@ def _edge_offsets(grey: NDArray[np.uint8], points: Array, normal: Array, h: floa
     ok = hi - lo >= 20.0
     frac = np.clip((f - lo[:, None]) / np.where(ok, hi - lo, 1.0)[:, None], 0.0, 1.0)
     # trapezoid mean over [-h, h]
-    mean = (frac[:, 1:] + frac[:, :-1]).sum(axis=1) * 0.5 * step / (2.0 * h)
+    mean = (frac[:, 1:] + frac[:, :-1]).sum(axis=1) * 0.5 * (s[1] - s[0]) / (2.0 * h)
     return np.where(ok, h - 2.0 * h * mean, np.nan)
+
+
+#: Half-length of an edge's step profile as a fraction of the module's width across that edge, and its cap (px).
+PROFILE_MODULE_FRACTION = 0.5
+PROFILE_MAX_PX = 3.0
+#: Line fits of :func:`refine_corners_on_edges`: the second samples each edge on the first one's line.
+REFINE_PASSES = 2
 
 
 def refine_corners_on_edges(grey: NDArray[np.uint8], corners: Array, modules: int) -> Array:
@@ -212,9 +223,13 @@ def refine_corners_on_edges(grey: NDArray[np.uint8], corners: Array, modules: in
     corner's sub-pixel position (0.16 px standard deviation along a slow camera motion of a 113 px marker at
     320x240, measured), so a pose a few mm from the goal could read the goal's image to 0.00 px. Each edge
     instead gives its step position (:func:`_edge_offsets`) at one point per pixel of its middle 80 %, on a
-    profile ``h = min(3, 0.4 module)`` px either side (inside the black border and the quiet zone); a total
-    least-squares line through them, and corner ``k`` is where the lines of edges ``k-1 -> k`` and
-    ``k -> k+1`` cross (a projected straight edge stays straight: no lens distortion).
+    profile of ``h = min(PROFILE_MAX_PX, PROFILE_MODULE_FRACTION m)`` px either side, ``m`` the width of one
+    module *across* the edge (the distance to the opposite edge over ``modules``: on a foreshortened marker the
+    border is thinner across its long edges), so that the profile reaches the black border's and the quiet
+    zone's plateaus and neither of their far edges; a total least-squares line through the step positions,
+    and corner ``k`` is where the lines of edges ``k-1 -> k`` and ``k -> k+1`` cross (a projected straight edge
+    stays straight: no lens distortion). :data:`REFINE_PASSES` fits: each after the first samples the
+    previous corners' edges, so the profile is centred on the step (the detector's corners can be 0.4 px off).
 
     Parameters
     ----------
@@ -229,23 +244,36 @@ def refine_corners_on_edges(grey: NDArray[np.uint8], corners: Array, modules: in
     ndarray, shape (4, 2)
         Refined corners (px); the detector's where an edge has fewer than 4 usable points.
     """
+    out = np.asarray(corners, dtype=float)
+    for _ in range(REFINE_PASSES):
+        refined = _fit_corners(grey, out, modules)
+        if refined is None:
+            return out
+        out = refined
+    return out
+
+
+def _fit_corners(grey: NDArray[np.uint8], corners: Array, modules: int) -> Array | None:
+    """One pass of :func:`refine_corners_on_edges` from ``corners`` (4, 2) px; None where it cannot fit."""
+    d = np.roll(corners, -1, axis=0) - corners
+    length = np.hypot(d[:, 0], d[:, 1])
+    if np.any(length < 8.0):
+        return None
+    t = d / length[:, None]
+    n = np.column_stack([t[:, 1], -t[:, 0]])  # outward for a clockwise quad in image coordinates (y down)
+    mid = corners + 0.5 * d
     lines = []
     for k in range(4):
-        a, b = corners[k], corners[(k + 1) % 4]
-        d = b - a
-        length = float(np.hypot(*d))
-        if length < 8.0:
-            return corners
-        t = d / length
-        n = np.array([t[1], -t[0]])  # outward for a clockwise quad in image coordinates (y down)
-        h = min(3.0, 0.4 * length / modules)
-        m = max(4, int(0.8 * length))
-        pts = a + np.outer(np.linspace(0.1, 0.9, m) * length, t)
-        s0 = _edge_offsets(grey, pts, n, h)
+        o = (k + 2) % 4  # the opposite edge: the border's width across edge k is its distance over `modules`
+        across = abs(float((mid[k] - corners[o]) @ n[o]))
+        h = min(PROFILE_MAX_PX, PROFILE_MODULE_FRACTION * across / modules)
+        m = max(4, int(0.8 * length[k]))
+        pts = corners[k] + np.outer(np.linspace(0.1, 0.9, m) * length[k], t[k])
+        s0 = _edge_offsets(grey, pts, n[k], h)
         ok = np.isfinite(s0)
         if ok.sum() < 4:
-            return corners
-        e = pts[ok] + s0[ok, None] * n
+            return None
+        e = pts[ok] + s0[ok, None] * n[k]
         c = e.mean(axis=0)
         _, _, vt = np.linalg.svd(e - c)
         lines.append((c, vt[0]))
@@ -254,7 +282,7 @@ def refine_corners_on_edges(grey: NDArray[np.uint8], corners: Array, modules: in
         (c1, t1), (c2, t2) = lines[(k - 1) % 4], lines[k]
         A = np.column_stack([t1, -t2])
         if abs(np.linalg.det(A)) < 1e-6:
-            return corners
+            return None
         u = np.linalg.solve(A, c2 - c1)
         out[k] = c1 + u[0] * t1
     return out
