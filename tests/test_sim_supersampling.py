@@ -150,3 +150,37 @@ def test_the_sweeps_default_is_the_renderers():
     from vsplan.sweep.sweep_config import RenderedSpec
 
     assert RenderedSpec().supersample == DEFAULT_SUPERSAMPLE == 2
+
+
+def _small_disk_errors(supersample: int) -> np.ndarray:
+    """Centroid errors (F, 4, 2) px of four 6 mm disks (5.7 px radius at 0.42 m) along a 2 mm camera
+    motion in 41 steps, each frame rendered with ``supersample`` on the disk boxes."""
+    radius = 0.006
+    oP = np.array([[-0.03, -0.03, 0.0], [0.03, -0.03, 0.0], [0.03, 0.03, 0.0], [-0.03, 0.03, 0.0]])
+    out = []
+    with SimWorld() as w:
+        w.add_table(top_z=-0.01)
+        PlanarTarget(w, oP, radius, W_M_O)
+        renderer = Renderer(w.client, INTR, supersample=supersample)
+        for dx in np.linspace(0.0, 0.002, 41):
+            eye = np.array([0.01 + dx, 0.004 + 0.37 * dx, 0.42])  # the marks cross pixels along both axes
+            wMc = look_at(eye, eye - [0.0, 0.0, 0.42], up=(0.0, 1.0, 0.0))
+            cMo = inv_pose(wMc) @ W_M_O
+            exact = np.array([projected_disk_centroid(cMo, c, radius, INTR.K) for c in oP])
+            boxes = disk_pixel_boxes(cMo, oP, radius, INTR.K, (W, H))
+            blobs = detect_blobs(renderer.render(wMc, boxes))
+            idx, dist = match_to_reference(blobs, exact, max_distance=3.0)
+            assert np.all(idx >= 0), dist
+            out.append(np.array([blobs[i].centroid for i in idx]) - exact)
+    return np.array(out)
+
+
+def test_small_disks_fixed_pattern_error_falls_with_4x4_sampling():
+    """Small disks (the rendered noise study's 6 mm at 0.42 m): the centroid error's spread along a slow
+    motion, the part no averaging over frames removes. 2 x 2: 0.017-0.024 px (std per coordinate, measured);
+    4 x 4: 0.005-0.007 px, asserted <= 0.012 px and at least 2x below 2 x 2's largest (measured 3.4x): the
+    sensor's centroid noise at rest on such disks is 0.003-0.007 px."""
+    e2 = _small_disk_errors(2).std(axis=0)
+    e4 = _small_disk_errors(4).std(axis=0)
+    assert e4.max() <= 0.012, e4
+    assert e2.max() >= 2.0 * e4.max(), (e2.max(), e4.max())
