@@ -293,3 +293,49 @@ def test_servo25d_four_point_frame_equals_the_reference_bit_for_bit():
             for key in ("cRg", "ctg_over_d", "n_star"):
                 assert np.array_equal(getattr(motion, key), getattr(ref, key)), key
     assert counts[4] > 1000, counts
+
+
+def test_servo25d_fitted_motion_equals_the_reference_to_rounding():
+    """Servo25D's compiled motion fit (motion_with_known_normal, then three Gauss-Newton steps with LAPACK's least
+    squares) gives the reference's (vsplan.homography.motion_with_known_normal, servo25d.fit_motion_to_points) on
+    random noisy views of a plane, the normal held near one of the decomposition's; a non-finite view declines."""
+    from vsplan.control import Servo25D
+    from vsplan.control.servo25d import admissible_motions, fit_motion_to_points
+    from vsplan.homography import motion_with_known_normal
+
+    rng = np.random.default_rng(22)
+    s_goal = np.array([[260.0, 180.0], [380.0, 185.0], [375.0, 300.0], [255.0, 295.0]])
+    ctl = Servo25D(s_goal, K_HAT, 0.5)
+    worst, fitted = 0.0, 0
+    for _ in range(2000):
+        R = _rot(rng, scale=0.4)
+        t = np.array([0.0, 0.0, 0.5]) + rng.normal(scale=0.1, size=3)
+        s, _ = _project(_square(rng, side=float(rng.uniform(0.05, 0.2))), R, t, K)
+        s = s + rng.normal(scale=0.5, size=s.shape)  # no rigid view of the plane: the fit has a residual
+        try:
+            H = ctl._homography(s)
+        except DegenerateGeometryError:
+            continue
+        motions = admissible_motions(H, ctl._m_star_h)
+        if not motions:
+            continue
+        # the servo's regime: n*-hat near a normal of the decomposition (its weighted mean of those, within degrees)
+        ctl.n_hat = motions[0].n_star + rng.normal(scale=0.03, size=3)
+        ref = fit_motion_to_points(motion_with_known_normal(H, ctl.n_hat), ctl._m_star_h, ctl._norm(s))
+        got = ctl._fitted_motion(s, H)
+        if not np.all(np.isfinite(ref.cRg)):
+            continue
+        fitted += 1
+        for key in ("cRg", "ctg_over_d", "n_star"):
+            a, b = getattr(got, key), getattr(ref, key)
+            worst = max(worst, float(np.abs(a - b).max() / max(np.abs(b).max(), 1.0)))
+    # measured worst 6.8e-13 over 1996 views (LAPACK builds differ in rounding; cond(J) up to ~1e3 here). With a
+    # normal 0.2 rad off at random the three steps from a poor start amplify rounding: 7.7e-9 at cond(J) = 80
+    assert worst <= RTOL_SOLVE, worst
+    assert fitted > 1000, fitted
+    s_bad = s_goal.copy()
+    s_bad[0, 0] = np.nan
+    R, t, n = np.empty((3, 3)), np.empty(3), np.empty(3)
+    assert not kern.motion_with_known_normal(np.full((3, 3), np.nan), ctl.n_hat, R, t, n)
+    assert not kern.fit_motion_to_points(np.eye(3), np.zeros(3), np.array([0.0, 0.0, 1.0]),
+                                         ctl._m_star_h, ctl._norm(s_bad), 3)  # fmt: skip

@@ -17,6 +17,10 @@ dominates:
 * :func:`homography_normalized`, :func:`scale_and_sign`, :func:`choose_candidate`: the 2.5D controller's per-frame
   homography, its scale and sign and the choice of its decomposition (:class:`vsplan.control.servo25d.Servo25D`;
   references in :mod:`vsplan.homography`, bit for bit);
+* :func:`motion_with_known_normal`, :func:`fit_motion_to_points`: the 2.5D controller's motion with the plane normal
+  held (references :func:`vsplan.homography.motion_with_known_normal`,
+  :func:`vsplan.control.servo25d.fit_motion_to_points`; the SVD and the least squares are LAPACK's through numba,
+  so they agree to rounding);
 * :func:`homography_4_points`: Eq. (5) through four correspondences (reference
   :func:`vsplan.homography.homography_4_points`, the same operations in the same order);
 * :func:`observer_update`: one prediction and correction of the plane observer (reference
@@ -615,6 +619,132 @@ def choose_candidate(Rs: tuple, ts: tuple, ns: tuple, m_star_h: np.ndarray, n_pr
     return best
 
 
+@_jit
+def _rotvec_to_matrix(wx: float, wy: float, wz: float, R: np.ndarray) -> None:
+    r"""``R`` (3, 3) ``= exp([w]_x)`` in place, through the unit quaternion as :func:`vsplan.geometry.rotvec_to_matrix`
+    (scipy's ``from_rotvec(...).as_matrix()``: its small-angle series below 1e-3 rad, its products).
+
+    .. math:: \mathbf{q} = \left(\tfrac{\sin(\theta/2)}{\theta} \mathbf{w},\ \cos(\theta/2)\right), \qquad
+              \theta = \lVert \mathbf{w} \rVert
+    """
+    a2 = wx * wx + wy * wy + wz * wz
+    angle = math.sqrt(a2)
+    if angle <= 1e-3:
+        scale = 0.5 - a2 / 48.0 + a2 * a2 / 3840.0
+    else:
+        scale = math.sin(angle / 2.0) / angle
+    x, y, z, w = scale * wx, scale * wy, scale * wz, math.cos(angle / 2.0)
+    x2, y2, z2, w2 = x * x, y * y, z * z, w * w
+    xy, zw, xz, yw, yz, xw = x * y, z * w, x * z, y * w, y * z, x * w
+    R[0, 0], R[0, 1], R[0, 2] = x2 - y2 - z2 + w2, 2.0 * (xy - zw), 2.0 * (xz + yw)
+    R[1, 0], R[1, 1], R[1, 2] = 2.0 * (xy + zw), -x2 + y2 - z2 + w2, 2.0 * (yz - xw)
+    R[2, 0], R[2, 1], R[2, 2] = 2.0 * (xz - yw), 2.0 * (yz + xw), -x2 - y2 + z2 + w2
+
+
+@_jit
+def motion_with_known_normal(H: np.ndarray, n_in: np.ndarray, R: np.ndarray, t: np.ndarray, n: np.ndarray) -> bool:
+    r"""``(cRg, ctg/d*)`` of ``H = R + t n^T`` (Eq. 7) for a known normal ``n_in`` (3,), into ``R`` (3, 3), ``t`` (3,),
+    ``n`` (3,, the unit normal); :func:`vsplan.homography.motion_with_known_normal`'s steps (``R a = H a``,
+    ``R b = H b``, ``R n = H a x H b``, the polar projection onto SO(3) by LAPACK's SVD, ``t = (H - R) n``).
+
+    .. math:: \mathbf{R} = \mathbf{U} \operatorname{diag}(1, 1, \det \mathbf{U}\mathbf{V}^T) \mathbf{V}^T,
+              \quad \mathbf{U} \boldsymbol{\Sigma} \mathbf{V}^T = [\mathbf{H}\mathbf{a}\ \ \mathbf{H}\mathbf{b}\ \
+              \mathbf{H}\mathbf{a} \times \mathbf{H}\mathbf{b}] [\mathbf{a}\ \mathbf{b}\ \mathbf{n}]^T
+
+    False (outputs partly written) where ``H`` or ``n_in`` has a non-finite entry or ``n_in`` is zero.
+    """
+    nn = math.sqrt(n_in[0] * n_in[0] + n_in[1] * n_in[1] + n_in[2] * n_in[2])
+    if not (math.isfinite(nn) and nn > 0):
+        return False
+    for r in range(3):
+        for c in range(3):
+            if not math.isfinite(H[r, c]):
+                return False
+    n0, n1, n2 = n_in[0] / nn, n_in[1] / nn, n_in[2] / nn
+    e0, e1 = (1.0, 0.0) if abs(n0) < 0.9 else (0.0, 1.0)
+    a0, a1, a2 = n1 * 0.0 - n2 * e1, n2 * e0 - n0 * 0.0, n0 * e1 - n1 * e0  # n x e
+    na = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+    a0, a1, a2 = a0 / na, a1 / na, a2 / na
+    b0, b1, b2 = n1 * a2 - n2 * a1, n2 * a0 - n0 * a2, n0 * a1 - n1 * a0  # n x a
+    M = np.empty((3, 3))
+    for r in range(3):
+        ha = H[r, 0] * a0 + H[r, 1] * a1 + H[r, 2] * a2
+        hb = H[r, 0] * b0 + H[r, 1] * b1 + H[r, 2] * b2
+        M[r, 0], M[r, 1] = ha, hb  # (H a, H b) first, the cross product below
+    c0 = M[1, 0] * M[2, 1] - M[2, 0] * M[1, 1]
+    c1 = M[2, 0] * M[0, 1] - M[0, 0] * M[2, 1]
+    c2 = M[0, 0] * M[1, 1] - M[1, 0] * M[0, 1]
+    A = np.empty((3, 3))
+    for r, hc in ((0, c0), (1, c1), (2, c2)):
+        ha, hb = M[r, 0], M[r, 1]
+        A[r, 0] = ha * a0 + hb * b0 + hc * n0
+        A[r, 1] = ha * a1 + hb * b1 + hc * n1
+        A[r, 2] = ha * a2 + hb * b2 + hc * n2
+    U, _, Vt = np.linalg.svd(A)
+    Q = U @ Vt
+    det = (Q[0, 0] * (Q[1, 1] * Q[2, 2] - Q[1, 2] * Q[2, 1]) - Q[0, 1] * (Q[1, 0] * Q[2, 2] - Q[1, 2] * Q[2, 0])
+           + Q[0, 2] * (Q[1, 0] * Q[2, 1] - Q[1, 1] * Q[2, 0]))  # fmt: skip
+    d = 1.0 if det > 0 else -1.0
+    for r in range(3):
+        for c in range(3):
+            R[r, c] = U[r, 0] * Vt[0, c] + U[r, 1] * Vt[1, c] + d * U[r, 2] * Vt[2, c]
+    n[0], n[1], n[2] = n0, n1, n2
+    for r in range(3):
+        t[r] = (H[r, 0] - R[r, 0]) * n0 + (H[r, 1] - R[r, 1]) * n1 + (H[r, 2] - R[r, 2]) * n2
+    return True
+
+
+@_jit
+def fit_motion_to_points(R: np.ndarray, t: np.ndarray, n: np.ndarray, m_star_h: np.ndarray, m: np.ndarray,
+                         iterations: int) -> bool:  # fmt: skip
+    r"""Gauss-Newton on ``(R, t)`` of ``H = R + t n^T`` (Eq. 7, ``n`` (3,) held) minimizing the transfer error of the
+    points, in place (``R`` (3, 3), ``t`` (3,)): :func:`vsplan.control.servo25d.fit_motion_to_points`'s steps, its
+    Jacobian, LAPACK's least squares (``gelsd``, numpy's cut-off ``8 eps``), ``R <- exp([dw]_x) R``, ``t <- t + dt``.
+
+    .. math:: \min_{\mathbf{R}, \mathbf{t}} \sum_j \left\lVert \pi\!\left((\mathbf{R} + \mathbf{t}\,
+              \mathbf{n}^{T}) \mathbf{m}^*_j\right) - \mathbf{m}_j \right\rVert^2
+
+    ``m_star_h`` (N, 3) homogeneous normalized desired points, ``m`` (N, 2) normalized current ones. False where a
+    residual or a Jacobian entry is not finite (the reference's numpy then decides what happens).
+    """
+    N = m.shape[0]
+    J = np.empty((2 * N, 6))
+    r = np.empty(2 * N)
+    Rn = np.empty((3, 3))
+    for _ in range(iterations):
+        for j in range(N):
+            x, y, w = m_star_h[j, 0], m_star_h[j, 1], m_star_h[j, 2]
+            q0 = x * R[0, 0] + y * R[0, 1] + w * R[0, 2]
+            q1 = x * R[1, 0] + y * R[1, 1] + w * R[1, 2]
+            q2 = x * R[2, 0] + y * R[2, 1] + w * R[2, 2]
+            nd = x * n[0] + y * n[1] + w * n[2]
+            p0, p1, p2 = q0 + nd * t[0], q1 + nd * t[1], q2 + nd * t[2]
+            iz = 1.0 / p2
+            u, v = p0 * iz, p1 * iz
+            r[2 * j], r[2 * j + 1] = -(u - m[j, 0]), -(v - m[j, 1])
+            # rows of d p / d(delta_w, delta_t) = [-[R m*]x, (n^T m*) I]
+            d0 = (0.0, q2, -q1, nd, 0.0, 0.0)
+            d1 = (-q2, 0.0, q0, 0.0, nd, 0.0)
+            d2 = (q1, -q0, 0.0, 0.0, 0.0, nd)
+            for c in range(6):
+                J[2 * j, c] = iz * (d0[c] - u * d2[c])
+                J[2 * j + 1, c] = iz * (d1[c] - v * d2[c])
+        for i in range(2 * N):
+            if not math.isfinite(r[i]):
+                return False
+            for c in range(6):
+                if not math.isfinite(J[i, c]):
+                    return False
+        delta = np.linalg.lstsq(J, r, rcond=8.0 * 2.220446049250313e-16)[0]
+        _rotvec_to_matrix(delta[0], delta[1], delta[2], Rn)
+        Rc = Rn @ R
+        for i in range(3):
+            for c in range(3):
+                R[i, c] = Rc[i, c]
+            t[i] = t[i] + delta[3 + i]
+    return True
+
+
 def warmup() -> float:
     """Compile (or load from the on-disk cache) every kernel of this module for the argument types the tracking
     law passes; returns the seconds it took (a sweep worker calls it before its first trial)."""
@@ -646,6 +776,9 @@ def warmup() -> float:
     for n in (1, 2, 4):  # cv2.decomposeHomographyMat's candidate counts
         R, t = np.eye(3), np.ones((3, 1))
         choose_candidate((R,) * n, (t,) * n, (t,) * n, m_h, w, np.empty(3))
+    R, t, n = np.eye(3), np.zeros(3), np.empty(3)
+    motion_with_known_normal(np.eye(3), w, R, t, n)
+    fit_motion_to_points(R, t, n, m_h, x, 3)
     return time.perf_counter() - t0
 
 

@@ -255,7 +255,7 @@ class Servo25D:
         """
         H_measured = self._homography(s)
         degenerate = self._update_normal(s, H_measured)
-        motion = fit_motion_to_points(motion_with_known_normal(H_measured, self.n_hat), self._m_star_h, self._norm(s))
+        motion = self._fitted_motion(s, H_measured)
         H = motion.cRg + np.outer(motion.ctg_over_d, motion.n_star)  # the fitted Euclidean homography (Eq. 7)
         (h00, h01, h02), (h10, h11, h12), (h20, h21, h22) = H.tolist()
         mx, my, _ = self.m_ref_star.tolist()
@@ -278,6 +278,21 @@ class Servo25D:
             "n_star": motion.n_star,
         }
         return e, info
+
+    def _fitted_motion(self, s: Array, H: Array) -> PlanarMotion:
+        """:func:`fit_motion_to_points` from :func:`~vsplan.homography.motion_with_known_normal` of ``H`` at ``n*-hat``
+        (step 3 of the class docstring); on four marks compiled (:func:`vsplan.control._kernels.
+        motion_with_known_normal`, :func:`~vsplan.control._kernels.fit_motion_to_points`: the same steps, equal to
+        rounding), the reference where the compiled part declines (a non-finite entry)."""
+        m = self._norm(s)
+        if self._compiled(s):
+            kern = self._kernels
+            R, t, n = np.empty((3, 3)), np.empty(3), np.empty(3)
+            if kern.motion_with_known_normal(H, self.n_hat, R, t, n) and kern.fit_motion_to_points(
+                R, t, n, self._m_star_h, m, 3
+            ):
+                return PlanarMotion(R, t, n)
+        return fit_motion_to_points(motion_with_known_normal(H, self.n_hat), self._m_star_h, m)
 
     def _update_normal(self, s: Array, H: Array) -> bool:
         """Update ``n*-hat`` from the decomposition of ``H`` (see the class docstring); True where the
