@@ -329,7 +329,7 @@ def test_servo25d_fitted_motion_equals_the_reference_to_rounding():
         for key in ("cRg", "ctg_over_d", "n_star"):
             a, b = getattr(got, key), getattr(ref, key)
             worst = max(worst, float(np.abs(a - b).max() / max(np.abs(b).max(), 1.0)))
-    # measured worst 6.8e-13 over 1996 views (LAPACK builds differ in rounding; cond(J) up to ~1e3 here). With a
+    # measured worst 3.5e-12 over 1996 views (Householder QR vs LAPACK's gelsd; cond(J) up to ~1e3 here). With a
     # normal 0.2 rad off at random the three steps from a poor start amplify rounding: 7.7e-9 at cond(J) = 80
     assert worst <= RTOL_SOLVE, worst
     assert fitted > 1000, fitted
@@ -339,3 +339,6 @@ def test_servo25d_fitted_motion_equals_the_reference_to_rounding():
     assert not kern.motion_with_known_normal(np.full((3, 3), np.nan), ctl.n_hat, R, t, n)
     assert not kern.fit_motion_to_points(np.eye(3), np.zeros(3), np.array([0.0, 0.0, 1.0]),
                                          ctl._m_star_h, ctl._norm(s_bad), 3)  # fmt: skip
+    J = np.random.default_rng(3).normal(size=(8, 6))
+    J[:, 4] = 0.0  # rank 5: numpy's lstsq returns a minimum-norm solution there, the kernel declines
+    assert not kern._least_squares_qr(J, np.ones(8), np.empty(6))

@@ -19,8 +19,8 @@ dominates:
   references in :mod:`vsplan.homography`, bit for bit);
 * :func:`motion_with_known_normal`, :func:`fit_motion_to_points`: the 2.5D controller's motion with the plane normal
   held (references :func:`vsplan.homography.motion_with_known_normal`,
-  :func:`vsplan.control.servo25d.fit_motion_to_points`; the SVD and the least squares are LAPACK's through numba,
-  so they agree to rounding);
+  :func:`vsplan.control.servo25d.fit_motion_to_points`; the SVD is LAPACK's through numba, the least squares a
+  Householder QR where the reference calls LAPACK's ``gelsd``: they agree to rounding);
 * :func:`homography_4_points`: Eq. (5) through four correspondences (reference
   :func:`vsplan.homography.homography_4_points`, the same operations in the same order);
 * :func:`observer_update`: one prediction and correction of the plane observer (reference
@@ -695,22 +695,73 @@ def motion_with_known_normal(H: np.ndarray, n_in: np.ndarray, R: np.ndarray, t: 
 
 
 @_jit
+def _least_squares_qr(A: np.ndarray, b: np.ndarray, x: np.ndarray) -> bool:
+    r"""``x = argmin ||A x - b||`` (``A`` (m, n), m >= n, ``b`` (m,), ``x`` (n,)) by Householder QR; ``A`` and ``b``
+    are overwritten. False where a diagonal entry of ``R`` is below ``max(m, n) eps`` of the largest (numpy's
+    ``lstsq`` cut-off: it then returns a minimum-norm solution, which is not this one).
+
+    .. math:: \mathbf{A} = \mathbf{Q} \mathbf{R}, \qquad \mathbf{R} \mathbf{x} = (\mathbf{Q}^T \mathbf{b})_{1..n}
+    """
+    m, n = A.shape
+    for j in range(n):
+        tail = 0.0
+        for i in range(j + 1, m):
+            tail += A[i, j] * A[i, j]
+        norm = math.sqrt(A[j, j] * A[j, j] + tail)
+        if norm == 0.0:
+            return False
+        alpha = -norm if A[j, j] > 0 else norm
+        v0 = A[j, j] - alpha
+        vnorm2 = v0 * v0 + tail
+        A[j, j] = v0  # the reflector v = (A[j, j] - alpha, A[j+1:, j]) kept in place below the diagonal
+        if vnorm2 > 0.0:
+            for c in range(j + 1, n):
+                dot = 0.0
+                for i in range(j, m):
+                    dot += A[i, j] * A[i, c]
+                f = 2.0 * dot / vnorm2
+                for i in range(j, m):
+                    A[i, c] -= f * A[i, j]
+            dot = 0.0
+            for i in range(j, m):
+                dot += A[i, j] * b[i]
+            f = 2.0 * dot / vnorm2
+            for i in range(j, m):
+                b[i] -= f * A[i, j]
+        A[j, j] = alpha
+    big = 0.0
+    for j in range(n):
+        big = max(big, abs(A[j, j]))
+    for j in range(n):
+        if not abs(A[j, j]) > max(m, n) * 2.220446049250313e-16 * big:
+            return False
+    for j in range(n - 1, -1, -1):
+        acc = b[j]
+        for c in range(j + 1, n):
+            acc -= A[j, c] * x[c]
+        x[j] = acc / A[j, j]
+    return True
+
+
+@_jit
 def fit_motion_to_points(R: np.ndarray, t: np.ndarray, n: np.ndarray, m_star_h: np.ndarray, m: np.ndarray,
                          iterations: int) -> bool:  # fmt: skip
     r"""Gauss-Newton on ``(R, t)`` of ``H = R + t n^T`` (Eq. 7, ``n`` (3,) held) minimizing the transfer error of the
     points, in place (``R`` (3, 3), ``t`` (3,)): :func:`vsplan.control.servo25d.fit_motion_to_points`'s steps, its
-    Jacobian, LAPACK's least squares (``gelsd``, numpy's cut-off ``8 eps``), ``R <- exp([dw]_x) R``, ``t <- t + dt``.
+    Jacobian, the least squares by Householder QR (:func:`_least_squares_qr`; the reference's ``numpy.linalg.lstsq``
+    gives the same solution of a full-rank ``J``, to rounding), ``R <- exp([dw]_x) R``, ``t <- t + dt``.
 
     .. math:: \min_{\mathbf{R}, \mathbf{t}} \sum_j \left\lVert \pi\!\left((\mathbf{R} + \mathbf{t}\,
               \mathbf{n}^{T}) \mathbf{m}^*_j\right) - \mathbf{m}_j \right\rVert^2
 
     ``m_star_h`` (N, 3) homogeneous normalized desired points, ``m`` (N, 2) normalized current ones. False where a
-    residual or a Jacobian entry is not finite (the reference's numpy then decides what happens).
+    residual or a Jacobian entry is not finite or ``J`` is numerically rank-deficient (the reference decides there).
     """
     N = m.shape[0]
     J = np.empty((2 * N, 6))
     r = np.empty(2 * N)
     Rn = np.empty((3, 3))
+    delta = np.empty(6)
     for _ in range(iterations):
         for j in range(N):
             x, y, w = m_star_h[j, 0], m_star_h[j, 1], m_star_h[j, 2]
@@ -735,7 +786,8 @@ def fit_motion_to_points(R: np.ndarray, t: np.ndarray, n: np.ndarray, m_star_h: 
             for c in range(6):
                 if not math.isfinite(J[i, c]):
                     return False
-        delta = np.linalg.lstsq(J, r, rcond=8.0 * 2.220446049250313e-16)[0]
+        if not _least_squares_qr(J, r, delta):
+            return False
         _rotvec_to_matrix(delta[0], delta[1], delta[2], Rn)
         Rc = Rn @ R
         for i in range(3):
