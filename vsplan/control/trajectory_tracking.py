@@ -11,7 +11,7 @@ from __future__ import annotations
 import functools
 import math
 from collections import deque
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -49,6 +49,25 @@ CARRY_MIN_FRACTION = 0.25
 #: 0.24 max on the Fig. 7 case, 20 % errors); a larger integral holds something else (a push, a moving target, a
 #: wrong plane) and is not amplified (:func:`integral_carry`).
 CARRY_MAX_INTEGRAL_RATIO = 0.5
+
+
+class CompiledLaw(NamedTuple):
+    """The tracking law's arrays for a compiled closed loop (:func:`vsplan.servo._kernels.tracking_frames`).
+
+    ``packed`` (K_end + 1, 8 N2 + 6) the frames' rows, ``carry`` (K_end + 1,) the carry factors, ``cst`` (24,) the
+    constants, ``cc`` (7,) the gains (``lambda, lambda_I`` tracking and final, ``lambda_I`` and the ratio of the
+    carry's rule, ``K_end``), ``mode`` the depth source, ``w_k`` (3,) and ``L_k`` (2N, 6) scratch, ``out_len``
+    the length of an output row (18 + 2N).
+    """
+
+    packed: Array
+    carry: Array
+    cst: Array
+    cc: Array
+    mode: int
+    w_k: Array
+    L_k: Array
+    out_len: int
 
 
 def integral_carry(ff: ArrayLike, min_fraction: float | None = None) -> Array:
@@ -440,6 +459,7 @@ class TrajectoryTrackingIBVS:
         # one packed row per frame (x*_k, L-hat_k^+, feed-forward, x*_k as points: the same floats), then what the
         # frame's info needs, and the carry factor
         packed = _kernels.pack_frame_rows(self._flat_ref, self.P_fb, self.ff, self.x_ref)
+        self._packed = packed
         self._packed_rows = list(zip(packed, self.ff, self.s_ref, self.ref_index.tolist(), self.integral_carry.tolist(),
                                      strict=True))  # fmt: skip
         self._out_len = 18 + 2 * n
@@ -756,6 +776,38 @@ class TrajectoryTrackingIBVS:
         elif used != self._kernels.NOT_OBSERVED:
             self._x_prev, self._T_prev = x, None
         return used
+
+    def compiled_frames(self) -> CompiledLaw | None:
+        """What a compiled closed loop (:func:`vsplan.servo._kernels.tracking_frames`) needs to run this law's
+        unstamped frames as :meth:`twist` does, or None where those frames are not all compiled (the depth
+        observer, more than four marks with measured depths, measured depths gated by noise)."""
+        k = self._kernels
+        if self._step is None or self.observer is not None:
+            return None
+        if self._depth_mode == k.MODEL_DEPTHS and self.model_depths.noise_px != 0:  # type: ignore[union-attr]
+            return None  # the gate on the measured depths (ModelPlaneDepths.determined) stays in Python
+        cc = np.array([self.lam, self.integral_gain, self.lam_final, self._gain_final, self.integral_gain,
+                       CARRY_MAX_INTEGRAL_RATIO, float(self.K_end)])  # fmt: skip
+        return CompiledLaw(self._packed, np.ascontiguousarray(self.integral_carry, dtype=float), self._cst, cc,
+                           self._depth_mode, self._w_k, self._L_k, self._out_len)  # fmt: skip
+
+    def compiled_state(self) -> tuple[Array, bool]:
+        """The integral ``xi`` (6,) (a copy) and whether the final phase's integral has restarted."""
+        return np.array(self._xi, dtype=float), bool(self._final)
+
+    def set_compiled_state(self, xi: Array, final: bool) -> None:
+        """Take back the state a compiled run of frames left (:meth:`compiled_state`'s pair)."""
+        self._xi, self._final = xi, final
+
+    def compiled_info(self, k: int, out: Array) -> dict[str, Any]:
+        """The ``info`` :meth:`twist` gives for an unstamped frame ``k`` from the law's output row ``out`` (18 + 2N,)
+        of :func:`~vsplan.control._kernels.tracking_frame` (views into ``out``)."""
+        tracking = k <= self.K_end
+        _blk, ff, s_ref, ref_index, _carry = self._packed_rows[k if tracking else self.K_end]
+        return {"phase": "track" if tracking else "final", "s_star": s_ref, "error": out[18:],
+                "lambda": self.lam if tracking else self.lam_final, "ref_index": ref_index,
+                "feedforward": ff if tracking else self._zero6, "integral": out[6:12],
+                "marks_used": self._all_marks}  # fmt: skip
 
     def _carry_allowed(self, carry: float, xi: Array, ff: Array) -> float:
         """``rho_k`` of :func:`integral_carry`, or 1 where it would grow an integral term larger than

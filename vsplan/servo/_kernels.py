@@ -25,8 +25,10 @@ import sys
 import numpy as np
 
 from vsplan import _numba as _kernel_cache
+from vsplan.control import _kernels as _control_kernels
 
 _jit = _kernel_cache.kernel_jit
+_tracking_frame = _control_kernels.tracking_frame
 
 
 @_jit
@@ -124,6 +126,99 @@ def rotation_angles(D: np.ndarray, out: np.ndarray) -> None:
         out[i] = math.atan2(0.5 * math.sqrt(sx * sx + sy * sy + sz * sz), c)
 
 
+@_jit
+def _camera_marks(wP: np.ndarray, M: np.ndarray, D: np.ndarray, R: np.ndarray, cP: np.ndarray) -> None:
+    """``cP = (wP - wtc) wRc`` (N, 3) of the pose ``M`` (4, 4) into ``cP``, ``D`` (N, 3) and ``R`` (3, 3) scratch: the
+    plant's ``ProjectionPlant._camera_points`` (the same subtraction, the product through BLAS as numpy's)."""
+    for j in range(wP.shape[0]):
+        for c in range(3):
+            D[j, c] = wP[j, c] - M[c, 3]
+    for a in range(3):
+        for b in range(3):
+            R[a, b] = M[a, b]
+    np.dot(D, R, cP)
+
+
+@_jit
+def tracking_frames(k0: int, k_stop: int, wP: np.ndarray, wMc: np.ndarray, pc: np.ndarray, lc: np.ndarray,
+                    goal: np.ndarray, packed: np.ndarray, carry_k: np.ndarray, cst: np.ndarray, cc: np.ndarray,
+                    mode: int, xi: np.ndarray, final: np.ndarray, w_k: np.ndarray, L_k: np.ndarray, S: np.ndarray,
+                    M: np.ndarray, T: np.ndarray, E: np.ndarray, O: np.ndarray) -> int:  # fmt: skip
+    r"""Closed-loop frames ``k0, k0 + 1, ...`` of the projection plant and the tracking law, compiled; returns the
+    first frame not run (``k_stop`` at most): the frame that may end the run or leaves the common case.
+
+    .. math:: \mathbf{s}_k = \pi(\mathbf{K}\, {}^c\mathbf{M}_w\, {}^w\mathbf{P}), \quad \mathbf{T}_k \text{ of
+              Eq. (14)-(16)}, \quad {}^w\mathbf{M}_c \leftarrow {}^w\mathbf{M}_c \exp(\Delta t [\mathbf{T}_k])
+
+    Per frame, what :func:`vsplan.servo.loop.run_servo` does with a noise-free
+    :class:`~vsplan.servo.projection.ProjectionPlant` and an unstamped
+    :class:`~vsplan.control.trajectory_tracking.TrajectoryTrackingIBVS` (plan or measured model depths), with the
+    same functions (:func:`project_marks`, :func:`max_sq_dist`, :func:`vsplan.control._kernels.tracking_frame`,
+    :func:`integrate_twist`, the camera points through BLAS as numpy): bit for bit. The frame is left to the loop,
+    untouched, where a mark is lost, the error exceeds ``max_err`` or is NaN, the camera is near ``max_dist``, the
+    reference has ended with the error within ``tol_px`` (convergence possible), ``k`` reaches the timeout, the
+    law declines (a non-finite or singular frame) or the twist is not finite: the loop's own rules decide there.
+
+    ``pc`` (8,): ``fx, fy, u0, v0`` (px), the loss margin (px), the image ``w, h`` (px), ``dt`` (s); ``lc`` (7,):
+    ``tol_px``, ``max_err`` (px), ``max_dist`` (m), the timeout frame, the target origin (3,) (m); ``goal`` (N, 2)
+    px; ``packed``, ``cst``: the law's :func:`~vsplan.control._kernels.pack_frame_rows` (K_end + 1 rows) and
+    :func:`~vsplan.control._kernels.pack_constants`; ``carry_k`` (K_end + 1,) the carry factors; ``cc`` (7,):
+    ``lambda, lambda_I`` tracking, then final, ``lambda_I`` of the carry's rule, its ratio, ``K_end``. In place:
+    ``wMc`` (4, 4), the integral ``xi`` (6,), ``final`` (1,) (the final phase's integral restarted), the scratch
+    ``w_k`` (3,), ``L_k`` (2N, 6); per frame ``k`` the record ``S[k]`` (N, 2) px, ``M[k]`` (4, 4) the pose
+    measured at, ``T[k]`` (6,), ``E[k]`` the feature error (px), ``O[k]`` the law's output (18 + 2N,).
+    """
+    n = wP.shape[0]
+    n2 = 2 * n
+    D, R, cP, p = np.empty((n, 3)), np.empty((3, 3)), np.empty((n, 3)), np.empty((n, 2))
+    out = np.empty(O.shape[1])
+    xz = np.zeros(6)
+    fx, fy, u0, v0, r, w, h, dt = pc[0], pc[1], pc[2], pc[3], pc[4], pc[5], pc[6], pc[7]
+    tol_px, max_err, max_dist, k_timeout = lc[0], lc[1], lc[2], int(lc[3])
+    k_end = int(cc[6])
+    k = k0
+    while k < k_stop and k < k_timeout:
+        _camera_marks(wP, wMc, D, R, cP)
+        if not project_marks(cP, fx, fy, u0, v0, r, w, h, p):
+            break
+        err = math.sqrt(max_sq_dist(p, goal))
+        dx, dy, dz = wMc[0, 3] - lc[4], wMc[1, 3] - lc[5], wMc[2, 3] - lc[6]
+        if not err <= max_err or not math.sqrt(dx * dx + dy * dy + dz * dz) < max_dist * (1.0 - 1e-9):
+            break
+        if k >= k_end and err <= tol_px:
+            break
+        tracking = k <= k_end
+        kk = k if tracking else k_end
+        reset = not tracking and (k == k_end + 1 or not final[0])
+        x_in = xz if reset else xi
+        lam, gain = (cc[0], cc[1]) if tracking else (cc[2], cc[3])
+        carry = carry_k[kk]
+        blk = packed[kk]
+        if carry > 1.0 and tracking:
+            ff = blk[7 * n2 : 7 * n2 + 6]
+            if cc[4] * math.sqrt(np.dot(x_in, x_in)) > cc[5] * math.sqrt(np.dot(ff, ff)):
+                carry = 1.0
+        if _tracking_frame(p, blk, cst, x_in, w_k, L_k, out, lam, gain, carry, tracking, mode) < 0:
+            break
+        total = 0.0
+        for i in range(6):
+            total += out[i]
+        if not math.isfinite(total):
+            break
+        if reset:
+            final[0] = True
+        S[k] = p
+        M[k] = wMc
+        E[k] = err
+        O[k] = out
+        for i in range(6):
+            T[k, i] = out[i]
+            xi[i] = out[12 + i]
+        integrate_twist(wMc, out[:6], dt)
+        k += 1
+    return k
+
+
 def warmup() -> float:
     """Compile (or load from the on-disk cache) the kernels for the plant's argument types; seconds it took."""
     import time
@@ -136,5 +231,5 @@ def warmup() -> float:
     return time.perf_counter() - t0
 
 
-# The compiled code reads only this module and the decorator's options (:mod:`vsplan._numba`).
-_kernel_cache.key_cache_on_sources(sys.modules[__name__], [])
+# The compiled code reads this module, the tracking law's kernels and the decorator's options (:mod:`vsplan._numba`).
+_kernel_cache.key_cache_on_sources(sys.modules[__name__], [_control_kernels])

@@ -323,6 +323,8 @@ def run_servo(
     controller: Controller,
     settings: ServoSettings,
     on_frame: Callable[[dict[str, Any], dict[str, Any], Any], None] | None = None,
+    *,
+    compiled: bool = True,
 ) -> ServoResult:
     """Run the closed loop until an outcome is reached.
 
@@ -338,6 +340,10 @@ def run_servo(
         Called after every frame with ``(frame, info, image)``: the frame's record entries (the keys of
         ``ServoResult.record``, one frame), the controller's info and the observed image (or ``None``).
         The pipeline's servo stage streams its log from here, so a killed run keeps what it wrote.
+    compiled : bool
+        Run the common frames of a noise-free projection plant and the tracking law compiled
+        (:mod:`vsplan.servo.compiled`: the same record bit for bit, many times faster); False: every frame through
+        the readable loop below.
 
     Returns
     -------
@@ -346,7 +352,16 @@ def run_servo(
         :class:`ServoSettings`), evaluated only where ``controller.reference_ended(k)``.
     """
     loop = _ServoLoop(plant, controller, settings, on_frame)
-    while not loop.frame():
+    fast = None
+    if compiled:
+        from vsplan.servo.compiled import compiled_frames
+
+        fast = compiled_frames(loop)
+    while True:
+        if fast is not None:
+            fast.run(loop)  # the common frames from loop.k, compiled; loop.k: the first one left to frame()
+        if loop.frame():
+            break
         loop.k += 1
     result = _finish(loop.rows, loop.infos, loop.ctime, loop.images, loop.outcome, loop.message, loop.k,
                      loop.iterations, loop.dt, loop.n_joints or 0, loop.Rg_T, (loop.w, loop.h))  # fmt: skip
@@ -698,8 +713,42 @@ def _record_only_columns(
     return {"margin_px": margin, "tracking_error_px": tracking, "rotation_error_rad": rotation}
 
 
+def _columns(rows: list[Any]) -> list[list[Any]]:
+    """The record's columns from the loop's rows (a frame's tuple, or a block of compiled frames,
+    :mod:`vsplan.servo.compiled`, in frame order): per key of :data:`_RECORD_KEYS` a list of pieces, each a list of
+    the frames' values (a run of tuples) or a block's stacked array (its lists for the record-only keys)."""
+    if all(type(r) is tuple for r in rows):
+        return [[list(col)] for col in zip(*rows, strict=True)]
+    from vsplan.servo.compiled import block_columns
+
+    cols: list[list[Any]] = [[] for _ in _RECORD_KEYS]
+    run: list[tuple[Any, ...]] = []
+    for r in [*rows, None]:
+        if type(r) is tuple:
+            run.append(r)
+            continue
+        if run:
+            for col, values in zip(cols, zip(*run, strict=True), strict=True):
+                col.append(list(values))
+        run = []
+        if r is not None:
+            for col, piece in zip(cols, block_columns(r), strict=True):
+                col.append(piece)
+    return cols
+
+
+def _stack(pieces: list[Any], nan_j: Array | None = None) -> Array:
+    """One record column from its pieces (:func:`_columns`): lists through ``np.array`` (``None`` -> ``nan_j`` where
+    given), arrays as they are, concatenated."""
+    arrays = [
+        (np.array([nan_j if v is None else v for v in p] if nan_j is not None else p) if type(p) is list else p)
+        for p in pieces
+    ]
+    return arrays[0] if len(arrays) == 1 else np.concatenate(arrays)
+
+
 def _finish(
-    rows: list[tuple[Any, ...]],
+    rows: list[Any],
     infos: list[dict[str, Any]],
     ctime: list[float],
     images: list[Any] | None,
@@ -713,12 +762,12 @@ def _finish(
     image_size: tuple[int, int],
 ) -> ServoResult:
     nan_j = np.full(n_joints, np.nan)
-    rec = dict(zip(_RECORD_KEYS, (list(col) for col in zip(*rows, strict=True)), strict=True))
-    for key in ("joint_positions", "joint_velocities"):
-        rec[key] = [nan_j if v is None else v for v in rec[key]]
-    late = {key: rec.pop(key) for key in ("margin_px", "tracking_error_px", "rotation_error_rad")}
-    record: dict[str, Array] = {key: np.array(v) for key, v in rec.items()}
-    for key in ("joint_positions", "joint_velocities"):
+    rec = dict(zip(_RECORD_KEYS, _columns(rows), strict=True))
+    late_keys = ("margin_px", "tracking_error_px", "rotation_error_rad")
+    late = {key: [v for p in rec.pop(key) for v in p] for key in late_keys}
+    joints = ("joint_positions", "joint_velocities")
+    record: dict[str, Array] = {key: _stack(v, nan_j if key in joints else None) for key, v in rec.items()}
+    for key in joints:
         record[key] = np.asarray(record[key], dtype=float)
     record.update(_record_only_columns(record, late, Rg_T, image_size))
     record = {key: record[key] for key in _RECORD_KEYS}

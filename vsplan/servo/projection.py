@@ -224,6 +224,17 @@ class ProjectionPlant:
         self._wMo = self._wMo @ check_rigid(oMo, "oMo")
         self._wP = np.ascontiguousarray(transform_points(self._wMo, self.model_points))
 
+    def compiled_inputs(self) -> tuple[Array, Array, Array] | None:
+        """What a compiled closed loop (:func:`vsplan.servo._kernels.tracking_frames`) needs to run this plant's
+        frames as :meth:`observe` and :meth:`apply_camera_twist` do: the marks ``wP`` (N, 3) m, the camera pose
+        ``wMc`` (4, 4) (the plant's own buffer, moved in place) and ``(fx, fy, u0, v0, blob_radius_px, w, h, dt)``
+        (8,); None with noise or position limits (drawn and clamped here only)."""
+        if self.noise_px > 0 or self.position_limits is not None:
+            return None
+        w, h = self.image_size
+        (fx, fy), (u0, v0) = self._fl, self._ppl
+        return self._wP, self._wMc, np.array([fx, fy, u0, v0, self.blob_radius_px, float(w), float(h), self.dt])
+
     # --- extras ---------------------------------------------------------------------------------------
 
     def true_depths(self) -> Array:
