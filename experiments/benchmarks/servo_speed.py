@@ -3,7 +3,11 @@ cost of the rendered PyBullet loop.
 
 What is timed first: ``controller.twist`` plus the loop's per-frame bookkeeping (errors, margins, pose
 errors, convergence/divergence checks, recording), i.e. :attr:`ServoResult.compute_time_s`, which excludes
-the plant (``observe`` / ``apply_camera_twist``). Target: <= 10 us per step (median; issue 9). Also printed:
+the plant (``observe`` / ``apply_camera_twist``). Target: <= 10 us per step (median; issue 9). The common frames
+of this loop run compiled (:mod:`vsplan.servo.compiled`): there a frame's compute time is its share of the compiled
+call, the plant's projection and integration included, and "plant" (the frame less the control steps) is the
+loop's Python around it; ``frame_readable{suffix}_us`` is the same run through the readable loop
+(``run_servo(..., compiled=False)``). Also printed:
 ``twist`` alone, the plant's cost, and the pseudo-inverse options. Twice: with the default settings
 (``servo.tracking_depth = "observer"``: the known planar target's depths measured in every image,
 :mod:`vsplan.control.model_depths`; ``control_step_median_us``) and with the paper's law (``"plan"``: ``L-hat``
@@ -55,7 +59,7 @@ def per_call_us(fn, n: int) -> float:
     return float(np.median(batches))
 
 
-def closed_loop(controller, case, settings: ServoSettings, repeats: int):
+def closed_loop(controller, case, settings: ServoSettings, repeats: int, compiled: bool = True):
     """The closed loop on the paper case ``repeats`` times with fresh ``controller()`` s.
 
     Returns
@@ -74,7 +78,7 @@ def closed_loop(controller, case, settings: ServoSettings, repeats: int):
         ctl = controller()
         plant = ProjectionPlant.from_case(case, dt=DT)
         t0 = time.perf_counter()
-        r = run_servo(plant, ctl, settings)
+        r = run_servo(plant, ctl, settings, compiled=compiled)
         wall = time.perf_counter() - t0
         times.append(r.compute_time_s)
         frame_us.append(wall / (r.frame + 1) * 1e6)
@@ -95,6 +99,9 @@ def control_step(controller, case, settings: ServoSettings, repeats: int, suffix
     )
     print(f"  whole frame (plant + control + record): {np.median(frame_us):.1f} us")
     print(f"  plant (ProjectionPlant observe + apply + call overhead): ~{np.median(plant_us):.1f} us per frame")
+    _, readable_us, _, _ = closed_loop(controller, case, settings, repeats, compiled=False)
+    print(f"  whole frame through the readable loop (compiled=False): {np.median(readable_us):.1f} us")
+    figures[f"frame_readable{suffix}_us"] = float(np.median(readable_us))
     figures.update(
         {
             f"control_step{suffix}_median_us": float(np.median(t)),

@@ -10,9 +10,13 @@ r"""Compiled (numba) per-frame kernels of the rendering-free plant (:class:`vspl
   :func:`vsplan.geometry.integrate_twist_rows` (the same operations in the same order: bit for bit,
   ``tests/test_servo_projection.py``).
 
-All are bit for bit the float arithmetic of the references (``tests/test_servo_projection.py``); the
-product ``cP = wRc^T (wP - wtc)``, which numpy hands to BLAS, stays numpy's. The cache is keyed on this file's
-source (:mod:`vsplan._numba`).
+* :func:`tracking_frames`: whole closed-loop frames of the plant and the tracking law in one call
+  (:mod:`vsplan.servo.compiled`; the law's :func:`vsplan.control._kernels.tracking_frame`).
+
+All are bit for bit the float arithmetic of the references (``tests/test_servo_projection.py``,
+``tests/test_servo_compiled.py``); the product ``cP = wRc^T (wP - wtc)``, which numpy hands to BLAS, goes to BLAS
+here too (numba's ``np.dot``). The cache is keyed on this file's and the tracking law's kernels' sources
+(:mod:`vsplan._numba`).
 
 This module imports numba (the plant imports it when it is built) and neither PyBullet nor MCAP.
 """
@@ -228,6 +232,17 @@ def warmup() -> float:
     integrate_twist(np.eye(4), np.zeros(6), 0.04)
     max_sq_dist(np.zeros((1, 2)), np.zeros((1, 2)))
     rotation_angles(np.eye(3).reshape(1, 3, 3), np.empty(1))
+    x = np.array([[-0.1, -0.1, 1.0], [0.1, -0.1, 1.0], [0.1, 0.1, 1.0], [-0.1, 0.1, 1.0]])
+    goal = 800.0 * x[:, :2] + 320.0
+    packed = _control_kernels.pack_frame_rows(x[:, :2].reshape(1, -1), np.zeros((1, 6, 8)), np.zeros((1, 6)),
+                                              x[:, :2].reshape(1, 4, 2))  # fmt: skip
+    cst = _control_kernels.pack_constants(np.full(2, 320.0), np.full(2, 1.0 / 800.0), x[:, :2], np.eye(3), 0.04, 0, 0)
+    pc = np.array([800.0, 800.0, 320.0, 240.0, 0.0, 640.0, 480.0, 0.04])
+    lc = np.array([0.5, 800.0, 5.0, 1.0, 0.0, 0.0, 0.0])
+    cc = np.array([1.0, 0.0, 1.0, 0.0, 0.0, 0.5, 0.0])
+    tracking_frames(0, 1, x, np.eye(4), pc, lc, goal, packed, np.ones(1), cst, cc, 0, np.zeros(6),
+                    np.zeros(1, np.bool_), np.zeros(3), np.empty((8, 6)), np.empty((1, 4, 2)), np.empty((1, 4, 4)),
+                    np.empty((1, 6)), np.empty(1), np.empty((1, 26)))  # fmt: skip
     return time.perf_counter() - t0
 
 
