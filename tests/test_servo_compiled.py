@@ -5,6 +5,8 @@ they only take over where the run qualifies (a noisy plant, a streamed run take 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -101,7 +103,37 @@ def test_only_qualifying_runs_are_compiled():
     assert compiled_frames(loop(ProjectionPlant.from_case(CASE, dt=sv.dt), on_frame=lambda *a: None)) is None
     windowed = ServoSettings.from_config(sv, CASE.s_goal, np.eye(4), noise_px=0.3, teach_frames=25)
     assert compiled_frames(loop(ProjectionPlant.from_case(CASE, dt=sv.dt), settings=windowed)) is None
-    kn = inputs.knowledge
-    planar = methods.plan("planned_planar", kn, CASE.s_init, CASE.s_goal, PlannerConfig())
-    ctl = methods.make_controller("planned_planar", methods.ControllerInputs(kn, CASE.s_goal, planar, sv))[0]
+    ctl = methods.make_controller("ibvs_current", inputs)[0]  # a regulator: every frame through the readable loop
     assert compiled_frames(_ServoLoop(ProjectionPlant.from_case(CASE, dt=sv.dt), ctl, settings, None)) is None
+
+
+def _rows(cfg, trials, monkeypatch, compiled: bool):
+    """The sweep's rows of ``trials`` (planned methods), the compiled frames on or off."""
+    import vsplan.servo.compiled as compiled_module
+    from vsplan.sweep.trial import run_trials
+
+    with monkeypatch.context() as m:
+        if not compiled:
+            m.setattr(compiled_module, "compiled_frames", lambda loop: None)
+        rows = run_trials(cfg, trials)
+    return [{k: v for k, v in r.items() if not k.endswith("time_s")} for r in rows]
+
+
+def test_sweep_rows_are_the_readable_loops(monkeypatch):
+    """broad_targets_20pct's first trials (K_hat and d*-hat 20 % off, so the depth observer learns; planned methods:
+    the measured model depths, the observer behind the plane-normal check, wrong normals replanned): every row equal
+    with the compiled frames on and off (each kernel mutation tried of the observer's state fails it)."""
+    from vsplan.sweep.sweep_config import load_sweep_config
+
+    cfg = load_sweep_config(
+        "configs/sweeps/broad_targets_20pct.toml", {"trials": 12, "methods": ["planned_known", "planned_planar"]}
+    )
+    trials = list(range(12))
+    fast = _rows(cfg, trials, monkeypatch, True)
+    readable = _rows(cfg, trials, monkeypatch, False)
+    assert len(fast) == len(readable) == 24
+    for a, b in zip(readable, fast, strict=True):
+        assert a.keys() == b.keys()
+        for key, v in a.items():
+            same = (v == b[key]) or (isinstance(v, float) and math.isnan(v) and math.isnan(b[key]))
+            assert same, (a["trial"], a["method"], key, v, b[key])

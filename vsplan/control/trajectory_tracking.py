@@ -56,8 +56,9 @@ class CompiledLaw(NamedTuple):
 
     ``packed`` (K_end + 1, 8 N2 + 6) the frames' rows, ``carry`` (K_end + 1,) the carry factors, ``cst`` (24,) the
     constants, ``cc`` (7,) the gains (``lambda, lambda_I`` tracking and final, ``lambda_I`` and the ratio of the
-    carry's rule, ``K_end``), ``mode`` the depth source, ``w_k`` (3,) and ``L_k`` (2N, 6) scratch, ``out_len``
-    the length of an output row (18 + 2N).
+    carry's rule, ``K_end``, the loop's frame of the law's frame 0), ``mode`` the depth source, ``w_k`` (3,) the
+    observer's plane (its own array) or scratch, ``L_k`` (2N, 6) scratch, ``out_len`` the length of an output row
+    (18 + 2N), ``P_obs`` (3, 3) the observer's covariance (its own array; unused without one).
     """
 
     packed: Array
@@ -68,6 +69,7 @@ class CompiledLaw(NamedTuple):
     w_k: Array
     L_k: Array
     out_len: int
+    P_obs: Array
 
 
 def integral_carry(ff: ArrayLike, min_fraction: float | None = None) -> Array:
@@ -777,27 +779,40 @@ class TrajectoryTrackingIBVS:
             self._x_prev, self._T_prev = x, None
         return used
 
-    def compiled_frames(self) -> CompiledLaw | None:
+    def compiled_frames(self, k_offset: int = 0) -> CompiledLaw | None:
         """What a compiled closed loop (:func:`vsplan.servo._kernels.tracking_frames`) needs to run this law's
-        unstamped frames as :meth:`twist` does, or None where those frames are not all compiled (the depth
-        observer, more than four marks with measured depths, measured depths gated by noise)."""
-        k = self._kernels
-        if self._step is None or self.observer is not None:
+        unstamped frames as :meth:`twist` does (the loop's frame ``k`` is the law's ``k - k_offset``), or None where
+        those frames are not all compiled (more than four marks with measured depths, measured depths gated by
+        noise, an observer whose arrays are read-only)."""
+        k, obs = self._kernels, self.observer
+        if self._step is None:
             return None
         if self._depth_mode == k.MODEL_DEPTHS and self.model_depths.noise_px != 0:  # type: ignore[union-attr]
             return None  # the gate on the measured depths (ModelPlaneDepths.determined) stays in Python
+        if obs is not None and not (obs.w.flags.writeable and obs.P.flags.writeable):
+            return None
         cc = np.array([self.lam, self.integral_gain, self.lam_final, self._gain_final, self.integral_gain,
-                       CARRY_MAX_INTEGRAL_RATIO, float(self.K_end)])  # fmt: skip
+                       CARRY_MAX_INTEGRAL_RATIO, float(self.K_end), float(k_offset)])  # fmt: skip
+        w, P = (self._w_k, np.eye(3)) if obs is None else (obs.w, obs.P)
         return CompiledLaw(self._packed, np.ascontiguousarray(self.integral_carry, dtype=float), self._cst, cc,
-                           self._depth_mode, self._w_k, self._L_k, self._out_len)  # fmt: skip
+                           self._depth_mode, w, self._L_k, self._out_len, P)  # fmt: skip
 
-    def compiled_state(self) -> tuple[Array, bool]:
-        """The integral ``xi`` (6,) (a copy) and whether the final phase's integral has restarted."""
-        return np.array(self._xi, dtype=float), bool(self._final)
+    def compiled_state(self) -> tuple[Array, bool, Array, Array, Array]:
+        """The state a compiled run of frames starts from and updates: the integral ``xi`` (6,) (a copy), whether
+        the final phase's integral has restarted, the observer's previous measurement ``x_prev`` (N, 2) and twist
+        ``T_prev`` (6,) (copies, zeros when unset) and whether each is set (2,)."""
+        n = self.n_points
+        have = np.array([self._x_prev is not None, self._T_prev is not None])
+        x_prev = np.zeros((n, 2)) if self._x_prev is None else np.array(self._x_prev, dtype=float).reshape(n, 2)
+        T_prev = np.zeros(6) if self._T_prev is None else np.array(self._T_prev, dtype=float)
+        return np.array(self._xi, dtype=float), bool(self._final), x_prev, T_prev, have
 
-    def set_compiled_state(self, xi: Array, final: bool) -> None:
-        """Take back the state a compiled run of frames left (:meth:`compiled_state`'s pair)."""
+    def set_compiled_state(self, xi: Array, final: bool, x_prev: Array, T_prev: Array, have: Array) -> None:
+        """Take back the state a compiled run of frames left (:meth:`compiled_state`'s tuple)."""
         self._xi, self._final = xi, final
+        if self.observer is not None:
+            self._x_prev = x_prev if have[0] else None
+            self._T_prev = T_prev if have[1] else None
 
     def compiled_info(self, k: int, out: Array) -> dict[str, Any]:
         """The ``info`` :meth:`twist` gives for an unstamped frame ``k`` from the law's output row ``out`` (18 + 2N,)

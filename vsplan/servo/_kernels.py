@@ -33,6 +33,8 @@ from vsplan.control import _kernels as _control_kernels
 
 _jit = _kernel_cache.kernel_jit
 _tracking_frame = _control_kernels.tracking_frame
+_observed_tracking_frame = _control_kernels.observed_tracking_frame
+_PLAN_DEPTHS, _PLANE_DEPTHS = _control_kernels.PLAN_DEPTHS, _control_kernels.PLANE_DEPTHS
 
 
 @_jit
@@ -144,10 +146,33 @@ def _camera_marks(wP: np.ndarray, M: np.ndarray, D: np.ndarray, R: np.ndarray, c
 
 
 @_jit
+def _observed_frame(p: np.ndarray, blk: np.ndarray, cst: np.ndarray, xi: np.ndarray, w: np.ndarray, P: np.ndarray,
+                    x_prev: np.ndarray, T_prev: np.ndarray, have: np.ndarray, x: np.ndarray, L: np.ndarray,
+                    out: np.ndarray, lam: float, gain: float, carry: float, tracking: bool, mode: int,
+                    w_keep: np.ndarray, P_keep: np.ndarray) -> bool:  # fmt: skip
+    """The tracking law's unstamped frame with the depth observer
+    (``TrajectoryTrackingIBVS._observed_frame``'s compiled branch): the observer corrected with the previous
+    measurement and twist when both are set, then the frame. False, with ``w``, ``P`` as they were (kept in
+    ``w_keep``, ``P_keep``), where the law's reference path takes over (a coordinate not finite, the compiled
+    update declined, the frame singular)."""
+    w_keep[:] = w
+    P_keep[:] = P
+    observe = have[0] and have[1]
+    used = _observed_tracking_frame(p, blk, cst, xi, w, P, x_prev, T_prev, x, L, out, lam, gain, carry, tracking,
+                                    mode, observe)  # fmt: skip
+    if used < 0:
+        w[:] = w_keep
+        P[:] = P_keep
+        return False
+    return True
+
+
+@_jit
 def tracking_frames(k0: int, k_stop: int, wP: np.ndarray, wMc: np.ndarray, pc: np.ndarray, lc: np.ndarray,
                     goal: np.ndarray, packed: np.ndarray, carry_k: np.ndarray, cst: np.ndarray, cc: np.ndarray,
-                    mode: int, xi: np.ndarray, final: np.ndarray, w_k: np.ndarray, L_k: np.ndarray, S: np.ndarray,
-                    M: np.ndarray, T: np.ndarray, E: np.ndarray, O: np.ndarray) -> int:  # fmt: skip
+                    mode: int, xi: np.ndarray, final: np.ndarray, w_k: np.ndarray, L_k: np.ndarray, P_obs: np.ndarray,
+                    x_prev: np.ndarray, T_prev: np.ndarray, have: np.ndarray, S: np.ndarray, M: np.ndarray,
+                    T: np.ndarray, E: np.ndarray, O: np.ndarray) -> int:  # fmt: skip
     r"""Closed-loop frames ``k0, k0 + 1, ...`` of the projection plant and the tracking law, compiled; returns the
     first frame not run (``k_stop`` at most): the frame that may end the run or leaves the common case.
 
@@ -156,8 +181,9 @@ def tracking_frames(k0: int, k_stop: int, wP: np.ndarray, wMc: np.ndarray, pc: n
 
     Per frame, what :func:`vsplan.servo.loop.run_servo` does with a noise-free
     :class:`~vsplan.servo.projection.ProjectionPlant` and an unstamped
-    :class:`~vsplan.control.trajectory_tracking.TrajectoryTrackingIBVS` (plan or measured model depths), with the
-    same functions (:func:`project_marks`, :func:`max_sq_dist`, :func:`vsplan.control._kernels.tracking_frame`,
+    :class:`~vsplan.control.trajectory_tracking.TrajectoryTrackingIBVS` (plan or measured model depths, or the
+    depth observer's plane), with the same functions (:func:`project_marks`, :func:`max_sq_dist`,
+    :func:`vsplan.control._kernels.tracking_frame` / :func:`~vsplan.control._kernels.observed_tracking_frame`,
     :func:`integrate_twist`, the camera points through BLAS as numpy): bit for bit. The frame is left to the loop,
     untouched, where a mark is lost, the error exceeds ``max_err`` or is NaN, the camera is near ``max_dist``, the
     reference has ended with the error within ``tol_px`` (convergence possible), ``k`` reaches the timeout, the
@@ -166,11 +192,14 @@ def tracking_frames(k0: int, k_stop: int, wP: np.ndarray, wMc: np.ndarray, pc: n
     ``pc`` (8,): ``fx, fy, u0, v0`` (px), the loss margin (px), the image ``w, h`` (px), ``dt`` (s); ``lc`` (7,):
     ``tol_px``, ``max_err`` (px), ``max_dist`` (m), the timeout frame, the target origin (3,) (m); ``goal`` (N, 2)
     px; ``packed``, ``cst``: the law's :func:`~vsplan.control._kernels.pack_frame_rows` (K_end + 1 rows) and
-    :func:`~vsplan.control._kernels.pack_constants`; ``carry_k`` (K_end + 1,) the carry factors; ``cc`` (7,):
-    ``lambda, lambda_I`` tracking, then final, ``lambda_I`` of the carry's rule, its ratio, ``K_end``. In place:
-    ``wMc`` (4, 4), the integral ``xi`` (6,), ``final`` (1,) (the final phase's integral restarted), the scratch
-    ``w_k`` (3,), ``L_k`` (2N, 6); per frame ``k`` the record ``S[k]`` (N, 2) px, ``M[k]`` (4, 4) the pose
-    measured at, ``T[k]`` (6,), ``E[k]`` the feature error (px), ``O[k]`` the law's output (18 + 2N,).
+    :func:`~vsplan.control._kernels.pack_constants`; ``carry_k`` (K_end + 1,) the carry factors; ``cc`` (8,):
+    ``lambda, lambda_I`` tracking, then final, ``lambda_I`` of the carry's rule, its ratio, ``K_end``, and the
+    frame the law's reference started at (its frame ``k - cc[7]``). In place: ``wMc`` (4, 4), the integral ``xi``
+    (6,), ``final`` (1,) (the final phase's integral restarted), ``w_k`` (3,) (the observer's plane, or scratch),
+    ``L_k`` (2N, 6) scratch; with the observer (``mode`` plane depths) its ``P_obs`` (3, 3), the previous
+    measurement ``x_prev`` (N, 2) and twist ``T_prev`` (6,) and ``have`` (2,) whether each is set; per frame ``k``
+    the record ``S[k]`` (N, 2) px, ``M[k]`` (4, 4) the pose measured at, ``T[k]`` (6,), ``E[k]`` the feature error
+    (px), ``O[k]`` the law's output (18 + 2N,).
     """
     n = wP.shape[0]
     n2 = 2 * n
@@ -179,7 +208,10 @@ def tracking_frames(k0: int, k_stop: int, wP: np.ndarray, wMc: np.ndarray, pc: n
     xz = np.zeros(6)
     fx, fy, u0, v0, r, w, h, dt = pc[0], pc[1], pc[2], pc[3], pc[4], pc[5], pc[6], pc[7]
     tol_px, max_err, max_dist, k_timeout = lc[0], lc[1], lc[2], int(lc[3])
-    k_end = int(cc[6])
+    k_end, k_off = int(cc[6]), int(cc[7])
+    observer = mode == _PLANE_DEPTHS
+    x = np.empty((n, 2))
+    w_keep, P_keep = np.empty(3), np.empty((3, 3))
     k = k0
     while k < k_stop and k < k_timeout:
         _camera_marks(wP, wMc, D, R, cP)
@@ -189,11 +221,12 @@ def tracking_frames(k0: int, k_stop: int, wP: np.ndarray, wMc: np.ndarray, pc: n
         dx, dy, dz = wMc[0, 3] - lc[4], wMc[1, 3] - lc[5], wMc[2, 3] - lc[6]
         if not err <= max_err or not math.sqrt(dx * dx + dy * dy + dz * dz) < max_dist * (1.0 - 1e-9):
             break
-        if k >= k_end and err <= tol_px:
+        kl = k - k_off  # the law's frame
+        if kl >= k_end and err <= tol_px:
             break
-        tracking = k <= k_end
-        kk = k if tracking else k_end
-        reset = not tracking and (k == k_end + 1 or not final[0])
+        tracking = kl <= k_end
+        kk = kl if tracking else k_end
+        reset = not tracking and (kl == k_end + 1 or not final[0])
         x_in = xz if reset else xi
         lam, gain = (cc[0], cc[1]) if tracking else (cc[2], cc[3])
         carry = carry_k[kk]
@@ -202,13 +235,25 @@ def tracking_frames(k0: int, k_stop: int, wP: np.ndarray, wMc: np.ndarray, pc: n
             ff = blk[7 * n2 : 7 * n2 + 6]
             if cc[4] * math.sqrt(np.dot(x_in, x_in)) > cc[5] * math.sqrt(np.dot(ff, ff)):
                 carry = 1.0
-        if _tracking_frame(p, blk, cst, x_in, w_k, L_k, out, lam, gain, carry, tracking, mode) < 0:
+        if observer:
+            if not _observed_frame(p, blk, cst, x_in, w_k, P_obs, x_prev, T_prev, have, x, L_k, out, lam, gain,
+                                   carry, tracking, _PLAN_DEPTHS if kl == 0 else mode, w_keep, P_keep):  # fmt: skip
+                break
+        elif _tracking_frame(p, blk, cst, x_in, w_k, L_k, out, lam, gain, carry, tracking, mode) < 0:
             break
-        total = 0.0
+        total, sq = 0.0, 0.0
         for i in range(6):
             total += out[i]
-        if not math.isfinite(total):
+            sq += out[i] * out[i]
+        if not (math.isfinite(total) and math.isfinite(sq)):
+            if observer:  # the frame goes to the loop: the observer as it was
+                w_k[:] = w_keep
+                P_obs[:] = P_keep
             break
+        if observer:  # the law's _observe then its frame: x_prev <- x, T_prev <- T (finite)
+            x_prev[:] = x
+            T_prev[:] = out[:6]
+            have[0] = have[1] = True
         if reset:
             final[0] = True
         S[k] = p
@@ -239,10 +284,12 @@ def warmup() -> float:
     cst = _control_kernels.pack_constants(np.full(2, 320.0), np.full(2, 1.0 / 800.0), x[:, :2], np.eye(3), 0.04, 0, 0)
     pc = np.array([800.0, 800.0, 320.0, 240.0, 0.0, 640.0, 480.0, 0.04])
     lc = np.array([0.5, 800.0, 5.0, 1.0, 0.0, 0.0, 0.0])
-    cc = np.array([1.0, 0.0, 1.0, 0.0, 0.0, 0.5, 0.0])
-    tracking_frames(0, 1, x, np.eye(4), pc, lc, goal, packed, np.ones(1), cst, cc, 0, np.zeros(6),
-                    np.zeros(1, np.bool_), np.zeros(3), np.empty((8, 6)), np.empty((1, 4, 2)), np.empty((1, 4, 4)),
-                    np.empty((1, 6)), np.empty(1), np.empty((1, 26)))  # fmt: skip
+    cc = np.array([1.0, 0.0, 1.0, 0.0, 0.0, 0.5, 0.0, 0.0])
+    for mode in (_PLAN_DEPTHS, _PLANE_DEPTHS):
+        tracking_frames(0, 1, x, np.eye(4), pc, lc, goal, packed, np.ones(1), cst, cc, mode, np.zeros(6),
+                        np.zeros(1, np.bool_), np.array([0.0, 0.0, 1.0]), np.empty((8, 6)), np.eye(3),
+                        np.zeros((4, 2)), np.zeros(6), np.zeros(2, np.bool_), np.empty((1, 4, 2)),
+                        np.empty((1, 4, 4)), np.empty((1, 6)), np.empty(1), np.empty((1, 26)))  # fmt: skip
     return time.perf_counter() - t0
 
 
