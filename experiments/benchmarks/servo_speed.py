@@ -46,6 +46,9 @@ from vsplan.servo.loop import ServoSettings, run_servo
 from vsplan.servo.projection import ProjectionPlant
 
 DT = ServoConfig().dt
+#: Runs per round on each side of the peer comparison: ViSP's batches (each a run from the initial pose, its mean
+#: time per iteration one sample, the median reported) and as many closed-loop runs of vsplan, the same statistic.
+PEER_BATCHES = 20
 
 
 def per_call_us(fn, n: int) -> float:
@@ -200,11 +203,11 @@ def peer_visp(controller, case, settings: ServoSettings, rounds: int, figures: d
     per_round: dict[str, list[float]] = {}
     for _ in range(rounds):
         for mode in MODES:
-            out = run_peer(binary, mode, case.gMo, case.gMi, case.model_points, iterations=150, batches=20,
-                           gain=gain, dt=DT)  # fmt: skip
+            out = run_peer(binary, mode, case.gMo, case.gMi, case.model_points, iterations=150,
+                           batches=PEER_BATCHES, gain=gain, dt=DT)  # fmt: skip
             per_round.setdefault(f"visp_{mode}_iteration_us", []).append(out["iteration_us"])
             per_round.setdefault(f"visp_{mode}_control_law_us", []).append(out["control_law_us"])
-        t, frame_us, _, _ = closed_loop(controller, case, settings, 5)
+        t, frame_us, _, _ = closed_loop(controller, case, settings, PEER_BATCHES)
         per_round.setdefault("vsplan_control_step_us", []).append(float(np.median(t)))
         per_round.setdefault("vsplan_frame_us", []).append(float(np.median(frame_us)))
     visp = np.asarray(per_round["visp_current_iteration_us"])
