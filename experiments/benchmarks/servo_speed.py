@@ -3,7 +3,11 @@ cost of the rendered PyBullet loop.
 
 What is timed first: ``controller.twist`` plus the loop's per-frame bookkeeping (errors, margins, pose
 errors, convergence/divergence checks, recording), i.e. :attr:`ServoResult.compute_time_s`, which excludes
-the plant (``observe`` / ``apply_camera_twist``). Target: <= 10 us per step (median; issue 9). Also printed:
+the plant (``observe`` / ``apply_camera_twist``). Target: <= 10 us per step (median; issue 9). The common frames
+of this loop run compiled (:mod:`vsplan.servo.compiled`): there a frame's compute time is its share of the compiled
+call, the plant's projection and integration included, and "plant" (the frame less the control steps) is the
+loop's Python around it; ``frame_readable{suffix}_us`` is the same run through the readable loop
+(``run_servo(..., compiled=False)``). Also printed:
 ``twist`` alone, the plant's cost, and the pseudo-inverse options. Twice: with the default settings
 (``servo.tracking_depth = "observer"``: the known planar target's depths measured in every image,
 :mod:`vsplan.control.model_depths`; ``control_step_median_us``) and with the paper's law (``"plan"``: ``L-hat``
@@ -42,6 +46,9 @@ from vsplan.servo.loop import ServoSettings, run_servo
 from vsplan.servo.projection import ProjectionPlant
 
 DT = ServoConfig().dt
+#: Runs per round on each side of the peer comparison: ViSP's batches (each a run from the initial pose, its mean
+#: time per iteration one sample, the median reported) and as many closed-loop runs of vsplan, the same statistic.
+PEER_BATCHES = 20
 
 
 def per_call_us(fn, n: int) -> float:
@@ -55,7 +62,7 @@ def per_call_us(fn, n: int) -> float:
     return float(np.median(batches))
 
 
-def closed_loop(controller, case, settings: ServoSettings, repeats: int):
+def closed_loop(controller, case, settings: ServoSettings, repeats: int, compiled: bool = True):
     """The closed loop on the paper case ``repeats`` times with fresh ``controller()`` s.
 
     Returns
@@ -74,7 +81,7 @@ def closed_loop(controller, case, settings: ServoSettings, repeats: int):
         ctl = controller()
         plant = ProjectionPlant.from_case(case, dt=DT)
         t0 = time.perf_counter()
-        r = run_servo(plant, ctl, settings)
+        r = run_servo(plant, ctl, settings, compiled=compiled)
         wall = time.perf_counter() - t0
         times.append(r.compute_time_s)
         frame_us.append(wall / (r.frame + 1) * 1e6)
@@ -95,6 +102,9 @@ def control_step(controller, case, settings: ServoSettings, repeats: int, suffix
     )
     print(f"  whole frame (plant + control + record): {np.median(frame_us):.1f} us")
     print(f"  plant (ProjectionPlant observe + apply + call overhead): ~{np.median(plant_us):.1f} us per frame")
+    _, readable_us, _, _ = closed_loop(controller, case, settings, repeats, compiled=False)
+    print(f"  whole frame through the readable loop (compiled=False): {np.median(readable_us):.1f} us")
+    figures[f"frame_readable{suffix}_us"] = float(np.median(readable_us))
     figures.update(
         {
             f"control_step{suffix}_median_us": float(np.median(t)),
@@ -193,11 +203,11 @@ def peer_visp(controller, case, settings: ServoSettings, rounds: int, figures: d
     per_round: dict[str, list[float]] = {}
     for _ in range(rounds):
         for mode in MODES:
-            out = run_peer(binary, mode, case.gMo, case.gMi, case.model_points, iterations=150, batches=20,
-                           gain=gain, dt=DT)  # fmt: skip
+            out = run_peer(binary, mode, case.gMo, case.gMi, case.model_points, iterations=150,
+                           batches=PEER_BATCHES, gain=gain, dt=DT)  # fmt: skip
             per_round.setdefault(f"visp_{mode}_iteration_us", []).append(out["iteration_us"])
             per_round.setdefault(f"visp_{mode}_control_law_us", []).append(out["control_law_us"])
-        t, frame_us, _, _ = closed_loop(controller, case, settings, 5)
+        t, frame_us, _, _ = closed_loop(controller, case, settings, PEER_BATCHES)
         per_round.setdefault("vsplan_control_step_us", []).append(float(np.median(t)))
         per_round.setdefault("vsplan_frame_us", []).append(float(np.median(frame_us)))
     visp = np.asarray(per_round["visp_current_iteration_us"])
