@@ -83,7 +83,7 @@ def _kernel_modules() -> list[str]:
 def test_the_planner_control_and_plant_kernels_are_the_kernel_modules():
     assert _kernel_modules() == [
         "vsplan.control._kernels", "vsplan.planning._joint_limit_kernels", "vsplan.planning._kernels",
-        "vsplan.planning._search_kernels", "vsplan.planning._so3_kernels", "vsplan.servo._kernels",
+        "vsplan.planning._occlusion_kernels", "vsplan.planning._search_kernels", "vsplan.planning._so3_kernels", "vsplan.servo._kernels",
     ]  # fmt: skip
 
 

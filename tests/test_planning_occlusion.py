@@ -126,3 +126,104 @@ def test_goal_hidden_is_a_named_error():
     p, depth, _ = model.features(np.zeros(6))
     with pytest.raises(OccludedGoalError, match="mark 0 is hidden by occluder 0"):
         check_goal_visible(pot, p, depth)
+
+
+# --- the compiled twin (vsplan.planning._occlusion_kernels) ------------------------------------------------------
+
+
+def _kernel_pairs(model, pot, ups):
+    """The compiled pairs at ``ups``: ``(D, NT, IE, qv, zv, ok)``."""
+    from vsplan.planning import _occlusion_kernels as occk
+
+    X, starts, clear, margin, _ = pot.kernel_data()
+    p, depth, R = model.features(ups)
+    n, o = len(p), len(starts) - 1
+    D, NT, IE = np.empty((n, o)), np.empty((n, o, 3)), np.empty((n, o, 2), dtype=np.int64)
+    qv, zv = np.empty((len(X), 2)), np.empty(len(X))
+    ok = occk.pair_distances(K[0, 0], K[1, 1], K[0, 2], K[1, 2], np.asarray(ups, dtype=float), R, p, depth, X,
+                             starts, clear + margin, qv, zv, D, NT, IE)  # fmt: skip
+    return D, NT, IE, qv, zv, ok
+
+
+@pytest.mark.parametrize("name", ["known", "planar"])
+def test_the_compiled_distances_force_and_step_rule_equal_the_reference(name):
+    """At 50 random poses near the box's silhouette: the signed distances (px), ``F_o`` and the step rule of the
+    compiled kernels are the reference's. Measured: distances within 6e-14 px, ``F_o`` within 2e-13 of its norm
+    (the same operations in another order); the step rule agrees on all 50 x 4 candidate steps."""
+    from vsplan.geometry import Lw_inverse
+    from vsplan.planning import _occlusion_kernels as occk
+
+    model, pot, tscale = setups()[name]
+    X, starts, clear, margin, gain = pot.kernel_data()
+    rng = np.random.default_rng(29)
+    agree = 0
+    for ups in sample_poses(model, pot, tscale, rng, 50):
+        p, depth, R = model.features(ups)
+        D, NT, IE, qv, zv, ok = _kernel_pairs(model, pot, ups)
+        assert ok
+        np.testing.assert_allclose(D, pot.distances(ups, p, depth), rtol=0, atol=1e-9)
+        J = model.jacobian(ups, p, depth, R)
+        F = np.empty(6)
+        occk.occlusion_force(K[0, 0], K[1, 1], K[0, 2], K[1, 2], R, Lw_inverse(ups[3:]), J, qv, zv, D, NT, IE, clear,
+                             margin, gain, F)  # fmt: skip
+        F_ref = pot.force(model, ups, p, depth, R)
+        assert np.linalg.norm(F_ref) > 0
+        np.testing.assert_allclose(F, F_ref, rtol=0, atol=1e-11 * np.linalg.norm(F_ref))
+        assert occk.min_distance(D) == pytest.approx(pot.min_distance(ups, p, depth), abs=1e-9)
+        for scale in (0.002, 0.01, 0.03, 0.1):
+            cand = ups + scale * rng.standard_normal(6) * np.r_[[1 / tscale] * 3, [1.0] * 3]
+            pn, dn, _ = model.features(cand)
+            if np.any(dn <= 0):
+                continue
+            Dn = _kernel_pairs(model, pot, cand)[0]
+            ref = pot.step_safe(ups, p, depth, pn, dn, cand, 0.5)
+            assert occk.step_safe(D, Dn, clear, margin, 0.5) == ref
+            agree += 1
+    assert agree >= 150
+
+
+PLATE = box_vertices((0.04, 0.04, 0.0), make_pose(np.eye(3), [-0.125, -0.0645, -0.2625]))  # fig5_occluder's
+
+
+def _fig5_paths(kind):
+    """The field's path dictionaries (reference, compiled) on the paper case with configs/paper/fig5_occluder's
+    plate."""
+    from vsplan.geometry import matrix_to_rotvec
+    from vsplan.planning.core import PlannerOptions, generate_path
+    from vsplan.planning.fast import generate_path_fast
+    from vsplan.planning.occlusion import occlusion_potential
+
+    gX = PLATE @ CASE.gMo[:3, :3].T + CASE.gMo[:3, 3]
+    if kind == "known":
+        gP = CASE.model_points @ CASE.gMo[:3, :3].T + CASE.gMo[:3, 3]
+        model, ups0 = KnownTargetModel(gP, K), np.r_[CASE.gMi[:3, 3], matrix_to_rotvec(CASE.gMi[:3, :3])]
+    else:
+        motion, _, _ = planar_motion_from_images(CASE.s_goal, CASE.s_init, K)
+        model = PlanarTargetModel(CASE.s_goal, motion.n_star, K, d_star=CASE.d_star)
+        ups0, gX = np.r_[motion.gtc_over_d, matrix_to_rotvec(motion.gRc)], gX / CASE.d_star
+    occ = occlusion_potential([gX], K, CASE.intrinsics.image_size[0])
+    args = (model, ups0, K, CASE.intrinsics.image_size, PlannerOptions())
+    return generate_path(*args, occlusion=occ), generate_path_fast(*args, occlusion=occ)
+
+
+@pytest.mark.parametrize("kind", ["known", "planar"])
+def test_the_compiled_field_with_an_occluder_plans_the_reference_path(kind):
+    """configs/paper/fig5_occluder's plate: the compiled path generator with ``F_o`` gives the reference's path.
+
+    Both paths graze the plate's margin, where the gap alternates by ~1-2 px from sample to sample (59 / 61 px,
+    measured); there the rounding of two orders of summation grows by ~10x per 10 samples until the paths part
+    (measured first difference > 1e-12 px: sample 409 known, 520 planar; > 1e-9 px: 480, 539; 2297 vs 2295 and
+    902 vs 902 samples). Both converge on the goal, and the samples before that agree to rounding, with their
+    recorded ``F_o`` and occlusion margins.
+    """
+    r, f = _fig5_paths(kind)
+    assert r["status"] == f["status"] == "converged"
+    assert abs(len(f["upsilon"]) - len(r["upsilon"])) <= 0.01 * len(r["upsilon"])
+    n = {"known": 400, "planar": 500}[kind]
+    np.testing.assert_allclose(f["features"][:n], r["features"][:n], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(f["upsilon"][:n], r["upsilon"][:n], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(f["occlusion_margin_px"][:n], r["occlusion_margin_px"][:n], rtol=0, atol=1e-9)
+    scale = float(np.abs(r["force_occlusion"]).max())
+    assert scale > 0
+    np.testing.assert_allclose(f["force_occlusion"][:n], r["force_occlusion"][:n], rtol=0, atol=1e-9 * scale)
+    np.testing.assert_allclose(f["features"][-1], r["features"][-1], rtol=0, atol=1e-9)

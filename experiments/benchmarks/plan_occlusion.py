@@ -1,10 +1,10 @@
 """Cost of the occlusion potential (vsplan.planning.occlusion): the paper case with fig5_occluder's plate.
 
-With occluders the planners run the reference path generator (the compiled kernel has no occlusion term), so
-this prints, for the known-target planner (sec. 2) and the planar one (sec. 3):
+Prints, for the known-target planner (sec. 2) and the planar one (sec. 3), the field alone (``strategy="field"``):
 
 * the plan without occluders, compiled (``implementation="fast"``) and reference;
-* the plan with the plate (reference path generator + ``F_o``): ms per plan, steps, us per step;
+* the plan with the plate (``+ F_o``), compiled and reference: ms per plan, steps, us per step, and the
+  compiled occluder plan's time over the compiled plain plan's (``{planner}_occluder_over_plain``, same run);
 * one evaluation of ``F_o`` (projection, convex hull, distances, Jacobians) in us;
 * the global planner (``global_plan_ms``, strategy ``"global"``: search + field refinement) and the field and
   ``"auto"`` on trial 9 of ``configs/sweeps/occluders.toml`` (the field stalls against the plate there).
@@ -60,19 +60,22 @@ def main() -> None:
     }  # fmt: skip
     with report(args.json) as figures:
         print(f"{'planner':8s} {'case':26s} {'ms/plan':>9s} {'steps':>6s} {'us/step':>8s}  status")
+        cases = (("no occluder, fast", {"implementation": "fast"}),
+                 ("no occluder, reference", {"implementation": "reference"}),
+                 ("plate, fast", {"occ": True, "implementation": "fast"}),
+                 ("plate, reference", {"occ": True, "implementation": "reference"}))  # fmt: skip
         for name, plan in planners.items():
             plan(implementation="fast")  # warm the compiled kernel
-            for case, kw in (("no occluder, fast", {"implementation": "fast"}),
-                             ("no occluder, reference", {"implementation": "reference"}),
-                             ("plate (reference + F_o)", {"occ": True})):  # fmt: skip
-                dt, res = _time(lambda kw=kw, plan=plan: plan(**dict(kw)), args.repeats)
+            for case, kw in cases:
+                dt, res = _time(lambda kw=kw, plan=plan: plan(strategy="field", **dict(kw)), args.repeats)
                 steps = len(res.upsilon)
                 print(f"{name:8s} {case:26s} {dt * 1e3:9.1f} {steps:6d} {dt / steps * 1e6:8.1f}  {res.status}")
-                key = case.split(",")[0].split(" (")[0].replace(" ", "_") + (
-                    "_" + kw["implementation"] if "implementation" in kw else ""
-                )
+                key = case.replace(",", "").replace(" ", "_")
                 figures[f"{name}_{key}_ms"] = dt * 1e3
                 figures[f"{name}_{key}_steps"] = steps
+            ratio = figures[f"{name}_plate_fast_ms"] / figures[f"{name}_no_occluder_fast_ms"]
+            figures[f"{name}_occluder_over_plain"] = ratio
+            print(f"{name:8s} occluder plan / plain plan (compiled): x{ratio:.2f}")
         gP = CASE.model_points @ CASE.gMo[:3, :3].T + CASE.gMo[:3, 3]
         model = KnownTargetModel(gP, K)
         pot = occlusion_potential([gX], K, SIZE[0], margin_px=200.0)

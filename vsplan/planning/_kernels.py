@@ -33,6 +33,7 @@ import numpy as np
 
 from vsplan import _numba as _kernel_cache
 from vsplan.planning import _joint_limit_kernels as jk
+from vsplan.planning import _occlusion_kernels as occk
 from vsplan.planning import _so3_kernels as so3
 from vsplan.planning import joint_limits as _joint_limits
 from vsplan.planning import kinds as _kinds
@@ -55,6 +56,9 @@ STEP_COLLAPSE = 3
 DEGENERATE = 4
 STALL = 5
 JOINT_LIMIT = 6
+#: No step keeps the marks off the occluders / a stall while the occlusion force acts (``PlanStatus.OCCLUDED``).
+OCCLUDED = 7
+OCCLUDED_STALL = 8
 
 _jit = _kernel_cache.kernel_jit
 
@@ -429,6 +433,14 @@ def generate_path(
     jns: float,
     Q: np.ndarray,
     FQ: np.ndarray,
+    occ: bool,
+    oX: np.ndarray,
+    ostarts: np.ndarray,
+    oclear: float,
+    omargin: float,
+    ogain: float,
+    FO: np.ndarray,
+    OM: np.ndarray,
     U: np.ndarray,
     P: np.ndarray,
     D: np.ndarray,
@@ -448,7 +460,11 @@ def generate_path(
     arguments are :meth:`~vsplan.planning.joint_limits.ArmPlanningModel.kernel_data`, ``Q[0]`` the initial
     joints) the joints are tracked into ``Q`` (M, n), the joint-limit force ``F_q`` (``FQ``, M x 6) joins
     ``F_a + F_r`` and a step must keep the joints inside their limits
-    (:func:`vsplan.planning.joint_limits.joint_step_safe`).
+    (:func:`vsplan.planning.joint_limits.joint_step_safe`). With ``occ`` (the occluders: ``oX``, ``ostarts``,
+    clearance, margin and gain of :meth:`~vsplan.planning.occlusion.OcclusionPotential.kernel_data`) the
+    occlusion force ``F_o`` (``FO``, M x 6) joins the sum, a step must keep the marks off the silhouettes
+    (:func:`vsplan.planning._occlusion_kernels.step_safe`) and ``OM`` (M,) records the smallest signed
+    distance (px) of a mark to a silhouette per sample.
 
     Returns
     -------
@@ -465,7 +481,17 @@ def generate_path(
     m_cur = np.empty(npts)
     Tq = np.empty((4, 4))  # the tip pose and mixed Jacobian at the current joints Q[cur], computed once a step
     Jq = np.empty((6, Q.shape[1]))
+    # The occluders' pairs at the current sample (c) and at the candidate (n): ``_occlusion_kernels``.
+    n_occ = ostarts.shape[0] - 1
+    reach = oclear + omargin
+    qv_c, zv_c = np.empty((oX.shape[0], 2)), np.empty(oX.shape[0])
+    qv_n, zv_n = np.empty((oX.shape[0], 2)), np.empty(oX.shape[0])
+    D_c, NT_c, IE_c = np.empty((npts, n_occ)), np.empty((npts, n_occ, 3)), np.empty((npts, n_occ, 2), np.int64)
+    D_n, NT_n, IE_n = np.empty((npts, n_occ)), np.empty((npts, n_occ, 3)), np.empty((npts, n_occ, 2), np.int64)
     features(kind, pts, nvec, fx, fy, u0, v0, U[0], P[0], D[0], RR[0])
+    if occ:
+        occk.pair_distances(fx, fy, u0, v0, U[0], RR[0], P[0], D[0], oX, ostarts, reach, qv_c, zv_c, D_c, NT_c, IE_c)
+        OM[0] = occk.min_distance(D_c)
     EPS[0] = 0.0
     DIST[0] = _norm6(U[0])
     ARC[0] = 0.0
@@ -508,6 +534,10 @@ def generate_path(
             FA[cur],
             FR[cur],
         )
+        fo_any = False
+        if occ:
+            fo_any = occk.occlusion_force(fx, fy, u0, v0, RR[cur], Li, J, qv_c, zv_c, D_c, NT_c, IE_c, oclear, omargin,
+                                        ogain, FO[cur])  # fmt: skip
         fq_any = False
         if jl:
             jk.chain_fk_jacobian(jO, jA, jrev, jtip, jbase, Q[cur], Tq, Jq)
@@ -517,6 +547,8 @@ def generate_path(
         d = DIST[cur]
         for i in range(6):
             F[i] = FA[cur, i] + FR[cur, i]
+            if occ:
+                F[i] += FO[cur, i]
             if jl:
                 F[i] += FQ[cur, i]
         nF = _norm6(F)
@@ -528,7 +560,8 @@ def generate_path(
         for i in range(6):
             direc[i] = F[i] / nF
         rate = image_rate(J, direc)
-        if (not fr_any) and (not fq_any) and rate * d <= step_px:
+        no_fr = (not fr_any) and (not fo_any) and (not fq_any)
+        if no_fr and rate * d <= step_px:
             # Final step straight onto the goal (Eq. (1) with eps = d).
             for i in range(6):
                 U[nxt, i] = 0.0
@@ -559,6 +592,10 @@ def generate_path(
                     Q[nxt],
                 )
                 ok = jk.joints_safe(Q[cur], Q[nxt], jlo, jhi, frac)
+            if occ and ok:
+                occk.pair_distances(fx, fy, u0, v0, U[nxt], RR[nxt], P[nxt], D[nxt], oX, ostarts, reach, qv_n, zv_n,
+                                  D_n, NT_n, IE_n)  # fmt: skip
+                ok = occk.step_safe(D_c, D_n, oclear, omargin, frac)
             if ok:
                 EPS[nxt] = d
                 DIST[nxt] = 0.0
@@ -568,21 +605,30 @@ def generate_path(
                     FR[nxt, i] = 0.0
                     if jl:
                         FQ[nxt, i] = 0.0
+                    if occ:
+                        FO[nxt, i] = 0.0
+                if occ:
+                    OM[nxt] = occk.min_distance(D_n)
                 steps += 1
                 status = CONVERGED
                 k_end = k
                 forces_done = True
                 break
         eps = step_px / rate if rate > 0 else d
-        if (not fr_any) and (not fq_any) and d < eps:
+        if no_fr and d < eps:
             eps = d
         collapse = False
         while True:
             path_step(ups, direc, eps, U[nxt])
             features(kind, pts, nvec, fx, fy, u0, v0, U[nxt], P[nxt], D[nxt], RR[nxt])
             image_ok = (not repulsion) or _safe(P[cur], m_cur, P[nxt], D[nxt], u0, v0, u_m, u_M, v_m, v_M, frac)
+            occ_ok = True
+            if occ and image_ok:
+                occk.pair_distances(fx, fy, u0, v0, U[nxt], RR[nxt], P[nxt], D[nxt], oX, ostarts, reach, qv_n, zv_n,
+                                    D_n, NT_n, IE_n)  # fmt: skip
+                occ_ok = occk.step_safe(D_c, D_n, oclear, omargin, frac)
             joints_ok = True
-            if jl and image_ok:  # (a step the image rule rejects is halved whatever the joints do)
+            if jl and image_ok and occ_ok:  # (a step the image rule rejects is halved whatever the joints do)
                 jk.track_from(
                     jO,
                     jA,
@@ -607,17 +653,24 @@ def generate_path(
                     Q[nxt],
                 )
                 joints_ok = jk.joints_safe(Q[cur], Q[nxt], jlo, jhi, frac)
-            if image_ok and joints_ok:
+            if image_ok and occ_ok and joints_ok:
                 break
             eps *= 0.5
             if not eps * rate >= min_step_px:  # NaN-safe: an infinite or undefined rate collapses too
                 collapse = True
                 break
         if collapse:
-            status = JOINT_LIMIT if (jl and image_ok) else STEP_COLLAPSE
+            status = STEP_COLLAPSE if not image_ok else (OCCLUDED if not occ_ok else JOINT_LIMIT)
             k_end = k
             forces_done = True
             break
+        if occ:  # the candidate's pairs become the current sample's
+            D_c[:, :] = D_n
+            NT_c[:, :, :] = NT_n
+            IE_c[:, :, :] = IE_n
+            qv_c[:, :] = qv_n
+            zv_c[:] = zv_n
+            OM[nxt] = occk.min_distance(D_c)
         EPS[nxt] = eps
         DIST[nxt] = _norm6(U[nxt])
         ARC[nxt] = ARC[cur] + eps
@@ -640,7 +693,7 @@ def generate_path(
                 if DIST[i] < wmin:
                     wmin = DIST[i]
             if prefix_min - wmin < stall_fraction * (ARC[steps - 1] - ARC[steps - 1 - W]):
-                status = STALL
+                status = OCCLUDED_STALL if fo_any else STALL
                 k_end = k
                 break
     if not forces_done:
@@ -673,11 +726,14 @@ def generate_path(
             FA[last],
             FR[last],
         )
+        if occ:
+            occk.occlusion_force(fx, fy, u0, v0, RR[last], Li, J, qv_c, zv_c, D_c, NT_c, IE_c, oclear, omargin, ogain,
+                                 FO[last])  # fmt: skip
         if jl:
             jk.force(jO, jA, jrev, jtip, jbase, jlo, jhi, jbeta, U[last], js, jeVc, Q[last], jgain, FQ[last])
     return status, k_end, steps
 
 
-# The compiled code inlines the joint-limit and rotation kernels and reads constants of ``kinds`` and
+# The compiled code inlines the joint-limit, occlusion and rotation kernels and reads constants of ``kinds`` and
 # ``joint_limits``: key its on-disk cache on all of their sources (:mod:`vsplan._numba`).
-_kernel_cache.key_cache_on_sources(sys.modules[__name__], [jk, so3, _joint_limits, _kinds])
+_kernel_cache.key_cache_on_sources(sys.modules[__name__], [jk, occk, so3, _joint_limits, _kinds])

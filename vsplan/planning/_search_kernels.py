@@ -4,10 +4,10 @@
 :meth:`vsplan.planning.global_search.Constraints.margins` (numpy, :class:`~vsplan.planning.occlusion.
 OcclusionPotential`): the planned image of the marks (:func:`vsplan.planning._kernels.features`, sec. 2 or
 Eq. 11), their smallest margin to the barrier's limits, the occluders' projected vertices and the smallest
-signed distance (px) of an active mark to a silhouette, minus the clearance. The silhouette is the convex hull
-of the projected vertices (monotone chain here, ``cv2.convexHull`` in the reference); the distance is the
-nearest edge's, negative inside. ``tests/test_global_search.py`` holds the two equal. This module imports
-numba, and neither PyBullet nor MCAP.
+signed distance (px) of an active mark to a silhouette, minus the clearance. The silhouette is the convex
+hull of the projected vertices (:func:`vsplan.planning._occlusion_kernels.hull`, ``cv2.convexHull`` in the
+reference); the distance is the nearest edge's, negative inside. ``tests/test_global_search.py`` holds the
+two equal. This module imports numba, and neither PyBullet nor MCAP.
 """
 
 from __future__ import annotations
@@ -18,45 +18,12 @@ import sys
 import numpy as np
 
 from vsplan import _numba as _kernel_cache
-from vsplan.planning import _kernels, occlusion
+from vsplan.planning import _kernels, _occlusion_kernels, occlusion
 from vsplan.planning._kernels import features
+from vsplan.planning._occlusion_kernels import hull as _hull
 
 _jit = _kernel_cache.kernel_jit
 Z_NEAR = occlusion.Z_NEAR
-
-
-@_jit
-def _hull(q: np.ndarray, n: int, idx: np.ndarray) -> int:
-    """Convex hull (counter-clockwise in (u, v), Andrew's monotone chain) of ``q[:n]``; its size, indices in
-    ``idx``."""
-    order = np.arange(n)
-    for i in range(1, n):  # insertion sort by (u, v): n <= 8 vertices
-        c = order[i]
-        k = i - 1
-        while k >= 0 and (q[order[k], 0] > q[c, 0] or (q[order[k], 0] == q[c, 0] and q[order[k], 1] > q[c, 1])):
-            order[k + 1] = order[k]
-            k -= 1
-        order[k + 1] = c
-    h = np.empty(2 * n, dtype=np.int64)
-    k = 0
-    for s in range(2):
-        start = k
-        for ii in range(n):
-            i = order[ii] if s == 0 else order[n - 1 - ii]
-            while k >= start + 2:
-                a = h[k - 2]
-                b = h[k - 1]
-                cross = (q[b, 0] - q[a, 0]) * (q[i, 1] - q[a, 1]) - (q[b, 1] - q[a, 1]) * (q[i, 0] - q[a, 0])
-                if cross > 0:
-                    break
-                k -= 1
-            h[k] = i
-            k += 1
-        k -= 1
-    m = max(k, 1)
-    for i in range(m):
-        idx[i] = h[i]
-    return m
 
 
 @_jit
@@ -215,4 +182,4 @@ def _valid(
 
 # The compiled code inlines the path generator's features (and what they inline) and reads Z_NEAR: key its
 # on-disk cache on those sources (:mod:`vsplan._numba`).
-_kernel_cache.key_cache_on_sources(sys.modules[__name__], [_kernels, occlusion])
+_kernel_cache.key_cache_on_sources(sys.modules[__name__], [_kernels, _occlusion_kernels, occlusion])

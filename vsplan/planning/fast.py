@@ -33,7 +33,7 @@ from vsplan.planning.core import (
     iteration_budget,
 )
 from vsplan.planning.joint_limits import ArmPlanningModel
-from vsplan.planning.occlusion import OcclusionPotential
+from vsplan.planning.occlusion import OcclusionPotential, check_goal_visible
 from vsplan.planning.potentials import ImageLimits, influence_distances
 from vsplan.planning.result import PlanStatus
 
@@ -103,9 +103,18 @@ def warmup() -> float:
         0.05,
         FAR_DIAGONALS,
         *_joint_args(None, m),
+        *_occlusion_args(None, m),
         *out,
     )
     return time.perf_counter() - t0
+
+
+def _occlusion_args(occlusion: OcclusionPotential | None, rows: int) -> tuple:
+    """The kernel's occlusion arguments (``occ, oX, ostarts, oclear, omargin, ogain, FO, OM``): the occluders'
+    (:meth:`~vsplan.planning.occlusion.OcclusionPotential.kernel_data`), or empty ones (``occ = False``)."""
+    if occlusion is None:
+        return False, np.zeros((0, 3)), np.zeros(1, dtype=np.int64), 0.0, 1.0, 0.0, np.zeros((1, 6)), np.zeros(1)
+    return (True, *occlusion.kernel_data(), np.zeros((rows, 6)), np.empty(rows))
 
 
 def _joint_args(joints: ArmPlanningModel | None, rows: int) -> tuple:
@@ -153,9 +162,11 @@ def generate_path_fast(
     image_size: tuple[int, int],
     opts: PlannerOptions,
     joints: ArmPlanningModel | None = None,
+    occlusion: OcclusionPotential | None = None,
 ) -> dict:
     """Compiled :func:`vsplan.planning.core.generate_path`: Eq. (1) with ``F = F_a + F_r`` (Eq. 2, 3)
-    (``+ F_q`` with ``joints``, the T-RA 2002 joint-limit force).
+    (``+ F_o`` with ``occlusion``, :mod:`vsplan.planning.occlusion`; ``+ F_q`` with ``joints``, the T-RA 2002
+    joint-limit force).
 
     Parameters
     ----------
@@ -167,6 +178,10 @@ def generate_path_fast(
     K : ndarray, shape (3, 3)
     image_size : (int, int)
     opts : PlannerOptions
+    joints : ArmPlanningModel, optional
+    occlusion : OcclusionPotential, optional
+        Its desired and initial marks are checked as the reference does (:class:`~vsplan.planning.occlusion.
+        OccludedGoalError`).
 
     Returns
     -------
@@ -178,6 +193,12 @@ def generate_path_fast(
     ups0 = np.asarray(upsilon_init, dtype=float).reshape(6)
     lim = ImageLimits.from_intrinsics(K, image_size, opts.alpha, border_clearance(model, ups0, K, image_size, opts))
     kind, pts, nvec, d_star = _model_data(model, K)
+    if occlusion is not None and len(occlusion):
+        check_goal_visible(occlusion, *model.features(np.zeros(6))[:2])
+        check_goal_visible(occlusion, *model.features(ups0)[:2], name="initial", required_px=occlusion.clearance_px,
+                           upsilon=ups0)  # fmt: skip
+    else:
+        occlusion = None
     kn = kernels()
     fx, fy, u0, v0 = float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
     p_goal = model.features(np.zeros(6))[0]
@@ -189,6 +210,7 @@ def generate_path_fast(
     out = _allocate(rows, pts.shape[0])
     out[0][0] = ups0
     jargs = _joint_args(joints, rows)
+    oargs = _occlusion_args(occlusion, rows)
     code, k, steps = kn.generate_path(
         kind,
         pts,
@@ -215,14 +237,17 @@ def generate_path_fast(
         float(opts.stall_fraction),
         FAR_DIAGONALS,
         *jargs,
+        *oargs,
         *out,
     )
     U, P, D, RR, FA, FR, EPS, DIST, _ = (x[:steps].copy() for x in out)
-    status, message = _status_message(code, k, DIST, opts, budget)
+    status, message = _status_message(code, k, DIST, opts, budget, float(oargs[-1][min(steps, len(oargs[-1])) - 1]))
     out_joints = {}
+    if occlusion is not None:
+        out_joints = {"force_occlusion": oargs[-2][:steps].copy(), "occlusion_margin_px": oargs[-1][:steps].copy()}
     if joints is not None:
         Q = jargs[-2][:steps].copy()
-        out_joints = {
+        out_joints |= {
             "joints": Q,
             "joint_margin": joints.potential.margins(Q).min(axis=1),
             "force_joint_limit": jargs[-1][:steps].copy(),
@@ -243,8 +268,10 @@ def generate_path_fast(
     }
 
 
-def _status_message(code: int, k: int, dist: Array, opts: PlannerOptions, budget: int) -> tuple[PlanStatus, str]:
-    """The reference's status and message for a kernel status code."""
+def _status_message(code: int, k: int, dist: Array, opts: PlannerOptions, budget: int,
+                    gap: float) -> tuple[PlanStatus, str]:  # fmt: skip
+    """The reference's status and message for a kernel status code (``gap``: the last sample's smallest mark
+    distance to a silhouette, px)."""
     kn = kernels()
     if code == kn.CONVERGED:
         return PlanStatus.CONVERGED, f"goal reached in {k + 1} steps"
@@ -260,11 +287,17 @@ def _status_message(code: int, k: int, dist: Array, opts: PlannerOptions, budget
         )
     if code == kn.DEGENERATE:
         return PlanStatus.DEGENERATE, f"a point went behind the camera at step {k + 1}"
-    if code == kn.STALL:
-        W = opts.stall_window
-        return PlanStatus.LOCAL_MINIMUM, (
-            f"no progress over the last {W} steps at step {k + 1}: ||Upsilon|| = {dist[-1]:.4f}, best {dist.min():.4f}"
+    if code == kn.OCCLUDED:
+        return PlanStatus.OCCLUDED, (
+            f"no step moving a point more than {opts.min_step_px:g} px keeps the marks off the occluders at step {k}"
         )
+    if code in (kn.STALL, kn.OCCLUDED_STALL):
+        W = opts.stall_window
+        msg = f"no progress over the last {W} steps at step {k + 1}: ||Upsilon|| = {dist[-1]:.4f}"
+        msg += f", best {dist.min():.4f}"
+        if code == kn.STALL:
+            return PlanStatus.LOCAL_MINIMUM, msg
+        return PlanStatus.OCCLUDED, f"{msg}; stalled against an occluder (a mark {gap:.1f} px from it)"
     return PlanStatus.ITERATION_CAP, f"no convergence within {budget} steps"
 
 
@@ -280,11 +313,10 @@ def run_path_generator(
 ) -> dict:
     """:func:`generate_path_fast` (``"fast"``) or the reference :func:`~vsplan.planning.core.generate_path`.
 
-    With occluders (``occlusion``, :mod:`vsplan.planning.occlusion`) the reference runs whatever
-    ``implementation`` says: the compiled kernel has no occlusion term (cost: ``experiments/benchmarks/
-    plan_occlusion.py``). The joint-limit term (``joints``) is in both.
+    Both carry the occlusion term (``occlusion``, :mod:`vsplan.planning.occlusion`) and the joint-limit term
+    (``joints``).
     """
     check_implementation(implementation)
-    if implementation == "reference" or (occlusion is not None and len(occlusion)):
+    if implementation == "reference":
         return generate_path(model, upsilon_init, K, image_size, opts, occlusion=occlusion, joints=joints)
-    return generate_path_fast(model, upsilon_init, K, image_size, opts, joints)
+    return generate_path_fast(model, upsilon_init, K, image_size, opts, joints, occlusion)

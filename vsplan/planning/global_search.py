@@ -265,9 +265,8 @@ def _kernel_args(model: ImageModel, K: Array, lim: ImageLimits, occlusion: Occlu
             lim.v_m, lim.v_M)  # fmt: skip
     if occlusion is None:
         return _search_kernels, head, np.zeros((0, 3)), np.zeros(1, dtype=np.int64), 0.0
-    Xs = [np.asarray(X, dtype=float) for X in occlusion._X]
-    starts = np.concatenate(([0], np.cumsum([len(X) for X in Xs]))).astype(np.int64)
-    return _search_kernels, head, np.ascontiguousarray(np.concatenate(Xs)), starts, float(occlusion.clearance_px)
+    X, starts, clearance, _, _ = occlusion.kernel_data()
+    return _search_kernels, head, X, starts, clearance
 
 
 def _motion(a: State, b: State, res: float, res_v: float) -> float:

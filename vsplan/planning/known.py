@@ -162,7 +162,7 @@ def plan_known_target(
         :func:`~vsplan.planning.core.generate_path`: the same path (to rounding).
     occluders : list of array_like, each (V, 3), optional
         Convex occluders' vertices in the **target frame** (m) (the goal frame's follow from ``gMo``): the
-        occlusion potential (:mod:`vsplan.planning.occlusion`; the reference path generator runs then).
+        occlusion potential (:mod:`vsplan.planning.occlusion`, in both implementations).
     occlusion_margin_px, occlusion_gain, occlusion_clearance_px : float or None
         ``m`` (px), ``b_o``, ``c`` (px) of the occlusion potential (None: :mod:`~vsplan.planning.occlusion`'s defaults).
     joints : JointLimitSettings, optional

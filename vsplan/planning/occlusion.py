@@ -288,6 +288,14 @@ class OcclusionPotential:
     def __len__(self) -> int:
         return len(self._X)
 
+    def kernel_data(self) -> tuple[Array, Array, float, float, float]:
+        """``(X, starts, clearance, margin, gain)`` for the compiled kernels
+        (:mod:`vsplan.planning._occlusion_kernels`): every vertex stacked (V, 3), occluder ``o`` being rows
+        ``starts[o]:starts[o + 1]`` (int64, (O + 1,))."""
+        X = np.ascontiguousarray(np.concatenate(self._X)) if self._X else np.zeros((0, 3))
+        starts = np.concatenate(([0], np.cumsum([len(x) for x in self._X]))).astype(np.int64)
+        return X, starts, float(self.clearance_px), float(self.margin_px), float(self.gain)
+
     # -- geometry -------------------------------------------------------------------------------------------
     def project(self, upsilon: Array) -> list[tuple[Array, Array]]:
         """Each occluder's projected vertices ``q_v`` (V, 2) px and depths ``Z_v`` (V,) at ``Upsilon``."""

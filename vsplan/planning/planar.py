@@ -128,7 +128,7 @@ def plan_planar_target(
     occluders : list of array_like, each (V, 3), optional
         Vertices of convex occluders in the **goal camera frame** (m). They are scaled like the translation,
         ``gX / d*`` with the ``d_star`` estimate, so the planner works in ``t / d*`` only
-        (:mod:`vsplan.planning.occlusion`; the reference path generator runs then).
+        (:mod:`vsplan.planning.occlusion`, in both implementations).
     occlusion_margin_px, occlusion_gain, occlusion_clearance_px : float or None
         Margin ``m`` (px), gain ``b_o`` and clearance ``c`` (px) of the occlusion potential; None: their
         defaults for the image width (:func:`~vsplan.planning.occlusion.default_margin`, ``default_clearance``).
