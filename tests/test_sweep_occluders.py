@@ -82,3 +82,36 @@ def test_trial_rows_count_the_occluders_and_the_planner_avoids_them():
     off = run_trial(small(avoidance=False), 1)
     assert off[0]["outcome"] == "feature_lost", off[0]["message"]
     assert off[0]["message"].startswith("mark 2 hidden by occluder 0"), off[0]["message"]
+
+
+def test_a_plate_near_the_camera_plane_is_sampled_finely_and_its_mark_kept():
+    """Trial 99, planar target: the plate comes within 16 mm of the camera plane (0.04 d*) and its silhouette
+    sweeps ~40-300 px per plan sample while the marks move 2.5 px. Without the subdivision the planned run lost
+    mark 2 behind it (measured: 29.3 px behind the silhouette, frame 2161, though every plan sample kept >= 44 px;
+    tracking error 2.4 px there). The plan near the silhouette now holds every vertex to the search's vertex
+    resolution (5 px: max(step_px 2.5, occlusion_margin_px 10 / 2)) and every inserted sample off the plate;
+    the run converges (measured: 12651 plan samples instead of 2966)."""
+    from vsplan.methods import get_method
+    from vsplan.planning.occlusion import OcclusionPotential
+    from vsplan.planning.planar import PlanarTargetModel
+    from vsplan.planning.strategy import _vertex_images
+    from vsplan.sweep.backends import knowledge
+    from vsplan.sweep.occluders import trial_occluders, with_occluders
+
+    cfg = small(methods=["planned_planar"])
+    sc = draw_scenario(cfg, 99)
+    kn = with_occluders(knowledge(sc, cfg), sc, trial_occluders(cfg, sc))
+    plan = get_method("planned_planar").plan(kn, sc.s_init, sc.s_goal, cfg.plan)
+    assert plan.converged, plan.message
+    pot = OcclusionPotential([np.asarray(x) / kn.d_star_hat for x in kn.occluders_goal], kn.K_hat, margin_px=40.0,
+                             clearance_px=24.0)  # fmt: skip
+    model = PlanarTargetModel(sc.s_goal, plan.n_star, kn.K_hat, kn.d_star_hat)
+    gaps = np.array([pot.min_distance(u, *model.features(u)[:2]) for u in plan.upsilon])
+    q = _vertex_images(pot, plan.upsilon, np.array([model.features(u)[2] for u in plan.upsilon]))
+    dv = np.nanmax(np.sqrt(np.sum((q[1:] - q[:-1]) ** 2, axis=2)), axis=1)
+    near = np.minimum(gaps[:-1], gaps[1:]) - dv < 64.0
+    # Equal parts in Upsilon move a vertex by equal parts to first order only: measured max 5.16 px.
+    assert near.sum() > 1000 and dv[near].max() <= 1.1 * 5.0
+    assert gaps.min() > 24.0
+    rows = run_trial(cfg, 99)
+    assert rows[0]["outcome"] == "converged", rows[0]["message"]
