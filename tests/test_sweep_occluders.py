@@ -115,3 +115,33 @@ def test_a_plate_near_the_camera_plane_is_sampled_finely_and_its_mark_kept():
     assert gaps.min() > 24.0
     rows = run_trial(cfg, 99)
     assert rows[0]["outcome"] == "converged", rows[0]["message"]
+
+
+def test_an_online_replan_plans_around_the_same_occluders():
+    """``servo.replan_px``: a replan (methods._tracking's replan_from) keeps the scene's occluders and the
+    planner's occlusion settings. Trial 9, known target: the field alone stalls against the plate and the plan
+    goes around it (the global planner); replanned from the initial image it is that plan again, while a plan
+    that ignores the plate runs a mark behind it."""
+    from vsplan.config import ServoConfig
+    from vsplan.methods import ControllerInputs, get_method, make_controller
+    from vsplan.planning import plan_known_target
+    from vsplan.planning.occlusion import occlusion_margins
+    from vsplan.sweep.backends import knowledge
+    from vsplan.sweep.occluders import trial_occluders, with_occluders
+
+    cfg = small()
+    sc = draw_scenario(cfg, 9)
+    kn = with_occluders(knowledge(sc, cfg), sc, trial_occluders(cfg, sc))
+    plan = get_method("planned_known").plan(kn, sc.s_init, sc.s_goal, cfg.plan)
+    assert plan.converged and "global planner" in plan.message, plan.message
+    ctl, _ = make_controller("planned_known", ControllerInputs(kn, sc.s_goal, plan, ServoConfig(replan_px=5.0),
+                                                               planner=cfg.plan))  # fmt: skip
+    again = ctl.planner(np.array(sc.s_init, dtype=float))
+    assert again.converged and again.message == plan.message
+    np.testing.assert_array_equal(again.upsilon, plan.upsilon)
+    gP = transform_points(sc.gMo, sc.model_points)
+    blind = plan_known_target(sc.model_points, sc.s_init, sc.s_goal, kn.K_hat, kn.image_size,
+                              **cfg.plan.options(kn.image_size[0]))  # fmt: skip
+    gX = [transform_points(sc.gMo, X) for X in kn.occluders]
+    assert occlusion_margins(blind.gMk, kn.K_hat, gP, gX).min() < 0
+    assert occlusion_margins(again.gMk, kn.K_hat, gP, gX).min() > 24.0

@@ -38,7 +38,7 @@ The name then works in a sweep's ``methods = [...]``. This module imports neithe
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib.metadata import entry_points
 from typing import Literal
 
@@ -120,6 +120,9 @@ class ControllerInputs:
     noise_px : float
         The measured features' pixel noise (px, standard deviation per coordinate), as measured while the
         desired image was taught (:class:`vsplan.teach.TaughtView`); 0 for exact measurements.
+    planner : PlannerConfig
+        The planner's settings the plan was made with (``[plan]``): an online replan
+        (``servo.replan_px``) plans around the same occluders with the same occlusion potential and strategy.
     """
 
     knowledge: Knowledge
@@ -128,6 +131,7 @@ class ControllerInputs:
     servo: ServoConfig
     current_depth: Callable[[], ArrayLike] | None = None
     noise_px: float = 0.0
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
 
 
 PlanFunction = Callable[[Knowledge, Array, Array, PlannerConfig], PlanResult]
@@ -251,12 +255,17 @@ def _tracking(x: ControllerInputs) -> Controller:
         )  # fmt: skip
 
     def replan_from(s_now: Array, n_prior: ArrayLike | None = None) -> PlanResult:
-        """A plan from the current image; a planar one with the decomposition prior ``n_prior`` if given."""
-        opts = dict(plan0.options)
+        """A plan from the current image around the scene's occluders (as the first plan); a planar one with the
+        decomposition prior ``n_prior`` if given."""
+        # The first plan's options, with the configured iteration cap (None: derived from the replan's problem)
+        # instead of the budget the first plan used.
+        opts = {**plan0.options, "max_iterations": x.planner.max_iterations, **_strategy(x.planner, kn)}
         if plan0.method == "known_target":
-            return plan_known_target(kn.model_points, s_now, s_goal, kn.K_hat, kn.image_size, **opts)
+            return plan_known_target(kn.model_points, s_now, s_goal, kn.K_hat, kn.image_size,
+                                     **_occlusion(x.planner, kn, kn.occluders), **opts)  # fmt: skip
         extra = {} if n_prior is None else {"n_prior": np.asarray(n_prior, dtype=float)}
-        return plan_planar_target(s_now, s_goal, kn.K_hat, kn.image_size, kn.d_star_hat, **extra, **opts)
+        return plan_planar_target(s_now, s_goal, kn.K_hat, kn.image_size, kn.d_star_hat, **extra,
+                                  **_occlusion(x.planner, kn, kn.occluders_goal), **opts)  # fmt: skip
 
     def controller(plan: PlanResult, n_prior: ArrayLike | None = None) -> Controller:
         first = build(plan)

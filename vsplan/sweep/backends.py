@@ -197,6 +197,7 @@ class ProjectionBackend:
             sv,
             current_depth=plant.true_depths,  # type: ignore[attr-defined]
             noise_px=self._taught_noise(),
+            planner=self.cfg.plan,
         )
         ctl, gain = make_controller(method, inputs)
         settings = ServoSettings.from_config(sv, s_goal, np.eye(4), **self._noise_rule(s_goal))
