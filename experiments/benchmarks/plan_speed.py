@@ -8,25 +8,33 @@ target, sec. 3) with the library defaults (smooth barrier, alpha 50 px, 1 px ste
   ``implementation="reference"``;
 * the Eq. (1) loop alone (``core.generate_path`` vs ``fast.generate_path_fast``);
 * cold-process costs, each in a fresh interpreter: the first fast plan with an empty numba cache (JIT
-  compile), the first fast plan with the cache filled (numba import + cache load), the first reference plan.
+  compile), the first fast plan with the cache filled (numba import + cache load), the first reference plan;
+* an A/B against a baseline commit (``--baseline``, default :data:`BASELINE`, the issue's reference): its
+  ``vsplan`` is exported (``git archive``) into a temporary directory, and this tree's and the baseline's warm
+  fast plans are timed in fresh interpreters, alternately, ``--ab-rounds`` times; the fastest plan of each side
+  over all rounds (the least disturbed on a shared machine) gives ``ab_{planner}_speedup`` (baseline / this).
 
-It prints and never asserts on timings. Runs in about 15 s on one core::
+It prints and never asserts on timings. Runs in about 1-2 min on one core (the baseline compiles its kernel
+once)::
 
-    .venv/bin/python experiments/benchmarks/plan_speed.py [--repeats 30] [--no-cold]
+    .venv/bin/python experiments/benchmarks/plan_speed.py [--repeats 30] [--no-cold] [--baseline REV] [--json]
 """
 
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import os
 import platform
 import statistics
 import subprocess
 import sys
+import tarfile
 import tempfile
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 
@@ -58,6 +66,75 @@ plan()
 t3 = time.perf_counter()
 print(json.dumps({"import_s": t1 - t0, "first_s": t2 - t1, "second_s": t3 - t2}))
 """
+
+#: The commit the plan-speed target of issue 22 is measured against (main before the kernel's rework).
+BASELINE = "11f8a20"
+
+# Run in a fresh interpreter with a given vsplan on sys.path: the warm fast plans of the paper case, fastest and
+# median per planner (s). Prints one JSON line.
+AB_SNIPPET = """
+import json, statistics, sys, time
+sys.path.insert(0, sys.argv[1])
+from vsplan.cases import paper_case
+from vsplan.planning import plan_known_target, plan_planar_target
+c = paper_case()
+K, size = c.intrinsics.K, c.intrinsics.image_size
+plans = {"known": lambda: plan_known_target(c.model_points, c.s_init, c.s_goal, K, size),
+         "planar": lambda: plan_planar_target(c.s_init, c.s_goal, K, size, c.d_star)}
+import vsplan
+out = {"vsplan": vsplan.__file__}
+for name, plan in plans.items():
+    plan()
+    ts = []
+    for _ in range(int(sys.argv[2])):
+        t0 = time.perf_counter()
+        plan()
+        ts.append(time.perf_counter() - t0)
+    out[name] = [min(ts), statistics.median(ts)]
+print(json.dumps(out))
+"""
+
+
+def export_tree(rev: str, dest: Path) -> Path:
+    """``vsplan/`` of commit ``rev`` exported into ``dest`` (``git archive``); returns ``dest``."""
+    root = Path(__file__).resolve().parents[2]
+    data = subprocess.run(["git", "-C", str(root), "archive", rev, "vsplan"], capture_output=True, check=True).stdout
+    with tarfile.open(fileobj=io.BytesIO(data)) as tar:
+        tar.extractall(dest, filter="data")
+    return dest
+
+
+def ab_run(src: Path, repeats: int) -> dict:
+    """:data:`AB_SNIPPET` in a fresh interpreter on the ``vsplan`` under ``src``: ``{"vsplan": its file, name: [min,
+    median] s}``."""
+    out = subprocess.run([sys.executable, "-c", AB_SNIPPET, str(src), str(repeats)], capture_output=True, text=True,
+                         check=True, cwd=str(src))  # fmt: skip
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def ab_compare(args: argparse.Namespace, figures: dict) -> None:
+    """The A/B of this tree's fast plans against ``args.baseline``'s (module docstring)."""
+    here = Path(__file__).resolve().parents[2]
+    with tempfile.TemporaryDirectory(prefix="vsplan-baseline-") as tmp:
+        base = export_tree(args.baseline, Path(tmp))
+        ab_run(base, 1)  # compiles the baseline's kernels once (cached under tmp)
+        best: dict[str, dict[str, list[float]]] = {"this": {}, "base": {}}
+        for _ in range(args.ab_rounds):
+            for side, src in (("this", here), ("base", base)):
+                run = ab_run(src, args.repeats)
+                if not run.pop("vsplan").startswith(str(src)):
+                    raise RuntimeError(f"the A/B imported another vsplan than {src}")
+                for name, (t_min, _) in run.items():
+                    best[side].setdefault(name, []).append(t_min)
+    print(f"\nA/B against {args.baseline} (fresh interpreters, alternately, {args.ab_rounds} rounds of {args.repeats} "
+          "warm plans; fastest plan)")  # fmt: skip
+    for name in best["this"]:
+        t_this, t_base = min(best["this"][name]), min(best["base"][name])
+        figures[f"ab_{name}_ms"] = 1e3 * t_this
+        figures[f"ab_{name}_baseline_ms"] = 1e3 * t_base
+        figures[f"ab_{name}_speedup"] = t_base / t_this
+        print(f"  {name:<8} this {1e3 * t_this:6.3f} ms   {args.baseline} {1e3 * t_base:6.3f} ms", end="")
+        print(f"   x{t_base / t_this:5.2f}")
 
 
 def median_seconds(fn: Callable[[], object], repeats: int) -> float:
@@ -114,6 +191,8 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=30, help="timed plans per planner and implementation")
     parser.add_argument("--no-cold", action="store_true", help="skip the fresh-interpreter (cold) measurements")
     parser.add_argument("--json", action="store_true", help="print one JSON object of the figures (table on stderr)")
+    parser.add_argument("--baseline", default=BASELINE, help="commit of the A/B (default %(default)s); '' to skip it")
+    parser.add_argument("--ab-rounds", type=int, default=3, help="alternating rounds of the A/B")
     args = parser.parse_args()
     from _report import report
 
@@ -160,6 +239,8 @@ def run(args: argparse.Namespace, figures: dict) -> None:
             f"  {1e3 * t_fast:6.3f} ms {1e6 * t_fast / n:5.2f} us/step  x{t_ref / t_fast:5.1f}"
         )
 
+    if args.baseline:
+        ab_compare(args, figures)
     if args.no_cold:
         return
     print("\ncold process (fresh interpreter, known target)   import   1st plan   2nd plan")

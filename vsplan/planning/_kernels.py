@@ -501,6 +501,12 @@ def generate_path(
     W = stall_window
     far = far_diagonals * math.hypot(u_M - u_m, v_M - v_m)
     prefix_min = np.inf  # min(DIST[: steps - W]), kept up to date as steps grows
+    # min(DIST[steps - W : steps]) in O(1) per step: the indices of the window's increasing minima (a monotone
+    # queue, DIST[win[head]] the window's minimum), so the stall test does not rescan W samples each step.
+    win = np.empty(DIST.shape[0], dtype=np.int64)
+    win[0] = 0
+    head = 0
+    tail = 1
     forces_done = False
     image_ok = True
     for k in range(max_iterations):
@@ -675,6 +681,10 @@ def generate_path(
         DIST[nxt] = _norm6(U[nxt])
         ARC[nxt] = ARC[cur] + eps
         steps += 1
+        while tail > head and DIST[win[tail - 1]] >= DIST[nxt]:
+            tail -= 1
+        win[tail] = nxt
+        tail += 1
         if not repulsion:
             behind = False
             for j in range(npts):
@@ -688,10 +698,9 @@ def generate_path(
             v = DIST[steps - W - 1]
             if v < prefix_min:
                 prefix_min = v
-            wmin = np.inf
-            for i in range(steps - W, steps):
-                if DIST[i] < wmin:
-                    wmin = DIST[i]
+            while win[head] < steps - W:
+                head += 1
+            wmin = DIST[win[head]]
             if prefix_min - wmin < stall_fraction * (ARC[steps - 1] - ARC[steps - 1 - W]):
                 status = OCCLUDED_STALL if fo_any else STALL
                 k_end = k

@@ -23,7 +23,7 @@ and the same path to rounding (``tests/test_planning_fast.py``). This module imp
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, replace
+from dataclasses import dataclass, fields, replace
 from typing import Protocol
 
 import numpy as np
@@ -144,7 +144,7 @@ class PlannerOptions:
         }
         for name, ok in checks.items():
             value = getattr(self, name)
-            if not ok or (value is not None and not np.isfinite(float(value))):
+            if not ok or (value is not None and not math.isfinite(float(value))):
                 raise ValueError(f"planner option {name}={value!r} is out of range")
 
     def for_image(self, width: int) -> PlannerOptions:
@@ -571,7 +571,7 @@ def build_result(method: str, path: dict, s_init, s_goal, K, image_size, opts: P
     margin = lim.margin(features[:, :, 0] - K[0, 2], features[:, :, 1] - K[1, 2]).min(axis=1)
     message = path["message"]
     # The options as used: alpha and the iteration budget resolved.
-    used = {**asdict(opts), "max_iterations": int(path["max_iterations"])}
+    used = {**{f.name: getattr(opts, f.name) for f in fields(opts)}, "max_iterations": int(path["max_iterations"])}
     return PlanResult(
         method=method,
         status=status,

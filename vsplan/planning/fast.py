@@ -146,6 +146,15 @@ def _allocate(rows: int, npts: int) -> tuple[Array, ...]:
     )
 
 
+def _kernel_features(kn: ModuleType, kind: int, pts: Array, nvec: Array, K: Array, ups: Array) -> Array:
+    """The planned pixels (N, 2) at ``ups`` by the compiled :func:`vsplan.planning._kernels.features` (the model's
+    ``features`` to rounding, without scipy's per-call cost)."""
+    n = pts.shape[0]
+    p, depth, R = np.empty((n, 2)), np.empty(n), np.empty((3, 3))
+    kn.features(kind, pts, nvec, float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), ups, p, depth, R)
+    return p
+
+
 def _model_data(model: ImageModel, K: Array) -> tuple[int, Array, Array, float]:
     """``(kind, pts, nvec, d_star)`` of a model (``model.kernel_data()``), for the kernel."""
     if not np.array_equal(np.asarray(model.K, dtype=float), K):  # type: ignore[attr-defined]
@@ -201,11 +210,12 @@ def generate_path_fast(
         occlusion = None
     kn = kernels()
     fx, fy, u0, v0 = float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
-    p_goal = model.features(np.zeros(6))[0]
+    p_goal = _kernel_features(kn, kind, pts, nvec, K, np.zeros(6))
+    p_init = _kernel_features(kn, kind, pts, nvec, K, ups0)
     alpha_je = np.ascontiguousarray(
         influence_distances(p_goal[:, 0] - u0, p_goal[:, 1] - v0, lim, opts.goal_fraction), dtype=float
     )
-    budget = iteration_budget(model.features(ups0)[0], p_goal, ups0[3:], image_size, opts)
+    budget = iteration_budget(p_init, p_goal, ups0[3:], image_size, opts)
     rows = budget + 1
     out = _allocate(rows, pts.shape[0])
     out[0][0] = ups0
