@@ -180,6 +180,24 @@ def _valid(
     return m_img >= image_req and m_occ >= occ_req
 
 
+@_jit
+def sample_states(kind: int, pts: np.ndarray, nvec: np.ndarray, fx: float, fy: float, u0: float, v0: float,
+                  U: np.ndarray, X: np.ndarray, starts: np.ndarray, reach: float, P: np.ndarray, DEP: np.ndarray,
+                  RR: np.ndarray, OM: np.ndarray) -> None:  # fmt: skip
+    """The planned image at each pose ``U[i]`` (S, 6): pixels ``P`` (S, N, 2), depths ``DEP`` (S, N), ``gRc``
+    ``RR`` (S, 3, 3) and the smallest signed distance (px) of a mark to a silhouette ``OM`` (S,), in place
+    (:func:`vsplan.planning._kernels.features`, :func:`vsplan.planning._occlusion_kernels.pair_distances`)."""
+    n = pts.shape[0]
+    n_occ = starts.shape[0] - 1
+    qv, zv = np.empty((X.shape[0], 2)), np.empty(X.shape[0])
+    D, NT, IE = np.empty((n, n_occ)), np.empty((n, n_occ, 3)), np.empty((n, n_occ, 2), np.int64)
+    for i in range(U.shape[0]):
+        features(kind, pts, nvec, fx, fy, u0, v0, U[i], P[i], DEP[i], RR[i])
+        _occlusion_kernels.pair_distances(fx, fy, u0, v0, U[i], RR[i], P[i], DEP[i], X, starts, reach, qv, zv, D,
+                                          NT, IE)  # fmt: skip
+        OM[i] = _occlusion_kernels.min_distance(D)
+
+
 # The compiled code inlines the path generator's features (and what they inline) and reads Z_NEAR: key its
 # on-disk cache on those sources (:mod:`vsplan._numba`).
 _kernel_cache.key_cache_on_sources(sys.modules[__name__], [_kernels, _occlusion_kernels, occlusion])

@@ -423,12 +423,25 @@ def states_path(cons: Constraints, dense: list[State], opts: PlannerOptions) -> 
     }  # fmt: skip
     if cons.occlusion is not None:
         out["force_occlusion"] = np.zeros((len(U), 6))
-        out["occlusion_margin_px"] = np.array([cons.occlusion.min_distance(s.upsilon, s.p, s.depth) for s in dense])
+        out["occlusion_margin_px"] = _occlusion_margins(cons, dense, U)
     if cons.joints is not None:
         Q = np.array([s.q for s in dense])
         out.update({"joints": Q, "joint_margin": cons.joints.potential.margins(Q).min(axis=1),
                     "force_joint_limit": np.zeros((len(U), 6))})  # fmt: skip
     return out
+
+
+def _occlusion_margins(cons: Constraints, dense: list[State], U: Array) -> Array:
+    """Smallest signed distance (px) of a mark to a silhouette at each state: compiled
+    (:func:`vsplan.planning._search_kernels.sample_states`) when the constraints are, else the reference."""
+    occ = cons.occlusion
+    if cons._kernel is None:
+        return np.array([occ.min_distance(s.upsilon, s.p, s.depth) for s in dense])  # type: ignore[union-attr]
+    sk, head, X, starts, clearance = cons._kernel
+    n, npts = len(U), head[1].shape[0]
+    P, D, R, om = np.empty((n, npts, 2)), np.empty((n, npts)), np.empty((n, 3, 3)), np.empty(n)
+    sk.sample_states(*head[:7], np.ascontiguousarray(U), X, starts, clearance + occ.margin_px, P, D, R, om)  # type: ignore[union-attr]
+    return om
 
 
 def concatenate(head: dict, tail: dict) -> dict:

@@ -189,6 +189,23 @@ def _vertex_images(occlusion: OcclusionPotential, U: Array, R: Array) -> Array:
     return q
 
 
+def _evaluate(model: ImageModel, occlusion: OcclusionPotential, out: dict, rows: Array) -> None:
+    """``features``, ``depth``, ``gRc`` and ``occlusion_margin_px`` of ``out`` at the samples ``rows``, evaluated
+    at their ``upsilon`` by the compiled kernels (the model's ``features`` and the potential's ``min_distance``
+    to rounding, :func:`vsplan.planning._search_kernels.sample_states`)."""
+    from vsplan.planning import _search_kernels  # numba, imported with the first subdivided plan
+
+    kind, pts, nvec, _ = model.kernel_data()
+    K = np.asarray(model.K, dtype=float)  # type: ignore[attr-defined]
+    X, starts, clearance, margin, _ = occlusion.kernel_data()
+    U = np.ascontiguousarray(out["upsilon"][rows])
+    n = len(rows)
+    P, D, R, om = np.empty((n, pts.shape[0], 2)), np.empty((n, pts.shape[0])), np.empty((n, 3, 3)), np.empty(n)
+    _search_kernels.sample_states(kind, pts, nvec, float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]),
+                                  U, X, starts, clearance + margin, P, D, R, om)  # fmt: skip
+    out["features"][rows], out["depth"][rows], out["gRc"][rows], out["occlusion_margin_px"][rows] = P, D, R, om
+
+
 def _insert_samples(path: dict, counts: Array, model: ImageModel, occlusion: OcclusionPotential,
                     image_size: tuple[int, int], joints: ArmPlanningModel | None) -> dict:  # fmt: skip
     """``path`` with ``counts[k] - 1`` samples inserted between samples ``k`` and ``k + 1`` (linear in ``Upsilon``
@@ -203,10 +220,7 @@ def _insert_samples(path: dict, counts: Array, model: ImageModel, occlusion: Occ
     out["upsilon"][new] = (1.0 - frac[new, None]) * U[kk[new]] + frac[new, None] * U[nxt[new]]
     seg = np.ceil(src[1:]).astype(int) - 1
     out["step_length"][1:] = path["step_length"][seg + 1] / counts[seg]
-    for i in new:
-        p, d, R = model.features(out["upsilon"][i])
-        out["features"][i], out["depth"][i], out["gRc"][i] = p, d, R
-        out["occlusion_margin_px"][i] = occlusion.min_distance(out["upsilon"][i], p, d)
+    _evaluate(model, occlusion, out, new)
     w, h = image_size
     P = out["features"][new]
     out["margin_px"][new] = np.minimum(np.minimum(P[..., 0], w - P[..., 0]), np.minimum(P[..., 1], h - P[..., 1])).min(
