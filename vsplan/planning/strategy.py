@@ -181,7 +181,7 @@ def _vertex_images(occlusion: OcclusionPotential, U: Array, R: Array) -> Array:
     an occluder not entirely in front of the camera."""
     X, starts = occlusion.kernel_data()[:2]
     K = occlusion.K
-    cX = np.einsum("svk,skc->svc", X[None] - U[:, None, :3], R)  # gRc^T (gX - gtc), per pose
+    cX = np.matmul(X[None] - U[:, None, :3], R)  # rows gRc^T (gX - gtc), per pose (S, V, 3)
     with np.errstate(divide="ignore", invalid="ignore"):
         q = np.stack((K[0, 0] * cX[..., 0] / cX[..., 2] + K[0, 2], K[1, 1] * cX[..., 1] / cX[..., 2] + K[1, 2]), -1)
     for a, b in zip(starts[:-1], starts[1:], strict=True):
@@ -210,7 +210,10 @@ def _insert_samples(path: dict, counts: Array, model: ImageModel, occlusion: Occ
                     image_size: tuple[int, int], joints: ArmPlanningModel | None) -> dict:  # fmt: skip
     """``path`` with ``counts[k] - 1`` samples inserted between samples ``k`` and ``k + 1`` (linear in ``Upsilon``
     and the joints), each evaluated by the model and checked against the occluders."""
-    src = np.concatenate([k + np.arange(c) / c for k, c in enumerate(counts)] + [[float(len(counts))]])
+    # The path parameter of every output sample: k + i / counts[k] for i < counts[k], then the last sample.
+    part = np.repeat(np.arange(len(counts)), counts)
+    first = np.cumsum(counts) - counts
+    src = np.append(part + (np.arange(len(part)) - first[part]) / counts[part], float(len(counts)))
     kk = np.floor(src).astype(int)
     frac = src - kk
     nxt = np.minimum(kk + 1, len(counts))
@@ -223,9 +226,8 @@ def _insert_samples(path: dict, counts: Array, model: ImageModel, occlusion: Occ
     _evaluate(model, occlusion, out, new)
     w, h = image_size
     P = out["features"][new]
-    out["margin_px"][new] = np.minimum(np.minimum(P[..., 0], w - P[..., 0]), np.minimum(P[..., 1], h - P[..., 1])).min(
-        1
-    )
+    border = np.minimum(np.minimum(P[..., 0], w - P[..., 0]), np.minimum(P[..., 1], h - P[..., 1]))  # (new, N) px
+    out["margin_px"][new] = border.min(axis=1)
     if joints is not None and "joints" in path:
         Q = path["joints"]
         out["joints"][new] = (1.0 - frac[new, None]) * Q[kk[new]] + frac[new, None] * Q[nxt[new]]
