@@ -265,9 +265,8 @@ def _kernel_args(model: ImageModel, K: Array, lim: ImageLimits, occlusion: Occlu
             lim.v_m, lim.v_M)  # fmt: skip
     if occlusion is None:
         return _search_kernels, head, np.zeros((0, 3)), np.zeros(1, dtype=np.int64), 0.0
-    Xs = [np.asarray(X, dtype=float) for X in occlusion._X]
-    starts = np.concatenate(([0], np.cumsum([len(X) for X in Xs]))).astype(np.int64)
-    return _search_kernels, head, np.ascontiguousarray(np.concatenate(Xs)), starts, float(occlusion.clearance_px)
+    X, starts, clearance, _, _ = occlusion.kernel_data()
+    return _search_kernels, head, X, starts, clearance
 
 
 def _motion(a: State, b: State, res: float, res_v: float) -> float:
@@ -424,12 +423,25 @@ def states_path(cons: Constraints, dense: list[State], opts: PlannerOptions) -> 
     }  # fmt: skip
     if cons.occlusion is not None:
         out["force_occlusion"] = np.zeros((len(U), 6))
-        out["occlusion_margin_px"] = np.array([cons.occlusion.min_distance(s.upsilon, s.p, s.depth) for s in dense])
+        out["occlusion_margin_px"] = _occlusion_margins(cons, dense, U)
     if cons.joints is not None:
         Q = np.array([s.q for s in dense])
         out.update({"joints": Q, "joint_margin": cons.joints.potential.margins(Q).min(axis=1),
                     "force_joint_limit": np.zeros((len(U), 6))})  # fmt: skip
     return out
+
+
+def _occlusion_margins(cons: Constraints, dense: list[State], U: Array) -> Array:
+    """Smallest signed distance (px) of a mark to a silhouette at each state: compiled
+    (:func:`vsplan.planning._search_kernels.sample_states`) when the constraints are, else the reference."""
+    occ = cons.occlusion
+    if cons._kernel is None:
+        return np.array([occ.min_distance(s.upsilon, s.p, s.depth) for s in dense])  # type: ignore[union-attr]
+    sk, head, X, starts, clearance = cons._kernel
+    n, npts = len(U), head[1].shape[0]
+    P, D, R, om = np.empty((n, npts, 2)), np.empty((n, npts)), np.empty((n, 3, 3)), np.empty(n)
+    sk.sample_states(*head[:7], np.ascontiguousarray(U), X, starts, clearance + occ.margin_px, P, D, R, om)  # type: ignore[union-attr]
+    return om
 
 
 def concatenate(head: dict, tail: dict) -> dict:
