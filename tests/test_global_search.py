@@ -177,3 +177,24 @@ def test_a_bad_strategy_is_a_named_error():
         sweep_config_from_dict(data)
     with pytest.raises(ValueError, match="strategy"):
         plan_known("sometimes")
+
+
+def test_auto_searches_where_the_field_spends_its_budget():
+    """Trial 735 of the occluders sweep: the field still descends along the plate's margin when its iteration
+    budget runs out (measured: ``iteration_cap``, ||Upsilon|| 0.395 -> 0.334 over its last 200 steps); ``auto``
+    then runs the search, which finds a path the field refines to the goal."""
+    cfg = load_sweep_config(SWEEP)
+    sc = draw_scenario(cfg, 735)
+    kn = with_occluders(knowledge(sc, cfg), sc, trial_occluders(cfg, sc))
+
+    def plan(strategy: str):
+        return plan_known_target(
+            kn.model_points, sc.s_init, sc.s_goal, kn.K_hat, kn.image_size, occluders=list(kn.occluders),
+            strategy=strategy, rng=np.random.default_rng(0),
+            **cfg.plan.occlusion_options(), **cfg.plan.options(kn.image_size[0]),
+        )  # fmt: skip
+
+    field = plan("field")
+    assert field.status == PlanStatus.ITERATION_CAP, field.message
+    auto = plan("auto")
+    assert auto.converged and "global planner: path found" in auto.message, auto.message

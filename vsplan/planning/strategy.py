@@ -6,7 +6,8 @@
 * ``"global"``: the sampling-based search in the pose space (:mod:`vsplan.planning.global_search`), its path
   refined by the field;
 * ``"auto"`` (default): the field first; the search only when the field ends in a local minimum
-  (``no_progress``), against an occluder (``occluded``) or at a joint limit (``joint_limit``). A plan the
+  (``no_progress``), against an occluder (``occluded``), at a joint limit (``joint_limit``) or out of its
+  iteration budget (``iteration_cap``). A plan the
   field finds is returned unchanged, so scenes the field solves give the same plans as ``"field"``.
 
 A search that finds no path within its budget ends ``NO_PATH_FOUND`` (its message names the budget), never a
@@ -49,8 +50,9 @@ from vsplan.planning.result import PlanStatus
 Strategy = Literal["field", "global", "auto"]
 #: Accepted values of ``strategy``.
 STRATEGIES: tuple[str, ...] = ("field", "global", "auto")
-#: Field outcomes after which ``"auto"`` runs the global search.
-SEARCH_AFTER = (PlanStatus.LOCAL_MINIMUM, PlanStatus.OCCLUDED, PlanStatus.JOINT_LIMIT)
+#: Field outcomes after which ``"auto"`` runs the global search: a stall, an occluder or a joint limit in the way,
+#: or the field's iteration budget spent before the goal (still descending, e.g. along an occluder's margin).
+SEARCH_AFTER = (PlanStatus.LOCAL_MINIMUM, PlanStatus.OCCLUDED, PlanStatus.JOINT_LIMIT, PlanStatus.ITERATION_CAP)
 
 
 def check_strategy(strategy: str) -> str:
