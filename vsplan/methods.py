@@ -274,7 +274,7 @@ def _tracking(x: ControllerInputs) -> Controller:
 
     if plan0.method == "known_target" or plan0.n_star is None:
         return controller(plan0)
-    return PlaneNormalCheck(plan0, switched, replan_from, kn.K_hat, first=controller(plan0))
+    return PlaneNormalCheck(plan0, switched, replan_from, kn.K_hat, first=controller(plan0), noise_px=x.noise_px)
 
 
 def _ibvs(interaction: str) -> BuildFunction:

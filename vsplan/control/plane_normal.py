@@ -58,6 +58,7 @@ from vsplan.camera import interaction_matrix, pixel_to_normalized
 from vsplan.control.base import Controller, controller_twist
 from vsplan.control.depth_observer import plane_transition
 from vsplan.errors import InvalidInputError
+from vsplan.geometry import integrate_twist, inv_pose
 from vsplan.homography import (
     candidate_depths,
     decompose_homography,
@@ -81,6 +82,12 @@ MIN_FRAMES = 3
 HORIZON = 0.5
 #: Plans a run may switch to.
 MAX_SWITCHES = 2
+#: Log-likelihood ratio of the two planes' predicted images (:meth:`PlaneNormalCheck._position_evidence`) past
+#: which the measured noise decides: ``e^20`` to 1 (a Gaussian test at ~6 standard deviations).
+LLR_MIN = 20.0
+#: The smallest pixel noise (px) the likelihood test assumes: below it the model's own error (the drive's
+#: response to a twist, the averaged initial image the points are lifted from) is not pixel noise.
+SIGMA_FLOOR_PX = 0.05
 #: How many times larger the rejected plane's summed image-motion residual must be than the retained one's
 #: (:meth:`PlaneNormalCheck._flow_evidence`). Measured: 0.0 on the right plans and 10^3 on the wrong one of the
 #: first 12 scenes of ``configs/sweeps/broad_targets.toml`` after 3 frames (projection mode); on
@@ -248,9 +255,13 @@ class PlaneNormalCheck:
         first: Controller | None = None,
         flow_ratio: float = FLOW_RATIO,
         flow_min_px: float = FLOW_MIN_PX,
+        noise_px: float = 0.0,
+        llr_min: float = LLR_MIN,
     ) -> None:
         if plan.n_star is None:
             raise InvalidInputError("PlaneNormalCheck needs a planar plan (n_star set)")
+        if not (noise_px >= 0 and llr_min > 0):
+            raise InvalidInputError(f"need noise_px >= 0 and llr_min > 0; got {noise_px}, {llr_min}")
         if not (flow_ratio > 1 and flow_min_px > 0):
             raise InvalidInputError(f"need flow_ratio > 1 and flow_min_px > 0; got {flow_ratio}, {flow_min_px}")
         if not (kappa_min > 0 and ratio > 1 and min_frames >= 1 and 0 < horizon <= 1 and max_switches >= 0):
@@ -271,6 +282,9 @@ class PlaneNormalCheck:
         #: :data:`FLOW_MIN_PX` as a summed squared rate in normalized units (1/s^2), for every mark.
         self._flow_floor = n_marks * (float(flow_min_px) / (float(self.K_hat[0, 0]) * self.dt)) ** 2
         self._hypotheses0: tuple[Array, Array] | None = None  # plane_hypotheses(plan), once for every reset
+        #: The likelihood test's noise (px), None without noise (the shape and image-motion tests decide).
+        self.sigma_px = max(float(noise_px), SIGMA_FLOOR_PX) if noise_px > 0 else None
+        self.llr_min = float(llr_min)
         self.reset()
 
     def reset(self) -> None:
@@ -302,6 +316,7 @@ class PlaneNormalCheck:
         self.flow_other = np.zeros(len(candidates))
         self._x_prev: Array | None = None
         self._T_prev: Array | None = None
+        self._init_positions(plan)
         #: ``None`` while open, then "confirmed", "undecided", "replan_failed" (or no candidate: "unambiguous").
         self.decision: str | None = None if len(candidates) else "unambiguous"
 
@@ -315,6 +330,62 @@ class PlaneNormalCheck:
         x0 = self._normalized(np.asarray(plan.features[0], dtype=float))
         xb = np.column_stack((x0, np.ones(len(x0))))
         return np.linalg.lstsq(xb, (1.0 / (d_star * depths)).T, rcond=None)[0].T
+
+    def _init_positions(self, plan: PlanResult) -> None:
+        """Each hypothesis' marks ``X_h,j = x-bar_j / (x-bar_j^T w_h)`` (M + 1, N, 3, m) in the camera of the
+        plan's first image (:meth:`_initial_planes`); the pose of the current camera there; the summed squared
+        residuals. ``None`` without noise or without an alternative."""
+        self._rMc = np.eye(4)  # the current camera's pose in the camera of the evidence's first image
+        self.ssr: Array | None = None
+        self._points: Array | None = None
+        if self.sigma_px is None or len(self._planes) < 2:
+            return
+        x0 = self._normalized(np.asarray(plan.features[0], dtype=float))
+        xb = np.column_stack((x0, np.ones(len(x0))))
+        self._points = xb[None] / (xb @ self._planes.T).T[:, :, None]
+
+    def _position_evidence(self, s: Array | None) -> None:
+        r"""Carry the evidence's camera along the twist applied at the previous frame, then add this image's
+        squared residual to every hypothesis' predicted image (``s`` (N, 2) px, None: a stale or partial frame).
+
+        The marks of each hypothesis (:meth:`_init_positions`) are fixed in the world; the camera moves by the
+        exact SE(3) step of the applied twist (:func:`vsplan.geometry.integrate_twist`); with ``p_h`` their
+        projection (px, ``K_hat``) and ``s`` the measured image, the sum over the frames
+
+        .. math:: \mathrm{SSR}_h = \sum_k \sum_j \| \mathbf{s}_{k,j} - \mathbf{p}_{h,k,j} \|^2
+
+        gives the log-likelihood ratio of the plan's plane against another under Gaussian pixel noise ``sigma``
+        per coordinate, :math:`\Lambda_h = (\mathrm{SSR}_{plan} - \mathrm{SSR}_h) / (2 \sigma^2)`.
+        A frame where some mark is behind a hypothesis' camera adds nothing.
+        """
+        if self._T_prev is not None:
+            self._rMc = integrate_twist(self._rMc, self._T_prev, self.dt)
+        if s is None or self._points is None:
+            return
+        cMr = inv_pose(self._rMc)
+        P = self._points @ cMr[:3, :3].T + cMr[:3, 3]
+        if not np.all(P[:, :, 2] > 0):
+            return
+        x = self._normalized(s)
+        r = (((P[:, :, :2] / P[:, :, 2:3] - x[None]) * float(self.K_hat[0, 0])) ** 2).sum(axis=(1, 2))
+        self.ssr = r if self.ssr is None else self.ssr + r
+
+    def _likelihood_twist(self, s: Array, k: int, m: int | None, fresh: bool) -> tuple[Array, dict[str, Any]]:
+        """:meth:`twist` under noise: the position likelihood ratio switches or confirms (module docstring)."""
+        kk = k - self.k0
+        self._position_evidence(np.asarray(s, dtype=float) if fresh else None)
+        if kk * self.dt > self.horizon * float(self.ctl.duration_s):  # type: ignore[attr-defined]
+            self.decision = "undecided"
+            return controller_twist(self.ctl, s, kk, m)
+        if self.ssr is not None and self.sigma_px is not None:
+            llr = (self.ssr[0] - self.ssr[1:]) / (2.0 * self.sigma_px**2)
+            j = int(np.argmax(llr))
+            if kk >= self.min_frames and self.switches < self.max_switches and llr[j] > self.llr_min:
+                cause = f"position log-likelihood ratio {llr[j]:.1f} > {self.llr_min:g} against the plan's plane"
+                return self._switch(s, k, j, cause, {**self._evidence(j), "llr": float(llr[j])})
+            if np.all(llr < -self.llr_min):
+                self.decision = "confirmed"
+        return self._remember(controller_twist(self.ctl, s, kk, m))
 
     def _normalized(self, s: Array) -> Array:
         return (self._K_inv[:2, :2] @ s.T).T + self._K_inv[:2, 2]
@@ -393,7 +464,11 @@ class PlaneNormalCheck:
         m = None if measured_at is None else measured_at - self.k0
         stale = measured_at is not None and measured_at == self._last_stamp
         self._last_stamp = measured_at
-        if self.decision is not None or stale or not np.all(np.isfinite(s)):
+        if self.decision is not None:
+            return controller_twist(self.ctl, s, kk, m)
+        if self._points is not None:
+            return self._likelihood_twist(s, k, m, not stale and bool(np.all(np.isfinite(s))))
+        if stale or not np.all(np.isfinite(s)):
             self._x_prev = None
             return controller_twist(self.ctl, s, kk, m)
         if kk == 0:
@@ -459,7 +534,12 @@ class PlaneNormalCheck:
         self.switches += 1
         self.ctl = self.build(plan)
         self.ctl.reset()
+        kept = (self._points, self._rMc, self.ssr)
         self._start(plan, k)
+        if kept[0] is not None and self._points is not None:  # the evidence continues, the new plan's plane first
+            order = [j + 1] + [i for i in range(len(kept[0])) if i != j + 1]
+            self._points, self._rMc = kept[0][order], kept[1]
+            self.ssr = None if kept[2] is None else kept[2][order]
         event["duration_s"] = float(self.ctl.duration_s)  # type: ignore[attr-defined]
         self._flow_evidence(np.asarray(s, dtype=float))  # the new plan starts at this image
         T, info = self._remember(self.ctl.twist(s, 0))
@@ -470,6 +550,7 @@ __all__ = [
     "HORIZON",
     "KAPPA_MIN",
     "KAPPA_RATIO",
+    "LLR_MIN",
     "MAX_SWITCHES",
     "MIN_FRAMES",
     "PlaneNormalCheck",
