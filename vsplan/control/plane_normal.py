@@ -208,6 +208,133 @@ def other_normals(plan: PlanResult) -> Array:
     return plane_hypotheses(plan)[0]
 
 
+
+def _lifted_marks(s_init: Array, s_goal: Array, K_hat: Array, d_star: float, ref: Array | None) -> tuple[Array, Array]:
+    """Each candidate plane's marks (M, N, 3, m) in the initial camera and its normal (M, 3): the depths of
+    :func:`candidate_planes` times ``d*`` along the rays of ``s_init``; ordered as the normals ``ref`` (M, 3)
+    if given (the closest), else as found."""
+    normals, depths = candidate_planes(s_init, s_goal, K_hat)
+    if ref is not None:
+        if len(normals) != len(ref):
+            raise InvalidInputError("a perturbed view changed the number of candidate planes")
+        order = [int(np.argmax(normals @ n)) for n in ref]
+        normals, depths = normals[order], depths[order]
+    K_inv = np.linalg.inv(K_hat)
+    xb = np.column_stack((s_init, np.ones(len(s_init)))) @ K_inv.T
+    xb /= xb[:, 2:3]
+    return d_star * depths[:, :, None] * xb[None], normals
+
+
+class PlaneEvidence:
+    r"""The evidence of the images measured along the tracking for each plane hypothesis of a planar plan.
+
+    Each hypothesis ``h`` (a candidate of :func:`candidate_planes`: the plan's own first) puts the marks at
+    ``X_h(theta)`` in the initial camera, a function of the plan's two views ``theta = (s_init, s*)`` (4N px),
+    measured with the noise of their means (``sigma^2 / n`` per coordinate: ``C``). The camera moves by the
+    exact SE(3) step of each applied twist (:func:`vsplan.geometry.integrate_twist`); frame ``k`` predicts
+    ``p_{h,k}(theta)`` (Eq. 1, ``K_hat``) with residual ``r = s_k - p_{h,k}(theta-hat)`` and Jacobian ``J_{h,k}``
+    (finite differences of ``X_h``, the projection's analytically). Linearized, the stacked residuals of ``h``
+    are Gaussian with covariance ``sigma^2 I + J C J^T`` (the pixel noise, and the views' error shared by every
+    frame), so the negative log-likelihood, with ``A = sum J^T J``, ``b = sum J^T r``, ``c = sum r^T r``, is
+    (up to terms common to all hypotheses, Woodbury's identity)
+
+    .. math::
+
+        \mathcal{L}_h = \tfrac12 \big[ (c - \mathbf{b}^T (\sigma^2 \mathbf{C}^{-1} + \mathbf{A})^{-1}
+        \mathbf{b}) / \sigma^2 + \log\det(\mathbf{I} + \mathbf{C} \mathbf{A} / \sigma^2) \big] ,
+
+    and ``L_plan - L_h`` is the log Bayes factor of ``h`` against the plan's plane. Marginalizing the views'
+    error is what makes it fair: a right plane from noisy views does not predict the motion exactly either, and
+    the exact-parameter ratio rejected right plans (a 6 deg normal error on a 66 deg tilt, 0.11 px of noise).
+
+    Parameters
+    ----------
+    plan : PlanResult
+        The planar plan (``features[0]``, ``features[-1]``, ``d_star``, ``n_star``).
+    K_hat : ndarray, shape (3, 3)
+        Estimated intrinsics (px).
+    sigma_px : float
+        Pixel noise of one frame (px, per coordinate), > 0.
+    view_frames : (int, int)
+        Frames averaged into the initial and the desired image.
+    """
+
+    #: Finite-difference step of the views' Jacobian (px): far below the noise, far above rounding.
+    STEP_PX = 1e-3
+
+    def __init__(self, plan: PlanResult, K_hat: Array, sigma_px: float, view_frames: tuple[int, int]) -> None:
+        s0 = np.asarray(plan.features[0], dtype=float)
+        sg = np.asarray(plan.features[-1], dtype=float)
+        d_star = float(plan.d_star) if plan.d_star is not None else 1.0
+        X, normals = _lifted_marks(s0, sg, K_hat, d_star, None)
+        own = int(np.argmax(normals @ np.asarray(plan.n_star, dtype=float)))
+        order = [own] + [i for i in range(len(normals)) if i != own]
+        self.normals, self._X = normals[order], X[order]
+        theta = np.concatenate((s0.ravel(), sg.ravel()))
+        n = s0.size
+        J = np.empty((*self._X.shape, theta.size))  # (M, N, 3, 4N)
+        for q in range(theta.size):
+            cols = []
+            for sign in (1.0, -1.0):
+                t = theta.copy()
+                t[q] += sign * self.STEP_PX
+                cols.append(_lifted_marks(t[:n].reshape(s0.shape), t[n:].reshape(sg.shape), K_hat, d_star,
+                                          self.normals)[0])  # fmt: skip
+            J[..., q] = (cols[0] - cols[1]) / (2 * self.STEP_PX)
+        self._dX = J
+        self.K_hat = K_hat
+        self.sigma2 = float(sigma_px) ** 2
+        self._var = np.concatenate((np.full(n, self.sigma2 / view_frames[0]), np.full(n, self.sigma2 / view_frames[1])))
+        m = len(self.normals)
+        self._A = np.zeros((m, theta.size, theta.size))
+        self._b = np.zeros((m, theta.size))
+        self._c = np.zeros(m)
+        self._rMc = np.eye(4)  # the current camera's pose in the initial camera
+        self.frames = 0
+
+    def move(self, T: Array, dt: float) -> None:
+        """The camera moved for ``dt`` (s) at the twist ``T`` (6,) (m/s, rad/s, camera frame)."""
+        self._rMc = integrate_twist(self._rMc, T, dt)
+
+    def add(self, s: Array) -> None:
+        """Add the image ``s`` (N, 2) px measured at the current pose (nothing if a mark is behind a camera)."""
+        cMr = inv_pose(self._rMc)
+        R = cMr[:3, :3]
+        P = self._X @ R.T + cMr[:3, 3]  # (M, N, 3)
+        Z = P[..., 2]
+        if not np.all(Z > 0):
+            return
+        x, y = P[..., 0] / Z, P[..., 1] / Z
+        Kp = self.K_hat[:2, :2]
+        pred = np.stack((x, y), axis=-1) @ Kp.T + self.K_hat[:2, 2]
+        r = (s[None] - pred).reshape(len(P), -1)  # (M, 2N)
+        dproj = np.zeros((*P.shape[:2], 2, 3))  # d(x, y)/dP, (M, N, 2, 3)
+        dproj[..., 0, 0] = dproj[..., 1, 1] = 1.0 / Z
+        dproj[..., 0, 2], dproj[..., 1, 2] = -x / Z, -y / Z
+        G = np.einsum("ab,mnbc,cd->mnad", Kp, dproj, R)  # d pred / d X, (M, N, 2, 3)
+        Jk = np.einsum("mnad,mndq->mnaq", G, self._dX).reshape(len(P), r.shape[1], -1)  # (M, 2N, 4N)
+        self._A += np.einsum("mkp,mkq->mpq", Jk, Jk)
+        self._b += np.einsum("mkp,mk->mp", Jk, r)
+        self._c += (r * r).sum(axis=1)
+        self.frames += 1
+
+    def neg_log_likelihoods(self) -> Array:
+        """``L_h`` (M,) of every hypothesis (class docstring), unitless."""
+        out = np.empty(len(self._c))
+        for h in range(len(out)):
+            M = np.diag(self.sigma2 / self._var) + self._A[h]
+            quad = (self._c[h] - self._b[h] @ np.linalg.solve(M, self._b[h])) / self.sigma2
+            logdet = np.linalg.slogdet(np.eye(len(self._var)) + self._var[:, None] * self._A[h] / self.sigma2)[1]
+            out[h] = 0.5 * (quad + logdet)
+        return out
+
+    def log_ratios(self, h: int) -> Array:
+        """The log Bayes factor (M,) of every hypothesis against hypothesis ``h`` (> 0: it explains the images
+        better)."""
+        L = self.neg_log_likelihoods()
+        return L[h] - L
+
+
 class PlaneNormalCheck:
     """Tracking of a planar plan, replanned if the motion shows its plane normal is the wrong one.
 
@@ -257,6 +384,7 @@ class PlaneNormalCheck:
         flow_min_px: float = FLOW_MIN_PX,
         noise_px: float = 0.0,
         llr_min: float = LLR_MIN,
+        view_frames: tuple[int, int] = (1, 1),
     ) -> None:
         if plan.n_star is None:
             raise InvalidInputError("PlaneNormalCheck needs a planar plan (n_star set)")
@@ -285,6 +413,7 @@ class PlaneNormalCheck:
         #: The likelihood test's noise (px), None without noise (the shape and image-motion tests decide).
         self.sigma_px = max(float(noise_px), SIGMA_FLOOR_PX) if noise_px > 0 else None
         self.llr_min = float(llr_min)
+        self.view_frames = (int(view_frames[0]), int(view_frames[1]))
         self.reset()
 
     def reset(self) -> None:
@@ -293,6 +422,12 @@ class PlaneNormalCheck:
         self.ctl.reset()
         self._start(self.plan0, 0)
         self.switches = 0
+        #: The planes' evidence under noise (:class:`PlaneEvidence`, from the initial plan's views, kept across
+        #: switches), None without noise or alternative; ``hypothesis`` its index of the current plan's plane.
+        self.likelihood: PlaneEvidence | None = None
+        self.hypothesis = 0
+        if self.sigma_px is not None and len(self.candidates):
+            self.likelihood = PlaneEvidence(self.plan0, self.K_hat, self.sigma_px, self.view_frames)
         self._last_stamp: int | None = None
 
     def _start(self, plan: PlanResult, k0: int) -> None:
@@ -316,7 +451,6 @@ class PlaneNormalCheck:
         self.flow_other = np.zeros(len(candidates))
         self._x_prev: Array | None = None
         self._T_prev: Array | None = None
-        self._init_positions(plan)
         #: ``None`` while open, then "confirmed", "undecided", "replan_failed" (or no candidate: "unambiguous").
         self.decision: str | None = None if len(candidates) else "unambiguous"
 
@@ -331,60 +465,30 @@ class PlaneNormalCheck:
         xb = np.column_stack((x0, np.ones(len(x0))))
         return np.linalg.lstsq(xb, (1.0 / (d_star * depths)).T, rcond=None)[0].T
 
-    def _init_positions(self, plan: PlanResult) -> None:
-        """Each hypothesis' marks ``X_h,j = x-bar_j / (x-bar_j^T w_h)`` (M + 1, N, 3, m) in the camera of the
-        plan's first image (:meth:`_initial_planes`); the pose of the current camera there; the summed squared
-        residuals. ``None`` without noise or without an alternative."""
-        self._rMc = np.eye(4)  # the current camera's pose in the camera of the evidence's first image
-        self.ssr: Array | None = None
-        self._points: Array | None = None
-        if self.sigma_px is None or len(self._planes) < 2:
-            return
-        x0 = self._normalized(np.asarray(plan.features[0], dtype=float))
-        xb = np.column_stack((x0, np.ones(len(x0))))
-        self._points = xb[None] / (xb @ self._planes.T).T[:, :, None]
-
-    def _position_evidence(self, s: Array | None) -> None:
-        r"""Carry the evidence's camera along the twist applied at the previous frame, then add this image's
-        squared residual to every hypothesis' predicted image (``s`` (N, 2) px, None: a stale or partial frame).
-
-        The marks of each hypothesis (:meth:`_init_positions`) are fixed in the world; the camera moves by the
-        exact SE(3) step of the applied twist (:func:`vsplan.geometry.integrate_twist`); with ``p_h`` their
-        projection (px, ``K_hat``) and ``s`` the measured image, the sum over the frames
-
-        .. math:: \mathrm{SSR}_h = \sum_k \sum_j \| \mathbf{s}_{k,j} - \mathbf{p}_{h,k,j} \|^2
-
-        gives the log-likelihood ratio of the plan's plane against another under Gaussian pixel noise ``sigma``
-        per coordinate, :math:`\Lambda_h = (\mathrm{SSR}_{plan} - \mathrm{SSR}_h) / (2 \sigma^2)`.
-        A frame where some mark is behind a hypothesis' camera adds nothing.
-        """
-        if self._T_prev is not None:
-            self._rMc = integrate_twist(self._rMc, self._T_prev, self.dt)
-        if s is None or self._points is None:
-            return
-        cMr = inv_pose(self._rMc)
-        P = self._points @ cMr[:3, :3].T + cMr[:3, 3]
-        if not np.all(P[:, :, 2] > 0):
-            return
-        x = self._normalized(s)
-        r = (((P[:, :, :2] / P[:, :, 2:3] - x[None]) * float(self.K_hat[0, 0])) ** 2).sum(axis=(1, 2))
-        self.ssr = r if self.ssr is None else self.ssr + r
-
     def _likelihood_twist(self, s: Array, k: int, m: int | None, fresh: bool) -> tuple[Array, dict[str, Any]]:
-        """:meth:`twist` under noise: the position likelihood ratio switches or confirms (module docstring)."""
+        """:meth:`twist` under noise: the planes' Bayes factor (:class:`PlaneEvidence`) switches or confirms."""
         kk = k - self.k0
-        self._position_evidence(np.asarray(s, dtype=float) if fresh else None)
+        ev = self.likelihood
+        assert ev is not None
+        if self._T_prev is not None:
+            ev.move(self._T_prev, self.dt)
+        if fresh:
+            ev.add(np.asarray(s, dtype=float))
         if kk * self.dt > self.horizon * float(self.ctl.duration_s):  # type: ignore[attr-defined]
             self.decision = "undecided"
             return controller_twist(self.ctl, s, kk, m)
-        if self.ssr is not None and self.sigma_px is not None:
-            llr = (self.ssr[0] - self.ssr[1:]) / (2.0 * self.sigma_px**2)
-            j = int(np.argmax(llr))
-            if kk >= self.min_frames and self.switches < self.max_switches and llr[j] > self.llr_min:
-                cause = f"position log-likelihood ratio {llr[j]:.1f} > {self.llr_min:g} against the plan's plane"
-                return self._switch(s, k, j, cause, {**self._evidence(j), "llr": float(llr[j])})
-            if np.all(llr < -self.llr_min):
-                self.decision = "confirmed"
+        llr = ev.log_ratios(self.hypothesis)  # > 0: that plane explains the images better than the plan's
+        llr[self.hypothesis] = -np.inf
+        i = int(np.argmax(llr))
+        if kk >= self.min_frames and self.switches < self.max_switches and llr[i] > self.llr_min:
+            cause = f"log Bayes factor {llr[i]:.1f} > {self.llr_min:g} against the plan's plane"
+            before = self.switches
+            out = self._switch(s, k, ev.normals[i], cause, {"llr": float(llr[i])})
+            if self.switches > before:  # switched: the evidence continues, on that plane
+                self.hypothesis = i
+            return out
+        if np.all(llr < -self.llr_min):
+            self.decision = "confirmed"
         return self._remember(controller_twist(self.ctl, s, kk, m))
 
     def _normalized(self, s: Array) -> Array:
@@ -466,7 +570,7 @@ class PlaneNormalCheck:
         self._last_stamp = measured_at
         if self.decision is not None:
             return controller_twist(self.ctl, s, kk, m)
-        if self._points is not None:
+        if self.likelihood is not None:
             return self._likelihood_twist(s, k, m, not stale and bool(np.all(np.isfinite(s))))
         if stale or not np.all(np.isfinite(s)):
             self._x_prev = None
@@ -490,7 +594,7 @@ class PlaneNormalCheck:
         may_switch = kk >= self.min_frames and self.switches < self.max_switches
         if may_switch and sp > self.kappa_min and sp > self.ratio * so:
             cause = f"summed kappa {sp:.4f} of the plan's normal > {self.ratio:g} x {so:.4f}"
-            return self._switch(s, k, j, cause, self._evidence(j))
+            return self._switch(s, k, self.candidates[j], cause, self._evidence(j))
         if so > self.kappa_min and so > self.ratio * sp:  # the shape of the image confirms the plan's plane
             self.decision = "confirmed"
             return self._remember(controller_twist(self.ctl, s, kk, m))
@@ -500,7 +604,7 @@ class PlaneNormalCheck:
         fp, fo = self.flow_plan, float(self.flow_other[jf])
         if may_switch and fp - fo > self._flow_floor and fp > self.flow_ratio * fo:
             cause = f"image-motion residual {fp:.3g} of the plan's plane > {self.flow_ratio:g} x {fo:.3g}"
-            return self._switch(s, k, jf, cause, self._evidence(jf))
+            return self._switch(s, k, self.candidates[jf], cause, self._evidence(jf))
         return self._remember(controller_twist(self.ctl, s, kk, m))
 
     def _evidence(self, j: int) -> dict[str, float]:
@@ -513,9 +617,10 @@ class PlaneNormalCheck:
         self._T_prev = np.array(T, dtype=float) if np.all(np.isfinite(T)) else None
         return out
 
-    def _switch(self, s: Array, k: int, j: int, cause: str, evidence: dict[str, float]) -> tuple[Array, dict[str, Any]]:
+    def _switch(
+        self, s: Array, k: int, n_new: Array, cause: str, evidence: dict[str, float]
+    ) -> tuple[Array, dict[str, Any]]:
         c0 = time.perf_counter()
-        n_new = self.candidates[j]
         event: dict[str, Any] = {"t": k * self.dt, "frame": k, "cause": f"plane normal rejected: {cause}",
                                  **evidence, "n_star": n_new.tolist()}  # fmt: skip
         try:
@@ -534,12 +639,7 @@ class PlaneNormalCheck:
         self.switches += 1
         self.ctl = self.build(plan)
         self.ctl.reset()
-        kept = (self._points, self._rMc, self.ssr)
         self._start(plan, k)
-        if kept[0] is not None and self._points is not None:  # the evidence continues, the new plan's plane first
-            order = [j + 1] + [i for i in range(len(kept[0])) if i != j + 1]
-            self._points, self._rMc = kept[0][order], kept[1]
-            self.ssr = None if kept[2] is None else kept[2][order]
         event["duration_s"] = float(self.ctl.duration_s)  # type: ignore[attr-defined]
         self._flow_evidence(np.asarray(s, dtype=float))  # the new plan starts at this image
         T, info = self._remember(self.ctl.twist(s, 0))
@@ -553,6 +653,7 @@ __all__ = [
     "LLR_MIN",
     "MAX_SWITCHES",
     "MIN_FRAMES",
+    "PlaneEvidence",
     "PlaneNormalCheck",
     "normal_candidates",
     "normal_residual",
