@@ -159,18 +159,11 @@ def test_pixel_noise_does_not_switch_right_plans(tracking_depth, frames):
     """With 0.1 px of Gaussian pixel noise the check never rejects a right normal and rejects every wrong one
     within 10 frames, and every one of those runs converges.
 
-    Measured on trials 0-29 (5 wrong, 25 right), the integral carried along with the feed-forward (the
-    default): the image-motion test switched trials 2, 21, 26, 28 at frames 3-7 and the shape test trial 20 at
-    frame 3, max tracking error 0.5-1.3 px (plain integral: 0.5-2.9 px); no right plan switched. The carry's
-    gate is what keeps trial 2: ungated (``CARRY_MIN_FRACTION = 0``) it is lost (test below).
-    With the shape test alone (the previous release): 4 of 5 switched with the plan's depths in ``L-hat``
-    (trial 2 lost, 24-110 px of tracking error on the others), 2 of 5 with the depth observer (trial 2 lost,
-    trial 21 timed out at 16.5 px).
-
-    Views the mean of 25 frames (the desired image taught, the initial one at rest, ``initial_frames``): wrong plans
-    2, 20, 21, 26, 28 switched at frames 3-6 (max tracking error 0.5-1.3 px), no right plan switched. With the
-    initial image one noisy frame (the desired one taught) the plan's candidates were noise (test below):
-    trial 2's right plan was switched by the shape test at frame 11 and lost, trial 20's twice.
+    The controller is given the taught image's measured noise, as the sweep gives it, so the planes' Bayes factor
+    (:class:`~vsplan.control.plane_normal.PlaneEvidence`) decides. Measured on trials 0-29 with both views the
+    mean of 25 frames (5 wrong, 25 right): the wrong plans (trials 2, 20, 21, 26, 28) switched at frames 3-4 and
+    converged at 0.38-1.34 px max tracking error (plan depths in ``L-hat``); every right plan was confirmed,
+    none switched.
     """
     cfg = load_sweep_config(CONFIG, {"methods": ["planned_planar"], "trials": 30, "faults.pixel_noise_px": 0.1,
                                      "servo.tracking_depth": tracking_depth,
@@ -181,7 +174,8 @@ def test_pixel_noise_does_not_switch_right_plans(tracking_depth, frames):
         backend = make_backend(cfg, sc)
         s_init, s_goal = backend.views()
         plan = plan_method("planned_planar", knowledge(sc), s_init, s_goal, cfg.plan)
-        ctl, _ = make_controller("planned_planar", ControllerInputs(knowledge(sc), s_goal, plan, cfg.servo))
+        inputs = ControllerInputs(knowledge(sc), s_goal, plan, cfg.servo, noise_px=backend._taught_noise())
+        ctl, _ = make_controller("planned_planar", inputs)  # the noise the sweep gives it
         n_true = sc.gMo[:3, 2]
         right = abs(float(plan.n_star @ n_true)) >= np.max(np.abs(ctl.candidates @ n_true))
         res = _run(backend, ctl, s_goal, cfg)
@@ -321,3 +315,37 @@ def test_a_pure_rotation_has_no_candidate_plane():
     for trial in (163, 291):
         row = run_trial(cfg, trial)[0]
         assert row["outcome"] == "converged", (trial, row["message"])
+
+
+# ------------------------------------------------------------------------- the planes' evidence under noise
+def test_plane_evidence_favours_the_true_plane_along_the_motion(broad_runs):
+    """:class:`PlaneEvidence` on a wrong-normal plan (trial 2, exact views): images of the true marks with
+    0.1 px of Gaussian noise along 10 frames of a constant twist. Before any motion both planes predict the
+    image alike (log Bayes factor ~0); after the motion the true plane's factor against the plan's passes
+    :data:`LLR_MIN` (measured 3e-8 at frame 0, 2272 at frame 10), and it is the plan's own plane that loses."""
+    from vsplan.control.plane_normal import LLR_MIN, PlaneEvidence
+    from vsplan.geometry import integrate_twist, inv_pose
+
+    _, runs = broad_runs
+    trial, sc, backend, plan, s_goal, right, _ = runs[2]
+    assert not right
+    ev = PlaneEvidence(plan, sc.K_hat, 0.1, (25, 25))
+    true_h = int(np.argmax(np.abs(ev.normals @ sc.gMo[:3, 2])))
+    assert true_h == 1  # the plan's own plane (index 0) is the wrong one
+    gP = sc.model_points @ sc.gMo[:3, :3].T + sc.gMo[:3, 3]
+    iM = inv_pose(sc.gMi)
+    iP = gP @ iM[:3, :3].T + iM[:3, 3]  # the marks in the initial camera
+    rng = np.random.default_rng(0)
+    T, dt, rMc = np.array([0.05, -0.03, 0.02, 0.1, -0.05, 0.08]), 0.04, np.eye(4)
+    for k in range(11):
+        if k:
+            ev.move(T, dt)
+            rMc = integrate_twist(rMc, T, dt)
+        cM = inv_pose(rMc)
+        cP = iP @ cM[:3, :3].T + cM[:3, 3]
+        s = (cP[:, :2] / cP[:, 2:]) @ sc.K_hat[:2, :2].T + sc.K_hat[:2, 2] + rng.normal(0.0, 0.1, (len(cP), 2))
+        ev.add(s)
+        if k == 0:
+            assert abs(ev.log_ratios(0)[true_h]) < 1.0
+    assert ev.log_ratios(0)[true_h] > LLR_MIN
+    assert ev.log_ratios(true_h)[0] < -LLR_MIN

@@ -40,6 +40,16 @@ the one each plane predicts (:meth:`PlaneNormalCheck._flow_evidence`); it switch
 word (tested first; its confirmation closes the question, since with a wrong ``K_hat`` the flow fits neither
 plane exactly); the flow test only rejects. Measured rates: docs/DESIGN.md, hazards.
 
+**Under pixel noise** (``noise_px >= LIKELIHOOD_MIN_PX``, the taught image's measured noise) both tests above
+fail: the 4-point homography's ``kappa`` is 0.05-1 per frame for *both* normals, and the flow residual is
+noise. There a
+sequential Bayes factor decides instead (:class:`PlaneEvidence`): each hypothesis' marks, lifted from the
+plan's averaged views, are carried along the applied twists; the images measured along the tracking are scored
+against each hypothesis' projection with the noise ``sigma`` and the views' own error marginalized. The check
+switches when the log Bayes factor of another plane against the plan's exceeds :data:`LLR_MIN` (after
+``min_frames``), confirms when the plan's beats every other by as much, and keeps the evidence across a switch
+(the views are the same; only which hypothesis the plan follows changes).
+
 Cost while the question is open: one 4-point homography, a 2x2 eigenvalue problem and a few (N, M + 1)
 products per candidate per frame. This module imports neither PyBullet nor MCAP.
 """
@@ -88,6 +98,11 @@ LLR_MIN = 20.0
 #: The smallest pixel noise (px) the likelihood test assumes: below it the model's own error (the drive's
 #: response to a twist, the averaged initial image the points are lifted from) is not pixel noise.
 SIGMA_FLOOR_PX = 0.05
+#: The measured noise (px) from which the likelihood test decides. Below it the noise at rest does not describe
+#: the features' error in motion: the rendered camera's centroids scatter 0.004-0.007 px at rest, but their
+#: rasterization error while moving is ~0.03-0.1 px and the arms' drives saturate (``broad_targets_rendered``
+#: trial 20 was lost with the likelihood test at that noise); there the shape and image-motion tests decide.
+LIKELIHOOD_MIN_PX = 0.01
 #: How many times larger the rejected plane's summed image-motion residual must be than the retained one's
 #: (:meth:`PlaneNormalCheck._flow_evidence`). Measured: 0.0 on the right plans and 10^3 on the wrong one of the
 #: first 12 scenes of ``configs/sweeps/broad_targets.toml`` after 3 frames (projection mode); on
@@ -411,7 +426,7 @@ class PlaneNormalCheck:
         self._flow_floor = n_marks * (float(flow_min_px) / (float(self.K_hat[0, 0]) * self.dt)) ** 2
         self._hypotheses0: tuple[Array, Array] | None = None  # plane_hypotheses(plan), once for every reset
         #: The likelihood test's noise (px), None without noise (the shape and image-motion tests decide).
-        self.sigma_px = max(float(noise_px), SIGMA_FLOOR_PX) if noise_px > 0 else None
+        self.sigma_px = max(float(noise_px), SIGMA_FLOOR_PX) if noise_px >= LIKELIHOOD_MIN_PX else None
         self.llr_min = float(llr_min)
         self.view_frames = (int(view_frames[0]), int(view_frames[1]))
         self.reset()
@@ -650,6 +665,7 @@ __all__ = [
     "HORIZON",
     "KAPPA_MIN",
     "KAPPA_RATIO",
+    "LIKELIHOOD_MIN_PX",
     "LLR_MIN",
     "MAX_SWITCHES",
     "MIN_FRAMES",
