@@ -378,6 +378,17 @@ class PlaneNormalCheck:
         :data:`MAX_SWITCHES`.
     first : Controller, optional
         The controller of ``plan`` (default ``build(plan)``).
+    flow_ratio, flow_min_px : float
+        :data:`FLOW_RATIO`, :data:`FLOW_MIN_PX`.
+    noise_px : float
+        The features' measured pixel noise (px, per coordinate; ``ControllerInputs.noise_px``): from
+        :data:`LIKELIHOOD_MIN_PX` on, the planes' Bayes factor decides (:class:`PlaneEvidence`, with
+        ``max(noise_px, SIGMA_FLOOR_PX)``).
+    llr_min : float
+        :data:`LLR_MIN`.
+    view_frames : (int, int)
+        Frames averaged into the plan's initial and desired images (``servo.initial_frames``,
+        ``servo.teach_frames``).
     """
 
     #: Partial occlusion is handled by the wrapped tracker (no check while a mark is missing).
