@@ -333,6 +333,12 @@ class PlaneEvidence:
         self._c += (r * r).sum(axis=1)
         self.frames += 1
 
+    def predicted(self, h: int) -> Array:
+        """Hypothesis ``h``'s image (N, 2) px at the current pose: its marks from the averaged views, moved."""
+        cMr = inv_pose(self._rMc)
+        P = self._X[h] @ cMr[:3, :3].T + cMr[:3, 3]
+        return (P[:, :2] / P[:, 2:3]) @ self.K_hat[:2, :2].T + self.K_hat[:2, 2]
+
     def neg_log_likelihoods(self) -> Array:
         """``L_h`` (M,) of every hypothesis (class docstring), unitless."""
         out = np.empty(len(self._c))
@@ -509,7 +515,9 @@ class PlaneNormalCheck:
         if kk >= self.min_frames and self.switches < self.max_switches and llr[i] > self.llr_min:
             cause = f"log Bayes factor {llr[i]:.1f} > {self.llr_min:g} against the plan's plane"
             before = self.switches
-            out = self._switch(s, k, ev.normals[i], cause, {"llr": float(llr[i])})
+            # the new plan starts from that plane's image of the current pose: the averaged views moved by the
+            # applied twists, less noisy than the one frame measured now
+            out = self._switch(s, k, ev.normals[i], cause, {"llr": float(llr[i])}, start=ev.predicted(i))
             if self.switches > before:  # switched: the evidence continues, on that plane
                 self.hypothesis = i
             return out
@@ -644,13 +652,13 @@ class PlaneNormalCheck:
         return out
 
     def _switch(
-        self, s: Array, k: int, n_new: Array, cause: str, evidence: dict[str, float]
+        self, s: Array, k: int, n_new: Array, cause: str, evidence: dict[str, float], start: Array | None = None
     ) -> tuple[Array, dict[str, Any]]:
         c0 = time.perf_counter()
         event: dict[str, Any] = {"t": k * self.dt, "frame": k, "cause": f"plane normal rejected: {cause}",
                                  **evidence, "n_star": n_new.tolist()}  # fmt: skip
         try:
-            plan = self.replan(np.array(s, dtype=float), n_new)
+            plan = self.replan(np.array(s if start is None else start, dtype=float), n_new)
         except (InvalidInputError, ValueError) as exc:
             self.decision = "replan_failed"
             event.update(plan_status="error", plan_steps=0, message=str(exc))
