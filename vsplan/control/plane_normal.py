@@ -40,6 +40,16 @@ the one each plane predicts (:meth:`PlaneNormalCheck._flow_evidence`); it switch
 word (tested first; its confirmation closes the question, since with a wrong ``K_hat`` the flow fits neither
 plane exactly); the flow test only rejects. Measured rates: docs/DESIGN.md, hazards.
 
+**Under pixel noise** (``noise_px >= LIKELIHOOD_MIN_PX``, the taught image's measured noise) both tests above
+fail: the 4-point homography's ``kappa`` is 0.05-1 per frame for *both* normals, and the flow residual is
+noise. There a
+sequential Bayes factor decides instead (:class:`PlaneEvidence`): each hypothesis' marks, lifted from the
+plan's averaged views, are carried along the applied twists; the images measured along the tracking are scored
+against each hypothesis' projection with the noise ``sigma`` and the views' own error marginalized. The check
+switches when the log Bayes factor of another plane against the plan's exceeds :data:`LLR_MIN` (after
+``min_frames``), confirms when the plan's beats every other by as much, and keeps the evidence across a switch
+(the views are the same; only which hypothesis the plan follows changes).
+
 Cost while the question is open: one 4-point homography, a 2x2 eigenvalue problem and a few (N, M + 1)
 products per candidate per frame. This module imports neither PyBullet nor MCAP.
 """
@@ -58,6 +68,7 @@ from vsplan.camera import interaction_matrix, pixel_to_normalized
 from vsplan.control.base import Controller, controller_twist
 from vsplan.control.depth_observer import plane_transition
 from vsplan.errors import InvalidInputError
+from vsplan.geometry import integrate_twist, inv_pose
 from vsplan.homography import (
     candidate_depths,
     decompose_homography,
@@ -81,6 +92,17 @@ MIN_FRAMES = 3
 HORIZON = 0.5
 #: Plans a run may switch to.
 MAX_SWITCHES = 2
+#: Log-likelihood ratio of the two planes' predicted images (:meth:`PlaneNormalCheck._position_evidence`) past
+#: which the measured noise decides: ``e^20`` to 1 (a Gaussian test at ~6 standard deviations).
+LLR_MIN = 20.0
+#: The smallest pixel noise (px) the likelihood test assumes: below it the model's own error (the drive's
+#: response to a twist, the averaged initial image the points are lifted from) is not pixel noise.
+SIGMA_FLOOR_PX = 0.05
+#: The measured noise (px) from which the likelihood test decides. Below it the noise at rest does not describe
+#: the features' error in motion: the rendered camera's centroids scatter 0.004-0.007 px at rest, but their
+#: rasterization error while moving is ~0.03-0.1 px and the arms' drives saturate (``broad_targets_rendered``
+#: trial 20 was lost with the likelihood test at that noise); there the shape and image-motion tests decide.
+LIKELIHOOD_MIN_PX = 0.01
 #: How many times larger the rejected plane's summed image-motion residual must be than the retained one's
 #: (:meth:`PlaneNormalCheck._flow_evidence`). Measured: 0.0 on the right plans and 10^3 on the wrong one of the
 #: first 12 scenes of ``configs/sweeps/broad_targets.toml`` after 3 frames (projection mode); on
@@ -201,6 +223,139 @@ def other_normals(plan: PlanResult) -> Array:
     return plane_hypotheses(plan)[0]
 
 
+
+def _lifted_marks(s_init: Array, s_goal: Array, K_hat: Array, d_star: float, ref: Array | None) -> tuple[Array, Array]:
+    """Each candidate plane's marks (M, N, 3, m) in the initial camera and its normal (M, 3): the depths of
+    :func:`candidate_planes` times ``d*`` along the rays of ``s_init``; ordered as the normals ``ref`` (M, 3)
+    if given (the closest), else as found."""
+    normals, depths = candidate_planes(s_init, s_goal, K_hat)
+    if ref is not None:
+        if len(normals) != len(ref):
+            raise InvalidInputError("a perturbed view changed the number of candidate planes")
+        order = [int(np.argmax(normals @ n)) for n in ref]
+        normals, depths = normals[order], depths[order]
+    K_inv = np.linalg.inv(K_hat)
+    xb = np.column_stack((s_init, np.ones(len(s_init)))) @ K_inv.T
+    xb /= xb[:, 2:3]
+    return d_star * depths[:, :, None] * xb[None], normals
+
+
+class PlaneEvidence:
+    r"""The evidence of the images measured along the tracking for each plane hypothesis of a planar plan.
+
+    Each hypothesis ``h`` (a candidate of :func:`candidate_planes`: the plan's own first) puts the marks at
+    ``X_h(theta)`` in the initial camera, a function of the plan's two views ``theta = (s_init, s*)`` (4N px),
+    measured with the noise of their means (``sigma^2 / n`` per coordinate: ``C``). The camera moves by the
+    exact SE(3) step of each applied twist (:func:`vsplan.geometry.integrate_twist`); frame ``k`` predicts
+    ``p_{h,k}(theta)`` (Eq. 1, ``K_hat``) with residual ``r = s_k - p_{h,k}(theta-hat)`` and Jacobian ``J_{h,k}``
+    (finite differences of ``X_h``, the projection's analytically). Linearized, the stacked residuals of ``h``
+    are Gaussian with covariance ``sigma^2 I + J C J^T`` (the pixel noise, and the views' error shared by every
+    frame), so the negative log-likelihood, with ``A = sum J^T J``, ``b = sum J^T r``, ``c = sum r^T r``, is
+    (up to terms common to all hypotheses, Woodbury's identity)
+
+    .. math::
+
+        \mathcal{L}_h = \tfrac12 \big[ (c - \mathbf{b}^T (\sigma^2 \mathbf{C}^{-1} + \mathbf{A})^{-1}
+        \mathbf{b}) / \sigma^2 + \log\det(\mathbf{I} + \mathbf{C} \mathbf{A} / \sigma^2) \big] ,
+
+    and ``L_plan - L_h`` is the log Bayes factor of ``h`` against the plan's plane. Marginalizing the views'
+    error is what makes it fair: a right plane from noisy views does not predict the motion exactly either, and
+    the exact-parameter ratio rejected right plans (a 6 deg normal error on a 66 deg tilt, 0.11 px of noise).
+
+    Parameters
+    ----------
+    plan : PlanResult
+        The planar plan (``features[0]``, ``features[-1]``, ``d_star``, ``n_star``).
+    K_hat : ndarray, shape (3, 3)
+        Estimated intrinsics (px).
+    sigma_px : float
+        Pixel noise of one frame (px, per coordinate), > 0.
+    view_frames : (int, int)
+        Frames averaged into the initial and the desired image.
+    """
+
+    #: Finite-difference step of the views' Jacobian (px): far below the noise, far above rounding.
+    STEP_PX = 1e-3
+
+    def __init__(self, plan: PlanResult, K_hat: Array, sigma_px: float, view_frames: tuple[int, int]) -> None:
+        s0 = np.asarray(plan.features[0], dtype=float)
+        sg = np.asarray(plan.features[-1], dtype=float)
+        d_star = float(plan.d_star) if plan.d_star is not None else 1.0
+        X, normals = _lifted_marks(s0, sg, K_hat, d_star, None)
+        own = int(np.argmax(normals @ np.asarray(plan.n_star, dtype=float)))
+        order = [own] + [i for i in range(len(normals)) if i != own]
+        self.normals, self._X = normals[order], X[order]
+        theta = np.concatenate((s0.ravel(), sg.ravel()))
+        n = s0.size
+        J = np.empty((*self._X.shape, theta.size))  # (M, N, 3, 4N)
+        for q in range(theta.size):
+            cols = []
+            for sign in (1.0, -1.0):
+                t = theta.copy()
+                t[q] += sign * self.STEP_PX
+                cols.append(_lifted_marks(t[:n].reshape(s0.shape), t[n:].reshape(sg.shape), K_hat, d_star,
+                                          self.normals)[0])  # fmt: skip
+            J[..., q] = (cols[0] - cols[1]) / (2 * self.STEP_PX)
+        self._dX = J
+        self.K_hat = K_hat
+        self.sigma2 = float(sigma_px) ** 2
+        self._var = np.concatenate((np.full(n, self.sigma2 / view_frames[0]), np.full(n, self.sigma2 / view_frames[1])))
+        m = len(self.normals)
+        self._A = np.zeros((m, theta.size, theta.size))
+        self._b = np.zeros((m, theta.size))
+        self._c = np.zeros(m)
+        self._rMc = np.eye(4)  # the current camera's pose in the initial camera
+        self.frames = 0
+
+    def move(self, T: Array, dt: float) -> None:
+        """The camera moved for ``dt`` (s) at the twist ``T`` (6,) (m/s, rad/s, camera frame)."""
+        self._rMc = integrate_twist(self._rMc, T, dt)
+
+    def add(self, s: Array) -> None:
+        """Add the image ``s`` (N, 2) px measured at the current pose (nothing if a mark is behind a camera)."""
+        cMr = inv_pose(self._rMc)
+        R = cMr[:3, :3]
+        P = self._X @ R.T + cMr[:3, 3]  # (M, N, 3)
+        Z = P[..., 2]
+        if not np.all(Z > 0):
+            return
+        x, y = P[..., 0] / Z, P[..., 1] / Z
+        Kp = self.K_hat[:2, :2]
+        pred = np.stack((x, y), axis=-1) @ Kp.T + self.K_hat[:2, 2]
+        r = (s[None] - pred).reshape(len(P), -1)  # (M, 2N)
+        dproj = np.zeros((*P.shape[:2], 2, 3))  # d(x, y)/dP, (M, N, 2, 3)
+        dproj[..., 0, 0] = dproj[..., 1, 1] = 1.0 / Z
+        dproj[..., 0, 2], dproj[..., 1, 2] = -x / Z, -y / Z
+        G = np.einsum("ab,mnbc,cd->mnad", Kp, dproj, R)  # d pred / d X, (M, N, 2, 3)
+        Jk = np.einsum("mnad,mndq->mnaq", G, self._dX).reshape(len(P), r.shape[1], -1)  # (M, 2N, 4N)
+        self._A += np.einsum("mkp,mkq->mpq", Jk, Jk)
+        self._b += np.einsum("mkp,mk->mp", Jk, r)
+        self._c += (r * r).sum(axis=1)
+        self.frames += 1
+
+    def predicted(self, h: int) -> Array:
+        """Hypothesis ``h``'s image (N, 2) px at the current pose: its marks from the averaged views, moved."""
+        cMr = inv_pose(self._rMc)
+        P = self._X[h] @ cMr[:3, :3].T + cMr[:3, 3]
+        return (P[:, :2] / P[:, 2:3]) @ self.K_hat[:2, :2].T + self.K_hat[:2, 2]
+
+    def neg_log_likelihoods(self) -> Array:
+        """``L_h`` (M,) of every hypothesis (class docstring), unitless."""
+        out = np.empty(len(self._c))
+        for h in range(len(out)):
+            M = np.diag(self.sigma2 / self._var) + self._A[h]
+            quad = (self._c[h] - self._b[h] @ np.linalg.solve(M, self._b[h])) / self.sigma2
+            logdet = np.linalg.slogdet(np.eye(len(self._var)) + self._var[:, None] * self._A[h] / self.sigma2)[1]
+            out[h] = 0.5 * (quad + logdet)
+        return out
+
+    def log_ratios(self, h: int) -> Array:
+        """The log Bayes factor (M,) of every hypothesis against hypothesis ``h`` (> 0: it explains the images
+        better)."""
+        L = self.neg_log_likelihoods()
+        return L[h] - L
+
+
 class PlaneNormalCheck:
     """Tracking of a planar plan, replanned if the motion shows its plane normal is the wrong one.
 
@@ -229,6 +384,17 @@ class PlaneNormalCheck:
         :data:`MAX_SWITCHES`.
     first : Controller, optional
         The controller of ``plan`` (default ``build(plan)``).
+    flow_ratio, flow_min_px : float
+        :data:`FLOW_RATIO`, :data:`FLOW_MIN_PX`.
+    noise_px : float
+        The features' measured pixel noise (px, per coordinate; ``ControllerInputs.noise_px``): from
+        :data:`LIKELIHOOD_MIN_PX` on, the planes' Bayes factor decides (:class:`PlaneEvidence`, with
+        ``max(noise_px, SIGMA_FLOOR_PX)``).
+    llr_min : float
+        :data:`LLR_MIN`.
+    view_frames : (int, int)
+        Frames averaged into the plan's initial and desired images (``servo.initial_frames``,
+        ``servo.teach_frames``).
     """
 
     #: Partial occlusion is handled by the wrapped tracker (no check while a mark is missing).
@@ -248,9 +414,14 @@ class PlaneNormalCheck:
         first: Controller | None = None,
         flow_ratio: float = FLOW_RATIO,
         flow_min_px: float = FLOW_MIN_PX,
+        noise_px: float = 0.0,
+        llr_min: float = LLR_MIN,
+        view_frames: tuple[int, int] = (1, 1),
     ) -> None:
         if plan.n_star is None:
             raise InvalidInputError("PlaneNormalCheck needs a planar plan (n_star set)")
+        if not (noise_px >= 0 and llr_min > 0):
+            raise InvalidInputError(f"need noise_px >= 0 and llr_min > 0; got {noise_px}, {llr_min}")
         if not (flow_ratio > 1 and flow_min_px > 0):
             raise InvalidInputError(f"need flow_ratio > 1 and flow_min_px > 0; got {flow_ratio}, {flow_min_px}")
         if not (kappa_min > 0 and ratio > 1 and min_frames >= 1 and 0 < horizon <= 1 and max_switches >= 0):
@@ -271,6 +442,10 @@ class PlaneNormalCheck:
         #: :data:`FLOW_MIN_PX` as a summed squared rate in normalized units (1/s^2), for every mark.
         self._flow_floor = n_marks * (float(flow_min_px) / (float(self.K_hat[0, 0]) * self.dt)) ** 2
         self._hypotheses0: tuple[Array, Array] | None = None  # plane_hypotheses(plan), once for every reset
+        #: The likelihood test's noise (px), None without noise (the shape and image-motion tests decide).
+        self.sigma_px = max(float(noise_px), SIGMA_FLOOR_PX) if noise_px >= LIKELIHOOD_MIN_PX else None
+        self.llr_min = float(llr_min)
+        self.view_frames = (int(view_frames[0]), int(view_frames[1]))
         self.reset()
 
     def reset(self) -> None:
@@ -279,6 +454,12 @@ class PlaneNormalCheck:
         self.ctl.reset()
         self._start(self.plan0, 0)
         self.switches = 0
+        #: The planes' evidence under noise (:class:`PlaneEvidence`, from the initial plan's views, kept across
+        #: switches), None without noise or alternative; ``hypothesis`` its index of the current plan's plane.
+        self.likelihood: PlaneEvidence | None = None
+        self.hypothesis = 0
+        if self.sigma_px is not None and len(self.candidates):
+            self.likelihood = PlaneEvidence(self.plan0, self.K_hat, self.sigma_px, self.view_frames)
         self._last_stamp: int | None = None
 
     def _start(self, plan: PlanResult, k0: int) -> None:
@@ -315,6 +496,34 @@ class PlaneNormalCheck:
         x0 = self._normalized(np.asarray(plan.features[0], dtype=float))
         xb = np.column_stack((x0, np.ones(len(x0))))
         return np.linalg.lstsq(xb, (1.0 / (d_star * depths)).T, rcond=None)[0].T
+
+    def _likelihood_twist(self, s: Array, k: int, m: int | None, fresh: bool) -> tuple[Array, dict[str, Any]]:
+        """:meth:`twist` under noise: the planes' Bayes factor (:class:`PlaneEvidence`) switches or confirms."""
+        kk = k - self.k0
+        ev = self.likelihood
+        assert ev is not None
+        if self._T_prev is not None:
+            ev.move(self._T_prev, self.dt)
+        if fresh:
+            ev.add(np.asarray(s, dtype=float))
+        if kk * self.dt > self.horizon * float(self.ctl.duration_s):  # type: ignore[attr-defined]
+            self.decision = "undecided"
+            return controller_twist(self.ctl, s, kk, m)
+        llr = ev.log_ratios(self.hypothesis)  # > 0: that plane explains the images better than the plan's
+        llr[self.hypothesis] = -np.inf
+        i = int(np.argmax(llr))
+        if kk >= self.min_frames and self.switches < self.max_switches and llr[i] > self.llr_min:
+            cause = f"log Bayes factor {llr[i]:.1f} > {self.llr_min:g} against the plan's plane"
+            before = self.switches
+            # the new plan starts from that plane's image of the current pose: the averaged views moved by the
+            # applied twists, less noisy than the one frame measured now
+            out = self._switch(s, k, ev.normals[i], cause, {"llr": float(llr[i])}, start=ev.predicted(i))
+            if self.switches > before:  # switched: the evidence continues, on that plane
+                self.hypothesis = i
+            return out
+        if np.all(llr < -self.llr_min):
+            self.decision = "confirmed"
+        return self._remember(controller_twist(self.ctl, s, kk, m))
 
     def _normalized(self, s: Array) -> Array:
         return (self._K_inv[:2, :2] @ s.T).T + self._K_inv[:2, 2]
@@ -393,7 +602,11 @@ class PlaneNormalCheck:
         m = None if measured_at is None else measured_at - self.k0
         stale = measured_at is not None and measured_at == self._last_stamp
         self._last_stamp = measured_at
-        if self.decision is not None or stale or not np.all(np.isfinite(s)):
+        if self.decision is not None:
+            return controller_twist(self.ctl, s, kk, m)
+        if self.likelihood is not None:
+            return self._likelihood_twist(s, k, m, not stale and bool(np.all(np.isfinite(s))))
+        if stale or not np.all(np.isfinite(s)):
             self._x_prev = None
             return controller_twist(self.ctl, s, kk, m)
         if kk == 0:
@@ -415,7 +628,7 @@ class PlaneNormalCheck:
         may_switch = kk >= self.min_frames and self.switches < self.max_switches
         if may_switch and sp > self.kappa_min and sp > self.ratio * so:
             cause = f"summed kappa {sp:.4f} of the plan's normal > {self.ratio:g} x {so:.4f}"
-            return self._switch(s, k, j, cause, self._evidence(j))
+            return self._switch(s, k, self.candidates[j], cause, self._evidence(j))
         if so > self.kappa_min and so > self.ratio * sp:  # the shape of the image confirms the plan's plane
             self.decision = "confirmed"
             return self._remember(controller_twist(self.ctl, s, kk, m))
@@ -425,7 +638,7 @@ class PlaneNormalCheck:
         fp, fo = self.flow_plan, float(self.flow_other[jf])
         if may_switch and fp - fo > self._flow_floor and fp > self.flow_ratio * fo:
             cause = f"image-motion residual {fp:.3g} of the plan's plane > {self.flow_ratio:g} x {fo:.3g}"
-            return self._switch(s, k, jf, cause, self._evidence(jf))
+            return self._switch(s, k, self.candidates[jf], cause, self._evidence(jf))
         return self._remember(controller_twist(self.ctl, s, kk, m))
 
     def _evidence(self, j: int) -> dict[str, float]:
@@ -438,13 +651,14 @@ class PlaneNormalCheck:
         self._T_prev = np.array(T, dtype=float) if np.all(np.isfinite(T)) else None
         return out
 
-    def _switch(self, s: Array, k: int, j: int, cause: str, evidence: dict[str, float]) -> tuple[Array, dict[str, Any]]:
+    def _switch(
+        self, s: Array, k: int, n_new: Array, cause: str, evidence: dict[str, float], start: Array | None = None
+    ) -> tuple[Array, dict[str, Any]]:
         c0 = time.perf_counter()
-        n_new = self.candidates[j]
         event: dict[str, Any] = {"t": k * self.dt, "frame": k, "cause": f"plane normal rejected: {cause}",
                                  **evidence, "n_star": n_new.tolist()}  # fmt: skip
         try:
-            plan = self.replan(np.array(s, dtype=float), n_new)
+            plan = self.replan(np.array(s if start is None else start, dtype=float), n_new)
         except (InvalidInputError, ValueError) as exc:
             self.decision = "replan_failed"
             event.update(plan_status="error", plan_steps=0, message=str(exc))
@@ -470,8 +684,11 @@ __all__ = [
     "HORIZON",
     "KAPPA_MIN",
     "KAPPA_RATIO",
+    "LIKELIHOOD_MIN_PX",
+    "LLR_MIN",
     "MAX_SWITCHES",
     "MIN_FRAMES",
+    "PlaneEvidence",
     "PlaneNormalCheck",
     "normal_candidates",
     "normal_residual",
