@@ -46,26 +46,29 @@ def test_the_initial_image_is_the_mean_of_the_frames_and_exact_without_noise():
     assert np.std(errs) == pytest.approx(0.1, rel=0.15)
 
 
-def test_an_averaged_nearly_edge_on_initial_image_gives_a_pose_in_front_of_the_camera():
-    """Trial 217's initial view, 0.26 deg from edge-on: one frame of 0.5 px noise reverses the winding of the
-    marks' image on half the seeds, and the pose the known-target planner starts from is behind the camera
-    (measured 50 / 100 seeds, the sweep's ``planning_failed:point_behind_camera``); from the mean of 25 frames on
-    6 / 100 (binomial standard deviations 5 and 2.4 points: the bounds are > 4 of them away)."""
+def test_an_averaged_nearly_edge_on_initial_image_gives_a_closer_pose_in_front_of_the_camera():
+    """Trial 217's initial view, 0.26 deg from edge-on, at 0.5 px: one frame reverses the winding of the marks'
+    image on half the seeds, and both IPPE poses of such a frame lie behind the camera; ``estimate_pose`` then
+    takes their in-front twin, so no pose is behind it from one frame or from the mean (100 seeds). The mean of
+    25 frames puts the pose closer to the truth: median translation error 1.36 mm against 5.52 mm from one frame
+    (4.1x; sqrt(25) = 5 for an error linear in the noise), bounded at 0.4x."""
     side, gMo = SCENES[217]
     oP = square_target(side)
     iMo = inv_pose(G_M_I) @ gMo
     grazing = np.degrees(np.arccos(abs(iMo[:3, 2] @ iMo[:3, 3]) / np.linalg.norm(iMo[:3, 3])))
     assert 89.5 < grazing < 90.0
 
-    def behind(frames: int) -> int:
-        n = 0
+    def poses(frames: int) -> tuple[int, float]:
+        behind, err = 0, []
         for seed in range(100):
             M = estimate_pose(oP, _initial(217, 0.5, seed, frames), INTR.K)
-            n += int(np.any((oP @ M[:3, :3].T + M[:3, 3])[:, 2] <= 0))
-        return n
+            behind += int(np.any((oP @ M[:3, :3].T + M[:3, 3])[:, 2] <= 0))
+            err.append(np.linalg.norm((inv_pose(iMo) @ M)[:3, 3]))
+        return behind, float(np.median(err))
 
-    assert behind(1) >= 30
-    assert behind(F) <= 20
+    (behind_1, err_1), (behind_f, err_f) = poses(1), poses(F)
+    assert behind_1 == 0 and behind_f == 0
+    assert err_f < 0.4 * err_1
 
 
 def test_an_averaged_initial_image_gives_the_planar_planner_the_plane_normal():
