@@ -354,8 +354,8 @@ class PlannerConfig(_Model):
     #: Which planner makes the plan (vsplan.planning.strategy): "field" (the paper's potential field alone),
     #: "global" (a sampling-based search in the camera's pose space checked densely against the field's
     #: constraints, vsplan.planning.global_search, its path refined by the field) or "auto" (the field; the
-    #: search when the field stalls or runs out of its budget: local_minimum, occluded, joint_limit,
-    #: iteration_cap). The search finding no path within
+    #: search when the field stalls or runs out of its derived budget: local_minimum, occluded, joint_limit,
+    #: iteration_cap without max_iterations). The search finding no path within
     #: global_max_nodes ends the plan no_path_found.
     strategy: Literal["field", "global", "auto"] = "auto"
     #: Budget of the global planner: samples (and at most as many tree nodes) before no_path_found.

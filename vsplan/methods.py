@@ -283,8 +283,15 @@ def _tracking(x: ControllerInputs) -> Controller:
 
     if plan0.method == "known_target" or plan0.n_star is None:
         return controller(plan0)
-    return PlaneNormalCheck(plan0, switched, replan_from, kn.K_hat, first=controller(plan0), noise_px=x.noise_px,
-                            view_frames=(sv.initial_frames, sv.teach_frames))
+    return PlaneNormalCheck(
+        plan0,
+        switched,
+        replan_from,
+        kn.K_hat,
+        first=controller(plan0),
+        noise_px=x.noise_px,
+        view_frames=(sv.initial_frames, sv.teach_frames),
+    )
 
 
 def _ibvs(interaction: str) -> BuildFunction:

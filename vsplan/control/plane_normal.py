@@ -223,7 +223,6 @@ def other_normals(plan: PlanResult) -> Array:
     return plane_hypotheses(plan)[0]
 
 
-
 def _lifted_marks(s_init: Array, s_goal: Array, K_hat: Array, d_star: float, ref: Array | None) -> tuple[Array, Array]:
     """Each candidate plane's marks (M, N, 3, m) in the initial camera and its normal (M, 3): the depths of
     :func:`candidate_planes` times ``d*`` along the rays of ``s_init``; ordered as the normals ``ref`` (M, 3)

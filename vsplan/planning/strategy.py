@@ -7,7 +7,7 @@
   refined by the field;
 * ``"auto"`` (default): the field first; the search only when the field ends in a local minimum
   (``no_progress``), against an occluder (``occluded``), at a joint limit (``joint_limit``) or out of its
-  iteration budget (``iteration_cap``). A plan the
+  derived iteration budget (``iteration_cap`` with ``max_iterations`` unset). A plan the
   field finds is returned unchanged, so scenes the field solves give the same plans as ``"field"``.
 
 A search that finds no path within its budget ends ``NO_PATH_FOUND`` (its message names the budget), never a
@@ -50,9 +50,18 @@ from vsplan.planning.result import PlanStatus
 Strategy = Literal["field", "global", "auto"]
 #: Accepted values of ``strategy``.
 STRATEGIES: tuple[str, ...] = ("field", "global", "auto")
-#: Field outcomes after which ``"auto"`` runs the global search: a stall, an occluder or a joint limit in the way,
-#: or the field's iteration budget spent before the goal (still descending, e.g. along an occluder's margin).
-SEARCH_AFTER = (PlanStatus.LOCAL_MINIMUM, PlanStatus.OCCLUDED, PlanStatus.JOINT_LIMIT, PlanStatus.ITERATION_CAP)
+#: Field outcomes after which ``"auto"`` runs the global search: a stall, an occluder or a joint limit in the way.
+#: Also :attr:`PlanStatus.ITERATION_CAP` when the budget was the derived one (``max_iterations`` None: the field
+#: still descending, e.g. along an occluder's margin), never a cap the caller set (:func:`searches_after`).
+SEARCH_AFTER = (PlanStatus.LOCAL_MINIMUM, PlanStatus.OCCLUDED, PlanStatus.JOINT_LIMIT)
+
+
+def searches_after(status: PlanStatus | str, opts: PlannerOptions) -> bool:
+    """Whether ``"auto"`` runs the global search after the field ended ``status``: one of :data:`SEARCH_AFTER`,
+    or the derived iteration budget spent (a ``max_iterations`` the caller set is their budget)."""
+    if PlanStatus(status) == PlanStatus.ITERATION_CAP:
+        return opts.max_iterations is None
+    return PlanStatus(status) in SEARCH_AFTER
 
 
 def check_strategy(strategy: str) -> str:
@@ -115,7 +124,7 @@ def plan_path(
     first = None
     if strategy != "global":
         first = finish(field(ups0, joints))
-        if strategy == "field" or first["status"] not in SEARCH_AFTER:
+        if strategy == "field" or not searches_after(first["status"], opts):
             return first
     rng = default_rng(ups0) if rng is None else rng
     cons = Constraints(model, ups0, np.asarray(K, dtype=float), image_size, opts, search, occlusion, joints)
